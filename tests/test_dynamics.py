@@ -143,9 +143,9 @@ def test_effects_extension_point_h_force(veh):
     assert np.allclose(m.xdot(x, np.full(4, 0.45), p=[0.0]), base.xdot(x, np.full(4, 0.45)), atol=1e-12)
     # eq. 19 magnitude for one rotor in pure lateral flow (hub speeds differ only by omega x r = 0)
     k = 0.05 / 8 * veh.air_density * veh.blade_area * veh.prop_diameter * 600.0 * 5.0
-    lat = [5.0 * np.linalg.norm(R.T @ [0, 1, 0] - (R.T @ [0, 1, 0]) @ r.axis * r.axis) for r in veh.rotors]
-    assert np.linalg.norm(F) == pytest.approx(k / 5.0 * np.linalg.norm(sum(
-        (R.T @ [0, 5.0, 0] - (R.T @ [0, 5.0, 0]) @ r.axis * r.axis) for r in veh.rotors)), rel=1e-9)
+    ub = R.T @ [0.0, 5.0, 0.0]                       # body airspeed; omega = 0, so every hub sees it
+    in_plane = sum(ub - (ub @ r.axis) * r.axis for r in veh.rotors)
+    assert np.allclose(F, -k / 5.0 * in_plane, rtol=1e-9, atol=1e-15)
 
 
 def test_symbolic_functions_accept_symbols(model):
