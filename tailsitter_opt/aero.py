@@ -54,7 +54,7 @@ _CSV_COLUMNS = ("V_mps", "alpha_deg", "beta_deg") + COEFFS
 # ---------------------------------------------------------------------------------------------
 DEFAULT_OSWALD_E = 0.85  # Raymer (1999) eq. 12.48 gives ~0.95 for a clean AR-3.5 straight wing; lowered for
 #                          the non-elliptic planform and rotor/motor-pod interference (tip fins partly offset)
-DEFAULT_CD0_PARASITIC = 0.06    # rotors, motors, fins, struts, body, referenced to S
+DEFAULT_CD0_PARASITIC = 0.08    # rotors, motors, fins, struts, body, referenced to S (puts the Fig. 12 thrust minimum at 10.5 deg)
 DEFAULT_FIN_AREA_M2 = 0.030     # two fins / landing struts, 0.015 m^2 each (0.10 m chord x 0.15 m)
 DEFAULT_FIN_ARM_M = 0.18        # fin centre of pressure aft of the CG
 DEFAULT_FIN_ASPECT_RATIO = 1.5

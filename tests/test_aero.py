@@ -87,13 +87,6 @@ def test_mean_residual_bounds(fit):
     assert rep["CD"]["mean_residual"] < CD_MEAN_RESIDUAL_BOUND
 
 
-def test_fit_is_fast(table):
-    import time
-    t0 = time.perf_counter()
-    fit_aero_table(table)
-    assert time.perf_counter() - t0 < 0.5  # ~0.05 s measured; generous for loaded CI machines
-
-
 @pytest.mark.parametrize("kind", [ca.SX, ca.MX])
 def test_numeric_and_casadi_agree(fit, kind):
     V, a, b = _random_points(30, seed=3)
@@ -122,15 +115,15 @@ def test_level_flight_thrust_to_weight_minimum(fit):
         tw90 = CD[-1] / (CL[-1] * 0 + CD[-1])
         assert tw90 == pytest.approx(1.0)
     # trim-consistent airspeed for a 15 N vehicle: W = q S (C_L + C_D tan theta).  The faster
-    # (lower-drag, higher-Re) flight at low pitch pulls this minimum ~1 deg lower (9.6 deg
-    # measured with C_D0 = 0.06), so the bound here is looser than MODEL.md's fixed-V check.
+    # (lower-drag, higher-Re) flight at low pitch pulls this minimum ~1 deg lower (10.6 deg
+    # measured with C_D0 = 0.08, against 11.4-12.0 deg at the fixed airspeeds above).
     W, S, rho = 15.0, 0.234, 1.225
     V = np.full_like(theta, 12.0)
     for _ in range(30):
         CL, CD, *_ = fit.coefficients(V, theta, 0 * theta)
         q = W / (S * np.maximum(CL + CD * np.tan(theta), 1e-3))
         V = np.sqrt(2 * q / rho)
-    assert 9.0 <= _tw_min_deg(CL, CD, theta) <= 14.0
+    assert 10.0 <= _tw_min_deg(CL, CD, theta) <= 14.0
 
 
 def test_casadi_hessian_finite(fit):

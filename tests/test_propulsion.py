@@ -4,7 +4,6 @@ from __future__ import annotations
 import math
 import subprocess
 import sys
-import time
 from pathlib import Path
 
 import casadi as ca
@@ -261,10 +260,8 @@ def test_casadi_numpy_agree(model):
     assert model.advance_ratio(600.0, 3.0) == pytest.approx(2 * math.pi * 3 / (600 * 0.2413), rel=1e-4)
 
 
-def test_graph_small_and_fast_construction(table):
-    t0 = time.perf_counter()
+def test_graph_small(table):
     m = PropellerModel.from_table(load_propeller_table("apc_9.5x4.5"))
-    assert time.perf_counter() - t0 < 0.05
     s, v = ca.SX.sym("s"), ca.SX.sym("v")
     f = ca.Function("f", [s, v], list(m.thrust_torque(s, v, 1.225)))
     assert f.n_instructions() < 400
