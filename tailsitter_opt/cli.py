@@ -97,4 +97,6 @@ def main(argv=None) -> int:
 
 
 if __name__ == "__main__":  # pragma: no cover
-    sys.exit(main())
+    # import through the package, so that exception classes are the ones subcommands raise
+    from tailsitter_opt.cli import main as _main
+    sys.exit(_main())

@@ -4,7 +4,7 @@ import sys
 
 
 def run(*args):
-    return subprocess.run([sys.executable, "-m", "tailsitter_opt.cli", *args], capture_output=True, text=True)
+    return subprocess.run([sys.executable, "-m", "tailsitter_opt", *args], capture_output=True, text=True)
 
 
 def test_help_lists_commands():
