@@ -22,7 +22,8 @@ __version__ = "0.1.0"
 _LAZY = {
     "trim": "trimming", "trim_curve": "trimming", "TrimPoint": "trimming", "TrimCurve": "trimming",
     "linearize": "linear", "as_iosystem": "linear", "modal_analysis": "linear",
-    "simulate": "simulation", "Scenario": "simulation", "SimulationError": "simulation",
+    "simulate": "simulation", "simulate_batch": "simulation", "Scenario": "simulation",
+    "SimResult": "simulation", "SimulationError": "simulation",
     "optimize_transition": "transition", "Trajectory": "transition",
     "diagnose": "diagnosis",
     "read_log": "flightlog", "write_log": "flightlog",

@@ -261,7 +261,8 @@ def flight_metrics(t, x, u, command, euler, sat, dt_ctrl, names, wall_s) -> dict
     [m]; ``altitude_error_max_m``: max ``|p_d - p_d,cmd|``; ``pitch_final_deg`` etc.: the last sample;
     ``roll_max_abs_deg``/``yaw_max_abs_deg``: max ``|angle|``; ``pitch_settled_at_s``: the time after
     which ``|pitch - pitch_cmd|`` stays below 1 deg (NaN if it never does; None in JSON); ``saturated_s``: time the
-    mixer reported saturation [s]; ``realtime_factor``: simulated seconds per wall-clock second.
+    mixer reported saturation [s]; ``realtime_factor``: simulated seconds per wall-clock second
+    (``simulate`` reports it without ``build_s``, the one-time symbolic build, cached per process).
     """
     pd = x[:, names.index("p_d")]
     deg = np.degrees
@@ -542,7 +543,9 @@ def simulate(vehicle=None, scenario="fig11", *, effects=(), p=None, wind=None, t
 
     dt_c = 1.0 / control_rate
     gains = gains or ControllerGains()
+    t_build = time.perf_counter()
     eng = _engine(vehicle, tuple(effects), electrical, dt_c, n_sub, gains.filter_wn)
+    build_s = time.perf_counter() - t_build
     truth, ctrl = eng.truth, eng.ctrl
     g = gains.vector(vehicle.inertia)
     pv = truth.p0 if p is None else np.asarray(p, float).ravel()
@@ -628,7 +631,7 @@ def simulate(vehicle=None, scenario="fig11", *, effects=(), p=None, wind=None, t
         xk = X[-1] if N else x0
     wall = time.perf_counter() - wall0
     res = _assemble(scenario, vehicle, truth, ctrl, gains, t, X, Y, Rcmd, Wp, xk, pv, wall,
-                    dict(physics_rate=physics_rate, control_rate=control_rate, log_rate=log_rate, seed=seed,
+                    dict(build_s=build_s, physics_rate=physics_rate, control_rate=control_rate, log_rate=log_rate, seed=seed,
                          jit=use_jit, electrical=electrical, wind_known=wind_known, limits=lim,
                          effects=[repr(e) for e in effects], p=pv.tolist(), param_names=truth.param_names),
                     dt_c) if len(t) >= 2 else None
@@ -679,6 +682,10 @@ def _assemble(scenario, vehicle, truth, ctrl, gains, t, X, Y, Rcmd, Wp, x_final,
                "thrust": Yo[:, 7:11],
                "euler_zxy": np.column_stack(att.quat_to_zxy(X[:, 6:10])) if N else np.zeros((0, 3))}
     metrics = flight_metrics(t, X, u, Rcmd, outputs["euler_zxy"], diag["saturated"], dt_c, truth.state_names, wall)
+    build_s = float(extra.get("build_s", 0.0)) if isinstance(extra, dict) else 0.0
+    # the symbolic build is done once per process and vehicle (cached); the factor counts the flight
+    metrics["build_s"] = build_s
+    metrics["realtime_factor"] = metrics["duration_s"] / max(wall - build_s, 1e-12)
     settings = {"scenario": scenario.settings(), "vehicle": _vehicle_meta(vehicle),
                 "controller": {"gains": gains.as_dict(vehicle.inertia), "saturation_priority":
                                "attitude moments before collective thrust (see tailsitter_opt.controller)",
