@@ -25,7 +25,7 @@ _LAZY = {
     "simulate": "simulation", "simulate_batch": "simulation", "Scenario": "simulation",
     "SimResult": "simulation", "SimulationError": "simulation",
     "optimize_transition": "transition", "Trajectory": "transition",
-    "diagnose": "diagnosis",
+    "diagnose": "diagnosis", "DiagnosisResult": "diagnosis", "DiagnosisSettings": "diagnosis",
     "read_log": "flightlog", "write_log": "flightlog",
 }
 

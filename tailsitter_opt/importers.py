@@ -1,0 +1,354 @@
+"""Importers for the sim-to-real diagnosis: PX4 ULog flight logs and propulsion bench logs.
+
+PX4 ULog (optional extra ``ulog``: ``pip install tailsitter_opt[ulog]``, i.e. pyulog)
+    :func:`read_ulog` reads ``vehicle_local_position`` (position, velocity NED),
+    ``vehicle_attitude`` (quaternion), ``vehicle_angular_velocity`` (or ``sensor_combined``
+    gyro), ``esc_status`` (rotor RPM), ``actuator_motors`` (normalised motor commands; else
+    ``actuator_outputs`` PWM in microseconds, mapped with ``pwm_range``), and where present
+    ``battery_status`` (voltage, current) and ``wind`` / ``wind_estimate``; everything is
+    interpolated linearly onto a uniform grid (``rate``, default 100 Hz) over the span all the
+    required topics cover, and returned as a :class:`~tailsitter_opt.flightlog.FlightLog`.
+
+    Tail-sitter frames.  PX4 reports a tail-sitter's attitude and rates in its *multicopter*
+    frame: ``x`` out of the belly (the direction of forward flight in hover), ``y`` right wing,
+    ``z`` along the thrust axis pointing down in hover.  This package's body frame has ``x`` along
+    the thrust axis (nose, up in hover), ``y`` right wing, ``z`` belly.  So
+    ``x_pkg = -z_mc``, ``y_pkg = y_mc``, ``z_pkg = x_mc``: ``R_pkg = R_mc A`` and
+    ``omega_pkg = A^T omega_mc`` with ``A = [[0, 0, 1], [0, 1, 0], [-1, 0, 0]]``.  Pass
+    ``frame="fixed_wing"`` if the log's body frame is already nose-forward (x along the thrust
+    axis, z belly), i.e. this package's frame.
+
+    Rotor order.  ``motor_map[i]`` is the PX4 motor index of this package's rotor ``i + 1``
+    (default identity); check it against the vehicle file's rotor positions.
+
+Propulsion bench logs
+    A CSV with a header line; columns (SI, one row per sample): ``airspeed`` [m/s] (tunnel speed
+    into the propeller's front), ``rpm`` [rev/min] (or ``sigma`` [rad/s]), ``voltage`` [V],
+    ``current`` [A], and where measured ``thrust`` [N], ``torque`` [N m], ``pwm`` [-], ``t`` [s].
+    :func:`read_bench_log` validates them (naming the column); :func:`diagnose_bench` compares
+    them with the vehicle's propeller and motor model alone and ranks bench candidates (thrust
+    and torque scale, a tunnel-speed (blockage) factor, motor resistance and back-EMF errors,
+    bearing friction) by the held-out share of the gap they explain, with confidence intervals.
+"""
+from __future__ import annotations
+
+import math
+import warnings
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import casadi as ca
+import numpy as np
+
+from . import attitude as att
+from .flightlog import FlightLog, validate
+
+__all__ = ["read_ulog", "read_bench_log", "BenchLog", "diagnose_bench", "BENCH_CANDIDATES", "MC_TO_PKG"]
+
+#: rows = this package's body axes in the PX4 multicopter frame of a tail-sitter (v_mc = A v_pkg)
+MC_TO_PKG = np.array([[0.0, 0.0, 1.0], [0.0, 1.0, 0.0], [-1.0, 0.0, 0.0]])
+
+
+# ============================================================================ PX4 ULog
+def _topic(ulog, name, multi=0):
+    for d in ulog.data_list:
+        if d.name == name and d.multi_id == multi:
+            return d
+    return None
+
+
+def _field(d, *names):
+    for n in names:
+        if n in d.data:
+            return np.asarray(d.data[n], float)
+    return None
+
+
+def read_ulog(path, rate: float = 100.0, frame: str = "multicopter", motor_map=(0, 1, 2, 3),
+              pwm_range=(1000.0, 2000.0), t_start=None, t_end=None) -> FlightLog:
+    """Convert a PX4 ULog file into a flight log (see the module docstring).
+
+    Parameters
+    ----------
+    path : path to a ``.ulg`` file
+    rate : float [Hz]   output sample rate
+    frame : {"multicopter", "fixed_wing"}   the log's body frame (tail-sitter convention)
+    motor_map : 4 ints   PX4 motor index of rotors 1..4
+    pwm_range : (min, max) [us]   PWM mapped to duty 0..1 (``actuator_outputs`` only)
+    t_start, t_end : float [s], optional   time window (log time)
+
+    Raises
+    ------
+    ImportError   pyulog is not installed
+    ValueError    a required topic or field is missing (named)
+    """
+    try:
+        from pyulog import ULog
+    except ImportError as e:  # pragma: no cover - depends on the environment
+        raise ImportError("reading PX4 ULog files needs pyulog: pip install 'tailsitter_opt[ulog]'") from e
+    if frame not in ("multicopter", "fixed_wing"):
+        raise ValueError(f"frame must be 'multicopter' or 'fixed_wing', got {frame!r}")
+    path = Path(path)
+    if not path.is_file():
+        raise FileNotFoundError(f"ULog file not found: {path}")
+    ulog = ULog(str(path))
+
+    def need(name):
+        d = _topic(ulog, name)
+        if d is None:
+            raise ValueError(f"{path}: ULog has no topic '{name}' (needed for the flight log)")
+        return d
+
+    series = {}
+    lp = need("vehicle_local_position")
+    tl = lp.data["timestamp"] * 1e-6
+    for src, dst in (("x", "p_n"), ("y", "p_e"), ("z", "p_d"), ("vx", "v_n"), ("vy", "v_e"), ("vz", "v_d")):
+        if src not in lp.data:
+            raise ValueError(f"{path}: vehicle_local_position has no field '{src}'")
+        series[dst] = (tl, np.asarray(lp.data[src], float))
+    va = need("vehicle_attitude")
+    ta = va.data["timestamp"] * 1e-6
+    q = np.column_stack([va.data[f"q[{i}]"] for i in range(4)]).astype(float)
+    av = _topic(ulog, "vehicle_angular_velocity")
+    if av is not None:
+        tw = av.data["timestamp"] * 1e-6
+        w = np.column_stack([av.data[f"xyz[{i}]"] for i in range(3)]).astype(float)
+    else:
+        sc = need("sensor_combined")
+        tw = sc.data["timestamp"] * 1e-6
+        w = np.column_stack([sc.data[f"gyro_rad[{i}]"] for i in range(3)]).astype(float)
+    if frame == "multicopter":
+        R = att.quat_to_dcm(q) @ MC_TO_PKG
+        q = att.dcm_to_quat(R)
+        w = w @ MC_TO_PKG          # omega_pkg = A^T omega_mc, row-wise
+    for i, n in enumerate(("q_w", "q_x", "q_y", "q_z")):
+        series[n] = (ta, q[:, i])
+    for i, n in enumerate(("omega_x", "omega_y", "omega_z")):
+        series[n] = (tw, w[:, i])
+    es = need("esc_status")
+    te = es.data["timestamp"] * 1e-6
+    for i, m in enumerate(motor_map):
+        rpm = _field(es, f"esc[{m}].esc_rpm")
+        if rpm is None:
+            raise ValueError(f"{path}: esc_status has no field 'esc[{m}].esc_rpm' (rotor speed of rotor {i + 1})")
+        series[f"sigma_{i + 1}"] = (te, np.abs(rpm) * 2 * math.pi / 60)
+    am = _topic(ulog, "actuator_motors")
+    if am is not None:
+        tm = am.data["timestamp"] * 1e-6
+        for i, m in enumerate(motor_map):
+            series[f"pwm_{i + 1}"] = (tm, np.clip(np.asarray(am.data[f"control[{m}]"], float), 0, 1))
+    else:
+        ao = need("actuator_outputs")
+        tm = ao.data["timestamp"] * 1e-6
+        lo, hi = pwm_range
+        for i, m in enumerate(motor_map):
+            series[f"pwm_{i + 1}"] = (tm, np.clip((np.asarray(ao.data[f"output[{m}]"], float) - lo) / (hi - lo), 0, 1))
+    bs = _topic(ulog, "battery_status")
+    if bs is not None:
+        tb = bs.data["timestamp"] * 1e-6
+        series["battery_voltage"] = (tb, np.asarray(bs.data["voltage_v"], float))
+        if "current_a" in bs.data:
+            series["battery_current"] = (tb, np.asarray(bs.data["current_a"], float))
+    wd = _topic(ulog, "wind") or _topic(ulog, "wind_estimate")
+    if wd is not None:
+        tv = wd.data["timestamp"] * 1e-6
+        series["wind_n"] = (tv, np.asarray(wd.data["windspeed_north"], float))
+        series["wind_e"] = (tv, np.asarray(wd.data["windspeed_east"], float))
+        series["wind_d"] = (tv, np.zeros(tv.size))
+    required = ["p_n", "v_n", "q_w", "omega_x", "sigma_1", "pwm_1"]
+    t0 = max(series[n][0][0] for n in required)
+    t1 = min(series[n][0][-1] for n in required)
+    if t_start is not None:
+        t0 = max(t0, t_start)
+    if t_end is not None:
+        t1 = min(t1, t_end)
+    if not t1 > t0 + 1.0 / rate:
+        raise ValueError(f"{path}: the required topics overlap for no time ({t0:.2f}..{t1:.2f} s)")
+    t = np.arange(t0, t1, 1.0 / rate)
+    cols = {}
+    for n, (ts, v) in series.items():
+        o = np.argsort(ts)
+        cols[n] = np.interp(t, ts[o], v[o])
+    qn = np.sqrt(sum(cols[c] ** 2 for c in ("q_w", "q_x", "q_y", "q_z")))
+    for c in ("q_w", "q_x", "q_y", "q_z"):
+        cols[c] = cols[c] / qn
+    gaps = validate(t, cols, source=str(path))
+    return FlightLog(t - t[0], cols, {"source": f"PX4 ULog {path.name}", "frame": frame,
+                                      "motor_map": list(motor_map)}, gaps, str(path))
+
+
+# ============================================================================ bench logs
+@dataclass
+class BenchLog:
+    """A propulsion bench log: one motor and propeller in a wind tunnel (SI units)."""
+    airspeed: np.ndarray     # [m/s]
+    sigma: np.ndarray        # [rad/s]
+    voltage: np.ndarray      # [V]
+    current: np.ndarray      # [A]
+    thrust: np.ndarray | None = None   # [N]
+    torque: np.ndarray | None = None   # [N m]
+    pwm: np.ndarray | None = None
+    t: np.ndarray | None = None
+    meta: dict = field(default_factory=dict)
+
+    def __len__(self):
+        return self.sigma.size
+
+
+def read_bench_log(path_or_columns) -> BenchLog:
+    """Read and validate a bench log CSV (or a dict of columns); see the module docstring."""
+    if isinstance(path_or_columns, dict):
+        cols, src = {k: np.asarray(v, float) for k, v in path_or_columns.items()}, "bench log"
+    else:
+        path = Path(path_or_columns)
+        if not path.is_file():
+            raise FileNotFoundError(f"bench log not found: {path}")
+        with path.open() as fh:
+            header = fh.readline()
+            while header.startswith("#"):
+                header = fh.readline()
+        names = [h.strip() for h in header.strip().split(",")]
+        data = np.atleast_2d(np.genfromtxt(path, delimiter=",", skip_header=1, comments="#", dtype=float))
+        if data.shape[1] != len(names):
+            raise ValueError(f"{path}: rows have {data.shape[1]} fields, header has {len(names)}")
+        cols, src = {n: data[:, i] for i, n in enumerate(names)}, str(path)
+    if "sigma" not in cols and "rpm" in cols:
+        if np.nanmax(np.abs(cols["rpm"])) < 300:
+            raise ValueError(f"{src}: column 'rpm' peaks at {np.nanmax(np.abs(cols['rpm'])):.0f}: is it rev/s or "
+                             f"rad/s? give rev/min as 'rpm' or rad/s as 'sigma'")
+        cols["sigma"] = cols["rpm"] * 2 * math.pi / 60
+    missing = [c for c in ("airspeed", "sigma", "voltage", "current") if c not in cols]
+    if missing:
+        raise ValueError(f"{src}: missing required column(s) {missing} (rotor speed as 'rpm' or 'sigma')")
+    n = cols["sigma"].size
+    for k, v in cols.items():
+        if v.size != n:
+            raise ValueError(f"{src}: column '{k}' has {v.size} rows, 'sigma' has {n}")
+        bad = np.flatnonzero(~np.isfinite(v))
+        if bad.size:
+            raise ValueError(f"{src}: column '{k}' has NaN/inf at row {bad[0]}")
+    if "pwm" in cols and (cols["pwm"].min() < 0 or cols["pwm"].max() > 1):
+        raise ValueError(f"{src}: column 'pwm' outside [0, 1]: duties are fractions")
+    if "thrust" not in cols and "torque" not in cols and "pwm" not in cols:
+        warnings.warn(f"{src}: neither thrust, torque nor pwm measured: only the current can be checked")
+    return BenchLog(cols["airspeed"], cols["sigma"], cols["voltage"], cols["current"], cols.get("thrust"),
+                    cols.get("torque"), cols.get("pwm"), cols.get("t"), {"source": src})
+
+
+#: bench candidates: name -> list of (parameter, neutral, lower, upper, unit)
+BENCH_CANDIDATES = {
+    "thrust_scale": [("k_T", 1.0, 0.5, 1.5, "-")],
+    "torque_scale": [("k_Q", 1.0, 0.5, 1.5, "-")],
+    "tunnel_speed_factor": [("k_V", 1.0, 0.5, 1.5, "-")],
+    "motor_resistance": [("dR", 0.0, -0.1, 0.3, "ohm")],
+    "back_emf": [("k_E", 1.0, 0.8, 1.2, "-")],
+    "bearing_friction": [("Q_f", 0.0, -0.05, 0.05, "N m")],
+}
+
+
+def _bench_expr(vehicle, prop, name, pr, V, sig, volt, pwm, cur_meas):
+    """Predicted (thrust, torque, current, duty) as CasADi SX with the candidate ``name``."""
+    rho = vehicle.air_density
+    Kv, Kt, Ra, b = vehicle.back_emf_constant, vehicle.torque_constant, vehicle.resistance, vehicle.damping
+    kT = pr.get("k_T", 1.0)
+    kQ = pr.get("k_Q", 1.0)
+    kV = pr.get("k_V", 1.0)
+    T, Q = prop.thrust_torque(sig, kV * V, rho)
+    T, Q = kT * T, kQ * Q
+    Qload = Q + b * sig + pr.get("Q_f", 0.0)
+    i = Qload / Kt                                   # steady motor: K_t i = Q + b sigma (+ friction)
+    Ra_ = Ra + pr.get("dR", 0.0)
+    u = (pr.get("k_E", 1.0) * Kv * sig + Ra_ * i) / volt   # duty needed
+    return T, Q, i, u
+
+
+def diagnose_bench(bench: BenchLog, vehicle=None, candidates=None, heldout_every: int = 3, n_blocks: int = 12):
+    """Diagnose a bench log against the vehicle's propeller and motor model alone.
+
+    Residual channels (where measured): thrust [N], torque [N m], current [A] and duty [-]
+    (steady motor equations; the rotor is assumed in steady state at each row).  Each candidate
+    of :data:`BENCH_CANDIDATES` is fitted (bounded least squares, exact CasADi Jacobian) on the
+    training rows and scored on held-out rows (every ``heldout_every``-th of ``n_blocks``
+    blocks).  Channels are normalised by their robust spread in the nominal residual.
+
+    Returns a dict with ``gap`` (per channel RMS before), ``where`` (RMS by advance-ratio bin)
+    and ``ranking`` (share, parameters with 95 % intervals, identifiability).
+    """
+    from scipy.optimize import least_squares
+    from . import load_vehicle
+    from .dynamics import _rotor_models
+    vehicle = vehicle or load_vehicle()
+    prop = _rotor_models(vehicle)
+    names = list(BENCH_CANDIDATES) if candidates is None else list(candidates)
+    N = len(bench)
+    chans = [c for c, v in (("thrust", bench.thrust), ("torque", bench.torque), ("current", bench.current),
+                            ("duty", bench.pwm)) if v is not None]
+    meas = {"thrust": bench.thrust, "torque": bench.torque, "current": bench.current, "duty": bench.pwm}
+    Vs, Ss, Es = ca.SX.sym("V"), ca.SX.sym("s"), ca.SX.sym("E")
+    blk = (np.arange(N) * n_blocks) // N
+    test = (blk % heldout_every) == heldout_every - 1
+    train = ~test
+
+    def build(name):
+        spec = BENCH_CANDIDATES.get(name, [])
+        P = ca.SX.sym("p", len(spec))
+        pr = {s[0]: P[j] for j, s in enumerate(spec)}
+        T, Q, i, u = _bench_expr(vehicle, prop, name, pr, Vs, Ss, Es, None, None)
+        out = ca.vertcat(*[{"thrust": T, "torque": Q, "current": i, "duty": u}[c] for c in chans])
+        f = ca.Function("f", [Vs, Ss, Es, P], [out, ca.jacobian(out, P)]).map(N)
+        return spec, f
+
+    def resid(f, p):
+        Y, J = f(bench.airspeed[None, :], bench.sigma[None, :], bench.voltage[None, :],
+                 np.repeat(np.asarray(p, float)[:, None], N, axis=1))
+        Y = np.asarray(Y).T
+        M = np.column_stack([meas[c] for c in chans])
+        J = np.asarray(J).reshape(len(chans), N, -1).transpose(1, 0, 2) if len(p) else np.zeros((N, len(chans), 0))
+        return M - Y, -J
+
+    spec0, f0 = build("nominal")
+    r0, _ = resid(f0, [])
+    scale = 1.4826 * np.median(np.abs(np.diff(r0, axis=0)), axis=0) / math.sqrt(2) + 1e-12  # white-noise spread
+    ms0 = float(np.mean((r0[test] / scale) ** 2))
+    gap = {c: {"rms": float(np.sqrt(np.mean(r0[:, j] ** 2))), "noise": float(scale[j]),
+               "ms_ratio": float(np.mean((r0[:, j] / scale[j]) ** 2))} for j, c in enumerate(chans)}
+    J_adv = prop.advance_ratio(bench.sigma, bench.airspeed)
+    where = {}
+    for a, b2 in zip([-1, 0.1, 0.3, 0.5, 0.7], [0.1, 0.3, 0.5, 0.7, 5]):
+        m = (J_adv >= a) & (J_adv < b2)
+        if m.sum() >= 3:
+            where[f"J {a:g}..{b2:g}"] = {c: float(np.mean((r0[m, j] / scale[j]) ** 2)) for j, c in enumerate(chans)}
+    ranking = []
+    for nm in names:
+        if nm not in BENCH_CANDIDATES:
+            raise ValueError(f"unknown bench candidate {nm!r}; known: {list(BENCH_CANDIDATES)}")
+        spec, f = build(nm)
+        lo = np.array([s[2] for s in spec])
+        hi = np.array([s[3] for s in spec])
+        x0 = np.array([s[1] for s in spec])
+        fun = lambda p: (resid(f, p)[0][train] / scale).ravel()
+        jac = lambda p: (resid(f, p)[1][train] / scale[None, :, None]).reshape(-1, len(p))
+        sol = least_squares(fun, x0, jac=jac, bounds=(lo, hi), method="trf", x_scale=hi - lo)
+        r, J = resid(f, sol.x)
+        Jt = (J[train] / scale[None, :, None]).reshape(-1, len(spec))
+        rt = (r[train] / scale).ravel()
+        dof = max(rt.size - len(spec), 1)
+        cov = np.linalg.pinv(Jt.T @ Jt) * float(rt @ rt) / dof
+        sd = np.sqrt(np.clip(np.diag(cov), 0, None))
+        ms = float(np.mean((r[test] / scale) ** 2))
+        share = 1 - math.sqrt(ms / ms0)
+        excess = 1 - (ms - 1) / (ms0 - 1) if ms0 > 1 else 0.0
+        ranking.append({"effects": [nm], "share": share, "excess_explained": excess,
+                        "explains": bool(excess >= 0.5 and ms0 > 1.15),
+                        "parameters": [{"name": f"{nm}.{s[0]}", "value": float(v), "sd": float(e),
+                                        "ci95": [float(v - 1.96 * e), float(v + 1.96 * e)], "unit": s[4],
+                                        "bounds": [s[2], s[3]], "identifiable": bool(1.96 * e < 0.5 * (s[3] - s[2]))}
+                                       for s, v, e in zip(spec, sol.x, sd)],
+                        "status": f"{sol.status}: {sol.message}"})
+    ranking.sort(key=lambda e: -e["share"])
+    significant = ms0 > 1.15
+    verdict = ("no significant gap" if not significant else
+               (f"gap explained by {ranking[0]['effects'][0]}" if ranking and ranking[0]["explains"]
+                else "no bench candidate explains the gap"))
+    return {"verdict": verdict, "significant": significant, "channels": chans, "gap": gap, "where": where,
+            "ranking": ranking, "heldout_ms_without": ms0}

@@ -1,0 +1,213 @@
+"""The sim-to-real diagnosis: gap engine, candidate ranking, bad logs, CLI, bench logs, self-test."""
+import json
+import math
+import warnings
+
+import numpy as np
+import pytest
+
+import tailsitter_opt as tso
+from tailsitter_opt import selftest
+from tailsitter_opt.diagnosis import CHANNELS, DiagnosisSettings, diagnose
+from tailsitter_opt.effects import Effect, EffectTerms, Parameter
+from tailsitter_opt.flightlog import FlightLog, read_log, write_log
+
+
+@pytest.fixture(scope="module")
+def veh():
+    return tso.load_vehicle()
+
+
+def _log(veh, effects=(), p=None, seed=3, noise=True):
+    t, cols = selftest.fly(veh, effects, p, seed=seed)
+    if noise:
+        cols = selftest.add_sensor_noise(t, cols, np.random.default_rng(seed))
+    for k in [k for k in cols if "." in k]:
+        del cols[k]
+    return FlightLog(t, cols, {})
+
+
+@pytest.fixture(scope="module")
+def nominal_log(veh):
+    return _log(veh)
+
+
+def test_no_effect_gives_no_significant_gap(veh, nominal_log):
+    res = diagnose(nominal_log, veh, ["cg_offset", "rotor_scale", "aero_scale"], rollouts=False)
+    assert not res.significant, res.gap["channels"]
+    assert res.verdict.startswith("no significant gap")
+    assert not res.explained and res.winner == []
+    # the noise floor is a real estimate: the state noise found matches what was added
+    sx = res.gap["state_noise_estimate"]
+    assert sx["v_n"] == pytest.approx(selftest.SENSOR_NOISE["velocity_mps"], rel=0.2)
+    assert sx["sigma_1"] == pytest.approx(selftest.SENSOR_NOISE["rotor_speed_radps"], rel=0.2)
+
+
+def test_noise_free_nominal_log_has_tiny_equation_error(veh):
+    """The modulating-function derivative and the smoothed model derivative agree on exact data
+    (quadrature error only): residual force well under 1 % of the weight."""
+    log = _log(veh, noise=False)
+    res = diagnose(log, veh, ["cg_offset"], rollouts=False)
+    r = res.extra["residual"]
+    assert np.sqrt(np.mean(r[:, :3] ** 2)) < 0.01 * veh.weight
+    assert np.sqrt(np.mean(r[:, 3:6] ** 2)) < 2e-3
+
+
+@pytest.mark.parametrize("name", ["cg_offset", "motor_lag"])
+def test_hidden_effect_is_ranked_first_and_recovered(veh, name):
+    e, p = selftest._truth_effect(name, veh)
+    log = _log(veh, (e,), p, seed=5)
+    res = diagnose(log, veh, [name, "rotor_scale", "battery_sag"])
+    assert res.significant and res.explained and res.winner == [name], res.summary()
+    top = res.ranking[0]
+    assert top["excess_explained"] > 0.6
+    for q in top["parameters"]:
+        truth = selftest.TRUTH[name][q["name"].split(".", 1)[1]]
+        assert q["identifiable"]
+        assert q["ci95"][0] - 0.02 * abs(truth) <= truth <= q["ci95"][1] + 0.02 * abs(truth), q
+    ga = res.gap_after
+    assert ga["heldout_rmse_after"] < ga["heldout_rmse_before"]
+    assert ga["rollout_after"]["0.5"]["attitude_rad"] < ga["rollout_before"]["0.5"]["attitude_rad"]
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("name", ["h_force", "slipstream", "rotor_drag", "battery_sag", "rotor_scale",
+                                  "aero_scale", "ground_effect"])
+def test_every_library_effect_is_recovered_from_its_own_data(veh, name):
+    e, p = selftest._truth_effect(name, veh)
+    log = _log(veh, (e,), p, seed=7)
+    others = [n for n in ("cg_offset", "rotor_scale", "aero_scale") if n != name][:2]
+    res = diagnose(log, veh, [name] + others, rollouts=False)
+    assert res.explained and res.winner == [name], res.summary()
+
+
+class TailMoment(Effect):
+    """A user's own candidate: a pitching moment proportional to the airspeed."""
+    name = "tail_moment"
+
+    def __init__(self, k=0.0):
+        self.parameters = (Parameter("k", k, -0.1, 0.1, "N s", "moment per airspeed"),)
+
+    def terms(self, ctx, p):
+        import casadi as ca
+        return EffectTerms(moment_body=ca.vertcat(0, p["k"] * ctx.airspeed, 0))
+
+
+def test_user_candidate_is_fitted_and_out_of_library_effect_is_not_explained(veh):
+    truth = selftest.PitchDamping()
+    log = _log(veh, (truth,), None, seed=9)
+    res = diagnose(log, veh, ["cg_offset", "aero_scale", TailMoment()], rollouts=False)
+    assert res.significant and not res.explained, res.summary()
+    assert "no candidate explains" in res.verdict
+    h = res.where["headline"]
+    assert h["channel"] == "M_y" and h["regime"] in ("cruise", "transition")
+    assert any(e["effects"] == ["tail_moment"] for e in res.ranking)
+    # now the user adds the right physics as a candidate: it explains the gap
+    res2 = diagnose(log, veh, ["cg_offset", selftest.PitchDamping(cmq=-5.0)], rollouts=False, pairs=False)
+    assert res2.explained and res2.winner == ["pitch_damping"]
+    q = res2.ranking[0]["parameters"][0]
+    assert q["ci95"][0] - 0.5 <= truth.parameters[0].value <= q["ci95"][1] + 0.5
+
+
+# ----------------------------------------------------------------------------- bad logs
+def _csv(tmp_path, nominal_log, mutate, name="bad.csv"):
+    cols = {k: np.array(v) for k, v in nominal_log.columns.items()}
+    t = np.array(nominal_log.t)
+    t, cols = mutate(t, cols)
+    path = tmp_path / name
+    names = ["t"] + list(cols)
+    np.savetxt(path, np.column_stack([t] + [cols[n] for n in cols]), delimiter=",", header=",".join(names),
+               comments="")
+    return path
+
+
+@pytest.mark.parametrize("mutate,match", [
+    (lambda t, c: (t, {k: v for k, v in c.items() if k != "omega_y"}), "omega_y"),
+    (lambda t, c: (t, {**c, "v_e": np.where(np.arange(t.size) == 50, np.nan, c["v_e"])}), "v_e"),
+    (lambda t, c: (np.where(np.arange(t.size) == 40, t[10], t), c), "'t'"),
+    (lambda t, c: (t, {**c, "pitch": np.degrees(c["pitch"])}), "pitch"),
+    (lambda t, c: (t, {**c, "omega_x": np.degrees(c["omega_x"]) * 30}), "omega_x"),
+])
+def test_bad_log_gives_clear_error_naming_the_column(tmp_path, nominal_log, mutate, match, veh):
+    path = _csv(tmp_path, nominal_log, mutate)
+    with pytest.raises(ValueError, match=match):
+        diagnose(path, veh)
+
+
+def test_gap_in_time_is_repaired_with_a_warning(tmp_path, nominal_log, veh):
+    def drop(t, c):
+        keep = (t < 5.0) | (t > 5.6)
+        return t[keep], {k: v[keep] for k, v in c.items()}
+    path = _csv(tmp_path, nominal_log, drop)
+    with pytest.warns(UserWarning, match="gap"):
+        log = read_log(path)
+    res = diagnose(log, veh, ["cg_offset"], rollouts=False)
+    assert any("gap" in n for n in res.notes)
+    assert not res.significant
+
+
+# ----------------------------------------------------------------------------- CLI and report
+def test_cli_diagnose_json_and_report(tmp_path, veh, capsys):
+    from tailsitter_opt.cli import main
+    e, p = selftest._truth_effect("cg_offset", veh)
+    log = _log(veh, (e,), p, seed=11)
+    path = tmp_path / "flight.csv"
+    write_log(path, log.t, log.columns)
+    rep = tmp_path / "rep"
+    rc = main(["diagnose", str(path), "--candidates", "cg_offset,battery_sag", "--report", str(rep), "--json"])
+    assert rc == 0
+    out = json.loads(capsys.readouterr().out)
+    for key in ("gap", "where", "ranking", "gap_after"):
+        assert key in out
+    assert out["winner"] == ["cg_offset"]
+    for f in ("report.md", "diagnosis.json", "residuals.png", "ranking.png", "regimes.png", "rollout.png"):
+        assert (rep / f).stat().st_size > 100
+    assert "cg_offset" in (rep / "report.md").read_text()
+    # the report is not overwritten without --force
+    rc = main(["diagnose", str(path), "--candidates", "cg_offset", "--report", str(rep)])
+    assert rc == 2
+    assert main(["diagnose", str(path), "--candidates", "nonsense"]) == 2
+
+
+# ----------------------------------------------------------------------------- bench logs
+def test_bench_log_thrust_scale_is_found(veh):
+    from tailsitter_opt.importers import diagnose_bench, read_bench_log
+    from tailsitter_opt.dynamics import _rotor_models
+    prop = _rotor_models(veh)
+    rng = np.random.default_rng(0)
+    rpm = np.tile(np.linspace(3000, 9000, 25), 4)
+    V = np.repeat([0.0, 4.0, 8.0, 12.0], 25)
+    sig = rpm * 2 * math.pi / 60
+    T, Q = prop.thrust_torque(sig, V, veh.air_density)
+    cur = (Q + veh.damping * sig) / veh.torque_constant
+    cols = {"airspeed": V, "rpm": rpm, "voltage": np.full(V.size, 14.8),
+            "current": cur + 0.05 * rng.standard_normal(V.size),
+            "thrust": 0.9 * T + 0.02 * rng.standard_normal(V.size),
+            "torque": Q + 2e-4 * rng.standard_normal(V.size)}
+    out = diagnose_bench(read_bench_log(cols), veh)
+    assert out["significant"]
+    top = out["ranking"][0]
+    assert top["effects"] == ["thrust_scale"] and top["explains"]
+    lo, hi = top["parameters"][0]["ci95"]
+    assert lo <= 0.9 <= hi
+    with pytest.raises(ValueError, match="current"):
+        read_bench_log({k: v for k, v in cols.items() if k != "current"})
+
+
+def test_ulog_frame_conversion_maps_px4_hover_to_pitch_90():
+    from tailsitter_opt import attitude as att
+    from tailsitter_opt.importers import MC_TO_PKG
+    R = np.eye(3) @ MC_TO_PKG                 # PX4 multicopter frame level = tail-sitter hovering
+    th, ph, ps = att.dcm_to_zxy(R)
+    assert math.degrees(th) == pytest.approx(90.0) and abs(ph) < 1e-12 and abs(ps) < 1e-12
+    assert np.linalg.det(MC_TO_PKG) == pytest.approx(1.0)
+
+
+# ----------------------------------------------------------------------------- self-test
+@pytest.mark.slow
+def test_selftest_reduced(veh):
+    out = selftest.run_selftest(effects=["battery_sag"], vehicle=veh)
+    assert out["top1_accuracy"] == 1.0
+    assert out["median_heldout_gap_shrink"] > 0.3
+    assert out["no_effect"]["pass"] and out["outside_library"]["pass"]
+    assert out["outside_library"]["channel"] == "M_y"
