@@ -24,6 +24,7 @@ _LAZY = {
     "linearize": "linear", "as_iosystem": "linear", "modal_analysis": "linear",
     "simulate": "simulation", "simulate_batch": "simulation", "Scenario": "simulation",
     "SimResult": "simulation", "SimulationError": "simulation",
+    "Reference": "commands",
     "optimize_transition": "transition", "Trajectory": "transition",
     "diagnose": "diagnosis", "DiagnosisResult": "diagnosis", "DiagnosisSettings": "diagnosis",
     "read_log": "flightlog", "write_log": "flightlog",

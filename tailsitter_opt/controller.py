@@ -48,6 +48,29 @@ Mixer (thrust allocation and motor inversion)
     ``u = (K_v sigma + R_a i) / V_b``, ``i = (b sigma + Q(sigma, V_axial)) / K_t``, clipped to
     ``[0, 1]``.
 
+Reference-tracking variant (:attr:`Controller.function_ref`, built on first use)
+    Same attitude law, rotor models and mixer, but the reference comes from a sampled reference
+    trajectory (:class:`~tailsitter_opt.commands.Reference`, layout
+    :data:`~tailsitter_opt.commands.REFERENCE_LAYOUT`, 18 entries): ``R_ref`` (unit quaternion),
+    ``omega_d``, ``omegadot_d`` are used directly in eqs. 33-35 (no command filter), and the
+    collective is the feed-forward plus a correction in the form of eq. 41::
+
+        T_x = a_x T_ff + m da_d / r31 + m (da_h . b1),
+        da_d = -kp (p_d - p_d,ref) - ki int(p_d - p_d,ref) - kd (v_d - v_d,ref)   [m/s^2, down]
+
+    (``a_x`` the mean x-component of the rotor axes, ``T_ff`` the sum of rotor thrusts of the
+    reference; same ``r31`` limit, same anti-windup).  With the reference's position-mode flag
+    set, a horizontal PD ``da_h = -kp_xy (p_h - p_h,ref) - kd_xy (v_h - v_h,ref)`` (north, east;
+    zero vertical component) is split along the reference thrust axis ``b1 = R_ref e_x``: the
+    part along ``b1`` goes to the collective (the last term above: along-track in forward
+    flight), the part ``da_perp`` normal to it tilts the attitude,
+    ``R_d = Exp(dphi) R_ref``, ``dphi = b1 x da_perp / g`` [rad] with ``|dphi| <= tilt_max``
+    (exact for a thrust-borne hover, where the specific force is ``g`` along ``b1``; a small
+    bounded correction elsewhere).  ``omega_d``, ``omegadot_d`` are not corrected.  With the
+    flag clear (altitude mode) ``da_h = 0`` and ``R_d = R_ref``.  The filter entries of ``c``
+    are carried unchanged; the diagnostics ``pitch_ref, roll_ref, yaw_ref`` are the ZXY angles of
+    the ``R_d`` used.
+
 Controller state ``c`` (11): filtered pitch, roll, yaw [rad], their rates [rad/s], altitude-error
 integral [m s], and the four full-duty rotor speeds [rad/s] (refined by one Newton step per period).  Command ``r`` (4): pitch, roll, yaw set points [rad], altitude set point ``p_d``
 [m, down].  Gains travel as an input vector (:meth:`ControllerGains.vector`), so changing them
@@ -101,6 +124,10 @@ class ControllerGains:
         Lowest rotor thrust as a fraction of the full-duty thrust.
     Tx_max_frac : float  [-]
         Highest collective thrust ``T_x`` as a fraction of the sum of full-duty thrusts.
+    kp_xy, kd_xy : float  [1/s^2], [1/s]
+        Horizontal position PD of the reference-tracking mode with ``mode="position"``.
+    tilt_max : float  [rad]
+        Bound of the attitude correction of that PD.
     """
     k_R: object = None
     k_omega: object = None
@@ -112,6 +139,9 @@ class ControllerGains:
     r31_min: float = 0.15
     thrust_min_frac: float = 0.03
     Tx_max_frac: float = 0.95
+    kp_xy: float = 1.0
+    kd_xy: float = 2.0
+    tilt_max: float = 0.2
 
     @classmethod
     def from_bandwidth(cls, inertia, wn_att: float = 8.0, zeta_att: float = 0.9, **kw) -> "ControllerGains":
@@ -132,12 +162,13 @@ class ControllerGains:
     def vector(self, inertia) -> np.ndarray:
         """Gains packed for :attr:`Controller.function` (order of :data:`GAIN_NAMES`)."""
         g = self.resolved(inertia)
-        for name in ("kp", "ki", "kd", "int_limit", "r31_min", "thrust_min_frac", "Tx_max_frac"):
+        scal = ("kp", "ki", "kd", "int_limit", "r31_min", "thrust_min_frac", "Tx_max_frac", "kp_xy", "kd_xy",
+                "tilt_max")
+        for name in scal:
             v = getattr(g, name)
             if not np.isfinite(v) or v < 0:
                 raise ValueError(f"ControllerGains.{name} must be finite and >= 0, got {v}")
-        return np.concatenate([g.k_R, g.k_omega, [g.kp, g.ki, g.kd, g.int_limit, g.r31_min,
-                                                   g.thrust_min_frac, g.Tx_max_frac]])
+        return np.concatenate([g.k_R, g.k_omega, [getattr(g, n) for n in scal]])
 
     def as_dict(self, inertia) -> dict:
         g = self.resolved(inertia)
@@ -148,7 +179,8 @@ class ControllerGains:
 
 
 GAIN_NAMES = (["k_R_x", "k_R_y", "k_R_z", "k_omega_x", "k_omega_y", "k_omega_z"]
-              + ["kp", "ki", "kd", "int_limit", "r31_min", "thrust_min_frac", "Tx_max_frac"])
+              + ["kp", "ki", "kd", "int_limit", "r31_min", "thrust_min_frac", "Tx_max_frac", "kp_xy", "kd_xy",
+                 "tilt_max"])
 
 
 def _filter_matrices(wn, dt):
@@ -182,10 +214,14 @@ class Controller:
         ``model.nx`` entries are used), ``c`` the controller state (7), ``r`` the command (4),
         ``w_est`` the wind the controller assumes (3, NED [m/s]; zero for no wind sensing), ``g``
         the gain vector; ``u`` the PWM duties (4), ``diag`` the entries of :data:`DIAG_NAMES`.
+    function_ref : casadi.Function
+        The reference-tracking variant (same signature, ``r`` of size :attr:`nref`: one sample
+        of a :class:`~tailsitter_opt.commands.Reference`); built on first access.
     """
 
     nc = len(CONTROLLER_STATE_NAMES)
     nr = 4
+    nref = 18
 
     def __init__(self, model, dt: float, gains: ControllerGains | None = None, newton_iters: int = 2):
         if not dt > 0:
@@ -198,7 +234,14 @@ class Controller:
         self.gains = (gains or ControllerGains()).resolved(model.vehicle.inertia)
         self.newton_iters = int(newton_iters)
         self.filter_A, self.filter_B = _filter_matrices(self.gains.filter_wn, self.dt)
+        self._function_ref = None
         self._build()
+
+    @property
+    def function_ref(self) -> ca.Function:
+        if self._function_ref is None:
+            self._function_ref = self._make("reference")
+        return self._function_ref
 
     @property
     def gain_vector(self) -> np.ndarray:
@@ -216,45 +259,35 @@ class Controller:
         return Rd, om_d, omdot_d
 
     def _build(self):
-        mdl, veh = self.model, self.model.vehicle
-        n = veh.n_rotors
-        if n != 4:
-            raise ValueError(f"the mixer is written for 4 rotors, vehicle has {n}")
+        mdl = self.model
+        if mdl.vehicle.n_rotors != 4:
+            raise ValueError(f"the mixer is written for 4 rotors, vehicle has {mdl.vehicle.n_rotors}")
+        self.function = self._make("commands")
         x = ca.SX.sym("x", mdl.nx)
         c = ca.SX.sym("c", self.nc)
-        r = ca.SX.sym("r", self.nr)
         w = ca.SX.sym("w_est", 3)
-        g = ca.SX.sym("g", len(GAIN_NAMES))
-        kR, kw = g[0:3], g[3:6]
-        kp, ki, kd, ilim, r31min, tminf, txmaxf = (g[6 + j] for j in range(7))
+        a_s, ad_s, add_s = ca.SX.sym("a", 3), ca.SX.sym("ad", 3), ca.SX.sym("add", 3)
+        self.reference = ca.Function("reference", [a_s, ad_s, add_s],
+                                     list(self.command_reference(a_s, ad_s, add_s)),
+                                     ["a", "ad", "add"], ["R_d", "omega_d", "omegadot_d"])
+        A, T_max = self._allocation_expr(x, c, w)
+        self.allocation = ca.Function("allocation", [x, c, w], [A, T_max], ["x", "c", "w_est"], ["A", "T_max"])
 
-        # nominal-model quantities at the current state (u does not enter them)
+    def _allocation_expr(self, x, c, w):
+        *_, A, T_max = self._rotor_terms(x, c, w)
+        return A, T_max
+
+    def _rotor_terms(self, x, c, w):
+        """Nominal-model aero at ``x``, rotor thrust/torque functions, full-duty speeds and the
+        allocation matrix (CasADi SX)."""
+        mdl, veh = self.model, self.model.vehicle
+        n = veh.n_rotors
         sx = mdl.sym
         m_aero_f = ca.Function("m_aero", [sx.x, sx.w], [mdl.expr("m_aero"), mdl.expr("f_aero")])
         outs = mdl.outputs(x, ca.DM.zeros(mdl.nu), w, ca.DM.zeros(mdl.np))
         v_ax = outs[mdl.output_names.index("axial_speed")]
         M_a, f_a = m_aero_f(x, w)
-
-        q, om, sig = x[6:10], x[10:13], x[13:17]
-        R = att.quat_to_dcm(q)
-        I = ca.DM(veh.inertia)
-        m, gr = veh.mass, veh.gravity
-
-        # --- command filter (exact discretisation), reference at the current filter state
-        a, ad, ia = c[0:3], c[3:6], c[6]
-        add = self.gains.filter_wn ** 2 * (r[0:3] - a) - 2 * self.gains.filter_wn * ad
-        Rd, om_d, omdot_d = self.command_reference(a, ad, add)
-        Af, Bf = self.filter_A, self.filter_B
-        a_next = Af[0, 0] * a + Af[0, 1] * ad + Bf[0] * r[0:3]
-        ad_next = Af[1, 0] * a + Af[1, 1] * ad + Bf[1] * r[0:3]
-
-        # --- attitude (eqs. 33-35)
-        e_R = 0.5 * att.vee(Rd.T @ R - R.T @ Rd)
-        e_om = om - R.T @ Rd @ om_d
-        M = (-kR * e_R - kw * e_om + ca.cross(om, I @ om)
-             - I @ (ca.cross(om, R.T @ Rd @ om_d) - R.T @ Rd @ omdot_d) - M_a)
-
-        # --- rotor models at the current inflow
+        sig = x[13:17]
         prop = mdl.propeller
         rho = veh.air_density
         Kv, Kt, Ra, b, Vb = (veh.back_emf_constant, veh.torque_constant, veh.resistance,
@@ -280,22 +313,6 @@ class Controller:
             s_full.append(sf)
             T_max.append(ca.fmax(TQf(sf, v_ax[i])[0], 0.1))
         T_max = ca.vertcat(*T_max)
-        T_min = tminf * T_max
-
-        # --- altitude hold (eqs. 39-41)
-        e_h = x[2] - r[3]
-        a_cmd = -kp * e_h - ki * ia - kd * x[5]
-        r3 = R[2, :]
-        r31 = ca.fmin(R[2, 0], -r31min)
-        Tx_raw = (m * a_cmd - m * gr - ca.dot(r3.T, f_a)) / r31
-        Tx_hi = txmaxf * ca.sum1(T_max)
-        Tx_lo = tminf * ca.sum1(T_max) + 1e-3
-        T_x = ca.fmin(ca.fmax(Tx_raw, Tx_lo), Tx_hi)
-        tx_sat = ca.logic_or(Tx_raw > Tx_hi, Tx_raw < Tx_lo)
-        freeze = ca.logic_or(ca.logic_and(Tx_raw > Tx_hi, e_h > 0), ca.logic_and(Tx_raw < Tx_lo, e_h < 0))
-        ia_next = ca.if_else(freeze, ia, ca.fmin(ca.fmax(ia + e_h * self.dt, -ilim), ilim))
-
-        # --- mixer: allocation and saturation (attitude before thrust)
         cols = []
         for i, rot in enumerate(veh.rotors):
             ax = ca.DM(rot.axis)
@@ -303,6 +320,91 @@ class Controller:
             mom = ca.cross(rp, ax) - rot.spin * kappa[i] * ax
             cols.append(ca.vertcat(ax[0], mom))
         A = ca.horzcat(*cols)
+        return M_a, f_a, v_ax, TQf, s_nl, T_cur, s_full, A, T_max
+
+    def _make(self, kind):
+        """The control law as a Function; ``kind`` "commands" (command filter, eqs. 32-41) or
+        "reference" (reference-tracking variant, see the module docstring)."""
+        mdl, veh = self.model, self.model.vehicle
+        n = veh.n_rotors
+        ref_mode = kind == "reference"
+        x = ca.SX.sym("x", mdl.nx)
+        c = ca.SX.sym("c", self.nc)
+        r = ca.SX.sym("r", self.nref if ref_mode else self.nr)
+        w = ca.SX.sym("w_est", 3)
+        g = ca.SX.sym("g", len(GAIN_NAMES))
+        kR, kw = g[0:3], g[3:6]
+        kp, ki, kd, ilim, r31min, tminf, txmaxf, kpxy, kdxy, tiltmax = (g[6 + j] for j in range(10))
+
+        # nominal-model quantities at the current state (u does not enter them), rotor models
+        # at the current inflow, allocation matrix
+        M_a, f_a, v_ax, TQf, s_nl, T_cur, s_full, A, T_max = self._rotor_terms(x, c, w)
+        Kv, Kt, Ra, b, Vb = (veh.back_emf_constant, veh.torque_constant, veh.resistance, veh.damping,
+                             veh.battery_voltage)
+        T_min = tminf * T_max
+
+        q, om, sig = x[6:10], x[10:13], x[13:17]
+        R = att.quat_to_dcm(q)
+        I = ca.DM(veh.inertia)
+        m, gr = veh.mass, veh.gravity
+        ia = c[6]
+
+        if not ref_mode:
+            # --- command filter (exact discretisation), reference at the current filter state
+            a, ad = c[0:3], c[3:6]
+            add = self.gains.filter_wn ** 2 * (r[0:3] - a) - 2 * self.gains.filter_wn * ad
+            Rd, om_d, omdot_d = self.command_reference(a, ad, add)
+            Af, Bf = self.filter_A, self.filter_B
+            a_next = Af[0, 0] * a + Af[0, 1] * ad + Bf[0] * r[0:3]
+            ad_next = Af[1, 0] * a + Af[1, 1] * ad + Bf[1] * r[0:3]
+            e_h = x[2] - r[3]
+            a_cmd = -kp * e_h - ki * ia - kd * x[5]
+        else:
+            # --- reference trajectory: R_ref, omega_d, omegadot_d used directly
+            q_ref = r[0:4] / ca.norm_2(r[0:4])
+            R_ref = att.quat_to_dcm(q_ref)
+            om_d, omdot_d = r[4:7], r[7:10]
+            T_ff, p_ref, v_ref, pos_flag = r[10], r[11:14], r[14:17], r[17]
+            e_p, e_v = x[0:3] - p_ref, x[3:6] - v_ref
+            # horizontal PD (position mode): along the thrust axis -> collective, normal -> tilt
+            da_h = pos_flag * ca.vertcat(-kpxy * e_p[0] - kdxy * e_v[0], -kpxy * e_p[1] - kdxy * e_v[1], 0.0)
+            b1 = R_ref[:, 0]
+            da_par = ca.dot(da_h, b1)
+            dphi = ca.cross(b1, da_h - da_par * b1) / gr
+            nphi = ca.sqrt(ca.dot(dphi, dphi) + 1e-12)
+            dphi = dphi * ca.fmin(1.0, tiltmax / nphi)
+            # Rodrigues: Exp(dphi) = I + sin|dphi| K + (1 - cos|dphi|) K^2, K = hat(dphi/|dphi|)
+            th_ = ca.sqrt(ca.dot(dphi, dphi) + 1e-24)
+            K = att.hat(dphi / th_)
+            E = ca.DM.eye(3) + ca.sin(th_) * K + (1 - ca.cos(th_)) * (K @ K)
+            Rd = E @ R_ref
+            a_next, ad_next = c[0:3], c[3:6]
+            a = ca.vertcat(*att.dcm_to_zxy(Rd))
+            e_h = e_p[2]
+            a_cmd = -kp * e_h - ki * ia - kd * e_v[2]
+            a_x = float(np.mean([rot.axis[0] for rot in veh.rotors]))
+
+        # --- attitude (eqs. 33-35)
+        e_R = 0.5 * att.vee(Rd.T @ R - R.T @ Rd)
+        e_om = om - R.T @ Rd @ om_d
+        M = (-kR * e_R - kw * e_om + ca.cross(om, I @ om)
+             - I @ (ca.cross(om, R.T @ Rd @ om_d) - R.T @ Rd @ omdot_d) - M_a)
+
+        # --- altitude hold (eqs. 39-41); with a reference: feed-forward + correction
+        r3 = R[2, :]
+        r31 = ca.fmin(R[2, 0], -r31min)
+        if not ref_mode:
+            Tx_raw = (m * a_cmd - m * gr - ca.dot(r3.T, f_a)) / r31
+        else:
+            Tx_raw = a_x * T_ff + m * a_cmd / r31 + m * da_par
+        Tx_hi = txmaxf * ca.sum1(T_max)
+        Tx_lo = tminf * ca.sum1(T_max) + 1e-3
+        T_x = ca.fmin(ca.fmax(Tx_raw, Tx_lo), Tx_hi)
+        tx_sat = ca.logic_or(Tx_raw > Tx_hi, Tx_raw < Tx_lo)
+        freeze = ca.logic_or(ca.logic_and(Tx_raw > Tx_hi, e_h > 0), ca.logic_and(Tx_raw < Tx_lo, e_h < 0))
+        ia_next = ca.if_else(freeze, ia, ca.fmin(ca.fmax(ia + e_h * self.dt, -ilim), ilim))
+
+        # --- mixer: saturation (attitude before thrust)
         T_thr = ca.solve(A, ca.vertcat(T_x, 0, 0, 0))
         T_mom = ca.solve(A, ca.vertcat(0, M))
         spread = ca.mmax(T_mom) - ca.mmin(T_mom)
@@ -332,13 +434,8 @@ class Controller:
         u = ca.vertcat(*u)
         c_next = ca.vertcat(a_next, ad_next, ia_next, *s_full)
         diag = ca.vertcat(a, T_x, M, T_cmd, *sig_cmd, sat, k, s, e_R)
-        self.function = ca.Function("ctrl", [x, c, r, w, g], [u, c_next, diag],
-                                    ["x", "c", "r", "w_est", "g"], ["u", "c_next", "diag"])
-        a_s, ad_s, add_s = ca.SX.sym("a", 3), ca.SX.sym("ad", 3), ca.SX.sym("add", 3)
-        self.reference = ca.Function("reference", [a_s, ad_s, add_s],
-                                     list(self.command_reference(a_s, ad_s, add_s)),
-                                     ["a", "ad", "add"], ["R_d", "omega_d", "omegadot_d"])
-        self.allocation = ca.Function("allocation", [x, c, w], [A, T_max], ["x", "c", "w_est"], ["A", "T_max"])
+        return ca.Function("ctrl_ref" if ref_mode else "ctrl", [x, c, r, w, g], [u, c_next, diag],
+                           ["x", "c", "r", "w_est", "g"], ["u", "c_next", "diag"])
 
     # ------------------------------------------------------------------ numeric helpers
     def initial_state(self, x0) -> np.ndarray:

@@ -26,6 +26,20 @@ and the state.  The simulator has no ground-contact model, so a flight into the 
 
 Log rows (``log_rate``, a divisor of the control rate) are taken at the start of control
 periods: the state there, and the duty applied from that instant for one control period.
+
+Reference-trajectory tracking
+-----------------------------
+``Scenario(reference=Reference(...))`` (or ``simulate(..., reference=...)``, which overrides the
+scenario's) flies a :class:`~tailsitter_opt.commands.Reference` instead of the set points: the
+reference is sampled at the start of every control period (ZOH over the period, like the
+commands) and fed to the controller's tracking variant
+(:attr:`~tailsitter_opt.controller.Controller.function_ref`: R_d, omega_d, omegadot_d straight
+into eqs. 33-35, collective = thrust feed-forward + PID on the altitude error, optional
+horizontal PD in ``mode="position"``).  The scenario's ``commands`` are then ignored; the
+result's ``command`` columns hold the reference's ZXY angles and ``p_d``, ``SimResult.reference``
+the sampled reference, and the metrics add ``tracking_*`` errors.  ``Scenario.initial_state``
+(the truth model's full state, incl. body rates and rotor speeds) starts a flight exactly at a
+given state, e.g. a cruise trim.
 """
 from __future__ import annotations
 
@@ -44,12 +58,12 @@ import casadi as ca
 import numpy as np
 
 from . import attitude as att
-from .commands import CommandSet, JoystickCommand, Schedule, Sine, Step
+from .commands import REFERENCE_LAYOUT, CommandSet, JoystickCommand, Reference, Schedule, Sine, Step
 from .controller import DIAG_NAMES, Controller, ControllerGains
 from .turbulence import Dryden
 
 __all__ = ["Scenario", "SimResult", "SimulationError", "simulate", "simulate_batch", "SCENARIOS",
-           "get_scenario", "register_cli", "LIMITS"]
+           "get_scenario", "register_cli", "LIMITS", "Reference"]
 
 #: truth-model outputs returned per control period (at its start), after u and the diagnostics
 OUT_NAMES = ["airspeed", "alpha", "beta"] + [f"current_{i}" for i in range(1, 5)] + [f"thrust_{i}" for i in range(1, 5)]
@@ -85,6 +99,15 @@ class Scenario:
     wind : (3,) [m/s]                constant mean wind, NED (the velocity of the air).
     turbulence : Dryden or None      gusts added to the wind (seeded by ``simulate(seed=...)``).
     description : str
+    reference : Reference or None
+        Reference trajectory to track instead of ``commands`` (see the module docstring); not
+        with live commands.
+    initial_state : (nx,) or None
+        Full initial state of the truth model (position, velocity, quaternion, body rates
+        [rad/s], rotor speeds [rad/s], then any dynamic-current/effect states); a 17-entry state
+        is accepted for a truth model with extra states (those start at their defaults).  It
+        replaces ``initial_euler_deg``/``initial_position``/``initial_velocity`` and the default
+        start (rotors at the mixer's speed, rates zero).  The size is checked by ``simulate``.
     """
     name: str
     commands: CommandSet
@@ -95,6 +118,8 @@ class Scenario:
     wind: tuple = (0.0, 0.0, 0.0)
     turbulence: Dryden | None = None
     description: str = ""
+    reference: Reference | None = None
+    initial_state: tuple | None = None
 
     def __post_init__(self):
         if not (self.duration > 0 and math.isfinite(self.duration)):
@@ -103,6 +128,40 @@ class Scenario:
             v = np.asarray(getattr(self, name), float)
             if v.shape != (3,) or not np.isfinite(v).all():
                 raise ValueError(f"Scenario.{name} must be 3 finite numbers, got {getattr(self, name)}")
+        if self.reference is not None:
+            if not isinstance(self.reference, Reference):
+                raise ValueError(f"Scenario.reference must be a tailsitter_opt.commands.Reference, "
+                                 f"got {type(self.reference).__name__}")
+            if getattr(self.commands, "live", False):
+                raise ValueError("Scenario.reference cannot be combined with live commands (joystick)")
+        if self.initial_state is not None:
+            x0 = np.asarray(self.initial_state, float)
+            if x0.ndim != 1 or x0.size < 17 or not np.isfinite(x0).all():
+                raise ValueError(f"Scenario.initial_state must be a finite 1-D state vector (>= 17 entries), "
+                                 f"got shape {x0.shape}")
+            qn = np.linalg.norm(x0[6:10])
+            if abs(qn - 1) > 1e-3:
+                raise ValueError(f"Scenario.initial_state: quaternion q_w..q_z has norm {qn:.6g}, expected 1")
+            x0[6:10] /= qn
+            object.__setattr__(self, "initial_state", tuple(float(v) for v in x0))
+
+    @classmethod
+    def from_reference(cls, reference: Reference, name: str = "reference", duration=None, tail_s: float = 0.0,
+                       initial_state=None, **kw) -> "Scenario":
+        """A tracking scenario: fly ``reference`` from its first sample (initial position, velocity
+        and attitude from it unless ``initial_state`` is given) for ``duration`` [s] (default: to
+        the reference's end + ``tail_s``).  The reference's time axis is the simulation's."""
+        if not isinstance(reference, Reference):
+            raise ValueError(f"reference must be a Reference, got {type(reference).__name__}")
+        r0 = reference.sample([0.0])[0]
+        th, ph, ps = att.quat_to_zxy(r0[0:4])
+        kw.setdefault("initial_euler_deg", tuple(float(v) for v in np.degrees([th, ph, ps])))
+        kw.setdefault("initial_position", tuple(float(v) for v in r0[11:14]))
+        kw.setdefault("initial_velocity", tuple(float(v) for v in r0[14:17]))
+        if duration is None:
+            duration = reference.t_end + float(tail_s)
+        return cls(name, CommandSet(), duration=float(duration), reference=reference,
+                   initial_state=initial_state, **kw)
 
     @classmethod
     def from_segments(cls, name, segments, duration=None, **kw) -> "Scenario":
@@ -141,7 +200,9 @@ class Scenario:
                 "wind": list(self.wind),
                 "turbulence": None if self.turbulence is None else {
                     "model": "Dryden MIL-F-8785C low altitude", "intensity": self.turbulence.intensity,
-                    **self.turbulence.parameters()}}
+                    **self.turbulence.parameters()},
+                "reference": None if self.reference is None else self.reference.describe(),
+                "initial_state": None if self.initial_state is None else list(self.initial_state)}
 
 
 def _fig11():
@@ -191,7 +252,10 @@ class SimResult:
     wind : (N, 3) [m/s] NED at ``t``;  diag : dict of (N,) controller diagnostics
     (:data:`~tailsitter_opt.controller.DIAG_NAMES`);  outputs : dict of truth-model outputs
     (airspeed, alpha, beta, euler_zxy, current, thrust, ...) at the samples;  x_final : (nx,);
-    metrics : dict (see :func:`flight_metrics`);  settings : dict;  log_path : str or None.
+    metrics : dict (see :func:`flight_metrics`);  settings : dict;  log_path : str or None;
+    reference : (N, 18) or None: in tracking mode the reference as sampled per control period
+    (columns :data:`~tailsitter_opt.commands.REFERENCE_LAYOUT`; ``command`` then holds its ZXY
+    angles and ``p_d``).
     """
     t: np.ndarray
     x: np.ndarray
@@ -206,6 +270,7 @@ class SimResult:
     settings: dict
     wall_s: float
     log_path: str | None = None
+    reference: np.ndarray | None = None
 
     @property
     def euler(self) -> np.ndarray:
@@ -246,6 +311,10 @@ class SimResult:
             cols[n] = self.diag[n][s]
         for i, n in enumerate(names[17:]):   # effect / current states of the truth model
             cols[n] = self.x[s, 17 + i]
+        if self.reference is not None:       # tracking mode: the sampled reference
+            Rf = self.reference[s]
+            for j, n in enumerate(REFERENCE_LAYOUT[:17]):
+                cols[f"{n}_ref"] = Rf[:, j]
         return self.t[s], cols
 
     def plot(self, path=None, **kw):
@@ -295,6 +364,28 @@ def flight_metrics(t, x, u, command, euler, sat, dt_ctrl, names, wall_s) -> dict
     }
 
 
+def attitude_error_deg(q, q_ref) -> np.ndarray:
+    """Rotation angle [deg] between attitudes ``q`` and ``q_ref`` ((N, 4) scalar-first unit
+    quaternions): ``2 atan2(|vec(q_ref^* q)|, |w(q_ref^* q)|)``."""
+    dq = att.quat_multiply(att.quat_conjugate(np.asarray(q_ref, float)), np.asarray(q, float))
+    return np.degrees(2 * np.arctan2(np.linalg.norm(dq[..., 1:], axis=-1), np.abs(dq[..., 0])))
+
+
+def tracking_metrics(x, ref) -> dict:
+    """Tracking errors of states ``x`` (N, nx) against a sampled reference ``ref`` (N, 18):
+    ``tracking_attitude_max_deg``/``_rms_deg`` (rotation angle to the reference attitude, before
+    any position-mode tilt), ``tracking_altitude_max_m`` (max ``|p_d - p_d,ref|``),
+    ``tracking_position_max_m`` (3-D), ``tracking_horizontal_max_m``, ``tracking_velocity_max_mps``."""
+    ang = attitude_error_deg(x[:, 6:10], ref[:, 0:4])
+    ep = x[:, 0:3] - ref[:, 11:14]
+    return {"tracking_attitude_max_deg": float(ang.max()),
+            "tracking_attitude_rms_deg": float(np.sqrt(np.mean(ang ** 2))),
+            "tracking_altitude_max_m": float(np.abs(ep[:, 2]).max()),
+            "tracking_position_max_m": float(np.linalg.norm(ep, axis=1).max()),
+            "tracking_horizontal_max_m": float(np.linalg.norm(ep[:, :2], axis=1).max()),
+            "tracking_velocity_max_mps": float(np.linalg.norm(x[:, 3:6] - ref[:, 14:17], axis=1).max())}
+
+
 # ============================================================================ compilation
 def _cache_dir() -> Path:
     d = os.environ.get("TAILSITTER_OPT_CACHE")
@@ -339,16 +430,30 @@ class _Engine:
 
     def __init__(self, truth, ctrl: Controller, n_sub: int, dt_phys: float):
         self.truth, self.ctrl, self.n_sub, self.dt_phys = truth, ctrl, n_sub, dt_phys
-        step = truth.step_function(dt_phys)
+        self.period = self._period(ctrl.function, ctrl.nr, "ts_period")
+        self._period_ref = None
+        self.ny = 4 + len(DIAG_NAMES) + len(OUT_NAMES)
+        self._roll = {}
+
+    @property
+    def period_ref(self):
+        """The period Function of the reference-tracking controller (built on first use)."""
+        if self._period_ref is None:
+            self._period_ref = self._period(self.ctrl.function_ref, self.ctrl.nref, "ts_period_ref")
+        return self._period_ref
+
+    def _period(self, ctrl_fun, nr, name):
+        truth, ctrl, n_sub = self.truth, self.ctrl, self.n_sub
+        step = truth.step_function(self.dt_phys)
         nx = truth.nx
         x = ca.SX.sym("x", nx)
         c = ca.SX.sym("c", ctrl.nc)
-        r = ca.SX.sym("r", ctrl.nr)
+        r = ca.SX.sym("r", nr)
         W = ca.SX.sym("W", 3 * n_sub)
         we = ca.SX.sym("w_est", 3)
         p = ca.SX.sym("p", truth.np)
         g = ca.SX.sym("g", len(ctrl.gain_vector))
-        u, cn, d = ctrl.function(x[: ctrl.model.nx], c, r, we, g)
+        u, cn, d = ctrl_fun(x[: ctrl.model.nx], c, r, we, g)
         o = dict(zip(truth.output_names, truth.outputs(x, u, W[0:3], p)))
         y_out = ca.vertcat(o["airspeed"], o["alpha"], o["beta"], o["current"], o["thrust"])
         xk = x
@@ -357,25 +462,26 @@ class _Engine:
         args = ([x, c, r, W, we, p, g], [xk, cn, ca.vertcat(u, d, y_out)],
                 ["x", "c", "r", "W", "w_est", "p", "g"], ["x_next", "c_next", "y"])
         try:   # common-subexpression elimination (~10 % fewer instructions)
-            self.period = ca.Function("ts_period", *args, {"cse": True})
+            return ca.Function(name, *args, {"cse": True})
         except RuntimeError:
-            self.period = ca.Function("ts_period", *args)
-        self.ny = 4 + len(DIAG_NAMES) + len(OUT_NAMES)
-        self._roll = {}
+            return ca.Function(name, *args)
 
-    def rollout(self, n: int, jit: bool):
-        key = (n, bool(jit))
+    def rollout(self, n: int, jit: bool, tracking: bool = False):
+        """``mapaccum`` of the period Function over ``n`` periods (the tracking variant if ``tracking``)."""
+        key = (n, bool(jit), bool(tracking))
         if key not in self._roll:
-            F = self.period.mapaccum("ts_roll", n, 2)
+            P = self.period_ref if tracking else self.period
+            F = P.mapaccum("ts_roll_ref" if tracking else "ts_roll", n, 2)
             if jit:
                 F = compile_function(F)
             self._roll[key] = F
         return self._roll[key]
 
-    def period_fn(self, jit: bool):
-        key = ("period", bool(jit))
+    def period_fn(self, jit: bool, tracking: bool = False):
+        key = ("period", bool(jit), bool(tracking))
         if key not in self._roll:
-            self._roll[key] = compile_function(self.period) if jit else self.period
+            P = self.period_ref if tracking else self.period
+            self._roll[key] = compile_function(P) if jit else P
         return self._roll[key]
 
 
@@ -455,9 +561,9 @@ def _resolve_vehicle(vehicle):
 
 def simulate(vehicle=None, scenario="fig11", *, effects=(), p=None, wind=None, turbulence=None, seed=0,
              duration=None, gains: ControllerGains | None = None, physics_rate=1000.0, control_rate=250.0,
-             log_rate=125.0, log_path=None, overwrite=False, jit="auto", chunk_s=5.0,
+             log_rate=None, log_path=None, overwrite=False, jit="auto", chunk_s=5.0,
              electrical="quasi-static", wind_known=False, live_plot=False, progress=False,
-             limits=None) -> SimResult:
+             limits=None, reference: Reference | None = None) -> SimResult:
     """Fly ``scenario`` with the controller in the loop.
 
     Parameters
@@ -482,8 +588,10 @@ def simulate(vehicle=None, scenario="fig11", *, effects=(), p=None, wind=None, t
     gains : ControllerGains, optional
     physics_rate, control_rate : float [Hz]
         Fixed-step RK4 rate and controller rate; ``physics_rate / control_rate`` must be an integer.
-    log_rate : float [Hz]
-        Flight-log sample rate; ``control_rate / log_rate`` must be an integer.
+    log_rate : float [Hz], optional
+        Flight-log sample rate; ``control_rate / log_rate`` must be an integer.  Default: the
+        control rate, so that each logged PWM duty holds over its whole log interval (what the
+        sim-to-real diagnosis assumes of a log).
     log_path : path, optional
         Write the flight log (CSV + JSON sidecar) there; refuses to overwrite unless ``overwrite``.
     jit : bool or "auto"
@@ -499,6 +607,9 @@ def simulate(vehicle=None, scenario="fig11", *, effects=(), p=None, wind=None, t
         Draw a live matplotlib plot (Python-loop path).
     limits : dict, optional
         Divergence limits (keys of :data:`LIMITS`).
+    reference : Reference, optional
+        Track this reference trajectory (overrides ``scenario.reference``; see the module
+        docstring); the scenario's commands are then ignored.
 
     Returns
     -------
@@ -517,6 +628,8 @@ def simulate(vehicle=None, scenario="fig11", *, effects=(), p=None, wind=None, t
         raise TypeError(f"scenario must be a Scenario or a name, got {type(scenario).__name__}")
     if duration is not None:
         scenario = replace(scenario, duration=float(duration))
+    if reference is not None:
+        scenario = replace(scenario, reference=reference)
     if wind is not None:
         scenario = replace(scenario, wind=tuple(float(v) for v in np.asarray(wind, float).ravel()))
     if turbulence is not None:
@@ -524,6 +637,8 @@ def simulate(vehicle=None, scenario="fig11", *, effects=(), p=None, wind=None, t
             turbulence = None if turbulence == "none" else Dryden(turbulence, altitude=-scenario.initial_position[2])
         scenario = replace(scenario, turbulence=turbulence)
     lim = dict(LIMITS, **(limits or {}))
+    if log_rate is None:
+        log_rate = control_rate
     for name, rate in (("physics_rate", physics_rate), ("control_rate", control_rate), ("log_rate", log_rate)):
         if not (rate > 0 and math.isfinite(rate)):
             raise ValueError(f"{name} must be positive, got {rate} Hz")
@@ -565,25 +680,26 @@ def simulate(vehicle=None, scenario="fig11", *, effects=(), p=None, wind=None, t
     Wp = W.reshape(N, 3 * n_sub).T            # (3 n_sub, N)
     west = np.tile(Wm if wind_known else np.zeros(3), (N, 1)).T
 
-    # --- initial state: attitude, rotors at the speed the mixer commands there
-    x0 = truth.make_state(position=scenario.initial_position, velocity=scenario.initial_velocity,
-                          euler_zxy_deg=scenario.initial_euler_deg, rotor_speed=600.0)
-    xn = x0[: ctrl.model.nx].copy()
-    x0[13:17] = ctrl.hover_rotor_speed(xn)
-    c0 = ctrl.initial_state(x0)
-
-    live = getattr(scenario.commands, "live", False) or live_plot
+    x0, c0 = _initial_states(scenario, truth, ctrl)
+    tracking = scenario.reference is not None
+    live = (getattr(scenario.commands, "live", False) or live_plot)
     X = np.empty((N, truth.nx))
     C = np.empty((N, ctrl.nc))
     Y = np.empty((N, eng.ny))
     Rcmd = np.empty((N, 4))
+    Rref, Rin = None, Rcmd
+    if tracking:
+        Rref = scenario.reference.sample(t)
+        Rcmd[:] = _reference_commands(Rref)
+        Rin = Rref
     err = None
     xk, ck = x0, c0
     if not live:
-        Rcmd[:] = scenario.commands.sample(t)
+        if not tracking:
+            Rcmd[:] = scenario.commands.sample(t)
         nch = max(1, min(N, int(round(chunk_s * control_rate))))
         use_jit = _decide_jit(jit, eng, nch, N * dt_c)
-        F = eng.rollout(nch, use_jit)
+        F = eng.rollout(nch, use_jit, tracking)
         it = range(0, N, nch)
         if progress:
             from tqdm import tqdm
@@ -592,7 +708,7 @@ def simulate(vehicle=None, scenario="fig11", *, effects=(), p=None, wind=None, t
             k1 = min(N, k0 + nch)
             m = k1 - k0
             pad = lambda A: A if m == nch else np.hstack([A, np.repeat(A[:, -1:], nch - m, axis=1)])
-            Xn, Cn, Yk = F(xk, ck, pad(Rcmd[k0:k1].T), pad(Wp[:, k0:k1]), pad(west[:, k0:k1]), pv, g)
+            Xn, Cn, Yk = F(xk, ck, pad(Rin[k0:k1].T), pad(Wp[:, k0:k1]), pad(west[:, k0:k1]), pv, g)
             Xn, Cn, Yk = np.asarray(Xn)[:, :m].T, np.asarray(Cn)[:, :m].T, np.asarray(Yk)[:, :m].T
             X[k0] = xk
             X[k0 + 1:k1] = Xn[:-1]
@@ -607,16 +723,17 @@ def simulate(vehicle=None, scenario="fig11", *, effects=(), p=None, wind=None, t
             xk, ck = Xn[-1], Cn[-1]
     else:
         use_jit = _decide_jit(jit, eng, None, N * dt_c)
-        P = eng.period_fn(use_jit)
+        P = eng.period_fn(use_jit, tracking)
         lp_ = None
         if live_plot:
             from .plots_sim import LivePlot
             lp_ = LivePlot(duration=N * dt_c)
         src = scenario.commands
         for k in range(N):
-            Rcmd[k] = src.poll(t[k]) if getattr(src, "live", False) else src.sample(t[k])[0]
+            if not tracking:
+                Rcmd[k] = src.poll(t[k]) if getattr(src, "live", False) else src.sample(t[k])[0]
             X[k], C[k] = xk, ck
-            xn_, cn_, yk = P(xk, ck, Rcmd[k], Wp[:, k], west[:, k], pv, g)
+            xn_, cn_, yk = P(xk, ck, Rin[k], Wp[:, k], west[:, k], pv, g)
             Y[k] = np.asarray(yk).ravel()
             xk, ck = np.asarray(xn_).ravel(), np.asarray(cn_).ravel()
             chk = _check_states(xk[None, :], [t[k] + dt_c], truth.state_names, lim)
@@ -628,13 +745,15 @@ def simulate(vehicle=None, scenario="fig11", *, effects=(), p=None, wind=None, t
     if err is not None:
         N = max(N_ok, 0)
         X, C, Y, Rcmd, t, Wp = X[:N], C[:N], Y[:N], Rcmd[:N], t[:N], Wp[:, :N]
+        Rref = None if Rref is None else Rref[:N]
         xk = X[-1] if N else x0
     wall = time.perf_counter() - wall0
     res = _assemble(scenario, vehicle, truth, ctrl, gains, t, X, Y, Rcmd, Wp, xk, pv, wall,
                     dict(build_s=build_s, physics_rate=physics_rate, control_rate=control_rate, log_rate=log_rate, seed=seed,
                          jit=use_jit, electrical=electrical, wind_known=wind_known, limits=lim,
-                         effects=[repr(e) for e in effects], p=pv.tolist(), param_names=truth.param_names),
-                    dt_c) if len(t) >= 2 else None
+                         effects=[repr(e) for e in effects], p=pv.tolist(), param_names=truth.param_names,
+                         mode="tracking" if tracking else "commands"),
+                    dt_c, Rref) if len(t) >= 2 else None
     if err is not None:
         _, msg, name, val, t_bad = err
         raise SimulationError(msg, t=t_bad, state=name, value=float(val), result=res)
@@ -644,9 +763,42 @@ def simulate(vehicle=None, scenario="fig11", *, effects=(), p=None, wind=None, t
         write_log(log_path, tl, cols, {"vehicle": res.settings["vehicle"], "settings": res.settings,
                                        "metrics": _json_safe(res.metrics),
                                        "notes": "pwm_i is applied from t for one control period (ZOH); "
-                                                "altitude_cmd is the NED down set point"}, overwrite=overwrite)
+                                                "altitude_cmd is the NED down set point"
+                                                + ("; tracking mode: *_cmd are the reference's ZXY angles and "
+                                                   "p_d, *_ref the sampled reference (thrust_ref: sum of rotor "
+                                                   "thrusts [N])" if tracking else "")}, overwrite=overwrite)
         res = replace(res, log_path=str(log_path))
     return res
+
+
+def _initial_states(scenario, truth, ctrl):
+    """``(x0, c0)``: the truth state at t = 0 and the matching controller state."""
+    if scenario.initial_state is not None:
+        xs = np.asarray(scenario.initial_state, float)
+        nb = ctrl.model.nx
+        if xs.size == truth.nx:
+            x0 = xs.copy()
+        elif xs.size == nb and truth.nx > nb:
+            x0 = truth.make_state(position=xs[0:3], velocity=xs[3:6], quaternion=xs[6:10], omega=xs[10:13],
+                                  rotor_speed=xs[13:17])
+        else:
+            raise ValueError(f"Scenario.initial_state has {xs.size} entries; the truth model has {truth.nx} "
+                             f"states ({', '.join(truth.state_names)})"
+                             + (f" (or give the first {nb})" if truth.nx > nb else ""))
+        return x0, ctrl.initial_state(x0)
+    # default: attitude, rotors at the speed the mixer commands there
+    x0 = truth.make_state(position=scenario.initial_position, velocity=scenario.initial_velocity,
+                          euler_zxy_deg=scenario.initial_euler_deg, rotor_speed=600.0)
+    xn = x0[: ctrl.model.nx].copy()
+    x0[13:17] = ctrl.hover_rotor_speed(xn)
+    return x0, ctrl.initial_state(x0)
+
+
+def _reference_commands(Rref):
+    """(N, 4) command columns of a sampled reference: ZXY angles of its attitude (pitch unwrapped
+    over the flight) and its ``p_d``."""
+    th, ph, ps = att.quat_to_zxy(Rref[:, 0:4])
+    return np.column_stack([np.unwrap(th), ph, np.unwrap(ps), Rref[:, 13]])
 
 
 def _json_safe(d: dict) -> dict:
@@ -671,7 +823,7 @@ def _vehicle_meta(vehicle):
     return d
 
 
-def _assemble(scenario, vehicle, truth, ctrl, gains, t, X, Y, Rcmd, Wp, x_final, pv, wall, extra, dt_c):
+def _assemble(scenario, vehicle, truth, ctrl, gains, t, X, Y, Rcmd, Wp, x_final, pv, wall, extra, dt_c, Rref=None):
     N = len(t)
     u = Y[:, :4]
     nd = len(DIAG_NAMES)
@@ -682,6 +834,8 @@ def _assemble(scenario, vehicle, truth, ctrl, gains, t, X, Y, Rcmd, Wp, x_final,
                "thrust": Yo[:, 7:11],
                "euler_zxy": np.column_stack(att.quat_to_zxy(X[:, 6:10])) if N else np.zeros((0, 3))}
     metrics = flight_metrics(t, X, u, Rcmd, outputs["euler_zxy"], diag["saturated"], dt_c, truth.state_names, wall)
+    if Rref is not None and N:
+        metrics.update(tracking_metrics(X, Rref))
     build_s = float(extra.get("build_s", 0.0)) if isinstance(extra, dict) else 0.0
     # the symbolic build is done once per process and vehicle (cached); the factor counts the flight
     metrics["build_s"] = build_s
@@ -692,7 +846,7 @@ def _assemble(scenario, vehicle, truth, ctrl, gains, t, X, Y, Rcmd, Wp, x_final,
                                "nominal_model": "Model(vehicle) without effects"}, **extra}
     return SimResult(t=t, x=X, u=u, command=Rcmd, wind=wind, diag=diag, outputs=outputs,
                      x_final=np.asarray(x_final, float), state_names=list(truth.state_names), metrics=metrics,
-                     settings=settings, wall_s=wall)
+                     settings=settings, wall_s=wall, reference=Rref)
 
 
 # ============================================================================ batch
@@ -715,6 +869,8 @@ def simulate_batch(vehicle=None, scenario="hover", *, n_runs=100, seeds=None, tu
     seeds = list(range(n_runs)) if seeds is None else list(seeds)
     if len(seeds) != n_runs:
         raise ValueError(f"seeds has {len(seeds)} entries, n_runs is {n_runs}")
+    if turbulence == "none":
+        turbulence = None
     turb = Dryden(turbulence, altitude=-sc.initial_position[2]) if isinstance(turbulence, str) else turbulence
     n_sub = int(round(physics_rate / control_rate))
     dt_c = 1.0 / control_rate
@@ -723,29 +879,34 @@ def simulate_batch(vehicle=None, scenario="hover", *, n_runs=100, seeds=None, tu
     truth, ctrl = eng.truth, eng.ctrl
     N = int(round(sc.duration * control_rate))
     t = np.arange(N) * dt_c
-    R = sc.commands.sample(t).T
+    tracking = sc.reference is not None
+    if tracking:
+        R = sc.reference.sample(t).T
+        pd_ref = R[13]
+    else:
+        R = sc.commands.sample(t).T
+        pd_ref = R[3]
     Wm = np.asarray(sc.wind, float)
     Ws = []
     for s in seeds:
-        W = Wm + (turb.sample(N * n_sub, dt_c / n_sub, seed=s, mean_wind=Wm) if turb is not None else 0.0)
+        W = np.tile(Wm, (N * n_sub, 1))
+        if turb is not None:
+            W = W + turb.sample(N * n_sub, dt_c / n_sub, seed=s, mean_wind=Wm)
         Ws.append(np.asarray(W).reshape(N, 3 * n_sub).T)
-    x0 = truth.make_state(position=sc.initial_position, velocity=sc.initial_velocity,
-                          euler_zxy_deg=sc.initial_euler_deg, rotor_speed=600.0)
-    x0[13:17] = ctrl.hover_rotor_speed(x0[: ctrl.model.nx])
-    c0 = ctrl.initial_state(x0)
+    x0, c0 = _initial_states(sc, truth, ctrl)
     pv = truth.p0 if p is None else np.asarray(p, float)
-    F = eng.rollout(N, jit).map(n_runs, "thread", n_threads)
+    F = eng.rollout(N, jit, tracking).map(n_runs, "thread", n_threads)
     wall1 = time.perf_counter()
     Xn, Cn, Yk = F(np.tile(x0[:, None], (1, n_runs)), np.tile(c0[:, None], (1, n_runs)), np.tile(R, (1, n_runs)),
                    np.hstack(Ws), np.zeros((3, N * n_runs)), pv, gains.vector(vehicle.inertia))
     wall_roll = time.perf_counter() - wall1
     Xn = np.asarray(Xn).reshape(truth.nx, n_runs, N)
     Yk = np.asarray(Yk).reshape(eng.ny, n_runs, N)
-    pd_err = Xn[2] - R[3][None, :]
+    pd_err = Xn[2] - pd_ref[None, :]
     diverged = np.array([_check_states(Xn[:, i].T, t + dt_c, truth.state_names) is not None for i in range(n_runs)])
     q = np.moveaxis(Xn[6:10], 0, -1)
     th, ph, ps = att.quat_to_zxy(q)
-    ref = Yk[4:7]                                   # the command filter's output (pitch, roll, yaw)
+    ref = Yk[4:7]                  # the command filter's output (tracking: the R_d used) (pitch, roll, yaw)
     wrap = lambda a: np.angle(np.exp(1j * a))
     att_err = np.degrees(np.nanmax(np.abs(np.stack([wrap(th - ref[0]), wrap(ph - ref[1]), wrap(ps - ref[2])])),
                                    axis=(0, 2)))
@@ -774,7 +935,7 @@ def register_cli(subparsers):
     ap.add_argument("--seed", type=int, default=0, help="turbulence seed")
     ap.add_argument("--physics-rate", type=float, default=1000.0, help="physics rate [Hz] (default 1000)")
     ap.add_argument("--control-rate", type=float, default=250.0, help="controller rate [Hz] (default 250)")
-    ap.add_argument("--log-rate", type=float, default=125.0, help="log rate [Hz] (default 125)")
+    ap.add_argument("--log-rate", type=float, default=None, help="log rate [Hz] (default: the control rate)")
     ap.add_argument("--out", default=None, help="flight log CSV to write (+ JSON sidecar)")
     ap.add_argument("--plot", default=None, help="Fig. 11-style PNG to write")
     ap.add_argument("--live-plot", action="store_true", help="live plot while it runs")

@@ -177,3 +177,32 @@ def test_gain_validation(model):
     with pytest.raises(ValueError, match="dt"):
         Controller(model, 0.0)
     assert len(DIAG_NAMES) == Controller(model, 0.004).function.size1_out(2)
+
+
+def test_reference_variant_hover_and_signs(model, ctrl):
+    """The tracking law with a hover reference reproduces the hover equilibrium of the command
+    path; the horizontal PD of position mode tilts the thrust back towards the reference."""
+    from tailsitter_opt.commands import Reference
+    x = hover_state(model, ctrl)
+    c = ctrl.initial_state(x)
+    u0, _, d0 = ctrl(x, c, cmd_of(c))
+    W = model.vehicle.weight
+    ax = model.vehicle.rotors[0].axis[0]
+    ref = Reference.hold(x[6:10], W / ax, x[0:3], mode="position")
+    g = ctrl.gain_vector
+    u, _, d = (np.asarray(v).ravel() for v in ctrl.function_ref(x, c, ref.sample([0.0])[0], np.zeros(3), g))
+    d = dict(zip(DIAG_NAMES, d))
+    assert np.allclose(u, u0, atol=1e-9) and d["T_x"] == pytest.approx(W, rel=1e-9)
+    # 1 m north of the reference: R_d's thrust axis leans south, below tilt_max
+    xs = x.copy()
+    xs[0] += 1.0
+    *_, d = ctrl.function_ref(xs, c, ref.sample([0.0])[0], np.zeros(3), g)
+    d = dict(zip(DIAG_NAMES, np.asarray(d).ravel()))
+    Rd = att.zxy_to_dcm(d["pitch_ref"], d["roll_ref"], d["yaw_ref"])
+    tilt = np.arccos(-Rd[2, 0])
+    assert Rd[0, 0] < -0.05 and tilt <= ControllerGains().tilt_max + 1e-9
+    # 1 m above the reference altitude (altitude channel): less collective
+    xs = x.copy()
+    xs[2] -= 1.0
+    *_, d = ctrl.function_ref(xs, c, ref.sample([0.0])[0], np.zeros(3), g)
+    assert dict(zip(DIAG_NAMES, np.asarray(d).ravel()))["T_x"] < 0.9 * W

@@ -235,3 +235,160 @@ def test_compiled_matches_interpreted(veh):
     a = tso.simulate(veh, "fig11", duration=3.0, jit=False)
     b = tso.simulate(veh, "fig11", duration=3.0, jit=True)
     assert np.allclose(a.x, b.x, atol=1e-9)
+
+
+# ============================================================================ reference tracking
+from tailsitter_opt.commands import Reference
+
+
+def _fed_back_reference(res, mode="altitude"):
+    """The flown states of ``res`` as a reference: attitude, rates, position, velocity, thrust =
+    sum of the logged rotor thrusts; omegadot by finite differences of the logged rates."""
+    om = res.x[:, 10:13]
+    return Reference(t=res.t, quaternion=res.x[:, 6:10], omega_d=om, omegadot_d=np.gradient(om, res.t, axis=0),
+                     thrust=res.outputs["thrust"].sum(axis=1), position=res.x[:, 0:3], velocity=res.x[:, 3:6],
+                     mode=mode)
+
+
+def test_reference_tracks_fed_back_flight(fig11, veh, tmp_path):
+    """The nominal Fig. 11 flight, fed back as a reference, is tracked closely; the same reference
+    flown as Euler/altitude set points through the command filter is not."""
+    ref = _fed_back_reference(fig11)
+    res = tso.simulate(veh, "fig11", duration=12.0, jit=False, reference=ref)
+    m = res.metrics
+    # measured: attitude max 1.27 deg (at t = 1.2 s, the onset: rotor lag ~50 ms is not fed forward),
+    # RMS 0.24 deg, altitude 5.8 cm, horizontal 15 cm, velocity 0.37 m/s
+    assert m["tracking_attitude_max_deg"] < 1.5 and m["tracking_attitude_rms_deg"] < 0.3
+    assert m["tracking_altitude_max_m"] < 0.07 and m["tracking_horizontal_max_m"] < 0.2
+    assert m["tracking_velocity_max_mps"] < 0.45
+    assert m["pitch_final_deg"] == pytest.approx(10.0, abs=0.05)
+    # the command path: the reference's pitch and p_d as Table set points
+    cmds = CommandSet(pitch=Table(tuple(fig11.t), tuple(np.unwrap(fig11.euler[:, 0]))), roll=0.0, yaw=0.0,
+                      altitude=Table(tuple(fig11.t), tuple(fig11.x[:, 2])))
+    cp = tso.simulate(veh, S.Scenario("cmd", cmds, duration=12.0), jit=False)
+    mc = S.tracking_metrics(cp.x, res.reference)       # measured: 38 deg, 13.2 deg RMS, 6.2 cm, 13.7 m
+    assert mc["tracking_attitude_rms_deg"] > 10 * m["tracking_attitude_rms_deg"]
+    assert mc["tracking_attitude_max_deg"] > 10 * m["tracking_attitude_max_deg"]
+    assert mc["tracking_horizontal_max_m"] > 10 * m["tracking_horizontal_max_m"]
+    assert mc["tracking_altitude_max_m"] > m["tracking_altitude_max_m"]
+    # the command columns hold the reference's ZXY angles and p_d; the log has the reference
+    assert np.allclose(res.command[:, 0], np.unwrap(fig11.euler[:, 0]), atol=1e-9)
+    assert np.allclose(res.command[:, 3], fig11.x[:, 2]) and np.allclose(res.command[:, 1], 0.0, atol=1e-9)
+    assert res.settings["mode"] == "tracking" and res.settings["scenario"]["reference"]["n_samples"] == len(fig11.t)
+    _, cols = res.log_columns(5)
+    assert np.allclose(cols["thrust_ref"], ref.thrust[::5]) and np.allclose(cols["p_n_ref"], fig11.x[::5, 0])
+    # position mode on the same reference: still tracks (measured 1.47 deg, 11 cm)
+    mp = tso.simulate(veh, "fig11", duration=12.0, jit=False, reference=_fed_back_reference(fig11, "position")).metrics
+    assert mp["tracking_attitude_max_deg"] < 1.7 and mp["tracking_horizontal_max_m"] < 0.15
+
+
+def test_position_mode_corrects_a_horizontal_offset(veh):
+    W = veh.weight
+    q_h = tso.attitude.zxy_to_quat(math.pi / 2, 0.0, 0.0)
+    out = {}
+    for mode in ("altitude", "position"):
+        ref = Reference.hold(q_h, W / math.cos(math.radians(5.0)), (0.0, 0.0, -10.0), mode=mode)
+        sc = S.Scenario.from_reference(ref, duration=8.0, initial_position=(1.0, -0.5, -10.5))
+        out[mode] = tso.simulate(veh, sc, jit=False)
+    e_alt = np.linalg.norm(out["altitude"].x[-1, 0:2])
+    e_pos = np.linalg.norm(out["position"].x[-1, 0:2])
+    assert e_alt == pytest.approx(math.hypot(1.0, 0.5), abs=1e-6)        # no horizontal loop
+    assert out["altitude"].metrics["tracking_attitude_max_deg"] < 1e-6
+    assert e_pos < 0.02                                                   # measured 6 mm after 8 s
+    tilt = out["position"].metrics["tracking_attitude_max_deg"]           # bounded correction (0.2 rad)
+    assert 1.0 < tilt < math.degrees(0.2) + 1.0
+    for r in out.values():                                                # altitude PID: 0.5 m -> 2.3 cm
+        assert abs(r.x[-1, 2] + 10.0) < 0.04
+    # batch runs take a reference too
+    sc = S.Scenario.from_reference(ref, duration=0.5, initial_position=(1.0, -0.5, -10.5))
+    b = S.simulate_batch(veh, sc, n_runs=2, seeds=[1, 1], turbulence="none", jit=False)
+    single = tso.simulate(veh, sc, jit=False)
+    assert np.allclose(b["x_final"][0], single.x_final, atol=1e-9)
+
+
+def test_initial_state_starts_at_cruise(fig11, veh):
+    """A steady forward-flight state (end of Fig. 11) as initial_state, held as the reference:
+    the flight stays on it (rates and rotor speeds start exactly there)."""
+    xf = fig11.x[-1]
+    ref = Reference.hold(xf[6:10], fig11.outputs["thrust"][-1].sum(), xf[0:3], xf[3:6], mode="position")
+    res = tso.simulate(veh, S.Scenario.from_reference(ref, duration=3.0, initial_state=xf), jit=False)
+    assert np.array_equal(res.x[0], xf)
+    m = res.metrics                               # measured 5e-5 deg, 3e-5 m
+    assert m["tracking_attitude_max_deg"] < 1e-3 and m["tracking_position_max_m"] < 1e-3
+    # the default start (rotors at the mixer's speed, zero rates) is ~100 x further off
+    m0 = tso.simulate(veh, S.Scenario.from_reference(ref, duration=3.0), jit=False).metrics
+    assert m0["tracking_attitude_max_deg"] > 10 * m["tracking_attitude_max_deg"]
+    # a 17-state initial_state also works with a truth model that has more states
+    hover = S.get_scenario("hover")
+    x_h = tso.simulate(veh, hover, duration=0.1, jit=False).x[0]
+    r = tso.simulate(veh, replace_(hover, initial_state=x_h, duration=0.2), jit=False,
+                     electrical="dynamic")
+    assert r.x.shape[1] == 21 and np.allclose(r.x[0, :17], x_h)
+
+
+def replace_(sc, **kw):
+    from dataclasses import replace
+    return replace(sc, **kw)
+
+
+def test_reference_and_initial_state_validation(veh):
+    n = 3
+    good = dict(t=[0.0, 1.0, 2.0], quaternion=np.tile([0.7071, 0.0, 0.7071, 0.0], (n, 1)),
+                omega_d=np.zeros((n, 3)), omegadot_d=np.zeros((n, 3)), thrust=np.full(n, 14.8),
+                position=np.tile([0.0, 0.0, -10.0], (n, 1)), velocity=np.zeros((n, 3)))
+    r = Reference(**good)
+    assert np.allclose(np.linalg.norm(r.quaternion, axis=1), 1.0)
+    for field, bad, match in [("quaternion", np.zeros((n, 3)), r"Reference\.quaternion must have shape \(3, 4\)"),
+                              ("omega_d", np.zeros((n - 1, 3)), r"Reference\.omega_d"),
+                              ("omegadot_d", np.zeros(n), r"Reference\.omegadot_d"),
+                              ("thrust", np.zeros((n, 1)), r"Reference\.thrust"),
+                              ("position", np.full((n, 3), np.nan), r"Reference\.position must be finite"),
+                              ("velocity", np.zeros((n, 2)), r"Reference\.velocity"),
+                              ("t", [0.0, 2.0, 1.0], r"Reference\.t must be strictly increasing"),
+                              ("quaternion", np.zeros((n, 4)), r"Reference\.quaternion: zero"),
+                              ("thrust", np.full(n, -1.0), r"Reference\.thrust must be >= 0"),
+                              ("mode", "full", r"Reference\.mode")]:
+        with pytest.raises(ValueError, match=match):
+            Reference(**{**good, field: bad})
+    with pytest.raises(ValueError, match="Scenario.reference must be"):
+        S.Scenario("x", CommandSet(), reference="traj.csv")
+    with pytest.raises(ValueError, match="live commands"):
+        S.Scenario("x", JoystickCommand(joystick=_FakeStick({})), reference=r)
+    x18 = np.r_[np.zeros(6), 1.0, np.zeros(11)]
+    with pytest.raises(ValueError, match="initial_state has 18 entries; the truth model has 17"):
+        tso.simulate(veh, S.Scenario("x", CommandSet(), duration=0.1, initial_state=x18), jit=False)
+    with pytest.raises(ValueError, match=r"Scenario.initial_state must be .* got shape \(16,\)"):
+        S.Scenario("x", CommandSet(), initial_state=x18[:16])
+    with pytest.raises(ValueError, match="initial_state: quaternion"):
+        S.Scenario("x", CommandSet(), initial_state=np.zeros(17))
+    # sampling: nlerp between samples, held after the end with zero rates, position moving on
+    r2 = Reference(**{**good, "omega_d": np.ones((n, 3)), "velocity": np.tile([1.0, 0.0, 0.0], (n, 1))})
+    s = r2.sample([1.5, 3.0])
+    assert np.allclose(s[0, 4:7], 1.0) and np.allclose(s[1, 4:10], 0.0)
+    assert s[1, 11] == pytest.approx(1.0) and s[1, 17] == 0.0
+
+
+def test_reference_from_trajectory_duck_typed():
+    class FakeTraj:
+        t = np.array([0.0, 0.1, 0.25])
+
+        def feedforward(self, t):
+            t = np.asarray(t)
+            th = np.pi / 2 - t
+            R = tso.attitude.zxy_to_dcm(th, 0 * t, 0 * t)
+            z = np.zeros((t.size, 3))
+            return {"R_d": R, "omega_d": z + [0, -1.0, 0], "omegadot_d": z, "thrust": 15.0 + t,
+                    "position": z, "velocity": z, "pwm": np.zeros((t.size, 4))}
+    r = Reference.from_trajectory(FakeTraj(), dt=0.01, mode="position")
+    assert r.t[0] == 0.0 and r.t[-1] == 0.25 and np.all(np.diff(r.t) > 0) and r.mode == "position"
+    th, _, _ = tso.attitude.quat_to_zxy(r.quaternion)
+    assert np.allclose(th, np.pi / 2 - r.t, atol=1e-12)
+
+
+def test_tracking_python_loop_equals_rollout(fig11, veh):
+    ref = _fed_back_reference(fig11, "position")
+    import matplotlib
+    matplotlib.use("Agg")
+    a = tso.simulate(veh, "fig11", duration=1.6, jit=False, chunk_s=0.3, reference=ref)
+    b = tso.simulate(veh, "fig11", duration=1.6, jit=False, live_plot=True, reference=ref)
+    assert np.allclose(a.x, b.x, atol=1e-10) and np.allclose(a.u, b.u, atol=1e-12)
