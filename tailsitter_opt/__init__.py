@@ -26,6 +26,7 @@ _LAZY = {
     "SimResult": "simulation", "SimulationError": "simulation",
     "Reference": "commands",
     "optimize_transition": "transition", "Trajectory": "transition",
+    "TransitionError": "transition", "step_command_transition": "transition",
     "diagnose": "diagnosis", "DiagnosisResult": "diagnosis", "DiagnosisSettings": "diagnosis",
     "read_log": "flightlog", "write_log": "flightlog",
 }

@@ -1,0 +1,1320 @@
+"""Optimal hover-to-cruise and back transitions on the full symbolic model.
+
+:func:`optimize_transition` poses the transition of the tail-sitter between two trim points (or
+states) as an optimal-control problem on the one model of :mod:`tailsitter_opt.dynamics`: the
+6-DOF rigid body with the quaternion attitude and the rotor-speed dynamics (17 states), the four
+PWM duties as controls.  The problem is transcribed either by direct collocation (Legendre,
+degree 3 by default) or by multiple shooting (explicit RK4 steps of ``model.f``), and solved with
+IPOPT.  The result is a :class:`Trajectory`; :meth:`Trajectory.closed_loop` flies it in the
+closed-loop simulator (:mod:`tailsitter_opt.simulation`) and reports the tracking error, and
+:func:`step_command_transition` flies the plain step command of the paper's Fig. 11 on the same
+vehicle for comparison.
+
+The optimal-control problem
+---------------------------
+State ``x`` (17, :attr:`Model.state_names`), control ``u`` = PWM duties (4, piecewise constant on
+the ``N`` intervals), free final time ``T`` (bounded by ``duration``).  The dynamics are augmented
+by two quadrature states, the electrical energy ``E = int P dt`` [J] (``P`` = the model's battery
+power output) and ``H = int (p_d - p_d0)^2 dt`` [m^2 s]; both transcriptions integrate them with
+the state, so objective and report agree with the discretised dynamics.
+
+Objectives (``objective``):
+
+* ``"min-time"``: ``T`` [s];
+* ``"min-energy"``: ``E`` [J];
+* ``"min-altitude"`` (minimum altitude deviation): ``H`` [m^2 s];
+* a weighted mix: a dict ``{"time": w_T, "energy": w_E, "altitude": w_H}`` giving
+  ``w_T T + w_E E + w_H H``.
+
+A small smoothing term ``smoothing * sum_k |u_{k+1} - u_k|^2`` is always added (default 1e-3;
+it regularises the singular arcs of minimum-time control and is reported separately).
+
+Constraints: PWM in [0, 1]; the initial state equals ``start`` exactly; at the final time the
+velocity, attitude (3 components of the error quaternion), body rates and rotor speeds equal
+those of ``end`` (position free; at a hover end the velocity is zero); the height stays within
+``altitude_band`` of the start height at every node (and collocation point); roll and yaw near
+zero (``|q_x|, |q_z| <= sin(max_roll_yaw_deg / 2)``, default 5 deg); optionally
+``|omega_y| <= pitch_rate_max`` (the body pitch rate), a PWM range narrower than [0, 1]
+(``pwm_bounds``: headroom for the tracking controller) and ``alpha`` within ``alpha_bounds``
+(posed smoothly as a cone on the body air velocity, so it is harmless at zero airspeed).
+Without a pitch-rate bound the minimum-time solutions are aggressive (bang-bang PWM; the
+back-transition flares past the vertical at several hundred deg/s).
+
+Speed: the NLP is built once per grid and set of options (start and end points are NLP
+parameters) and cached, so sweeps over the end pitch rebuild nothing.
+An optional wind (constant NED vector or a CasADi-compatible function of time and position)
+enters the model's disturbance input.
+
+Initial guess and refinement
+----------------------------
+The guess is a quasi-steady pitch schedule along the trim curve (:func:`tso.trim_curve`): pitch
+moves smoothly from the start to the end pitch; airspeed, rotor speeds and PWM follow the
+level-flight trim at the current pitch.  The problem is first solved on a coarse grid
+(``N // 4`` intervals) and its solution interpolated to the requested grid as the warm start.
+
+Failure
+-------
+If IPOPT does not converge, :class:`TransitionError` is raised (``on_failure="raise"``, the
+default) with the IPOPT status, iteration count and constraint violation in its message; the
+unconverged trajectory is attached as ``err.trajectory`` (``success`` False).  With
+``on_failure="return"`` that trajectory is returned instead.  A trajectory is never returned as a
+success when it breaks its constraints: after IPOPT reports success the constraints are
+re-checked independently (bounds, end conditions, and the dynamics by a fine RK4 integration of
+``model.f`` over every interval).
+"""
+from __future__ import annotations
+
+import math
+import sys
+import time
+import warnings
+from dataclasses import dataclass, field
+
+import casadi as ca
+import numpy as np
+
+from . import attitude as att
+
+__all__ = ["optimize_transition", "Trajectory", "TransitionError", "step_command_transition",
+           "register_cli", "OBJECTIVES"]
+
+OBJECTIVES = ("min-time", "min-energy", "min-altitude")
+_OBJ_ALIASES = {"min-time": {"time": 1.0}, "time": {"time": 1.0},
+                "min-energy": {"energy": 1.0}, "energy": {"energy": 1.0},
+                "min-altitude": {"altitude": 1.0}, "min-altitude-deviation": {"altitude": 1.0},
+                "altitude": {"altitude": 1.0}}
+_G = 9.81
+_WARM = {"ipopt.mu_init": 1e-3}
+
+
+class TransitionError(RuntimeError):
+    """IPOPT did not converge (or the solution failed the independent constraint check).
+
+    Attributes
+    ----------
+    status : str
+        IPOPT return status.
+    iterations : int
+        IPOPT iterations (last stage).
+    constraint_violation : float
+        Largest violation of the NLP constraints (scaled units, as IPOPT sees them).
+    trajectory : Trajectory
+        The unconverged result (``success`` False), for inspection.
+    """
+
+    def __init__(self, message, status="", iterations=0, constraint_violation=float("nan"), trajectory=None):
+        super().__init__(message)
+        self.status = status
+        self.iterations = iterations
+        self.constraint_violation = constraint_violation
+        self.trajectory = trajectory
+
+
+# =============================================================================================
+# End points
+# =============================================================================================
+@dataclass(frozen=True)
+class _Point:
+    x: np.ndarray            # full state (position as given; replaced for the start)
+    u: np.ndarray | None     # PWM of the trim (None for a raw state)
+    pitch: float             # [rad] ZXY pitch
+    airspeed: float          # [m/s]
+    label: str
+    hover: bool
+
+
+def _trim(vehicle, pitch_deg, model):
+    from . import trimming
+    return trimming.trim(model, float(pitch_deg))
+
+
+def _trim_fields(tp):
+    """(pitch [rad], airspeed [m/s], pwm (4), rotor speeds (4) [rad/s]) of a TrimPoint."""
+    return (math.radians(float(tp.pitch_deg)), float(tp.airspeed_mps), np.asarray(tp.input, float).ravel(),
+            np.asarray(tp.state, float).ravel()[13:17])
+
+
+def _point_from_trim(model, tp, label):
+    if not tp.feasible:
+        raise ValueError(f"{label}: the trim point at pitch {tp.pitch_deg} deg is not feasible ({tp.reason})")
+    pitch, V, pwm, sig = _trim_fields(tp)
+    x = np.asarray(tp.state, float).ravel()[:model.nx].copy()
+    x[0:3] = 0.0
+    return _Point(x, pwm, pitch, V, label, hover=V < 0.05)
+
+
+def _resolve_point(spec, model, vehicle, label):
+    """A start/end specification -> _Point.  ``"hover"``, a pitch [deg], a TrimPoint or a state."""
+    if isinstance(spec, str):
+        if spec.strip().lower() != "hover":
+            raise ValueError(f"{label}: expected 'hover', a pitch in degrees, a TrimPoint or a state vector, got {spec!r}")
+        spec = 90.0
+    if isinstance(spec, (int, float, np.integer, np.floating)):
+        th = float(spec)
+        if not 0.0 < th <= 90.0 + 1e-9:
+            raise ValueError(f"{label}: pitch must lie in (0, 90] deg (level flight or hover), got {th}")
+        return _point_from_trim(model, _trim(vehicle, th, model), label)
+    if hasattr(spec, "pwm") and hasattr(spec, "airspeed_mps"):
+        return _point_from_trim(model, spec, label)
+    x = np.asarray(spec, dtype=float).ravel()
+    if x.size != model.nx:
+        raise ValueError(f"{label}: a state needs {model.nx} entries ({model.state_names}), got {x.size}")
+    if not np.isfinite(x).all():
+        raise ValueError(f"{label}: state has NaN/inf entries")
+    q = x[6:10]
+    if abs(np.linalg.norm(q) - 1) > 1e-6:
+        raise ValueError(f"{label}: quaternion q_w..q_z must be unit, norm is {np.linalg.norm(q):.6f}")
+    th = float(att.quat_to_zxy(q)[0])
+    ua = att.quat_to_dcm(q).T @ x[3:6]
+    return _Point(x.copy(), None, th, float(np.linalg.norm(ua)), label, hover=np.linalg.norm(x[3:6]) < 0.05)
+
+
+def _trim_table(vehicle, model, pitch_lo_deg, pitch_hi_deg, n=7):
+    """Trim curve between two pitches: arrays pitch [rad], airspeed, pwm (n,4), sigma (n,4)."""
+    from . import trimming
+    grid = np.linspace(pitch_lo_deg, pitch_hi_deg, n)
+    curve = trimming.trim_curve(model, pitch_deg=grid)
+    rows = [_trim_fields(tp) for tp in curve.points if tp.feasible]
+    if len(rows) < 2:
+        raise ValueError(f"trim curve between {pitch_lo_deg} and {pitch_hi_deg} deg has fewer than two feasible "
+                         f"points: no initial guess")
+    rows.sort(key=lambda r: r[0])
+    th = np.array([r[0] for r in rows])
+    return th, np.array([r[1] for r in rows]), np.vstack([r[2] for r in rows]), np.vstack([r[3] for r in rows])
+
+
+# =============================================================================================
+# Trajectory
+# =============================================================================================
+@dataclass(eq=False)
+class Trajectory:
+    """An optimised transition (all SI, angles in radians unless the name ends in ``_deg``).
+
+    Attributes
+    ----------
+    t : ndarray (N+1,)
+        Node times [s].
+    x : ndarray (N+1, nx)
+        States at the nodes (:attr:`state_names`).
+    u : ndarray (N, 4)
+        PWM duties [-], constant on each interval ``[t_k, t_k+1)``.
+    euler_zxy : ndarray (N+1, 3)
+        ZXY attitude (pitch, roll, yaw) [rad].
+    airspeed, alpha : ndarray (N+1,)
+        [m/s], [rad].
+    power : ndarray (N+1,)
+        Battery power [W] (node ``k`` with the control of interval ``k``; the last node with the last control).
+    energy_J : float
+        Electrical energy over the transition [J] (quadrature of the transcription).
+    altitude_change_m : float
+        Final minus initial height [m].
+    max_altitude_deviation_m : float
+        Largest ``|h - h0|`` over the nodes [m].
+    duration_s : float
+    success : bool
+        IPOPT converged and the independent check passed.
+    status : str
+        IPOPT return status (or the reason the check failed).
+    stats : dict
+        ``iterations``, ``solve_s`` (IPOPT wall time, all stages), ``constraint_violation``,
+        ``max_defect`` (fine-integration defect, state units), ``stages`` (per refinement stage), ...
+    """
+
+    t: np.ndarray
+    x: np.ndarray
+    u: np.ndarray
+    state_names: list
+    input_names: list
+    euler_zxy: np.ndarray
+    airspeed: np.ndarray
+    alpha: np.ndarray
+    power: np.ndarray
+    thrust: np.ndarray
+    energy_J: float
+    altitude_change_m: float
+    max_altitude_deviation_m: float
+    duration_s: float
+    objective: dict
+    objective_value: float
+    method: str
+    success: bool
+    status: str
+    stats: dict
+    problem: dict
+    wind: np.ndarray
+    _model: object = field(default=None, repr=False)
+
+    # ------------------------------------------------------------------ conveniences
+    @property
+    def N(self) -> int:
+        return self.u.shape[0]
+
+    @property
+    def pitch_deg(self) -> np.ndarray:
+        return np.degrees(self.euler_zxy[:, 0])
+
+    @property
+    def height(self) -> np.ndarray:
+        """Height above the NED origin, ``-p_d`` [m]."""
+        return -self.x[:, 2]
+
+    @property
+    def iterations(self) -> int:
+        return int(self.stats.get("iterations", 0))
+
+    @property
+    def solve_s(self) -> float:
+        return float(self.stats.get("solve_s", float("nan")))
+
+    def summary(self) -> dict:
+        """Key figures as a JSON-ready dict."""
+        return {"status": self.status, "success": bool(self.success), "method": self.method,
+                "N": self.N, "duration_s": float(self.duration_s),
+                "altitude_change_m": float(self.altitude_change_m),
+                "max_altitude_deviation_m": float(self.max_altitude_deviation_m),
+                "energy_J": float(self.energy_J), "solve_s": self.solve_s, "iterations": self.iterations,
+                "constraint_violation": float(self.stats.get("constraint_violation", float("nan"))),
+                "max_defect": float(self.stats.get("max_defect", float("nan"))),
+                "start_pitch_deg": float(self.pitch_deg[0]), "end_pitch_deg": float(self.pitch_deg[-1]),
+                "end_airspeed_mps": float(self.airspeed[-1])}
+
+    def control_at(self, t) -> np.ndarray:
+        """PWM duties at times ``t`` [s] (zero-order hold; the last control after the end)."""
+        t = np.atleast_1d(np.asarray(t, float))
+        k = np.clip(np.searchsorted(self.t, t, side="right") - 1, 0, self.N - 1)
+        return self.u[k]
+
+    def state_at(self, t) -> np.ndarray:
+        """States at times ``t`` [s]: linear interpolation between nodes, quaternion renormalised;
+        held at the end values outside ``[0, duration]``."""
+        t = np.clip(np.atleast_1d(np.asarray(t, float)), self.t[0], self.t[-1])
+        X = np.column_stack([np.interp(t, self.t, self.x[:, j]) for j in range(self.x.shape[1])])
+        X[:, 6:10] /= np.linalg.norm(X[:, 6:10], axis=1, keepdims=True)
+        return X
+
+    def feedforward(self, t) -> dict:
+        """Reference for a tracking controller at times ``t`` [s].
+
+        Returns a dict of arrays: ``R_d`` (n,3,3) body-to-earth, ``omega_d`` (n,3) [rad/s] and
+        ``omegadot_d`` (n,3) [rad/s^2] (body, from ``model.f`` at the nodes, interpolated),
+        ``thrust`` (n,) total rotor thrust [N], ``position`` (n,3) [m], ``velocity`` (n,3) [m/s],
+        ``pwm`` (n,4).  After the end, the end values are held with zero rates.
+        """
+        t = np.atleast_1d(np.asarray(t, float))
+        X = self.state_at(t)
+        after = t > self.t[-1]
+        od = self.stats.get("_omegadot")
+        omd = np.column_stack([np.interp(t, self.t, od[:, j]) for j in range(3)])
+        om = X[:, 10:13].copy()
+        om[after] = 0.0
+        omd[after] = 0.0
+        thr = np.interp(t, self.t, self.thrust)
+        return {"R_d": att.quat_to_dcm(X[:, 6:10]), "omega_d": om, "omegadot_d": omd, "thrust": thr,
+                "position": X[:, 0:3], "velocity": X[:, 3:6], "pwm": self.control_at(t),
+                "quaternion": X[:, 6:10]}
+
+    def to_log(self, path, overwrite: bool = False, dt: float | None = None):
+        """Write the trajectory in the flight-log format (CSV + JSON sidecar).
+
+        ``dt`` [s]: resample on a uniform grid (states linearly interpolated, PWM held); default
+        the node times.  Refuses to overwrite an existing file unless ``overwrite``.
+        """
+        from .flightlog import write_log
+        if dt is None:
+            t = self.t
+            X = self.x
+            U = np.vstack([self.u, self.u[-1:]])
+        else:
+            if not dt > 0:
+                raise ValueError(f"dt must be positive, got {dt}")
+            t = np.arange(0.0, self.t[-1] + 0.5 * dt, dt)
+            X = self.state_at(t)
+            U = self.control_at(t)
+        cols = {n: X[:, i] for i, n in enumerate(self.state_names[:17])}
+        cols.update({f"pwm_{i + 1}": np.clip(U[:, i], 0.0, 1.0) for i in range(4)})
+        if dt is None:
+            eul, V, al = self.euler_zxy, self.airspeed, self.alpha
+        else:
+            eul = np.column_stack([np.interp(t, self.t, np.unwrap(self.euler_zxy[:, j])) for j in range(3)])
+            V = np.interp(t, self.t, self.airspeed)
+            al = np.interp(t, self.t, self.alpha)
+        cols.update({"pitch": eul[:, 0], "roll": eul[:, 1], "yaw": eul[:, 2], "airspeed": V, "alpha": al})
+        for i, a in enumerate("ned"):
+            cols[f"wind_{a}"] = np.full(t.size, float(self.wind[i])) if self.wind.ndim == 1 else \
+                np.interp(t, self.t, self.wind[:, i])
+        meta = {"settings": {"source": "tailsitter_opt.transition", **self.summary(),
+                             "objective": self.objective, "problem": self.problem}}
+        return write_log(path, t, cols, meta, overwrite=overwrite)
+
+    def closed_loop(self, vehicle=None, mode: str = "altitude", dt: float = 0.002, tail_s: float = 1.0,
+                    **kwargs) -> dict:
+        """Fly this trajectory in the closed-loop simulator; see :func:`closed_loop_check`."""
+        return closed_loop_check(self, vehicle=vehicle, mode=mode, dt=dt, tail_s=tail_s, **kwargs)
+
+
+# =============================================================================================
+# Transcription
+# =============================================================================================
+def _objective_weights(objective):
+    if isinstance(objective, str):
+        key = objective.strip().lower()
+        if key not in _OBJ_ALIASES:
+            raise ValueError(f"objective: expected one of {OBJECTIVES} or a dict of weights "
+                             f"{{'time', 'energy', 'altitude'}}, got {objective!r}")
+        return dict(_OBJ_ALIASES[key])
+    if isinstance(objective, dict):
+        bad = set(objective) - {"time", "energy", "altitude"}
+        if bad:
+            raise ValueError(f"objective weights: unknown key(s) {sorted(bad)}; use 'time' [1/s], "
+                             f"'energy' [1/J], 'altitude' [1/(m^2 s)]")
+        w = {k: float(v) for k, v in objective.items()}
+        if any(v < 0 or not math.isfinite(v) for v in w.values()) or not any(v > 0 for v in w.values()):
+            raise ValueError(f"objective weights must be finite, >= 0 and not all zero, got {objective}")
+        return w
+    raise ValueError(f"objective: expected a name {OBJECTIVES} or a dict of weights, got {type(objective).__name__}")
+
+
+def _wind_fn(wind):
+    """-> (function (t SX, pos SX) -> w SX (3), description for the report)."""
+    if wind is None:
+        return (lambda t, pos: ca.DM.zeros(3)), np.zeros(3)
+    if callable(wind):
+        ts, ps = ca.SX.sym("t"), ca.SX.sym("p", 3)
+        try:
+            w = ca.vertcat(wind(ts, ps))
+        except Exception as e:  # noqa: BLE001
+            raise ValueError(f"wind: a wind profile must be a function wind(t [s], position NED [m]) -> 3 NED "
+                             f"components [m/s] written with CasADi-compatible operations ({e})") from None
+        if w.shape != (3, 1):
+            raise ValueError(f"wind: the profile must return 3 components (NED) [m/s], got shape {w.shape}")
+        F = ca.Function("wind", [ts, ps], [w])
+        return (lambda t, pos: F(t, pos)), F
+    w = np.asarray(wind, float).ravel()
+    if w.size != 3 or not np.isfinite(w).all():
+        raise ValueError(f"wind: expected a constant NED vector of 3 finite values [m/s] or a function, got {wind!r}")
+    return (lambda t, pos: ca.DM(w)), w
+
+
+class _Problem:
+    """The transcribed NLP for one grid size.  Variables are scaled: z = physical / scale."""
+
+    def __init__(self, model, x0, xend_spec, N, method, degree, substeps, weights, smoothing,
+                 T_bounds, band, pitch_rate_max, alpha_bounds, wind_fn, hessian, ipopt_options,
+                 max_iter, tol, verbose, expand=True, warm=False, u_bounds=(0.0, 1.0),
+                 lateral=None):
+        self.model, self.N, self.method, self.degree, self.substeps = model, N, method, degree, substeps
+        nx, nu = model.nx, model.nu
+        na = nx + 2
+        self.nx, self.nu, self.na = nx, nu, na
+        # --- scales
+        sx = np.ones(na)
+        sx[0:3] = 10.0
+        sx[3:6] = 10.0
+        sx[10:13] = 2.0
+        sx[13:17] = 600.0
+        sx[nx] = 200.0          # energy [J]
+        sx[nx + 1] = 1.0        # int dh^2 [m^2 s]
+        self.sx = sx
+        self.sT = 2.0
+        # --- augmented dynamics in normalised time s in [0, 1]
+        xs, us, Ts, ss = ca.SX.sym("x", na), ca.SX.sym("u", nu), ca.SX.sym("T"), ca.SX.sym("s")
+        pds = ca.SX.sym("pd0")
+        X = xs[:nx]
+        tt = Ts * ss
+        w = wind_fn(tt, X[0:3])
+        p = ca.DM(model.p0) if model.np else ca.DM.zeros(0)
+        xdot = model.f(X, us, w, p)
+        outs = model.outputs(X, us, w, p)
+        on = model.output_names
+        power = outs[on.index("power")]
+        fa = ca.vertcat(xdot, power, (X[2] - pds) ** 2)
+        self.f_aug = ca.Function("f_aug", [xs, us, Ts, ss, pds], [Ts * fa])  # d/ds
+        # --- per-interval functions on scaled variables
+        Sx = ca.DM(sx)
+        h = 1.0 / N
+        zk, uk, zT, sk = ca.SX.sym("zk", na), ca.SX.sym("uk", nu), ca.SX.sym("zT"), ca.SX.sym("sk")
+        pk = ca.SX.sym("pd0")
+        xk = zk * Sx
+        T = zT * self.sT
+        if method == "collocation":
+            tau = [0.0] + ca.collocation_points(degree, "legendre")
+            C = np.zeros((degree + 1, degree + 1))
+            D = np.zeros(degree + 1)
+            for j in range(degree + 1):
+                coeff = np.poly1d([1.0])
+                for r in range(degree + 1):
+                    if r != j:
+                        coeff *= np.poly1d([1.0, -tau[r]]) / (tau[j] - tau[r])
+                D[j] = coeff(1.0)
+                dp = np.polyder(coeff)
+                for r in range(degree + 1):
+                    C[j, r] = dp(tau[r])
+            self.tau = np.array(tau)
+            zc = ca.SX.sym("zc", na, degree)
+            xc = [xk] + [zc[:, j] * Sx for j in range(degree)]
+            defects = []
+            for j in range(1, degree + 1):
+                xp = sum((C[r, j] * xc[r] for r in range(degree + 1)), ca.SX.zeros(na))
+                fj = self.f_aug(xc[j], uk, T, sk + h * tau[j], pk)
+                defects.append((h * fj - xp) / Sx)
+            xend = sum((D[r] * xc[r] for r in range(degree + 1)), ca.SX.zeros(na))
+            F = ca.Function("interval", [zk, ca.reshape(zc, -1, 1), uk, zT, sk, pk],
+                            [ca.vertcat(*defects), xend / Sx])
+        elif method == "shooting":
+            M = substeps
+            hh = h / M
+            xi = xk
+            for i in range(M):
+                si = sk + i * hh
+                k1 = self.f_aug(xi, uk, T, si, pk)
+                k2 = self.f_aug(xi + hh / 2 * k1, uk, T, si + hh / 2, pk)
+                k3 = self.f_aug(xi + hh / 2 * k2, uk, T, si + hh / 2, pk)
+                k4 = self.f_aug(xi + hh * k3, uk, T, si + hh, pk)
+                xi = xi + hh / 6 * (k1 + 2 * k2 + 2 * k3 + k4)
+            F = ca.Function("interval", [zk, ca.SX.sym("zc", 0), uk, zT, sk, pk], [ca.SX.zeros(0), xi / Sx])
+        else:
+            raise ValueError(f"method must be 'collocation' or 'shooting', got {method!r}")
+        self.F = F
+        # path constraint: alpha cone at the nodes
+        self.alpha_bounds = alpha_bounds
+        if alpha_bounds is not None:
+            ua = outs[on.index("air_velocity_body")]
+            lo, hi = alpha_bounds
+            cone = ca.vertcat(ua[2] * math.cos(hi) - ua[0] * math.sin(hi),
+                              ua[2] * math.cos(lo) - ua[0] * math.sin(lo)) / 10.0
+            self.cone = ca.Function("cone", [xs, us, Ts, ss], [cone])
+        # --- NLP (MX with mapped interval functions)
+        nc = na * degree if method == "collocation" else 0
+        self.nc = nc
+        zT_ = ca.MX.sym("T")
+        ZX = ca.MX.sym("X", na, N + 1)
+        ZC = ca.MX.sym("C", max(nc, 0), N) if nc else ca.MX(0, N)
+        ZU = ca.MX.sym("U", nu, N)
+        svec = ca.DM(np.arange(N) / N).T
+        P = ca.MX.sym("P", nx + 14)   # start state, end v (3), q (4), omega (3), sigma (4)
+        self.nP = nx + 14
+        Fm = F.map(N, "serial")
+        dfc, xe = Fm(ZX[:, :N], ZC, ZU, ca.repmat(zT_, 1, N), svec, ca.repmat(P[2], 1, N))
+        g = [ca.vec(ZX[:, 1:] - xe)]
+        lbg = [np.zeros(na * N)]
+        ubg = [np.zeros(na * N)]
+        if nc:
+            g.append(ca.vec(dfc))
+            lbg.append(np.zeros(nc * N))
+            ubg.append(np.zeros(nc * N))
+        self.n_dyn = sum(a.size for a in lbg)
+        if alpha_bounds is not None:
+            cm = self.cone.map(N + 1, "serial")
+            Xph = ZX * ca.repmat(Sx, 1, N + 1)
+            Uex = ca.horzcat(ZU, ZU[:, -1])
+            cv = cm(Xph, Uex, ca.repmat(zT_ * self.sT, 1, N + 1), ca.DM(np.arange(N + 1) / N).T)
+            g.append(ca.vec(cv))
+            lbg.append(np.tile([-np.inf, 0.0], N + 1))
+            ubg.append(np.tile([0.0, np.inf], N + 1))
+        # end conditions on the last node: velocity, attitude error, rates, rotor speeds
+        xN = ZX[:nx, N] * ca.DM(sx[:nx])
+        ge = []
+        o = nx
+        qe = P[o + 3:o + 7]
+        qconj = ca.vertcat(qe[0], -qe[1], -qe[2], -qe[3])
+        qerr = att.quat_multiply(qconj, xN[6:10])
+        ge.append((xN[3:6] - P[o:o + 3]) / 1.0)
+        ge.append(qerr[1:4] * 10.0)
+        ge.append(xN[10:13] - P[o + 7:o + 10])
+        ge.append((xN[13:17] - P[o + 10:o + 14]) / 100.0)
+        g.append(ca.vertcat(*ge))
+        ne = 13
+        lbg.append(np.zeros(ne))
+        ubg.append(np.zeros(ne))
+        self.n_end = ne
+        # objective
+        EN = ZX[nx, N] * sx[nx]
+        HN = ZX[nx + 1, N] * sx[nx + 1]
+        Tph = zT_ * self.sT
+        J = weights.get("time", 0.0) * Tph + weights.get("energy", 0.0) * EN + weights.get("altitude", 0.0) * HN
+        dU = ZU[:, 1:] - ZU[:, :-1]
+        Jsm = smoothing * ca.sumsqr(dU)
+        self.J_parts = ca.Function("Jparts", [zT_, ZX, ZU], [J, Jsm])
+        z = ca.vertcat(zT_, ca.vec(ZX), ca.vec(ZC), ca.vec(ZU))
+        self.nz = z.numel()
+        self.lbg = np.concatenate(lbg)
+        self.ubg = np.concatenate(ubg)
+        self._bound_args = (T_bounds, band, pitch_rate_max, lateral, u_bounds)
+        self.set_points(x0, xend_spec)
+        nlp = {"x": z, "p": P, "f": J + Jsm, "g": ca.vertcat(*g)}
+        opts = {"print_time": False, "ipopt.print_level": 5 if verbose else 0, "ipopt.sb": "yes",
+                "ipopt.max_iter": int(max_iter), "ipopt.tol": float(tol),
+                "ipopt.linear_solver": "mumps", "ipopt.mu_strategy": "adaptive",
+                # MUMPS' own scaling/permutation hurts here (the NLP is scaled already): measured
+                # 10 vs 450 iterations on the same problem
+                "ipopt.mumps_permuting_scaling": 0, "ipopt.mumps_scaling": 0, "expand": bool(expand)}
+        if warm:
+            opts.update(_WARM)
+        if hessian == "limited-memory":
+            opts["ipopt.hessian_approximation"] = "limited-memory"
+        elif hessian != "exact":
+            raise ValueError(f"hessian must be 'exact' or 'limited-memory', got {hessian!r}")
+        for k, v in (ipopt_options or {}).items():
+            opts[k if k.startswith("ipopt.") or k in ("expand", "print_time") else f"ipopt.{k}"] = v
+        t0 = time.perf_counter()
+        self.solver = ca.nlpsol("transition", "ipopt", nlp, opts)
+        self.build_s = time.perf_counter() - t0
+
+    def set_points(self, x0, xend_spec):
+        """Start state and end condition (NLP parameters and bounds; no rebuild)."""
+        T_bounds, band, pitch_rate_max, lateral, u_bounds = self._bound_args
+        N, na, nu, sx, nc, degree = self.N, self.na, self.nu, self.sx, self.nc, self.degree
+        pd0 = float(x0[2])
+        self.pd0 = pd0
+        self.pval = np.concatenate([x0, xend_spec["v"], xend_spec["q"], xend_spec["omega"], xend_spec["sigma"]])
+        lbx_X = np.full((na, N + 1), -np.inf)
+        ubx_X = np.full((na, N + 1), np.inf)
+        hlo, hhi = band
+        # height h = -p_d; h - h0 in [-hlo, hhi]  <=>  p_d in [pd0 - hhi, pd0 + hlo]
+        lbx_X[2, :] = (pd0 - hhi) / sx[2]
+        ubx_X[2, :] = (pd0 + hlo) / sx[2]
+        lbx_X[13:17, :] = 0.0
+        if pitch_rate_max is not None:
+            lbx_X[11, :] = -pitch_rate_max / sx[11]
+            ubx_X[11, :] = pitch_rate_max / sx[11]
+        if lateral is not None:
+            for j in (7, 9):
+                lbx_X[j, :] = -lateral / sx[j]
+                ubx_X[j, :] = lateral / sx[j]
+        z0 = np.concatenate([x0, [0.0, 0.0]]) / sx
+        lbx_X[:, 0] = z0
+        ubx_X[:, 0] = z0
+        lbx_C = np.tile(lbx_X[:, 1:2], (degree, N)) if nc else np.zeros((0, N))
+        ubx_C = np.tile(ubx_X[:, 1:2], (degree, N)) if nc else np.zeros((0, N))
+        self.lbx = np.concatenate([[T_bounds[0] / self.sT], lbx_X.ravel("F"), lbx_C.ravel("F"),
+                                   np.full(nu * N, u_bounds[0])])
+        self.ubx = np.concatenate([[T_bounds[1] / self.sT], ubx_X.ravel("F"), ubx_C.ravel("F"),
+                                   np.full(nu * N, u_bounds[1])])
+
+    # pack / unpack -----------------------------------------------------------
+    def pack(self, T, X, C, U):
+        """Physical T [s], X (N+1, na), C (N, degree, na) or None, U (N, nu) -> scaled z."""
+        N, na = self.N, self.na
+        zX = (X / self.sx).T.ravel("F")
+        if self.nc:
+            zC = (C / self.sx).reshape(N, -1).T.ravel("F")
+        else:
+            zC = np.zeros(0)
+        return np.concatenate([[T / self.sT], zX, zC, U.T.ravel("F")])
+
+    def unpack(self, z):
+        N, na, nu = self.N, self.na, self.nu
+        z = np.asarray(z, float).ravel()
+        T = z[0] * self.sT
+        i = 1
+        X = z[i:i + na * (N + 1)].reshape(N + 1, na) * self.sx
+        i += na * (N + 1)
+        C = None
+        if self.nc:
+            C = z[i:i + self.nc * N].reshape(N, self.degree, na) * self.sx
+            i += self.nc * N
+        U = z[i:i + nu * N].reshape(N, nu)
+        return T, X, C, U
+
+    def solve(self, z0):
+        t0 = time.perf_counter()
+        r = self.solver(x0=np.clip(z0, self.lbx, self.ubx), p=self.pval, lbx=self.lbx, ubx=self.ubx,
+                        lbg=self.lbg, ubg=self.ubg)
+        wall = time.perf_counter() - t0
+        st = self.solver.stats()
+        z = np.asarray(r["x"]).ravel()
+        gv = np.asarray(r["g"]).ravel()
+        viol_g = np.maximum(0, np.maximum(self.lbg - gv, gv - self.ubg))
+        viol_x = np.maximum(0, np.maximum(self.lbx - z, z - self.ubx))
+        viol = float(max(viol_g.max(initial=0.0), viol_x.max(initial=0.0)))
+        return z, {"status": st.get("return_status", "unknown"), "success": bool(st.get("success", False)),
+                   "iterations": int(st.get("iter_count", -1)),
+                   "solve_s": float(st.get("t_wall_total", wall)), "wall_s": wall,
+                   "constraint_violation": viol, "objective": float(r["f"]), "N": self.N}
+
+
+_PROBLEM_CACHE: dict = {}
+
+
+def _get_problem(model, x0, xend_spec, N, method, degree, substeps, **kw):
+    """A built _Problem for these settings (cached: start/end points are NLP parameters)."""
+    wind_key = kw.pop("wind_key")
+    key = (id(model), N, method, degree, substeps, wind_key,
+           repr(sorted((k, repr(v)) for k, v in kw.items() if k != "wind_fn")))
+    hit = _PROBLEM_CACHE.get(key)
+    if hit is not None and hit[0] is model:
+        prob = hit[1]
+        prob.set_points(x0, xend_spec)
+        prob.build_s = 0.0
+        return prob
+    prob = _Problem(model, x0, xend_spec, N, method, degree, substeps, **kw)
+    if len(_PROBLEM_CACHE) >= 12:
+        _PROBLEM_CACHE.pop(next(iter(_PROBLEM_CACHE)))
+    _PROBLEM_CACHE[key] = (model, prob)
+    return prob
+
+
+def _interp_guess(prob, T, X, C, U, N_new, degree_new, method_new):
+    """Interpolate a solution (nodes X, optional collocation C) onto a new uniform grid."""
+    N = U.shape[0]
+    s_old = np.linspace(0, 1, N + 1)
+    if C is not None:
+        tau = prob.tau[1:]
+        s_pts = np.concatenate([s_old[:-1, None] + tau[None, :] / N, s_old[:-1, None]], axis=1).ravel()
+        pts = np.concatenate([C, X[:-1, None, :]], axis=1).reshape(-1, X.shape[1])
+        order = np.argsort(s_pts)
+        s_all = np.concatenate([s_pts[order], [1.0]])
+        x_all = np.vstack([pts[order], X[-1:]])
+    else:
+        s_all, x_all = s_old, X
+
+    def at(s):
+        return np.column_stack([np.interp(s, s_all, x_all[:, j]) for j in range(x_all.shape[1])])
+
+    s_new = np.linspace(0, 1, N_new + 1)
+    Xn = at(s_new)
+    Cn = None
+    if method_new == "collocation":
+        tau_new = np.array(ca.collocation_points(degree_new, "legendre"))
+        Cn = at((s_new[:-1, None] + tau_new[None, :] / N_new).ravel()).reshape(N_new, degree_new, -1)
+    k = np.clip(np.floor((s_new[:-1] + 0.5 / N_new) * N).astype(int), 0, N - 1)
+    Un = U[k]
+    return T, Xn, Cn, Un
+
+
+def _quasi_steady_guess(model, vehicle, p_start, p_end, x0, T0, N, method, degree):
+    """Guess from the trim curve: a smooth pitch schedule with the trim state at each pitch."""
+    th0, th1 = p_start.pitch, p_end.pitch
+    lo, hi = sorted((math.degrees(th0), math.degrees(th1)))
+    lo, hi = max(lo, 1.0), min(hi, 90.0)
+    if hi - lo > 0.5:
+        th_tab, V_tab, u_tab, s_tab = _trim_table(vehicle, model, lo, hi, n=7)
+    else:
+        th_tab = np.array([th0, th0 + 1e-6])
+        V_tab = np.array([p_start.airspeed] * 2)
+        u_tab = np.vstack([p_start.u if p_start.u is not None else np.full(4, 0.5)] * 2)
+        s_tab = np.vstack([p_start.x[13:17]] * 2)
+    n_fine = 40 * N + 1
+    s = np.linspace(0, 1, n_fine)
+    blend = 0.5 - 0.5 * np.cos(np.pi * s)
+    th = th0 + (th1 - th0) * blend
+    thdot = (th1 - th0) * 0.5 * np.pi * np.sin(np.pi * s) / T0
+    V = np.interp(th, th_tab, V_tab)
+    # end points exactly: the start/end airspeeds
+    V = V + (1 - blend) * (p_start.airspeed - np.interp(th0, th_tab, V_tab)) + \
+        blend * (p_end.airspeed - np.interp(th1, th_tab, V_tab))
+    sig = np.column_stack([np.interp(th, th_tab, s_tab[:, i]) for i in range(4)])
+    sig = sig + np.outer(1 - blend, p_start.x[13:17] - sig[0]) + np.outer(blend, p_end.x[13:17] - sig[-1])
+    U = np.column_stack([np.interp(th, th_tab, u_tab[:, i]) for i in range(4)])
+    t = s * T0
+    pn = x0[0] + np.concatenate([[0.0], np.cumsum(0.5 * (V[1:] + V[:-1]) * np.diff(t))])
+    Xf = np.zeros((n_fine, model.nx + 2))
+    Xf[:, 0] = pn
+    Xf[:, 1] = x0[1]
+    Xf[:, 2] = x0[2]
+    Xf[:, 3] = V
+    q = att.zxy_to_quat(th, np.zeros_like(th), np.zeros_like(th))
+    Xf[:, 6:10] = q
+    Xf[:, 11] = thdot
+    Xf[:, 13:17] = sig
+    Xf[:, model.nx] = 0.0
+    Xf[:, model.nx + 1] = 0.0
+    Xf[0, :model.nx] = x0
+    idx = np.arange(0, n_fine, 40)
+    X = Xf[idx]
+    C = None
+    if method == "collocation":
+        tau = np.array(ca.collocation_points(degree, "legendre"))
+        sc = (np.arange(N)[:, None] + tau[None, :]) / N
+        C = np.stack([np.column_stack([np.interp(sc.ravel(), s, Xf[:, j]) for j in range(Xf.shape[1])])
+                      .reshape(N, degree, -1)], 0)[0]
+    Uk = np.clip(U[idx[:-1] + 20], 0.0, 1.0)
+    return T0, X, C, Uk
+
+
+def _fine_defects(model, T, X, U, wind_fn, M=20):
+    """Max |x_{k+1} - RK4_fine(x_k, u_k)| per state over all intervals (physical units)."""
+    N = U.shape[0]
+    xs, us, ts, hs = ca.SX.sym("x", model.nx), ca.SX.sym("u", model.nu), ca.SX.sym("t"), ca.SX.sym("h")
+    p = ca.DM(model.p0) if model.np else ca.DM.zeros(0)
+
+    def f(x, t):
+        return model.f(x, us, wind_fn(t, x[0:3]), p)
+
+    xi = xs
+    for i in range(M):
+        ti = ts + i * hs
+        k1 = f(xi, ti)
+        k2 = f(xi + hs / 2 * k1, ti + hs / 2)
+        k3 = f(xi + hs / 2 * k2, ti + hs / 2)
+        k4 = f(xi + hs * k3, ti + hs)
+        xi = xi + hs / 6 * (k1 + 2 * k2 + 2 * k3 + k4)
+    F = ca.Function("fine", [xs, us, ts, hs], [xi]).map(N)
+    dt = T / N
+    Xe = np.asarray(F(X[:-1, :model.nx].T, U.T, np.arange(N) * dt, np.full(N, dt / M))).T
+    return np.abs(Xe - X[1:, :model.nx])
+
+
+# =============================================================================================
+# Public entry point
+# =============================================================================================
+def optimize_transition(vehicle, start="hover", end=12.0, objective="min-time", *, method="collocation",
+                        N=100, degree=2, substeps=2, duration=None, altitude_band=(1.0, 1.0),
+                        pitch_rate_max_deg=None, alpha_bounds_deg=None, wind=None, smoothing=1e-3,
+                        pwm_bounds=(0.0, 1.0), max_roll_yaw_deg=5.0, start_altitude=10.0, refine=True, N_coarse=None, initial_guess=None,
+                        hessian="exact", max_iter=1000, tol=1e-6, ipopt_options=None, effects=(),
+                        model=None, on_failure="raise", defect_tol=1e-2, expand=None,
+                        verbose=False) -> Trajectory:
+    """Optimise a transition between two trim points (or states) on the full model.
+
+    Parameters
+    ----------
+    vehicle : Vehicle
+        The aircraft (:func:`tailsitter_opt.load_vehicle`).
+    start, end : "hover", float, TrimPoint or array (nx,)
+        End points: ``"hover"`` (the hover trim, pitch 90 deg), a level-flight pitch [deg] in
+        (0, 90] (trimmed with :func:`tso.trim`), a :class:`TrimPoint`, or a full state vector.
+        The start position is ``(0, 0, -start_altitude)`` for trim points (a state keeps its own);
+        the end position is free (its height within ``altitude_band``).
+    objective : {"min-time", "min-energy", "min-altitude"} or dict
+        See the module docstring; a dict ``{"time": w_T [1/s], "energy": w_E [1/J],
+        "altitude": w_H [1/(m^2 s)]}`` is the weighted mix.
+    method : {"collocation", "shooting"}
+        Direct collocation (Legendre, ``degree``) or multiple shooting (``substeps`` RK4 steps per
+        interval).
+    N : int
+        Number of control intervals (PWM constant on each).
+    duration : None, float or (float, float)
+        Duration [s]: free in (0.2, 30) s (None), fixed (float) or bounded (tuple).
+    altitude_band : float or (float, float)
+        Allowed height loss and gain from the start height [m] (a float: symmetric).
+    pitch_rate_max_deg : float, optional
+        Bound on the body pitch rate ``|omega_y|`` [deg/s].
+    alpha_bounds_deg : (float, float), optional
+        Bounds on the angle of attack [deg] (span < 180 deg), applied at the nodes.
+    wind : None, array (3,) or callable
+        Constant wind NED [m/s] or ``wind(t [s], position NED [m]) -> 3 components`` written with
+        CasADi-compatible operations (e.g. ``casadi.if_else``, ``casadi.interpolant``).
+    smoothing : float
+        Weight of the PWM-increment penalty (>= 0).
+    max_roll_yaw_deg : float or None
+        Keep the flight near the vertical plane: ``|q_x|, |q_z| <= sin(max/2)`` at every node and
+        collocation point (about the roll and yaw angles, [deg]).  Without it the lateral motion
+        is left free, and minimum-time solutions wander in roll and yaw (measured: 33 deg) with no
+        gain the tracking controller could reproduce.  None disables it.
+    pwm_bounds : (float, float)
+        PWM range allowed to the optimiser, within [0, 1] (a ceiling below 1 leaves the tracking
+        controller headroom).
+    start_altitude : float
+        Start height [m] for trim-point starts.
+    refine : bool
+        Solve a coarse grid first (``N_coarse``, default ``max(10, N // 4)``) and warm-start.
+    initial_guess : Trajectory, optional
+        Warm start from a previous result (interpolated to this grid); skips the coarse stage.
+    hessian : {"exact", "limited-memory"}
+    max_iter, tol : IPOPT iteration limit and tolerance.
+    ipopt_options : dict, optional
+        Extra IPOPT options (e.g. ``{"print_level": 5}``).
+    effects, model : the physics (a :class:`Model` to reuse; else built from ``vehicle`` and ``effects``).
+    on_failure : {"raise", "return"}
+    defect_tol : float
+        Tolerance of the independent dynamics check: the largest difference between a node and the
+        fine RK4 integration (20 steps) of ``model.f`` from the previous node over one interval,
+        relative to reference magnitudes 1 m (position), 1 m/s (velocity), 0.1 (quaternion),
+        1 rad/s (rates) and 100 rad/s (rotor speeds).  The default 1e-2 is 1 % of those per interval.
+    expand : bool or None
+        Expand the NLP to SX before IPOPT (faster iterations, slower build).  None: True for
+        collocation, False for multiple shooting (measured at N=20: the expanded RK4 Hessian takes
+        40 s to build and gains nothing per iteration).
+    verbose : bool
+        Print the IPOPT log.
+
+    Returns
+    -------
+    Trajectory
+
+    Raises
+    ------
+    TransitionError
+        IPOPT did not converge or the solution failed the independent constraint check.
+    ValueError
+        Bad input (names the argument).
+    """
+    from .dynamics import Model
+    if method not in ("collocation", "shooting"):
+        raise ValueError(f"method must be 'collocation' or 'shooting', got {method!r}")
+    if on_failure not in ("raise", "return"):
+        raise ValueError(f"on_failure must be 'raise' or 'return', got {on_failure!r}")
+    N = int(N)
+    if N < 4:
+        raise ValueError(f"N (number of intervals) must be >= 4, got {N}")
+    if not 1 <= int(degree) <= 9:
+        raise ValueError(f"degree must be in 1..9, got {degree}")
+    if int(substeps) < 1:
+        raise ValueError(f"substeps must be >= 1, got {substeps}")
+    if smoothing < 0:
+        raise ValueError(f"smoothing must be >= 0, got {smoothing}")
+    weights = _objective_weights(objective)
+    if expand is None:
+        expand = method == "collocation"
+    ulo, uhi = (float(b) for b in pwm_bounds)
+    if not 0.0 <= ulo < uhi <= 1.0:
+        raise ValueError(f"pwm_bounds: need 0 <= low < high <= 1, got {pwm_bounds}")
+    if np.isscalar(altitude_band):
+        band = (float(altitude_band), float(altitude_band))
+    else:
+        band = tuple(float(b) for b in altitude_band)
+        if len(band) != 2:
+            raise ValueError(f"altitude_band: expected a number or (loss, gain) [m], got {altitude_band!r}")
+    if min(band) < 0 or not all(math.isfinite(b) for b in band):
+        raise ValueError(f"altitude_band: allowed loss and gain must be finite and >= 0 m, got {band}")
+    if duration is None:
+        T_bounds = (0.2, 30.0)
+    elif np.isscalar(duration):
+        if not float(duration) > 0:
+            raise ValueError(f"duration must be positive [s], got {duration}")
+        T_bounds = (float(duration), float(duration))
+    else:
+        T_bounds = tuple(float(d) for d in duration)
+        if len(T_bounds) != 2 or not 0 < T_bounds[0] <= T_bounds[1]:
+            raise ValueError(f"duration: expected (min, max) with 0 < min <= max [s], got {duration!r}")
+    prm = None
+    if pitch_rate_max_deg is not None:
+        if not pitch_rate_max_deg > 0:
+            raise ValueError(f"pitch_rate_max_deg must be positive, got {pitch_rate_max_deg}")
+        prm = math.radians(pitch_rate_max_deg)
+    ab = None
+    if alpha_bounds_deg is not None:
+        lo, hi = (float(a) for a in alpha_bounds_deg)
+        if not (hi > lo and hi - lo < 180.0 and -180 <= lo and hi <= 180):
+            raise ValueError(f"alpha_bounds_deg: need lo < hi, hi - lo < 180 deg within -180..180, got {alpha_bounds_deg}")
+        ab = (math.radians(lo), math.radians(hi))
+    wind_fn, wind_desc = _wind_fn(wind)
+    if model is None:
+        model = Model(vehicle, effects=effects)
+    elif model.vehicle is not vehicle and vehicle is not None:
+        vehicle = model.vehicle if vehicle is None else vehicle
+    if model.nx != 17:
+        raise ValueError(f"optimize_transition supports the 17-state model (quasi-static electrical, effects "
+                         f"without states); this model has {model.nx} states")
+
+    p_start = _resolve_point(start, model, vehicle, "start")
+    p_end = _resolve_point(end, model, vehicle, "end")
+    x0 = p_start.x.copy()
+    if p_start.u is not None:
+        x0[0:3] = (0.0, 0.0, -float(start_altitude))
+    for nm, pt in (("start", p_start), ("end", p_end)):
+        if pt.hover and pt.u is None and np.linalg.norm(pt.x[3:6]) > 0.05:
+            raise ValueError(f"{nm}: inconsistent state")
+    xend_spec = {"v": p_end.x[3:6], "q": p_end.x[6:10], "omega": p_end.x[10:13], "sigma": p_end.x[13:17]}
+    if p_end.u is not None and not p_end.hover:
+        # level flight along the start heading (north): velocity (V, 0, 0) as in the trim state
+        pass
+
+    if max_roll_yaw_deg is not None and not 0 < max_roll_yaw_deg <= 180:
+        raise ValueError(f"max_roll_yaw_deg must be in (0, 180] deg or None, got {max_roll_yaw_deg}")
+    lat = None if max_roll_yaw_deg is None else math.sin(math.radians(max_roll_yaw_deg) / 2)
+    common = dict(expand=expand, u_bounds=(ulo, uhi), lateral=lat, weights=weights, smoothing=float(smoothing), T_bounds=T_bounds, band=band,
+                  pitch_rate_max=prm, alpha_bounds=ab, wind_fn=wind_fn, hessian=hessian,
+                  wind_key=("const", tuple(np.asarray(wind_desc).ravel())) if isinstance(wind_desc, np.ndarray)
+                  else ("fn", id(wind)),
+                  ipopt_options=ipopt_options, max_iter=max_iter, tol=tol, verbose=verbose)
+
+    # ---- initial guess
+    dV = abs(p_end.airspeed - p_start.airspeed)
+    T0 = float(np.clip(max(1.5, dV / (0.45 * _G)), *T_bounds))
+    stages = []
+    t_all = time.perf_counter()
+    if initial_guess is not None:
+        g = initial_guess
+        Xg = np.column_stack([g.x, g.stats["_quad"]])
+        T, X, C, U = _interp_guess(None, g.duration_s, Xg, None, g.u, N, degree, method)
+        X[0, :model.nx] = x0
+        guess = (T, X, C, U)
+    else:
+        Nc = int(N_coarse) if N_coarse else max(10, N // 4)
+        if refine and Nc < N:
+            guess_c = _quasi_steady_guess(model, vehicle, p_start, p_end, x0, T0, Nc, method, degree)
+            pc = _get_problem(model, x0, xend_spec, Nc, method, degree, substeps, **common)
+            zc, stc = pc.solve(pc.pack(*guess_c))
+            stc["build_s"] = pc.build_s
+            stages.append(stc)
+            T, X, C, U = pc.unpack(zc)
+            if stc["success"]:
+                guess = _interp_guess(pc, T, X, C, U, N, degree, method)
+            else:
+                guess = _quasi_steady_guess(model, vehicle, p_start, p_end, x0, T0, N, method, degree)
+        else:
+            guess = _quasi_steady_guess(model, vehicle, p_start, p_end, x0, T0, N, method, degree)
+    prob = _get_problem(model, x0, xend_spec, N, method, degree, substeps,
+                        warm=len(stages) > 0 or initial_guess is not None, **common)
+    z, st = prob.solve(prob.pack(*guess))
+    st["build_s"] = prob.build_s
+    stages.append(st)
+    total_s = time.perf_counter() - t_all
+    T, X, C, U = prob.unpack(z)
+
+    # ---- post-processing
+    traj = _make_trajectory(model, prob, T, X, C, U, weights, method, st, stages, wind_desc, wind_fn, band,
+                            dict(start=p_start.label, end=p_end.label, start_pitch_deg=math.degrees(p_start.pitch),
+                                 end_pitch_deg=math.degrees(p_end.pitch), end_airspeed_mps=p_end.airspeed,
+                                 N=N, method=method, degree=degree if method == "collocation" else None,
+                                 substeps=substeps if method == "shooting" else None,
+                                 altitude_band_m=list(band), duration_bounds_s=list(T_bounds),
+                                 pitch_rate_max_deg=pitch_rate_max_deg,
+                                 alpha_bounds_deg=None if ab is None else list(alpha_bounds_deg),
+                                 smoothing=smoothing, hessian=hessian, pwm_bounds=[ulo, uhi],
+                                 max_roll_yaw_deg=max_roll_yaw_deg), total_s, defect_tol)
+    if not traj.success:
+        msg = (f"transition optimisation failed: IPOPT status '{st['status']}' after {st['iterations']} "
+               f"iterations, constraint violation {st['constraint_violation']:.3g}"
+               + ("" if st["success"] else "") + (f"; {traj.status}" if traj.status != st["status"] else ""))
+        if on_failure == "raise":
+            raise TransitionError(msg, st["status"], st["iterations"], st["constraint_violation"], traj)
+        warnings.warn(msg, RuntimeWarning, stacklevel=2)
+    return traj
+
+
+def _make_trajectory(model, prob, T, X, C, U, weights, method, st, stages, wind_desc, wind_fn, band, problem,
+                     total_s, defect_tol):
+    nx = model.nx
+    N = U.shape[0]
+    t = np.linspace(0.0, T, N + 1)
+    Xs = X[:, :nx]
+    Uex = np.vstack([U, U[-1:]])
+    p = model.p0
+    on = model.output_names
+    ts_, ps_ = ca.SX.sym("t"), ca.SX.sym("p", 3)
+    wf = ca.Function("w", [ts_, ps_], [ca.vertcat(wind_fn(ts_, ps_)) + ca.SX.zeros(3)]).map(N + 1)
+    W = np.asarray(wf(t, Xs[:, 0:3].T)).T
+    outs = model.outputs.map(N + 1)(Xs.T, Uex.T, W.T, np.tile(p.reshape(-1, 1), (1, N + 1)))
+    od = {k: np.asarray(v) for k, v in zip(on, outs)}
+    xdot = np.asarray(model.f.map(N + 1)(Xs.T, Uex.T, W.T, np.tile(p.reshape(-1, 1), (1, N + 1)))).T
+    eul = od["euler_zxy"].T
+    eul[:, 0] = np.unwrap(eul[:, 0])
+    V = od["airspeed"].ravel()
+    alpha = od["alpha"].ravel()
+    power = od["power"].ravel()
+    thrust = od["thrust"].sum(axis=0).ravel()
+    h = -Xs[:, 2]
+    dh_nodes = h - h[0]
+    if C is not None:
+        dh_all = np.concatenate([dh_nodes, -C[:, :, 2].ravel() - h[0]])
+    else:
+        dh_all = dh_nodes
+    # independent checks
+    problems = []
+    dfx = _fine_defects(model, T, X, U, wind_fn)
+    wscale = np.ones(nx)       # reference magnitudes: 1 m, 1 m/s, 0.1 (quaternion), 1 rad/s, 100 rad/s
+    wscale[6:10] = 0.1
+    wscale[13:17] = 100.0
+    max_def = float((dfx / wscale).max())
+    if max_def > defect_tol:
+        problems.append(f"dynamics defect {max_def:.3g} > {defect_tol:.3g} (fine RK4 of model.f over an interval)")
+    if U.min() < -1e-7 or U.max() > 1 + 1e-7:
+        problems.append(f"PWM outside [0, 1] ({U.min():.4f}..{U.max():.4f})")
+    tolh = 1e-4
+    if dh_all.min() < -band[0] - tolh or dh_all.max() > band[1] + tolh:
+        problems.append(f"height change {dh_all.min():.3f}..{dh_all.max():.3f} m outside the band "
+                        f"-{band[0]}..+{band[1]} m")
+    if st["constraint_violation"] > 1e-4:
+        problems.append(f"NLP constraint violation {st['constraint_violation']:.3g}")
+    success = bool(st["success"]) and not problems
+    status = st["status"] if not problems else st["status"] + "; check failed: " + "; ".join(problems)
+    stats = {"iterations": int(sum(s["iterations"] for s in stages)),
+             "iterations_final": int(st["iterations"]),
+             "solve_s": float(sum(s["solve_s"] for s in stages)),
+             "solve_final_s": float(st["solve_s"]),
+             "build_s": float(sum(s.get("build_s", 0.0) for s in stages)),
+             "total_s": float(total_s),
+             "constraint_violation": float(st["constraint_violation"]),
+             "max_defect": max_def,
+             "max_defect_per_state": dict(zip(model.state_names, (dfx.max(axis=0)).tolist())),
+             "max_quaternion_norm_error": float(np.abs(np.linalg.norm(Xs[:, 6:10], axis=1) - 1).max()),
+             "stages": [{k: v for k, v in s.items()} for s in stages],
+             "n_variables": int(prob.nz), "n_constraints": int(prob.lbg.size),
+             "_quad": X[:, nx:], "_omegadot": xdot[:, 10:13]}
+    J, Jsm = (float(v) for v in prob.J_parts(T / prob.sT, (X / prob.sx).T, U.T))
+    stats["smoothing_term"] = Jsm
+    return Trajectory(t=t, x=Xs, u=U, state_names=list(model.state_names), input_names=list(model.input_names),
+                      euler_zxy=eul, airspeed=V, alpha=alpha, power=power, thrust=thrust,
+                      energy_J=float(X[-1, nx]), altitude_change_m=float(dh_nodes[-1]),
+                      max_altitude_deviation_m=float(np.abs(dh_all).max()), duration_s=float(T),
+                      objective=weights, objective_value=J, method=method, success=success, status=status,
+                      stats=stats, problem=problem, wind=W if W.std(axis=0).max() > 0 else W[0], _model=model)
+
+
+# =============================================================================================
+# Closed loop
+# =============================================================================================
+def _rotation_angle(Ra, Rb):
+    """Angle [rad] of the rotation Ra^T Rb, batched (n,3,3)."""
+    tr = np.einsum("nji,nji->n", Ra, Rb)
+    return np.arccos(np.clip((tr - 1.0) / 2.0, -1.0, 1.0))
+
+
+def _settled_time(t, ok):
+    """Earliest time after which ``ok`` holds to the end (NaN if it does not hold at the end)."""
+    ok = np.asarray(ok, bool)
+    if not ok[-1]:
+        return float("nan")
+    bad = np.flatnonzero(~ok)
+    return float(t[0]) if bad.size == 0 else float(t[bad[-1] + 1])
+
+
+def _cruise_reached(t, pitch, speed, target_pitch, target_speed, start_speed, pitch_tol_deg, speed_tol):
+    """Time of reaching the end condition: pitch within ``pitch_tol_deg`` of the target and the
+    speed within ``speed_tol`` (relative) of the target (at a hover target: below ``speed_tol``
+    times the start speed), held to the end of the record."""
+    ok_p = np.abs(np.degrees(pitch - target_pitch)) <= pitch_tol_deg
+    ref = target_speed if target_speed > 0.5 else max(start_speed, 1.0)
+    ok_v = np.abs(speed - target_speed) <= speed_tol * ref
+    return _settled_time(t, ok_p & ok_v)
+
+
+def _default_gains(filter_wn):
+    from .controller import ControllerGains
+    return ControllerGains(filter_wn=float(filter_wn))
+
+
+def closed_loop_check(traj: Trajectory, vehicle=None, mode: str = "altitude", dt: float = 0.002, tail_s: float = 1.0,
+                      gains=None, filter_wn: float = 20.0, lead: bool = True, band=None) -> dict:
+    """Fly an optimised trajectory in the closed-loop simulator and measure the tracking.
+
+    With the simulator's present interface (Euler set points through its command filter, altitude
+    hold) the reference is: pitch set point = the trajectory's pitch, advanced by the command
+    filter's group delay ``2 / filter_wn`` (``lead``), roll and yaw 0, altitude set point = the
+    trajectory's ``p_d(t)``; after the end the end values are held for ``tail_s``.  The flight
+    starts at the trajectory's initial position, velocity and attitude.
+
+    Parameters
+    ----------
+    traj : Trajectory
+    vehicle : Vehicle, optional
+        Default: the trajectory's model's vehicle.
+    mode : {"altitude"}
+        ``"position"`` (full position tracking) needs simulator support not present yet.
+    dt : float
+        Physics step [s] (control at 250 Hz).
+    tail_s : float
+        Simulated time after the end of the trajectory [s].
+    gains : ControllerGains, optional
+        Default: the simulator's gains with ``filter_wn``.
+    filter_wn : float
+        Command-filter natural frequency [rad/s] when ``gains`` is not given.
+    band : (loss, gain) [m], optional
+        Altitude band to check (default: the trajectory's).
+
+    Returns
+    -------
+    dict
+        ``max_altitude_error_m`` (max ``|p_d - p_d,ref(t)|`` over the trajectory), ``max_altitude_deviation_m``
+        (max ``|h - h0|`` over trajectory + tail), ``inside_band`` (bool), ``attitude_rms_deg`` (RMS of the
+        rotation angle between flown and reference attitude over the trajectory), ``attitude_max_deg``,
+        ``final_speed_error_mps`` (ground speed at the trajectory's end minus the reference),
+        ``final_pitch_error_deg``, ``time_to_cruise_s`` (see :func:`step_command_transition`),
+        ``mode``, ``lead_s``, and ``sim`` (the :class:`SimResult`).
+    """
+    from . import simulation as sim
+    from .commands import CommandSet, Table
+    if mode not in ("altitude", "position"):
+        raise ValueError(f"mode must be 'altitude' or 'position', got {mode!r}")
+    if mode == "position":
+        raise NotImplementedError("full position tracking needs a reference-trajectory input in the simulator "
+                                  "(requested: see /work/notes/requests_transition.md); use mode='altitude'")
+    vehicle = vehicle if vehicle is not None else traj._model.vehicle
+    gains = gains if gains is not None else _default_gains(filter_wn)
+    lead_s = 2.0 / gains.filter_wn if lead else 0.0
+    T = traj.duration_s
+    tt = np.concatenate([traj.t, [T + tail_s + 1.0]])
+    pitch = np.concatenate([np.unwrap(traj.euler_zxy[:, 0]), [traj.euler_zxy[-1, 0]]])
+    pd = np.concatenate([traj.x[:, 2], [traj.x[-1, 2]]])
+    cmds = CommandSet(pitch=Table(tuple(tt - lead_s), tuple(pitch)), roll=0.0, yaw=0.0,
+                      altitude=Table(tuple(tt), tuple(pd)))
+    x0 = traj.x[0]
+    eul0 = np.degrees(traj.euler_zxy[0])
+    scen = sim.Scenario("optimised_transition", cmds, duration=T + tail_s, initial_euler_deg=tuple(eul0),
+                        initial_position=tuple(x0[0:3]), initial_velocity=tuple(x0[3:6]),
+                        wind=tuple(np.atleast_2d(traj.wind)[0]),
+                        description="optimised transition flown as pitch/altitude set points")
+    res = sim.simulate(vehicle, scen, gains=gains, physics_rate=round(1.0 / dt), control_rate=250.0,
+                       log_rate=125.0)
+    t = res.t
+    inside = t <= T + 1e-9
+    Xref = traj.state_at(t)
+    Rref = att.quat_to_dcm(Xref[:, 6:10])
+    Rfl = att.quat_to_dcm(res.x[:, 6:10])
+    ang = np.degrees(_rotation_angle(Rref, Rfl))
+    alt_err = np.abs(res.x[:, 2] - Xref[:, 2])
+    dh = -(res.x[:, 2] - x0[2])
+    band = tuple(traj.problem["altitude_band_m"]) if band is None else band
+    k_end = int(np.searchsorted(t, T))
+    k_end = min(k_end, len(t) - 1)
+    sp_fl = np.linalg.norm(res.x[k_end, 3:6])
+    sp_ref = np.linalg.norm(traj.x[-1, 3:6])
+    eul = res.euler
+    th_end = traj.euler_zxy[-1, 0]
+    V_end = float(np.linalg.norm(traj.x[-1, 3:6]))
+    V_start = float(np.linalg.norm(traj.x[0, 3:6]))
+    tcr = _cruise_reached(t, eul[:, 0], np.linalg.norm(res.x[:, 3:6], axis=1), th_end, V_end, V_start, 1.0, 0.05)
+    return {"mode": mode, "lead_s": lead_s, "filter_wn": gains.filter_wn,
+            "max_altitude_error_m": float(alt_err[inside].max()),
+            "max_altitude_deviation_m": float(np.abs(dh).max()),
+            "altitude_change_min_m": float(dh.min()), "altitude_change_max_m": float(dh.max()),
+            "inside_band": bool(dh.min() >= -band[0] and dh.max() <= band[1]),
+            "attitude_rms_deg": float(np.sqrt(np.mean(ang[inside] ** 2))),
+            "attitude_max_deg": float(ang[inside].max()),
+            "final_speed_error_mps": float(sp_fl - sp_ref),
+            "final_pitch_error_deg": float(np.degrees(eul[k_end, 0] - th_end)),
+            "time_to_cruise_s": tcr, "pwm_min": float(res.u.min()), "pwm_max": float(res.u.max()),
+            "sim": res}
+
+
+def step_command_transition(vehicle, to_pitch_deg: float = 12.0, back: bool = False, duration: float = 30.0,
+                            gains=None, altitude: float = 10.0, pitch_tol_deg: float = 1.0,
+                            speed_tol: float = 0.05, model=None) -> dict:
+    """The plain step command (the paper's Fig. 11) on the same vehicle, for comparison.
+
+    Forward: from hover, the pitch set point steps from 90 deg to ``to_pitch_deg`` at t = 0 with
+    altitude hold at ``altitude`` [m].  Back (``back=True``): from the level-flight trim at
+    ``to_pitch_deg`` (its airspeed as initial velocity) the set point steps to 90 deg.  The
+    simulator's default gains are used unless ``gains`` is given.
+
+    *Reaching cruise* is defined as: pitch within ``pitch_tol_deg`` of the target and the ground
+    speed within ``speed_tol`` (relative) of the target trim airspeed, held to the end of the
+    flight; for a hover target the speed must stay below ``speed_tol`` times the start airspeed.
+
+    Returns
+    -------
+    dict
+        ``time_to_cruise_s`` [s] (NaN if not reached within ``duration``), ``altitude_drop_m``,
+        ``altitude_rise_m``, ``max_altitude_deviation_m`` [m], ``target_airspeed_mps``, ``sim``.
+    """
+    from . import simulation as sim
+    from .commands import CommandSet, Step
+    from .dynamics import Model
+    model = model if model is not None else Model(vehicle)
+    tp = _trim(vehicle, to_pitch_deg, model)
+    if not tp.feasible:
+        raise ValueError(f"to_pitch_deg: no feasible trim at {to_pitch_deg} deg ({tp.reason})")
+    V = float(tp.airspeed_mps)
+    if back:
+        cmds = CommandSet.from_degrees(pitch=Step(to_pitch_deg, 90.0, 0.0), altitude=-altitude)
+        scen = sim.Scenario("step_back", cmds, duration=duration, initial_euler_deg=(to_pitch_deg, 0.0, 0.0),
+                            initial_position=(0.0, 0.0, -altitude), initial_velocity=(V, 0.0, 0.0))
+        th_t, V_t, V0 = math.pi / 2, 0.0, V
+    else:
+        cmds = CommandSet.from_degrees(pitch=Step(90.0, to_pitch_deg, 0.0), altitude=-altitude)
+        scen = sim.Scenario("step_forward", cmds, duration=duration, initial_position=(0.0, 0.0, -altitude))
+        th_t, V_t, V0 = math.radians(to_pitch_deg), V, 0.0
+    res = sim.simulate(vehicle, scen, gains=gains)
+    sp = np.linalg.norm(res.x[:, 3:6], axis=1)
+    tcr = _cruise_reached(res.t, res.euler[:, 0], sp, th_t, V_t, V0, pitch_tol_deg, speed_tol)
+    dh = -(res.x[:, 2] + altitude)
+    return {"time_to_cruise_s": tcr, "altitude_drop_m": float(max(0.0, -dh.min())),
+            "altitude_rise_m": float(max(0.0, dh.max())), "max_altitude_deviation_m": float(np.abs(dh).max()),
+            "target_pitch_deg": float(math.degrees(th_t)), "target_airspeed_mps": V_t, "sim": res}
+
+
+# =============================================================================================
+# CLI
+# =============================================================================================
+def register_cli(sub):
+    p = sub.add_parser("transition", help="optimal hover-to-cruise (or back) transition, checked in closed loop")
+    p.add_argument("--to-pitch", type=float, default=12.0, help="level-flight pitch of the cruise end [deg] (default 12)")
+    p.add_argument("--back", action="store_true", help="back-transition: from cruise at --to-pitch to hover")
+    p.add_argument("--objective", default="min-time", choices=list(OBJECTIVES),
+                   help="objective (default min-time)")
+    p.add_argument("--N", type=int, default=100, help="number of control intervals (default 100)")
+    p.add_argument("--method", default="collocation", choices=["collocation", "shooting"])
+    p.add_argument("--duration", type=float, default=None, help="fixed duration [s] (default: free)")
+    p.add_argument("--altitude-band", type=float, default=1.0, help="allowed height change either way [m] (default 1)")
+    p.add_argument("--pitch-rate-max", type=float, default=None, help="bound on |pitch rate| [deg/s]")
+    p.add_argument("--vehicle", default=None, help="vehicle TOML file (default: the built-in vehicle)")
+    p.add_argument("--no-closed-loop", action="store_true", help="skip the closed-loop check")
+    p.add_argument("--plot", default=None, help="save a figure (side view, attitude, airspeed, PWM) to this file")
+    p.add_argument("--log", default=None, help="save the trajectory as a flight log (CSV + JSON sidecar)")
+    p.add_argument("--force", action="store_true", help="overwrite existing --plot/--log files")
+    p.add_argument("--json", action="store_true", help="print one JSON object on stdout")
+    p.set_defaults(func=run)
+
+
+def run(args) -> int:
+    import json
+    from pathlib import Path
+
+    from .cli import UsageError, emit_json
+    from .vehicle import load_vehicle
+    if args.N < 4:
+        raise UsageError(f"--N must be >= 4, got {args.N}")
+    if not 0 < args.to_pitch < 90:
+        raise UsageError(f"--to-pitch must lie in (0, 90) deg, got {args.to_pitch}")
+    if args.altitude_band < 0:
+        raise UsageError(f"--altitude-band must be >= 0 m, got {args.altitude_band}")
+    for flag, path in (("--plot", args.plot), ("--log", args.log)):
+        if path is not None and not args.force:
+            pp = Path(path)
+            for q in ([pp, pp.with_suffix(".json")] if flag == "--log" else [pp]):
+                if q.exists():
+                    raise UsageError(f"{flag}: {q} exists; pass --force to overwrite")
+    veh = load_vehicle(args.vehicle) if args.vehicle else load_vehicle()
+    start, end = ("hover", args.to_pitch) if not args.back else (args.to_pitch, "hover")
+    out = {}
+    try:
+        tr = optimize_transition(veh, start, end, args.objective, method=args.method, N=args.N,
+                                 duration=args.duration, altitude_band=args.altitude_band,
+                                 pitch_rate_max_deg=args.pitch_rate_max)
+    except TransitionError as e:
+        out = {"status": e.status, "success": False, "iterations": e.iterations,
+               "constraint_violation": e.constraint_violation, "error": str(e)}
+        if args.json:
+            emit_json(_finite(out))
+        else:
+            print(f"tailsitter-opt transition: {e}", file=sys.stderr)
+        return 1
+    out = tr.summary()
+    if not args.no_closed_loop:
+        try:
+            cl = tr.closed_loop(veh)
+            step = step_command_transition(veh, args.to_pitch, back=args.back)
+            out["closed_loop"] = {k: v for k, v in cl.items() if k != "sim"}
+            out["step_command"] = {k: v for k, v in step.items() if k != "sim"}
+        except Exception as e:  # noqa: BLE001 - the optimisation result is still reported
+            out["closed_loop"] = {"error": f"{type(e).__name__}: {e}"}
+    if args.log:
+        tr.to_log(args.log, overwrite=args.force)
+        out["log"] = str(args.log)
+    if args.plot:
+        from .plots_transition import plot_transition
+        plot_transition(tr, path=args.plot, closed_loop=None if args.no_closed_loop else cl.get("sim"))
+        out["plot"] = str(args.plot)
+    if args.json:
+        emit_json(_finite(out))
+    else:
+        cl = out.get("closed_loop", {})
+        print(f"{'back-' if args.back else ''}transition {'to' if not args.back else 'from'} pitch {args.to_pitch:g} deg, "
+              f"{args.objective}, {args.method}, N={args.N}: {out['status']}")
+        print(f"  duration {out['duration_s']:.3f} s, altitude change {out['altitude_change_m']:+.3f} m "
+              f"(max dev {out['max_altitude_deviation_m']:.3f} m), energy {out['energy_J']:.1f} J")
+        print(f"  IPOPT {out['solve_s']:.2f} s, {out['iterations']} iterations")
+        if "max_altitude_error_m" in cl:
+            print(f"  closed loop: max altitude error {cl['max_altitude_error_m']:.3f} m, attitude RMS "
+                  f"{cl['attitude_rms_deg']:.2f} deg, final speed error {cl['final_speed_error_mps']:+.2f} m/s, "
+                  f"inside band: {cl['inside_band']}")
+            st = out["step_command"]
+            print(f"  step command: time to cruise {st['time_to_cruise_s']:.2f} s, altitude drop "
+                  f"{st['altitude_drop_m']:.3f} m")
+    return 0
+
+
+def _finite(d):
+    """NaN/inf -> None, recursively (strict JSON)."""
+    if isinstance(d, dict):
+        return {k: _finite(v) for k, v in d.items()}
+    if isinstance(d, (list, tuple)):
+        return [_finite(v) for v in d]
+    if isinstance(d, (float, np.floating)):
+        return float(d) if math.isfinite(d) else None
+    if isinstance(d, np.ndarray):
+        return _finite(d.tolist())
+    return d

@@ -1,0 +1,142 @@
+"""Optimal transitions (issue 5): constraints, transcription agreement, closed loop, failure report."""
+import json
+import math
+
+import numpy as np
+import pytest
+
+import tailsitter_opt as tso
+from tailsitter_opt import transition as tr_mod
+from tailsitter_opt.transition import TransitionError, optimize_transition, step_command_transition
+
+# a transition the simulator's altitude-hold controller can follow: pitch rate and PWM headroom
+GENTLE = dict(objective="min-time", pitch_rate_max_deg=90.0, pwm_bounds=(0.1, 0.8), altitude_band=0.5)
+N_TEST = 20
+
+
+@pytest.fixture(scope="module")
+def veh():
+    return tso.load_vehicle()
+
+
+@pytest.fixture(scope="module")
+def model(veh):
+    return tso.Model(veh)
+
+
+@pytest.fixture(scope="module")
+def gentle_col(veh, model):
+    return optimize_transition(veh, "hover", 12.0, method="collocation", N=N_TEST, model=model, **GENTLE)
+
+
+@pytest.fixture(scope="module")
+def gentle_ms(veh, model):
+    return optimize_transition(veh, "hover", 12.0, method="shooting", N=N_TEST, substeps=2, model=model, **GENTLE)
+
+
+def test_constraints_hold_on_the_solution(gentle_col, model):
+    tr = gentle_col
+    assert tr.success, tr.status
+    assert tr.u.min() >= 0.1 - 1e-7 and tr.u.max() <= 0.8 + 1e-7
+    dh = tr.height - tr.height[0]
+    assert dh.min() >= -0.5 - 1e-6 and dh.max() <= 0.5 + 1e-6
+    assert np.abs(tr.x[:, 11]).max() <= math.radians(90.0) + 1e-6
+    # end condition: the level-flight trim at 12 deg
+    tp = tso.trim(model, 12.0)
+    np.testing.assert_allclose(tr.x[-1, 3:6], tp.state[3:6], atol=1e-5)
+    np.testing.assert_allclose(tr.x[-1, 13:17], tp.state[13:17], atol=1e-3)
+    assert abs(tr.pitch_deg[-1] - 12.0) < 1e-3
+    # start: hover, at rest
+    np.testing.assert_allclose(tr.x[0, 3:6], 0.0, atol=1e-6)
+    # dynamics: an independent fine RK4 of model.f from every node lands on the next one
+    assert tr.stats["max_defect"] < 1e-2
+    d = tr_mod._fine_defects(model, tr.duration_s, np.column_stack([tr.x, tr.stats["_quad"]]), tr.u,
+                             lambda t, p: np.zeros(3), M=40)
+    assert d[:, 0:6].max() < 1e-2 and d[:, 10:13].max() < 1e-2 and d[:, 13:17].max() < 1.0
+    # a consistent energy: the quadrature equals the trapezoid rule per interval (control of that
+    # interval at both ends) of the model's power output, within 2 %
+    P = lambda x, u: model.eval_outputs(x, u)["power"]
+    e_trap = sum(0.5 * (P(tr.x[k], tr.u[k]) + P(tr.x[k + 1], tr.u[k])) * (tr.t[k + 1] - tr.t[k]) for k in range(tr.N))
+    assert abs(tr.energy_J - e_trap) / tr.energy_J < 0.02
+    # near the vertical plane (max_roll_yaw_deg=5)
+    assert np.degrees(np.abs(tr.euler_zxy[:, 1:])).max() < 6.0
+
+
+def test_collocation_and_shooting_agree(gentle_col, gentle_ms):
+    a, b = gentle_col, gentle_ms
+    assert a.success and b.success
+    assert abs(a.duration_s - b.duration_s) / a.duration_s < 0.05
+    s = np.linspace(0, 1, 41)
+    pa = np.interp(s, a.t / a.duration_s, a.pitch_deg)
+    pb = np.interp(s, b.t / b.duration_s, b.pitch_deg)
+    assert np.abs(pa - pb).max() < 3.0
+    va = np.interp(s, a.t / a.duration_s, a.airspeed)
+    vb = np.interp(s, b.t / b.duration_s, b.airspeed)
+    assert np.abs(va - vb).max() < 1.0
+
+
+def test_min_time_no_longer_than_step_command(veh, model, gentle_col):
+    step = step_command_transition(veh, 12.0, model=model, duration=20.0)
+    assert math.isfinite(step["time_to_cruise_s"])
+    assert gentle_col.duration_s <= step["time_to_cruise_s"]
+
+
+def test_closed_loop_stays_in_altitude_band(veh, gentle_col):
+    cl = gentle_col.closed_loop(veh)
+    assert cl["inside_band"], (cl["altitude_change_min_m"], cl["altitude_change_max_m"])
+    assert cl["max_altitude_error_m"] < 0.5
+    assert cl["attitude_rms_deg"] < 5.0
+    assert math.isfinite(cl["final_speed_error_mps"])
+
+
+def test_back_transition_ends_in_hover(veh, model):
+    tr = optimize_transition(veh, 12.0, "hover", "min-time", N=N_TEST, model=model, altitude_band=1.0)
+    assert tr.success, tr.status
+    np.testing.assert_allclose(tr.x[-1, 3:6], 0.0, atol=1e-5)
+    assert abs(tr.pitch_deg[-1] - 90.0) < 1e-3
+    assert np.abs(tr.height - tr.height[0]).max() <= 1.0 + 1e-6
+
+
+def test_impossible_request_is_reported(veh, model):
+    with pytest.raises(TransitionError) as ei:
+        optimize_transition(veh, "hover", 12.0, "min-time", N=10, model=model, duration=0.1,
+                            altitude_band=0.0, refine=False, max_iter=60)
+    e = ei.value
+    assert e.status and e.status != "Solve_Succeeded"
+    assert e.constraint_violation > 1e-6
+    assert "status" in str(e) and "violation" in str(e)
+    assert e.trajectory is not None and not e.trajectory.success
+
+
+def test_bad_input_names_the_field(veh, model):
+    with pytest.raises(ValueError, match="objective"):
+        optimize_transition(veh, objective="fastest", model=model)
+    with pytest.raises(ValueError, match="method"):
+        optimize_transition(veh, method="euler", model=model)
+    with pytest.raises(ValueError, match="altitude_band"):
+        optimize_transition(veh, altitude_band=-1, model=model)
+    with pytest.raises(ValueError, match="end"):
+        optimize_transition(veh, end=120.0, model=model)
+    with pytest.raises(ValueError, match="pwm_bounds"):
+        optimize_transition(veh, pwm_bounds=(0.5, 0.2), model=model)
+
+
+def test_trajectory_saves_to_flight_log(gentle_col, tmp_path):
+    p = gentle_col.to_log(tmp_path / "tr.csv")
+    log = tso.read_log(p)
+    np.testing.assert_allclose(log["p_d"], gentle_col.x[:, 2], atol=1e-6)
+    assert log.meta["settings"]["duration_s"] == pytest.approx(gentle_col.duration_s)
+    with pytest.raises(FileExistsError):
+        gentle_col.to_log(tmp_path / "tr.csv")
+    ff = gentle_col.feedforward(np.linspace(0, gentle_col.duration_s + 0.5, 7))
+    assert ff["R_d"].shape == (7, 3, 3) and ff["thrust"].shape == (7,)
+
+
+def test_cli_json(capsys, tmp_path):
+    from tailsitter_opt import cli
+    rc = cli.main(["transition", "--to-pitch", "12", "--objective", "min-time", "--N", "12", "--json"])
+    out = json.loads(capsys.readouterr().out)
+    assert rc == 0, out
+    for k in ("status", "duration_s", "altitude_change_m", "energy_J", "solve_s", "iterations"):
+        assert k in out
+    assert "max_altitude_error_m" in out["closed_loop"] and "attitude_rms_deg" in out["closed_loop"]
