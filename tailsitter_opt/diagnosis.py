@@ -39,10 +39,29 @@ Noise level and the "no significant gap" test
     Assumption: the logged states' noise is white; an estimator's low-frequency error would be
     seen as gap.
 
+Resolution floor (clean logs)
+    The noise floor alone is ~0 for simulator logs and tiny for very clean ones, and the method
+    has its own error: quadrature of the window integrals and dynamics within a sample interval
+    (e.g. a rotor spinning up during one 8 ms hold).  That error is *measured*: the nominal model
+    is re-integrated (its own RK4 step) from the logged states over short overlapping segments
+    (``4 K + 1`` samples, restarted from the log so the copy stays on the flown trajectory) under
+    the logged held inputs and winds; that synthetic copy is exactly consistent with the nominal
+    model, and its residual after the same filtering is the method's resolution ``s_res``
+    (:func:`_resolution_floor`).  The floor of every test, score and normalisation is
+    ``s^2 = s_noise^2 + s_res^2`` (per channel, and per subset for the subset tests): a gap is
+    significant only above both.  For noisy logs ``s_res`` is negligible.
+
+Input timing
+    The equation error assumes each logged input is held until the next row.  When the log's
+    sidecar gives a control rate faster than the log's sample rate, the controller changed the
+    inputs between rows, unlogged: the equation error is biased (mostly in ``Q_1..Q_4``) and a
+    gap may be spurious.  The diagnosis then warns (``UserWarning`` and a note), records it in
+    ``gap["input_hold"]`` and marks a significant verdict as unreliable.
+
 Candidates, fits and scores
     The log is cut into blocks of ``segment_s`` (3 s); every third block is held out.  For each
     candidate effect a model ``Model(vehicle, effects=[candidate])`` is built and its parameters
-    fitted on the training blocks: bounded nonlinear least squares on the noise-normalised
+    fitted on the training blocks: bounded nonlinear least squares on the floor-normalised
     residuals (scipy's trust-region-reflective solver) with the exact Jacobian from CasADi.
     Effect states (e.g. a motor lag) are propagated along the log with the model's own RK4 step.
     The parameter covariance is the heteroscedasticity and autocorrelation consistent
@@ -57,9 +76,13 @@ Candidates, fits and scores
     on all data or, if the gap is local, in the subset where it is largest), and ranked by the
     normalised residual mean square there: ``share = 1 - RMSE_with / RMSE_without`` (the issue's
     measure) and the noise-corrected ``excess_explained = 1 - (MS_with - 1) / (MS_without - 1)``
-    (capped at 1), MS the mean square of the noise-normalised residual.  A candidate *explains* the gap when
-    ``excess_explained >= explain_threshold`` (0.5).  When no single candidate does, pairs of
-    the best ``n_pair_candidates`` are fitted jointly.
+    (capped at 1), MS the mean square of the floor-normalised residual.  A candidate *explains* the gap when
+    the gap is significant and ``excess_explained >= explain_threshold`` (0.5).  When no single
+    candidate does, pairs of the best ``n_pair_candidates`` are fitted jointly.  Each entry has an
+    ``assessment``: ``explains``, ``explains part``, ``no improvement``, ``worsens the fit`` (held-out
+    RMSE up by more than 1 % and MS up by more than ``min_excess`` floors) or, when there is no
+    significant gap, ``no significant gap to explain``.  When most candidates worsen the fit, a
+    note says the gap may be an artefact of the data rather than a missing effect.
 
 Rollouts
     From logged states, the model is rolled out open loop under the logged inputs and winds
@@ -369,6 +392,75 @@ def _noise_floor(data, ev_base, r_base, st):
     return s, neff, sx, D
 
 
+def _resolution_floor(data: _Data, model: Model) -> np.ndarray:
+    """The residual channels (M, 10) [N, N m] the method itself produces on model-consistent data.
+
+    The nominal model is re-integrated (its own RK4 step, sub-stepped to at most 2.5 ms) over
+    short segments of the log, each from the logged state at the segment's start, under the
+    logged inputs held over each sample interval and the logged winds: a synthetic copy of the
+    log that the nominal model reproduces exactly (to integration error), on the log's own time
+    grid and along its manoeuvre.  Each segment spans ``4 K + 1`` samples, so that the windows
+    of ``2 K + 1`` centres fit inside it (segments are restarted from the log, so the copy never
+    drifts far from the flown trajectory, even on an unstable airframe).  The copy is pushed
+    through the same modulating-function derivative and model smoothing; what remains is the
+    method's own resolution (quadrature error and dynamics within a sample interval), which a
+    real gap must exceed as well as the noise floor.
+    """
+    nb, K, dt = data.nxb, data.K, data.dt
+    veh = model.vehicle
+    sub = max(1, int(math.ceil(dt / 2.5e-3 - 1e-9)))
+    step = model.step_function(dt, substeps=sub)
+    rows = list(range(3, 6)) + list(range(10, 13)) + list(range(13, nb))
+    xs, us, ws, ps = model.sym.x, model.sym.u, model.sym.w, model.sym.p
+    g = ca.Function("g_floor", [xs, us, ws, ps], [model.f(xs, us, ws, ps)[rows]])
+    pos = np.full(data.N, -1, int)                      # sample index -> row of centres
+    pos[data.centres] = np.arange(data.centres.size)
+    out = np.zeros((data.centres.size, len(CHANNELS)))
+    done = np.zeros(data.centres.size, bool)
+    groups = {}                                         # segment length -> start indices
+    for a, b in data.pieces:
+        n = b - a
+        if n < 2 * K + 1:
+            continue
+        Ls = min(4 * K + 1, n)
+        st_ = list(range(a, b - Ls + 1, Ls - 2 * K))
+        if st_[-1] != b - Ls:
+            st_.append(b - Ls)
+        groups.setdefault(Ls, []).extend(st_)
+    for Ls, starts in groups.items():
+        starts = np.asarray(starts, int)
+        S = starts.size
+        roll = step.mapaccum("roll_segment", Ls - 1).map(S)
+        idx = starts[:, None] + np.arange(Ls)[None, :]           # (S, Ls)
+        x0 = np.zeros((model.nx, S))
+        x0[:nb] = data.X[starts].T
+        Us = data.U[idx[:, :-1]].reshape(-1, model.nu).T
+        Ws = data.W[idx[:, :-1]].reshape(-1, 3).T
+        Xr = np.asarray(roll(x0, Us, Ws, np.zeros((model.np, S * (Ls - 1)))))
+        Xs = np.concatenate([x0[:nb].T[:, None, :], Xr[:nb].reshape(nb, S, Ls - 1).transpose(1, 2, 0)], axis=1)
+        Xa = np.zeros((model.nx, S * Ls))
+        Xa[:nb] = Xs.reshape(S * Ls, nb).T
+        G = np.asarray(g.map(S * Ls)(Xa, data.Ubar[idx].reshape(-1, model.nu).T, data.W[idx].reshape(-1, 3).T,
+                                     np.zeros((model.np, S * Ls)))).T.reshape(S, Ls, -1)
+        # windows of the centres inside each segment: (S, Ls - 2K, channel, 2K + 1)
+        Gw = np.lib.stride_tricks.sliding_window_view(G, 2 * K + 1, axis=1)
+        Xw = np.lib.stride_tricks.sliding_window_view(Xs[:, :, rows], 2 * K + 1, axis=1)
+        P = np.einsum("j,sncj->snc", data.h * dt, Gw)
+        Dm = np.einsum("j,sncj->snc", -data.dh * dt, Xw)
+        Rc = att.quat_to_dcm(Xs[:, K:Ls - K, 6:10].reshape(-1, 4)).reshape(S, Ls - 2 * K, 3, 3)
+        e = Dm - P
+        rF = veh.mass * np.einsum("snji,snj->sni", Rc, e[..., 0:3])
+        rM = e[..., 3:6] @ np.asarray(veh.inertia).T
+        rQ = veh.rotor_inertia * e[..., 6:]
+        r = np.concatenate([rF, rM, rQ], axis=-1)
+        ci = pos[idx[:, K:Ls - K]]                               # (S, Ls - 2K) centre rows
+        for srow in range(S):
+            m = (ci[srow] >= 0) & ~done[np.maximum(ci[srow], 0)]
+            out[ci[srow][m]] = r[srow][m]
+            done[ci[srow][m]] = True
+    return np.where(np.isfinite(out), out, 0.0)
+
+
 class _DataView:
     """The same log with other state values (for the noise draws)."""
 
@@ -381,11 +473,15 @@ class _DataView:
         self.Rc = att.quat_to_dcm(X[data.centres, 6:10])
 
 
-def _gap_stats(r, s, neff, idx, st, D=None):
-    """Per channel mean-square ratio F, z score, significance (noise floor of the subset ``idx``
-    from the noise draws ``D`` where given: the noise propagates differently in each regime)."""
+def _gap_stats(r, s, neff, idx, st, D=None, Rr=None):
+    """Per channel mean-square ratio F, z score, significance.  ``s`` is the floor (noise and
+    resolution combined); where the noise draws ``D`` and the resolution residual ``Rr`` are
+    given, the floor of the subset ``idx`` is taken from them instead (the noise propagates
+    differently in each regime, and the method's resolution differs too)."""
     if D is not None:
-        s = np.sqrt(np.mean(D[:, idx] ** 2, axis=(0, 1)))
+        sn2 = np.mean(D[:, idx] ** 2, axis=(0, 1))
+        sr2 = np.mean(Rr[idx] ** 2, axis=0) if Rr is not None else 0.0
+        s = np.sqrt(sn2 + sr2)
         s = np.where(s > 0, s, 1e-12)
     rn = r[idx] / s
     F = np.mean(rn ** 2, axis=0)
@@ -714,15 +810,26 @@ class DiagnosisResult:
     def summary(self) -> str:
         lines = [self.verdict]
         g = self.gap
-        lines.append(f"gap: normalised RMSE {g['rmse_normalised']:.3g} (1 = noise level); significant channels: "
+        lines.append(f"gap: normalised RMSE {g['rmse_normalised']:.3g} (1 = noise and resolution floor); "
+                     f"significant channels: "
                      f"{', '.join(g['significant_channels']) or 'none'}")
         h = self.where.get("headline", {})
         if h:
             lines.append(f"where: channel {h['channel']} ({', '.join(h['channels'])}), regime {h['regime']}")
-        lines.append("ranking (held-out):")
+        if self.significant:
+            lines.append("ranking (held-out):")
+        else:
+            lines.append("candidates (held-out; there is no significant gap, so any change a fit makes "
+                         "below the floor is fitting noise, not evidence):")
         for e in self.ranking[:10]:
-            lines.append(f"  {'+'.join(e['effects']):32s} share {e['share']:+.3f}  excess explained "
-                         f"{e['excess_explained']:+.3f}" + ("  (explains)" if e["explains"] else ""))
+            if self.significant:
+                lines.append(f"  {'+'.join(e['effects']):32s} share {e['share']:+.3f}  excess explained "
+                             f"{e['excess_explained']:+.3f}  ({e.get('assessment', '')})")
+            else:       # relative shares of a sub-floor residual mean nothing: show the mean squares
+                lines.append(f"  {'+'.join(e['effects']):32s} held-out mean square {e['gap_region_ms_without']:.3g} "
+                             f"-> {e['gap_region_ms_with']:.3g} (floor = 1)  ({e.get('assessment', '')})")
+        for n in self.notes:
+            lines.append(f"note: {n}")
         return "\n".join(lines)
 
     def report(self, directory, force: bool = False):
@@ -770,12 +877,57 @@ def _as_vehicle(vehicle, log):
     return load_vehicle(vehicle)
 
 
+def _input_hold(log: FlightLog, dt: float):
+    """Are the logged inputs held over each log interval, as the equation error assumes?  From the
+    control rate the log's sidecar gives (``settings.control_rate`` [Hz]) and the log's own sample
+    interval ``dt`` [s] (the rate the rows actually have, which the sidecar's ``log_rate`` should
+    match).  None when the sidecar does not say."""
+    sett = (log.meta or {}).get("settings") or {}
+    try:
+        cr = float(sett.get("control_rate"))
+    except (TypeError, ValueError):
+        return None
+    if not (cr > 0 and dt > 0):
+        return None
+    lr = 1.0 / dt
+    held = cr * dt <= 1 + 1e-3
+    out = {"control_rate": cr, "log_rate": lr, "sidecar_log_rate": sett.get("log_rate"), "held": bool(held),
+           "message": None}
+    if not held:
+        out["message"] = (f"the log's sidecar says control_rate {cr:g} Hz but the log has {lr:.4g} Hz: the logged "
+                          f"inputs hold for only {lr / cr:.2g} of each log interval (the controller changed them "
+                          f"between log rows, unlogged), so the equation error is biased (most in the rotor "
+                          f"torques Q_1..Q_4) and a gap found may be spurious; log at the control rate "
+                          f"(tailsitter-opt simulate --log-rate {cr:g})")
+    return out
+
+
 def _region_ms(r, s, region):
     rows, cols = region
     return float(np.mean((r[np.ix_(rows, cols)] / s[cols]) ** 2))
 
 
-def _ranking_entry(fit: _Fit, base_ms_test, base_r, data, s, st, region):
+#: held-out RMSE change [fraction] below which a candidate counts as changing nothing
+_NO_CHANGE = 0.01
+
+
+def _assessment(share, excess, explains, significant, ms_with, ms_without, min_excess):
+    """A candidate's effect on the held-out gap, in words.  It *worsens the fit* when the held-out
+    RMSE grows (by more than 1 %) and the growth of the mean square is itself a detectable amount
+    of the floor (more than ``min_excess``, the least gap the significance test counts); a change
+    far below the floor is no change at all."""
+    if share < -_NO_CHANGE and ms_with - ms_without > min_excess:
+        return "worsens the fit"
+    if not significant:
+        return "no significant gap to explain"
+    if explains:
+        return "explains"
+    if share > _NO_CHANGE and excess > 0:
+        return "explains part"
+    return "no improvement"
+
+
+def _ranking_entry(fit: _Fit, base_ms_test, base_r, data, s, st, region, significant=True):
     te = data.test
     ms_w = _region_ms(fit.r, s, region)
     ms_b = _region_ms(base_r, s, region)
@@ -798,7 +950,10 @@ def _ranking_entry(fit: _Fit, base_ms_test, base_r, data, s, st, region):
             "excess_explained_raw": float(excess_raw),
             "gap_region_ms_without": ms_b, "gap_region_ms_with": ms_w,
             "heldout_rmse_without": math.sqrt(base_ms_test), "heldout_rmse_with": fit.test_rmse,
-            "train_ms": fit.train_ms, "heldout_ms": ms_w, "explains": bool(excess >= st.explain_threshold),
+            "train_ms": fit.train_ms, "heldout_ms": ms_w,
+            "explains": bool(significant and excess >= st.explain_threshold),
+            "assessment": _assessment(share, excess, significant and excess >= st.explain_threshold, significant,
+                                      ms_w, ms_b, st.min_excess),
             "parameters": params, "identifiable": bool(np.all(fit.identifiable)), "channels": ch,
             "solver_status": fit.status, "nfev": fit.nfev, "fit_s": fit.fit_s}
 
@@ -854,6 +1009,10 @@ def diagnose(log, vehicle=None, candidates=None, *, settings: DiagnosisSettings 
     base = Model(vehicle)
     data = _Data(log, base, st)
     notes = []
+    hold = _input_hold(log, data.dt)
+    if hold is not None and not hold["held"]:
+        warnings.warn(hold["message"], UserWarning, stacklevel=2)
+        notes.append(hold["message"])
     if not data.has_wind:
         notes.append("the log has no wind columns: still air assumed")
     if len(data.pieces) > 1:
@@ -862,7 +1021,11 @@ def diagnose(log, vehicle=None, candidates=None, *, settings: DiagnosisSettings 
     ev0 = _Evaluator(base, data)
     G0, _ = ev0.G(base.p0)
     r0 = _measured_minus(data, base, G0)
-    s, neff, sx, Dn = _noise_floor(data, ev0, r0, st)
+    s_noise, neff, sx, Dn = _noise_floor(data, ev0, r0, st)
+    # the method's own resolution: the residual of a model-consistent synthetic copy of the log
+    Rr = _resolution_floor(data, base)
+    s_res = np.sqrt(np.mean(Rr ** 2, axis=0))
+    s = np.sqrt(s_noise ** 2 + s_res ** 2)           # the floor a real gap must exceed
     allidx = np.arange(r0.shape[0])
     cond = _flight_condition(data, base)
     regimes = _regime(cond, st)
@@ -870,7 +1033,7 @@ def diagnose(log, vehicle=None, candidates=None, *, settings: DiagnosisSettings 
     F, z, sig = _gap_stats(r0, s, neff, allidx, st)
     sub_sig = {}
     for nm, idx in subsets.items():
-        Fs, zs, sgs = _gap_stats(r0, s, neff, idx, st, Dn)
+        Fs, zs, sgs = _gap_stats(r0, s, neff, idx, st, Dn, Rr)
         sub_sig[nm] = {"significant_channels": [c for c, g in zip(CHANNELS, sgs) if g],
                        "ms_ratio": {c: float(v) for c, v in zip(CHANNELS, Fs)},
                        "z": {c: float(v) for c, v in zip(CHANNELS, zs)}, "n": int(idx.size)}
@@ -900,19 +1063,22 @@ def diagnose(log, vehicle=None, candidates=None, *, settings: DiagnosisSettings 
            "significant_channels": [c for c, g in zip(CHANNELS, sig) if g],
            "rmse_normalised": float(math.sqrt(np.mean((r0 / s) ** 2))),
            "heldout_rmse_normalised": math.sqrt(base_ms_test),
-           "channels": {c: {"rms": float(np.sqrt(np.mean(r0[:, j] ** 2))), "noise": float(s[j]),
+           "channels": {c: {"rms": float(np.sqrt(np.mean(r0[:, j] ** 2))), "noise": float(s_noise[j]),
+                            "resolution": float(s_res[j]), "floor": float(s[j]),
                             "ms_ratio": float(F[j]), "z": float(z[j]), "significant": bool(sig[j]),
                             "unit": CHANNEL_UNITS[c]} for j, c in enumerate(CHANNELS)},
            "test": (f"per channel, on all data and on each regime and near the ground: F = mean(r^2)/s^2 "
-                    f"against the noise floor s from {st.n_noise_draws} noise draws; significant if (F-1)/se > "
-                    f"{st.z_threshold} (se = sqrt(2/n_eff)) and F > 1 + {st.min_excess}"),
+                    f"against the floor s^2 = s_noise^2 + s_res^2 (noise from {st.n_noise_draws} noise draws; "
+                    f"resolution from the residual of a model-consistent re-integrated copy of the log); "
+                    f"significant if (F-1)/se > {st.z_threshold} (se = sqrt(2/n_eff)) and F > 1 + {st.min_excess}"),
            "subsets": sub_sig,
            "gap_region": {"channels": [CHANNELS[j] for j in gch], "subsets": region_name,
                           "n_heldout": int(rows.size)},
            "state_noise_estimate": {n: float(v) for n, v in zip(base.state_names[:data.nxb], sx)},
            "filter": f"Hann modulating window, {2 * data.K + 1} samples ({(2 * data.K + 2) * data.dt:.3f} s)",
            "n_samples": int(data.N), "n_centres": int(r0.shape[0]), "dt": data.dt,
-           "n_train": int(data.train.size), "n_heldout": int(data.test.size)}
+           "n_train": int(data.train.size), "n_heldout": int(data.test.size),
+           "input_hold": hold}
     timing = {"prepare_s": time.perf_counter() - T0}
 
     # ---- fits
@@ -924,7 +1090,7 @@ def diagnose(log, vehicle=None, candidates=None, *, settings: DiagnosisSettings 
     for c in it:
         fits[(c.name,)] = _fit([c], vehicle, data, s, st, noise=(sx, np.random.default_rng(st.seed + 1)))
     singles = sorted(fits.values(), key=lambda f: _region_ms(f.r, s, region))
-    ranking = [_ranking_entry(f, base_ms_test, r0, data, s, st, region) for f in singles]
+    ranking = [_ranking_entry(f, base_ms_test, r0, data, s, st, region, significant) for f in singles]
     best_single = ranking[0] if ranking else None
     if st.pairs and significant and ranking and not best_single["explains"] and len(singles) > 1:
         top = singles[:st.n_pair_candidates]
@@ -935,7 +1101,7 @@ def diagnose(log, vehicle=None, candidates=None, *, settings: DiagnosisSettings 
                 x0 = np.r_[a.p, b.p]
                 fits[(a.names[0], b.names[0])] = f = _fit(effs, vehicle, data, s, st, x0=x0,
                                                           noise=(sx, np.random.default_rng(st.seed + 2)))
-                ranking.append(_ranking_entry(f, base_ms_test, r0, data, s, st, region))
+                ranking.append(_ranking_entry(f, base_ms_test, r0, data, s, st, region, significant))
         ranking.sort(key=lambda e: e["gap_region_ms_with"])
     timing["fits_s"] = time.perf_counter() - T0 - timing["prepare_s"]
 
@@ -944,7 +1110,8 @@ def diagnose(log, vehicle=None, candidates=None, *, settings: DiagnosisSettings 
     top = ranking[0] if ranking else None
     head = where["headline"]
     if not significant:
-        verdict = "no significant gap: the model matches the log to within the noise level"
+        verdict = ("no significant gap: the model matches the log to within the noise level and the "
+                   "method's resolution")
         winner = []
     elif explained:
         winner = top["effects"]
@@ -956,6 +1123,18 @@ def diagnose(log, vehicle=None, candidates=None, *, settings: DiagnosisSettings 
         verdict = (f"no candidate explains the gap (best: {'+'.join(top['effects'])}, "
                    f"{100 * top['excess_explained']:.0f}% of the excess); the gap lies in "
                    f"{', '.join(head['channels'])}, mostly during {head['regime']}")
+    n_worse = sum(e["assessment"] == "worsens the fit" for e in ranking)
+    if significant and ranking and n_worse > len(ranking) / 2:
+        notes.append(f"{n_worse} of {len(ranking)} candidates worsen the held-out fit: the gap may be an artefact "
+                     f"of the data or its timing rather than a missing effect (the fits chase something that "
+                     f"does not generalise)")
+    if significant and ranking and ranking[0]["gap_region_ms_without"] < 1 + st.min_excess:
+        notes.append(f"the held-out blocks hardly contain the gap (held-out mean square "
+                     f"{ranking[0]['gap_region_ms_without']:.3g} of the floor's in the gap region): the candidates' "
+                     f"held-out scores cannot tell them apart; a longer log with the gap's conditions repeated "
+                     f"would")
+    if significant and hold is not None and not hold["held"]:
+        verdict += " [unreliable: the inputs are not held over the log interval; see notes]"
     gap_after = {}
     fwin = fits.get(tuple(top["effects"])) if top else None
     if fwin is not None:

@@ -82,8 +82,11 @@ def write_report(result, directory, force: bool = False) -> Path:
     ax.barh(names, [e["excess_explained"] for e in rk][::-1], color="#4a7bb7", label="excess explained")
     ax.barh(names, [e["share"] for e in rk][::-1], color="#e08a3c", height=0.4, label="share (1 - RMSE ratio)")
     ax.axvline(result.settings["explain_threshold"], color="k", ls=":", lw=1)
-    ax.set_xlim(min(-0.1, min([e["excess_explained"] for e in rk] + [0])), 1.05)
+    lowest = min([e["excess_explained"] for e in rk] + [e["share"] for e in rk] + [0])
+    ax.set_xlim(max(-1.0, min(-0.1, lowest - 0.05)), 1.05)     # a share below -1 (fit much worse) is cut at -1
     ax.set_xlabel("held-out share of the gap")
+    if not result.significant:
+        ax.set_title("no significant gap: the shares measure fitting noise only", fontsize=9)
     ax.legend(fontsize=7)
     fig.tight_layout()
     fig.savefig(d / "ranking.png", dpi=110)
@@ -140,17 +143,18 @@ def write_report(result, directory, force: bool = False) -> Path:
     L += ["## The gap", "",
           f"{g['n_samples']} samples at {1 / g['dt']:.0f} Hz; {g['filter']}; {g['n_train']} training and "
           f"{g['n_heldout']} held-out residual samples.  Test: {g['test']}.", "",
-          "| channel | RMS | noise floor | MS / noise MS | z | significant |", "|---|---|---|---|---|---|"]
+          "| channel | RMS | noise floor | resolution floor | MS / floor MS | z | significant |",
+          "|---|---|---|---|---|---|---|"]
     for c, v in g["channels"].items():
-        L.append(f"| {c} [{v['unit']}] | {v['rms']:.3g} | {v['noise']:.3g} | {v['ms_ratio']:.3g} | {v['z']:.3g} | "
-                 f"{'yes' if v['significant'] else ''} |")
+        L.append(f"| {c} [{v['unit']}] | {v['rms']:.3g} | {v['noise']:.3g} | {v.get('resolution', float('nan')):.3g} | "
+                 f"{v['ms_ratio']:.3g} | {v['z']:.3g} | {'yes' if v['significant'] else ''} |")
     h = result.where.get("headline", {})
     L += ["", "## Where it lies", "", f"Largest in **{h.get('channel')}** (then {', '.join(h.get('channels', [])[1:]) or '-'}), "
           f"mostly during **{h.get('regime')}**.", "", "![residuals](residuals.png)", "", "![regimes](regimes.png)", "",
           "| regime | seconds | " + " | ".join(CHANNELS) + " |", "|---|---|" + "---|" * len(CHANNELS)]
     for rg, v in byr.items():
         L.append(f"| {rg} | {v['seconds']:.1f} | " + " | ".join(f"{v['ms_ratio'][c]:.3g}" for c in CHANNELS) + " |")
-    L += ["", "(mean square of the residual over the noise floor's; 1 = noise only)", ""]
+    L += ["", "(mean square of the residual over the floor's, noise and resolution combined; 1 = floor only)", ""]
     wt = result.where.get("whiteness", {})
     if wt:
         L += ["Whiteness (residual decimated by the window; Ljung-Box, 10 lags): " +
@@ -163,14 +167,14 @@ def write_report(result, directory, force: bool = False) -> Path:
         L += [f"Strongest correlations of {h['channel']}: " + ", ".join(f"{k} {v:+.2f}" for _, k, v in top) +
               f"; best lag against rotor acceleration {row['rotor_acceleration_best_lag_s']:+.3f} s.", ""]
     L += ["## Which effect", "", "![ranking](ranking.png)", "",
-          "| rank | effect(s) | held-out share | excess explained | explains | parameters (95 % CI) |",
+          "| rank | effect(s) | held-out share | excess explained | assessment | parameters (95 % CI) |",
           "|---|---|---|---|---|---|"]
     for i, e in enumerate(rk, 1):
         ps = "; ".join(f"{q['name'].split('.', 1)[1]} = {q['value']:.4g} [{q['ci95'][0]:.4g}, {q['ci95'][1]:.4g}] {q['unit']}"
                        + ("" if q["identifiable"] else " (not identifiable)") + (" (at bound)" if q["at_bound"] else "")
                        for q in e["parameters"])
         L.append(f"| {i} | {'+'.join(e['effects'])} | {e['share']:.3f} | {e['excess_explained']:.3f} | "
-                 f"{'yes' if e['explains'] else ''} | {ps} |")
+                 f"{e.get('assessment', 'explains' if e['explains'] else '')} | {ps} |")
     ga = result.gap_after
     if ga:
         L += ["", f"## How far it shrinks ({'+'.join(ga['effects'])}{'' if ga['applied'] else ', best candidate, not explaining'})",

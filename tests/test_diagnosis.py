@@ -211,3 +211,61 @@ def test_selftest_reduced(veh):
     assert out["median_heldout_gap_shrink"] > 0.3
     assert out["no_effect"]["pass"] and out["outside_library"]["pass"]
     assert out["outside_library"]["channel"] == "M_y"
+
+
+# ----------------------------------------------------------------------------- noise-free simulator logs
+def _sim_log(veh, effects=(), p=None, log_rate=250.0, duration=15.0):
+    """A noise-free closed-loop fig11 flight (transition to cruise), its sidecar settings kept."""
+    r = tso.simulate(veh, "fig11", duration=duration, effects=effects, p=p, control_rate=250.0, log_rate=log_rate)
+    t, cols = r.log_columns(int(round(250.0 / log_rate)))          # the rows a log file at log_rate has
+    return FlightLog(t, {k: v for k, v in cols.items() if "." not in k}, {"settings": r.settings})
+
+
+def test_noise_free_nominal_simulator_log_has_no_significant_gap(veh):
+    """A log flown by the nominal model itself, with no sensor noise: the noise floor is ~0, so only
+    the method's measured resolution floor keeps numerical error from counting as a gap."""
+    from tailsitter_opt.effects_library import LIBRARY
+    log = _sim_log(veh)
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")            # inputs held over the log interval: no warning
+        res = diagnose(log, veh, rollouts=False)
+    assert len(res.ranking) >= len(LIBRARY)
+    assert not res.significant, res.summary()
+    assert res.verdict.startswith("no significant gap") and not res.explained and res.winner == []
+    assert res.gap["rmse_normalised"] < 1.5
+    # the resolution floor is measured, not guessed: on data the nominal model produced, the
+    # residual of the re-integrated synthetic copy reproduces the log's own residual
+    for c in ("F_x", "F_z", "M_y", "Q_1", "Q_4"):
+        ch = res.gap["channels"][c]
+        assert ch["noise"] < 1e-2 * ch["resolution"]          # the noise floor alone would flag it
+        assert ch["rms"] == pytest.approx(ch["resolution"], rel=0.05), (c, ch)
+    assert all(e["assessment"] in ("no significant gap to explain", "worsens the fit") for e in res.ranking)
+    assert "no significant gap, so any change a fit makes below the floor is fitting noise" in res.summary()
+
+
+def test_noise_free_log_with_hidden_effect_is_explained(veh):
+    e, p = selftest._truth_effect("cg_offset", veh)
+    log = _sim_log(veh, (e,), p)
+    res = diagnose(log, veh, ["rotor_scale", "cg_offset", "battery_sag"], rollouts=False)
+    assert res.significant and res.explained and res.winner == ["cg_offset"], res.summary()
+    top = res.ranking[0]
+    assert top["assessment"] == "explains" and top["excess_explained"] > 0.9
+    for q in top["parameters"]:
+        truth = selftest.TRUTH["cg_offset"][q["name"].split(".", 1)[1]]
+        assert q["value"] == pytest.approx(truth, abs=1e-4)
+    assert res.gap_after["significant_channels_after"] == []
+
+
+def test_inputs_not_held_over_the_log_interval_are_warned_about(tmp_path, veh):
+    """Control at 250 Hz logged at 125 Hz: the sidecar says so, the diagnosis warns and flags its
+    verdict (the unlogged mid-interval input change biases the rotor-torque channels)."""
+    log = _sim_log(veh, log_rate=125.0, duration=8.0)
+    path = tmp_path / "half.csv"
+    write_log(path, log.t, log.columns, meta=log.meta)
+    with pytest.warns(UserWarning, match="control_rate 250 Hz but the log has 125 Hz"):
+        res = diagnose(path, veh, ["cg_offset"], rollouts=False)
+    assert res.gap["input_hold"]["held"] is False
+    assert any("log at the control rate" in n for n in res.notes)
+    # the bias is real and shows in the rotor torques; the verdict says it is not to be trusted
+    assert res.significant and {"Q_1", "Q_2", "Q_3", "Q_4"} <= set(res.gap["significant_channels"])
+    assert "unreliable" in res.verdict
