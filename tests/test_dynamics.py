@@ -83,9 +83,9 @@ def test_torque_free_body_conserves_energy_and_momentum(veh):
     drift_L = max(np.linalg.norm(invariants(X[:, k])[1] - L0) for k in range(0, 10001, 100))
     qnorm = np.abs(np.linalg.norm(X[6:10], axis=0) - 1).max()
     assert np.allclose(X[13:17, -1], sig, rtol=1e-12)
-    assert drift_E / E0 < 1e-6, drift_E / E0
-    assert drift_L / np.linalg.norm(L0) < 1e-6
-    assert qnorm < 1e-8
+    assert drift_E / E0 < 1e-9, drift_E / E0              # measured 1e-14 (RK4, 1 ms)
+    assert drift_L / np.linalg.norm(L0) < 1e-9             # measured 2e-13
+    assert qnorm < 1e-10                                    # measured 2e-14, no renormalisation
     # the same run with the gyroscopic sign flipped would not conserve L: check the term's sign
     bd = m.eval_breakdown(x, u)
     assert np.allclose(bd["moment_gyroscopic"], -np.cross(x[10:13], h), atol=1e-12)
