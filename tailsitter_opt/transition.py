@@ -4,7 +4,7 @@
 states) as an optimal-control problem on the one model of :mod:`tailsitter_opt.dynamics`: the
 6-DOF rigid body with the quaternion attitude and the rotor-speed dynamics (17 states), the four
 PWM duties as controls.  The problem is transcribed either by direct collocation (Legendre,
-degree 3 by default) or by multiple shooting (explicit RK4 steps of ``model.f``), and solved with
+degree 2 by default) or by multiple shooting (explicit RK4 steps of ``model.f``), and solved with
 IPOPT.  The result is a :class:`Trajectory`; :meth:`Trajectory.closed_loop` flies it in the
 closed-loop simulator (:mod:`tailsitter_opt.simulation`) and reports the tracking error, and
 :func:`step_command_transition` flies the plain step command of the paper's Fig. 11 on the same
@@ -40,8 +40,18 @@ zero (``|q_x|, |q_z| <= sin(max_roll_yaw_deg / 2)``, default 5 deg); optionally
 Without a pitch-rate bound the minimum-time solutions are aggressive (bang-bang PWM; the
 back-transition flares past the vertical at several hundred deg/s).
 
-Speed: the NLP is built once per grid and set of options (start and end points are NLP
-parameters) and cached, so sweeps over the end pitch rebuild nothing.
+Speed: the decision variables are scaled (positions and velocities by 10, rates by 2, rotor
+speeds by 600 rad/s, energy by 200 J, time by 2 s), so IPOPT sees quantities of order one.  The
+derivatives are structured: the constraints of one interval, their Jacobian and the Hessian of
+their Lagrangian term are small SX Functions of the interval's own variables, mapped over the
+grid and scattered into the sparse NLP Jacobian and Hessian (given to ``nlpsol`` as ``jac_g`` and
+``hess_lag``); nothing of the size of the whole NLP is expanded to SX, so building takes a fraction
+of a second (it took 15 s with ``expand`` at N = 100) and the Hessian is still exact.  The NLP is
+built once per grid and set of options (start and end points are NLP parameters) and cached in
+the process, so sweeps over the end pitch rebuild nothing.  IPOPT: MUMPS with its own scaling
+off (the NLP is scaled already), adaptive barrier, ``tol`` 1e-6 (the default), ``mu_init`` 1e-3
+on a warm start.  ``stats["solve_s"]`` is IPOPT's own wall time (``t_wall_total`` of
+``solver.stats()``), summed over the stages.
 An optional wind (constant NED vector or a CasADi-compatible function of time and position)
 enters the model's disturbance input.
 
@@ -50,7 +60,7 @@ Initial guess and refinement
 The guess is a quasi-steady pitch schedule along the trim curve (:func:`tso.trim_curve`): pitch
 moves smoothly from the start to the end pitch; airspeed, rotor speeds and PWM follow the
 level-flight trim at the current pitch.  The problem is first solved on a coarse grid
-(``N // 4`` intervals) and its solution interpolated to the requested grid as the warm start.
+(12 intervals) and its solution interpolated to the requested grid as the warm start.
 
 Failure
 -------
@@ -292,13 +302,22 @@ class Trajectory:
         X[:, 6:10] /= np.linalg.norm(X[:, 6:10], axis=1, keepdims=True)
         return X
 
-    def feedforward(self, t) -> dict:
+    def feedforward(self, t, rotor_steady: bool = False) -> dict:
         """Reference for a tracking controller at times ``t`` [s].
 
-        Returns a dict of arrays: ``R_d`` (n,3,3) body-to-earth, ``omega_d`` (n,3) [rad/s] and
-        ``omegadot_d`` (n,3) [rad/s^2] (body, from ``model.f`` at the nodes, interpolated),
-        ``thrust`` (n,) total rotor thrust [N], ``position`` (n,3) [m], ``velocity`` (n,3) [m/s],
-        ``pwm`` (n,4).  After the end, the end values are held with zero rates.
+        Returns a dict of arrays: ``R_d`` (n,3,3) body-to-earth, ``quaternion`` (n,4),
+        ``omega_d`` (n,3) [rad/s] and ``omegadot_d`` (n,3) [rad/s^2] (body, from ``model.f`` at
+        the nodes, interpolated), ``thrust`` (n,) total rotor thrust [N], ``position`` (n,3) [m],
+        ``velocity`` (n,3) [m/s], ``pwm`` (n,4).  After the end, the end values are held with
+        zero rates.
+
+        With ``rotor_steady`` also ``thrust_cmd`` (n,) [N] and ``omegadot_cmd`` (n,3) [rad/s^2]:
+        the total thrust and the angular acceleration the vehicle would have at the trajectory's
+        state and PWM if the rotors ran at the STEADY speeds of that PWM (the rotor-speed rows of
+        ``model.f`` solved for zero by Newton's method, speeds >= 0).  A controller that inverts
+        a steady rotor model (thrust -> speed -> duty, as the simulator's mixer does) then
+        commands the trajectory's PWM, so the rotor lag (~50 ms) is compensated instead of
+        being tracked as an error.  After the end: the end thrust, zero angular acceleration.
         """
         t = np.atleast_1d(np.asarray(t, float))
         X = self.state_at(t)
@@ -309,9 +328,24 @@ class Trajectory:
         om[after] = 0.0
         omd[after] = 0.0
         thr = np.interp(t, self.t, self.thrust)
-        return {"R_d": att.quat_to_dcm(X[:, 6:10]), "omega_d": om, "omegadot_d": omd, "thrust": thr,
-                "position": X[:, 0:3], "velocity": X[:, 3:6], "pwm": self.control_at(t),
-                "quaternion": X[:, 6:10]}
+        out = {"R_d": att.quat_to_dcm(X[:, 6:10]), "omega_d": om, "omegadot_d": omd, "thrust": thr,
+               "position": X[:, 0:3], "velocity": X[:, 3:6], "pwm": self.control_at(t),
+               "quaternion": X[:, 6:10]}
+        if rotor_steady:
+            U = out["pwm"]
+            W = self.wind_at(t)
+            thr_c, omd_c = _steady_rotor_channels(self._model, X, U, W)
+            thr_c[after] = thr[after]
+            omd_c[after] = 0.0
+            out["thrust_cmd"], out["omegadot_cmd"] = thr_c, omd_c
+        return out
+
+    def wind_at(self, t) -> np.ndarray:
+        """Wind NED [m/s] at times ``t`` [s] (n,3), as the optimiser saw it at the nodes."""
+        t = np.atleast_1d(np.asarray(t, float))
+        if self.wind.ndim == 1:
+            return np.tile(self.wind, (t.size, 1))
+        return np.column_stack([np.interp(t, self.t, self.wind[:, j]) for j in range(3)])
 
     def to_log(self, path, overwrite: bool = False, dt: float | None = None):
         """Write the trajectory in the flight-log format (CSV + JSON sidecar).
@@ -347,9 +381,11 @@ class Trajectory:
         return write_log(path, t, cols, meta, overwrite=overwrite)
 
     def closed_loop(self, vehicle=None, mode: str = "altitude", dt: float = 0.002, tail_s: float = 1.0,
-                    **kwargs) -> dict:
+                    rotor_compensation: str = "steady", **kwargs) -> dict:
         """Fly this trajectory in the closed-loop simulator; see :func:`closed_loop_check`."""
-        return closed_loop_check(self, vehicle=vehicle, mode=mode, dt=dt, tail_s=tail_s, **kwargs)
+        return closed_loop_check(self, vehicle=vehicle, mode=mode, dt=dt, tail_s=tail_s,
+                                 rotor_compensation=rotor_compensation,
+                                 **kwargs)
 
 
 # =============================================================================================
@@ -400,8 +436,9 @@ class _Problem:
 
     def __init__(self, model, x0, xend_spec, N, method, degree, substeps, weights, smoothing,
                  T_bounds, band, pitch_rate_max, alpha_bounds, wind_fn, hessian, ipopt_options,
-                 max_iter, tol, verbose, expand=True, warm=False, u_bounds=(0.0, 1.0),
-                 lateral=None):
+                 max_iter, tol, verbose, warm=False, u_bounds=(0.0, 1.0),
+                 lateral=None, derivatives="structured"):
+        t_build = time.perf_counter()
         self.model, self.N, self.method, self.degree, self.substeps = model, N, method, degree, substeps
         nx, nu = model.nx, model.nu
         na = nx + 2
@@ -483,82 +520,151 @@ class _Problem:
             cone = ca.vertcat(ua[2] * math.cos(hi) - ua[0] * math.sin(hi),
                               ua[2] * math.cos(lo) - ua[0] * math.sin(lo)) / 10.0
             self.cone = ca.Function("cone", [xs, us, Ts, ss], [cone])
-        # --- NLP (MX with mapped interval functions)
+        # --- NLP, structured: per-interval SX functions (constraints, their Jacobian and the
+        # Hessian of their Lagrangian term) mapped over the grid and scattered into the global
+        # sparse matrices.  Nothing of the size of the whole NLP is ever built in SX, so the
+        # build takes about a second; the exact Hessian is still exact.
         nc = na * degree if method == "collocation" else 0
         self.nc = nc
-        zT_ = ca.MX.sym("T")
-        ZX = ca.MX.sym("X", na, N + 1)
-        ZC = ca.MX.sym("C", max(nc, 0), N) if nc else ca.MX(0, N)
-        ZU = ca.MX.sym("U", nu, N)
-        svec = ca.DM(np.arange(N) / N).T
-        P = ca.MX.sym("P", nx + 14)   # start state, end v (3), q (4), omega (3), sigma (4)
-        self.nP = nx + 14
-        Fm = F.map(N, "serial")
-        dfc, xe = Fm(ZX[:, :N], ZC, ZU, ca.repmat(zT_, 1, N), svec, ca.repmat(P[2], 1, N))
-        g = [ca.vec(ZX[:, 1:] - xe)]
-        lbg = [np.zeros(na * N)]
-        ubg = [np.zeros(na * N)]
-        if nc:
-            g.append(ca.vec(dfc))
-            lbg.append(np.zeros(nc * N))
-            ubg.append(np.zeros(nc * N))
-        self.n_dyn = sum(a.size for a in lbg)
-        if alpha_bounds is not None:
-            cm = self.cone.map(N + 1, "serial")
-            Xph = ZX * ca.repmat(Sx, 1, N + 1)
-            Uex = ca.horzcat(ZU, ZU[:, -1])
-            cv = cm(Xph, Uex, ca.repmat(zT_ * self.sT, 1, N + 1), ca.DM(np.arange(N + 1) / N).T)
-            g.append(ca.vec(cv))
-            lbg.append(np.tile([-np.inf, 0.0], N + 1))
-            ubg.append(np.tile([0.0, np.inf], N + 1))
-        # end conditions on the last node: velocity, attitude error, rates, rotor speeds
-        xN = ZX[:nx, N] * ca.DM(sx[:nx])
-        ge = []
+        self.nP = nx + 14       # start state, end v (3), q (4), omega (3), sigma (4)
+        nz = 1 + na * (N + 1) + nc * N + nu * N
+        self.nz = nz
+        oX, oC, oU = 1, 1 + na * (N + 1), 1 + na * (N + 1) + nc * N
+        # local variables of interval k: w = [zT, zx_k, zc_k, u_k, zx_k+1]
+        IDX = np.array([np.concatenate([[0], oX + na * k + np.arange(na), oC + nc * k + np.arange(nc),
+                                        oU + nu * k + np.arange(nu), oX + na * (k + 1) + np.arange(na)])
+                        for k in range(N)], dtype=np.int64).T           # (nw, N)
+        nw = IDX.shape[0]
+        ws, s_s, pd_s = ca.SX.sym("w", nw), ca.SX.sym("s"), ca.SX.sym("pd0")
+        zT_l, zx_l = ws[0], ws[1:1 + na]
+        zc_l = ws[1 + na:1 + na + nc]
+        u_l = ws[1 + na + nc:1 + na + nc + nu]
+        zn_l = ws[1 + na + nc + nu:]
+        dfc_l, xe_l = F(zx_l, zc_l, u_l, zT_l, s_s, pd_s)
+        gk = [zn_l - xe_l, dfc_l]
+        lbk = [np.zeros(na), np.zeros(nc)]
+        ubk = [np.zeros(na), np.zeros(nc)]
+        if alpha_bounds is not None:       # the alpha cone at node k (control of interval k)
+            gk.append(self.cone(zx_l * Sx, u_l, zT_l * self.sT, s_s))
+            lbk.append(np.array([-np.inf, 0.0]))
+            ubk.append(np.array([0.0, np.inf]))
+        gk = ca.vertcat(*gk)
+        mg = gk.numel()
+        lam_s = ca.SX.sym("lam", mg)
+        Gf = ca.Function("G_k", [ws, s_s, pd_s], [gk])
+        Jf = ca.Function("J_k", [ws, s_s, pd_s], [ca.jacobian(gk, ws)])
+        Hf = ca.Function("H_k", [ws, s_s, pd_s, lam_s], [ca.hessian(ca.dot(lam_s, gk), ws)[0]])
+        # global, small part in SX over the whole z: objective, end conditions, last-node cone
+        zs, Ps = ca.SX.sym("z", nz), ca.SX.sym("P", self.nP)
+        zxN = zs[oX + na * N:oX + na * (N + 1)]
+        xN = zxN[:nx] * ca.DM(sx[:nx])
         o = nx
-        qe = P[o + 3:o + 7]
+        qe = Ps[o + 3:o + 7]
         qconj = ca.vertcat(qe[0], -qe[1], -qe[2], -qe[3])
         qerr = att.quat_multiply(qconj, xN[6:10])
-        ge.append((xN[3:6] - P[o:o + 3]) / 1.0)
-        ge.append(qerr[1:4] * 10.0)
-        ge.append(xN[10:13] - P[o + 7:o + 10])
-        ge.append((xN[13:17] - P[o + 10:o + 14]) / 100.0)
-        g.append(ca.vertcat(*ge))
-        ne = 13
-        lbg.append(np.zeros(ne))
-        ubg.append(np.zeros(ne))
-        self.n_end = ne
-        # objective
-        EN = ZX[nx, N] * sx[nx]
-        HN = ZX[nx + 1, N] * sx[nx + 1]
-        Tph = zT_ * self.sT
-        J = weights.get("time", 0.0) * Tph + weights.get("energy", 0.0) * EN + weights.get("altitude", 0.0) * HN
-        dU = ZU[:, 1:] - ZU[:, :-1]
-        Jsm = smoothing * ca.sumsqr(dU)
-        self.J_parts = ca.Function("Jparts", [zT_, ZX, ZU], [J, Jsm])
-        z = ca.vertcat(zT_, ca.vec(ZX), ca.vec(ZC), ca.vec(ZU))
-        self.nz = z.numel()
-        self.lbg = np.concatenate(lbg)
-        self.ubg = np.concatenate(ubg)
+        ge = [xN[3:6] - Ps[o:o + 3], qerr[1:4] * 10.0, xN[10:13] - Ps[o + 7:o + 10],
+              (xN[13:17] - Ps[o + 10:o + 14]) / 100.0]
+        lbe, ube = [np.zeros(13)], [np.zeros(13)]
+        self.n_end = 13
+        if alpha_bounds is not None:
+            ge.append(self.cone(zxN * Sx, zs[oU + nu * (N - 1):oU + nu * N], zs[0] * self.sT, 1.0))
+            lbe.append(np.array([-np.inf, 0.0]))
+            ube.append(np.array([0.0, np.inf]))
+        ge = ca.vertcat(*ge)
+        EN = zxN[nx] * sx[nx]
+        HN = zxN[nx + 1] * sx[nx + 1]
+        Jobj = weights.get("time", 0.0) * zs[0] * self.sT + weights.get("energy", 0.0) * EN \
+            + weights.get("altitude", 0.0) * HN
+        ZUs = ca.reshape(zs[oU:oU + nu * N], nu, N)
+        Jsm = smoothing * ca.sumsqr(ZUs[:, 1:] - ZUs[:, :-1])
+        self._J_fun = ca.Function("Jparts", [zs], [Jobj, Jsm])
+        lf_s, le_s = ca.SX.sym("lam_f"), ca.SX.sym("lam_e", ge.numel())
+        Eg = ca.Function("E", [zs, Ps], [ge])
+        Ej = ca.Function("E_jac", [zs, Ps], [ca.jacobian(ge, zs)])
+        Lg = lf_s * (Jobj + Jsm) + ca.dot(le_s, ge)
+        Eh = ca.Function("E_hess", [zs, Ps, lf_s, le_s], [ca.triu(ca.hessian(Lg, zs)[0])])
+        fF = ca.Function("f", [zs], [Jobj + Jsm])
+        gfF = ca.Function("grad_f", [zs], [Jobj + Jsm, ca.gradient(Jobj + Jsm, zs)])
+        ng = mg * N + ge.numel()
+        self.lbg = np.concatenate([np.tile(np.concatenate(lbk), N)] + lbe)
+        self.ubg = np.concatenate([np.tile(np.concatenate(ubk), N)] + ube)
+        # --- MX assembly
+        z, P = ca.MX.sym("z", nz), ca.MX.sym("P", self.nP)
+        lf, lg = ca.MX.sym("lam_f"), ca.MX.sym("lam_g", ng)
+        W = ca.reshape(z[IDX.ravel("F").tolist()], nw, N)
+        svec = ca.DM(np.arange(N) / N).T
+        PD = ca.repmat(P[2], 1, N)
+        g_all = ca.vertcat(ca.vec(Gf.map(N, "serial")(W, svec, PD)), Eg(z, P))
+
+        def scatter(nrow, blocks):
+            """blocks: (values MX dense column, rows, cols) -> sparse MX summing duplicates."""
+            rows = np.concatenate([b[1] for b in blocks]).astype(np.int64)
+            cols = np.concatenate([b[2] for b in blocks]).astype(np.int64)
+            sp, mp = ca.Sparsity.triplet(nrow, nz, rows.tolist(), cols.tolist(), True)
+            keep = [b[3] for b in blocks]
+            vals = ca.vertcat(*[b[0] for b in blocks])
+            sel = np.concatenate(keep)
+            A = ca.DM(ca.Sparsity.triplet(sp.nnz(), vals.numel(), list(map(int, mp)), sel.tolist()),
+                      1.0)
+            return ca.MX(sp, ca.mtimes(A, vals))
+
+        # Jacobian
+        spJ = Jf.sparsity_out(0)
+        rJ, cJ = (np.asarray(a) for a in spJ.get_triplet())
+        Jm = Jf.map(N, "serial")(W, svec, PD)
+        kk = np.repeat(np.arange(N), rJ.size)
+        nnzJ = rJ.size
+        blk_J = (Jm.nz[:], np.tile(rJ, N) + mg * kk, IDX[np.tile(cJ, N), kk], np.arange(nnzJ * N))
+        spE = Ej.sparsity_out(0)
+        rE, cE = (np.asarray(a) for a in spE.get_triplet())
+        blk_E = (Ej(z, P).nz[:], rE + mg * N, cE, nnzJ * N + np.arange(rE.size))
+        jac = scatter(ng, [blk_J, blk_E])
+        # Hessian of the Lagrangian (upper triangle)
+        spH = Hf.sparsity_out(0)
+        rH, cH = (np.asarray(a) for a in spH.get_triplet())
+        LAM = ca.reshape(lg[:mg * N], mg, N)
+        Hm = Hf.map(N, "serial")(W, svec, PD, LAM)
+        kk = np.repeat(np.arange(N), rH.size)
+        gr, gc = IDX[np.tile(rH, N), kk], IDX[np.tile(cH, N), kk]
+        up = np.flatnonzero(gr <= gc)
+        blk_H = (Hm.nz[:], gr[up], gc[up], up)
+        spEh = Eh.sparsity_out(0)
+        rEh, cEh = (np.asarray(a) for a in spEh.get_triplet())
+        blk_Eh = (Eh(z, P, lf, lg[mg * N:]).nz[:], rEh, cEh, rH.size * N + np.arange(rEh.size))
+        hess = scatter(nz, [blk_H, blk_Eh])
+        self.n_dyn = (na + nc) * N
         self._bound_args = (T_bounds, band, pitch_rate_max, lateral, u_bounds)
         self.set_points(x0, xend_spec)
-        nlp = {"x": z, "p": P, "f": J + Jsm, "g": ca.vertcat(*g)}
-        opts = {"print_time": False, "ipopt.print_level": 5 if verbose else 0, "ipopt.sb": "yes",
-                "ipopt.max_iter": int(max_iter), "ipopt.tol": float(tol),
+        nlp = {"x": z, "p": P, "f": fF(z), "g": g_all}
+        fun_opts = {}
+        jac_fun = ca.Function("nlp_jac_g", [z, P], [g_all, jac], ["x", "p"], ["g", "jac_g_x"], fun_opts)
+        gf_fun = ca.Function("nlp_grad_f", [z, P], list(gfF(z)), ["x", "p"], ["f", "grad_f_x"], fun_opts)
+        opts = {"print_time": False, "record_time": True, "ipopt.print_level": 5 if verbose else 0,
+                "ipopt.sb": "yes", "ipopt.max_iter": int(max_iter), "ipopt.tol": float(tol),
                 "ipopt.linear_solver": "mumps", "ipopt.mu_strategy": "adaptive",
                 # MUMPS' own scaling/permutation hurts here (the NLP is scaled already): measured
                 # 10 vs 450 iterations on the same problem
-                "ipopt.mumps_permuting_scaling": 0, "ipopt.mumps_scaling": 0, "expand": bool(expand)}
+                "ipopt.mumps_permuting_scaling": 0, "ipopt.mumps_scaling": 0,
+                "jac_g": jac_fun, "grad_f": gf_fun}
         if warm:
             opts.update(_WARM)
         if hessian == "limited-memory":
             opts["ipopt.hessian_approximation"] = "limited-memory"
-        elif hessian != "exact":
+        elif hessian == "exact":
+            opts["hess_lag"] = ca.Function("nlp_hess_l", [z, P, lf, lg], [hess],
+                                           ["x", "p", "lam_f", "lam_g"], ["triu_hess_gamma_x_x"], fun_opts)
+        else:
             raise ValueError(f"hessian must be 'exact' or 'limited-memory', got {hessian!r}")
+        if derivatives == "expand":     # the flat alternative (benchmark baseline): whole NLP in SX
+            for k in ("jac_g", "grad_f", "hess_lag"):
+                opts.pop(k, None)
+            opts["expand"] = True
+        elif derivatives != "structured":
+            raise ValueError(f"derivatives must be 'structured' or 'expand', got {derivatives!r}")
         for k, v in (ipopt_options or {}).items():
-            opts[k if k.startswith("ipopt.") or k in ("expand", "print_time") else f"ipopt.{k}"] = v
-        t0 = time.perf_counter()
+            opts[k if k.startswith("ipopt.") or k in ("print_time",) else f"ipopt.{k}"] = v
         self.solver = ca.nlpsol("transition", "ipopt", nlp, opts)
-        self.build_s = time.perf_counter() - t0
+        self.build_s = time.perf_counter() - t_build
 
     def set_points(self, x0, xend_spec):
         """Start state and end condition (NLP parameters and bounds; no rebuild)."""
@@ -755,15 +861,46 @@ def _fine_defects(model, T, X, U, wind_fn, M=20):
     return np.abs(Xe - X[1:, :model.nx])
 
 
+_STEADY_CACHE: dict = {}
+
+
+def _steady_rotor_channels(model, X, U, W):
+    """Total thrust [N] and angular acceleration [rad/s^2] at the steady rotor speeds of the PWM.
+
+    For each sample, the rotor speeds solve ``sigma_dot = 0`` (rows 13:17 of ``model.f``) at the
+    sample's state, PWM and wind (Newton, started at the sample's rotor speeds), clipped at 0;
+    then ``thrust`` (model output) and ``omega_dot`` (``model.f``) are evaluated there.
+    """
+    hit = _STEADY_CACHE.get(id(model))
+    if hit is None or hit[0] is not model:
+        xs, us, ws, sg = ca.SX.sym("x", model.nx), ca.SX.sym("u", model.nu), ca.SX.sym("w", 3), ca.SX.sym("s", 4)
+        p = ca.DM(model.p0) if model.np else ca.DM.zeros(0)
+        res = model.f(ca.vertcat(xs[:13], sg, xs[17:]), us, ws, p)[13:17]
+        rf = ca.rootfinder("steady_rotors", "newton", {"x": sg, "p": ca.vertcat(xs, us, ws), "g": res},
+                           {"abstol": 1e-9, "error_on_fail": False})
+        hit = (model, rf)
+        _STEADY_CACHE[id(model)] = hit
+    rf = hit[1]
+    n = X.shape[0]
+    P = np.tile(np.asarray(model.p0, float).reshape(-1, 1), (1, n))
+    S = np.asarray(rf.map(n)(X[:, 13:17].T, np.vstack([X.T, U.T, W.T]))).T
+    Xs = X.copy()
+    Xs[:, 13:17] = np.maximum(S, 0.0)
+    outs = model.outputs.map(n)(Xs.T, U.T, W.T, P)
+    thr = np.maximum(np.asarray(outs[model.output_names.index("thrust")]), 0.0).sum(axis=0).ravel()
+    omd = np.asarray(model.f.map(n)(Xs.T, U.T, W.T, P))[10:13].T
+    return thr, omd
+
+
 # =============================================================================================
 # Public entry point
 # =============================================================================================
 def optimize_transition(vehicle, start="hover", end=12.0, objective="min-time", *, method="collocation",
-                        N=100, degree=2, substeps=2, duration=None, altitude_band=(1.0, 1.0),
+                        N=100, degree=2, substeps=None, duration=None, altitude_band=(1.0, 1.0),
                         pitch_rate_max_deg=None, alpha_bounds_deg=None, wind=None, smoothing=1e-3,
                         pwm_bounds=(0.0, 1.0), max_roll_yaw_deg=5.0, start_altitude=10.0, refine=True, N_coarse=None, initial_guess=None,
                         hessian="exact", max_iter=1000, tol=1e-6, ipopt_options=None, effects=(),
-                        model=None, on_failure="raise", defect_tol=1e-2, expand=None,
+                        model=None, on_failure="raise", defect_tol=1e-2,
                         verbose=False) -> Trajectory:
     """Optimise a transition between two trim points (or states) on the full model.
 
@@ -784,6 +921,11 @@ def optimize_transition(vehicle, start="hover", end=12.0, objective="min-time", 
         interval).
     N : int
         Number of control intervals (PWM constant on each).
+    degree : int
+        Collocation polynomial degree (Legendre points), default 2.
+    substeps : int or None
+        RK4 steps per shooting interval; None: 1 for ``N >= 40``, else 2.  (The independent
+        fine-integration check below guards the accuracy either way.)
     duration : None, float or (float, float)
         Duration [s]: free in (0.2, 30) s (None), fixed (float) or bounded (tuple).
     altitude_band : float or (float, float)
@@ -808,7 +950,9 @@ def optimize_transition(vehicle, start="hover", end=12.0, objective="min-time", 
     start_altitude : float
         Start height [m] for trim-point starts.
     refine : bool
-        Solve a coarse grid first (``N_coarse``, default ``max(10, N // 4)``) and warm-start.
+        Solve a coarse grid first (``N_coarse``, default ``min(12, N // 2)``, at least 4) and warm-start
+        (measured at N = 100: 12 coarse intervals give the lowest total IPOPT time, 1.4 s vs 1.6 s
+        with 25 and 2.7 s without the coarse stage).
     initial_guess : Trajectory, optional
         Warm start from a previous result (interpolated to this grid); skips the coarse stage.
     hessian : {"exact", "limited-memory"}
@@ -822,10 +966,6 @@ def optimize_transition(vehicle, start="hover", end=12.0, objective="min-time", 
         fine RK4 integration (20 steps) of ``model.f`` from the previous node over one interval,
         relative to reference magnitudes 1 m (position), 1 m/s (velocity), 0.1 (quaternion),
         1 rad/s (rates) and 100 rad/s (rotor speeds).  The default 1e-2 is 1 % of those per interval.
-    expand : bool or None
-        Expand the NLP to SX before IPOPT (faster iterations, slower build).  None: True for
-        collocation, False for multiple shooting (measured at N=20: the expanded RK4 Hessian takes
-        40 s to build and gains nothing per iteration).
     verbose : bool
         Print the IPOPT log.
 
@@ -850,13 +990,14 @@ def optimize_transition(vehicle, start="hover", end=12.0, objective="min-time", 
         raise ValueError(f"N (number of intervals) must be >= 4, got {N}")
     if not 1 <= int(degree) <= 9:
         raise ValueError(f"degree must be in 1..9, got {degree}")
-    if int(substeps) < 1:
-        raise ValueError(f"substeps must be >= 1, got {substeps}")
+    if substeps is not None and int(substeps) < 1:
+        raise ValueError(f"substeps must be >= 1 or None, got {substeps}")
+
+    def steps(n):   # RK4 steps per shooting interval
+        return int(substeps) if substeps is not None else (1 if n >= 40 else 2)
     if smoothing < 0:
         raise ValueError(f"smoothing must be >= 0, got {smoothing}")
     weights = _objective_weights(objective)
-    if expand is None:
-        expand = method == "collocation"
     ulo, uhi = (float(b) for b in pwm_bounds)
     if not 0.0 <= ulo < uhi <= 1.0:
         raise ValueError(f"pwm_bounds: need 0 <= low < high <= 1, got {pwm_bounds}")
@@ -914,7 +1055,7 @@ def optimize_transition(vehicle, start="hover", end=12.0, objective="min-time", 
     if max_roll_yaw_deg is not None and not 0 < max_roll_yaw_deg <= 180:
         raise ValueError(f"max_roll_yaw_deg must be in (0, 180] deg or None, got {max_roll_yaw_deg}")
     lat = None if max_roll_yaw_deg is None else math.sin(math.radians(max_roll_yaw_deg) / 2)
-    common = dict(expand=expand, u_bounds=(ulo, uhi), lateral=lat, weights=weights, smoothing=float(smoothing), T_bounds=T_bounds, band=band,
+    common = dict(u_bounds=(ulo, uhi), lateral=lat, weights=weights, smoothing=float(smoothing), T_bounds=T_bounds, band=band,
                   pitch_rate_max=prm, alpha_bounds=ab, wind_fn=wind_fn, hessian=hessian,
                   wind_key=("const", tuple(np.asarray(wind_desc).ravel())) if isinstance(wind_desc, np.ndarray)
                   else ("fn", id(wind)),
@@ -932,10 +1073,10 @@ def optimize_transition(vehicle, start="hover", end=12.0, objective="min-time", 
         X[0, :model.nx] = x0
         guess = (T, X, C, U)
     else:
-        Nc = int(N_coarse) if N_coarse else max(10, N // 4)
+        Nc = int(N_coarse) if N_coarse else max(4, min(12, N // 2))
         if refine and Nc < N:
             guess_c = _quasi_steady_guess(model, vehicle, p_start, p_end, x0, T0, Nc, method, degree)
-            pc = _get_problem(model, x0, xend_spec, Nc, method, degree, substeps, **common)
+            pc = _get_problem(model, x0, xend_spec, Nc, method, degree, steps(Nc), **common)
             zc, stc = pc.solve(pc.pack(*guess_c))
             stc["build_s"] = pc.build_s
             stages.append(stc)
@@ -946,7 +1087,7 @@ def optimize_transition(vehicle, start="hover", end=12.0, objective="min-time", 
                 guess = _quasi_steady_guess(model, vehicle, p_start, p_end, x0, T0, N, method, degree)
         else:
             guess = _quasi_steady_guess(model, vehicle, p_start, p_end, x0, T0, N, method, degree)
-    prob = _get_problem(model, x0, xend_spec, N, method, degree, substeps,
+    prob = _get_problem(model, x0, xend_spec, N, method, degree, steps(N),
                         warm=len(stages) > 0 or initial_guess is not None, **common)
     z, st = prob.solve(prob.pack(*guess))
     st["build_s"] = prob.build_s
@@ -959,7 +1100,7 @@ def optimize_transition(vehicle, start="hover", end=12.0, objective="min-time", 
                             dict(start=p_start.label, end=p_end.label, start_pitch_deg=math.degrees(p_start.pitch),
                                  end_pitch_deg=math.degrees(p_end.pitch), end_airspeed_mps=p_end.airspeed,
                                  N=N, method=method, degree=degree if method == "collocation" else None,
-                                 substeps=substeps if method == "shooting" else None,
+                                 substeps=steps(N) if method == "shooting" else None,
                                  altitude_band_m=list(band), duration_bounds_s=list(T_bounds),
                                  pitch_rate_max_deg=pitch_rate_max_deg,
                                  alpha_bounds_deg=None if ab is None else list(alpha_bounds_deg),
@@ -1034,7 +1175,7 @@ def _make_trajectory(model, prob, T, X, C, U, weights, method, st, stages, wind_
              "stages": [{k: v for k, v in s.items()} for s in stages],
              "n_variables": int(prob.nz), "n_constraints": int(prob.lbg.size),
              "_quad": X[:, nx:], "_omegadot": xdot[:, 10:13]}
-    J, Jsm = (float(v) for v in prob.J_parts(T / prob.sT, (X / prob.sx).T, U.T))
+    J, Jsm = (float(v) for v in prob._J_fun(prob.pack(T, X, C, U)))
     stats["smoothing_term"] = Jsm
     return Trajectory(t=t, x=Xs, u=U, state_names=list(model.state_names), input_names=list(model.input_names),
                       euler_zxy=eul, airspeed=V, alpha=alpha, power=power, thrust=thrust,
@@ -1072,36 +1213,47 @@ def _cruise_reached(t, pitch, speed, target_pitch, target_speed, start_speed, pi
     return _settled_time(t, ok_p & ok_v)
 
 
-def _default_gains(filter_wn):
-    from .controller import ControllerGains
-    return ControllerGains(filter_wn=float(filter_wn))
-
-
 def closed_loop_check(traj: Trajectory, vehicle=None, mode: str = "altitude", dt: float = 0.002, tail_s: float = 1.0,
-                      gains=None, filter_wn: float = 20.0, lead: bool = True, band=None) -> dict:
+                      gains=None, rotor_compensation: str = "steady", rotor_lead_s: float = 0.04,
+                      band=None) -> dict:
     """Fly an optimised trajectory in the closed-loop simulator and measure the tracking.
 
-    With the simulator's present interface (Euler set points through its command filter, altitude
-    hold) the reference is: pitch set point = the trajectory's pitch, advanced by the command
-    filter's group delay ``2 / filter_wn`` (``lead``), roll and yaw 0, altitude set point = the
-    trajectory's ``p_d(t)``; after the end the end values are held for ``tail_s``.  The flight
-    starts at the trajectory's initial position, velocity and attitude.
+    The trajectory is handed to the simulator as a reference (:class:`tailsitter_opt.commands.Reference`,
+    from :meth:`Trajectory.feedforward`): the SO(3) attitude controller gets the trajectory's
+    attitude ``R_d``, body rates ``omega_d`` and angular accelerations ``omegadot_d`` as
+    feed-forward (the command filter is bypassed), the collective gets the trajectory's total
+    rotor thrust plus a PID correction on the altitude error (``mode="altitude"``) or, with
+    ``mode="position"``, also a horizontal PD on the position error (along the thrust axis into
+    the collective, normal to it by tilting ``R_d``).  The flight starts exactly at the
+    trajectory's initial state, body rates and rotor speeds included.  After the end, the end
+    attitude and thrust are held for ``tail_s`` and the position reference moves on at the end
+    velocity.
 
     Parameters
     ----------
     traj : Trajectory
     vehicle : Vehicle, optional
         Default: the trajectory's model's vehicle.
-    mode : {"altitude"}
-        ``"position"`` (full position tracking) needs simulator support not present yet.
+    mode : {"altitude", "position"}
+        Altitude hold only, or full position tracking.
     dt : float
-        Physics step [s] (control at 250 Hz).
+        Physics step [s] (control at 250 Hz); also the sampling step of the reference.
     tail_s : float
         Simulated time after the end of the trajectory [s].
     gains : ControllerGains, optional
-        Default: the simulator's gains with ``filter_wn``.
-    filter_wn : float
-        Command-filter natural frequency [rad/s] when ``gains`` is not given.
+        Default: the simulator's gains.
+    rotor_compensation : {"steady", "lead", "none"}
+        How the ``thrust`` and ``omegadot_d`` channels account for the rotor lag (~50 ms: the
+        controller commands PWM for STEADY rotor speeds, the rotors follow with a lag).
+        ``"steady"`` (default): the thrust and angular acceleration the vehicle would have at
+        the trajectory's PWM with the rotors at their steady speeds
+        (:meth:`Trajectory.feedforward` with ``rotor_steady``), so the controller's inversion
+        returns the trajectory's PWM; ``"lead"``: the trajectory's own thrust and angular
+        acceleration sampled ``rotor_lead_s`` ahead (a cruder fix, suggested by the simulator
+        notes); ``"none"``: the trajectory's own values at ``t`` (the rotor lag shows as
+        tracking error).  Measured figures for the three are in ``benchmarks/bench_transition.py``.
+    rotor_lead_s : float
+        Advance [s] of the two channels for ``rotor_compensation="lead"``.
     band : (loss, gain) [m], optional
         Altitude band to check (default: the trajectory's).
 
@@ -1109,34 +1261,41 @@ def closed_loop_check(traj: Trajectory, vehicle=None, mode: str = "altitude", dt
     -------
     dict
         ``max_altitude_error_m`` (max ``|p_d - p_d,ref(t)|`` over the trajectory), ``max_altitude_deviation_m``
-        (max ``|h - h0|`` over trajectory + tail), ``inside_band`` (bool), ``attitude_rms_deg`` (RMS of the
-        rotation angle between flown and reference attitude over the trajectory), ``attitude_max_deg``,
+        (max ``|h - h0|`` over trajectory + tail), ``altitude_change_min_m``/``_max_m``, ``inside_band`` (bool),
+        ``band_margin_m`` (smallest distance to the band's edges, negative if it leaves it),
+        ``attitude_rms_deg`` (RMS of the rotation angle between flown and reference attitude over
+        the trajectory), ``attitude_max_deg``, ``max_position_error_m`` (3-D, over the trajectory),
         ``final_speed_error_mps`` (ground speed at the trajectory's end minus the reference),
         ``final_pitch_error_deg``, ``time_to_cruise_s`` (see :func:`step_command_transition`),
-        ``mode``, ``lead_s``, and ``sim`` (the :class:`SimResult`).
+        ``pwm_min``, ``pwm_max``, ``pwm_saturated_fraction`` (share of control samples with a
+        duty at 0 or 1), ``mode``, ``rotor_compensation`` and ``sim`` (the :class:`SimResult`).
     """
     from . import simulation as sim
-    from .commands import CommandSet, Table
+    from .commands import Reference
     if mode not in ("altitude", "position"):
         raise ValueError(f"mode must be 'altitude' or 'position', got {mode!r}")
-    if mode == "position":
-        raise NotImplementedError("full position tracking needs a reference-trajectory input in the simulator "
-                                  "(requested: see /work/notes/requests_transition.md); use mode='altitude'")
+    if rotor_compensation not in ("steady", "lead", "none"):
+        raise ValueError(f"rotor_compensation must be 'steady', 'lead' or 'none', got {rotor_compensation!r}")
+    if not (math.isfinite(rotor_lead_s) and 0.0 <= rotor_lead_s <= 0.5):
+        raise ValueError(f"rotor_lead_s must lie in [0, 0.5] s, got {rotor_lead_s}")
+    if not dt > 0:
+        raise ValueError(f"dt must be positive [s], got {dt}")
     vehicle = vehicle if vehicle is not None else traj._model.vehicle
-    gains = gains if gains is not None else _default_gains(filter_wn)
-    lead_s = 2.0 / gains.filter_wn if lead else 0.0
     T = traj.duration_s
-    tt = np.concatenate([traj.t, [T + tail_s + 1.0]])
-    pitch = np.concatenate([np.unwrap(traj.euler_zxy[:, 0]), [traj.euler_zxy[-1, 0]]])
-    pd = np.concatenate([traj.x[:, 2], [traj.x[-1, 2]]])
-    cmds = CommandSet(pitch=Table(tuple(tt - lead_s), tuple(pitch)), roll=0.0, yaw=0.0,
-                      altitude=Table(tuple(tt), tuple(pd)))
+    tr = np.union1d(traj.t, np.arange(0.0, T, dt))
+    ff = traj.feedforward(tr, rotor_steady=rotor_compensation == "steady")
+    thrust, omd = ff["thrust"], ff["omegadot_d"]
+    if rotor_compensation == "steady":
+        thrust, omd = ff["thrust_cmd"], ff["omegadot_cmd"]
+    elif rotor_compensation == "lead":
+        ahead = traj.feedforward(tr + rotor_lead_s)
+        thrust, omd = ahead["thrust"], ahead["omegadot_d"]
+    ref = Reference(t=tr, quaternion=ff["quaternion"], omega_d=ff["omega_d"], omegadot_d=omd, thrust=thrust,
+                    position=ff["position"], velocity=ff["velocity"], mode=mode)
     x0 = traj.x[0]
-    eul0 = np.degrees(traj.euler_zxy[0])
-    scen = sim.Scenario("optimised_transition", cmds, duration=T + tail_s, initial_euler_deg=tuple(eul0),
-                        initial_position=tuple(x0[0:3]), initial_velocity=tuple(x0[3:6]),
-                        wind=tuple(np.atleast_2d(traj.wind)[0]),
-                        description="optimised transition flown as pitch/altitude set points")
+    scen = sim.Scenario.from_reference(ref, name="optimised_transition", tail_s=tail_s, initial_state=x0,
+                                       wind=tuple(np.atleast_2d(traj.wind)[0]),
+                                       description=f"optimised transition flown as a reference ({mode} mode)")
     res = sim.simulate(vehicle, scen, gains=gains, physics_rate=round(1.0 / dt), control_rate=250.0,
                        log_rate=125.0)
     t = res.t
@@ -1146,10 +1305,10 @@ def closed_loop_check(traj: Trajectory, vehicle=None, mode: str = "altitude", dt
     Rfl = att.quat_to_dcm(res.x[:, 6:10])
     ang = np.degrees(_rotation_angle(Rref, Rfl))
     alt_err = np.abs(res.x[:, 2] - Xref[:, 2])
+    pos_err = np.linalg.norm(res.x[:, 0:3] - Xref[:, 0:3], axis=1)
     dh = -(res.x[:, 2] - x0[2])
     band = tuple(traj.problem["altitude_band_m"]) if band is None else band
-    k_end = int(np.searchsorted(t, T))
-    k_end = min(k_end, len(t) - 1)
+    k_end = min(int(np.searchsorted(t, T)), len(t) - 1)
     sp_fl = np.linalg.norm(res.x[k_end, 3:6])
     sp_ref = np.linalg.norm(traj.x[-1, 3:6])
     eul = res.euler
@@ -1157,16 +1316,21 @@ def closed_loop_check(traj: Trajectory, vehicle=None, mode: str = "altitude", dt
     V_end = float(np.linalg.norm(traj.x[-1, 3:6]))
     V_start = float(np.linalg.norm(traj.x[0, 3:6]))
     tcr = _cruise_reached(t, eul[:, 0], np.linalg.norm(res.x[:, 3:6], axis=1), th_end, V_end, V_start, 1.0, 0.05)
-    return {"mode": mode, "lead_s": lead_s, "filter_wn": gains.filter_wn,
+    u = np.asarray(res.u)
+    return {"mode": mode, "rotor_compensation": rotor_compensation,
+            "rotor_lead_s": float(rotor_lead_s) if rotor_compensation == "lead" else 0.0,
             "max_altitude_error_m": float(alt_err[inside].max()),
+            "max_position_error_m": float(pos_err[inside].max()),
             "max_altitude_deviation_m": float(np.abs(dh).max()),
             "altitude_change_min_m": float(dh.min()), "altitude_change_max_m": float(dh.max()),
             "inside_band": bool(dh.min() >= -band[0] and dh.max() <= band[1]),
+            "band_margin_m": float(min(dh.min() + band[0], band[1] - dh.max())),
             "attitude_rms_deg": float(np.sqrt(np.mean(ang[inside] ** 2))),
             "attitude_max_deg": float(ang[inside].max()),
             "final_speed_error_mps": float(sp_fl - sp_ref),
             "final_pitch_error_deg": float(np.degrees(eul[k_end, 0] - th_end)),
-            "time_to_cruise_s": tcr, "pwm_min": float(res.u.min()), "pwm_max": float(res.u.max()),
+            "time_to_cruise_s": tcr, "pwm_min": float(u.min()), "pwm_max": float(u.max()),
+            "pwm_saturated_fraction": float(np.mean(np.any((u <= 1e-6) | (u >= 1 - 1e-6), axis=1))),
             "sim": res}
 
 
@@ -1232,6 +1396,8 @@ def register_cli(sub):
     p.add_argument("--pitch-rate-max", type=float, default=None, help="bound on |pitch rate| [deg/s]")
     p.add_argument("--vehicle", default=None, help="vehicle TOML file (default: the built-in vehicle)")
     p.add_argument("--no-closed-loop", action="store_true", help="skip the closed-loop check")
+    p.add_argument("--track", default="altitude", choices=["altitude", "position"],
+                   help="closed-loop check: altitude hold or full position tracking (default altitude)")
     p.add_argument("--plot", default=None, help="save a figure (side view, attitude, airspeed, PWM) to this file")
     p.add_argument("--log", default=None, help="save the trajectory as a flight log (CSV + JSON sidecar)")
     p.add_argument("--force", action="store_true", help="overwrite existing --plot/--log files")
@@ -1275,7 +1441,7 @@ def run(args) -> int:
     out = tr.summary()
     if not args.no_closed_loop:
         try:
-            cl = tr.closed_loop(veh)
+            cl = tr.closed_loop(veh, mode=args.track)
             step = step_command_transition(veh, args.to_pitch, back=args.back)
             out["closed_loop"] = {k: v for k, v in cl.items() if k != "sim"}
             out["step_command"] = {k: v for k, v in step.items() if k != "sim"}

@@ -81,12 +81,32 @@ def test_min_time_no_longer_than_step_command(veh, model, gentle_col):
     assert gentle_col.duration_s <= step["time_to_cruise_s"]
 
 
-def test_closed_loop_stays_in_altitude_band(veh, gentle_col):
-    cl = gentle_col.closed_loop(veh)
+@pytest.mark.parametrize("mode", ["altitude", "position"])
+def test_closed_loop_stays_in_altitude_band(veh, gentle_col, mode):
+    # the optimum rides the band's edge (min-time trades height for speed), so the margin left
+    # is the tracking error: feed-forward of R_d, omega_d, omegadot_d and thrust (at the steady
+    # rotor speeds of the trajectory's PWM) from the exact initial state
+    cl = gentle_col.closed_loop(veh, mode=mode)
     assert cl["inside_band"], (cl["altitude_change_min_m"], cl["altitude_change_max_m"])
-    assert cl["max_altitude_error_m"] < 0.5
-    assert cl["attitude_rms_deg"] < 5.0
-    assert math.isfinite(cl["final_speed_error_mps"])
+    assert cl["band_margin_m"] > 0.04, cl["band_margin_m"]
+    assert cl["max_altitude_error_m"] < 0.12
+    assert cl["attitude_rms_deg"] < 1.5 and cl["attitude_max_deg"] < 3.0
+    assert abs(cl["final_speed_error_mps"]) < 0.8
+    assert cl["max_position_error_m"] < 0.2
+    assert cl["pwm_saturated_fraction"] == 0.0
+    assert math.isfinite(cl["time_to_cruise_s"])
+
+
+def test_rotor_compensation_beats_plain_feedforward(veh, gentle_col):
+    # without accounting for the ~50 ms rotor lag the same reference is tracked worse
+    good = gentle_col.closed_loop(veh, rotor_compensation="steady")
+    plain = gentle_col.closed_loop(veh, rotor_compensation="none")
+    assert good["attitude_rms_deg"] < 0.5 * plain["attitude_rms_deg"]
+    assert good["max_altitude_error_m"] < plain["max_altitude_error_m"]
+    with pytest.raises(ValueError, match="rotor_compensation"):
+        gentle_col.closed_loop(veh, rotor_compensation="magic")
+    with pytest.raises(ValueError, match="mode"):
+        gentle_col.closed_loop(veh, mode="attitude")
 
 
 def test_back_transition_ends_in_hover(veh, model):
