@@ -38,7 +38,7 @@ from pathlib import Path
 
 import numpy as np
 
-__all__ = ["FlightLog", "read_log", "write_log", "REQUIRED", "UNITS", "FORMAT"]
+__all__ = ["FlightLog", "read_log", "write_log", "read_csv_columns", "REQUIRED", "UNITS", "FORMAT"]
 
 FORMAT = "tailsitter_opt.flightlog/1"
 REQUIRED = (["t", "p_n", "p_e", "p_d", "v_n", "v_e", "v_d", "q_w", "q_x", "q_y", "q_z",
@@ -165,27 +165,38 @@ def validate(t, columns, source="flight log", gap_factor=5.0):
     return gaps
 
 
-def read_log(path) -> FlightLog:
-    """Read and validate a flight log CSV (and its JSON sidecar, if present)."""
+def read_csv_columns(path, kind: str = "flight log") -> dict:
+    """Columns of a numeric CSV file with one header line (``#`` comment lines allowed anywhere).
+
+    Returns ``{name: 1-D float array}``; raises ValueError naming the file for a duplicate column
+    or a row whose field count differs from the header's.
+    """
     path = Path(path)
     if not path.is_file():
-        raise FileNotFoundError(f"flight log not found: {path}")
+        raise FileNotFoundError(f"{kind} not found: {path}")
     with path.open() as fh:
-        header = fh.readline()
-        while header.startswith("#"):
-            header = fh.readline()
-    names = [h.strip() for h in header.strip().split(",")]
-    if "t" not in names:
-        raise ValueError(f"{path}: missing required column 't' (header: {names[:8]}...)")
+        lines = [ln for ln in fh if ln.strip() and not ln.lstrip().startswith("#")]
+    if not lines:
+        raise ValueError(f"{path}: no header line")
+    names = [h.strip() for h in lines[0].strip().split(",")]
     if len(set(names)) != len(names):
         dup = sorted({n for n in names if names.count(n) > 1})
         raise ValueError(f"{path}: duplicate column(s) {dup}")
-    data = np.genfromtxt(path, delimiter=",", skip_header=1, comments="#", dtype=float)
-    data = np.atleast_2d(data)
+    if len(lines) < 2:
+        raise ValueError(f"{path}: no data rows")
+    data = np.atleast_2d(np.genfromtxt(lines[1:], delimiter=",", dtype=float))
     if data.shape[1] != len(names):
         raise ValueError(f"{path}: rows have {data.shape[1]} fields, header has {len(names)}")
-    cols = {n: data[:, i] for i, n in enumerate(names) if n != "t"}
-    t = data[:, names.index("t")]
+    return {n: data[:, i] for i, n in enumerate(names)}
+
+
+def read_log(path) -> FlightLog:
+    """Read and validate a flight log CSV (and its JSON sidecar, if present)."""
+    path = Path(path)
+    cols = read_csv_columns(path, "flight log")
+    if "t" not in cols:
+        raise ValueError(f"{path}: missing required column 't' (header: {list(cols)[:8]}...)")
+    t = cols.pop("t")
     gaps = validate(t, cols, source=str(path))
     meta = {}
     side = path.with_suffix(".json")

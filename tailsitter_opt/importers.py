@@ -200,18 +200,9 @@ def read_bench_log(path_or_columns) -> BenchLog:
     if isinstance(path_or_columns, dict):
         cols, src = {k: np.asarray(v, float) for k, v in path_or_columns.items()}, "bench log"
     else:
+        from .flightlog import read_csv_columns
         path = Path(path_or_columns)
-        if not path.is_file():
-            raise FileNotFoundError(f"bench log not found: {path}")
-        with path.open() as fh:
-            header = fh.readline()
-            while header.startswith("#"):
-                header = fh.readline()
-        names = [h.strip() for h in header.strip().split(",")]
-        data = np.atleast_2d(np.genfromtxt(path, delimiter=",", skip_header=1, comments="#", dtype=float))
-        if data.shape[1] != len(names):
-            raise ValueError(f"{path}: rows have {data.shape[1]} fields, header has {len(names)}")
-        cols, src = {n: data[:, i] for i, n in enumerate(names)}, str(path)
+        cols, src = read_csv_columns(path, "bench log"), str(path)
     if "sigma" not in cols and "rpm" in cols:
         if np.nanmax(np.abs(cols["rpm"])) < 300:
             raise ValueError(f"{src}: column 'rpm' peaks at {np.nanmax(np.abs(cols['rpm'])):.0f}: is it rev/s or "
