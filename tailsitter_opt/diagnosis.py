@@ -1189,6 +1189,9 @@ def register_cli(sub):
     ap.add_argument("--force", action="store_true", help="overwrite an existing report")
     ap.add_argument("--candidates", metavar="A,B", help="library effects to try (default: all)")
     ap.add_argument("--no-rollouts", action="store_true", help="skip the rollout errors")
+    ap.add_argument("--bench", action="store_true",
+                    help="LOG is a propulsion bench log (airspeed, rpm, voltage, current, thrust, torque): "
+                         "diagnose it against the propeller and motor model alone")
     ap.add_argument("--json", action="store_true", help="print the JSON report on stdout")
     ap.set_defaults(func=run)
     sp = sub.add_parser("diagnose-selftest", help="withheld-effect check of the diagnosis",
@@ -1211,6 +1214,8 @@ def run(args) -> int:
             raise UsageError(f"--candidates: unknown effect(s) {bad}; the library has {list(LIBRARY)}")
     if args.report and Path(args.report).exists() and any(Path(args.report).iterdir()) and not args.force:
         raise UsageError(f"--report: {args.report} exists and is not empty; pass --force to overwrite")
+    if args.bench:
+        return _run_bench(args)
     res = diagnose(args.log, args.vehicle, cands, rollouts=not args.no_rollouts, progress=not args.json)
     if args.report:
         res.report(args.report, force=True)
@@ -1220,6 +1225,37 @@ def run(args) -> int:
         print(res.summary())
         if args.report:
             print(f"report: {Path(args.report) / 'report.md'}")
+    return 0
+
+
+def _run_bench(args) -> int:
+    """``diagnose --bench``: a propulsion bench log against the propeller and motor model."""
+    import json as _json
+
+    from .cli import UsageError, emit_json
+    from .importers import BENCH_CANDIDATES, diagnose_bench, read_bench_log
+    from .vehicle import load_vehicle
+    cands = None
+    if args.candidates:
+        cands = [c.strip() for c in args.candidates.split(",") if c.strip()]
+        bad = [c for c in cands if c not in BENCH_CANDIDATES]
+        if bad:
+            raise UsageError(f"--candidates: unknown bench effect(s) {bad}; bench candidates: {list(BENCH_CANDIDATES)}")
+    out = _clean(diagnose_bench(read_bench_log(args.log), load_vehicle(args.vehicle), cands))
+    if args.report:
+        d = Path(args.report)
+        d.mkdir(parents=True, exist_ok=True)
+        (d / "bench_diagnosis.json").write_text(_json.dumps(out, indent=1, default=str))
+    if args.json:
+        emit_json(out)
+    else:
+        print(out["verdict"])
+        for r in out["ranking"]:
+            pars = ", ".join(f"{q['name']} = {q['value']:.4g} {q['unit']}" for q in r["parameters"])
+            share = r["share"] if r["share"] is not None else float("nan")
+            print(f"  {'+'.join(r['effects']):<22} share {share:+.3f}  {'explains' if r['explains'] else ''}  {pars}")
+        if args.report:
+            print(f"report: {Path(args.report) / 'bench_diagnosis.json'}")
     return 0
 
 

@@ -170,7 +170,7 @@ def test_cli_diagnose_json_and_report(tmp_path, veh, capsys):
 
 
 # ----------------------------------------------------------------------------- bench logs
-def test_bench_log_thrust_scale_is_found(veh):
+def test_bench_log_thrust_scale_is_found(veh, tmp_path):
     from tailsitter_opt.importers import diagnose_bench, read_bench_log
     from tailsitter_opt.dynamics import _rotor_models
     prop = _rotor_models(veh)
@@ -192,6 +192,17 @@ def test_bench_log_thrust_scale_is_found(veh):
     assert lo <= 0.9 <= hi
     with pytest.raises(ValueError, match="current"):
         read_bench_log({k: v for k, v in cols.items() if k != "current"})
+    # the same log through the CLI, as a CSV file
+    import json
+    import subprocess
+    import sys
+    path = tmp_path / "bench.csv"
+    names = list(cols)
+    np.savetxt(path, np.column_stack([cols[n] for n in names]), delimiter=",", header=",".join(names), comments="")
+    r = subprocess.run([sys.executable, "-m", "tailsitter_opt", "diagnose", str(path), "--bench", "--json"],
+                       capture_output=True, text=True)
+    assert r.returncode == 0, r.stderr
+    assert json.loads(r.stdout)["ranking"][0]["effects"] == ["thrust_scale"]
 
 
 def test_ulog_frame_conversion_maps_px4_hover_to_pitch_90():
