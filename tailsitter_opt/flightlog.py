@@ -165,11 +165,12 @@ def validate(t, columns, source="flight log", gap_factor=5.0):
     return gaps
 
 
-def read_csv_columns(path, kind: str = "flight log") -> dict:
+def read_csv_columns(path, kind: str = "flight log", required=()) -> dict:
     """Columns of a numeric CSV file with one header line (``#`` comment lines allowed anywhere).
 
-    Returns ``{name: 1-D float array}``; raises ValueError naming the file for a duplicate column
-    or a row whose field count differs from the header's.
+    Returns ``{name: 1-D float array}``; raises ValueError naming the file for a missing
+    ``required`` column (checked on the header, before the rows are parsed), a duplicate column,
+    or a row that is not numeric or whose field count differs from the header's.
     """
     path = Path(path)
     if not path.is_file():
@@ -182,9 +183,18 @@ def read_csv_columns(path, kind: str = "flight log") -> dict:
     if len(set(names)) != len(names):
         dup = sorted({n for n in names if names.count(n) > 1})
         raise ValueError(f"{path}: duplicate column(s) {dup}")
+    missing = [c for c in required if c not in names]
+    if missing:
+        raise ValueError(f"{path}: missing required column(s) {missing}; is this a {kind}? "
+                         f"(header starts {names[:6]})")
     if len(lines) < 2:
         raise ValueError(f"{path}: no data rows")
-    data = np.atleast_2d(np.genfromtxt(lines[1:], delimiter=",", dtype=float))
+    try:
+        data = np.atleast_2d(np.genfromtxt(lines[1:], delimiter=",", dtype=float))
+    except ValueError as e:
+        first = str(e).strip().splitlines()[-1].strip()
+        raise ValueError(f"{path}: rows do not match the {len(names)}-column header ({first}); "
+                         f"a {kind} is plain numeric CSV") from None
     if data.shape[1] != len(names):
         raise ValueError(f"{path}: rows have {data.shape[1]} fields, header has {len(names)}")
     return {n: data[:, i] for i, n in enumerate(names)}
@@ -193,9 +203,7 @@ def read_csv_columns(path, kind: str = "flight log") -> dict:
 def read_log(path) -> FlightLog:
     """Read and validate a flight log CSV (and its JSON sidecar, if present)."""
     path = Path(path)
-    cols = read_csv_columns(path, "flight log")
-    if "t" not in cols:
-        raise ValueError(f"{path}: missing required column 't' (header: {list(cols)[:8]}...)")
+    cols = read_csv_columns(path, "flight log", required=REQUIRED)
     t = cols.pop("t")
     gaps = validate(t, cols, source=str(path))
     meta = {}

@@ -63,3 +63,17 @@ def test_time_gap_is_kept_with_a_warning(tmp_path):
     with pytest.warns(UserWarning, match="gap"):
         log = read_log(p)
     assert log.gaps and log.gaps[0][1] - log.gaps[0][0] > 1.0
+
+
+def test_not_a_flight_log(tmp_path):
+    p = tmp_path / "trim.csv"
+    p.write_text("pitch_deg,airspeed_mps\n10,13.8\n")
+    with pytest.raises(ValueError, match=r"missing required column\(s\) \['t', 'p_n'"):
+        read_log(p)
+    t, cols = columns(5)
+    q = write_log(tmp_path / "a.csv", t, cols)
+    lines = q.read_text().splitlines()
+    lines[3] = lines[3] + ',"x,y"'
+    q.write_text("\n".join(lines) + "\n")
+    with pytest.raises(ValueError, match="rows do not match"):
+        read_log(q)
