@@ -64,9 +64,45 @@ def _field(d, *names):
     return None
 
 
+def _times(d):
+    """Sample times [s] of a topic: ``timestamp_sample`` (when the sensor sample was taken) where
+    the topic has it and it is set, else ``timestamp`` (publication time)."""
+    ts = d.data.get("timestamp_sample")
+    if ts is not None and np.all(ts > 0):
+        return np.asarray(ts, float) * 1e-6
+    return np.asarray(d.data["timestamp"], float) * 1e-6
+
+
+def _continuous_quaternions(q):
+    """Flip the signs of the rows of ``q`` (N, 4) so that consecutive quaternions lie in the same
+    hemisphere (q and -q are the same attitude; linear interpolation needs them on one side)."""
+    q = np.array(q, float)
+    s = np.sign(np.einsum("ij,ij->i", q[1:], q[:-1]))
+    s[s == 0] = 1.0
+    q[1:] *= np.cumprod(s)[:, None]
+    return q
+
+
+def _esc_index(es, motor):
+    """ESC slot of PX4 motor index ``motor`` (0-based): the slot whose ``actuator_function`` is
+    Motor<motor+1> (PX4 code 101 + motor) where the log reports the functions, else ``motor``."""
+    for k in range(8):
+        f = es.data.get(f"esc[{k}].actuator_function")
+        if f is None:
+            return motor
+        if f.size and int(np.median(f)) == 101 + motor:
+            return k
+    return motor
+
+
 def read_ulog(path, rate: float = 100.0, frame: str = "multicopter", motor_map=(0, 1, 2, 3),
               pwm_range=(1000.0, 2000.0), t_start=None, t_end=None) -> FlightLog:
     """Convert a PX4 ULog file into a flight log (see the module docstring).
+
+    Sample times are each topic's ``timestamp_sample`` where it has one (attitude, rates,
+    position), else ``timestamp``.  Quaternion signs are made continuous before interpolation.
+    ESC slots are matched to motors by ``esc[k].actuator_function`` where the log has it.
+    ``actuator_motors.control`` NaN (PX4: motor stopped / disarmed) is read as 0.
 
     Parameters
     ----------
@@ -75,7 +111,11 @@ def read_ulog(path, rate: float = 100.0, frame: str = "multicopter", motor_map=(
     frame : {"multicopter", "fixed_wing"}   the log's body frame (tail-sitter convention)
     motor_map : 4 ints   PX4 motor index of rotors 1..4
     pwm_range : (min, max) [us]   PWM mapped to duty 0..1 (``actuator_outputs`` only)
-    t_start, t_end : float [s], optional   time window (log time)
+    t_start, t_end : float [s], optional   time window (log time: ULog timestamps in seconds)
+
+    Returns
+    -------
+    FlightLog   ``t`` [s] from 0; ``meta["log_time_offset_s"]`` is the log time of row 0 [s].
 
     Raises
     ------
@@ -88,76 +128,88 @@ def read_ulog(path, rate: float = 100.0, frame: str = "multicopter", motor_map=(
         raise ImportError("reading PX4 ULog files needs pyulog: pip install 'tailsitter_opt[ulog]'") from e
     if frame not in ("multicopter", "fixed_wing"):
         raise ValueError(f"frame must be 'multicopter' or 'fixed_wing', got {frame!r}")
+    if not rate > 0:
+        raise ValueError(f"rate must be positive [Hz], got {rate!r}")
+    if len(motor_map) != 4:
+        raise ValueError(f"motor_map needs 4 PX4 motor indices (rotors 1..4), got {list(motor_map)}")
     path = Path(path)
     if not path.is_file():
         raise FileNotFoundError(f"ULog file not found: {path}")
     ulog = ULog(str(path))
 
-    def need(name):
-        d = _topic(ulog, name)
-        if d is None:
-            raise ValueError(f"{path}: ULog has no topic '{name}' (needed for the flight log)")
-        return d
+    def need(*names):
+        for name in names:
+            d = _topic(ulog, name)
+            if d is not None:
+                return d
+        alt = " or ".join(f"'{n}'" for n in names)
+        raise ValueError(f"{path}: ULog has no topic {alt} (needed for the flight log)")
+
+    def col(d, name, what):
+        if name not in d.data:
+            raise ValueError(f"{path}: {d.name} has no field '{name}' ({what})")
+        return np.asarray(d.data[name], float)
 
     series = {}
     lp = need("vehicle_local_position")
-    tl = lp.data["timestamp"] * 1e-6
+    tl = _times(lp)
     for src, dst in (("x", "p_n"), ("y", "p_e"), ("z", "p_d"), ("vx", "v_n"), ("vy", "v_e"), ("vz", "v_d")):
-        if src not in lp.data:
-            raise ValueError(f"{path}: vehicle_local_position has no field '{src}'")
-        series[dst] = (tl, np.asarray(lp.data[src], float))
+        series[dst] = (tl, col(lp, src, "NED position / velocity"))
     va = need("vehicle_attitude")
-    ta = va.data["timestamp"] * 1e-6
-    q = np.column_stack([va.data[f"q[{i}]"] for i in range(4)]).astype(float)
+    ta = _times(va)
+    q = np.column_stack([col(va, f"q[{i}]", "attitude quaternion, scalar first") for i in range(4)])
+    q = q / np.linalg.norm(q, axis=1, keepdims=True)
     av = _topic(ulog, "vehicle_angular_velocity")
     if av is not None:
-        tw = av.data["timestamp"] * 1e-6
-        w = np.column_stack([av.data[f"xyz[{i}]"] for i in range(3)]).astype(float)
+        tw = _times(av)
+        w = np.column_stack([col(av, f"xyz[{i}]", "body rates") for i in range(3)])
     else:
-        sc = need("sensor_combined")
-        tw = sc.data["timestamp"] * 1e-6
-        w = np.column_stack([sc.data[f"gyro_rad[{i}]"] for i in range(3)]).astype(float)
+        sc = need("vehicle_angular_velocity", "sensor_combined")
+        tw = _times(sc)
+        w = np.column_stack([col(sc, f"gyro_rad[{i}]", "gyro rates") for i in range(3)])
     if frame == "multicopter":
         R = att.quat_to_dcm(q) @ MC_TO_PKG
         q = att.dcm_to_quat(R)
         w = w @ MC_TO_PKG          # omega_pkg = A^T omega_mc, row-wise
+    q = _continuous_quaternions(q)
     for i, n in enumerate(("q_w", "q_x", "q_y", "q_z")):
         series[n] = (ta, q[:, i])
     for i, n in enumerate(("omega_x", "omega_y", "omega_z")):
         series[n] = (tw, w[:, i])
     es = need("esc_status")
-    te = es.data["timestamp"] * 1e-6
+    te = _times(es)
     for i, m in enumerate(motor_map):
-        rpm = _field(es, f"esc[{m}].esc_rpm")
-        if rpm is None:
-            raise ValueError(f"{path}: esc_status has no field 'esc[{m}].esc_rpm' (rotor speed of rotor {i + 1})")
+        k = _esc_index(es, m)
+        rpm = col(es, f"esc[{k}].esc_rpm", f"rotor speed of rotor {i + 1}, PX4 motor {m}")
         series[f"sigma_{i + 1}"] = (te, np.abs(rpm) * 2 * math.pi / 60)
     am = _topic(ulog, "actuator_motors")
     if am is not None:
-        tm = am.data["timestamp"] * 1e-6
+        tm = _times(am)
         for i, m in enumerate(motor_map):
-            series[f"pwm_{i + 1}"] = (tm, np.clip(np.asarray(am.data[f"control[{m}]"], float), 0, 1))
+            c = col(am, f"control[{m}]", f"normalised command of rotor {i + 1}")
+            series[f"pwm_{i + 1}"] = (tm, np.clip(np.nan_to_num(c, nan=0.0), 0, 1))
     else:
-        ao = need("actuator_outputs")
-        tm = ao.data["timestamp"] * 1e-6
+        ao = need("actuator_motors", "actuator_outputs")
+        tm = _times(ao)
         lo, hi = pwm_range
         for i, m in enumerate(motor_map):
-            series[f"pwm_{i + 1}"] = (tm, np.clip((np.asarray(ao.data[f"output[{m}]"], float) - lo) / (hi - lo), 0, 1))
+            c = col(ao, f"output[{m}]", f"PWM [us] of rotor {i + 1}")
+            series[f"pwm_{i + 1}"] = (tm, np.clip((np.nan_to_num(c, nan=lo) - lo) / (hi - lo), 0, 1))
     bs = _topic(ulog, "battery_status")
     if bs is not None:
-        tb = bs.data["timestamp"] * 1e-6
-        series["battery_voltage"] = (tb, np.asarray(bs.data["voltage_v"], float))
+        tb = _times(bs)
+        series["battery_voltage"] = (tb, col(bs, "voltage_v", "battery voltage"))
         if "current_a" in bs.data:
             series["battery_current"] = (tb, np.asarray(bs.data["current_a"], float))
     wd = _topic(ulog, "wind") or _topic(ulog, "wind_estimate")
     if wd is not None:
-        tv = wd.data["timestamp"] * 1e-6
-        series["wind_n"] = (tv, np.asarray(wd.data["windspeed_north"], float))
-        series["wind_e"] = (tv, np.asarray(wd.data["windspeed_east"], float))
+        tv = _times(wd)
+        series["wind_n"] = (tv, col(wd, "windspeed_north", "wind estimate"))
+        series["wind_e"] = (tv, col(wd, "windspeed_east", "wind estimate"))
         series["wind_d"] = (tv, np.zeros(tv.size))
     required = ["p_n", "v_n", "q_w", "omega_x", "sigma_1", "pwm_1"]
-    t0 = max(series[n][0][0] for n in required)
-    t1 = min(series[n][0][-1] for n in required)
+    t0 = max(series[n][0].min() for n in required)
+    t1 = min(series[n][0].max() for n in required)
     if t_start is not None:
         t0 = max(t0, t_start)
     if t_end is not None:
@@ -167,14 +219,15 @@ def read_ulog(path, rate: float = 100.0, frame: str = "multicopter", motor_map=(
     t = np.arange(t0, t1, 1.0 / rate)
     cols = {}
     for n, (ts, v) in series.items():
-        o = np.argsort(ts)
+        o = np.argsort(ts, kind="stable")
         cols[n] = np.interp(t, ts[o], v[o])
     qn = np.sqrt(sum(cols[c] ** 2 for c in ("q_w", "q_x", "q_y", "q_z")))
     for c in ("q_w", "q_x", "q_y", "q_z"):
         cols[c] = cols[c] / qn
     gaps = validate(t, cols, source=str(path))
     return FlightLog(t - t[0], cols, {"source": f"PX4 ULog {path.name}", "frame": frame,
-                                      "motor_map": list(motor_map)}, gaps, str(path))
+                                      "motor_map": list(motor_map), "log_time_offset_s": float(t[0]),
+                                      "rate_hz": float(rate)}, gaps, str(path))
 
 
 # ============================================================================ bench logs
