@@ -7,7 +7,8 @@ PX4 ULog (optional extra ``ulog``: ``pip install tailsitter_opt[ulog]``, i.e. py
     ``actuator_outputs`` PWM in microseconds, mapped with ``pwm_range``), and where present
     ``battery_status`` (voltage, current) and ``wind`` / ``wind_estimate``; everything is
     interpolated linearly onto a uniform grid (``rate``, default 100 Hz) over the span all the
-    required topics cover, and returned as a :class:`~tailsitter_opt.flightlog.FlightLog`.
+    required topics cover (motor commands: their zero-order-hold mean over each row's interval),
+    and returned as a :class:`~tailsitter_opt.flightlog.FlightLog`.
 
     Tail-sitter frames.  PX4 reports a tail-sitter's attitude and rates in its *multicopter*
     frame: ``x`` out of the belly (the direction of forward flight in hover), ``y`` right wing,
@@ -83,6 +84,18 @@ def _continuous_quaternions(q):
     return q
 
 
+def _held_mean(ts, v, t, dt):
+    """Mean over ``[t_k, t_k + dt]`` of the command ``v`` held from each sample time ``ts`` to the
+    next (zero-order hold; before the first sample the first value).  ``ts`` sorted [s]."""
+    c = np.concatenate([[0.0], np.cumsum(v[:-1] * np.diff(ts))])     # integral from ts[0] to ts[j]
+
+    def integral(tq):
+        j = np.clip(np.searchsorted(ts, tq, side="right") - 1, 0, ts.size - 1)
+        return c[j] + v[j] * (tq - ts[j])
+
+    return (integral(t + dt) - integral(t)) / dt
+
+
 def _esc_index(es, motor):
     """ESC slot of PX4 motor index ``motor`` (0-based): the slot whose ``actuator_function`` is
     Motor<motor+1> (PX4 code 101 + motor) where the log reports the functions, else ``motor``."""
@@ -95,19 +108,24 @@ def _esc_index(es, motor):
     return motor
 
 
-def read_ulog(path, rate: float = 100.0, frame: str = "multicopter", motor_map=(0, 1, 2, 3),
+def read_ulog(path, rate: float | None = None, frame: str = "multicopter", motor_map=(0, 1, 2, 3),
               pwm_range=(1000.0, 2000.0), t_start=None, t_end=None) -> FlightLog:
     """Convert a PX4 ULog file into a flight log (see the module docstring).
 
     Sample times are each topic's ``timestamp_sample`` where it has one (attitude, rates,
-    position), else ``timestamp``.  Quaternion signs are made continuous before interpolation.
+    position), else ``timestamp``.  States are interpolated linearly; the motor commands, which
+    PX4 holds from one output to the next, are averaged over each row's interval
+    ``[t_k, t_k + 1/rate)`` (the flight-log format holds row k's input until row k+1; a linear
+    interpolation at ``t_k`` would bias the rotor dynamics when PX4 commands faster than ``rate``).
+    Quaternion signs are made continuous before interpolation.
     ESC slots are matched to motors by ``esc[k].actuator_function`` where the log has it.
     ``actuator_motors.control`` NaN (PX4: motor stopped / disarmed) is read as 0.
 
     Parameters
     ----------
     path : path to a ``.ulg`` file
-    rate : float [Hz]   output sample rate
+    rate : float [Hz], optional   output sample rate; default: the slowest state topic's rate
+                  (position, attitude, rates, ESC), so that every row is measured, not interpolated
     frame : {"multicopter", "fixed_wing"}   the log's body frame (tail-sitter convention)
     motor_map : 4 ints   PX4 motor index of rotors 1..4
     pwm_range : (min, max) [us]   PWM mapped to duty 0..1 (``actuator_outputs`` only)
@@ -115,7 +133,13 @@ def read_ulog(path, rate: float = 100.0, frame: str = "multicopter", motor_map=(
 
     Returns
     -------
-    FlightLog   ``t`` [s] from 0; ``meta["log_time_offset_s"]`` is the log time of row 0 [s].
+    FlightLog   ``t`` [s] from 0; ``meta["log_time_offset_s"]`` is the log time of row 0 [s],
+                ``meta["topic_rates_hz"]`` the median sample rate [Hz] of each topic used.
+
+    Warns
+    -----
+    UserWarning   ``rate`` is faster than a state topic (position, attitude, rates, ESC): those
+                  rows are interpolated, their noise correlated from row to row.
 
     Raises
     ------
@@ -128,7 +152,7 @@ def read_ulog(path, rate: float = 100.0, frame: str = "multicopter", motor_map=(
         raise ImportError("reading PX4 ULog files needs pyulog: pip install 'tailsitter_opt[ulog]'") from e
     if frame not in ("multicopter", "fixed_wing"):
         raise ValueError(f"frame must be 'multicopter' or 'fixed_wing', got {frame!r}")
-    if not rate > 0:
+    if rate is not None and not rate > 0:
         raise ValueError(f"rate must be positive [Hz], got {rate!r}")
     if len(motor_map) != 4:
         raise ValueError(f"motor_map needs 4 PX4 motor indices (rotors 1..4), got {list(motor_map)}")
@@ -163,10 +187,12 @@ def read_ulog(path, rate: float = 100.0, frame: str = "multicopter", motor_map=(
     if av is not None:
         tw = _times(av)
         w = np.column_stack([col(av, f"xyz[{i}]", "body rates") for i in range(3)])
+        rate_topic = av.name
     else:
         sc = need("vehicle_angular_velocity", "sensor_combined")
         tw = _times(sc)
         w = np.column_stack([col(sc, f"gyro_rad[{i}]", "gyro rates") for i in range(3)])
+        rate_topic = sc.name
     if frame == "multicopter":
         R = att.quat_to_dcm(q) @ MC_TO_PKG
         q = att.dcm_to_quat(R)
@@ -184,12 +210,14 @@ def read_ulog(path, rate: float = 100.0, frame: str = "multicopter", motor_map=(
         series[f"sigma_{i + 1}"] = (te, np.abs(rpm) * 2 * math.pi / 60)
     am = _topic(ulog, "actuator_motors")
     if am is not None:
+        cmd_topic = am.name
         tm = _times(am)
         for i, m in enumerate(motor_map):
             c = col(am, f"control[{m}]", f"normalised command of rotor {i + 1}")
             series[f"pwm_{i + 1}"] = (tm, np.clip(np.nan_to_num(c, nan=0.0), 0, 1))
     else:
         ao = need("actuator_motors", "actuator_outputs")
+        cmd_topic = ao.name
         tm = _times(ao)
         lo, hi = pwm_range
         for i, m in enumerate(motor_map):
@@ -214,20 +242,41 @@ def read_ulog(path, rate: float = 100.0, frame: str = "multicopter", motor_map=(
         t0 = max(t0, t_start)
     if t_end is not None:
         t1 = min(t1, t_end)
+    topic_rates = {}
+    for n, src in (("p_n", lp.name), ("q_w", va.name), ("omega_x", rate_topic), ("sigma_1", es.name),
+                   ("pwm_1", cmd_topic)):
+        ts = series[n][0]
+        dts = np.diff(np.sort(ts))
+        topic_rates[src] = float(1.0 / np.median(dts)) if dts.size and np.median(dts) > 0 else 0.0
+    if rate is None:
+        state_rates = [v for k, v in topic_rates.items() if k != cmd_topic and v > 0]
+        if not state_rates:
+            raise ValueError(f"{path}: cannot tell the state topics' sample rates; pass rate=")
+        rate = min(state_rates)
     if not t1 > t0 + 1.0 / rate:
         raise ValueError(f"{path}: the required topics overlap for no time ({t0:.2f}..{t1:.2f} s)")
     t = np.arange(t0, t1, 1.0 / rate)
+    slow = {k: v for k, v in topic_rates.items() if k != cmd_topic and v < rate / 1.05}
+    if slow:
+        warnings.warn(f"{path}: rate {rate:g} Hz is faster than topic(s) " +
+                      ", ".join(f"{k} ({v:.3g} Hz)" for k, v in slow.items()) +
+                      ": their rows in between are interpolated, not measured, so their noise is correlated "
+                      "from row to row (the diagnosis' noise floor assumes independent rows); "
+                      "prefer rate <= the slowest state topic's", stacklevel=2)
     cols = {}
     for n, (ts, v) in series.items():
         o = np.argsort(ts, kind="stable")
-        cols[n] = np.interp(t, ts[o], v[o])
+        if n.startswith("pwm_"):     # held commands: row k gets their mean over [t_k, t_k+1/rate)
+            cols[n] = np.clip(_held_mean(ts[o], v[o], t, 1.0 / rate), 0, 1)
+        else:
+            cols[n] = np.interp(t, ts[o], v[o])
     qn = np.sqrt(sum(cols[c] ** 2 for c in ("q_w", "q_x", "q_y", "q_z")))
     for c in ("q_w", "q_x", "q_y", "q_z"):
         cols[c] = cols[c] / qn
     gaps = validate(t, cols, source=str(path))
     return FlightLog(t - t[0], cols, {"source": f"PX4 ULog {path.name}", "frame": frame,
                                       "motor_map": list(motor_map), "log_time_offset_s": float(t[0]),
-                                      "rate_hz": float(rate)}, gaps, str(path))
+                                      "rate_hz": float(rate), "topic_rates_hz": topic_rates}, gaps, str(path))
 
 
 # ============================================================================ bench logs

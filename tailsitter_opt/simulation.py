@@ -562,7 +562,7 @@ def _resolve_vehicle(vehicle):
 def simulate(vehicle=None, scenario="fig11", *, effects=(), p=None, wind=None, turbulence=None, seed=0,
              duration=None, gains: ControllerGains | None = None, physics_rate=1000.0, control_rate=250.0,
              log_rate=None, log_path=None, overwrite=False, jit="auto", chunk_s=5.0,
-             electrical="quasi-static", wind_known=False, live_plot=False, progress=False,
+             electrical="quasi-static", wind_known=True, live_plot=False, progress=False,
              limits=None, reference: Reference | None = None) -> SimResult:
     """Fly ``scenario`` with the controller in the loop.
 
@@ -602,7 +602,11 @@ def simulate(vehicle=None, scenario="fig11", *, effects=(), p=None, wind=None, t
     electrical : str
         The truth model's electrical model ("quasi-static" or "dynamic").
     wind_known : bool
-        If True the controller's aerodynamic terms use the mean wind; otherwise still air.
+        If True (default) the controller's aerodynamic terms (the ``-M_a`` of eq. 35 and the
+        ``r3^T f_a`` of eq. 41) use the scenario's mean wind, as a vehicle with air data (the
+        paper's carries a pitot tube) or a wind estimator would; turbulence stays unknown to it.
+        If False the controller assumes still air: it then takes ground speed for airspeed, and
+        in a 3 m/s tailwind the Fig. 11 flight climbs 23 m with the collective at its floor.
     live_plot : bool
         Draw a live matplotlib plot (Python-loop path).
     limits : dict, optional
@@ -931,6 +935,8 @@ def register_cli(subparsers):
     ap.add_argument("--joystick", action="store_true", help="live commands from a USB joystick (pygame)")
     ap.add_argument("--duration", type=float, default=None, help="flight time [s] (default: the scenario's)")
     ap.add_argument("--wind", default=None, help="mean wind NED [m/s] as 'n,e,d'")
+    ap.add_argument("--wind-unknown", action="store_true",
+                    help="the controller assumes still air (no air data): ground speed taken for airspeed")
     ap.add_argument("--turbulence", default=None, help="Dryden turbulence: light, moderate, severe or none")
     ap.add_argument("--seed", type=int, default=0, help="turbulence seed")
     ap.add_argument("--physics-rate", type=float, default=1000.0, help="physics rate [Hz] (default 1000)")
@@ -977,7 +983,7 @@ def _run_cli(args) -> int:
                        seed=args.seed, physics_rate=args.physics_rate, control_rate=args.control_rate,
                        log_rate=args.log_rate, log_path=args.out, overwrite=args.force,
                        jit={"auto": "auto", "yes": True, "no": False}[args.jit], live_plot=args.live_plot,
-                       progress=not args.json)
+                       wind_known=not args.wind_unknown, progress=not args.json)
     except FileExistsError as e:
         raise UsageError(str(e)) from None
     except SimulationError as e:

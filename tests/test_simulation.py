@@ -392,3 +392,12 @@ def test_tracking_python_loop_equals_rollout(fig11, veh):
     a = tso.simulate(veh, "fig11", duration=1.6, jit=False, chunk_s=0.3, reference=ref)
     b = tso.simulate(veh, "fig11", duration=1.6, jit=False, live_plot=True, reference=ref)
     assert np.allclose(a.x, b.x, atol=1e-10) and np.allclose(a.u, b.u, atol=1e-12)
+
+
+def test_mean_wind_with_and_without_air_data(veh):
+    """With air data (default) a 3 m/s tailwind barely changes Fig. 11; assuming still air, the
+    controller mistakes ground speed for airspeed, over-predicts lift and the vehicle climbs."""
+    known = tso.simulate(veh, "fig11", duration=15.0, wind=(3.0, 0.0, 0.0), jit=False)
+    blind = tso.simulate(veh, "fig11", duration=15.0, wind=(3.0, 0.0, 0.0), jit=False, wind_known=False)
+    assert known.metrics["altitude_error_max_m"] < 0.15
+    assert blind.metrics["altitude_rise_m"] > 2.0

@@ -1,0 +1,322 @@
+"""PX4 ULog import, end to end: a simulated closed-loop tail-sitter flight is written as PX4 would
+log it (tests/ulog_writer.py, PX4 topics, field names, frames and rates), read back with
+``read_ulog`` and compared with the simulator's truth.
+
+Tolerances are not fixed numbers: each is the linear-interpolation error bound
+``(H^2 + h^2) / 8 * max|f''|`` (H the topic's sample interval, h = 4 ms the simulator's, whose
+own samples are interpolated for the reference), with ``max|f''|`` estimated from second
+differences of the truth, times 1.5 for the estimate's smoothing, plus float32 / integer
+quantisation of the logged fields.
+"""
+import math
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+import tailsitter_opt as tso
+from tailsitter_opt import attitude as att
+from tailsitter_opt.importers import MC_TO_PKG, read_ulog
+
+sys.path.insert(0, str(Path(__file__).parent))
+from ulog_writer import ULogWriter, add_px4_formats  # noqa: E402
+
+pyulog = pytest.importorskip("pyulog")
+
+BOOT_US = 37_000_000          # log time of the simulator's t = 0 [us]
+ESC_SLOT_OF_MOTOR = (2, 0, 3, 1)   # ESC telemetry slots in another order than the motors
+RATES_HZ = {"vehicle_attitude": 250, "vehicle_angular_velocity": 250, "vehicle_local_position": 50,
+            "esc_status": 50, "actuator_motors": 250, "battery_status": 10}
+
+
+# ---------------------------------------------------------------------------- PX4 conventions
+def mc_dcm(R_pkg):
+    """PX4 multicopter body frame of a tail-sitter, built from its physical definition: x out of
+    the belly (pkg z), y right wing (pkg y), z along the thrust axis pointing down in hover
+    (-pkg x).  Columns = those axes in NED.  (N, 3, 3)"""
+    return np.stack([R_pkg[:, :, 2], R_pkg[:, :, 1], -R_pkg[:, :, 0]], axis=2)
+
+
+def continuous(q):
+    q = np.array(q, float)
+    for i in range(1, len(q)):
+        if q[i] @ q[i - 1] < 0:
+            q[i] = -q[i]
+    return q
+
+
+def px4_ulog(path, t, x, u, vbat, *, drop=(), frame="multicopter"):
+    """Write the flight (t [s], x states, u duties, all on the 250 Hz simulator grid) as PX4 topics."""
+    R_pkg = att.quat_to_dcm(x[:, 6:10])
+    if frame == "multicopter":
+        R = mc_dcm(R_pkg)
+        w = x[:, 10:13] @ MC_TO_PKG.T          # omega_mc = A omega_pkg
+    else:
+        R, w = R_pkg, x[:, 10:13]
+    q = continuous(att.dcm_to_quat(R))
+    us = BOOT_US + np.round(t * 1e6).astype(np.int64)
+    dec = {k: int(round(250 / r)) for k, r in RATES_HZ.items()}
+    wr = add_px4_formats(ULogWriter(start_us=BOOT_US - 2_000_000))
+    wr.add_info("sys_name", "PX4")
+    wr.add_info("ver_hw", "SITL")
+    wr.add_param("VT_TYPE", 0)                  # tail-sitter
+    topics = {}
+    s = slice(0, None, dec["vehicle_attitude"])
+    topics["vehicle_attitude"] = {"timestamp": us[s] + 1500, "timestamp_sample": us[s],   # EKF latency 1.5 ms
+                                  **{f"q[{i}]": q[s, i] for i in range(4)}}
+    s = slice(0, None, dec["vehicle_angular_velocity"])
+    topics["vehicle_angular_velocity"] = {"timestamp": us[s] + 400, "timestamp_sample": us[s],
+                                          **{f"xyz[{i}]": w[s, i] for i in range(3)}}
+    s = slice(2, None, dec["vehicle_local_position"])    # another phase than the ESC topic
+    topics["vehicle_local_position"] = {"timestamp": us[s] + 3000, "timestamp_sample": us[s],
+                                        "xy_valid": 1, "z_valid": 1, "v_xy_valid": 1, "v_z_valid": 1,
+                                        **{f: x[s, j] for j, f in enumerate(("x", "y", "z", "vx", "vy", "vz"))}}
+    s = slice(1, None, dec["esc_status"])
+    esc = {"timestamp": us[s], "esc_count": 4, "esc_online_flags": 15}
+    for m, k in enumerate(ESC_SLOT_OF_MOTOR):
+        esc[f"esc[{k}].esc_rpm"] = np.round(x[s, 13 + m] * 60 / (2 * math.pi)).astype(np.int32)
+        esc[f"esc[{k}].actuator_function"] = 101 + m          # PX4 OutputFunction Motor1..4
+        esc[f"esc[{k}].timestamp"] = us[s]
+    topics["esc_status"] = esc
+    s = slice(0, None, dec["actuator_motors"])
+    topics["actuator_motors"] = {"timestamp": us[s], "timestamp_sample": us[s],
+                                 **{f"control[{i}]": (u[s, i] if i < 4 else np.nan) for i in range(12)}}
+    s = slice(0, None, dec["battery_status"])
+    topics["battery_status"] = {"timestamp": us[s], "voltage_v": vbat, "current_a": 10.0, "connected": 1}
+    for name, vals in topics.items():
+        if name not in drop:
+            wr.add_data(name, vals)
+    return wr.write(path)
+
+
+def bound(f, H, quantum=0.0, h=0.004):
+    """Interpolation error bound (see the module docstring) of samples f (N, k) on the h grid."""
+    m2 = np.max(np.abs(np.diff(f, 2, axis=0)), axis=0) / h ** 2
+    return 1.5 * (H ** 2 + h ** 2) / 8 * m2 + quantum + 4 * np.finfo(np.float32).eps * np.max(np.abs(f), axis=0)
+
+
+# ---------------------------------------------------------------------------- fixtures
+@pytest.fixture(scope="module")
+def flight():
+    veh = tso.load_vehicle()
+    res = tso.simulate(veh, "fig11", duration=6.0, jit=False)
+    return veh, res
+
+
+@pytest.fixture(scope="module")
+def imported(flight, tmp_path_factory):
+    veh, res = flight
+    path = px4_ulog(tmp_path_factory.mktemp("ulog") / "flight.ulg", res.t, res.x, res.u, veh.battery_voltage)
+    with pytest.warns(UserWarning, match=r"vehicle_local_position \(50 Hz\), esc_status \(50 Hz\)"):
+        log = read_ulog(path, rate=100)     # 100 Hz rows between 50 Hz samples: interpolated (warned)
+    return path, log
+
+
+def truth_at(res, tl):
+    """Simulator truth at the imported rows' times tl [s, simulator clock], linear interpolation."""
+    return np.column_stack([np.interp(tl, res.t, res.x[:, j]) for j in range(17)])
+
+
+# ---------------------------------------------------------------------------- tests
+def test_writer_round_trip_through_pyulog(tmp_path):
+    w = add_px4_formats(ULogWriter(start_us=123))
+    w.add_info("sys_name", "PX4")
+    w.add_param("VT_TYPE", 0)
+    w.add_param("MC_ROLL_P", 6.5)
+    ts = 1_000_000 + 4000 * np.arange(5)
+    w.add_data("vehicle_attitude", {"timestamp": ts, "q[0]": 1.0, "q[3]": 0.25 * np.arange(5)})
+    w.add_data("esc_status", {"timestamp": ts[::2], "esc_count": 4, "esc[5].esc_rpm": [-7000, 0, 9000]})
+    w.add_data("esc_status", {"timestamp": ts[:2], "esc[0].esc_rpm": [1, 2]}, multi_id=1)
+    p = w.write(tmp_path / "rt.ulg")
+    ul = pyulog.ULog(str(p))
+    assert not ul.file_corruption
+    assert ul.start_timestamp == 123 and ul.msg_info_dict["sys_name"] == "PX4"
+    assert ul.initial_parameters["VT_TYPE"] == 0 and ul.initial_parameters["MC_ROLL_P"] == pytest.approx(6.5)
+    va = ul.get_dataset("vehicle_attitude")
+    assert np.array_equal(va.data["timestamp"], ts)
+    assert np.allclose(va.data["q[3]"], 0.25 * np.arange(5)) and np.all(va.data["q[0]"] == 1)
+    assert "quat_reset_counter" in va.data and not any(k.startswith("_padding") for k in va.data)
+    es = ul.get_dataset("esc_status")
+    assert es.data["esc[5].esc_rpm"].tolist() == [-7000, 0, 9000]
+    assert es.data["esc[5].esc_rpm"].dtype == np.int32 and "esc[7].actuator_function" in es.data
+    assert ul.get_dataset("esc_status", 1).data["esc[0].esc_rpm"].tolist() == [1, 2]
+
+
+def test_px4_frame_of_the_test_data(flight):
+    """The test's PX4 data follow PX4's meaning, independently of the importer: a tail-sitter
+    hovering (pkg pitch 90 deg, yaw 0) is LEVEL in PX4's multicopter frame, and in forward
+    flight at pkg pitch theta PX4 reports pitch theta - 90 deg (nose = belly pointing down);
+    the physical axis definition equals the documented matrix: R_mc = R_pkg A^T."""
+    _, res = flight
+    R_pkg = att.quat_to_dcm(res.x[:, 6:10])
+    R_mc = mc_dcm(R_pkg)
+    assert np.allclose(R_mc, R_pkg @ MC_TO_PKG.T, atol=1e-12)
+    assert np.allclose(R_mc[0], np.eye(3), atol=1e-9)
+    px4_pitch = -np.degrees(np.arcsin(R_mc[-1, 2, 0]))          # ZYX (PX4 Euler) pitch
+    assert px4_pitch == pytest.approx(np.degrees(res.euler[-1, 0]) - 90, abs=1e-6)
+
+
+def test_import_matches_simulator(flight, imported):
+    veh, res = flight
+    path, log = imported
+    assert log.meta["frame"] == "multicopter" and log.dt == pytest.approx(0.01)
+    tl = log.t + log.meta["log_time_offset_s"] - BOOT_US * 1e-6      # simulator clock
+    assert tl[0] == pytest.approx(0.008, abs=1e-9)   # overlap starts at the latest first sample (local position)
+    assert tl[-1] > 5.9
+    X = truth_at(res, tl)
+    err = {}
+    # position and velocity: 50 Hz float32
+    for j, H in ((0, 0.02), (3, 0.02)):
+        got = log.stack(["p_n", "p_e", "p_d"] if j == 0 else ["v_n", "v_e", "v_d"])
+        e = np.max(np.abs(got - X[:, j:j + 3]), axis=0)
+        tol = bound(res.x[:, j:j + 3], H)
+        err["position" if j == 0 else "velocity"] = (e, tol)
+        assert np.all(e <= tol), (j, e, tol)
+    # attitude: 250 Hz, compared as a rotation angle and as ZXY pitch
+    q = log.stack(["q_w", "q_x", "q_y", "q_z"])
+    qt = X[:, 6:10] / np.linalg.norm(X[:, 6:10], axis=1, keepdims=True)
+    ang = 2 * np.arccos(np.clip(np.abs(np.sum(q * qt, axis=1)), 0, 1))
+    tol_q = float(np.linalg.norm(bound(res.x[:, 6:10], 0.004))) + 1e-6   # + arccos round-off near 1
+    err["attitude_rad"] = (ang.max(), tol_q)
+    assert ang.max() <= tol_q
+    pitch = np.degrees(att.quat_to_zxy(q)[0])
+    hover = tl < 1.0
+    assert np.allclose(pitch[hover], 90.0, atol=1e-3)
+    assert np.allclose(pitch, np.degrees(att.quat_to_zxy(qt)[0]), atol=np.degrees(tol_q))
+    assert 9.5 < pitch[-1] < 11.0
+    # body rates: 250 Hz
+    w = log.stack(["omega_x", "omega_y", "omega_z"])
+    e = np.max(np.abs(w - X[:, 10:13]), axis=0)
+    tol = bound(res.x[:, 10:13], 0.004)
+    err["rates"] = (e, tol)
+    assert np.all(e <= tol)
+    assert np.max(np.abs(log["omega_y"])) > 0.5          # the transition's pitch rate came through, sign and all
+    # rotor speeds: 50 Hz integer rpm
+    s = log.stack([f"sigma_{i}" for i in range(1, 5)])
+    e = np.max(np.abs(s - X[:, 13:17]), axis=0)
+    tol = bound(res.x[:, 13:17], 0.02, quantum=0.5 * 2 * math.pi / 60)
+    err["rotor_speed"] = (e, tol)
+    assert np.all(e <= tol)
+    # PWM: duties held over each 4 ms control period and logged once per period; row k of the
+    # import is their mean over [t_k, t_k + 10 ms) (midpoint sum of 400 points as the reference:
+    # it errs by < 3 steps / 400, at most three control periods start in one row)
+    sub = tl[:, None] + (np.arange(400) + 0.5) / 400 * 0.01
+    ksub = np.clip(np.floor(sub / 0.004 + 1e-9).astype(int), 0, len(res.t) - 1)
+    ref = res.u[ksub].mean(axis=1)
+    P = log.stack([f"pwm_{i}" for i in range(1, 5)])
+    e = np.max(np.abs(P - ref), axis=0)
+    tol = 3 * np.max(np.abs(np.diff(res.u, axis=0)), axis=0) / 400 + 1e-6
+    err["pwm_vs_interval_mean"] = (e, tol)
+    assert np.all(e <= tol)
+    assert np.allclose(log["battery_voltage"], veh.battery_voltage, rtol=1e-6)
+    print({k: (np.round(np.atleast_1d(a), 7).tolist(), np.round(np.atleast_1d(b), 7).tolist())
+           for k, (a, b) in err.items()})      # measured max error, tolerance (pytest -s)
+
+
+def test_fixed_wing_frame_log(flight, tmp_path):
+    """A log already in the nose-forward frame, read with frame='fixed_wing', gives the same flight."""
+    veh, res = flight
+    n = 500
+    p = px4_ulog(tmp_path / "fw.ulg", res.t[:n], res.x[:n], res.u[:n], veh.battery_voltage, frame="fixed_wing")
+    a = read_ulog(p, rate=50, frame="fixed_wing")
+    p2 = px4_ulog(tmp_path / "mc.ulg", res.t[:n], res.x[:n], res.u[:n], veh.battery_voltage)
+    b = read_ulog(p2, rate=50)
+    for c in ("q_w", "q_x", "q_y", "q_z", "omega_x", "omega_y", "omega_z"):
+        assert np.allclose(a[c], b[c], atol=1e-6), c
+
+
+def test_arbitrary_rotation_through_yaw_180(tmp_path):
+    """All three rates and the quaternion hemisphere: a constant body rate (-0.5, 0.3, 0.4) rad/s
+    through a hover facing south (q_w = 0 there, so the scalar-first quaternion's sign must be kept
+    continuous through the import's interpolation)."""
+    dt, N = 0.004, 750
+    t = np.arange(N) * dt
+    wb = np.array([-0.5, 0.3, 0.4])
+    q0 = att.zxy_to_quat(math.pi / 2, 0.0, math.pi)
+    half = 0.5 * np.linalg.norm(wb) * (t - 1.5)      # through the south-facing hover at t = 1.5 s
+    dq = np.column_stack([np.cos(half), np.outer(np.sin(half), wb / np.linalg.norm(wb))])
+    q = att.quat_multiply(np.tile(q0, (N, 1)), dq)
+    x = np.zeros((N, 17))
+    x[:, 6:10] = q
+    x[:, 10:13] = wb
+    x[:, 13:17] = 633.0
+    u = np.full((N, 4), 0.482)
+    p = px4_ulog(tmp_path / "rot.ulg", t, x, u, 16.0)
+    with pytest.warns(UserWarning, match="faster than topic"):
+        log = read_ulog(p, rate=100)
+    tl = log.t + log.meta["log_time_offset_s"] - BOOT_US * 1e-6
+    qi = log.stack(["q_w", "q_x", "q_y", "q_z"])
+    half = 0.5 * np.linalg.norm(wb) * (tl - 1.5)
+    dq = np.column_stack([np.cos(half), np.outer(np.sin(half), wb / np.linalg.norm(wb))])
+    qt = att.quat_multiply(np.tile(q0, (len(tl), 1)), dq)
+    ang = 2 * np.arccos(np.clip(np.abs(np.sum(qi * qt, axis=1)), 0, 1))
+    # 250 Hz quaternion interpolation: |q''| = |w|^2 / 4, bound (4 ms)^2 / 8 * |q''| ~ 1e-6
+    assert ang.max() < 1e-5, ang.max()
+    assert np.any(qt[:, 0] > 0.2) and np.any(qt[:, 0] < -0.2)     # q_w changed sign on the way
+    # ... and the imported columns did not jump to -q there: |dq| per row = |w| dt / 2 = 3.5e-3
+    assert np.max(np.linalg.norm(np.diff(qi, axis=0), axis=1)) < 1.5 * 0.5 * np.linalg.norm(wb) * 0.01
+    assert np.allclose(log.stack(["omega_x", "omega_y", "omega_z"]), wb, atol=1e-6)
+    # the PX4 data written are a rigid-body motion: q_mc' = q_mc (x) (0, w_mc) / 2
+    ul = pyulog.ULog(str(p))
+    qm = np.column_stack([ul.get_dataset("vehicle_attitude").data[f"q[{i}]"] for i in range(4)]).astype(float)
+    wm = np.column_stack([ul.get_dataset("vehicle_angular_velocity").data[f"xyz[{i}]"] for i in range(3)])
+    qd = (qm[2:] - qm[:-2]) / (2 * dt)
+    pred = 0.5 * att.quat_multiply(qm[1:-1], np.column_stack([np.zeros(len(wm) - 2), wm[1:-1]]))
+    assert np.max(np.abs(qd - pred)) < 1e-4
+
+
+@pytest.mark.parametrize("drop, named", [(("esc_status",), "'esc_status'"),
+                                          (("vehicle_local_position",), "'vehicle_local_position'"),
+                                          (("vehicle_angular_velocity",), "'sensor_combined'"),
+                                          (("actuator_motors",), "'actuator_outputs'")])
+def test_missing_topic_is_named(flight, tmp_path, drop, named):
+    veh, res = flight
+    n = 100
+    p = px4_ulog(tmp_path / "bad.ulg", res.t[:n], res.x[:n], res.u[:n], veh.battery_voltage, drop=drop)
+    with pytest.raises(ValueError, match=named):
+        read_ulog(p, rate=50)
+
+
+def test_diagnose_runs_on_imported_log(flight, imported):
+    """The PX4-rate, noise-free log (50 Hz position and ESC interpolated onto 100 Hz rows, integer
+    rpm): the diagnosis runs, and neither candidate (both absent from the truth) is said to explain
+    whatever it finds.  (It does find a small significant gap there: noise-free rows interpolated
+    between samples and 1 rpm steps sit above its resolution floor of a clean log.)"""
+    veh, _ = flight
+    path, log = imported
+    d = tso.diagnose(log, veh, ["cg_offset", "rotor_scale"], rollouts=False)
+    print("\nPX4 rates, 100 Hz:", d.verdict, "| normalised RMSE", round(d.gap["rmse_normalised"], 2),
+          d.gap["significant_channels"])
+    assert d.verdict and not d.explained and d.winner == []
+    # a .ulg path goes through read_ulog at its default rate: the slowest state topic's (50 Hz),
+    # so every row is a measured sample and nothing is interpolated (no warning)
+    import warnings
+    with warnings.catch_warnings():
+        warnings.simplefilter("error", UserWarning)
+        d2 = tso.diagnose(str(path), veh, ["cg_offset"], rollouts=False)
+    assert d2.verdict and not d2.explained
+    print("PX4 rates, default (50 Hz) rows:", d2.verdict, "| normalised RMSE", round(d2.gap["rmse_normalised"], 2))
+
+
+def test_noisy_log_at_measured_rate_has_no_significant_gap(flight, tmp_path):
+    """With sensor noise (selftest.SENSOR_NOISE) on every topic sample, all state topics at 250 Hz
+    and rows at 125 Hz (every row a measured sample, no interpolated noise), the imported log
+    of the nominal flight shows no significant gap."""
+    from tailsitter_opt import selftest
+    veh, res = flight
+    t, c = res.log_columns()
+    cn = selftest.add_sensor_noise(t, c, np.random.default_rng(1))
+    xn = np.column_stack([cn[n] for n in res.state_names[:17]])
+    rates = dict(RATES_HZ)
+    RATES_HZ.update(vehicle_local_position=250, esc_status=250)
+    try:
+        p = px4_ulog(tmp_path / "noisy.ulg", res.t, xn, res.u, veh.battery_voltage)
+    finally:
+        RATES_HZ.clear()
+        RATES_HZ.update(rates)
+    log = read_ulog(p, rate=125)
+    assert log.meta["topic_rates_hz"]["esc_status"] == pytest.approx(250, rel=1e-3)
+    d = tso.diagnose(log, veh, ["cg_offset", "rotor_scale"], rollouts=False)
+    print("\nnoisy, 250 Hz topics, 125 Hz:", d.verdict, "| normalised RMSE", round(d.gap["rmse_normalised"], 2))
+    assert not d.significant, d.summary()

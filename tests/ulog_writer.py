@@ -1,0 +1,191 @@
+"""A minimal PX4 ULog *writer*, for tests only (own code, written from the public ULog file-format
+description: https://docs.px4.io/main/en/dev_log/ulog_file_format.html).
+
+What it writes, in order (all little-endian):
+
+* the 16-byte header: magic ``ULog`` + ``0x01 0x12 0x35``, a version byte (1) and the uint64
+  start timestamp [us];
+* a Flag-bits ``'B'`` message (8 compat bytes, 8 incompat bytes, 3 uint64 appended offsets, all 0);
+* ``'I'`` information messages (``char[N] sys_name`` style keys) and ``'P'`` parameters
+  (``int32_t`` / ``float``);
+* one Format ``'F'`` message per message type (``name:type field;type[n] field;...``; a type may
+  be another format, e.g. ``esc_report[8] esc``);
+* then the data section: an ``'A'`` (add logged message) per subscription and the ``'D'`` data
+  messages of all subscriptions merged in time order.
+
+Every field is packed without alignment, in the order of its format, exactly as a ``'D'``
+message carries it; trailing ``_padding`` fields are left out of the ``'D'`` messages, as PX4's
+logger does.  Usage::
+
+    w = ULogWriter(start_us=0)
+    w.add_format("esc_report", [("uint64_t", "timestamp"), ("int32_t", "esc_rpm")])
+    w.add_format("esc_status", [("uint64_t", "timestamp"), ("uint8_t", "esc_count"),
+                                ("esc_report[8]", "esc")])
+    w.add_data("esc_status", {"timestamp": t_us, "esc_count": 4, "esc[0].esc_rpm": rpm0, ...})
+    w.write(path)
+
+``add_data`` takes the *flattened* field names that pyulog reports (``q[0]``, ``esc[2].esc_rpm``);
+a field not given is written as zeros.
+"""
+from __future__ import annotations
+
+import struct
+from pathlib import Path
+
+import numpy as np
+
+MAGIC = b"ULog" + bytes([0x01, 0x12, 0x35])
+VERSION = 1
+
+#: ULog basic types -> numpy little-endian dtype
+BASIC = {"int8_t": "<i1", "uint8_t": "<u1", "int16_t": "<i2", "uint16_t": "<u2", "int32_t": "<i4",
+         "uint32_t": "<u4", "int64_t": "<i8", "uint64_t": "<u8", "float": "<f4", "double": "<f8",
+         "bool": "<u1", "char": "<i1"}
+
+
+def _msg(msg_type: str, payload: bytes) -> bytes:
+    if len(payload) > 0xFFFF:
+        raise ValueError(f"ULog message '{msg_type}' too long ({len(payload)} bytes)")
+    return struct.pack("<HB", len(payload), ord(msg_type)) + payload
+
+
+def _split_type(type_str: str):
+    """``'float[4]'`` -> ``('float', 4)``; ``'float'`` -> ``('float', 0)``."""
+    if type_str.endswith("]"):
+        base, n = type_str[:-1].split("[")
+        return base, int(n)
+    return type_str, 0
+
+
+class ULogWriter:
+    """Collect formats, subscriptions and samples, then :meth:`write` a ``.ulg`` file."""
+
+    def __init__(self, start_us: int = 0):
+        self.start_us = int(start_us)
+        self.formats: dict[str, list] = {}      # name -> [(type_str, field_name)]
+        self.info: list = []                     # (key "type name", value bytes)
+        self.params: list = []
+        self.subs: list = []                     # (name, multi_id, structured array)
+
+    # ------------------------------------------------------------------ definitions
+    def add_format(self, name: str, fields):
+        """A message format: ``fields`` = [(type, name)], type basic, ``basic[n]`` or a format name."""
+        self.formats[name] = [(str(t), str(f)) for t, f in fields]
+
+    def add_info(self, key: str, value: str):
+        b = value.encode()
+        self.info.append((f"char[{len(b)}] {key}", b))
+
+    def add_param(self, key: str, value):
+        if isinstance(value, (int, np.integer)):
+            self.params.append((f"int32_t {key}", struct.pack("<i", int(value))))
+        else:
+            self.params.append((f"float {key}", struct.pack("<f", float(value))))
+
+    def flat_fields(self, name: str, prefix: str = ""):
+        """The flattened (field name, numpy dtype) list of format ``name``, in wire order."""
+        if name not in self.formats:
+            raise ValueError(f"no format '{name}' defined")
+        out = []
+        for type_str, fname in self.formats[name]:
+            base, n = _split_type(type_str)
+            names = [f"{prefix}{fname}[{i}]" for i in range(n)] if n else [f"{prefix}{fname}"]
+            for nm in names:
+                if base in BASIC:
+                    out.append((nm, BASIC[base]))
+                else:
+                    out.extend(self.flat_fields(base, nm + "."))
+        return out
+
+    # ------------------------------------------------------------------ data
+    def add_data(self, name: str, values: dict, multi_id: int = 0):
+        """Samples of topic ``name`` (one subscription): ``values`` maps flattened field names to
+        arrays of equal length (scalars broadcast); ``timestamp`` [us] is required."""
+        if "timestamp" not in values:
+            raise ValueError(f"topic '{name}': samples need a 'timestamp' [us]")
+        dt = np.dtype(self.flat_fields(name))
+        n = np.asarray(values["timestamp"]).size
+        unknown = [k for k in values if k not in dt.names]
+        if unknown:
+            raise ValueError(f"topic '{name}' has no field(s) {unknown}")
+        rec = np.zeros(n, dtype=dt)
+        for k, v in values.items():
+            rec[k] = np.broadcast_to(np.asarray(v), (n,))
+        self.subs.append((name, int(multi_id), rec))
+
+    # ------------------------------------------------------------------ output
+    def _format_string(self, name: str) -> bytes:
+        return (name + ":" + "".join(f"{t} {f};" for t, f in self.formats[name])).encode()
+
+    def to_bytes(self) -> bytes:
+        out = bytearray(MAGIC + bytes([VERSION]) + struct.pack("<Q", self.start_us))
+        out += _msg("B", bytes(8) + bytes(8) + struct.pack("<3Q", 0, 0, 0))
+        for key, val in self.info:
+            k = key.encode()
+            out += _msg("I", struct.pack("<B", len(k)) + k + val)
+        for key, val in self.params:
+            k = key.encode()
+            out += _msg("P", struct.pack("<B", len(k)) + k + val)
+        for name in self.formats:
+            out += _msg("F", self._format_string(name))
+        events = []    # (timestamp, order, bytes)
+        for msg_id, (name, multi, rec) in enumerate(self.subs):
+            out += _msg("A", struct.pack("<BH", multi, msg_id) + name.encode())
+            raw = rec.tobytes()
+            size = rec.dtype.itemsize
+            names = list(rec.dtype.names)
+            while names and names[-1].startswith("_padding"):   # trailing padding is not logged
+                names.pop()
+            wire = rec.dtype.fields[names[-1]][1] + rec.dtype[names[-1]].itemsize if names else 0
+            for i in range(rec.size):
+                events.append((int(rec["timestamp"][i]), msg_id,
+                               _msg("D", struct.pack("<H", msg_id) + raw[i * size:i * size + wire])))
+        events.sort(key=lambda e: (e[0], e[1]))
+        for _, _, b in events:
+            out += b
+        return bytes(out)
+
+    def write(self, path) -> Path:
+        path = Path(path)
+        path.write_bytes(self.to_bytes())
+        return path
+
+
+# ---------------------------------------------------------------------- PX4 message formats
+def add_px4_formats(w: ULogWriter):
+    """The formats of the PX4 topics the importer reads, with PX4's field names and types
+    (msg/*.msg of PX4-Autopilot v1.14; fields a reader ignores are kept so the layout is real)."""
+    w.add_format("vehicle_attitude", [("uint64_t", "timestamp"), ("uint64_t", "timestamp_sample"),
+                                      ("float[4]", "q"), ("float[4]", "delta_q_reset"),
+                                      ("uint8_t", "quat_reset_counter"), ("uint8_t[7]", "_padding0")])
+    w.add_format("vehicle_angular_velocity", [("uint64_t", "timestamp"), ("uint64_t", "timestamp_sample"),
+                                              ("float[3]", "xyz"), ("float[3]", "xyz_derivative")])
+    w.add_format("sensor_combined", [("uint64_t", "timestamp"), ("float[3]", "gyro_rad"),
+                                     ("uint32_t", "gyro_integral_dt"), ("int32_t", "accelerometer_timestamp_relative"),
+                                     ("float[3]", "accelerometer_m_s2"), ("uint32_t", "accelerometer_integral_dt"),
+                                     ("uint8_t", "accelerometer_clipping"), ("uint8_t", "gyro_clipping"),
+                                     ("uint8_t", "accel_calibration_count"), ("uint8_t", "gyro_calibration_count")])
+    w.add_format("vehicle_local_position", [("uint64_t", "timestamp"), ("uint64_t", "timestamp_sample"),
+                                            ("uint64_t", "ref_timestamp"), ("double", "ref_lat"), ("double", "ref_lon"),
+                                            ("float", "x"), ("float", "y"), ("float", "z"),
+                                            ("float", "vx"), ("float", "vy"), ("float", "vz"), ("float", "z_deriv"),
+                                            ("float", "ax"), ("float", "ay"), ("float", "az"), ("float", "heading"),
+                                            ("float", "ref_alt"), ("bool", "xy_valid"), ("bool", "z_valid"),
+                                            ("bool", "v_xy_valid"), ("bool", "v_z_valid"), ("uint8_t[4]", "_padding0")])
+    w.add_format("esc_report", [("uint64_t", "timestamp"), ("uint32_t", "esc_errorcount"), ("int32_t", "esc_rpm"),
+                                ("float", "esc_voltage"), ("float", "esc_current"), ("float", "esc_temperature"),
+                                ("uint16_t", "failures"), ("uint8_t", "esc_address"), ("uint8_t", "esc_cmdcount"),
+                                ("uint8_t", "esc_state"), ("uint8_t", "actuator_function"), ("int8_t", "esc_power"),
+                                ("uint8_t[5]", "_padding0")])
+    w.add_format("esc_status", [("uint64_t", "timestamp"), ("uint16_t", "counter"), ("uint8_t", "esc_count"),
+                                ("uint8_t", "esc_connectiontype"), ("uint8_t", "esc_online_flags"),
+                                ("uint8_t", "esc_armed_flags"), ("esc_report[8]", "esc")])
+    w.add_format("actuator_motors", [("uint64_t", "timestamp"), ("uint64_t", "timestamp_sample"),
+                                     ("uint16_t", "reversible_flags"), ("float[12]", "control"),
+                                     ("uint8_t[6]", "_padding0")])
+    w.add_format("actuator_outputs", [("uint64_t", "timestamp"), ("uint32_t", "noutputs"),
+                                      ("float[16]", "output"), ("uint8_t[4]", "_padding0")])
+    w.add_format("battery_status", [("uint64_t", "timestamp"), ("float", "voltage_v"), ("float", "current_a"),
+                                    ("float", "remaining"), ("uint8_t", "cell_count"), ("bool", "connected"),
+                                    ("uint8_t[2]", "_padding0")])
+    return w
