@@ -1123,6 +1123,17 @@ def diagnose(log, vehicle=None, candidates=None, *, settings: DiagnosisSettings 
         verdict = (f"no candidate explains the gap (best: {'+'.join(top['effects'])}, "
                    f"{100 * top['excess_explained']:.0f}% of the excess); the gap lies in "
                    f"{', '.join(head['channels'])}, mostly during {head['regime']}")
+    if explained:
+        # another candidate (not a superset of the winner) that also explains the excess almost as well
+        rivals = [e for e in ranking[1:] if e["explains"] and not set(winner) <= set(e["effects"])
+                  and top["share"] > 0 and e["share"] >= 0.5 * top["share"]]
+        if rivals:
+            names = ", ".join("+".join(e["effects"]) for e in rivals[:2])
+            verdict += f"; {names} explains it nearly as well (share {100 * rivals[0]['share']:.0f}%): " \
+                       f"this log does not clearly tell them apart"
+            notes.append(f"ambiguous: {names} also explains the held-out excess gap; a log that exercises the "
+                         f"conditions where they differ (e.g. the effect's driving variable over a wider range) "
+                         f"would separate them")
     n_worse = sum(e["assessment"] == "worsens the fit" for e in ranking)
     if significant and ranking and n_worse > len(ranking) / 2:
         notes.append(f"{n_worse} of {len(ranking)} candidates worsen the held-out fit: the gap may be an artefact "
