@@ -1126,7 +1126,7 @@ def diagnose(log, vehicle=None, candidates=None, *, settings: DiagnosisSettings 
     if explained:
         # another candidate (not a superset of the winner) that also explains the excess almost as well
         rivals = [e for e in ranking[1:] if e["explains"] and not set(winner) <= set(e["effects"])
-                  and top["share"] > 0 and e["share"] >= 0.5 * top["share"]]
+                  and top["share"] > 0 and e["share"] >= 0.8 * top["share"]]
         if rivals:
             names = ", ".join("+".join(e["effects"]) for e in rivals[:2])
             verdict += f"; {names} explains it nearly as well (share {100 * rivals[0]['share']:.0f}%): " \
