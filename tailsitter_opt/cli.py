@@ -88,6 +88,10 @@ def main(argv=None) -> int:
         return 0
     try:
         return int(args.func(args) or 0)
+    except BrokenPipeError:  # output piped into e.g. `head`, which stopped reading
+        import os
+        os.dup2(os.open(os.devnull, os.O_WRONLY), sys.stdout.fileno())
+        return 0
     except UsageError as e:
         print(f"tailsitter-opt {args.command}: error: {e}", file=sys.stderr)
         return 2

@@ -319,7 +319,11 @@ class ModalAnalysis:
         Rank of the controllability matrix (from the PBH test: n minus the uncontrollable modes).
     states : list of str
     stable : bool
-        All eigenvalues in the open left half-plane (tolerance 1e-9 1/s).
+        All eigenvalues in the open left half-plane (tolerance 1e-9 1/s): asymptotic stability.
+    stability : str
+        "asymptotically stable", "marginally stable (n zero modes: ...)" when the only
+        eigenvalues off the open left half-plane are zeros (position and heading integrators,
+        |lambda| < 1e-6 1/s), or "unstable (n modes with Re > 0: ...)".
     """
     eigenvalues: np.ndarray
     wn: np.ndarray
@@ -330,6 +334,7 @@ class ModalAnalysis:
     controllability_rank: int
     states: list
     stable: bool
+    stability: str = ""
 
     def table(self) -> str:
         rows = [f"{'eigenvalue [1/s]':>26} {'wn [rad/s]':>10} {'zeta':>7} {'ctrb':>5}  mode"]
@@ -345,7 +350,7 @@ class ModalAnalysis:
                            "name": nm, "controllable": bool(c)}
                           for l, w, z, nm, c in zip(self.eigenvalues, self.wn, self.zeta, self.names, self.controllable)],
                 "controllability_rank": self.controllability_rank, "n_states": len(self.states),
-                "stable": self.stable}
+                "stable": self.stable, "stability": self.stability}
 
 
 def modal_analysis(sys, zero_tol: float = 1e-9, pbh_tol: float = 1e-9) -> ModalAnalysis:
@@ -395,8 +400,19 @@ def modal_analysis(sys, zero_tol: float = 1e-9, pbh_tol: float = 1e-9) -> ModalA
     # controllability rank = n - (number of distinct uncontrollable eigen-directions)
     rank = int(n - np.count_nonzero(~ctrb))
     stable = bool(np.all(lam.real < -zero_tol))
+    zero = np.abs(lam) < 1e-6
+    growing = (lam.real >= -zero_tol) & ~zero
+    if stable:
+        stability = "asymptotically stable"
+    elif not growing.any():
+        stability = (f"marginally stable ({int(zero.sum())} zero modes: "
+                     f"{', '.join(names[k] for k in np.flatnonzero(zero))})")
+    else:
+        stability = (f"unstable ({int(growing.sum())} modes with Re >= 0: "
+                     f"{', '.join(sorted(set(names[k] for k in np.flatnonzero(growing))))})")
     return ModalAnalysis(eigenvalues=lam, wn=wn, zeta=zeta, names=names, participation=P,
-                         controllable=ctrb, controllability_rank=rank, states=states, stable=stable)
+                         controllable=ctrb, controllability_rank=rank, states=states, stable=stable,
+                         stability=stability)
 
 
 # ---------------------------------------------------------------------------------------------
@@ -451,6 +467,6 @@ def run(args) -> int:
                 print(f"pitch {r['pitch_deg']:g} deg: infeasible trim ({r['reason']})")
                 continue
             print(f"pitch {r['pitch_deg']:g} deg, airspeed {r['airspeed_mps']:.3f} m/s, {len(r['states'])} states, "
-                  f"controllability rank {r['controllability_rank']}, {'stable' if r['stable'] else 'unstable'}")
+                  f"controllability rank {r['controllability_rank']}, {r['stability']}")
             print(r["_ma"].table())
     return 0 if all(r["feasible"] for r in results) else 1

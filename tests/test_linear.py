@@ -174,3 +174,16 @@ def test_linearize_curve(model):
     curve = tso.trim_curve(model, [0.0, 45.0, 90.0])
     out = tso.linearize(model, curve)
     assert out[0] is None and all(isinstance(s, control.StateSpace) for s in out[1:])
+
+
+@pytest.mark.parametrize("poles, word", [((-1.0, -2.0), "asymptotically stable"),
+                                         ((-1.0, 0.0), "marginally stable (1 zero modes"),
+                                         ((-1.0, 0.0, 0.5), "unstable (1 modes")])
+def test_stability_classification(poles, word):
+    import control
+    n = len(poles)
+    sys = control.ss(np.diag(poles), np.ones((n, 1)), np.eye(n), np.zeros((n, 1)),
+                     states=[f"s{i}" for i in range(n)])
+    ma = tso.modal_analysis(sys)
+    assert ma.stability.startswith(word), ma.stability
+    assert ma.stable == (word == "asymptotically stable")
