@@ -924,6 +924,33 @@ def simulate_batch(vehicle=None, scenario="hover", *, n_runs=100, seeds=None, tu
 
 
 # ============================================================================ CLI
+def _effects_from_cli(specs):
+    """``["cg_offset:dx=0.01,dz=0.012", "h_force"]`` -> (effects, p) for the truth model."""
+    from .cli import UsageError
+    from .effects_library import LIBRARY, library
+    effects, p = [], []
+    for spec in specs:
+        name, _, rest = spec.partition(":")
+        if name not in LIBRARY:
+            raise UsageError(f"--effect: unknown effect {name!r}; the library has {list(LIBRARY)}")
+        eff = library([name])[0]
+        vals = {q.name: q.value for q in eff.parameters}
+        for item in filter(None, rest.split(",")):
+            key, eq, val = item.partition("=")
+            if not eq or key not in vals:
+                raise UsageError(f"--effect {name}: expected PARAM=VALUE with PARAM in {list(vals)}, got {item!r}")
+            try:
+                vals[key] = float(val)
+            except ValueError:
+                raise UsageError(f"--effect {name}: {key} must be a number, got {val!r}") from None
+            q = next(q for q in eff.parameters if q.name == key)
+            if not q.lower <= vals[key] <= q.upper:
+                raise UsageError(f"--effect {name}: {key} = {vals[key]} outside its bounds [{q.lower}, {q.upper}] {q.unit}")
+        effects.append(eff)
+        p += [vals[q.name] for q in eff.parameters]
+    return tuple(effects), (np.array(p) if effects else None)
+
+
 def register_cli(subparsers):
     ap = subparsers.add_parser("simulate", help="closed-loop flight simulation (controller + mixer in the loop)",
                                description="Fly a scenario with the SO(3) attitude controller, altitude hold and "
@@ -939,6 +966,11 @@ def register_cli(subparsers):
                     help="the controller assumes still air (no air data): ground speed taken for airspeed")
     ap.add_argument("--turbulence", default=None, help="Dryden turbulence: light, moderate, severe or none")
     ap.add_argument("--seed", type=int, default=0, help="turbulence seed")
+    ap.add_argument("--effect", action="append", default=[], metavar="NAME[:PARAM=VALUE,...]",
+                    help="add a library effect to the TRUTH model only (the controller keeps the nominal "
+                         "model), e.g. --effect cg_offset:dx=0.01,dz=0.012; repeatable. Effects: "
+                         "h_force, slipstream, rotor_drag, motor_lag, battery_sag, cg_offset, rotor_scale, "
+                         "aero_scale, ground_effect")
     ap.add_argument("--physics-rate", type=float, default=1000.0, help="physics rate [Hz] (default 1000)")
     ap.add_argument("--control-rate", type=float, default=250.0, help="controller rate [Hz] (default 250)")
     ap.add_argument("--log-rate", type=float, default=None, help="log rate [Hz] (default: the control rate)")
@@ -978,8 +1010,10 @@ def _run_cli(args) -> int:
         raise UsageError(f"--plot: {args.plot} exists; pass --force to replace it")
     if args.duration is not None and not args.duration > 0:
         raise UsageError(f"--duration must be positive, got {args.duration}")
+    effects, p = _effects_from_cli(args.effect)
     try:
         res = simulate(args.vehicle, sc, duration=args.duration, wind=wind, turbulence=args.turbulence,
+                       effects=effects, p=p,
                        seed=args.seed, physics_rate=args.physics_rate, control_rate=args.control_rate,
                        log_rate=args.log_rate, log_path=args.out, overwrite=args.force,
                        jit={"auto": "auto", "yes": True, "no": False}[args.jit], live_plot=args.live_plot,

@@ -401,3 +401,15 @@ def test_mean_wind_with_and_without_air_data(veh):
     blind = tso.simulate(veh, "fig11", duration=15.0, wind=(3.0, 0.0, 0.0), jit=False, wind_known=False)
     assert known.metrics["altitude_error_max_m"] < 0.15
     assert blind.metrics["altitude_rise_m"] > 2.0
+
+
+def test_cli_effect_spec():
+    from tailsitter_opt.cli import UsageError
+    effects, p = S._effects_from_cli(["cg_offset:dx=0.01,dz=0.012", "h_force"])
+    assert [e.name for e in effects] == ["cg_offset", "h_force"]
+    assert np.allclose(p, [0.01, 0.0, 0.012, 0.05])
+    for bad, word in (("nope", "unknown effect"), ("cg_offset:dq=1", "PARAM=VALUE"),
+                      ("cg_offset:dx=abc", "number"), ("cg_offset:dx=1.0", "outside its bounds")):
+        with pytest.raises(UsageError, match=word):
+            S._effects_from_cli([bad])
+    assert S._effects_from_cli([]) == ((), None)
