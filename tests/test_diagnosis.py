@@ -13,11 +13,6 @@ from tailsitter_opt.effects import Effect, EffectTerms, Parameter
 from tailsitter_opt.flightlog import FlightLog, read_log, write_log
 
 
-@pytest.fixture(scope="module")
-def veh():
-    return tso.load_vehicle()
-
-
 def _log(veh, effects=(), p=None, seed=3, noise=True):
     t, cols = selftest.fly(veh, effects, p, seed=seed)
     if noise:

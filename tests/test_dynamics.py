@@ -8,16 +8,6 @@ import tailsitter_opt as tso
 from tailsitter_opt import attitude as att
 
 
-@pytest.fixture(scope="module")
-def veh():
-    return tso.load_vehicle()
-
-
-@pytest.fixture(scope="module")
-def model(veh):
-    return tso.Model(veh)
-
-
 def test_signals(model):
     assert model.nx == 17 and model.nu == 4 and model.nw == 3 and model.np == 0
     assert model.state_names[:3] == ["p_n", "p_e", "p_d"] and model.state_names[6:10] == ["q_w", "q_x", "q_y", "q_z"]

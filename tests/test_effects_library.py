@@ -8,11 +8,6 @@ from tailsitter_opt.effects import Effect, HForce
 
 
 @pytest.fixture(scope="module")
-def veh():
-    return tso.load_vehicle()
-
-
-@pytest.fixture(scope="module")
 def base(veh):
     return tso.Model(veh)
 

@@ -14,11 +14,6 @@ from tailsitter_opt.turbulence import Dryden
 
 
 @pytest.fixture(scope="module")
-def veh():
-    return tso.load_vehicle()
-
-
-@pytest.fixture(scope="module")
 def fig11(veh):
     return tso.simulate(veh, "fig11", duration=12.0, jit=False)
 

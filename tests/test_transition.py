@@ -15,16 +15,6 @@ N_TEST = 20
 
 
 @pytest.fixture(scope="module")
-def veh():
-    return tso.load_vehicle()
-
-
-@pytest.fixture(scope="module")
-def model(veh):
-    return tso.Model(veh)
-
-
-@pytest.fixture(scope="module")
 def gentle_col(veh, model):
     return optimize_transition(veh, "hover", 12.0, method="collocation", N=N_TEST, model=model, **GENTLE)
 

@@ -8,16 +8,6 @@ import tailsitter_opt as tso
 
 
 @pytest.fixture(scope="module")
-def veh():
-    return tso.load_vehicle()
-
-
-@pytest.fixture(scope="module")
-def model(veh):
-    return tso.Model(veh)
-
-
-@pytest.fixture(scope="module")
 def curve(model):
     return tso.trim_curve(model, np.arange(0.0, 91.0, 1.0))
 
