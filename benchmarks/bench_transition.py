@@ -7,6 +7,8 @@
 * hover -> 12 deg, minimum time, N = 100: collocation and multiple shooting (IPOPT time = IPOPT's own
   ``t_wall_total`` per stage, summed; iterations; duration, energy, altitude change); baseline in
   the same run: collocation with the limited-memory (L-BFGS) Hessian instead of the exact one.
+  Also shooting with ``jit=True`` (gcc -O1 of the per-interval functions; its ``build_s`` includes
+  the compile, ~100 s cold, cached on disk after), and the sweep below repeated with ``jit=True``.
 * sweep: target pitch 8..40 deg, forward (hover -> pitch) and back (pitch -> hover), collocation
   N = 100; converged or not, iterations and IPOPT time per point (the NLP is built once per grid and
   reused: start and end points are NLP parameters).
@@ -89,6 +91,10 @@ def main():
     col, tr_col = run(veh, model, "hover", 12.0, N=a.N, method="collocation")
     out["hover_to_12_collocation"] = col
     out["hover_to_12_shooting"], tr_ms = run(veh, model, "hover", 12.0, N=a.N, method="shooting")
+    # opt-in jit of the final grid's per-interval Jacobian/Hessian; build_s includes the gcc compile
+    # (cold: ~100 s, cached on disk after) and the code generation
+    out["hover_to_12_shooting_jit"], tr_jit = run(veh, model, "hover", 12.0, N=a.N, method="shooting", jit=True)
+    out["shooting_jit_vs_vm_duration_rel"] = abs(tr_jit.duration_s - tr_ms.duration_s) / tr_ms.duration_s
     out["baseline_collocation_limited_memory"], _ = run(veh, model, "hover", 12.0, N=a.N, method="collocation",
                                                         hessian="limited-memory")
     out["collocation_vs_shooting_duration_rel"] = abs(tr_col.duration_s - tr_ms.duration_s) / tr_col.duration_s
@@ -102,6 +108,15 @@ def main():
     out["sweep_all_converged"] = all(r["converged"] for r in sweep)
     out["sweep_ipopt_s_max"] = max(r["ipopt_s"] for r in sweep)
     out["sweep_ipopt_s_median"] = float(np.median([r["ipopt_s"] for r in sweep]))
+    sweep_jit = []      # the same sweep with jit=True (compiled once, first point's build_s)
+    for th in pitches:
+        for direction, (s_, e_) in (("forward", ("hover", float(th))), ("back", (float(th), "hover"))):
+            r, _ = run(veh, model, s_, e_, N=a.N, method="collocation", jit=True)
+            sweep_jit.append({"pitch_deg": th, "direction": direction, "converged": r["converged"],
+                              "ipopt_s": r["ipopt_s"], "duration_s": r["duration_s"], "build_s": r["build_s"]})
+    out["sweep_jit"] = sweep_jit
+    out["sweep_jit_all_converged"] = all(r["converged"] for r in sweep_jit)
+    out["sweep_jit_ipopt_s_max"] = max(r["ipopt_s"] for r in sweep_jit)
     out["closed_loop_hover_to_12"] = {"duration_s": tr_col.duration_s, **closed_loop(tr_col, veh)}
     gentle, tr_g = run(veh, model, "hover", 12.0, N=a.N, method="collocation", **GENTLE)
     out["closed_loop_gentle_hover_to_12"] = {"duration_s": tr_g.duration_s, "ipopt_s": gentle["ipopt_s"],

@@ -52,6 +52,9 @@ the process, so sweeps over the end pitch rebuild nothing.  IPOPT: MUMPS with it
 off (the NLP is scaled already), adaptive barrier, ``tol`` 1e-6 (the default), ``mu_init`` 1e-3
 on a warm start.  ``stats["solve_s"]`` is IPOPT's own wall time (``t_wall_total`` of
 ``solver.stats()``), summed over the stages.
+``jit=True`` compiles the final grid's per-interval Jacobian and Hessian with gcc (cached on
+disk): shooting at N = 100 then takes 1.4 s of IPOPT time instead of 3.1 s, after a cold compile
+of ~100 s (collocation: 1.3 s -> 1.0 s after ~13 s; measured on 2 shared cores, load ~1).
 An optional wind (constant NED vector or a CasADi-compatible function of time and position)
 enters the model's disturbance input.
 
@@ -60,7 +63,8 @@ Initial guess and refinement
 The guess is a quasi-steady pitch schedule along the trim curve (:func:`tso.trim_curve`): pitch
 moves smoothly from the start to the end pitch; airspeed, rotor speeds and PWM follow the
 level-flight trim at the current pitch.  The problem is first solved on a coarse grid
-(12 intervals) and its solution interpolated to the requested grid as the warm start.
+(12 intervals, always by collocation, also for ``method="shooting"``: it only makes the warm
+start) and its solution interpolated to the requested grid as the warm start.
 
 Failure
 -------
@@ -437,7 +441,7 @@ class _Problem:
     def __init__(self, model, x0, xend_spec, N, method, degree, substeps, weights, smoothing,
                  T_bounds, band, pitch_rate_max, alpha_bounds, wind_fn, hessian, ipopt_options,
                  max_iter, tol, verbose, warm=False, u_bounds=(0.0, 1.0),
-                 lateral=None, derivatives="structured"):
+                 lateral=None, derivatives="structured", jit=False):
         t_build = time.perf_counter()
         self.model, self.N, self.method, self.degree, self.substeps = model, N, method, degree, substeps
         nx, nu = model.nx, model.nu
@@ -554,6 +558,10 @@ class _Problem:
         Gf = ca.Function("G_k", [ws, s_s, pd_s], [gk])
         Jf = ca.Function("J_k", [ws, s_s, pd_s], [ca.jacobian(gk, ws)])
         Hf = ca.Function("H_k", [ws, s_s, pd_s, lam_s], [ca.hessian(ca.dot(lam_s, gk), ws)[0]])
+        if jit:     # gcc -O1, cached on disk (cold: ~100 s for the shooting H_k + J_k at N >= 40)
+            from .simulation import compile_function
+            Jf = compile_function(Jf, flags=("-O1",))
+            Hf = compile_function(Hf, flags=("-O1",))
         # global, small part in SX over the whole z: objective, end conditions, last-node cone
         zs, Ps = ca.SX.sym("z", nz), ca.SX.sym("P", self.nP)
         zxN = zs[oX + na * N:oX + na * (N + 1)]
@@ -901,7 +909,7 @@ def optimize_transition(vehicle, start="hover", end=12.0, objective="min-time", 
                         pwm_bounds=(0.0, 1.0), max_roll_yaw_deg=5.0, start_altitude=10.0, refine=True, N_coarse=None, initial_guess=None,
                         hessian="exact", max_iter=1000, tol=1e-6, ipopt_options=None, effects=(),
                         model=None, on_failure="raise", defect_tol=1e-2,
-                        verbose=False) -> Trajectory:
+                        verbose=False, jit=False) -> Trajectory:
     """Optimise a transition between two trim points (or states) on the full model.
 
     Parameters
@@ -952,7 +960,8 @@ def optimize_transition(vehicle, start="hover", end=12.0, objective="min-time", 
     refine : bool
         Solve a coarse grid first (``N_coarse``, default ``min(12, N // 2)``, at least 4) and warm-start
         (measured at N = 100: 12 coarse intervals give the lowest total IPOPT time, 1.4 s vs 1.6 s
-        with 25 and 2.7 s without the coarse stage).
+        with 25 and 2.7 s without the coarse stage).  The coarse stage is collocated whatever
+        ``method`` is (for shooting at N = 100 that cut IPOPT from 4.3 s to 3.1 s).
     initial_guess : Trajectory, optional
         Warm start from a previous result (interpolated to this grid); skips the coarse stage.
     hessian : {"exact", "limited-memory"}
@@ -968,6 +977,13 @@ def optimize_transition(vehicle, start="hover", end=12.0, objective="min-time", 
         1 rad/s (rates) and 100 rad/s (rotor speeds).  The default 1e-2 is 1 % of those per interval.
     verbose : bool
         Print the IPOPT log.
+    jit : bool
+        Compile the per-interval constraint Jacobian and Lagrangian Hessian with gcc (-O1, cached
+        on disk by the hash of the generated code, see :func:`tailsitter_opt.simulation.compile_function`).
+        Applies to the final grid only (the coarse stage stays interpreted).  Off by default: a
+        cold compile takes ~100 s for shooting and ~13 s for collocation (N = 100, measured) per
+        vehicle and grid settings, for ~2x faster Hessian and ~4x faster Jacobian evaluations
+        (IPOPT at N = 100: shooting 3.1 -> 1.4 s, collocation 1.3 -> 1.0 s).
 
     Returns
     -------
@@ -1075,8 +1091,12 @@ def optimize_transition(vehicle, start="hover", end=12.0, objective="min-time", 
     else:
         Nc = int(N_coarse) if N_coarse else max(4, min(12, N // 2))
         if refine and Nc < N:
-            guess_c = _quasi_steady_guess(model, vehicle, p_start, p_end, x0, T0, Nc, method, degree)
-            pc = _get_problem(model, x0, xend_spec, Nc, method, degree, steps(Nc), **common)
+            # the coarse stage is always collocated: it only makes the warm start, and the shooting
+            # Hessian (2 RK4 steps per coarse interval) is 4x dearer (measured at N = 100, shooting:
+            # IPOPT 4.3 s with a shooting coarse stage, 3.1 s with a collocated one, same solution)
+            mc = "collocation"
+            guess_c = _quasi_steady_guess(model, vehicle, p_start, p_end, x0, T0, Nc, mc, degree)
+            pc = _get_problem(model, x0, xend_spec, Nc, mc, degree, steps(Nc), **common)
             zc, stc = pc.solve(pc.pack(*guess_c))
             stc["build_s"] = pc.build_s
             stages.append(stc)
@@ -1088,7 +1108,7 @@ def optimize_transition(vehicle, start="hover", end=12.0, objective="min-time", 
         else:
             guess = _quasi_steady_guess(model, vehicle, p_start, p_end, x0, T0, N, method, degree)
     prob = _get_problem(model, x0, xend_spec, N, method, degree, steps(N),
-                        warm=len(stages) > 0 or initial_guess is not None, **common)
+                        warm=len(stages) > 0 or initial_guess is not None, jit=bool(jit), **common)
     z, st = prob.solve(prob.pack(*guess))
     st["build_s"] = prob.build_s
     stages.append(st)

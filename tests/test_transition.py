@@ -65,6 +65,20 @@ def test_collocation_and_shooting_agree(gentle_col, gentle_ms):
     assert np.abs(va - vb).max() < 1.0
 
 
+@pytest.mark.slow
+def test_jit_gives_the_same_solution(veh, model, gentle_col):
+    """jit=True compiles the final grid's per-interval Jacobian/Hessian (cold gcc compile ~20 s
+    here, cached on disk after): the same NLP, so the same solution to IPOPT's tolerance."""
+    import shutil
+    if shutil.which("gcc") is None and shutil.which("cc") is None:
+        pytest.skip("no C compiler")
+    tj = optimize_transition(veh, "hover", 12.0, method="collocation", N=N_TEST, model=model, jit=True, **GENTLE)
+    assert tj.success, tj.status
+    assert abs(tj.duration_s - gentle_col.duration_s) / gentle_col.duration_s < 1e-5
+    np.testing.assert_allclose(tj.x[:, 3:6], gentle_col.x[:, 3:6], atol=1e-4)
+    np.testing.assert_allclose(tj.u, gentle_col.u, atol=1e-3)
+
+
 def test_min_time_no_longer_than_step_command(veh, model, gentle_col):
     step = step_command_transition(veh, 12.0, model=model, duration=20.0)
     assert math.isfinite(step["time_to_cruise_s"])
