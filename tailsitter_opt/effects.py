@@ -34,7 +34,7 @@ from typing import Any
 
 import casadi as ca
 
-__all__ = ["Parameter", "Effect", "EffectTerms", "EffectContext", "HForce"]
+__all__ = ["Parameter", "Effect", "EffectTerms", "EffectContext", "HForce", "hub_wrench"]
 
 
 @dataclass(frozen=True)
@@ -129,6 +129,17 @@ class Effect:
         return f"{type(self).__name__}({ps})"
 
 
+def hub_wrench(ctx: "EffectContext", hub_forces) -> EffectTerms:
+    """Terms of forces acting at the rotor hubs: their sum and their moment ``sum r_i x F_i``
+    about the CG (body axes).  ``hub_forces``: one (3,) force [N] per rotor."""
+    F = ca.SX.zeros(3)
+    M = ca.SX.zeros(3)
+    for r, Fi in zip(ctx.rotor_positions, hub_forces):
+        F += Fi
+        M += ca.cross(r, Fi)
+    return EffectTerms(force_body=F, moment_body=M)
+
+
 class HForce(Effect):
     """Rotor H-force (paper eq. 19), which the paper neglects.
 
@@ -147,12 +158,7 @@ class HForce(Effect):
     def terms(self, ctx, p):
         veh = ctx.vehicle
         k = p["blade_drag_coefficient"] / 8.0 * ctx.rho * veh.blade_area * veh.prop_diameter
-        F = ca.SX.zeros(3)
-        M = ca.SX.zeros(3)
-        for n, r, vh, sig in zip(ctx.rotor_axes, ctx.rotor_positions, ctx.rotor_air_velocity,
-                                 ca.vertsplit(ctx.rotor_speed)):
-            v_lat = vh - ca.dot(vh, n) * n          # in-plane component of hub airspeed
-            H = -k * sig * v_lat
-            F += H
-            M += ca.cross(r, H)
-        return EffectTerms(force_body=F, moment_body=M)
+        # against the in-plane component of each hub's airspeed
+        return hub_wrench(ctx, [-k * sig * (vh - ca.dot(vh, n) * n)
+                                for n, vh, sig in zip(ctx.rotor_axes, ctx.rotor_air_velocity,
+                                                      ca.vertsplit(ctx.rotor_speed))])

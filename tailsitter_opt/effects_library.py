@@ -28,7 +28,7 @@ import math
 
 import casadi as ca
 
-from .effects import Effect, EffectTerms, HForce, Parameter
+from .effects import Effect, EffectTerms, HForce, Parameter, hub_wrench
 
 __all__ = ["HForce", "Slipstream", "RotorDrag", "MotorLag", "BatterySag", "CGOffset", "RotorScale",
            "AeroScale", "GroundEffect", "library", "LIBRARY", "neutral_values"]
@@ -103,13 +103,8 @@ class RotorDrag(Effect):
                                      "drag area C_D A of one rotor and its nacelle"),)
 
     def terms(self, ctx, p):
-        F = ca.SX.zeros(3)
-        M = ca.SX.zeros(3)
-        for r, vh in zip(ctx.rotor_positions, ctx.rotor_air_velocity):
-            Fi = -0.5 * ctx.rho * p["drag_area"] * ca.sqrt(ca.sumsqr(vh) + _EPS_V ** 2) * vh
-            F += Fi
-            M += ca.cross(r, Fi)
-        return EffectTerms(force_body=F, moment_body=M)
+        return hub_wrench(ctx, [-0.5 * ctx.rho * p["drag_area"] * ca.sqrt(ca.sumsqr(vh) + _EPS_V ** 2) * vh
+                                for vh in ctx.rotor_air_velocity])
 
 
 class MotorLag(Effect):
@@ -263,16 +258,13 @@ class GroundEffect(Effect):
 
     def terms(self, ctx, p):
         Rp = ctx.vehicle.prop_diameter / 2
-        F = ca.SX.zeros(3)
-        M = ca.SX.zeros(3)
+        forces = []
         for T, n, r in zip(ctx.thrust, ctx.rotor_axes, ctx.rotor_positions):
             hub = ctx.position_earth + ctx.R @ r
             h = ca.sqrt(hub[2] ** 2 + Rp ** 2)        # |p_d| of the hub, regularised
             n_up = -(ctx.R @ n)[2]
-            dT = p["strength"] * T * (Rp / (4 * h)) ** 2 * n_up ** 2
-            F += dT * n
-            M += ca.cross(r, dT * n)
-        return EffectTerms(force_body=F, moment_body=M)
+            forces.append(p["strength"] * T * (Rp / (4 * h)) ** 2 * n_up ** 2 * n)
+        return hub_wrench(ctx, forces)
 
 
 _NEUTRAL = {"h_force": {"blade_drag_coefficient": 0.0}}
