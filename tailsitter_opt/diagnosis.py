@@ -258,7 +258,6 @@ class _Evaluator:
         nz = model.nx - nb
         self.nz = nz
         npar = model.np
-        nr = 6 + model.vehicle.n_rotors
         rows = list(range(3, 6)) + list(range(10, 13)) + list(range(13, nb))
         xs, us, ws, ps = model.sym.x, model.sym.u, model.sym.w, model.sym.p
         xd = model.f(xs, us, ws, ps)
@@ -1214,15 +1213,22 @@ def register_cli(sub):
     sp.set_defaults(func=run_selftest_cli)
 
 
+def _names_arg(text, known, flag, known_label):
+    """A comma-separated list of effect names from the command line (None if not given)."""
+    from .cli import UsageError
+    if not text:
+        return None
+    names = [c.strip() for c in text.split(",") if c.strip()]
+    bad = [c for c in names if c not in known]
+    if bad:
+        raise UsageError(f"{flag}: unknown effect(s) {bad}; {known_label} {list(known)}")
+    return names
+
+
 def run(args) -> int:
     from .cli import UsageError, emit_json
     from .effects_library import LIBRARY
-    cands = None
-    if args.candidates:
-        cands = [c.strip() for c in args.candidates.split(",") if c.strip()]
-        bad = [c for c in cands if c not in LIBRARY]
-        if bad:
-            raise UsageError(f"--candidates: unknown effect(s) {bad}; the library has {list(LIBRARY)}")
+    cands = _names_arg(args.candidates, LIBRARY, "--candidates", "the library has")
     if args.report and Path(args.report).exists() and any(Path(args.report).iterdir()) and not args.force:
         raise UsageError(f"--report: {args.report} exists and is not empty; pass --force to overwrite")
     if args.bench:
@@ -1243,15 +1249,10 @@ def _run_bench(args) -> int:
     """``diagnose --bench``: a propulsion bench log against the propeller and motor model."""
     import json as _json
 
-    from .cli import UsageError, emit_json
+    from .cli import emit_json
     from .importers import BENCH_CANDIDATES, diagnose_bench, read_bench_log
     from .vehicle import load_vehicle
-    cands = None
-    if args.candidates:
-        cands = [c.strip() for c in args.candidates.split(",") if c.strip()]
-        bad = [c for c in cands if c not in BENCH_CANDIDATES]
-        if bad:
-            raise UsageError(f"--candidates: unknown bench effect(s) {bad}; bench candidates: {list(BENCH_CANDIDATES)}")
+    cands = _names_arg(args.candidates, BENCH_CANDIDATES, "--candidates", "bench candidates:")
     out = _clean(diagnose_bench(read_bench_log(args.log), load_vehicle(args.vehicle), cands))
     if args.report:
         d = Path(args.report)
@@ -1271,15 +1272,10 @@ def _run_bench(args) -> int:
 
 
 def run_selftest_cli(args) -> int:
-    from .cli import UsageError, emit_json
+    from .cli import emit_json
     from . import selftest
     from .effects_library import LIBRARY
-    names = None
-    if args.effects:
-        names = [c.strip() for c in args.effects.split(",") if c.strip()]
-        bad = [c for c in names if c not in LIBRARY]
-        if bad:
-            raise UsageError(f"--effects: unknown effect(s) {bad}; the library has {list(LIBRARY)}")
+    names = _names_arg(args.effects, LIBRARY, "--effects", "the library has")
     out = selftest.run_selftest(effects=names, seed=args.seed, progress=not args.json)
     if args.json:
         emit_json(_clean(out))

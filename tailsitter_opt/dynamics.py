@@ -35,7 +35,6 @@ Regularisation at zero airspeed
 from __future__ import annotations
 
 from dataclasses import dataclass
-from functools import cached_property
 
 import casadi as ca
 import numpy as np

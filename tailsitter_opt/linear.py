@@ -166,7 +166,6 @@ def linearize(vehicle, trim_point, *, subset: str = "full", motor_states: bool =
         duty deviations [-] (and wind [m/s]); outputs the states and ``airspeed`` [m/s],
         ``alpha``, ``beta`` [rad].
     """
-    import control
     if isinstance(trim_point, TrimCurve):
         return [linearize(vehicle, tp, subset=subset, motor_states=motor_states, position=position,
                           wind_inputs=wind_inputs, name=name) if tp.feasible else None for tp in trim_point]

@@ -42,7 +42,7 @@ def write_report(result, directory, force: bool = False) -> Path:
     (d / "diagnosis.json").write_text(json.dumps(_clean(result.to_dict()), indent=1))
 
     ex = result.extra
-    r0, s, cidx, t = ex["residual"], ex["noise"], ex["centres"], ex["t"]
+    r0, cidx, t = ex["residual"], ex["centres"], ex["t"]
     ra = ex.get("residual_after")
     tc = t[cidx]
     test = np.zeros(cidx.size, bool)

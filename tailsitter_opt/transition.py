@@ -708,7 +708,7 @@ class _Problem:
     # pack / unpack -----------------------------------------------------------
     def pack(self, T, X, C, U):
         """Physical T [s], X (N+1, na), C (N, degree, na) or None, U (N, nu) -> scaled z."""
-        N, na = self.N, self.na
+        N = self.N
         zX = (X / self.sx).T.ravel("F")
         if self.nc:
             zC = (C / self.sx).reshape(N, -1).T.ravel("F")
@@ -1426,7 +1426,6 @@ def register_cli(sub):
 
 
 def run(args) -> int:
-    import json
     from pathlib import Path
 
     from .cli import UsageError, emit_json

@@ -452,14 +452,13 @@ class TrimSolver:
         warm = (self.hover_guess(), None, None)
         t0 = time.perf_counter()
         pt = None
-        last_ok = None
         if np.allclose(P[0:7], P_h[0:7]):
             steps = 1
         for k in range(steps + 1):
             Pk = P_h + (P - P_h) * (k / steps)
             pt, w = self.solve(Pk, *warm)
             if pt.feasible or k == 0:
-                warm, last_ok = w, pt
+                warm = w
         if not pt.feasible and refine and steps > 1:
             # refine the homotopy once before giving up
             pt, warm = self.solve_from_hover(P, steps=steps * 4, refine=False)
