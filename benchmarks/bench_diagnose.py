@@ -11,10 +11,10 @@ import time
 import numpy as np
 
 import tailsitter_opt as tso
-from tailsitter_opt import selftest
 from tailsitter_opt.diagnosis import diagnose
-from tailsitter_opt.effects_library import library
-from tailsitter_opt.flightlog import FlightLog
+from tailsitter_opt.diagnosis import validation as selftest
+from tailsitter_opt.io.flightlog import FlightLog
+from tailsitter_opt.model.effects_library import library
 
 
 def main():

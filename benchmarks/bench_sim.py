@@ -27,7 +27,7 @@ import numpy as np
 from scipy.integrate import solve_ivp
 
 import tailsitter_opt as tso
-from tailsitter_opt import simulation as S
+from tailsitter_opt.sim import simulator as S
 
 
 def main():

@@ -22,8 +22,8 @@ from pathlib import Path
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
-from tailsitter_opt import aero  # noqa: E402
 from tailsitter_opt._paths import data_dir  # noqa: E402
+from tailsitter_opt.model import aero  # noqa: E402
 
 HEADER = """\
 Tail-sitter flying-wing full-attitude aerodynamic coefficients (substitute for the unpublished

@@ -11,24 +11,25 @@ from __future__ import annotations
 
 import importlib
 
-from . import attitude, effects
-from .dynamics import Model
-from .effects import Effect, EffectTerms, HForce, Parameter
-from .vehicle import Vehicle, load_vehicle
+from tailsitter_opt.model import attitude, effects
+from tailsitter_opt.model.dynamics import Model
+from tailsitter_opt.model.effects import Effect, EffectTerms, HForce, Parameter
+from tailsitter_opt.model.vehicle import Vehicle, load_vehicle
 
 __version__ = "0.1.0"
 
 # Capabilities built on the model, imported on first use (keeps `import tailsitter_opt` fast).
 _LAZY = {
-    "trim": "trimming", "trim_curve": "trimming", "TrimPoint": "trimming", "TrimCurve": "trimming",
-    "linearize": "linear", "as_iosystem": "linear", "modal_analysis": "linear",
-    "simulate": "simulation", "simulate_batch": "simulation", "Scenario": "simulation",
-    "SimResult": "simulation", "SimulationError": "simulation",
-    "Reference": "commands",
+    "trim": "analysis.trim", "trim_curve": "analysis.trim", "TrimPoint": "analysis.trim",
+    "TrimCurve": "analysis.trim",
+    "linearize": "analysis.linear", "as_iosystem": "analysis.linear", "modal_analysis": "analysis.linear",
+    "simulate": "sim.simulator", "simulate_batch": "sim.simulator", "Scenario": "sim.simulator",
+    "SimResult": "sim.simulator", "SimulationError": "sim.simulator",
+    "Reference": "sim.setpoints",
     "optimize_transition": "transition", "Trajectory": "transition",
     "TransitionError": "transition", "step_command_transition": "transition",
     "diagnose": "diagnosis", "DiagnosisResult": "diagnosis", "DiagnosisSettings": "diagnosis",
-    "read_log": "flightlog", "write_log": "flightlog",
+    "read_log": "io.flightlog", "write_log": "io.flightlog",
 }
 
 __all__ = ["Model", "Vehicle", "load_vehicle", "attitude", "effects", "Effect", "EffectTerms",
@@ -39,4 +40,4 @@ def __getattr__(name):
     mod = _LAZY.get(name)
     if mod is None:
         raise AttributeError(f"module 'tailsitter_opt' has no attribute {name!r}")
-    return getattr(importlib.import_module(f".{mod}", __name__), name)
+    return getattr(importlib.import_module(f"{__name__}.{mod}"), name)

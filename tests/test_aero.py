@@ -5,8 +5,8 @@ import casadi as ca
 import numpy as np
 import pytest
 
-from tailsitter_opt import aero
-from tailsitter_opt.aero import COEFFS, AeroTable, fit_aero_table, load_default_fit
+from tailsitter_opt.model import aero
+from tailsitter_opt.model.aero import COEFFS, AeroTable, load_default_fit
 
 # Measured on the default table (8 alpha harmonics, 3 beta terms, linear in V):
 # CL 8.5 %, CD 1.3 % (the paper: 10 % and 8 %).  Bounds leave a little head-room.

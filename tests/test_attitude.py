@@ -1,10 +1,9 @@
 """ZXY Euler angles and quaternions against scipy's independent implementation."""
 import casadi as ca
 import numpy as np
-import pytest
 from scipy.spatial.transform import Rotation
 
-from tailsitter_opt import attitude as att
+from tailsitter_opt.model import attitude as att
 
 RNG = np.random.default_rng(7)
 

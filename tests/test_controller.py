@@ -5,8 +5,8 @@ import numpy as np
 import pytest
 
 import tailsitter_opt as tso
-from tailsitter_opt import attitude as att
-from tailsitter_opt.controller import Controller, ControllerGains, DIAG_NAMES
+from tailsitter_opt.model import attitude as att
+from tailsitter_opt.sim.controller import DIAG_NAMES, Controller, ControllerGains
 
 
 @pytest.fixture(scope="module")
@@ -182,7 +182,7 @@ def test_gain_validation(model):
 def test_reference_variant_hover_and_signs(model, ctrl):
     """The tracking law with a hover reference reproduces the hover equilibrium of the command
     path; the horizontal PD of position mode tilts the thrust back towards the reference."""
-    from tailsitter_opt.commands import Reference
+    from tailsitter_opt.sim.setpoints import Reference
     x = hover_state(model, ctrl)
     c = ctrl.initial_state(x)
     u0, _, d0 = ctrl(x, c, cmd_of(c))

@@ -7,10 +7,10 @@ import numpy as np
 import pytest
 
 import tailsitter_opt as tso
-from tailsitter_opt import selftest
-from tailsitter_opt.diagnosis import CHANNELS, DiagnosisSettings, diagnose
-from tailsitter_opt.effects import Effect, EffectTerms, Parameter
-from tailsitter_opt.flightlog import FlightLog, read_log, write_log
+from tailsitter_opt.diagnosis import diagnose
+from tailsitter_opt.diagnosis import validation as selftest
+from tailsitter_opt.io.flightlog import FlightLog, read_log, write_log
+from tailsitter_opt.model.effects import Effect, EffectTerms, Parameter
 
 
 def _log(veh, effects=(), p=None, seed=3, noise=True):
@@ -166,8 +166,9 @@ def test_cli_diagnose_json_and_report(tmp_path, veh, capsys):
 
 # ----------------------------------------------------------------------------- bench logs
 def test_bench_log_thrust_scale_is_found(veh, tmp_path):
-    from tailsitter_opt.importers import diagnose_bench, read_bench_log
-    from tailsitter_opt.dynamics import _rotor_models
+    from tailsitter_opt.diagnosis.bench import diagnose_bench
+    from tailsitter_opt.io.bench_log import read_bench_log
+    from tailsitter_opt.model.dynamics import _rotor_models
     prop = _rotor_models(veh)
     rng = np.random.default_rng(0)
     rpm = np.tile(np.linspace(3000, 9000, 25), 4)
@@ -201,8 +202,8 @@ def test_bench_log_thrust_scale_is_found(veh, tmp_path):
 
 
 def test_ulog_frame_conversion_maps_px4_hover_to_pitch_90():
-    from tailsitter_opt import attitude as att
-    from tailsitter_opt.importers import MC_TO_PKG
+    from tailsitter_opt.io.ulog import MC_TO_PKG
+    from tailsitter_opt.model import attitude as att
     R = np.eye(3) @ MC_TO_PKG                 # PX4 multicopter frame level = tail-sitter hovering
     th, ph, ps = att.dcm_to_zxy(R)
     assert math.degrees(th) == pytest.approx(90.0) and abs(ph) < 1e-12 and abs(ps) < 1e-12
@@ -230,7 +231,7 @@ def _sim_log(veh, effects=(), p=None, log_rate=250.0, duration=15.0):
 def test_noise_free_nominal_simulator_log_has_no_significant_gap(veh):
     """A log flown by the nominal model itself, with no sensor noise: the noise floor is ~0, so only
     the method's measured resolution floor keeps numerical error from counting as a gap."""
-    from tailsitter_opt.effects_library import LIBRARY
+    from tailsitter_opt.model.effects_library import LIBRARY
     log = _sim_log(veh)
     with warnings.catch_warnings():
         warnings.simplefilter("error")            # inputs held over the log interval: no warning

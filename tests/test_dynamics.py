@@ -5,7 +5,7 @@ import pytest
 from scipy.optimize import least_squares
 
 import tailsitter_opt as tso
-from tailsitter_opt import attitude as att
+from tailsitter_opt.model import attitude as att
 
 
 def test_signals(model):

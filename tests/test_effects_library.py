@@ -3,8 +3,8 @@ import numpy as np
 import pytest
 
 import tailsitter_opt as tso
-from tailsitter_opt import effects_library as el
-from tailsitter_opt.effects import Effect, HForce
+from tailsitter_opt.model import effects_library as el
+from tailsitter_opt.model.effects import Effect, HForce
 
 
 @pytest.fixture(scope="module")
@@ -45,7 +45,7 @@ def test_unknown_library_name_is_rejected():
 def test_neutral_values_add_nothing_and_truth_values_do(name, veh, base):
     """At its neutral parameters an effect leaves the dynamics unchanged; away from them it
     changes them (so each effect is visible to the diagnosis)."""
-    from tailsitter_opt.selftest import TRUTH
+    from tailsitter_opt.diagnosis.validation import TRUTH
     e = el.library([name], vehicle=veh)[0]
     m = tso.Model(veh, effects=[e])
     rng = np.random.default_rng(0)

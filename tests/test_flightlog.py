@@ -2,7 +2,7 @@
 import numpy as np
 import pytest
 
-from tailsitter_opt.flightlog import REQUIRED, read_log, write_log
+from tailsitter_opt.io.flightlog import REQUIRED, read_log, write_log
 
 
 def columns(n=50):

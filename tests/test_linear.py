@@ -7,8 +7,8 @@ import pytest
 from scipy.optimize import fsolve
 
 import tailsitter_opt as tso
-from tailsitter_opt import attitude as att
-from tailsitter_opt.linear import attitude_error_maps
+from tailsitter_opt.analysis.linear import attitude_error_maps
+from tailsitter_opt.model import attitude as att
 
 
 @pytest.fixture(scope="module")

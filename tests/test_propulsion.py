@@ -11,7 +11,7 @@ import numpy as np
 import pytest
 
 from tailsitter_opt._paths import data_dir
-from tailsitter_opt.propulsion import (
+from tailsitter_opt.model.propulsion import (
     PropellerModel,
     PropellerTable,
     load_propeller_table,

@@ -8,9 +8,9 @@ import numpy as np
 import pytest
 
 import tailsitter_opt as tso
-from tailsitter_opt import simulation as S
-from tailsitter_opt.commands import CommandSet, JoystickCommand, Ramp, Schedule, Sine, Step, Table
-from tailsitter_opt.turbulence import Dryden
+from tailsitter_opt.sim import simulator as S
+from tailsitter_opt.sim.setpoints import CommandSet, JoystickCommand, Ramp, Schedule, Sine, Step, Table
+from tailsitter_opt.sim.turbulence import Dryden
 
 
 @pytest.fixture(scope="module")
@@ -42,7 +42,7 @@ def test_fig11_transition(fig11):
 
 
 def test_log_roundtrip(fig11, veh, tmp_path):
-    from tailsitter_opt.flightlog import read_log
+    from tailsitter_opt.io.flightlog import read_log
     path = tmp_path / "fl.csv"
     res = tso.simulate(veh, "hover", duration=1.0, jit=False, log_path=path, log_rate=50.0)
     log = read_log(path)
@@ -233,7 +233,7 @@ def test_compiled_matches_interpreted(veh):
 
 
 # ============================================================================ reference tracking
-from tailsitter_opt.commands import Reference
+from tailsitter_opt.sim.setpoints import Reference
 
 
 def _fed_back_reference(res, mode="altitude"):
@@ -400,11 +400,12 @@ def test_mean_wind_with_and_without_air_data(veh):
 
 def test_cli_effect_spec():
     from tailsitter_opt.cli import UsageError
-    effects, p = S._effects_from_cli(["cg_offset:dx=0.01,dz=0.012", "h_force"])
+    from tailsitter_opt.cli.simulate import _effects_from_cli
+    effects, p = _effects_from_cli(["cg_offset:dx=0.01,dz=0.012", "h_force"])
     assert [e.name for e in effects] == ["cg_offset", "h_force"]
     assert np.allclose(p, [0.01, 0.0, 0.012, 0.05])
     for bad, word in (("nope", "unknown effect"), ("cg_offset:dq=1", "PARAM=VALUE"),
                       ("cg_offset:dx=abc", "number"), ("cg_offset:dx=1.0", "outside its bounds")):
         with pytest.raises(UsageError, match=word):
-            S._effects_from_cli([bad])
-    assert S._effects_from_cli([]) == ((), None)
+            _effects_from_cli([bad])
+    assert _effects_from_cli([]) == ((), None)

@@ -6,8 +6,8 @@ import numpy as np
 import pytest
 
 import tailsitter_opt as tso
-from tailsitter_opt import transition as tr_mod
 from tailsitter_opt.transition import TransitionError, optimize_transition, step_command_transition
+from tailsitter_opt.transition import optimize as tr_mod
 
 # a transition the simulator's altitude-hold controller can follow: pitch rate and PWM headroom
 GENTLE = dict(objective="min-time", pitch_rate_max_deg=90.0, pwm_bounds=(0.1, 0.8), altitude_band=0.5)

@@ -16,8 +16,8 @@ import numpy as np
 import pytest
 
 import tailsitter_opt as tso
-from tailsitter_opt import attitude as att
-from tailsitter_opt.importers import MC_TO_PKG, read_ulog
+from tailsitter_opt.io.ulog import MC_TO_PKG, read_ulog
+from tailsitter_opt.model import attitude as att
 
 sys.path.insert(0, str(Path(__file__).parent))
 from ulog_writer import ULogWriter, add_px4_formats  # noqa: E402
@@ -303,7 +303,7 @@ def test_noisy_log_at_measured_rate_has_no_significant_gap(flight, tmp_path):
     """With sensor noise (selftest.SENSOR_NOISE) on every topic sample, all state topics at 250 Hz
     and rows at 125 Hz (every row a measured sample, no interpolated noise), the imported log
     of the nominal flight shows no significant gap."""
-    from tailsitter_opt import selftest
+    from tailsitter_opt.diagnosis import validation as selftest
     veh, res = flight
     t, c = res.log_columns()
     cn = selftest.add_sensor_noise(t, c, np.random.default_rng(1))

@@ -5,7 +5,7 @@ import numpy as np
 import pytest
 
 import tailsitter_opt as tso
-from tailsitter_opt.vehicle import default_vehicle_path
+from tailsitter_opt.model.vehicle import default_vehicle_path
 
 
 def test_default_vehicle_loads():

@@ -79,7 +79,6 @@ re-checked independently (bounds, end conditions, and the dynamics by a fine RK4
 from __future__ import annotations
 
 import math
-import sys
 import time
 import warnings
 from dataclasses import dataclass, field
@@ -87,10 +86,9 @@ from dataclasses import dataclass, field
 import casadi as ca
 import numpy as np
 
-from . import attitude as att
+import tailsitter_opt.model.attitude as att
 
-__all__ = ["optimize_transition", "Trajectory", "TransitionError", "step_command_transition",
-           "register_cli", "OBJECTIVES"]
+__all__ = ["optimize_transition", "Trajectory", "TransitionError", "step_command_transition", "OBJECTIVES"]
 
 OBJECTIVES = ("min-time", "min-energy", "min-altitude")
 _OBJ_ALIASES = {"min-time": {"time": 1.0}, "time": {"time": 1.0},
@@ -138,7 +136,7 @@ class _Point:
 
 
 def _trim(vehicle, pitch_deg, model):
-    from . import trimming
+    import tailsitter_opt.analysis.trim as trimming
     return trimming.trim(model, float(pitch_deg))
 
 
@@ -185,7 +183,7 @@ def _resolve_point(spec, model, vehicle, label):
 
 def _trim_table(vehicle, model, pitch_lo_deg, pitch_hi_deg, n=7):
     """Trim curve between two pitches: arrays pitch [rad], airspeed, pwm (n,4), sigma (n,4)."""
-    from . import trimming
+    import tailsitter_opt.analysis.trim as trimming
     grid = np.linspace(pitch_lo_deg, pitch_hi_deg, n)
     curve = trimming.trim_curve(model, pitch_deg=grid)
     rows = [_trim_fields(tp) for tp in curve.points if tp.feasible]
@@ -357,7 +355,7 @@ class Trajectory:
         ``dt`` [s]: resample on a uniform grid (states linearly interpolated, PWM held); default
         the node times.  Refuses to overwrite an existing file unless ``overwrite``.
         """
-        from .flightlog import write_log
+        from tailsitter_opt.io.flightlog import write_log
         if dt is None:
             t = self.t
             X = self.x
@@ -559,7 +557,7 @@ class _Problem:
         Jf = ca.Function("J_k", [ws, s_s, pd_s], [ca.jacobian(gk, ws)])
         Hf = ca.Function("H_k", [ws, s_s, pd_s, lam_s], [ca.hessian(ca.dot(lam_s, gk), ws)[0]])
         if jit:     # gcc -O1, cached on disk (cold: ~100 s for the shooting H_k + J_k at N >= 40)
-            from .simulation import compile_function
+            from tailsitter_opt._jit import compile_function
             Jf = compile_function(Jf, flags=("-O1",))
             Hf = compile_function(Hf, flags=("-O1",))
         # global, small part in SX over the whole z: objective, end conditions, last-node cone
@@ -979,7 +977,7 @@ def optimize_transition(vehicle, start="hover", end=12.0, objective="min-time", 
         Print the IPOPT log.
     jit : bool
         Compile the per-interval constraint Jacobian and Lagrangian Hessian with gcc (-O1, cached
-        on disk by the hash of the generated code, see :func:`tailsitter_opt.simulation.compile_function`).
+        on disk by the hash of the generated code, see :func:`tailsitter_opt._jit.compile_function`).
         Applies to the final grid only (the coarse stage stays interpreted).  Off by default: a
         cold compile takes ~100 s for shooting and ~13 s for collocation (N = 100, measured) per
         vehicle and grid settings, for ~2x faster Hessian and ~4x faster Jacobian evaluations
@@ -996,7 +994,7 @@ def optimize_transition(vehicle, start="hover", end=12.0, objective="min-time", 
     ValueError
         Bad input (names the argument).
     """
-    from .dynamics import Model
+    from tailsitter_opt.model.dynamics import Model
     if method not in ("collocation", "shooting"):
         raise ValueError(f"method must be 'collocation' or 'shooting', got {method!r}")
     if on_failure not in ("raise", "return"):
@@ -1290,8 +1288,8 @@ def closed_loop_check(traj: Trajectory, vehicle=None, mode: str = "altitude", dt
         ``pwm_min``, ``pwm_max``, ``pwm_saturated_fraction`` (share of control samples with a
         duty at 0 or 1), ``mode``, ``rotor_compensation`` and ``sim`` (the :class:`SimResult`).
     """
-    from . import simulation as sim
-    from .commands import Reference
+    import tailsitter_opt.sim.simulator as sim
+    from tailsitter_opt.sim.setpoints import Reference
     if mode not in ("altitude", "position"):
         raise ValueError(f"mode must be 'altitude' or 'position', got {mode!r}")
     if rotor_compensation not in ("steady", "lead", "none"):
@@ -1374,9 +1372,9 @@ def step_command_transition(vehicle, to_pitch_deg: float = 12.0, back: bool = Fa
         ``time_to_cruise_s`` [s] (NaN if not reached within ``duration``), ``altitude_drop_m``,
         ``altitude_rise_m``, ``max_altitude_deviation_m`` [m], ``target_airspeed_mps``, ``sim``.
     """
-    from . import simulation as sim
-    from .commands import CommandSet, Step
-    from .dynamics import Model
+    import tailsitter_opt.sim.simulator as sim
+    from tailsitter_opt.model.dynamics import Model
+    from tailsitter_opt.sim.setpoints import CommandSet, Step
     model = model if model is not None else Model(vehicle)
     tp = _trim(vehicle, to_pitch_deg, model)
     if not tp.feasible:
@@ -1403,103 +1401,5 @@ def step_command_transition(vehicle, to_pitch_deg: float = 12.0, back: bool = Fa
 # =============================================================================================
 # CLI
 # =============================================================================================
-def register_cli(sub):
-    p = sub.add_parser("transition", help="optimal hover-to-cruise (or back) transition, checked in closed loop")
-    p.add_argument("--to-pitch", type=float, default=12.0, help="level-flight pitch of the cruise end [deg] (default 12)")
-    p.add_argument("--back", action="store_true", help="back-transition: from cruise at --to-pitch to hover")
-    p.add_argument("--objective", default="min-time", choices=list(OBJECTIVES),
-                   help="objective (default min-time)")
-    p.add_argument("--N", type=int, default=100, help="number of control intervals (default 100)")
-    p.add_argument("--method", default="collocation", choices=["collocation", "shooting"])
-    p.add_argument("--duration", type=float, default=None, help="fixed duration [s] (default: free)")
-    p.add_argument("--altitude-band", type=float, default=1.0, help="allowed height change either way [m] (default 1)")
-    p.add_argument("--pitch-rate-max", type=float, default=None, help="bound on |pitch rate| [deg/s]")
-    p.add_argument("--vehicle", default=None, help="vehicle TOML file (default: the built-in vehicle)")
-    p.add_argument("--no-closed-loop", action="store_true", help="skip the closed-loop check")
-    p.add_argument("--track", default="altitude", choices=["altitude", "position"],
-                   help="closed-loop check: altitude hold or full position tracking (default altitude)")
-    p.add_argument("--plot", default=None, help="save a figure (side view, attitude, airspeed, PWM) to this file")
-    p.add_argument("--log", default=None, help="save the trajectory as a flight log (CSV + JSON sidecar)")
-    p.add_argument("--force", action="store_true", help="overwrite existing --plot/--log files")
-    p.add_argument("--json", action="store_true", help="print one JSON object on stdout")
-    p.set_defaults(func=run)
 
 
-def run(args) -> int:
-    from pathlib import Path
-
-    from .cli import UsageError, emit_json
-    from .vehicle import load_vehicle
-    if args.N < 4:
-        raise UsageError(f"--N must be >= 4, got {args.N}")
-    if not 0 < args.to_pitch < 90:
-        raise UsageError(f"--to-pitch must lie in (0, 90) deg, got {args.to_pitch}")
-    if args.altitude_band < 0:
-        raise UsageError(f"--altitude-band must be >= 0 m, got {args.altitude_band}")
-    for flag, path in (("--plot", args.plot), ("--log", args.log)):
-        if path is not None and not args.force:
-            pp = Path(path)
-            for q in ([pp, pp.with_suffix(".json")] if flag == "--log" else [pp]):
-                if q.exists():
-                    raise UsageError(f"{flag}: {q} exists; pass --force to overwrite")
-    veh = load_vehicle(args.vehicle) if args.vehicle else load_vehicle()
-    start, end = ("hover", args.to_pitch) if not args.back else (args.to_pitch, "hover")
-    out = {}
-    try:
-        tr = optimize_transition(veh, start, end, args.objective, method=args.method, N=args.N,
-                                 duration=args.duration, altitude_band=args.altitude_band,
-                                 pitch_rate_max_deg=args.pitch_rate_max)
-    except TransitionError as e:
-        out = {"status": e.status, "success": False, "iterations": e.iterations,
-               "constraint_violation": e.constraint_violation, "error": str(e)}
-        if args.json:
-            emit_json(_finite(out))
-        else:
-            print(f"tailsitter-opt transition: {e}", file=sys.stderr)
-        return 1
-    out = tr.summary()
-    if not args.no_closed_loop:
-        try:
-            cl = tr.closed_loop(veh, mode=args.track)
-            step = step_command_transition(veh, args.to_pitch, back=args.back)
-            out["closed_loop"] = {k: v for k, v in cl.items() if k != "sim"}
-            out["step_command"] = {k: v for k, v in step.items() if k != "sim"}
-        except Exception as e:  # noqa: BLE001 - the optimisation result is still reported
-            out["closed_loop"] = {"error": f"{type(e).__name__}: {e}"}
-    if args.log:
-        tr.to_log(args.log, overwrite=args.force)
-        out["log"] = str(args.log)
-    if args.plot:
-        from .plots_transition import plot_transition
-        plot_transition(tr, path=args.plot, closed_loop=None if args.no_closed_loop else cl.get("sim"))
-        out["plot"] = str(args.plot)
-    if args.json:
-        emit_json(_finite(out))
-    else:
-        cl = out.get("closed_loop", {})
-        print(f"{'back-' if args.back else ''}transition {'to' if not args.back else 'from'} pitch {args.to_pitch:g} deg, "
-              f"{args.objective}, {args.method}, N={args.N}: {out['status']}")
-        print(f"  duration {out['duration_s']:.3f} s, altitude change {out['altitude_change_m']:+.3f} m "
-              f"(max dev {out['max_altitude_deviation_m']:.3f} m), energy {out['energy_J']:.1f} J")
-        print(f"  IPOPT {out['solve_s']:.2f} s, {out['iterations']} iterations")
-        if "max_altitude_error_m" in cl:
-            print(f"  closed loop: max altitude error {cl['max_altitude_error_m']:.3f} m, attitude RMS "
-                  f"{cl['attitude_rms_deg']:.2f} deg, final speed error {cl['final_speed_error_mps']:+.2f} m/s, "
-                  f"inside band: {cl['inside_band']}")
-            st = out["step_command"]
-            print(f"  step command: time to cruise {st['time_to_cruise_s']:.2f} s, altitude drop "
-                  f"{st['altitude_drop_m']:.3f} m")
-    return 0
-
-
-def _finite(d):
-    """NaN/inf -> None, recursively (strict JSON)."""
-    if isinstance(d, dict):
-        return {k: _finite(v) for k, v in d.items()}
-    if isinstance(d, (list, tuple)):
-        return [_finite(v) for v in d]
-    if isinstance(d, (float, np.floating)):
-        return float(d) if math.isfinite(d) else None
-    if isinstance(d, np.ndarray):
-        return _finite(d.tolist())
-    return d

@@ -1,4 +1,4 @@
-"""``tailsitter-opt info``: the vehicle and the model's signals."""
+"""``tailsitter-opt info``: command-line front end (arguments, output, exit codes)."""
 from __future__ import annotations
 
 
@@ -10,8 +10,9 @@ def register_cli(sub):
 
 
 def run(args):
-    from . import Model, load_vehicle
-    from .cli import emit_json
+    from tailsitter_opt.model.dynamics import Model
+    from tailsitter_opt.model.vehicle import load_vehicle
+    from tailsitter_opt.cli import emit_json
     veh = load_vehicle(args.vehicle)
     model = Model(veh)
     info = {

@@ -13,12 +13,12 @@ import sys
 
 # subcommand module -> provides register_cli(subparsers)
 COMMANDS = [
-    "tailsitter_opt.cli_info",
-    "tailsitter_opt.trimming",
-    "tailsitter_opt.linear",
-    "tailsitter_opt.simulation",
-    "tailsitter_opt.transition",
-    "tailsitter_opt.diagnosis",
+    "tailsitter_opt.cli.info",
+    "tailsitter_opt.cli.trim",
+    "tailsitter_opt.cli.linearize",
+    "tailsitter_opt.cli.simulate",
+    "tailsitter_opt.cli.transition",
+    "tailsitter_opt.cli.diagnose",
 ]
 
 
@@ -32,7 +32,7 @@ def build_parser() -> argparse.ArgumentParser:
         description="Quadrotor tail-sitter flight dynamics on one symbolic CasADi model: "
                     "trim curves, linear stability, transition optimisation, closed-loop "
                     "simulation, sim-to-real diagnosis.")
-    from . import __version__
+    from tailsitter_opt import __version__
     ap.add_argument("--version", action="version", version=f"tailsitter-opt {__version__}")
     sub = ap.add_subparsers(dest="command", metavar="COMMAND")
     for modname in COMMANDS:
@@ -81,6 +81,9 @@ def parse_range(text: str, name: str = "range"):
 
 
 def main(argv=None) -> int:
+    """Run the command line; returns the exit code (0 ok, 1 solver or data failure, 2 bad input)."""
+    import os
+    os.environ.setdefault("MPLBACKEND", "Agg")  # figures are written to files: no window, whatever the display
     ap = build_parser()
     args = ap.parse_args(argv)
     if not getattr(args, "func", None):

@@ -1,0 +1,1 @@
+"""Analysis on the model: trim, linearisation, modes."""

@@ -1,0 +1,121 @@
+"""``tailsitter-opt simulate``: command-line front end (arguments, output, exit codes)."""
+from __future__ import annotations
+
+import sys
+from dataclasses import replace
+from pathlib import Path
+
+import numpy as np
+
+from tailsitter_opt.sim.setpoints import CommandSet, JoystickCommand
+from tailsitter_opt.sim.simulator import SCENARIOS, SimulationError, _json_safe, get_scenario, simulate
+
+
+def _effects_from_cli(specs):
+    """``["cg_offset:dx=0.01,dz=0.012", "h_force"]`` -> (effects, p) for the truth model."""
+    from tailsitter_opt.cli import UsageError
+    from tailsitter_opt.model.effects_library import LIBRARY, library
+    effects, p = [], []
+    for spec in specs:
+        name, _, rest = spec.partition(":")
+        if name not in LIBRARY:
+            raise UsageError(f"--effect: unknown effect {name!r}; the library has {list(LIBRARY)}")
+        eff = library([name])[0]
+        vals = {q.name: q.value for q in eff.parameters}
+        for item in filter(None, rest.split(",")):
+            key, eq, val = item.partition("=")
+            if not eq or key not in vals:
+                raise UsageError(f"--effect {name}: expected PARAM=VALUE with PARAM in {list(vals)}, got {item!r}")
+            try:
+                vals[key] = float(val)
+            except ValueError:
+                raise UsageError(f"--effect {name}: {key} must be a number, got {val!r}") from None
+            q = next(q for q in eff.parameters if q.name == key)
+            if not q.lower <= vals[key] <= q.upper:
+                raise UsageError(f"--effect {name}: {key} = {vals[key]} outside its bounds [{q.lower}, {q.upper}] {q.unit}")
+        effects.append(eff)
+        p += [vals[q.name] for q in eff.parameters]
+    return tuple(effects), (np.array(p) if effects else None)
+
+
+def register_cli(subparsers):
+    ap = subparsers.add_parser("simulate", help="closed-loop flight simulation (controller + mixer in the loop)",
+                               description="Fly a scenario with the SO(3) attitude controller, altitude hold and "
+                                           "mixer in the loop; write a flight log and the Fig. 11 plot.")
+    ap.add_argument("--scenario", default="fig11", help=f"built-in scenario: {', '.join(SCENARIOS)} (default fig11)")
+    ap.add_argument("--vehicle", default=None, help="vehicle TOML file (default: the built-in zhang2017)")
+    ap.add_argument("--commands", default=None, help="CSV time table of set points (t, pitch_deg|pitch, ...) "
+                                                     "replacing the scenario's commands")
+    ap.add_argument("--joystick", action="store_true", help="live commands from a USB joystick (pygame)")
+    ap.add_argument("--duration", type=float, default=None, help="flight time [s] (default: the scenario's)")
+    ap.add_argument("--wind", default=None, help="mean wind NED [m/s] as 'n,e,d'")
+    ap.add_argument("--wind-unknown", action="store_true",
+                    help="the controller assumes still air (no air data): ground speed taken for airspeed")
+    ap.add_argument("--turbulence", default=None, help="Dryden turbulence: light, moderate, severe or none")
+    ap.add_argument("--seed", type=int, default=0, help="turbulence seed")
+    ap.add_argument("--effect", action="append", default=[], metavar="NAME[:PARAM=VALUE,...]",
+                    help="add a library effect to the TRUTH model only (the controller keeps the nominal "
+                         "model), e.g. --effect cg_offset:dx=0.01,dz=0.012; repeatable. Effects: "
+                         "h_force, slipstream, rotor_drag, motor_lag, battery_sag, cg_offset, rotor_scale, "
+                         "aero_scale, ground_effect")
+    ap.add_argument("--physics-rate", type=float, default=1000.0, help="physics rate [Hz] (default 1000)")
+    ap.add_argument("--control-rate", type=float, default=250.0, help="controller rate [Hz] (default 250)")
+    ap.add_argument("--log-rate", type=float, default=None, help="log rate [Hz] (default: the control rate)")
+    ap.add_argument("--out", default=None, help="flight log CSV to write (+ JSON sidecar)")
+    ap.add_argument("--plot", default=None, help="Fig. 11-style PNG to write")
+    ap.add_argument("--live-plot", action="store_true", help="live plot while it runs")
+    ap.add_argument("--jit", choices=["auto", "yes", "no"], default="auto", help="compile the rollout with gcc")
+    ap.add_argument("--force", action="store_true", help="overwrite existing output files")
+    ap.add_argument("--json", action="store_true", help="print the metrics as one JSON object")
+    ap.set_defaults(func=_run_cli)
+
+
+def _run_cli(args) -> int:
+    from tailsitter_opt.cli import UsageError, emit_json
+    try:
+        sc = get_scenario(args.scenario)
+    except ValueError as e:
+        raise UsageError(str(e)) from None
+    if args.commands:
+        sc = replace(sc, commands=CommandSet.from_csv(args.commands), name=f"{sc.name}+{Path(args.commands).name}")
+    if args.joystick:
+        try:
+            sc = replace(sc, commands=JoystickCommand(), name=f"{sc.name}+joystick")
+        except (ImportError, ValueError) as e:
+            raise UsageError(f"--joystick: {e}") from None
+    wind = None
+    if args.wind:
+        try:
+            wind = [float(v) for v in args.wind.split(",")]
+            if len(wind) != 3:
+                raise ValueError
+        except ValueError:
+            raise UsageError(f"--wind: expected 'n,e,d' in m/s, got {args.wind!r}") from None
+    if args.turbulence is not None and args.turbulence not in ("light", "moderate", "severe", "none"):
+        raise UsageError(f"--turbulence: expected light, moderate, severe or none, got {args.turbulence!r}")
+    if args.plot and Path(args.plot).exists() and not args.force:
+        raise UsageError(f"--plot: {args.plot} exists; pass --force to replace it")
+    if args.duration is not None and not args.duration > 0:
+        raise UsageError(f"--duration must be positive, got {args.duration}")
+    effects, p = _effects_from_cli(args.effect)
+    try:
+        res = simulate(args.vehicle, sc, duration=args.duration, wind=wind, turbulence=args.turbulence,
+                       effects=effects, p=p,
+                       seed=args.seed, physics_rate=args.physics_rate, control_rate=args.control_rate,
+                       log_rate=args.log_rate, log_path=args.out, overwrite=args.force,
+                       jit={"auto": "auto", "yes": True, "no": False}[args.jit], live_plot=args.live_plot,
+                       wind_known=not args.wind_unknown, progress=not args.json)
+    except FileExistsError as e:
+        raise UsageError(str(e)) from None
+    except SimulationError as e:
+        print(f"tailsitter-opt simulate: error: {e}", file=sys.stderr)
+        return 1
+    if args.plot:
+        res.plot(args.plot)
+    m = dict(_json_safe(res.metrics), scenario=sc.name, log=res.log_path, plot=args.plot)
+    if args.json:
+        emit_json(m)
+    else:
+        for k, v in m.items():
+            print(f"{k:24s} {v}")
+    return 0

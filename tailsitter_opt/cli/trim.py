@@ -1,0 +1,93 @@
+"""``tailsitter-opt trim``: command-line front end (arguments, output, exit codes)."""
+from __future__ import annotations
+
+import math
+import sys
+from pathlib import Path
+
+import numpy as np
+
+from tailsitter_opt.analysis.trim import trim_curve
+
+
+def register_cli(sub):
+    p = sub.add_parser("trim", help="steady-flight trim curve over pitch (the paper's Fig. 12)")
+    p.add_argument("--pitch", default="0:90:1", help="pitch [deg]: 'start:stop:step', 'a,b,c' or one value (default 0:90:1)")
+    p.add_argument("--vehicle", metavar="FILE", help="vehicle TOML file (default: the paper's vehicle)")
+    p.add_argument("--climb", type=float, default=0.0, metavar="DEG", help="air-path angle [deg], climb positive")
+    p.add_argument("--turn-rate", type=float, default=0.0, metavar="DEG_S", help="turn rate [deg/s], right positive")
+    p.add_argument("--sideslip", type=float, default=0.0, metavar="DEG", help="sideslip [deg]")
+    p.add_argument("--wind", default=None, metavar="N,E,D", help="steady wind NED [m/s]")
+    p.add_argument("--out", metavar="CSV", help="write the points to this CSV file")
+    p.add_argument("--plot", metavar="PNG", help="save the Fig. 12 plot (speed and thrust against pitch)")
+    p.add_argument("--force", action="store_true", help="overwrite existing --out/--plot files")
+    p.add_argument("--json", action="store_true", help="print one JSON object")
+    p.add_argument("--no-progress", action="store_true", help="no progress bar")
+    p.set_defaults(func=run)
+
+
+def _check_out(path, force, flag):
+    if path is None:
+        return None
+    path = Path(path)
+    if path.exists() and not force:
+        from tailsitter_opt.cli import UsageError
+        raise UsageError(f"--{flag}: {path} exists (use --force to overwrite)")
+    if not path.parent.exists():
+        from tailsitter_opt.cli import UsageError
+        raise UsageError(f"--{flag}: directory {path.parent} does not exist")
+    return path
+
+
+def run(args) -> int:
+    from tailsitter_opt.cli import UsageError, emit_json, parse_range
+    from tailsitter_opt.model.vehicle import load_vehicle
+    pitch = parse_range(args.pitch, "pitch")
+    if not np.all((pitch >= -30) & (pitch <= 150)):
+        raise UsageError(f"--pitch: values must lie in [-30, 150] deg, got {args.pitch!r}")
+    wind = None
+    if args.wind is not None:
+        try:
+            wind = [float(t) for t in args.wind.split(",")]
+        except ValueError:
+            wind = []
+        if len(wind) != 3:
+            raise UsageError(f"--wind: expected 'N,E,D' in m/s, got {args.wind!r}")
+    for flag, val, lim in (("climb", args.climb, 89), ("turn-rate", args.turn_rate, 360), ("sideslip", args.sideslip, 80)):
+        if not (math.isfinite(val) and abs(val) <= lim):
+            raise UsageError(f"--{flag}: must lie in [-{lim}, {lim}], got {val}")
+    out = _check_out(args.out, args.force, "out")
+    plot = _check_out(args.plot, args.force, "plot")
+    veh = load_vehicle(args.vehicle)
+    curve = trim_curve(veh, pitch, flight_path_deg=args.climb, turn_rate_dps=args.turn_rate,
+                       sideslip_deg=args.sideslip, wind=wind,
+                       progress=(not args.no_progress and not args.json and pitch.size > 5) or
+                                (not args.no_progress and pitch.size > 20))
+    if out is not None:
+        curve.to_csv(out, overwrite=True)
+    if plot is not None:
+        fig = curve.plot().figure
+        fig.savefig(plot, dpi=120, bbox_inches="tight")
+    if args.json:
+        pts = []
+        for q in curve.points:
+            d = q.to_dict()
+            pts.append({k: d[k] for k in ("pitch_deg", "airspeed_mps", "thrust_total_N", "pwm", "rpm", "aoa_deg",
+                                          "feasible", "status", "reason", "power_W", "residual_norm",
+                                          "roll_deg", "thrust_N", "advance_ratio")})
+        emit_json({"vehicle": veh.name, "points": pts, "solve_s": curve.solve_s, "build_s": curve.build_s,
+                   "n_feasible": int(curve.feasible.sum())})
+    else:
+        print(f"{'pitch':>6} {'V [m/s]':>8} {'aoa':>6} {'T [N]':>7} {'P [W]':>7}  pwm 1..4                 status")
+        for q in curve.points:
+            if q.feasible:
+                print(f"{q.pitch_deg:6.1f} {q.airspeed_mps:8.3f} {q.aoa_deg:6.1f} {q.thrust_total_N:7.3f} "
+                      f"{q.power_W:7.1f}  {' '.join(f'{v:.3f}' for v in q.pwm)}  ok")
+            else:
+                print(f"{q.pitch_deg:6.1f} {'-':>8} {'-':>6} {'-':>7} {'-':>7}  {'-':<23}  infeasible: {q.reason}")
+        print(f"solved {len(curve)} points in {curve.solve_s:.3f} s ({int(curve.feasible.sum())} feasible)")
+    if out is not None:
+        print(f"wrote {out}", file=sys.stderr)
+    if plot is not None:
+        print(f"wrote {plot}", file=sys.stderr)
+    return 0

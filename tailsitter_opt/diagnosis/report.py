@@ -1,0 +1,195 @@
+"""Readable report of a sim-to-real diagnosis: Markdown with PNG plots, plus the JSON.
+
+``write_report(result, directory)`` writes ``report.md``, ``diagnosis.json``,
+``residuals.png`` (residual channels over time, before and after the winning effect),
+``ranking.png`` (held-out share of each candidate), ``regimes.png`` (gap by channel and regime)
+and ``rollout.png`` (rollout errors by horizon).  Existing files are only replaced with
+``force=True``.
+"""
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import numpy as np
+
+__all__ = ["write_report"]
+
+_FILES = ("report.md", "diagnosis.json", "residuals.png", "ranking.png", "regimes.png", "rollout.png")
+
+
+def _fmt(v, nd=3):
+    if v is None:
+        return "-"
+    if isinstance(v, float):
+        return f"{v:.{nd}g}"
+    return str(v)
+
+
+def write_report(result, directory, force: bool = False) -> Path:
+    """Write the report of a :class:`~tailsitter_opt.diagnosis.DiagnosisResult` into ``directory``
+    (created if needed); returns the path of ``report.md``."""
+    import matplotlib.pyplot as plt
+
+    from tailsitter_opt.diagnosis.pipeline import CHANNELS, REGIMES, _clean
+
+    d = Path(directory)
+    d.mkdir(parents=True, exist_ok=True)
+    clash = [f for f in _FILES if (d / f).exists()]
+    if clash and not force:
+        raise FileExistsError(f"{d}: {clash} exist; pass force=True (CLI: --force) to replace them")
+    (d / "diagnosis.json").write_text(json.dumps(_clean(result.to_dict()), indent=1))
+
+    ex = result.extra
+    r0, cidx, t = ex["residual"], ex["centres"], ex["t"]
+    ra = ex.get("residual_after")
+    tc = t[cidx]
+    test = np.zeros(cidx.size, bool)
+    test[ex["test"]] = True
+    regimes = ex["regimes"][cidx]
+
+    # --- residuals over time
+    groups = [("force [N]", [0, 1, 2]), ("moment [N m]", [3, 4, 5]), ("rotor torque [N m]", [6, 7, 8, 9])]
+    fig, axes = plt.subplots(len(groups), 1, figsize=(11, 8), sharex=True)
+    colours = {"hover": "#dde8f7", "transition": "#f7efdd", "cruise": "#e0f2e0"}
+    for ax, (lab, idx) in zip(axes, groups):
+        for rg, col in colours.items():
+            m = regimes == rg
+            if m.any():
+                ax.fill_between(tc, 0, 1, where=m, color=col, transform=ax.get_xaxis_transform(), step="mid",
+                                linewidth=0, label=rg if ax is axes[0] else None)
+        for j in idx:
+            y = np.where(np.diff(tc, prepend=tc[0]) > 2 * result.gap["dt"], np.nan, r0[:, j])
+            ax.plot(tc, y, lw=0.7, label=f"{CHANNELS[j]} before")
+            if ra is not None:
+                ya = np.where(np.diff(tc, prepend=tc[0]) > 2 * result.gap["dt"], np.nan, ra[:, j])
+                ax.plot(tc, ya, lw=0.7, ls="--", label=f"{CHANNELS[j]} after")
+        ax.set_ylabel(lab)
+        ax.legend(fontsize=6, ncol=4, loc="upper right")
+        ax.grid(alpha=0.3)
+    axes[-1].set_xlabel("t [s]")
+    win = "+".join(result.gap_after.get("effects", [])) or "-"
+    axes[0].set_title(f"equation-error residuals (before: nominal model; after: with {win})")
+    fig.tight_layout()
+    fig.savefig(d / "residuals.png", dpi=110)
+    plt.close(fig)
+
+    # --- ranking
+    rk = result.ranking
+    fig, ax = plt.subplots(figsize=(8, 0.35 * max(len(rk), 3) + 1.2))
+    names = ["+".join(e["effects"]) for e in rk][::-1]
+    ax.barh(names, [e["excess_explained"] for e in rk][::-1], color="#4a7bb7", label="excess explained")
+    ax.barh(names, [e["share"] for e in rk][::-1], color="#e08a3c", height=0.4, label="share (1 - RMSE ratio)")
+    ax.axvline(result.settings["explain_threshold"], color="k", ls=":", lw=1)
+    lowest = min([e["excess_explained"] for e in rk] + [e["share"] for e in rk] + [0])
+    ax.set_xlim(max(-1.0, min(-0.1, lowest - 0.05)), 1.05)     # a share below -1 (fit much worse) is cut at -1
+    ax.set_xlabel("held-out share of the gap")
+    if not result.significant:
+        ax.set_title("no significant gap: the shares measure fitting noise only", fontsize=9)
+    ax.legend(fontsize=7)
+    fig.tight_layout()
+    fig.savefig(d / "ranking.png", dpi=110)
+    plt.close(fig)
+
+    # --- regimes
+    byr = result.where["by_regime"]
+    rgs = [rg for rg in REGIMES if rg in byr]
+    after = result.gap_after.get("by_regime_ms_ratio", {})
+    fig, axes = plt.subplots(1, 2, figsize=(11, 3.2))
+    for ax, title, src in ((axes[0], "before (all data)", {rg: byr[rg]["ms_ratio"] for rg in rgs}),
+                           (axes[1], f"after, held out ({win})", {rg: after[rg]["after"] for rg in after})):
+        rr = [rg for rg in rgs if rg in src]
+        M = np.array([[src[rg][c] for c in CHANNELS] for rg in rr]) if rr else np.zeros((0, len(CHANNELS)))
+        im = ax.imshow(np.log10(np.maximum(M, 1e-3)) if M.size else np.zeros((1, len(CHANNELS))), aspect="auto",
+                       cmap="magma_r", vmin=0, vmax=max(1.0, float(np.log10(max(M.max(), 1))) if M.size else 1))
+        ax.set_xticks(range(len(CHANNELS)), CHANNELS, fontsize=7)
+        ax.set_yticks(range(len(rr)), rr)
+        ax.set_title(title, fontsize=9)
+        for i in range(M.shape[0]):
+            for j in range(M.shape[1]):
+                ax.text(j, i, f"{M[i, j]:.2g}", ha="center", va="center", fontsize=6)
+        fig.colorbar(im, ax=ax, label="log10 MS / noise MS")
+    fig.tight_layout()
+    fig.savefig(d / "regimes.png", dpi=110)
+    plt.close(fig)
+
+    # --- rollouts
+    rb, ra_ = result.gap_after.get("rollout_before"), result.gap_after.get("rollout_after")
+    qty = [("position_m", "position [m]"), ("velocity_mps", "velocity [m/s]"), ("attitude_rad", "attitude [rad]"),
+           ("rates_radps", "rates [rad/s]")]
+    fig, axes = plt.subplots(1, 4, figsize=(12, 2.8))
+    if rb:
+        hs = [h for h in rb if rb[h]]
+        for ax, (k, lab) in zip(axes, qty):
+            ax.plot([float(h) for h in hs], [rb[h].get(k, np.nan) for h in hs], "o-", label="nominal")
+            if ra_:
+                ax.plot([float(h) for h in hs], [ra_[h].get(k, np.nan) if ra_.get(h) else np.nan for h in hs],
+                        "s--", label=f"with {win}")
+            ax.set_xlabel("horizon [s]")
+            ax.set_title(lab, fontsize=9)
+            ax.set_yscale("log")
+            ax.grid(alpha=0.3)
+        axes[0].legend(fontsize=7)
+    fig.tight_layout()
+    fig.savefig(d / "rollout.png", dpi=110)
+    plt.close(fig)
+
+    # --- markdown
+    g = result.gap
+    L = ["# Sim-to-real gap diagnosis", "", f"**{result.verdict}**", ""]
+    if result.notes:
+        L += ["Notes: " + "; ".join(result.notes), ""]
+    L += ["## The gap", "",
+          f"{g['n_samples']} samples at {1 / g['dt']:.0f} Hz; {g['filter']}; {g['n_train']} training and "
+          f"{g['n_heldout']} held-out residual samples.  Test: {g['test']}.", "",
+          "| channel | RMS | noise floor | resolution floor | MS / floor MS | z | significant |",
+          "|---|---|---|---|---|---|---|"]
+    for c, v in g["channels"].items():
+        L.append(f"| {c} [{v['unit']}] | {v['rms']:.3g} | {v['noise']:.3g} | {v.get('resolution', float('nan')):.3g} | "
+                 f"{v['ms_ratio']:.3g} | {v['z']:.3g} | {'yes' if v['significant'] else ''} |")
+    h = result.where.get("headline", {})
+    L += ["", "## Where it lies", "", f"Largest in **{h.get('channel')}** (then {', '.join(h.get('channels', [])[1:]) or '-'}), "
+          f"mostly during **{h.get('regime')}**.", "", "![residuals](residuals.png)", "", "![regimes](regimes.png)", "",
+          "| regime | seconds | " + " | ".join(CHANNELS) + " |", "|---|---|" + "---|" * len(CHANNELS)]
+    for rg, v in byr.items():
+        L.append(f"| {rg} | {v['seconds']:.1f} | " + " | ".join(f"{v['ms_ratio'][c]:.3g}" for c in CHANNELS) + " |")
+    L += ["", "(mean square of the residual over the floor's, noise and resolution combined; 1 = floor only)", ""]
+    wt = result.where.get("whiteness", {})
+    if wt:
+        L += ["Whiteness (residual decimated by the window; Ljung-Box, 10 lags): " +
+              ", ".join(f"{c} {'white' if v['white'] else 'coloured'} (p={v['p_value']:.2g})" for c, v in wt.items()), ""]
+    cc = result.where.get("cross_correlation", {})
+    if cc and h.get("channel") in cc:
+        row = cc[h["channel"]]
+        top = sorted(((abs(v), k, v) for k, v in row.items() if not k.startswith("rotor_acceleration_best")),
+                     reverse=True)[:5]
+        L += [f"Strongest correlations of {h['channel']}: " + ", ".join(f"{k} {v:+.2f}" for _, k, v in top) +
+              f"; best lag against rotor acceleration {row['rotor_acceleration_best_lag_s']:+.3f} s.", ""]
+    L += ["## Which effect", "", "![ranking](ranking.png)", "",
+          "| rank | effect(s) | held-out share | excess explained | assessment | parameters (95 % CI) |",
+          "|---|---|---|---|---|---|"]
+    for i, e in enumerate(rk, 1):
+        ps = "; ".join(f"{q['name'].split('.', 1)[1]} = {q['value']:.4g} [{q['ci95'][0]:.4g}, {q['ci95'][1]:.4g}] {q['unit']}"
+                       + ("" if q["identifiable"] else " (not identifiable)") + (" (at bound)" if q["at_bound"] else "")
+                       for q in e["parameters"])
+        L.append(f"| {i} | {'+'.join(e['effects'])} | {e['share']:.3f} | {e['excess_explained']:.3f} | "
+                 f"{e.get('assessment', 'explains' if e['explains'] else '')} | {ps} |")
+    ga = result.gap_after
+    if ga:
+        L += ["", f"## How far it shrinks ({'+'.join(ga['effects'])}{'' if ga['applied'] else ', best candidate, not explaining'})",
+              "", f"Held-out normalised RMSE {ga['heldout_rmse_before']:.3g} -> {ga['heldout_rmse_after']:.3g}; "
+              f"significant channels after: {', '.join(ga['significant_channels_after']) or 'none'}.", "",
+              "| channel | RMS before | RMS after |", "|---|---|---|"]
+        for c, v in ga["by_channel"].items():
+            L.append(f"| {c} [{v['unit']}] | {v['before_rms']:.3g} | {v['after_rms']:.3g} |")
+        if ga.get("rollout_before"):
+            L += ["", "![rollout](rollout.png)", "", "| horizon [s] | position [m] | velocity [m/s] | attitude [rad] | "
+                  "rates [rad/s] |", "|---|---|---|---|---|"]
+            for hz, v in ga["rollout_before"].items():
+                a = (ga.get("rollout_after") or {}).get(hz) or {}
+                if v:
+                    L.append(f"| {hz} | " + " | ".join(f"{_fmt(v.get(k))} -> {_fmt(a.get(k))}" for k, _ in qty) + " |")
+    L += ["", f"Timing: {result.timing.get('total_s', float('nan')):.1f} s.", ""]
+    out = d / "report.md"
+    out.write_text("\n".join(L))
+    return out

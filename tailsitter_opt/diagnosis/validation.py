@@ -1,0 +1,280 @@
+"""The withheld-effect check of the sim-to-real diagnosis (``tailsitter-opt diagnose-selftest``).
+
+For each effect of the library, a *truth* model ``Model(vehicle, effects=[effect])`` with
+parameters the check chooses flies a set of manoeuvres in the closed-loop simulator
+(:func:`tailsitter_opt.simulate`; the controller uses the nominal model): hover in wind with
+attitude and altitude steps, a low hover near the ground, and forward transition, cruise and
+back-transition in wind.  Sensor noise and bias are added, the log is handed to
+:func:`~tailsitter_opt.diagnosis.diagnose` without saying which effect was used, and the
+diagnosis is scored: was the hidden effect ranked first, were its parameters recovered within
+their 95 % intervals, did the held-out gap shrink.  Two more cases: a truth model with no effect
+(the diagnosis must find no significant gap) and one whose effect lies outside the library
+(:class:`PitchDamping`; the diagnosis must say that no candidate explains it, and still name
+the channel and regime).
+
+Sensor noise (white unless stated, at the log rate, 100 Hz) and the reasoning behind each value:
+
+==================  ===================  ======================================================
+logged quantity     noise                why
+==================  ===================  ======================================================
+position            0.02 m               EKF position estimate, short-term (GNSS + IMU fusion)
+velocity            0.02 m/s             EKF velocity estimate, short-term
+attitude            0.2 deg rotation     EKF attitude estimate
+body rates          0.005 rad/s          MEMS gyro (ICM-20602: 0.004 deg/s/sqrt(Hz) density,
+                                         i.e. ~7e-4 rad/s at 100 Hz) plus airframe vibration,
+                                         which dominates on a multirotor
+gyro bias           N(0, 0.003 rad/s)    residual after on-ground calibration (about 0.2 deg/s),
+                                         constant over the flight, per axis
+rotor speeds        3 rad/s (~30 rpm)    ESC electrical-RPM telemetry resolution and jitter
+wind                none                 the flown wind (mean + light Dryden turbulence) is
+                                         logged as is, standing for an airspeed-sensor estimate
+==================  ===================  ======================================================
+"""
+from __future__ import annotations
+
+import math
+import sys
+import time
+
+import casadi as ca
+import numpy as np
+
+from tailsitter_opt.io.flightlog import FlightLog
+from tailsitter_opt.model.effects import Effect, EffectTerms, Parameter
+
+__all__ = ["SENSOR_NOISE", "TRUTH", "PitchDamping", "manoeuvres", "fly", "add_sensor_noise",
+           "run_case", "run_selftest", "format_result"]
+
+SENSOR_NOISE = {"position_m": 0.02, "velocity_mps": 0.02, "attitude_rad": math.radians(0.2),
+                "gyro_radps": 0.005, "gyro_bias_radps": 0.003, "rotor_speed_radps": 3.0}
+
+#: truth parameter values of each library effect in the check (plausible, clearly non-neutral)
+TRUTH = {
+    "h_force": {"blade_drag_coefficient": 0.8},
+    "slipstream": {"immersed_fraction": 0.3, "drag_coefficient": 0.1},
+    "rotor_drag": {"drag_area": 0.004},
+    "motor_lag": {"time_constant": 0.06},
+    "battery_sag": {"internal_resistance": 0.05, "voltage_offset": -0.5},
+    "cg_offset": {"dx": 0.01, "dy": -0.006, "dz": 0.012},
+    "rotor_scale": {"thrust_scale_1": 0.93, "thrust_scale_2": 1.0, "thrust_scale_3": 1.05, "thrust_scale_4": 0.97,
+                    "torque_scale_1": 1.08, "torque_scale_2": 0.95, "torque_scale_3": 1.0, "torque_scale_4": 1.05},
+    "aero_scale": {"lift_scale": 0.8, "drag_scale": 1.25, "pitch_moment_scale": 1.4},
+    "ground_effect": {"strength": 5.0},
+}
+
+
+class PitchDamping(Effect):
+    """Aerodynamic pitch damping, ``M_y = 1/4 rho V S cbar^2 C_mq omega_y`` (the quasi-steady
+    ``C_mq q cbar / (2V)`` term), which the static tunnel table lacks and no library candidate
+    has.  Used as the out-of-library truth effect of the self-test."""
+    name = "pitch_damping"
+    description = "aerodynamic pitch-rate damping C_mq (outside the library)"
+
+    def __init__(self, cmq: float = -12.0):
+        self.parameters = (Parameter("cmq", cmq, -100.0, 0.0, "-", "pitch damping derivative C_mq"),)
+
+    def terms(self, ctx, p):
+        veh = ctx.vehicle
+        k = 0.25 * ctx.rho * ctx.airspeed * veh.reference_area * veh.mean_chord ** 2
+        return EffectTerms(moment_body=ca.vertcat(0, k * p["cmq"] * ctx.omega[1], 0))
+
+
+def manoeuvres():
+    """The check's flights: list of (Scenario, wind NED [m/s], turbulence)."""
+    from tailsitter_opt.sim.simulator import Scenario
+    hover = Scenario.from_segments("hover_wind", [
+        {"t": 0.0, "pitch_deg": 90, "altitude": -10.0},
+        {"t": 2.0, "roll_deg": 8}, {"t": 3.5, "roll_deg": -8}, {"t": 5.0, "roll_deg": 0, "pitch_deg": 80},
+        {"t": 6.5, "pitch_deg": 95, "yaw_deg": 20}, {"t": 8.0, "pitch_deg": 90, "altitude": -12.0},
+        {"t": 10.0, "yaw_deg": 0, "altitude": -10.0}], duration=12.0, initial_position=(0.0, 0.0, -10.0))
+    low = Scenario.from_segments("low_hover", [
+        {"t": 0.0, "pitch_deg": 90, "altitude": -0.4},
+        {"t": 2.5, "altitude": -1.0}, {"t": 4.5, "altitude": -0.4}, {"t": 6.5, "altitude": -0.7},
+        {"t": 8.0, "roll_deg": 5}, {"t": 9.0, "roll_deg": 0, "altitude": -0.4}], duration=11.0,
+        initial_position=(0.0, 0.0, -0.4))
+    trans = Scenario.from_segments("transition_cruise_back", [
+        {"t": 0.0, "pitch_deg": 90, "altitude": -15.0},
+        {"t": 1.0, "pitch_deg": 20}, {"t": 5.0, "pitch_deg": 10}, {"t": 9.0, "pitch_deg": 14, "roll_deg": 10},
+        {"t": 11.0, "roll_deg": -10}, {"t": 13.0, "roll_deg": 0, "pitch_deg": 30},
+        {"t": 15.0, "pitch_deg": 60}, {"t": 17.0, "pitch_deg": 90}], duration=22.0,
+        initial_position=(0.0, 0.0, -15.0))
+    return [(hover, (2.5, 1.5, 0.0), "light"), (low, (1.0, -0.5, 0.0), None),
+            (trans, (-2.0, 1.0, 0.0), None)]
+
+
+def fly(vehicle, effects=(), p=None, seed=0, rate=100.0):
+    """Fly :func:`manoeuvres` on ``Model(vehicle, effects)`` (parameters ``p``) and join the logs
+    (true states), separated by gaps in time.  Returns ``(t, columns)``."""
+    from tailsitter_opt.sim.simulator import simulate
+    ts, cols = [], {}
+    t_off = 0.0
+    for i, (sc, wind, turb) in enumerate(manoeuvres()):
+        res = simulate(vehicle, sc, effects=effects, p=p, wind=wind, turbulence=turb or "none", seed=seed + i,
+                       control_rate=rate, log_rate=rate, physics_rate=10 * rate)
+        t, c = res.log_columns()
+        ts.append(t + t_off)
+        t_off = ts[-1][-1] + 1.0            # a 1 s gap between flights
+        for k, v in c.items():
+            cols.setdefault(k, []).append(np.asarray(v, float))
+    keep = [k for k in cols if len(cols[k]) == len(ts)]
+    return np.concatenate(ts), {k: np.concatenate(cols[k]) for k in keep}
+
+
+def add_sensor_noise(t, columns, rng, noise=None):
+    """A noisy copy of the log columns (see :data:`SENSOR_NOISE`)."""
+    import tailsitter_opt.model.attitude as att
+    nz = dict(SENSOR_NOISE, **(noise or {}))
+    c = {k: np.array(v, float) for k, v in columns.items()}
+    N = t.size
+    for a in ("p_n", "p_e", "p_d"):
+        c[a] += nz["position_m"] * rng.standard_normal(N)
+    for a in ("v_n", "v_e", "v_d"):
+        c[a] += nz["velocity_mps"] * rng.standard_normal(N)
+    q = np.column_stack([c["q_w"], c["q_x"], c["q_y"], c["q_z"]])
+    d = nz["attitude_rad"] * rng.standard_normal((N, 3))
+    dq = np.column_stack([np.ones(N), d / 2])
+    dq /= np.linalg.norm(dq, axis=1, keepdims=True)
+    qn = att.quat_multiply(q, dq)
+    qn /= np.linalg.norm(qn, axis=1, keepdims=True)
+    for i, a in enumerate(("q_w", "q_x", "q_y", "q_z")):
+        c[a] = qn[:, i]
+    for a in ("omega_x", "omega_y", "omega_z"):
+        c[a] += nz["gyro_bias_radps"] * rng.standard_normal() + nz["gyro_radps"] * rng.standard_normal(N)
+    for i in range(1, 5):
+        c[f"sigma_{i}"] += nz["rotor_speed_radps"] * rng.standard_normal(N)
+    return c
+
+
+def _truth_effect(name, vehicle):
+    from tailsitter_opt.model.effects_library import library
+    e = library([name], vehicle=vehicle)[0]
+    vals = TRUTH[name]
+    p = np.array([vals[q.name] for q in e.parameters])
+    return e, p
+
+
+def run_case(name, vehicle=None, seed=1, candidates=None, settings=None):
+    """One case of the check: ``name`` is a library effect, ``"none"`` or ``"outside"``.
+
+    Returns a dict: truth, the diagnosis' ranking of names, top-1 hit, parameter recovery, the
+    held-out gap shrink, and the timing."""
+    from tailsitter_opt.model.vehicle import load_vehicle
+    from tailsitter_opt.diagnosis.pipeline import diagnose
+    vehicle = vehicle or load_vehicle()
+    rng = np.random.default_rng(seed)
+    t0 = time.perf_counter()
+    if name == "none":
+        effects, p, truth = (), None, {}
+    elif name == "outside":
+        e = PitchDamping()
+        effects, p, truth = (e,), np.array([e.parameters[0].value]), {"pitch_damping.cmq": e.parameters[0].value}
+    else:
+        e, p = _truth_effect(name, vehicle)
+        effects = (e,)
+        truth = {f"{name}.{q.name}": float(v) for q, v in zip(e.parameters, p)}
+    t, cols = fly(vehicle, effects, p, seed=seed)
+    cols = add_sensor_noise(t, cols, rng)
+    for k in [k for k in cols if "." in k]:          # effect states: not measurable, hide them
+        del cols[k]
+    log = FlightLog(t, cols, {"source": "diagnose-selftest (truth hidden)"})
+    t_sim = time.perf_counter() - t0
+    res = diagnose(log, vehicle, candidates, settings=settings)
+    t_diag = time.perf_counter() - t0 - t_sim
+    top = res.ranking[0] if res.ranking else None
+    out = {"truth_effect": name, "truth_parameters": truth, "verdict": res.verdict, "significant": res.significant,
+           "explained": res.explained, "winner": res.winner,
+           "ranking": [{"effects": e["effects"], "share": e["share"], "excess_explained": e["excess_explained"]}
+                       for e in res.ranking],
+           "where": res.where.get("headline"), "sim_s": t_sim, "diagnosis_s": t_diag}
+    if name not in ("none", "outside"):
+        hit = bool(res.explained and res.winner == [name])
+        out["top1"] = hit
+        out["ranked_first"] = top["effects"] if top else None
+        entry = next((e for e in res.ranking if e["effects"] == [name]), None)
+        rec = {}
+        if entry:
+            for q in entry["parameters"]:
+                tv = truth[q["name"]]
+                rec[q["name"]] = {"truth": tv, "estimate": q["value"], "ci95": q["ci95"],
+                                  "within_ci": bool(q["ci95"][0] <= tv <= q["ci95"][1]),
+                                  "identifiable": q["identifiable"]}
+            out["heldout_gap_shrink"] = entry["share"]
+            out["excess_explained"] = entry["excess_explained"]
+        out["parameters"] = rec
+        ident = [v for v in rec.values() if v["identifiable"]]
+        out["parameters_within_ci"] = bool(ident) and all(v["within_ci"] for v in ident)
+    elif name == "none":
+        out["pass"] = not res.significant
+    else:
+        h = res.where.get("headline") or {}
+        out["pass"] = bool(res.significant and not res.explained)
+        out["channel"] = h.get("channel")
+        out["regime"] = h.get("regime")
+    return out
+
+
+def run_selftest(effects=None, vehicle=None, seed=1, progress=False, extra_cases=True) -> dict:
+    """The whole check: every library effect (or those in ``effects``), then the no-effect and
+    out-of-library cases.  Returns a dict with ``top1_accuracy``, ``median_heldout_gap_shrink``,
+    ``confusion`` (truth -> ranked first), ``cases`` and ``no_effect`` / ``outside_library``."""
+    from tailsitter_opt.model.effects_library import LIBRARY
+    names = list(LIBRARY) if effects is None else list(effects)
+    t0 = time.perf_counter()
+    cases = []
+    todo = names + (["none", "outside"] if extra_cases else [])
+    it = todo
+    if progress:
+        from tqdm import tqdm
+        it = tqdm(todo, desc="selftest", file=sys.stderr)
+    extra = {}
+    for i, nm in enumerate(it):
+        c = run_case(nm, vehicle, seed=seed + 100 * i)
+        if nm in ("none", "outside"):
+            extra[nm] = c
+        else:
+            cases.append(c)
+    conf = {c["truth_effect"]: ("+".join(c["winner"]) if c["winner"] else "(none explains)") for c in cases}
+    shrink = [c.get("heldout_gap_shrink", 0.0) for c in cases]
+    out = {"top1_accuracy": float(np.mean([c["top1"] for c in cases])) if cases else None,
+           "median_heldout_gap_shrink": float(np.median(shrink)) if shrink else None,
+           "median_excess_explained": float(np.median([c.get("excess_explained", 0.0) for c in cases]))
+           if cases else None,
+           "parameters_within_ci_rate": float(np.mean([c["parameters_within_ci"] for c in cases])) if cases else None,
+           "confusion": conf, "effects": names, "cases": cases,
+           "sensor_noise": SENSOR_NOISE, "seconds": time.perf_counter() - t0}
+    if "none" in extra:
+        out["no_effect"] = extra["none"]
+    if "outside" in extra:
+        out["outside_library"] = extra["outside"]
+    return out
+
+
+def format_result(out) -> str:
+    """Readable summary with the confusion matrix."""
+    cases = out["cases"]
+    names = out["effects"]
+    cols = names + ["(none explains)"]
+    w = max(len(n) for n in cols + ["truth \\ diagnosed"]) + 1
+    lines = [f"withheld-effect check: top-1 accuracy {out['top1_accuracy']:.2f}, median held-out gap shrink "
+             f"{out['median_heldout_gap_shrink']:.3f} (RMSE share), median excess explained "
+             f"{out['median_excess_explained']:.3f}, parameters within 95% CI "
+             f"{out['parameters_within_ci_rate']:.2f}", "", "confusion matrix (rows: truth, columns: ranked first and "
+             "explaining):"]
+    short = {n: f"[{i + 1}]" if i < len(names) else "[none]" for i, n in enumerate(cols)}
+    lines.append(" " * w + " ".join(f"{short[c]:>6s}" for c in cols))
+    for c in cases:
+        got = "+".join(c["winner"]) if c["winner"] else "(none explains)"
+        row = ["     1" if got == col else "     ." for col in cols]
+        if got not in cols:
+            row[-1] = "  pair"
+        lines.append(f"{c['truth_effect']:<{w}s}" + " ".join(row))
+    lines.append("columns: " + ", ".join(f"[{i + 1}] {n}" for i, n in enumerate(names)) +
+                 ", [none] no candidate explains")
+    if "no_effect" in out:
+        n = out["no_effect"]
+        lines += ["", f"no effect: {'PASS' if n['pass'] else 'FAIL'} - {n['verdict']}"]
+    if "outside_library" in out:
+        o = out["outside_library"]
+        lines += [f"outside the library (pitch damping): {'PASS' if o['pass'] else 'FAIL'} - {o['verdict']}"]
+    lines.append(f"({out['seconds']:.0f} s)")
+    return "\n".join(lines)

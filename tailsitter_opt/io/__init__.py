@@ -1,0 +1,1 @@
+"""Data in and out: flight logs, PX4 ULog, bench logs."""

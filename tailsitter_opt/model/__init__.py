@@ -1,0 +1,1 @@
+"""The tail-sitter model: vehicle, state layout, dynamics, attitude, aero, propulsion, effects."""

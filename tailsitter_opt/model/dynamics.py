@@ -1,0 +1,392 @@
+"""The tail-sitter model, written once as CasADi expressions (paper eqs. 1-31).
+
+:class:`Model` builds, from a :class:`~tailsitter_opt.vehicle.Vehicle` and a list of effects,
+the symbolic continuous dynamics ``xdot = f(x, u, w, p)`` and everything derived from it: a
+fixed-step discrete step, the breakdown of forces and moments by source, and the outputs
+(airspeed, angle of attack, sideslip, advance ratios, thrusts, currents, power).  Trim,
+linearisation, optimal control, simulation and diagnosis all call these functions; none keeps
+physics of its own.
+
+State ``x`` (SI units, see :attr:`Model.state_names` and :attr:`Model.state_units`)
+    position NED (3) [m], velocity NED (3) [m/s], unit quaternion body-to-earth, scalar first (4),
+    body rates (3) [rad/s], rotor speeds (4) [rad/s]; with ``electrical="dynamic"`` also the four
+    motor currents [A]; then the states of any effects.
+Input ``u``
+    four PWM duties [-], physically in [0, 1] (``Model.u_lower``/``u_upper``); the model itself is
+    defined for any value.
+Disturbance ``w``
+    wind velocity NED (3) [m/s].
+Parameters ``p``
+    the stacked parameters of the effects (``Model.param_names``; defaults ``Model.p0``).
+
+Electrical model
+    ``"quasi-static"`` (default): the armature inductance of eq. 14 is neglected, so the current
+    is algebraic, ``i = (u V_b - K_v sigma) / R_a``.  The electrical pole (``R_a/L_a`` ~ 3000 1/s
+    for the default vehicle) is far faster than the rotor's mechanical pole (~20 1/s), so this is
+    the usual reduction; it keeps the dynamics non-stiff for a 1 kHz fixed step.
+    ``"dynamic"``: eq. 14 integrated, four current states.
+
+Regularisation at zero airspeed
+    The angles are ``alpha = atan2(u_z, u_x + eps)`` and
+    ``beta = atan2(u_y, sqrt(u_x^2 + u_z^2 + eps^2))`` with ``eps = 1e-3`` m/s, so that both and
+    their derivatives are finite in still air (hover).  The forces scale with ``|u|^2`` (exact), so
+    the regularisation changes nothing measurable: at 1 m/s the angle error is below 1e-3 rad.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import casadi as ca
+import numpy as np
+
+import tailsitter_opt.model.attitude as att
+from tailsitter_opt.model.effects import Effect, EffectContext, EffectTerms
+from tailsitter_opt.model.layout import StateLayout
+
+__all__ = ["Model"]
+
+_EPS_AIR = 1e-3  # [m/s] regularisation of the flow angles at zero airspeed
+
+BASE_STATES = [
+    ("p_n", "m"), ("p_e", "m"), ("p_d", "m"),
+    ("v_n", "m/s"), ("v_e", "m/s"), ("v_d", "m/s"),
+    ("q_w", "-"), ("q_x", "-"), ("q_y", "-"), ("q_z", "-"),
+    ("omega_x", "rad/s"), ("omega_y", "rad/s"), ("omega_z", "rad/s"),
+]
+
+
+def _rotor_models(vehicle):
+    from tailsitter_opt.model.propulsion import PropellerModel, load_propeller_table
+    table = load_propeller_table(vehicle.propeller_table)
+    if abs(table.diameter_m - vehicle.prop_diameter) > 1e-3:
+        raise ValueError(f"vehicle field 'propeller.diameter': {vehicle.prop_diameter} m does not match "
+                         f"the propeller table '{vehicle.propeller_table}' ({table.diameter_m} m)")
+    return PropellerModel.from_table(table)
+
+
+def _aero_model(vehicle):
+    import tailsitter_opt.model.aero as aero
+    return aero.load_fit(vehicle.aero_table)
+
+
+@dataclass(frozen=True)
+class _Sym:
+    x: ca.SX
+    u: ca.SX
+    w: ca.SX
+    p: ca.SX
+
+
+class Model:
+    """Symbolic tail-sitter model.
+
+    Parameters
+    ----------
+    vehicle : Vehicle
+        Parameters (see :func:`tailsitter_opt.load_vehicle`).
+    effects : sequence of Effect
+        Extra physics through the extension point (:mod:`tailsitter_opt.effects`).  Default: none,
+        i.e. the paper's model.
+    electrical : {"quasi-static", "dynamic"}
+        Motor electrical model (see module docstring).
+
+    Attributes
+    ----------
+    f : casadi.Function
+        ``f(x, u, w, p) -> xdot``.
+    breakdown : casadi.Function
+        ``breakdown(x, u, w, p)`` -> forces [N] and moments [N m] by source, body axes.
+    outputs : casadi.Function
+        ``outputs(x, u, w, p)`` -> airspeed, alpha, beta, advance ratios, thrusts, ...
+    """
+
+    def __init__(self, vehicle, effects=(), electrical: str = "quasi-static"):
+        if electrical not in ("quasi-static", "dynamic"):
+            raise ValueError(f"electrical must be 'quasi-static' or 'dynamic', got {electrical!r}")
+        effects = tuple(effects)
+        for e in effects:
+            if not isinstance(e, Effect):
+                raise TypeError(f"effects must be Effect instances, got {type(e).__name__}")
+        names = [e.name for e in effects]
+        if len(set(names)) != len(names):
+            raise ValueError(f"effect names must be unique, got {names}")
+        self.vehicle = vehicle
+        self.effects = effects
+        self.electrical = electrical
+        self.propeller = _rotor_models(vehicle)
+        self.aero = _aero_model(vehicle)
+        n = vehicle.n_rotors
+        states = list(BASE_STATES) + [(f"sigma_{i + 1}", "rad/s") for i in range(n)]
+        if electrical == "dynamic":
+            states += [(f"i_{i + 1}", "A") for i in range(n)]
+        for e in effects:
+            states += [(f"{e.name}.{s}", "-") for s in e.states]
+        self.state_names = [s for s, _ in states]
+        self.state_units = dict(states)
+        self.input_names = [f"pwm_{i + 1}" for i in range(n)]
+        self.disturbance_names = ["wind_n", "wind_e", "wind_d"]
+        self.param_names = [nm for e in effects for nm in e.parameter_names()]
+        self.params = [q for e in effects for q in e.parameters]
+        self.p0 = np.array([q.value for q in self.params], dtype=float)
+        self.p_lower = np.array([q.lower for q in self.params], dtype=float)
+        self.p_upper = np.array([q.upper for q in self.params], dtype=float)
+        self.u_lower = np.zeros(n)
+        self.u_upper = np.ones(n)
+        self.nx, self.nu, self.nw, self.np = len(states), n, 3, len(self.params)
+        self.idx = {s: i for i, s in enumerate(self.state_names)}
+        #: where each quantity sits in the state vector (the only place that knows)
+        self.layout = StateLayout.for_rotors(n, dynamic_current=(electrical == "dynamic"),
+                                             effect_states=[(e.name, e.states) for e in effects])
+        if self.layout.labels != self.state_names:  # pragma: no cover - guards the two descriptions
+            raise AssertionError("state layout and state names disagree")
+        self._build()
+
+    # ------------------------------------------------------------------ symbolic build
+    def _build(self):
+        veh = self.vehicle
+        n = veh.n_rotors
+        x = ca.SX.sym("x", self.nx)
+        u = ca.SX.sym("u", self.nu)
+        w = ca.SX.sym("w", 3)
+        p = ca.SX.sym("p", self.np)
+        self.sym = _Sym(x, u, w, p)
+
+        blk = self.layout.unpack(x)
+        pos, vel, q, om = blk["position"], blk["velocity"], blk["quaternion"], blk["omega"]
+        sig = blk["rotor_speed"]
+        cur_state = blk.get("current")
+        eff_states = {e.name: (blk[e.name] if e.states else x[0:0]) for e in self.effects}
+
+        R = att.quat_to_dcm(q)
+        rho = veh.air_density
+        m, g = veh.mass, veh.gravity
+        I = ca.DM(veh.inertia)
+
+        # --- airframe aerodynamics (eqs. 20-31)
+        ua = R.T @ (vel - w)
+        ux, uy, uz = ua[0], ua[1], ua[2]
+        V2 = ca.sumsqr(ua)
+        V = ca.sqrt(V2 + _EPS_AIR ** 2)
+        alpha = ca.atan2(uz, ux + _EPS_AIR)
+        beta = ca.atan2(uy, ca.sqrt(ux ** 2 + uz ** 2 + _EPS_AIR ** 2))
+        CL, CD, CY, Cl, Cm, Cn = self.aero.coefficients(V, alpha, beta)
+        qdyn = 0.5 * rho * V2
+        S, cbar = veh.reference_area, veh.mean_chord
+        Dg, Yf, Lf = qdyn * S * CD, qdyn * S * CY, qdyn * S * CL
+        ca_, sa_ = ca.cos(alpha), ca.sin(alpha)
+        f_aero = ca.vertcat(-ca_ * Dg + sa_ * Lf, Yf, -sa_ * Dg - ca_ * Lf)
+        m_aero = qdyn * S * cbar * ca.vertcat(Cl, Cm, Cn)
+
+        # --- rotors (eqs. 14-18)
+        axes = [ca.DM(r.axis) for r in veh.rotors]
+        rpos = [ca.DM(r.position) for r in veh.rotors]
+        spins = [r.spin for r in veh.rotors]
+        v_hub = [ua + ca.cross(om, rpos[i]) for i in range(n)]
+        v_ax = [ca.dot(v_hub[i], axes[i]) for i in range(n)]
+        TQ = [self.propeller.thrust_torque(sig[i], v_ax[i], rho) for i in range(n)]
+        T = [tq[0] for tq in TQ]
+        Q = [tq[1] for tq in TQ]
+        J = [self.propeller.advance_ratio(sig[i], v_ax[i]) for i in range(n)]
+        Vb, Kv, Kt, Ra, La, b = (veh.battery_voltage, veh.back_emf_constant, veh.torque_constant,
+                                 veh.resistance, veh.inductance, veh.damping)
+        v_applied = [u[i] * Vb for i in range(n)]
+        if cur_state is None:
+            cur0 = [(v_applied[i] - Kv * sig[i]) / Ra for i in range(n)]
+        else:
+            cur0 = [cur_state[i] for i in range(n)]
+
+        ctx = EffectContext(
+            vehicle=veh, x=x, u=u, wind_earth=w, position_earth=pos, velocity_earth=vel,
+            quaternion=q, R=R, omega=om, rotor_speed=sig, air_velocity_body=ua, airspeed=V,
+            alpha=alpha, beta=beta, dynamic_pressure=qdyn, rho=rho,
+            aero_coefficients=dict(CL=CL, CD=CD, CY=CY, Cl=Cl, Cm=Cm, Cn=Cn),
+            aero_force_body=f_aero, aero_moment_body=m_aero, rotor_axes=axes, rotor_positions=rpos,
+            rotor_spins=spins, rotor_air_velocity=v_hub, rotor_axial_speed=v_ax, advance_ratio=J,
+            thrust=T, torque=Q, motor_current=cur0, height=-pos[2])
+
+        # --- effects
+        F_eff, M_eff = {}, {}
+        dQ = ca.SX.zeros(n)
+        dV = ca.SX.zeros(n)
+        eff_xdot = []
+        off = 0
+        for e in self.effects:
+            pe = {q_.name: p[off + j] for j, q_ in enumerate(e.parameters)}
+            off += len(e.parameters)
+            ctx.states = eff_states[e.name]
+            t = e.terms(ctx, pe) or EffectTerms()
+            F_eff[e.name] = ca.SX.zeros(3) if t.force_body is None else ca.vertcat(t.force_body)
+            M_eff[e.name] = ca.SX.zeros(3) if t.moment_body is None else ca.vertcat(t.moment_body)
+            if t.rotor_torque is not None:
+                dQ += ca.vertcat(t.rotor_torque)
+            if t.motor_voltage is not None:
+                dV += ca.vertcat(t.motor_voltage)
+            if e.states:
+                if t.state_derivative is None:
+                    raise ValueError(f"effect '{e.name}' declares states {e.states} but returned no state_derivative")
+                eff_xdot.append(ca.vertcat(t.state_derivative))
+            for key, val in (("force_body", F_eff[e.name]), ("moment_body", M_eff[e.name])):
+                if val.shape != (3, 1):
+                    raise ValueError(f"effect '{e.name}': {key} must have 3 entries, got shape {val.shape}")
+
+        # --- motor (eqs. 14-15)
+        if cur_state is None:
+            cur = [(v_applied[i] + dV[i] - Kv * sig[i]) / Ra for i in range(n)]
+            cur_dot = []
+        else:
+            cur = cur0
+            cur_dot = [(v_applied[i] + dV[i] - Ra * cur[i] - Kv * sig[i]) / La for i in range(n)]
+        Ir = veh.rotor_inertia
+        sig_dot = [(Kt * cur[i] - b * sig[i] - Q[i] - dQ[i]) / Ir for i in range(n)]
+
+        # --- rigid body (eqs. 1-6)
+        F_thr = sum((T[i] * axes[i] for i in range(n)), ca.SX.zeros(3))
+        M_thr = sum((ca.cross(rpos[i], T[i] * axes[i]) for i in range(n)), ca.SX.zeros(3))
+        M_tq = sum((-spins[i] * Q[i] * axes[i] for i in range(n)), ca.SX.zeros(3))
+        h_rot = sum((spins[i] * Ir * sig[i] * axes[i] for i in range(n)), ca.SX.zeros(3))
+        M_gyro = -ca.cross(om, h_rot)
+        M_react = -sum((spins[i] * Ir * sig_dot[i] * axes[i] for i in range(n)), ca.SX.zeros(3))
+        F_grav_b = R.T @ ca.vertcat(0, 0, m * g)
+        F_e = sum(F_eff.values(), ca.SX.zeros(3))
+        M_e = sum(M_eff.values(), ca.SX.zeros(3))
+        F_body = F_thr + f_aero + F_e + F_grav_b
+        M_body = M_thr + M_tq + M_gyro + M_react + m_aero + M_e
+
+        v_dot = R @ (F_thr + f_aero + F_e) / m + ca.vertcat(0, 0, g)
+        om_dot = ca.solve(I, M_body - ca.cross(om, I @ om))
+        q_dot = att.quat_derivative(q, om)
+        xdot = ca.vertcat(vel, v_dot, q_dot, om_dot, ca.vertcat(*sig_dot), *cur_dot, *eff_xdot)
+        args, argn = [x, u, w, p], ["x", "u", "w", "p"]
+        self.f = ca.Function("f", args, [xdot], argn, ["xdot"])
+
+        bnames = ["force_thrust", "moment_thrust", "moment_rotor_torque", "moment_gyroscopic",
+                  "moment_rotor_reaction", "force_aero", "moment_aero", "force_gravity"]
+        bvals = [F_thr, M_thr, M_tq, M_gyro, M_react, f_aero, m_aero, F_grav_b]
+        for e in self.effects:
+            bnames += [f"force_{e.name}", f"moment_{e.name}"]
+            bvals += [F_eff[e.name], M_eff[e.name]]
+        bnames += ["force_total", "moment_total"]
+        bvals += [F_body, M_body]
+        self.breakdown_names = bnames
+        self.breakdown = ca.Function("breakdown", args, bvals, argn, bnames)
+
+        power = sum((v_applied[i] * cur[i] for i in range(n)), 0)  # battery-side power [W]
+        theta, phi, psi = att.dcm_to_zxy(R)
+        onames = ["airspeed", "alpha", "beta", "air_velocity_body", "advance_ratio", "axial_speed",
+                  "thrust", "torque", "current", "power", "aero_coefficients", "euler_zxy", "height"]
+        ovals = [V, alpha, beta, ua, ca.vertcat(*J), ca.vertcat(*v_ax), ca.vertcat(*T),
+                 ca.vertcat(*Q), ca.vertcat(*cur), power, ca.vertcat(CL, CD, CY, Cl, Cm, Cn),
+                 ca.vertcat(theta, phi, psi), -pos[2]]
+        self.output_names = onames
+        self.outputs = ca.Function("outputs", args, ovals, argn, onames)
+        self._expr = dict(xdot=xdot, R=R, F_body=F_body, M_body=M_body, f_aero=f_aero, m_aero=m_aero,
+                          thrust=ca.vertcat(*T), torque=ca.vertcat(*Q), current=ca.vertcat(*cur),
+                          power=power, airspeed=V, alpha=alpha, beta=beta)
+
+    # ------------------------------------------------------------------ derived functions
+    def expr(self, name: str):
+        """A symbolic intermediate (``xdot``, ``R``, ``F_body``, ``M_body``, ``f_aero``, ``m_aero``,
+        ``thrust``, ``torque``, ``current``, ``power``, ``airspeed``, ``alpha``, ``beta``) in terms of
+        ``self.sym.x, u, w, p``."""
+        return self._expr[name]
+
+    def step_function(self, dt: float, substeps: int = 1, method: str = "rk4",
+                      normalize_quaternion: bool = True) -> ca.Function:
+        """Fixed-step discrete dynamics ``step(x, u, w, p) -> x_next`` over ``dt`` [s].
+
+        ``u``, ``w`` and ``p`` are held constant over the step (zero-order hold).  ``method`` is
+        ``"rk4"`` or ``"euler"``; ``substeps`` splits ``dt``.  With ``normalize_quaternion`` the
+        quaternion is projected back onto unit norm after the step.  The result is cached per
+        argument set and is an SX function (fast to call, and usable in ``map``/``mapaccum``).
+        """
+        key = (float(dt), int(substeps), method, bool(normalize_quaternion))
+        cache = self.__dict__.setdefault("_step_cache", {})
+        if key in cache:
+            return cache[key]
+        if not dt > 0 or substeps < 1:
+            raise ValueError(f"dt must be positive and substeps >= 1, got dt={dt}, substeps={substeps}")
+        x, u, w, p = self.sym.x, self.sym.u, self.sym.w, self.sym.p
+        h = dt / substeps
+        xk = x
+        for _ in range(substeps):
+            if method == "rk4":
+                k1 = self.f(xk, u, w, p)
+                k2 = self.f(xk + h / 2 * k1, u, w, p)
+                k3 = self.f(xk + h / 2 * k2, u, w, p)
+                k4 = self.f(xk + h * k3, u, w, p)
+                xk = xk + h / 6 * (k1 + 2 * k2 + 2 * k3 + k4)
+            elif method == "euler":
+                xk = xk + h * self.f(xk, u, w, p)
+            else:
+                raise ValueError(f"method must be 'rk4' or 'euler', got {method!r}")
+        if normalize_quaternion:
+            qn = xk[6:10] / ca.norm_2(xk[6:10])
+            xk = ca.vertcat(xk[0:6], qn, xk[10:])
+        F = ca.Function("step", [x, u, w, p], [xk], ["x", "u", "w", "p"], ["x_next"])
+        cache[key] = F
+        return F
+
+    # ------------------------------------------------------------------ numeric helpers
+    def _args(self, x, u, w, p):
+        x = np.asarray(x, dtype=float).reshape(-1)
+        if x.size != self.nx:
+            raise ValueError(f"x must have {self.nx} entries ({self.state_names}), got {x.size}")
+        u = np.asarray(u, dtype=float).reshape(-1)
+        if u.size != self.nu:
+            raise ValueError(f"u must have {self.nu} entries (PWM duties), got {u.size}")
+        w = np.zeros(3) if w is None else np.asarray(w, dtype=float).reshape(-1)
+        if w.size != 3:
+            raise ValueError(f"w (wind NED) must have 3 entries, got {w.size}")
+        p = self.p0 if p is None else np.asarray(p, dtype=float).reshape(-1)
+        if p.size != self.np:
+            raise ValueError(f"p must have {self.np} entries ({self.param_names}), got {p.size}")
+        return x, u, w, p
+
+    def xdot(self, x, u, w=None, p=None) -> np.ndarray:
+        """Numeric ``f(x, u, w, p)`` as a 1-D numpy array (``w`` defaults to still air, ``p`` to ``p0``)."""
+        return np.asarray(self.f(*self._args(x, u, w, p))).ravel()
+
+    def eval_outputs(self, x, u, w=None, p=None) -> dict:
+        """Numeric outputs as a dict of floats / 1-D arrays (see :attr:`output_names`)."""
+        res = self.outputs(*self._args(x, u, w, p))
+        return {k: (float(v) if v.numel() == 1 else np.asarray(v).ravel()) for k, v in zip(self.output_names, res)}
+
+    def eval_breakdown(self, x, u, w=None, p=None) -> dict:
+        """Numeric force/moment breakdown (body axes) as a dict of 3-vectors."""
+        res = self.breakdown(*self._args(x, u, w, p))
+        return {k: np.asarray(v).ravel() for k, v in zip(self.breakdown_names, res)}
+
+    def make_state(self, position=(0.0, 0.0, 0.0), velocity=(0.0, 0.0, 0.0), quaternion=None,
+                   euler_zxy_deg=None, omega=(0.0, 0.0, 0.0), rotor_speed=0.0, current=None,
+                   effect_states=None) -> np.ndarray:
+        """Assemble a state vector.
+
+        Attitude from ``quaternion`` (scalar first) or ``euler_zxy_deg = (pitch, roll, yaw)`` [deg];
+        default hover (pitch 90 deg).  ``rotor_speed`` [rad/s] scalar or per rotor.  ``current`` [A]
+        (dynamic electrical model only; default: the quasi-static value at zero duty is not
+        meaningful, so 0).
+        """
+        if quaternion is None:
+            th, ph, ps = np.radians(euler_zxy_deg if euler_zxy_deg is not None else (90.0, 0.0, 0.0))
+            quaternion = att.zxy_to_quat(th, ph, ps)
+        qv = np.asarray(quaternion, dtype=float).ravel()
+        if qv.size != 4 or not np.isfinite(qv).all() or abs(np.linalg.norm(qv) - 1) > 1e-6:
+            raise ValueError(f"quaternion must be a finite unit 4-vector, got {qv}")
+        lay = self.layout
+        blocks = {"position": position, "velocity": velocity, "quaternion": qv, "omega": omega,
+                  "rotor_speed": rotor_speed}
+        if lay.has("current"):
+            blocks["current"] = 0.0 if current is None else current
+        x = lay.pack(blocks)
+        if effect_states is not None:
+            es = np.asarray(effect_states, float).ravel()
+            k0 = sum(lay.size(b) for b in lay.names if b in ("position", "velocity", "quaternion", "omega",
+                                                             "rotor_speed", "current"))
+            if es.size != lay.nx - k0:
+                raise ValueError(f"effect_states has {es.size} entries, the model's effects have {lay.nx - k0}")
+            x[k0:] = es
+        return x
+
+    def __repr__(self):
+        return (f"Model(vehicle={self.vehicle.name!r}, nx={self.nx}, nu={self.nu}, "
+                f"effects={[e.name for e in self.effects]}, electrical={self.electrical!r})")

@@ -1,0 +1,164 @@
+"""The effects extension point: extra physics with named, bounded parameters.
+
+An *effect* is a piece of physics the base model (paper eqs. 1-31) leaves out.  It joins the one
+symbolic model through :class:`tailsitter_opt.Model` (``Model(vehicle, effects=[...])``) and
+contributes, through :class:`EffectTerms`, any of
+
+* ``force_body`` (3,) [N] and ``moment_body`` (3,) [N m] about the CG, body axes;
+* ``rotor_torque`` (n_rotors,) [N m]: extra load torque on each rotor (opposes its spin);
+* ``motor_voltage`` (n_rotors,) [V]: added to the voltage ``u V_b`` each ESC applies;
+* ``state_derivative``: the derivative of the effect's own states, if it declares any
+  (``states``); they are appended to the model's state vector and named
+  ``"<effect>.<state>"``.
+
+Each effect's parameters are :class:`Parameter` objects (value, bounds, unit).  The model stacks
+them into its parameter vector ``p`` (names ``"<effect>.<parameter>"``), so trim, simulation and
+the sim-to-real diagnosis can all set or fit them.
+
+Writing your own effect::
+
+    class TailDrag(Effect):
+        name = "tail_drag"
+        parameters = (Parameter("cd_area", 0.002, 0.0, 0.05, "m^2", "drag area"),)
+        def terms(self, ctx, p):
+            f = -0.5 * ctx.rho * p["cd_area"] * ctx.airspeed * ctx.air_velocity_body
+            return EffectTerms(force_body=f)
+
+``ctx`` (:class:`EffectContext`) carries the model's symbolic quantities: every expression there
+is CasADi SX.  Keep effects smooth: IPOPT differentiates them twice.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from typing import Any
+
+import casadi as ca
+
+__all__ = ["Parameter", "Effect", "EffectTerms", "EffectContext", "HForce", "hub_wrench"]
+
+
+@dataclass(frozen=True)
+class Parameter:
+    """A named effect parameter: nominal value, bounds, unit and meaning."""
+    name: str
+    value: float
+    lower: float
+    upper: float
+    unit: str
+    description: str = ""
+
+    def __post_init__(self):
+        if not (self.lower <= self.value <= self.upper):
+            raise ValueError(f"parameter '{self.name}': value {self.value} outside bounds "
+                             f"[{self.lower}, {self.upper}]")
+
+
+@dataclass
+class EffectTerms:
+    """What an effect adds to the model (all optional, CasADi SX or numbers)."""
+    force_body: Any = None
+    moment_body: Any = None
+    rotor_torque: Any = None
+    motor_voltage: Any = None
+    state_derivative: Any = None
+
+
+@dataclass
+class EffectContext:
+    """Symbolic quantities of the model that effects may use (all CasADi SX, SI units).
+
+    Frames: ``*_body`` are body axes, ``*_earth`` NED.  Per-rotor quantities are lists with one
+    entry per rotor.  ``states`` holds the effect's own states (SX column, may be empty).
+    """
+    vehicle: Any
+    x: Any
+    u: Any
+    wind_earth: Any
+    position_earth: Any
+    velocity_earth: Any
+    quaternion: Any
+    R: Any
+    omega: Any
+    rotor_speed: Any             # (n,) [rad/s]
+    air_velocity_body: Any       # (3,) body airspeed vector u = R^T (v - w) [m/s]
+    airspeed: Any                # [m/s]
+    alpha: Any                   # [rad]
+    beta: Any                    # [rad]
+    dynamic_pressure: Any        # [Pa]
+    rho: float
+    aero_coefficients: dict      # CL, CD, CY, Cl, Cm, Cn
+    aero_force_body: Any
+    aero_moment_body: Any
+    rotor_axes: list             # unit thrust axes (3,) as DM, body
+    rotor_positions: list        # (3,) as DM, body [m]
+    rotor_spins: list            # +1 / -1
+    rotor_air_velocity: list     # air velocity of each hub, body: u + omega x r_i [m/s]
+    rotor_axial_speed: list      # component along the rotor axis [m/s]
+    advance_ratio: list          # J_i
+    thrust: list                 # T_i [N]
+    torque: list                 # Q_i [N m]
+    motor_current: list          # i_i [A] (before any motor_voltage term of effects)
+    height: Any                  # -p_down [m], height above the NED origin (ground at p_down = 0)
+    states: Any = None
+    extra: dict = field(default_factory=dict)
+
+
+class Effect:
+    """Base class of an unmodelled effect (see the module docstring).
+
+    Subclasses set ``name``, ``description``, ``parameters`` and optionally ``states``, and
+    implement :meth:`terms`.  ``p`` maps parameter names to SX symbols.
+    """
+    name: str = "effect"
+    description: str = ""
+    parameters: tuple = ()
+    states: tuple = ()
+
+    def terms(self, ctx: EffectContext, p: dict) -> EffectTerms:  # pragma: no cover - abstract
+        raise NotImplementedError
+
+    def steady_states(self, u, p: dict):
+        """Values of the effect's own states in a steady condition with inputs ``u`` (numeric)."""
+        return [0.0] * len(self.states)
+
+    def parameter_names(self) -> list[str]:
+        return [f"{self.name}.{q.name}" for q in self.parameters]
+
+    def __repr__(self):
+        ps = ", ".join(f"{q.name}={q.value:g} {q.unit}" for q in self.parameters)
+        return f"{type(self).__name__}({ps})"
+
+
+def hub_wrench(ctx: EffectContext, hub_forces) -> EffectTerms:
+    """Terms of forces acting at the rotor hubs: their sum and their moment ``sum r_i x F_i``
+    about the CG (body axes).  ``hub_forces``: one (3,) force [N] per rotor."""
+    F = ca.SX.zeros(3)
+    M = ca.SX.zeros(3)
+    for r, Fi in zip(ctx.rotor_positions, hub_forces):
+        F += Fi
+        M += ca.cross(r, Fi)
+    return EffectTerms(force_body=F, moment_body=M)
+
+
+class HForce(Effect):
+    """Rotor H-force (paper eq. 19), which the paper neglects.
+
+    ``H = C_d/8 rho A_b sigma D V_l`` acts in each rotor's disk plane, against the hub's in-plane
+    air velocity ``V_l`` (Bangura et al.; Prouty).  ``C_d`` is the blade section drag coefficient
+    (the fitted parameter); ``A_b`` (vehicle ``propeller.blade_area``) and ``D`` come from the
+    vehicle file.  The force acts at the hub, so it also gives a moment ``r_i x H_i``.
+    """
+    name = "h_force"
+    description = "rotor H-force from in-plane airspeed (eq. 19)"
+
+    def __init__(self, blade_drag_coefficient: float = 0.05):
+        self.parameters = (Parameter("blade_drag_coefficient", blade_drag_coefficient, 0.0, 1.0, "-",
+                                     "blade section drag coefficient C_d of eq. 19"),)
+
+    def terms(self, ctx, p):
+        veh = ctx.vehicle
+        k = p["blade_drag_coefficient"] / 8.0 * ctx.rho * veh.blade_area * veh.prop_diameter
+        # against the in-plane component of each hub's airspeed
+        return hub_wrench(ctx, [-k * sig * (vh - ca.dot(vh, n) * n)
+                                for n, vh, sig in zip(ctx.rotor_axes, ctx.rotor_air_velocity,
+                                                      ca.vertsplit(ctx.rotor_speed))])

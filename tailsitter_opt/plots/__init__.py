@@ -1,0 +1,1 @@
+"""Figures of results; they draw what results hold and compute nothing."""

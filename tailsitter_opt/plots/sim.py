@@ -1,0 +1,124 @@
+"""Plots of simulated (or logged) flights: the layout of the paper's Fig. 11, and a live plot.
+
+:func:`plot_fig11` takes a :class:`~tailsitter_opt.simulation.SimResult` or a
+:class:`~tailsitter_opt.flightlog.FlightLog` (a user's own data plots the same way) and draws
+pitch, roll and yaw against their set points, the altitude (NED z) against its set point, and
+the four motor PWM duties.
+"""
+from __future__ import annotations
+
+import numpy as np
+
+__all__ = ["plot_fig11", "LivePlot"]
+
+
+def _series(obj):
+    """(t, euler (N,3) rad, command (N,4) or None, p_d, pwm (N,4)) from a SimResult or FlightLog."""
+    if hasattr(obj, "state_names"):  # SimResult
+        return obj.t, obj.euler, obj.command, obj["p_d"], obj.u
+    import tailsitter_opt.model.attitude as att
+    t = obj.t
+    if all(c in obj for c in ("pitch", "roll", "yaw")):
+        e = obj.stack(["pitch", "roll", "yaw"])
+    else:
+        e = np.column_stack(att.quat_to_zxy(obj.stack(["q_w", "q_x", "q_y", "q_z"])))
+    cmd = None
+    if all(c in obj for c in ("pitch_cmd", "roll_cmd", "yaw_cmd", "altitude_cmd")):
+        cmd = obj.stack(["pitch_cmd", "roll_cmd", "yaw_cmd", "altitude_cmd"])
+    return t, e, cmd, obj["p_d"], obj.inputs()
+
+
+def plot_fig11(flight, path=None, title=None, overwrite=True, dpi=120):
+    """Fig. 11 layout: pitch, roll, yaw [deg] with set points; altitude p_d [m]; PWM duties [%].
+
+    Parameters
+    ----------
+    flight : SimResult or FlightLog
+    path : str or Path, optional
+        Write a PNG there (refuses an existing file unless ``overwrite``).
+    Returns the matplotlib Figure.
+    """
+    from pathlib import Path
+
+    import matplotlib.pyplot as plt
+    t, e, cmd, pd, pwm = _series(flight)
+    fig, axs = plt.subplots(5, 1, figsize=(7, 10), sharex=True)
+    labels = ["pitch", "roll", "yaw"]
+    for j in range(3):
+        ax = axs[j]
+        ax.plot(t, np.degrees(e[:, j]), label=labels[j])
+        if cmd is not None:
+            ax.plot(t, np.degrees(cmd[:, j]), "--", label=f"{labels[j]} set point")
+        ax.set_ylabel(f"{labels[j]} [deg]")
+        ax.legend(loc="best", fontsize=8)
+        ax.grid(True, alpha=0.3)
+    axs[3].plot(t, pd, label="p_d (NED z)")
+    if cmd is not None:
+        axs[3].plot(t, cmd[:, 3], "--", label="set point")
+    axs[3].set_ylabel("altitude z [m]")
+    axs[3].legend(loc="best", fontsize=8)
+    axs[3].grid(True, alpha=0.3)
+    for i in range(pwm.shape[1]):
+        axs[4].plot(t, 100 * pwm[:, i], label=f"motor {i + 1}")
+    axs[4].set_ylabel("PWM [%]")
+    axs[4].set_xlabel("t [s]")
+    axs[4].legend(loc="best", fontsize=8, ncol=4)
+    axs[4].grid(True, alpha=0.3)
+    fig.suptitle(title or "closed-loop flight (layout of Zhang et al. 2017, Fig. 11)")
+    fig.tight_layout()
+    if path is not None:
+        path = Path(path)
+        if path.exists() and not overwrite:
+            raise FileExistsError(f"{path} exists; pass overwrite=True (CLI: --force)")
+        path.parent.mkdir(parents=True, exist_ok=True)
+        fig.savefig(path, dpi=dpi)
+    return fig
+
+
+class LivePlot:
+    """A live scope while the simulation runs (pitch/roll/yaw, altitude, PWM).  Works with any
+    matplotlib backend; with a non-interactive one (Agg) it just redraws the figure."""
+
+    def __init__(self, duration=None):
+        import matplotlib.pyplot as plt
+        self.plt = plt
+        self.fig, self.axs = plt.subplots(3, 1, figsize=(7, 7), sharex=True)
+        self.lines = {}
+        for j, n in enumerate(["pitch", "roll", "yaw"]):
+            self.lines[n], = self.axs[0].plot([], [], label=n)
+            self.lines[n + "_cmd"], = self.axs[0].plot([], [], "--", lw=0.8)
+        self.lines["p_d"], = self.axs[1].plot([], [], label="p_d")
+        for i in range(4):
+            self.lines[f"pwm{i}"], = self.axs[2].plot([], [], label=f"motor {i + 1}")
+        self.axs[0].set_ylabel("angle [deg]")
+        self.axs[1].set_ylabel("z [m]")
+        self.axs[2].set_ylabel("PWM [%]")
+        self.axs[0].legend(fontsize=8)
+        if duration:
+            self.axs[2].set_xlim(0, duration)
+        self.updates = 0
+        try:
+            plt.ion()
+            plt.show(block=False)
+        except Exception:  # headless
+            pass
+
+    def update(self, t, X, cmd, pwm):
+        import tailsitter_opt.model.attitude as att
+        th, ph, ps = att.quat_to_zxy(X[:, 6:10])
+        for n, v in (("pitch", th), ("roll", ph), ("yaw", ps)):
+            self.lines[n].set_data(t, np.degrees(v))
+        for j, n in enumerate(("pitch", "roll", "yaw")):
+            self.lines[n + "_cmd"].set_data(t, np.degrees(cmd[:, j]))
+        self.lines["p_d"].set_data(t, X[:, 2])
+        for i in range(4):
+            self.lines[f"pwm{i}"].set_data(t, 100 * pwm[:, i])
+        for ax in self.axs:
+            ax.relim()
+            ax.autoscale_view()
+        self.fig.canvas.draw_idle()
+        try:
+            self.fig.canvas.flush_events()
+        except Exception:
+            pass
+        self.updates += 1

@@ -1,0 +1,1 @@
+"""Closed-loop simulation: set-points, controller, turbulence, simulator."""

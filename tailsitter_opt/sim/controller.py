@@ -1,0 +1,479 @@
+"""Flight controller of the closed-loop simulator (paper eqs. 32-41), written as CasADi expressions.
+
+The controller is control law, not plant physics: where it needs the vehicle (the aerodynamic
+moment it cancels, the rotor thrust and torque it inverts) it calls the NOMINAL
+:class:`~tailsitter_opt.dynamics.Model`'s own expressions and propeller functions.  It is
+compiled into one :class:`casadi.Function` (:attr:`Controller.function`) so that the simulator can
+fuse it with the plant's fixed-step integrator and roll whole flights out with ``mapaccum``.
+
+Blocks (one update per control period ``dt`` [s])
+--------------------------------------------------
+Command filter
+    A critically damped second-order filter per ZXY Euler angle (pitch, roll, yaw; eq. 12),
+    ``a'' = wn^2 (a_cmd - a) - 2 wn a'``, discretised exactly (matrix exponential, ZOH on the
+    command).  Its output gives ``R_d = Rz(psi) Rx(phi) Ry(theta)``; ``omega_d`` follows from
+    ``hat(omega_d) = R_d^T dR_d/dt`` (eq. 32) with ``dR_d/dt = sum_j dR_d/da_j a'_j``, and
+    ``omegadot_d`` from the chain rule on ``omega_d(a, a')`` with the filter's ``a''``: all three
+    are consistent by construction.
+Attitude (eqs. 33-35, Lee, Leok & McClamroch 2010, plus ``-M_a``)
+    ``e_R = 1/2 vee(R_d^T R - R^T R_d)``, ``e_omega = omega - R^T R_d omega_d``,
+    ``M = -k_R e_R - k_omega e_omega + omega x I omega - I (hat(omega) R^T R_d omega_d
+    - R^T R_d omegadot_d) - M_a``, where ``M_a`` is the nominal model's aerodynamic moment at the
+    current state (wind estimate: still air unless the simulator passes one).  ``k_R`` and
+    ``k_omega`` may be scalars (the paper) or per-axis 3-vectors [N m/rad], [N m s/rad].
+Altitude hold (eqs. 39-41)
+    ``h = p_d`` (NED, down), ``e = h - h_d``; PID ``a_d = -k_p e - k_i int(e) - k_d v_d`` [m/s^2,
+    down], then ``T_x = (m a_d - m g - r3^T f_a) / r31`` (``r31 = R[2,0] = -cos(phi) sin(theta)``
+    is -1 in hover).  ``r31`` is limited to ``<= -r31_min`` (pitch above ~8.6 deg for the default
+    0.15) so ``T_x`` stays finite near level flight.  Anti-windup: the integrator is frozen while
+    ``T_x`` is saturated (conditional integration) and clamped to ``|int e| <= int_limit``.
+Mixer (thrust allocation and motor inversion)
+    ``[T_x, M_x, M_y, M_z] = A T`` with column ``i`` of ``A`` = ``[a_ix; r_i x a_i - s_i kappa_i a_i]``
+    (rotor axis ``a_i``, position ``r_i``, spin ``s_i``, torque/thrust ratio ``kappa_i = Q_i/T_i``
+    of the propeller model at the rotor's current, measured speed and axial inflow; exact once
+    the rotors have reached the commanded speeds, ~1 % off in M_x during fast rotor transients).  Per-rotor limits:
+    ``T_max,i`` is the steady thrust at full duty at the current axial speed (Newton on the motor
+    torque balance, one step per period, warm-started from the previous period), ``T_min,i = thrust_min_frac * T_max,i``.
+
+    **Saturation priority: attitude before thrust.**  ``T = k T_mom + s T_thr`` with
+    ``T_mom = A^-1 [0, M]`` and ``T_thr = A^-1 [T_x, 0, 0, 0]``: first the moment part is scaled
+    down (``k < 1``) only if its spread alone does not fit between the limits; then the collective
+    part is scaled (``s``, as close to 1 as the limits allow); finally each thrust is clipped.
+    The period is flagged *saturated* when ``k < 1``, ``s != 1``, a clip was active or ``T_x`` hit
+    its bounds.
+
+    Each thrust is turned into a rotor speed by Newton's method on the propeller model
+    ``T(sigma, V_axial)`` at the rotor's current axial speed (so the loss of thrust with the advance
+    ratio J is compensated), and the speed into a duty by the steady motor equation
+    ``u = (K_v sigma + R_a i) / V_b``, ``i = (b sigma + Q(sigma, V_axial)) / K_t``, clipped to
+    ``[0, 1]``.
+
+Reference-tracking variant (:attr:`Controller.function_ref`, built on first use)
+    Same attitude law, rotor models and mixer, but the reference comes from a sampled reference
+    trajectory (:class:`~tailsitter_opt.commands.Reference`, layout
+    :data:`~tailsitter_opt.commands.REFERENCE_LAYOUT`, 18 entries): ``R_ref`` (unit quaternion),
+    ``omega_d``, ``omegadot_d`` are used directly in eqs. 33-35 (no command filter), and the
+    collective is the feed-forward plus a correction in the form of eq. 41::
+
+        T_x = a_x T_ff + m da_d / r31 + m (da_h . b1),
+        da_d = -kp (p_d - p_d,ref) - ki int(p_d - p_d,ref) - kd (v_d - v_d,ref)   [m/s^2, down]
+
+    (``a_x`` the mean x-component of the rotor axes, ``T_ff`` the sum of rotor thrusts of the
+    reference; same ``r31`` limit, same anti-windup).  With the reference's position-mode flag
+    set, a horizontal PD ``da_h = -kp_xy (p_h - p_h,ref) - kd_xy (v_h - v_h,ref)`` (north, east;
+    zero vertical component) is split along the reference thrust axis ``b1 = R_ref e_x``: the
+    part along ``b1`` goes to the collective (the last term above: along-track in forward
+    flight), the part ``da_perp`` normal to it tilts the attitude,
+    ``R_d = Exp(dphi) R_ref``, ``dphi = b1 x da_perp / g`` [rad] with ``|dphi| <= tilt_max``
+    (exact for a thrust-borne hover, where the specific force is ``g`` along ``b1``; a small
+    bounded correction elsewhere).  ``omega_d``, ``omegadot_d`` are not corrected.  With the
+    flag clear (altitude mode) ``da_h = 0`` and ``R_d = R_ref``.  The filter entries of ``c``
+    are carried unchanged; the diagnostics ``pitch_ref, roll_ref, yaw_ref`` are the ZXY angles of
+    the ``R_d`` used.
+
+Controller state ``c`` (11): filtered pitch, roll, yaw [rad], their rates [rad/s], altitude-error
+integral [m s], and the four full-duty rotor speeds [rad/s] (refined by one Newton step per period).  Command ``r`` (4): pitch, roll, yaw set points [rad], altitude set point ``p_d``
+[m, down].  Gains travel as an input vector (:meth:`ControllerGains.vector`), so changing them
+needs no recompilation.
+"""
+from __future__ import annotations
+
+from dataclasses import asdict, dataclass
+
+import casadi as ca
+import numpy as np
+from scipy.linalg import expm
+
+import tailsitter_opt.model.attitude as att
+
+__all__ = ["ControllerGains", "Controller", "CONTROLLER_STATE_NAMES", "DIAG_NAMES"]
+
+CONTROLLER_STATE_NAMES = (["filt_pitch", "filt_roll", "filt_yaw", "filt_pitch_rate", "filt_roll_rate",
+                           "filt_yaw_rate", "alt_int"] + [f"sigma_full_{i}" for i in range(1, 5)])
+DIAG_NAMES = (["pitch_ref", "roll_ref", "yaw_ref", "T_x", "M_cmd_x", "M_cmd_y", "M_cmd_z"]
+              + [f"thrust_cmd_{i}" for i in range(1, 5)] + [f"sigma_cmd_{i}" for i in range(1, 5)]
+              + ["saturated", "moment_scale", "thrust_scale", "e_R_x", "e_R_y", "e_R_z"])
+
+
+def _vec3(v, name):
+    a = np.broadcast_to(np.asarray(v, dtype=float), (3,)).copy()
+    if not np.all(np.isfinite(a)) or np.any(a < 0):
+        raise ValueError(f"ControllerGains.{name} must be finite and >= 0, got {v}")
+    return a
+
+
+@dataclass(frozen=True)
+class ControllerGains:
+    """Gains of the attitude controller and the altitude hold.
+
+    Parameters
+    ----------
+    k_R : float or (3,) array  [N m / rad]
+        Attitude-error gain (eq. 35).  Default: ``I_jj * wn_att^2`` per axis.
+    k_omega : float or (3,) array  [N m s / rad]
+        Rate-error gain (eq. 35).  Default: ``2 zeta_att wn_att I_jj`` per axis.
+    kp, ki, kd : float  [1/s^2], [1/s^3], [1/s]
+        Altitude PID on ``p_d`` (acceleration per metre, per metre-second, per m/s).
+    int_limit : float  [m s]
+        Clamp of the altitude-error integral.
+    filter_wn : float  [rad/s]
+        Natural frequency of the critically damped command filter.
+    r31_min : float  [-]
+        ``r31`` is limited to ``<= -r31_min`` in eq. 41.
+    thrust_min_frac : float  [-]
+        Lowest rotor thrust as a fraction of the full-duty thrust.
+    Tx_max_frac : float  [-]
+        Highest collective thrust ``T_x`` as a fraction of the sum of full-duty thrusts.
+    kp_xy, kd_xy : float  [1/s^2], [1/s]
+        Horizontal position PD of the reference-tracking mode with ``mode="position"``.
+    tilt_max : float  [rad]
+        Bound of the attitude correction of that PD.
+    """
+    k_R: object = None
+    k_omega: object = None
+    kp: float = 4.0
+    ki: float = 1.0
+    kd: float = 4.0
+    int_limit: float = 2.0
+    filter_wn: float = 2.0
+    r31_min: float = 0.15
+    thrust_min_frac: float = 0.03
+    Tx_max_frac: float = 0.95
+    kp_xy: float = 1.0
+    kd_xy: float = 2.0
+    tilt_max: float = 0.2
+
+    @classmethod
+    def from_bandwidth(cls, inertia, wn_att: float = 8.0, zeta_att: float = 0.9, **kw) -> ControllerGains:
+        """Per-axis ``k_R = I wn^2``, ``k_omega = 2 zeta wn I`` from the diagonal of ``inertia``
+        [kg m^2], natural frequency ``wn_att`` [rad/s] and damping ratio ``zeta_att``."""
+        Id = np.diag(np.asarray(inertia, float))
+        return cls(k_R=Id * wn_att ** 2, k_omega=2 * zeta_att * wn_att * Id, **kw)
+
+    def resolved(self, inertia) -> ControllerGains:
+        """These gains with ``k_R``/``k_omega`` defaults filled in from ``inertia``."""
+        base = ControllerGains.from_bandwidth(inertia)
+        kR = base.k_R if self.k_R is None else _vec3(self.k_R, "k_R")
+        kw = base.k_omega if self.k_omega is None else _vec3(self.k_omega, "k_omega")
+        d = asdict(self)
+        d.update(k_R=kR, k_omega=kw)
+        return ControllerGains(**d)
+
+    def vector(self, inertia) -> np.ndarray:
+        """Gains packed for :attr:`Controller.function` (order of :data:`GAIN_NAMES`)."""
+        g = self.resolved(inertia)
+        scal = ("kp", "ki", "kd", "int_limit", "r31_min", "thrust_min_frac", "Tx_max_frac", "kp_xy", "kd_xy",
+                "tilt_max")
+        for name in scal:
+            v = getattr(g, name)
+            if not np.isfinite(v) or v < 0:
+                raise ValueError(f"ControllerGains.{name} must be finite and >= 0, got {v}")
+        return np.concatenate([g.k_R, g.k_omega, [getattr(g, n) for n in scal]])
+
+    def as_dict(self, inertia) -> dict:
+        g = self.resolved(inertia)
+        d = asdict(g)
+        d["k_R"] = list(map(float, g.k_R))
+        d["k_omega"] = list(map(float, g.k_omega))
+        return d
+
+
+GAIN_NAMES = (["k_R_x", "k_R_y", "k_R_z", "k_omega_x", "k_omega_y", "k_omega_z"]
+              + ["kp", "ki", "kd", "int_limit", "r31_min", "thrust_min_frac", "Tx_max_frac", "kp_xy", "kd_xy",
+                 "tilt_max"])
+
+
+def _filter_matrices(wn, dt):
+    """Exact ZOH discretisation of x'' = wn^2 (r - x) - 2 wn x' (state [x, x'])."""
+    A = np.array([[0.0, 1.0], [-wn ** 2, -2 * wn]])
+    B = np.array([[0.0], [wn ** 2]])
+    M = np.zeros((3, 3))
+    M[:2, :2], M[:2, 2:] = A * dt, B * dt
+    E = expm(M)
+    return E[:2, :2], E[:2, 2]
+
+
+class Controller:
+    """SO(3) attitude controller, command filter, altitude PID and mixer as one CasADi Function.
+
+    Parameters
+    ----------
+    model : Model
+        The NOMINAL model (the controller's knowledge of the vehicle).
+    dt : float  [s]
+        Control period.
+    gains : ControllerGains, optional
+        Default gains if omitted; they can be changed later through the gain input.
+    newton_iters : int
+        Newton iterations of the thrust -> rotor-speed inversion (and of the full-duty speed).
+
+    Attributes
+    ----------
+    function : casadi.Function
+        ``ctrl(x, c, r, w_est, g) -> (u, c_next, diag)``: ``x`` the vehicle state (the first
+        ``model.nx`` entries are used), ``c`` the controller state (7), ``r`` the command (4),
+        ``w_est`` the wind the controller assumes (3, NED [m/s]; zero for no wind sensing), ``g``
+        the gain vector; ``u`` the PWM duties (4), ``diag`` the entries of :data:`DIAG_NAMES`.
+    function_ref : casadi.Function
+        The reference-tracking variant (same signature, ``r`` of size :attr:`nref`: one sample
+        of a :class:`~tailsitter_opt.commands.Reference`); built on first access.
+    """
+
+    nc = len(CONTROLLER_STATE_NAMES)
+    nr = 4
+    nref = 18
+
+    def __init__(self, model, dt: float, gains: ControllerGains | None = None, newton_iters: int = 2):
+        if not dt > 0:
+            raise ValueError(f"control period dt must be positive, got {dt}")
+        if model.np:
+            raise ValueError("the controller's nominal model must have no effect parameters "
+                             f"(got {model.param_names}); pass the truth model's effects to simulate()")
+        self.model = model
+        self.dt = float(dt)
+        self.gains = (gains or ControllerGains()).resolved(model.vehicle.inertia)
+        self.newton_iters = int(newton_iters)
+        self.filter_A, self.filter_B = _filter_matrices(self.gains.filter_wn, self.dt)
+        self._function_ref = None
+        self._build()
+
+    @property
+    def function_ref(self) -> ca.Function:
+        if self._function_ref is None:
+            self._function_ref = self._make("reference")
+        return self._function_ref
+
+    @property
+    def gain_vector(self) -> np.ndarray:
+        return self.gains.vector(self.model.vehicle.inertia)
+
+    # ------------------------------------------------------------------ pieces
+    def command_reference(self, a, ad, add):
+        """``(R_d, omega_d, omegadot_d)`` from filtered ZXY angles ``a`` [rad], rates ``ad``
+        [rad/s] and accelerations ``add`` [rad/s^2] (CasADi SX)."""
+        Rd = att.zxy_to_dcm(a[0], a[1], a[2])
+        dRd = ca.reshape(ca.jtimes(ca.vec(Rd), a, ad), 3, 3)
+        om_d = att.vee(Rd.T @ dRd)
+        z = ca.vertcat(a, ad)
+        omdot_d = ca.jtimes(om_d, z, ca.vertcat(ad, add))
+        return Rd, om_d, omdot_d
+
+    def _build(self):
+        mdl = self.model
+        if mdl.vehicle.n_rotors != 4:
+            raise ValueError(f"the mixer is written for 4 rotors, vehicle has {mdl.vehicle.n_rotors}")
+        self.function = self._make("commands")
+        x = ca.SX.sym("x", mdl.nx)
+        c = ca.SX.sym("c", self.nc)
+        w = ca.SX.sym("w_est", 3)
+        a_s, ad_s, add_s = ca.SX.sym("a", 3), ca.SX.sym("ad", 3), ca.SX.sym("add", 3)
+        self.reference = ca.Function("reference", [a_s, ad_s, add_s],
+                                     list(self.command_reference(a_s, ad_s, add_s)),
+                                     ["a", "ad", "add"], ["R_d", "omega_d", "omegadot_d"])
+        A, T_max = self._allocation_expr(x, c, w)
+        self.allocation = ca.Function("allocation", [x, c, w], [A, T_max], ["x", "c", "w_est"], ["A", "T_max"])
+
+    def _allocation_expr(self, x, c, w):
+        *_, A, T_max = self._rotor_terms(x, c, w)
+        return A, T_max
+
+    def _rotor_terms(self, x, c, w):
+        """Nominal-model aero at ``x``, rotor thrust/torque functions, full-duty speeds and the
+        allocation matrix (CasADi SX)."""
+        mdl, veh = self.model, self.model.vehicle
+        n = veh.n_rotors
+        sx = mdl.sym
+        m_aero_f = ca.Function("m_aero", [sx.x, sx.w], [mdl.expr("m_aero"), mdl.expr("f_aero")])
+        outs = mdl.outputs(x, ca.DM.zeros(mdl.nu), w, ca.DM.zeros(mdl.np))
+        v_ax = outs[mdl.output_names.index("axial_speed")]
+        M_a, f_a = m_aero_f(x, w)
+        sig = x[13:17]
+        prop = mdl.propeller
+        rho = veh.air_density
+        Kv, Kt, Ra, b, Vb = (veh.back_emf_constant, veh.torque_constant, veh.resistance,
+                             veh.damping, veh.battery_voltage)
+        sgs = ca.SX.sym("s")
+        vs = ca.SX.sym("v")
+        Ts, Qs = prop.thrust_torque(sgs, vs, rho)
+        TQf = ca.Function("TQ", [sgs, vs], [Ts, Qs, ca.jacobian(Ts, sgs), ca.jacobian(Qs, sgs)])
+        s_nl = Vb / Kv  # no-load speed [rad/s]
+        T_max, kappa, s_full, T_cur = [], [], [], []
+        for i in range(n):
+            s_i = ca.fmax(sig[i], 50.0)
+            T_i, Q_i, _, _ = TQf(s_i, v_ax[i])
+            T_cur.append(T_i)
+            kappa.append(Q_i / ca.fmax(T_i, 1e-3))
+            # full-duty steady speed (Kt i - b s - Q = 0): one Newton step per period from the
+            # previous period's value (carried in c), i.e. a tracking Newton iteration
+            sf = c[7 + i]
+            _, Qf, _, dQf = TQf(sf, v_ax[i])
+            res = Kt * (Vb - Kv * sf) / Ra - b * sf - Qf
+            dres = -Kt * Kv / Ra - b - dQf
+            sf = ca.fmin(ca.fmax(sf - res / dres, 0.2 * s_nl), s_nl)
+            s_full.append(sf)
+            T_max.append(ca.fmax(TQf(sf, v_ax[i])[0], 0.1))
+        T_max = ca.vertcat(*T_max)
+        cols = []
+        for i, rot in enumerate(veh.rotors):
+            ax = ca.DM(rot.axis)
+            rp = ca.DM(rot.position)
+            mom = ca.cross(rp, ax) - rot.spin * kappa[i] * ax
+            cols.append(ca.vertcat(ax[0], mom))
+        A = ca.horzcat(*cols)
+        return M_a, f_a, v_ax, TQf, s_nl, T_cur, s_full, A, T_max
+
+    def _make(self, kind):
+        """The control law as a Function; ``kind`` "commands" (command filter, eqs. 32-41) or
+        "reference" (reference-tracking variant, see the module docstring)."""
+        mdl, veh = self.model, self.model.vehicle
+        n = veh.n_rotors
+        ref_mode = kind == "reference"
+        x = ca.SX.sym("x", mdl.nx)
+        c = ca.SX.sym("c", self.nc)
+        r = ca.SX.sym("r", self.nref if ref_mode else self.nr)
+        w = ca.SX.sym("w_est", 3)
+        g = ca.SX.sym("g", len(GAIN_NAMES))
+        kR, kw = g[0:3], g[3:6]
+        kp, ki, kd, ilim, r31min, tminf, txmaxf, kpxy, kdxy, tiltmax = (g[6 + j] for j in range(10))
+
+        # nominal-model quantities at the current state (u does not enter them), rotor models
+        # at the current inflow, allocation matrix
+        M_a, f_a, v_ax, TQf, s_nl, T_cur, s_full, A, T_max = self._rotor_terms(x, c, w)
+        Kv, Kt, Ra, b, Vb = (veh.back_emf_constant, veh.torque_constant, veh.resistance, veh.damping,
+                             veh.battery_voltage)
+        T_min = tminf * T_max
+
+        q, om, sig = x[6:10], x[10:13], x[13:17]
+        R = att.quat_to_dcm(q)
+        I = ca.DM(veh.inertia)
+        m, gr = veh.mass, veh.gravity
+        ia = c[6]
+
+        if not ref_mode:
+            # --- command filter (exact discretisation), reference at the current filter state
+            a, ad = c[0:3], c[3:6]
+            add = self.gains.filter_wn ** 2 * (r[0:3] - a) - 2 * self.gains.filter_wn * ad
+            Rd, om_d, omdot_d = self.command_reference(a, ad, add)
+            Af, Bf = self.filter_A, self.filter_B
+            a_next = Af[0, 0] * a + Af[0, 1] * ad + Bf[0] * r[0:3]
+            ad_next = Af[1, 0] * a + Af[1, 1] * ad + Bf[1] * r[0:3]
+            e_h = x[2] - r[3]
+            a_cmd = -kp * e_h - ki * ia - kd * x[5]
+        else:
+            # --- reference trajectory: R_ref, omega_d, omegadot_d used directly
+            q_ref = r[0:4] / ca.norm_2(r[0:4])
+            R_ref = att.quat_to_dcm(q_ref)
+            om_d, omdot_d = r[4:7], r[7:10]
+            T_ff, p_ref, v_ref, pos_flag = r[10], r[11:14], r[14:17], r[17]
+            e_p, e_v = x[0:3] - p_ref, x[3:6] - v_ref
+            # horizontal PD (position mode): along the thrust axis -> collective, normal -> tilt
+            da_h = pos_flag * ca.vertcat(-kpxy * e_p[0] - kdxy * e_v[0], -kpxy * e_p[1] - kdxy * e_v[1], 0.0)
+            b1 = R_ref[:, 0]
+            da_par = ca.dot(da_h, b1)
+            dphi = ca.cross(b1, da_h - da_par * b1) / gr
+            nphi = ca.sqrt(ca.dot(dphi, dphi) + 1e-12)
+            dphi = dphi * ca.fmin(1.0, tiltmax / nphi)
+            # Rodrigues: Exp(dphi) = I + sin|dphi| K + (1 - cos|dphi|) K^2, K = hat(dphi/|dphi|)
+            th_ = ca.sqrt(ca.dot(dphi, dphi) + 1e-24)
+            K = att.hat(dphi / th_)
+            E = ca.DM.eye(3) + ca.sin(th_) * K + (1 - ca.cos(th_)) * (K @ K)
+            Rd = E @ R_ref
+            a_next, ad_next = c[0:3], c[3:6]
+            a = ca.vertcat(*att.dcm_to_zxy(Rd))
+            e_h = e_p[2]
+            a_cmd = -kp * e_h - ki * ia - kd * e_v[2]
+            a_x = float(np.mean([rot.axis[0] for rot in veh.rotors]))
+
+        # --- attitude (eqs. 33-35)
+        e_R = 0.5 * att.vee(Rd.T @ R - R.T @ Rd)
+        e_om = om - R.T @ Rd @ om_d
+        M = (-kR * e_R - kw * e_om + ca.cross(om, I @ om)
+             - I @ (ca.cross(om, R.T @ Rd @ om_d) - R.T @ Rd @ omdot_d) - M_a)
+
+        # --- altitude hold (eqs. 39-41); with a reference: feed-forward + correction
+        r3 = R[2, :]
+        r31 = ca.fmin(R[2, 0], -r31min)
+        if not ref_mode:
+            Tx_raw = (m * a_cmd - m * gr - ca.dot(r3.T, f_a)) / r31
+        else:
+            Tx_raw = a_x * T_ff + m * a_cmd / r31 + m * da_par
+        Tx_hi = txmaxf * ca.sum1(T_max)
+        Tx_lo = tminf * ca.sum1(T_max) + 1e-3
+        T_x = ca.fmin(ca.fmax(Tx_raw, Tx_lo), Tx_hi)
+        tx_sat = ca.logic_or(Tx_raw > Tx_hi, Tx_raw < Tx_lo)
+        freeze = ca.logic_or(ca.logic_and(Tx_raw > Tx_hi, e_h > 0), ca.logic_and(Tx_raw < Tx_lo, e_h < 0))
+        ia_next = ca.if_else(freeze, ia, ca.fmin(ca.fmax(ia + e_h * self.dt, -ilim), ilim))
+
+        # --- mixer: saturation (attitude before thrust)
+        T_thr = ca.solve(A, ca.vertcat(T_x, 0, 0, 0))
+        T_mom = ca.solve(A, ca.vertcat(0, M))
+        spread = ca.mmax(T_mom) - ca.mmin(T_mom)
+        room = ca.mmin(T_max - T_min)
+        k = ca.fmin(1.0, room / ca.fmax(spread, 1e-9))
+        s_lo = ca.mmax((T_min - k * T_mom) / ca.fmax(T_thr, 1e-6))
+        s_hi = ca.mmin((T_max - k * T_mom) / ca.fmax(T_thr, 1e-6))
+        s = ca.fmin(ca.fmax(1.0, s_lo), s_hi)
+        T_raw = k * T_mom + s * T_thr
+        T_cmd = ca.fmin(ca.fmax(T_raw, T_min), T_max)
+        clipped = ca.mmax(ca.fabs(T_cmd - T_raw)) > 1e-9
+        sat = ca.logic_or(ca.logic_or(k < 1 - 1e-9, ca.fabs(s - 1) > 1e-9), ca.logic_or(clipped, tx_sat))
+
+        # --- thrust -> rotor speed (Newton on the propeller model) -> duty (steady motor)
+        u, sig_cmd = [], []
+        for i in range(n):
+            # start from the speed that constant coefficients would give (T ~ sigma^2), then Newton
+            si = ca.fmax(sig[i], 50.0)
+            si = ca.fmin(si * ca.sqrt(T_cmd[i] / ca.fmax(T_cur[i], 1e-3)), s_nl)
+            for _ in range(self.newton_iters):
+                Ti, _, dTi, _ = TQf(si, v_ax[i])
+                si = ca.fmin(ca.fmax(si - (Ti - T_cmd[i]) / ca.fmax(dTi, 1e-6), 20.0), s_nl)
+            _, Qi, _, _ = TQf(si, v_ax[i])
+            cur = (b * si + Qi) / Kt
+            u.append(ca.fmin(ca.fmax((Kv * si + Ra * cur) / Vb, 0.0), 1.0))
+            sig_cmd.append(si)
+        u = ca.vertcat(*u)
+        c_next = ca.vertcat(a_next, ad_next, ia_next, *s_full)
+        diag = ca.vertcat(a, T_x, M, T_cmd, *sig_cmd, sat, k, s, e_R)
+        return ca.Function("ctrl_ref" if ref_mode else "ctrl", [x, c, r, w, g], [u, c_next, diag],
+                           ["x", "c", "r", "w_est", "g"], ["u", "c_next", "diag"])
+
+    # ------------------------------------------------------------------ numeric helpers
+    def initial_state(self, x0) -> np.ndarray:
+        """Controller state matching vehicle state ``x0``: filter at its attitude, at rest, and the
+        full-duty rotor speeds converged at ``x0``."""
+        x0 = np.asarray(x0, float)
+        th, ph, ps = att.quat_to_zxy(x0[6:10])
+        c = np.concatenate([[th, ph, ps, 0.0, 0.0, 0.0, 0.0], np.full(4, 0.9 * self.model.vehicle.battery_voltage
+                                                                       / self.model.vehicle.back_emf_constant)])
+        r = np.array([th, ph, ps, x0[2]])
+        g = self.gain_vector
+        for _ in range(30):
+            _, cn, _ = self.function(x0[: self.model.nx], c, r, np.zeros(3), g)
+            cn = np.asarray(cn).ravel()
+            done = np.max(np.abs(cn[7:] - c[7:])) < 1e-9
+            c[7:] = cn[7:]
+            if done:
+                break
+        return c
+
+    def __call__(self, x, c, r, w_est=None, gains=None):
+        """Numeric controller update: returns ``(u, c_next, diag dict)``."""
+        w_est = np.zeros(3) if w_est is None else w_est
+        g = self.gain_vector if gains is None else gains.vector(self.model.vehicle.inertia)
+        u, cn, d = self.function(np.asarray(x, float)[: self.model.nx], c, r, w_est, g)
+        d = np.asarray(d).ravel()
+        return np.asarray(u).ravel(), np.asarray(cn).ravel(), dict(zip(DIAG_NAMES, d))
+
+    def hover_rotor_speed(self, x0, iters: int = 30) -> np.ndarray:
+        """Rotor speeds [rad/s] the mixer commands at ``x0`` (fixed point of the inversion), used to
+        start a flight in steady hover with the rotors at speed."""
+        x = np.array(x0, float)
+        c = self.initial_state(x)
+        r = np.array([c[0], c[1], c[2], x[2]])
+        for _ in range(iters):
+            _, _, d = self(x, c, r)
+            s_new = np.array([d[f"sigma_cmd_{i}"] for i in range(1, 5)])
+            if np.max(np.abs(s_new - x[13:17])) < 1e-9:
+                break
+            x[13:17] = s_new
+        return x[13:17].copy()
