@@ -37,7 +37,7 @@ _CA = SimpleNamespace(sin=ca.sin, cos=ca.cos, tan=ca.tan, exp=ca.exp, log=ca.log
 def ops(*xs) -> SimpleNamespace:
     """The elementwise maths namespace for the arguments: CasADi's if any is CasADi, else numpy's.
 
-    >>> ops(1.0).sqrt(4.0)
+    >>> float(ops(1.0).sqrt(4.0))
     2.0
     >>> ops(ca.SX.sym("a")).casadi
     True

@@ -41,6 +41,7 @@ from pathlib import Path
 import numpy as np
 
 from tailsitter_opt._backend import ops, to_jsonable
+from tailsitter_opt.model.table_csv import read_commented_csv
 
 COEFFS = ("CL", "CD", "CY", "Cl", "Cm", "Cn")
 PAPER_AIRSPEEDS = (2.9, 4.4, 6.0, 7.6, 9.2, 10.9, 12.5, 14.1, 15.7, 17.3, 18.9)  # m/s, the paper's Fig. 8
@@ -56,7 +57,8 @@ _CSV_COLUMNS = ("V_mps", "alpha_deg", "beta_deg") + COEFFS
 # ---------------------------------------------------------------------------------------------
 DEFAULT_OSWALD_E = 0.85  # Raymer (1999) eq. 12.48 gives ~0.95 for a clean AR-3.5 straight wing; lowered for
 #                          the non-elliptic planform and rotor/motor-pod interference (tip fins partly offset)
-DEFAULT_CD0_PARASITIC = 0.08    # rotors, motors, fins, struts, body, referenced to S (puts the Fig. 12 thrust minimum at 10.5 deg)
+# rotors, motors, fins, struts, body, referenced to S (puts the Fig. 12 thrust minimum at 10.5 deg)
+DEFAULT_CD0_PARASITIC = 0.08
 DEFAULT_FIN_AREA_M2 = 0.030     # two fins / landing struts, 0.015 m^2 each (0.10 m chord x 0.15 m)
 DEFAULT_FIN_ARM_M = 0.18        # fin centre of pressure aft of the CG
 DEFAULT_FIN_ASPECT_RATIO = 1.5
@@ -135,7 +137,7 @@ class AeroTable:
         return "\n".join(lines) + "\n"
 
     @classmethod
-    def from_csv(cls, path) -> AeroTable:
+    def from_csv(cls, path) -> AeroTable:  # noqa: C901 - one check per way a user's table can be wrong
         """Read and validate a long-format table.
 
         Required columns ``V_mps, alpha_deg, beta_deg, CL, CD, CY, Cl, Cm, Cn`` (any order, extra
@@ -146,47 +148,10 @@ class AeroTable:
         combination exactly once).
         """
         path = Path(path)
-        meta, desc, header, rows = {}, [], None, []
-        with path.open() as fh:
-            for lineno, raw in enumerate(fh, 1):
-                line = raw.strip()
-                if not line:
-                    continue
-                if line.startswith("#"):
-                    body = line[1:].strip()
-                    if body.startswith("meta:"):
-                        try:
-                            meta = json.loads(body[5:])
-                        except json.JSONDecodeError:
-                            meta = {}
-                    elif not body.startswith("units:"):
-                        desc.append(body)
-                    continue
-                if header is None:
-                    header = [h.strip() for h in line.split(",")]
-                    continue
-                rows.append((lineno, [x.strip() for x in line.split(",")]))
-        if header is None:
-            raise ValueError(f"{path}: no header line")
-        for c in _CSV_COLUMNS:
-            if c not in header:
-                raise ValueError(f"{path}: missing column {c!r} (have {header})")
-        idx = {c: header.index(c) for c in _CSV_COLUMNS}
-        if not rows:
-            raise ValueError(f"{path}: no data rows")
-        vals = np.empty((len(rows), len(_CSV_COLUMNS)))
-        for r, (lineno, fields) in enumerate(rows):
-            for j, c in enumerate(_CSV_COLUMNS):
-                k = idx[c]
-                try:
-                    x = float(fields[k]) if k < len(fields) and fields[k] != "" else math.nan
-                except ValueError:
-                    raise ValueError(f"{path}: column {c!r}, data row {r + 1} (line {lineno}): "
-                                     f"not a number: {fields[k]!r}") from None
-                if not math.isfinite(x):
-                    raise ValueError(f"{path}: column {c!r}, data row {r + 1} (line {lineno}): "
-                                     f"NaN/missing value")
-                vals[r, j] = x
+        tab = read_commented_csv(path, _CSV_COLUMNS, "airframe table")
+        meta, desc = _table_meta(tab.comments)
+        rows = tab.lines
+        vals = np.column_stack([tab.columns[c] for c in _CSV_COLUMNS])
         Vc, Ac, Bc = vals[:, 0], vals[:, 1], vals[:, 2]
         if np.any(Vc < 0):
             raise ValueError(f"{path}: column 'V_mps' has negative airspeeds")
@@ -232,6 +197,21 @@ class AeroTable:
 # =============================================================================================
 # Section data (Sheldahl & Klimas 1981)
 # =============================================================================================
+def _table_meta(comments):
+    """(meta dict from a ``# meta: {json}`` line, description lines) of an airframe table."""
+    meta, desc = {}, []
+    for _lineno, raw in comments:
+        body = raw.strip()
+        if body.startswith("meta:"):
+            try:
+                meta = json.loads(body[5:])
+            except json.JSONDecodeError:
+                meta = {}
+        elif not body.startswith("units:"):
+            desc.append(body)
+    return meta, desc
+
+
 def _default_airfoil_path() -> Path:
     here = Path(__file__).resolve()
     for p in (here.parents[1] / ".." / "shared" / "data" / "airfoil" / "NACA_0015.dat",
@@ -599,7 +579,7 @@ class AeroFit:
         Bo = [lib.sin((2 * j + 1) * beta) for j in range(self.n_beta_terms)]
         s = self._s(V, lib)
         P = [1.0 + 0.0 * s]
-        for m in range(1, self.airspeed_degree + 1):
+        for _ in range(self.airspeed_degree):
             P.append(P[-1] * s)
         out = []
         for c in COEFFS:

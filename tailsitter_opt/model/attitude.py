@@ -32,8 +32,16 @@ __all__ = [
     "rot_x", "rot_y", "rot_z", "is_symbolic",
 ]
 
-#: True if any argument is a CasADi matrix (SX, MX or DM): the package's one dispatch
-is_symbolic = is_casadi
+
+def is_symbolic(*args) -> bool:
+    """True if any argument is a CasADi matrix (SX, MX or DM).
+
+    Parameters
+    ----------
+    *args
+        Values to inspect.
+    """
+    return is_casadi(*args)
 
 
 def _comp(v, i):
@@ -76,7 +84,19 @@ def _entry(R, i, j):
 
 
 def hat(w):
-    """Skew-symmetric matrix with ``hat(a) @ b == cross(a, b)``."""
+    """Skew-symmetric matrix with ``hat(a) @ b == cross(a, b)``.
+
+    Parameters
+    ----------
+    w : array_like (3,) or SX
+        The vector a.
+
+    Examples
+    --------
+    >>> import numpy as np
+    >>> bool(np.allclose(hat([1.0, 2.0, 3.0]) @ [4.0, 5.0, 6.0], np.cross([1, 2, 3], [4, 5, 6])))
+    True
+    """
     s = is_symbolic(w)
     x, y, z = (_comp(w, i) for i in range(3))
     zero = 0 * x
@@ -84,7 +104,18 @@ def hat(w):
 
 
 def vee(S):
-    """Inverse of :func:`hat` (uses the antisymmetric part of ``S``)."""
+    """Inverse of :func:`hat` (uses the antisymmetric part of ``S``).
+
+    Parameters
+    ----------
+    S : array_like (3, 3) or SX
+        A (skew-symmetric) matrix.
+
+    Examples
+    --------
+    >>> [float(v) for v in vee(hat([1.0, 2.0, 3.0]))]
+    [1.0, 2.0, 3.0]
+    """
     s = is_symbolic(S)
     return _vec([0.5 * (_entry(S, 2, 1) - _entry(S, 1, 2)),
                  0.5 * (_entry(S, 0, 2) - _entry(S, 2, 0)),
@@ -92,7 +123,19 @@ def vee(S):
 
 
 def quat_to_dcm(q):
-    """Body-to-earth rotation matrix of a scalar-first unit quaternion (eq. 10)."""
+    """Body-to-earth rotation matrix of a scalar-first unit quaternion (paper eq. 10).
+
+    Parameters
+    ----------
+    q : array_like (4,) or SX
+        Unit quaternion, body to earth, scalar first (numpy: last axis; batches allowed).
+
+    Examples
+    --------
+    >>> import numpy as np
+    >>> bool(np.allclose(quat_to_dcm([1.0, 0.0, 0.0, 0.0]), np.eye(3)))
+    True
+    """
     s = is_symbolic(q)
     w, x, y, z = (_comp(q, i) for i in range(4))
     return _mat([
@@ -108,6 +151,11 @@ def dcm_to_quat(R):
     Shepperd's method: the largest of the four candidate divisors is used, so the result is
     accurate for every rotation.  For CasADi input the branch is an ``if_else`` (the result is
     piecewise smooth; do not differentiate it across branch switches).
+
+    Parameters
+    ----------
+    R : array_like (3, 3) or SX
+        Rotation matrix, body to earth (numpy: last two axes).
     """
     s = is_symbolic(R)
     r = [[_entry(R, i, j) for j in range(3)] for i in range(3)]
@@ -115,9 +163,12 @@ def dcm_to_quat(R):
     cands = [
         # (divisor^2 * 4, components)
         (1 + tr, lambda d: (d / 4, (r[2][1] - r[1][2]) / d, (r[0][2] - r[2][0]) / d, (r[1][0] - r[0][1]) / d)),
-        (1 + 2 * r[0][0] - tr, lambda d: ((r[2][1] - r[1][2]) / d, d / 4, (r[0][1] + r[1][0]) / d, (r[0][2] + r[2][0]) / d)),
-        (1 + 2 * r[1][1] - tr, lambda d: ((r[0][2] - r[2][0]) / d, (r[0][1] + r[1][0]) / d, d / 4, (r[1][2] + r[2][1]) / d)),
-        (1 + 2 * r[2][2] - tr, lambda d: ((r[1][0] - r[0][1]) / d, (r[0][2] + r[2][0]) / d, (r[1][2] + r[2][1]) / d, d / 4)),
+        (1 + 2 * r[0][0] - tr,
+            lambda d: ((r[2][1] - r[1][2]) / d, d / 4, (r[0][1] + r[1][0]) / d, (r[0][2] + r[2][0]) / d)),
+        (1 + 2 * r[1][1] - tr,
+            lambda d: ((r[0][2] - r[2][0]) / d, (r[0][1] + r[1][0]) / d, d / 4, (r[1][2] + r[2][1]) / d)),
+        (1 + 2 * r[2][2] - tr,
+            lambda d: ((r[1][0] - r[0][1]) / d, (r[0][2] + r[2][0]) / d, (r[1][2] + r[2][1]) / d, d / 4)),
     ]
     if s:
         outs = []
@@ -142,7 +193,15 @@ def dcm_to_quat(R):
 
 
 def quat_derivative(q, omega):
-    """Quaternion rate for body angular rate ``omega`` [rad/s] (eq. 9)."""
+    """Quaternion rate for the body angular rate ``omega`` (paper eq. 9).
+
+    Parameters
+    ----------
+    q : array_like (4,) or SX
+        Unit quaternion, body to earth, scalar first (numpy: last axis; batches allowed).
+    omega : array_like (3,) or SX
+        Body rates [rad/s].
+    """
     s = is_symbolic(q, omega)
     w, x, y, z = (_comp(q, i) for i in range(4))
     p, qq, r = (_comp(omega, i) for i in range(3))
@@ -155,7 +214,13 @@ def quat_derivative(q, omega):
 
 
 def quat_multiply(a, b):
-    """Hamilton product ``a * b`` (scalar first): ``dcm(a*b) = dcm(a) @ dcm(b)``."""
+    """Hamilton product ``a * b`` (scalar first): ``dcm(a*b) = dcm(a) @ dcm(b)``.
+
+    Parameters
+    ----------
+    a, b : array_like (4,) or SX
+        Quaternions, scalar first.
+    """
     s = is_symbolic(a, b)
     a0, a1, a2, a3 = (_comp(a, i) for i in range(4))
     b0, b1, b2, b3 = (_comp(b, i) for i in range(4))
@@ -168,13 +233,25 @@ def quat_multiply(a, b):
 
 
 def quat_conjugate(q):
-    """Conjugate (inverse of a unit quaternion)."""
+    """Conjugate (the inverse of a unit quaternion).
+
+    Parameters
+    ----------
+    q : array_like (4,) or SX
+        Unit quaternion, body to earth, scalar first (numpy: last axis; batches allowed).
+    """
     s = is_symbolic(q)
     return _vec([_comp(q, 0), -_comp(q, 1), -_comp(q, 2), -_comp(q, 3)], s)
 
 
 def rot_x(a):
-    """Elementary rotation about x by ``a`` [rad] (active, body-to-earth sense)."""
+    """Elementary rotation about x by ``a`` (active, body-to-earth sense).
+
+    Parameters
+    ----------
+    a : float, ndarray or SX
+        Angle [rad].
+    """
     s = is_symbolic(a)
     sin, cos = _fns(s)[:2]
     c, sn = cos(a), sin(a)
@@ -182,7 +259,13 @@ def rot_x(a):
 
 
 def rot_y(a):
-    """Elementary rotation about y by ``a`` [rad]."""
+    """Elementary rotation about y by ``a``.
+
+    Parameters
+    ----------
+    a : float, ndarray or SX
+        Angle [rad].
+    """
     s = is_symbolic(a)
     sin, cos = _fns(s)[:2]
     c, sn = cos(a), sin(a)
@@ -190,7 +273,13 @@ def rot_y(a):
 
 
 def rot_z(a):
-    """Elementary rotation about z by ``a`` [rad]."""
+    """Elementary rotation about z by ``a``.
+
+    Parameters
+    ----------
+    a : float, ndarray or SX
+        Angle [rad].
+    """
     s = is_symbolic(a)
     sin, cos = _fns(s)[:2]
     c, sn = cos(a), sin(a)
@@ -198,7 +287,13 @@ def rot_z(a):
 
 
 def zxy_to_dcm(theta, phi, psi):
-    """``R = Rz(psi) Rx(phi) Ry(theta)`` from pitch, roll, yaw [rad] (eq. 12)."""
+    """``R = Rz(psi) Rx(phi) Ry(theta)`` from pitch, roll, yaw (paper eq. 12).
+
+    Parameters
+    ----------
+    theta, phi, psi : float, ndarray or SX
+        Pitch, roll and yaw [rad].
+    """
     s = is_symbolic(theta, phi, psi)
     sin, cos = _fns(s)[:2]
     ct, st, cp, sp, cy, sy = cos(theta), sin(theta), cos(phi), sin(phi), cos(psi), sin(psi)
@@ -215,6 +310,11 @@ def dcm_to_zxy(R):
 
     ``theta, psi`` in (-pi, pi], ``phi`` in [-pi/2, pi/2]; singular at ``phi = +-pi/2``.
     Returns a tuple of three scalars (or numpy arrays over the batch axes).
+
+    Parameters
+    ----------
+    R : array_like (3, 3) or SX
+        Rotation matrix, body to earth (numpy: last two axes).
     """
     s = is_symbolic(R)
     _, _, atan2, asin, _ = _fns(s)
@@ -225,7 +325,20 @@ def dcm_to_zxy(R):
 
 
 def zxy_to_quat(theta, phi, psi):
-    """Unit quaternion of ZXY angles: ``q = qz(psi) * qx(phi) * qy(theta)`` (smooth in the angles)."""
+    """Unit quaternion of ZXY angles: ``q = qz(psi) * qx(phi) * qy(theta)`` (smooth in the angles).
+
+    Parameters
+    ----------
+    theta, phi, psi : float, ndarray or SX
+        Pitch, roll and yaw [rad].
+
+    Examples
+    --------
+    >>> import numpy as np
+    >>> th, ph, ps = quat_to_zxy(zxy_to_quat(np.radians(80.0), 0.1, -0.2))
+    >>> round(float(np.degrees(th)), 9), round(float(ph), 9), round(float(ps), 9)
+    (80.0, 0.1, -0.2)
+    """
     s = is_symbolic(theta, phi, psi)
     sin, cos = _fns(s)[:2]
     z = 0 * theta if not s else 0
@@ -236,5 +349,11 @@ def zxy_to_quat(theta, phi, psi):
 
 
 def quat_to_zxy(q):
-    """Pitch, roll, yaw [rad] of a scalar-first quaternion."""
+    """Pitch, roll, yaw [rad] of a scalar-first quaternion.
+
+    Parameters
+    ----------
+    q : array_like (4,) or SX
+        Unit quaternion, body to earth, scalar first (numpy: last axis; batches allowed).
+    """
     return dcm_to_zxy(quat_to_dcm(q))

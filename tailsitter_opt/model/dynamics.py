@@ -7,12 +7,13 @@ fixed-step discrete step, the breakdown of forces and moments by source, and the
 linearisation, optimal control, simulation and diagnosis all call these functions; none keeps
 physics of its own.
 
-State ``x`` (SI units, see :attr:`Model.state_names` and :attr:`Model.state_units`)
+State ``x`` (SI units; its layout is :attr:`Model.layout`, a
+:class:`~tailsitter_opt.model.layout.StateLayout`, the only place that knows where each quantity sits)
     position NED (3) [m], velocity NED (3) [m/s], unit quaternion body-to-earth, scalar first (4),
-    body rates (3) [rad/s], rotor speeds (4) [rad/s]; with ``electrical="dynamic"`` also the four
-    motor currents [A]; then the states of any effects.
+    body rates (3) [rad/s], rotor speeds (n, one per rotor of the vehicle file) [rad/s]; with
+    ``electrical="dynamic"`` also the n motor currents [A]; then the states of any effects.
 Input ``u``
-    four PWM duties [-], physically in [0, 1] (``Model.u_lower``/``u_upper``); the model itself is
+    n PWM duties [-], physically in [0, 1] (``Model.u_lower``/``u_upper``); the model itself is
     defined for any value.
 Disturbance ``w``
     wind velocity NED (3) [m/s].
@@ -24,7 +25,7 @@ Electrical model
     is algebraic, ``i = (u V_b - K_v sigma) / R_a``.  The electrical pole (``R_a/L_a`` ~ 3000 1/s
     for the default vehicle) is far faster than the rotor's mechanical pole (~20 1/s), so this is
     the usual reduction; it keeps the dynamics non-stiff for a 1 kHz fixed step.
-    ``"dynamic"``: eq. 14 integrated, four current states.
+    ``"dynamic"``: eq. 14 integrated, one current state per motor.
 
 Regularisation at zero airspeed
     The angles are ``alpha = atan2(u_z, u_x + eps)`` and
@@ -155,7 +156,7 @@ class Model:
         pos, vel, q, om = blk["position"], blk["velocity"], blk["quaternion"], blk["omega"]
         sig = blk["rotor_speed"]
         cur_state = blk.get("current")
-        eff_states = {e.name: (blk[e.name] if e.states else x[0:0]) for e in self.effects}
+        eff_states = {e.name: (blk[e.name] if e.states else ca.SX(0, 1)) for e in self.effects}
 
         R = att.quat_to_dcm(q)
         rho = veh.air_density

@@ -39,7 +39,21 @@ __all__ = ["Parameter", "Effect", "EffectTerms", "EffectContext", "HForce", "hub
 
 @dataclass(frozen=True)
 class Parameter:
-    """A named effect parameter: nominal value, bounds, unit and meaning."""
+    """A named effect parameter: nominal value, bounds, unit and meaning.
+
+    Parameters
+    ----------
+    name : str
+        Name within its effect (the model calls it ``<effect>.<name>``).
+    value : float
+        Nominal value, in ``unit``.
+    lower, upper : float
+        Hard bounds (physically possible values), in ``unit``.
+    unit : str
+        Unit of the value.
+    description : str
+        What it means.
+    """
     name: str
     value: float
     lower: float
@@ -55,7 +69,21 @@ class Parameter:
 
 @dataclass
 class EffectTerms:
-    """What an effect adds to the model (all optional, CasADi SX or numbers)."""
+    """What an effect adds to the model (all optional, CasADi SX or numbers).
+
+    Parameters
+    ----------
+    force_body : SX (3,), optional
+        Force at the CG, body axes [N].
+    moment_body : SX (3,), optional
+        Moment about the CG, body axes [N m].
+    rotor_torque : SX (n,), optional
+        Extra load torque on each rotor [N m].
+    motor_voltage : SX (n,), optional
+        Voltage added at each motor's terminals [V].
+    state_derivative : SX, optional
+        Time derivative of the effect's own states.
+    """
     force_body: Any = None
     moment_body: Any = None
     rotor_torque: Any = None
@@ -68,7 +96,58 @@ class EffectContext:
     """Symbolic quantities of the model that effects may use (all CasADi SX, SI units).
 
     Frames: ``*_body`` are body axes, ``*_earth`` NED.  Per-rotor quantities are lists with one
-    entry per rotor.  ``states`` holds the effect's own states (SX column, may be empty).
+    entry per rotor.  Built by :class:`~tailsitter_opt.Model`; effects only read it.
+
+    Parameters
+    ----------
+    vehicle : Vehicle
+        The vehicle.
+    x, u : SX
+        State and input vectors.
+    wind_earth, position_earth, velocity_earth : SX (3,)
+        Wind, position and velocity, NED [m/s, m, m/s].
+    quaternion : SX (4,)
+        Body-to-earth attitude, scalar first.
+    R : SX (3, 3)
+        Body-to-earth rotation matrix.
+    omega : SX (3,)
+        Body rates [rad/s].
+    rotor_speed : SX (n,)
+        Rotor speeds [rad/s].
+    air_velocity_body : SX (3,)
+        Air-relative velocity u = R^T (v - w), body axes [m/s].
+    airspeed : SX
+        |u| [m/s].
+    alpha, beta : SX
+        Angle of attack and sideslip [rad].
+    dynamic_pressure : SX
+        0.5 rho V^2 [Pa].
+    rho : float
+        Air density [kg/m^3].
+    aero_coefficients : dict
+        CL, CD, CY, Cl, Cm, Cn of the airframe [-].
+    aero_force_body, aero_moment_body : SX (3,)
+        Airframe force [N] and moment [N m], body axes.
+    rotor_axes, rotor_positions : list of DM (3,)
+        Unit thrust axis and hub position [m] of each rotor, body axes.
+    rotor_spins : list of int
+        +1 / -1 per rotor.
+    rotor_air_velocity : list of SX (3,)
+        Air velocity at each hub, u + omega x r_i [m/s].
+    rotor_axial_speed : list of SX
+        Its component along the rotor axis [m/s].
+    advance_ratio : list of SX
+        J_i [-].
+    thrust, torque : list of SX
+        T_i [N] and Q_i [N m].
+    motor_current : list of SX
+        i_i [A] (before any motor_voltage term of effects).
+    height : SX
+        -p_down [m], height above the NED origin (ground at p_down = 0).
+    states : SX, optional
+        The effect's own states (may be empty).
+    extra : dict
+        Further named quantities.
     """
     vehicle: Any
     x: Any
@@ -122,6 +201,7 @@ class Effect:
         return [0.0] * len(self.states)
 
     def parameter_names(self) -> list[str]:
+        """The model's names of this effect's parameters (``<effect>.<parameter>``)."""
         return [f"{self.name}.{q.name}" for q in self.parameters]
 
     def __repr__(self):
@@ -130,8 +210,20 @@ class Effect:
 
 
 def hub_wrench(ctx: EffectContext, hub_forces) -> EffectTerms:
-    """Terms of forces acting at the rotor hubs: their sum and their moment ``sum r_i x F_i``
-    about the CG (body axes).  ``hub_forces``: one (3,) force [N] per rotor."""
+    """Terms of forces acting at the rotor hubs: their sum and their moment about the CG.
+
+    Parameters
+    ----------
+    ctx : EffectContext
+        The model's symbolic quantities (rotor positions are read from it).
+    hub_forces : sequence of SX (3,)
+        One force per rotor, body axes [N].
+
+    Returns
+    -------
+    EffectTerms
+        ``force_body = sum F_i`` and ``moment_body = sum r_i x F_i`` (body axes).
+    """
     F = ca.SX.zeros(3)
     M = ca.SX.zeros(3)
     for r, Fi in zip(ctx.rotor_positions, hub_forces):
@@ -147,6 +239,11 @@ class HForce(Effect):
     air velocity ``V_l`` (Bangura et al.; Prouty).  ``C_d`` is the blade section drag coefficient
     (the fitted parameter); ``A_b`` (vehicle ``propeller.blade_area``) and ``D`` come from the
     vehicle file.  The force acts at the hub, so it also gives a moment ``r_i x H_i``.
+
+    Parameters
+    ----------
+    blade_drag_coefficient : float
+        Nominal C_d [-] (bounds 0..1).
     """
     name = "h_force"
     description = "rotor H-force from in-plane airspeed (eq. 19)"

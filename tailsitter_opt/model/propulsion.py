@@ -71,6 +71,7 @@ import numpy as np
 
 from tailsitter_opt._backend import is_casadi, ops
 from tailsitter_opt._paths import data_dir
+from tailsitter_opt.model.table_csv import read_commented_csv
 
 __all__ = [
     "PropellerTable",
@@ -131,6 +132,25 @@ def _resolve(name_or_path: str) -> Path:
     return data_dir() / "propellers" / f"{name_or_path}.csv"
 
 
+def _propeller_header(path, comments):
+    """(diameter [m], source lines) from the table's comment lines."""
+    diameter, source_lines = None, []
+    for lineno, raw in comments:
+        body = raw.strip()
+        if body.lower().startswith("diameter_m:"):
+            try:
+                diameter = float(body.split(":", 1)[1])
+            except ValueError:
+                raise ValueError(f"{path}:{lineno}: bad diameter_m value {body!r}") from None
+        elif body.startswith("Source:") or (source_lines and raw.startswith("   ") and len(source_lines) < 4):
+            source_lines.append(body)
+    if diameter is None:
+        raise ValueError(f"{path}: missing '# diameter_m: <value>' header line")
+    if not (math.isfinite(diameter) and diameter > 0):
+        raise ValueError(f"{path}: bad diameter_m {diameter}")
+    return diameter, source_lines
+
+
 def load_propeller_table(name_or_path: str = "apc_9.5x4.5") -> PropellerTable:
     """Load ``data/propellers/<name>.csv`` (or a CSV path) written by derive_propeller_table.py.
 
@@ -139,56 +159,10 @@ def load_propeller_table(name_or_path: str = "apc_9.5x4.5") -> PropellerTable:
     path = _resolve(str(name_or_path))
     if not path.is_file():
         raise FileNotFoundError(f"propeller table not found: {path}")
-    diameter = None
-    source_lines = []
-    header = None
-    rows = []
-    with open(path, encoding="utf-8") as fh:
-        for lineno, raw in enumerate(fh, 1):
-            line = raw.strip()
-            if not line:
-                continue
-            if line.startswith("#"):
-                body = line.lstrip("#").strip()
-                if body.lower().startswith("diameter_m:"):
-                    try:
-                        diameter = float(body.split(":", 1)[1])
-                    except ValueError:
-                        raise ValueError(f"{path}:{lineno}: bad diameter_m value {body!r}") from None
-                elif body.startswith("Source:") or (source_lines and raw.startswith("#   ")
-                                                    and len(source_lines) < 4):
-                    source_lines.append(body)
-                continue
-            cells = [c.strip() for c in line.split(",")]
-            if header is None:
-                header = cells
-                missing = [c for c in _REQUIRED if c not in header]
-                if missing:
-                    raise ValueError(f"{path}: missing column(s) {', '.join(missing)} "
-                                     f"(have: {', '.join(header)})")
-                continue
-            if len(cells) != len(header):
-                raise ValueError(f"{path}:{lineno}: expected {len(header)} values, got {len(cells)}")
-            rows.append((lineno, cells))
-    if header is None or not rows:
-        raise ValueError(f"{path}: no data rows")
-    if diameter is None:
-        raise ValueError(f"{path}: missing '# diameter_m: <value>' header line")
-    if not (math.isfinite(diameter) and diameter > 0):
-        raise ValueError(f"{path}: bad diameter_m {diameter}")
-    cols = {}
-    for name in _REQUIRED:
-        k = header.index(name)
-        vals = np.empty(len(rows))
-        for i, (lineno, cells) in enumerate(rows):
-            try:
-                v = float(cells[k])
-            except ValueError:
-                raise ValueError(f"{path}:{lineno}: column {name}: bad value {cells[k]!r}") from None
-            if not math.isfinite(v):
-                raise ValueError(f"{path}:{lineno}: column {name}: non-finite value {cells[k]!r}")
-            vals[i] = v
-        cols[name] = vals
+    tab = read_commented_csv(path, _REQUIRED, "propeller table", strict_width=True)
+    diameter, source_lines = _propeller_header(path, tab.comments)
+    cols = tab.columns
+    rows = [(int(ln), None) for ln in tab.lines]
     bad = np.nonzero(cols["rpm"] < 0)[0]
     if bad.size:
         raise ValueError(f"{path}:{rows[bad[0]][0]}: column rpm: negative rpm {cols['rpm'][bad[0]]}")

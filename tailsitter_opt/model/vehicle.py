@@ -100,7 +100,54 @@ def _motor_frame(position, tilt_deg) -> np.ndarray:
 class Vehicle:
     """All physical parameters of a tail-sitter, in SI units (see the TOML file for sources).
 
-    Use ``dataclasses.replace(vehicle, mass=...)`` (or :meth:`replace`) for variants.
+    Use :meth:`replace` (validated) for variants.  Built by :func:`load_vehicle`.
+
+    Parameters
+    ----------
+    name, description : str
+        From the file's ``[meta]``.
+    air_density : float
+        rho [kg/m^3].
+    gravity : float
+        g [m/s^2].
+    mass : float
+        m [kg].
+    inertia : ndarray, shape (3, 3)
+        Inertia tensor about the CG, body axes, symmetric positive definite [kg m^2].
+    propeller_table : str
+        Propeller table: a name in ``data/propellers/`` or a path.
+    prop_diameter : float
+        Propeller diameter [m].
+    rotor_inertia : float
+        Rotor and propeller inertia about the spin axis [kg m^2].
+    blade_area : float
+        Total blade surface of one propeller [m^2] (H-force, paper eq. 19).
+    back_emf_constant : float
+        K_v [V s/rad].
+    torque_constant : float
+        K_t [N m/A].
+    resistance : float
+        Armature resistance R_a [ohm].
+    inductance : float
+        Armature inductance L_a [H].
+    damping : float
+        Viscous motor damping b [N m s/rad].
+    battery_voltage : float
+        V_b [V].
+    aero_table : str
+        Airframe table: a name in ``data/aero/`` or a path.
+    reference_area : float
+        Wing reference area S [m^2].
+    mean_chord : float
+        Mean aerodynamic chord [m].
+    span : float
+        Wing span [m].
+    rotors : tuple of Rotor
+        Position, tilt and spin of each rotor (their number is the vehicle's rotor count).
+    sources : dict
+        Source of each parameter, as the file gives it.
+    path : str or None
+        The file it was loaded from.
     """
     name: str
     description: str
@@ -133,6 +180,7 @@ class Vehicle:
 
     @property
     def n_rotors(self) -> int:
+        """Number of rotors."""
         return len(self.rotors)
 
     def replace(self, **changes) -> Vehicle:
@@ -143,6 +191,7 @@ class Vehicle:
 
 
 def default_vehicle_path() -> Path:
+    """Path of the built-in default vehicle file (the paper's vehicle)."""
     return data_dir() / "vehicles" / "zhang2017.toml"
 
 
@@ -259,8 +308,9 @@ def vehicle_from_dict(doc: dict, path: str | None = None) -> Vehicle:
             kw[_FIELD_MAP[(sec, k)]] = _parse_param(fq, body[k], kind, unit, cons)
             sources[fq] = body[k].get("source", "")
     rotors_raw = doc.get("rotor")
-    if not isinstance(rotors_raw, list) or len(rotors_raw) != 4:
-        raise _err("rotor", f"need exactly four [[rotor]] tables, got {0 if not isinstance(rotors_raw, list) else len(rotors_raw)}")
+    n_raw = len(rotors_raw) if isinstance(rotors_raw, list) else 0
+    if n_raw < 1:
+        raise _err("rotor", f"need one [[rotor]] table per rotor, got {n_raw}")
     rotors = []
     for i, r in enumerate(rotors_raw):
         for k in r:
@@ -285,6 +335,15 @@ def vehicle_from_dict(doc: dict, path: str | None = None) -> Vehicle:
 
 def load_vehicle(path: str | Path | None = None) -> Vehicle:
     """Load a vehicle file (TOML); ``None`` loads the built-in default (the paper's vehicle).
+
+    Parameters
+    ----------
+    path : str or Path, optional
+        The TOML file.  Default: ``data/vehicles/zhang2017.toml``.
+
+    Returns
+    -------
+    Vehicle
 
     Raises
     ------
