@@ -2,7 +2,11 @@
 
 Each capability registers its own subcommand: the module named in ``COMMANDS`` provides
 ``register_cli(subparsers)``, which adds its parser and sets ``func`` (returning an exit code).
-A bad argument gives a one-line error and exit code 2; a solver or data error exit code 1.
+
+Errors are one line on stderr, never a traceback (``TAILSITTER_OPT_TRACEBACK=1`` shows it):
+exit code 2 for bad input (argparse errors, :class:`UsageError`, and the ``ValueError``,
+``TypeError`` and ``OSError`` a capability raises), 1 for a solver that failed, 130 when
+interrupted.  Output files are planned and written through :mod:`tailsitter_opt.cli._common`.
 """
 from __future__ import annotations
 
@@ -26,8 +30,21 @@ class UsageError(Exception):
     """A bad command-line argument (exit code 2)."""
 
 
+def one_line(text) -> str:
+    """``text`` on one line (whitespace runs collapsed), at most 400 characters."""
+    s = " ".join(str(text).split())
+    return s if len(s) <= 400 else s[:397] + "..."
+
+
+class _Parser(argparse.ArgumentParser):
+    """argparse with its errors on one line (``prog: error: message``), exit code 2."""
+
+    def error(self, message):
+        self.exit(2, f"{self.prog}: error: {one_line(message)} (see {self.prog} --help)\n")
+
+
 def build_parser() -> argparse.ArgumentParser:
-    ap = argparse.ArgumentParser(
+    ap = _Parser(
         prog="tailsitter-opt",
         description="Quadrotor tail-sitter flight dynamics on one symbolic CasADi model: "
                     "trim curves, linear stability, transition optimisation, closed-loop "
@@ -80,27 +97,76 @@ def parse_range(text: str, name: str = "range"):
         raise UsageError(f"--{name}: expected 'start:stop:step', 'a,b,c' or a number, got {text!r}") from None
 
 
-def main(argv=None) -> int:
-    """Run the command line; returns the exit code (0 ok, 1 solver or data failure, 2 bad input)."""
+def _quiet_environment() -> None:
+    """Environment for a command-line run: figures go to files, no pygame banner, no audio."""
     import os
-    os.environ.setdefault("MPLBACKEND", "Agg")  # figures are written to files: no window, whatever the display
+    os.environ.setdefault("MPLBACKEND", "Agg")  # no window, whatever the display
+    os.environ.setdefault("PYGAME_HIDE_SUPPORT_PROMPT", "1")
+    os.environ.setdefault("SDL_AUDIODRIVER", "dummy")  # the joystick needs no sound device
+
+
+def _stdout_to_devnull() -> None:
+    import os
+    try:
+        os.dup2(os.open(os.devnull, os.O_WRONLY), sys.stdout.fileno())
+    except (OSError, ValueError, AttributeError):
+        pass
+
+
+def _solver_errors() -> tuple:
+    """The capabilities' solver-failure exceptions that are already imported (exit code 1)."""
+    found = []
+    for mod, name in (("tailsitter_opt.sim.simulator", "SimulationError"),
+                      ("tailsitter_opt.transition.optimize", "TransitionError")):
+        m = sys.modules.get(mod)
+        if m is not None and isinstance(getattr(m, name, None), type):
+            found.append(getattr(m, name))
+    return tuple(found)
+
+
+def _run(args) -> int:
+    """Run the subcommand and flush stdout (so a full disk is reported here, not at exit)."""
+    code = int(args.func(args) or 0)
+    sys.stdout.flush()
+    return code
+
+
+def main(argv=None) -> int:
+    """Run the command line; returns the exit code (0 ok, 1 solver failure, 2 bad input, 130 interrupted)."""
+    import os
+    _quiet_environment()
     ap = build_parser()
     args = ap.parse_args(argv)
     if not getattr(args, "func", None):
         ap.print_help()
         return 0
+    name = f"tailsitter-opt {args.command}"
     try:
-        return int(args.func(args) or 0)
+        return _run(args)
     except BrokenPipeError:  # output piped into e.g. `head`, which stopped reading
-        import os
-        os.dup2(os.open(os.devnull, os.O_WRONLY), sys.stdout.fileno())
+        _stdout_to_devnull()
         return 0
-    except UsageError as e:
-        print(f"tailsitter-opt {args.command}: error: {e}", file=sys.stderr)
-        return 2
-    except (ValueError, FileNotFoundError) as e:
-        print(f"tailsitter-opt {args.command}: error: {e}", file=sys.stderr)
-        return 2
+    except KeyboardInterrupt:
+        print(f"{name}: interrupted", file=sys.stderr)
+        return 130
+    except Exception as e:
+        if os.environ.get("TAILSITTER_OPT_TRACEBACK"):
+            raise
+        if isinstance(e, OSError) and getattr(e, "filename", None) is None and e.errno is not None:
+            _stdout_to_devnull()  # stdout itself failed (e.g. a full disk): do not fail again at exit
+        solver = _solver_errors()
+        if solver and isinstance(e, solver):
+            print(f"{name}: error: {one_line(e)}", file=sys.stderr)
+            return 1
+        if isinstance(e, (UsageError, ValueError, TypeError, OSError)):
+            msg = e.strerror if isinstance(e, OSError) and e.strerror and not str(e) else e
+            if isinstance(e, OSError) and e.strerror and e.filename:
+                msg = f"{e.filename}: {e.strerror}"
+            print(f"{name}: error: {one_line(msg)}", file=sys.stderr)
+            return 2
+        print(f"{name}: error: {type(e).__name__}: {one_line(e)} (an internal error; rerun with "
+              f"TAILSITTER_OPT_TRACEBACK=1 to see where)", file=sys.stderr)
+        return 1
 
 
 if __name__ == "__main__":  # pragma: no cover

@@ -1,0 +1,259 @@
+"""Reliability across the command line: the disk cache, output files, one-line errors, bounded work.
+
+Each test reproduces one finding of the reliability review (a crash, a lost file, a traceback, an
+unbounded run) and asserts the fixed behaviour.
+"""
+import json
+import os
+import shutil
+import subprocess
+import sys
+import textwrap
+from pathlib import Path
+
+import pytest
+
+from tailsitter_opt import _cache
+from tailsitter_opt.cli import UsageError
+from tailsitter_opt.cli._common import OutputPlan, check_work
+
+ROOT = Path(__file__).resolve().parents[1]
+HAVE_CC = shutil.which("gcc") or shutil.which("cc")
+
+
+def cli(*args, env=None, stdout=subprocess.PIPE, timeout=180):
+    e = dict(os.environ, PYTHONPATH=str(ROOT) + os.pathsep + os.environ.get("PYTHONPATH", ""), **(env or {}))
+    code = "import sys; from tailsitter_opt.cli import main; sys.exit(main(sys.argv[1:]))"
+    return subprocess.run([sys.executable, "-c", code, *args], stdout=stdout, stderr=subprocess.PIPE,
+                          text=True, cwd=ROOT, env=e, timeout=timeout)
+
+
+def one_line_error(r, code=2):
+    return r.returncode == code and r.stderr.strip().count("\n") == 0 and "error" in r.stderr \
+        and "Traceback" not in r.stderr
+
+
+# ------------------------------------------------------------------ the disk cache
+
+JIT_SCRIPT = textwrap.dedent("""
+    import casadi as ca, sys
+    from tailsitter_opt._jit import compile_function
+    x = ca.SX.sym("x", 3)
+    f = ca.Function("rel_test_f", [x], [ca.sin(x) * ca.sumsqr(x)])
+    g = compile_function(f)
+    print(float(ca.norm_2(g([0.1, 0.2, 0.3]) - f([0.1, 0.2, 0.3]))))
+""")
+
+
+def _jit_runs(cache, n):
+    env = dict(os.environ, TAILSITTER_OPT_CACHE=str(cache),
+               PYTHONPATH=str(ROOT) + os.pathsep + os.environ.get("PYTHONPATH", ""))
+    procs = [subprocess.Popen([sys.executable, "-c", JIT_SCRIPT], stdout=subprocess.PIPE, stderr=subprocess.PIPE,
+                              text=True, env=env) for _ in range(n)]
+    return [(p.wait(timeout=180), *p.communicate()) for p in procs]
+
+
+def _sos(cache):
+    return sorted((cache / "jit").glob("rel_test_f_*.so"))
+
+
+@pytest.mark.skipif(not HAVE_CC, reason="no C compiler")
+def test_concurrent_jit_on_empty_cache_builds_one_verified_library(tmp_path):
+    cache = tmp_path / "cache"
+    for code, out, err in _jit_runs(cache, 3):
+        assert code == 0, err
+        assert float(out) < 1e-12
+    sos = _sos(cache)
+    assert len(sos) == 1
+    meta = json.loads(sos[0].with_name(sos[0].name + ".meta.json").read_text())
+    assert meta["size"] == sos[0].stat().st_size and len(meta["sha256"]) == 64
+    assert not [q for q in (cache / "jit").iterdir() if ".part" in q.name]  # no temporaries left
+
+
+@pytest.mark.skipif(not HAVE_CC, reason="no C compiler")
+def test_truncated_library_is_rebuilt_not_loaded_even_by_concurrent_runs(tmp_path):
+    # before: a truncated .so reached casadi.external -> SIGBUS (exit 135) on every later run
+    cache = tmp_path / "cache"
+    assert _jit_runs(cache, 1)[0][0] == 0
+    so = _sos(cache)[0]
+    good = so.read_bytes()
+    so.write_bytes(good[: len(good) // 3])
+    for code, out, err in _jit_runs(cache, 3):
+        assert code == 0, err
+        assert float(out) < 1e-12
+    assert so.read_bytes() == good  # rebuilt (gcc is deterministic for the same source and flags)
+
+
+def test_damaged_record_or_file_is_not_verified(tmp_path):
+    built = []
+
+    def build(tmp):
+        built.append(1)
+        tmp.write_bytes(b"artefact-bytes" * 100)
+
+    p = _cache.get_or_build(tmp_path, "a.bin", build)
+    assert _cache.get_or_build(tmp_path, "a.bin", build) == p and len(built) == 1
+    p.write_bytes(b"artefact-bytes" * 99 + b"artefact-byteX")  # same size, other content
+    _cache.get_or_build(tmp_path, "a.bin", build)
+    assert len(built) == 2 and p.read_bytes() == b"artefact-bytes" * 100
+    (tmp_path / "a.bin.meta.json").write_text("{not json")
+    _cache.get_or_build(tmp_path, "a.bin", build)
+    assert len(built) == 3
+
+
+def test_failed_build_leaves_nothing(tmp_path):
+    def build(tmp):
+        tmp.write_bytes(b"half")
+        raise RuntimeError("compiler died")
+
+    with pytest.raises(RuntimeError):
+        _cache.get_or_build(tmp_path, "b.bin", build)
+    assert sorted(q.name for q in tmp_path.iterdir()) == ["b.bin.lock"]
+
+
+def test_cache_path_that_is_a_file_names_the_variable(tmp_path, monkeypatch):
+    f = tmp_path / "cachefile"
+    f.write_text("x")
+    monkeypatch.setenv("TAILSITTER_OPT_CACHE", str(f))
+    with pytest.raises(ValueError, match="TAILSITTER_OPT_CACHE"):
+        _cache.cache_root("jit")
+    from tailsitter_opt._jit import cache_dir
+    with pytest.raises(ValueError, match="TAILSITTER_OPT_CACHE"):
+        cache_dir()
+
+
+def test_atomic_path_keeps_the_old_file_when_interrupted(tmp_path):
+    target = tmp_path / "a.csv"
+    target.write_text("old")
+    with pytest.raises(KeyboardInterrupt):
+        with _cache.atomic_path(target) as tmp:
+            tmp.write_text("half of the new")
+            raise KeyboardInterrupt
+    assert target.read_text() == "old"
+    assert [q.name for q in tmp_path.iterdir()] == ["a.csv"]
+
+
+# ------------------------------------------------------------------ output plans
+
+def _plan(force=False, **outs):
+    plan = OutputPlan(force=force)
+    for flag, (path, kw) in outs.items():
+        plan.file(f"--{flag}", path, **kw)
+    return plan
+
+
+def test_log_whose_sidecar_is_itself_is_refused(tmp_path):
+    # before: simulate --out run.json wrote the CSV, then its sidecar over it (log lost, exit 0)
+    plan = _plan(out=(tmp_path / "run.json", {"sidecars": (".json",)}))
+    with pytest.raises(UsageError, match="same file"):
+        plan.check()
+
+
+def test_out_and_plot_on_one_path_refused(tmp_path):
+    plan = _plan(out=(tmp_path / "x.png", {"sidecars": (".json",)}), plot=(tmp_path / "x.png", {}))
+    with pytest.raises(UsageError, match="--plot and --out|--out and --plot"):
+        plan.check()
+    plan = _plan(out=(tmp_path / "x.csv", {"sidecars": (".json",)}), log=(tmp_path / "x.json", {}))
+    with pytest.raises(UsageError, match="sidecar"):
+        plan.check()
+
+
+def test_output_equal_to_input_refused_even_with_force(tmp_path):
+    src = tmp_path / "cmd.csv"
+    src.write_text("t\n0\n")
+    plan = _plan(force=True, out=(src, {"sidecars": (".json",)}))
+    plan.input("--commands", src)
+    with pytest.raises(UsageError, match="input"):
+        plan.check()
+
+
+def test_folder_where_a_file_is_expected_refused_even_with_force(tmp_path):
+    d = tmp_path / "d"
+    d.mkdir()
+    for force in (False, True):
+        with pytest.raises(UsageError, match="is a folder"):
+            _plan(force=force, out=(d, {})).check()
+    f = tmp_path / "f.txt"
+    f.write_text("keep")
+    plan = OutputPlan(force=True)
+    plan.folder("--report", f)
+    with pytest.raises(UsageError, match="is a file"):
+        plan.check()
+    assert f.read_text() == "keep"
+
+
+def test_existing_file_needs_force_and_missing_parents_are_created(tmp_path):
+    f = tmp_path / "a.csv"
+    f.write_text("old")
+    with pytest.raises(UsageError, match="--force"):
+        _plan(out=(f, {})).check()
+    new = tmp_path / "x" / "y" / "b.csv"
+    plan = _plan(out=(new, {"sidecars": (".json",)}))
+    with plan:
+        plan.tmp("--out").write_text("log")
+        plan.tmp("--out").with_suffix(".json").write_text("{}")
+    assert new.read_text() == "log" and new.with_suffix(".json").read_text() == "{}"
+    # a failed run removes its temporaries and the folders it created
+    new2 = tmp_path / "p" / "q" / "c.csv"
+    plan = _plan(out=(new2, {"sidecars": (".json",)}))
+    with pytest.raises(RuntimeError):
+        with plan:
+            plan.tmp("--out").write_text("half")
+            raise RuntimeError("solver failed")
+    assert not (tmp_path / "p").exists()
+
+
+def test_parent_that_is_a_file_refused(tmp_path):
+    f = tmp_path / "f"
+    f.write_text("x")
+    with pytest.raises(UsageError, match="is a file"):
+        _plan(out=(f / "a.csv", {})).check()
+
+
+def test_plot_suffix_checked_up_front(tmp_path):
+    from tailsitter_opt.cli._common import IMAGE_SUFFIXES
+    with pytest.raises(UsageError, match=r"\.png"):
+        _plan(plot=(tmp_path / "a.csv", {"suffixes": IMAGE_SUFFIXES})).check()
+
+
+def test_work_bounds():
+    check_work("--N", 100, "transition_N")
+    with pytest.raises(UsageError, match="--allow-large"):
+        check_work("--N", 100000, "transition_N")
+    check_work("--N", 100000, "transition_N", allow_large=True)
+    with pytest.raises(UsageError, match="not finite"):
+        check_work("--duration", float("inf"), "sim_steps", allow_large=True)
+
+
+# ------------------------------------------------------------------ one-line errors
+
+def test_argparse_errors_are_one_line():
+    for args in (["nosuchcommand"], ["trim", "--climb", "abc"], ["transition", "--N", "x"], ["trim", "--bogus"]):
+        r = cli(*args)
+        assert one_line_error(r), (args, r.stderr)
+
+
+def test_info_json_into_a_full_disk_is_one_line(tmp_path):
+    if not os.path.exists("/dev/full"):
+        pytest.skip("no /dev/full")
+    with open("/dev/full", "w") as full:
+        r = cli("info", "--json", stdout=full)
+    assert r.returncode != 0 and r.stderr.strip().count("\n") == 0, r.stderr
+    assert "Traceback" not in r.stderr and "Exception ignored" not in r.stderr
+    assert "No space left" in r.stderr
+
+
+def test_cli_environment_keeps_pygame_quiet(monkeypatch):
+    from tailsitter_opt.cli import _quiet_environment
+    monkeypatch.delenv("PYGAME_HIDE_SUPPORT_PROMPT", raising=False)
+    monkeypatch.delenv("SDL_AUDIODRIVER", raising=False)
+    _quiet_environment()
+    assert os.environ["PYGAME_HIDE_SUPPORT_PROMPT"] == "1" and os.environ["SDL_AUDIODRIVER"] == "dummy"
+
+
+def test_cache_file_instead_of_folder_is_a_one_line_cli_error(tmp_path):
+    f = tmp_path / "cachefile"
+    f.write_text("x")
+    r = cli("simulate", "--duration", "0.1", "--jit", "yes", "--json", env={"TAILSITTER_OPT_CACHE": str(f)})
+    assert one_line_error(r), r.stderr
+    assert "TAILSITTER_OPT_CACHE" in r.stderr
