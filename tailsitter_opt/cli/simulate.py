@@ -7,8 +7,9 @@ from pathlib import Path
 
 import numpy as np
 
+from tailsitter_opt._backend import to_jsonable
 from tailsitter_opt.sim.setpoints import CommandSet, JoystickCommand
-from tailsitter_opt.sim.simulator import SCENARIOS, SimulationError, _json_safe, get_scenario, simulate
+from tailsitter_opt.sim.simulator import SCENARIOS, SimulationError, get_scenario, simulate
 
 
 def _effects_from_cli(specs):
@@ -32,7 +33,8 @@ def _effects_from_cli(specs):
                 raise UsageError(f"--effect {name}: {key} must be a number, got {val!r}") from None
             q = next(q for q in eff.parameters if q.name == key)
             if not q.lower <= vals[key] <= q.upper:
-                raise UsageError(f"--effect {name}: {key} = {vals[key]} outside its bounds [{q.lower}, {q.upper}] {q.unit}")
+                raise UsageError(f"--effect {name}: {key} = {vals[key]} outside its bounds "
+                                 f"[{q.lower}, {q.upper}] {q.unit}")
         effects.append(eff)
         p += [vals[q.name] for q in eff.parameters]
     return tuple(effects), (np.array(p) if effects else None)
@@ -70,8 +72,8 @@ def register_cli(subparsers):
     ap.set_defaults(func=_run_cli)
 
 
-def _run_cli(args) -> int:
-    from tailsitter_opt.cli import UsageError, emit_json
+def _scenario_from_args(args):
+    from tailsitter_opt.cli import UsageError
     try:
         sc = get_scenario(args.scenario)
     except ValueError as e:
@@ -83,14 +85,26 @@ def _run_cli(args) -> int:
             sc = replace(sc, commands=JoystickCommand(), name=f"{sc.name}+joystick")
         except (ImportError, ValueError) as e:
             raise UsageError(f"--joystick: {e}") from None
-    wind = None
-    if args.wind:
-        try:
-            wind = [float(v) for v in args.wind.split(",")]
-            if len(wind) != 3:
-                raise ValueError
-        except ValueError:
-            raise UsageError(f"--wind: expected 'n,e,d' in m/s, got {args.wind!r}") from None
+    return sc
+
+
+def _wind_from_args(text):
+    from tailsitter_opt.cli import UsageError
+    if not text:
+        return None
+    try:
+        wind = [float(v) for v in text.split(",")]
+        if len(wind) != 3:
+            raise ValueError
+    except ValueError:
+        raise UsageError(f"--wind: expected 'n,e,d' in m/s, got {text!r}") from None
+    return wind
+
+
+def _run_cli(args) -> int:
+    from tailsitter_opt.cli import UsageError, emit_json
+    sc = _scenario_from_args(args)
+    wind = _wind_from_args(args.wind)
     if args.turbulence is not None and args.turbulence not in ("light", "moderate", "severe", "none"):
         raise UsageError(f"--turbulence: expected light, moderate, severe or none, got {args.turbulence!r}")
     if args.plot and Path(args.plot).exists() and not args.force:
@@ -111,8 +125,8 @@ def _run_cli(args) -> int:
         print(f"tailsitter-opt simulate: error: {e}", file=sys.stderr)
         return 1
     if args.plot:
-        res.plot(args.plot)
-    m = dict(_json_safe(res.metrics), scenario=sc.name, log=res.log_path, plot=args.plot)
+        res.plot(path=args.plot)
+    m = dict(to_jsonable(res.metrics), scenario=sc.name, log=res.log_path, plot=args.plot)
     if args.json:
         emit_json(m)
     else:

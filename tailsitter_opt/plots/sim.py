@@ -9,7 +9,7 @@ from __future__ import annotations
 
 import numpy as np
 
-__all__ = ["plot_fig11", "LivePlot"]
+__all__ = ["plot_fig11", "plot_flight_axes", "LivePlot"]
 
 
 def _series(obj):
@@ -75,20 +75,37 @@ def plot_fig11(flight, path=None, title=None, overwrite=True, dpi=120):
     return fig
 
 
+def plot_flight_axes(flight, ax):
+    """Pitch [deg] with its set point and the altitude ``-p_d`` [m] (right axis) on one Axes."""
+    t, e, cmd, pd, _ = _series(flight)
+    ax.plot(t, np.degrees(e[:, 0]), label="pitch")
+    if cmd is not None:
+        ax.plot(t, np.degrees(cmd[:, 0]), "--", label="pitch set point")
+    ax.set_xlabel("t [s]")
+    ax.set_ylabel("pitch [deg]")
+    ax.grid(True, alpha=0.3)
+    ax2 = ax.twinx()
+    ax2.plot(t, -np.asarray(pd), color="C3", lw=1.0, label="height -p_d")
+    ax2.set_ylabel("height -p_d [m]")
+    ax.legend(loc="best", fontsize=8)
+    return ax
+
+
 class LivePlot:
     """A live scope while the simulation runs (pitch/roll/yaw, altitude, PWM).  Works with any
     matplotlib backend; with a non-interactive one (Agg) it just redraws the figure."""
 
-    def __init__(self, duration=None):
+    def __init__(self, duration=None, n_rotors=4):
         import matplotlib.pyplot as plt
         self.plt = plt
         self.fig, self.axs = plt.subplots(3, 1, figsize=(7, 7), sharex=True)
         self.lines = {}
-        for j, n in enumerate(["pitch", "roll", "yaw"]):
+        for n in ["pitch", "roll", "yaw"]:
             self.lines[n], = self.axs[0].plot([], [], label=n)
             self.lines[n + "_cmd"], = self.axs[0].plot([], [], "--", lw=0.8)
         self.lines["p_d"], = self.axs[1].plot([], [], label="p_d")
-        for i in range(4):
+        self.n_rotors = int(n_rotors)
+        for i in range(self.n_rotors):
             self.lines[f"pwm{i}"], = self.axs[2].plot([], [], label=f"motor {i + 1}")
         self.axs[0].set_ylabel("angle [deg]")
         self.axs[1].set_ylabel("z [m]")
@@ -103,15 +120,14 @@ class LivePlot:
         except Exception:  # headless
             pass
 
-    def update(self, t, X, cmd, pwm):
-        import tailsitter_opt.model.attitude as att
-        th, ph, ps = att.quat_to_zxy(X[:, 6:10])
-        for n, v in (("pitch", th), ("roll", ph), ("yaw", ps)):
-            self.lines[n].set_data(t, np.degrees(v))
+    def update(self, t, euler, p_d, cmd, pwm):
+        """Redraw with samples ``t`` [s], ZXY angles ``euler`` (N, 3) [rad], ``p_d`` (N,) [m],
+        commands ``cmd`` (N, 4) and duties ``pwm`` (N, n_rotors)."""
         for j, n in enumerate(("pitch", "roll", "yaw")):
+            self.lines[n].set_data(t, np.degrees(euler[:, j]))
             self.lines[n + "_cmd"].set_data(t, np.degrees(cmd[:, j]))
-        self.lines["p_d"].set_data(t, X[:, 2])
-        for i in range(4):
+        self.lines["p_d"].set_data(t, p_d)
+        for i in range(self.n_rotors):
             self.lines[f"pwm{i}"].set_data(t, 100 * pwm[:, i])
         for ax in self.axs:
             ax.relim()

@@ -33,7 +33,8 @@ Mixer (thrust allocation and motor inversion)
     of the propeller model at the rotor's current, measured speed and axial inflow; exact once
     the rotors have reached the commanded speeds, ~1 % off in M_x during fast rotor transients).  Per-rotor limits:
     ``T_max,i`` is the steady thrust at full duty at the current axial speed (Newton on the motor
-    torque balance, one step per period, warm-started from the previous period), ``T_min,i = thrust_min_frac * T_max,i``.
+    torque balance, one step per period, warm-started from the previous period),
+    ``T_min,i = thrust_min_frac * T_max,i``.
 
     **Saturation priority: attitude before thrust.**  ``T = k T_mom + s T_thr`` with
     ``T_mom = A^-1 [0, M]`` and ``T_thr = A^-1 [T_x, 0, 0, 0]``: first the moment part is scaled
@@ -72,7 +73,9 @@ Reference-tracking variant (:attr:`Controller.function_ref`, built on first use)
     the ``R_d`` used.
 
 Controller state ``c`` (11): filtered pitch, roll, yaw [rad], their rates [rad/s], altitude-error
-integral [m s], and the four full-duty rotor speeds [rad/s] (refined by one Newton step per period).  Command ``r`` (4): pitch, roll, yaw set points [rad], altitude set point ``p_d``
+integral [m s], and the full-duty rotor speeds [rad/s], one per rotor (refined by one Newton step per
+period); named blocks in :func:`controller_state_layout`.  Command ``r`` (4): pitch, roll, yaw set points [rad],
+altitude set point ``p_d``
 [m, down].  Gains travel as an input vector (:meth:`ControllerGains.vector`), so changing them
 needs no recompilation.
 """
@@ -85,14 +88,34 @@ import numpy as np
 from scipy.linalg import expm
 
 import tailsitter_opt.model.attitude as att
+from tailsitter_opt.model.layout import StateLayout
+from tailsitter_opt.sim.reference import REFERENCE_BLOCKS
 
-__all__ = ["ControllerGains", "Controller", "CONTROLLER_STATE_NAMES", "DIAG_NAMES"]
+__all__ = ["ControllerGains", "Controller", "CONTROLLER_STATE_NAMES", "DIAG_NAMES", "controller_state_layout",
+           "diag_names", "GAIN_LAYOUT"]
 
-CONTROLLER_STATE_NAMES = (["filt_pitch", "filt_roll", "filt_yaw", "filt_pitch_rate", "filt_roll_rate",
-                           "filt_yaw_rate", "alt_int"] + [f"sigma_full_{i}" for i in range(1, 5)])
-DIAG_NAMES = (["pitch_ref", "roll_ref", "yaw_ref", "T_x", "M_cmd_x", "M_cmd_y", "M_cmd_z"]
-              + [f"thrust_cmd_{i}" for i in range(1, 5)] + [f"sigma_cmd_{i}" for i in range(1, 5)]
-              + ["saturated", "moment_scale", "thrust_scale", "e_R_x", "e_R_y", "e_R_z"])
+
+def controller_state_layout(n_rotors: int) -> StateLayout:
+    """Named blocks of the controller state ``c``: ``filter_angle`` (pitch, roll, yaw [rad]),
+    ``filter_rate`` [rad/s], ``alt_int`` [m s], ``sigma_full`` (one full-duty speed per rotor [rad/s])."""
+    n = int(n_rotors)
+    return StateLayout((("filter_angle", ("filt_pitch", "filt_roll", "filt_yaw"), ("rad",) * 3),
+                        ("filter_rate", ("filt_pitch_rate", "filt_roll_rate", "filt_yaw_rate"), ("rad/s",) * 3),
+                        ("alt_int", ("alt_int",), ("m s",)),
+                        ("sigma_full", tuple(f"sigma_full_{i}" for i in range(1, n + 1)), ("rad/s",) * n)))
+
+
+def diag_names(n_rotors: int) -> list:
+    """Names of the controller's diagnostic outputs for a vehicle with ``n_rotors`` rotors."""
+    r = range(1, int(n_rotors) + 1)
+    return (["pitch_ref", "roll_ref", "yaw_ref", "T_x", "M_cmd_x", "M_cmd_y", "M_cmd_z"]
+            + [f"thrust_cmd_{i}" for i in r] + [f"sigma_cmd_{i}" for i in r]
+            + ["saturated", "moment_scale", "thrust_scale", "e_R_x", "e_R_y", "e_R_z"])
+
+
+#: controller state and diagnostics of the four-rotor default vehicle (see the functions above)
+CONTROLLER_STATE_NAMES = controller_state_layout(4).labels
+DIAG_NAMES = diag_names(4)
 
 
 def _vec3(v, name):
@@ -162,13 +185,11 @@ class ControllerGains:
     def vector(self, inertia) -> np.ndarray:
         """Gains packed for :attr:`Controller.function` (order of :data:`GAIN_NAMES`)."""
         g = self.resolved(inertia)
-        scal = ("kp", "ki", "kd", "int_limit", "r31_min", "thrust_min_frac", "Tx_max_frac", "kp_xy", "kd_xy",
-                "tilt_max")
-        for name in scal:
+        for name in _GAIN_SCALARS:
             v = getattr(g, name)
             if not np.isfinite(v) or v < 0:
                 raise ValueError(f"ControllerGains.{name} must be finite and >= 0, got {v}")
-        return np.concatenate([g.k_R, g.k_omega, [getattr(g, n) for n in scal]])
+        return GAIN_LAYOUT.pack(k_R=g.k_R, k_omega=g.k_omega, **{n: getattr(g, n) for n in _GAIN_SCALARS})
 
     def as_dict(self, inertia) -> dict:
         g = self.resolved(inertia)
@@ -178,9 +199,13 @@ class ControllerGains:
         return d
 
 
-GAIN_NAMES = (["k_R_x", "k_R_y", "k_R_z", "k_omega_x", "k_omega_y", "k_omega_z"]
-              + ["kp", "ki", "kd", "int_limit", "r31_min", "thrust_min_frac", "Tx_max_frac", "kp_xy", "kd_xy",
-                 "tilt_max"])
+_GAIN_SCALARS = ("kp", "ki", "kd", "int_limit", "r31_min", "thrust_min_frac", "Tx_max_frac", "kp_xy", "kd_xy",
+                 "tilt_max")
+#: the gain vector ``g`` as named blocks (``GAIN_LAYOUT.unpack(g)["kp"]``)
+GAIN_LAYOUT = StateLayout((("k_R", ("k_R_x", "k_R_y", "k_R_z"), ("N m/rad",) * 3),
+                           ("k_omega", ("k_omega_x", "k_omega_y", "k_omega_z"), ("N m s/rad",) * 3),
+                           *((n, (n,), ("-",)) for n in _GAIN_SCALARS)))
+GAIN_NAMES = GAIN_LAYOUT.labels
 
 
 def _filter_matrices(wn, dt):
@@ -219,9 +244,8 @@ class Controller:
         of a :class:`~tailsitter_opt.commands.Reference`); built on first access.
     """
 
-    nc = len(CONTROLLER_STATE_NAMES)
     nr = 4
-    nref = 18
+    nref = REFERENCE_BLOCKS.nx
 
     def __init__(self, model, dt: float, gains: ControllerGains | None = None, newton_iters: int = 2):
         if not dt > 0:
@@ -230,6 +254,11 @@ class Controller:
             raise ValueError("the controller's nominal model must have no effect parameters "
                              f"(got {model.param_names}); pass the truth model's effects to simulate()")
         self.model = model
+        self.layout = model.layout
+        #: named blocks of the controller state (see :func:`controller_state_layout`)
+        self.state_layout = controller_state_layout(model.vehicle.n_rotors)
+        self.nc = self.state_layout.nx
+        self.diag_names = diag_names(model.vehicle.n_rotors)
         self.dt = float(dt)
         self.gains = (gains or ControllerGains()).resolved(model.vehicle.inertia)
         self.newton_iters = int(newton_iters)
@@ -260,8 +289,9 @@ class Controller:
 
     def _build(self):
         mdl = self.model
-        if mdl.vehicle.n_rotors != 4:
-            raise ValueError(f"the mixer is written for 4 rotors, vehicle has {mdl.vehicle.n_rotors}")
+        if mdl.vehicle.n_rotors < 4:
+            raise ValueError(f"the mixer needs at least 4 rotors (thrust and three moments), vehicle has "
+                             f"{mdl.vehicle.n_rotors}")
         self.function = self._make("commands")
         x = ca.SX.sym("x", mdl.nx)
         c = ca.SX.sym("c", self.nc)
@@ -287,7 +317,8 @@ class Controller:
         outs = mdl.outputs(x, ca.DM.zeros(mdl.nu), w, ca.DM.zeros(mdl.np))
         v_ax = outs[mdl.output_names.index("axial_speed")]
         M_a, f_a = m_aero_f(x, w)
-        sig = x[13:17]
+        sig = self.layout.unpack(x)["rotor_speed"]
+        sfull = self.state_layout.unpack(c)["sigma_full"]
         prop = mdl.propeller
         rho = veh.air_density
         Kv, Kt, Ra, b, Vb = (veh.back_emf_constant, veh.torque_constant, veh.resistance,
@@ -305,7 +336,7 @@ class Controller:
             kappa.append(Q_i / ca.fmax(T_i, 1e-3))
             # full-duty steady speed (Kt i - b s - Q = 0): one Newton step per period from the
             # previous period's value (carried in c), i.e. a tracking Newton iteration
-            sf = c[7 + i]
+            sf = sfull[i]
             _, Qf, _, dQf = TQf(sf, v_ax[i])
             res = Kt * (Vb - Kv * sf) / Ra - b * sf - Qf
             dres = -Kt * Kv / Ra - b - dQf
@@ -332,9 +363,10 @@ class Controller:
         c = ca.SX.sym("c", self.nc)
         r = ca.SX.sym("r", self.nref if ref_mode else self.nr)
         w = ca.SX.sym("w_est", 3)
-        g = ca.SX.sym("g", len(GAIN_NAMES))
-        kR, kw = g[0:3], g[3:6]
-        kp, ki, kd, ilim, r31min, tminf, txmaxf, kpxy, kdxy, tiltmax = (g[6 + j] for j in range(10))
+        g = ca.SX.sym("g", GAIN_LAYOUT.nx)
+        G = GAIN_LAYOUT.unpack(g)
+        kR, kw = G["k_R"], G["k_omega"]
+        kp, ki, kd, ilim, r31min, tminf, txmaxf, kpxy, kdxy, tiltmax = (G[n] for n in _GAIN_SCALARS)
 
         # nominal-model quantities at the current state (u does not enter them), rotor models
         # at the current inflow, allocation matrix
@@ -343,29 +375,34 @@ class Controller:
                              veh.battery_voltage)
         T_min = tminf * T_max
 
-        q, om, sig = x[6:10], x[10:13], x[13:17]
+        X = self.layout.unpack(x)
+        C = self.state_layout.unpack(c)
+        q, om, sig = X["quaternion"], X["omega"], X["rotor_speed"]
+        pos, vel = X["position"], X["velocity"]
         R = att.quat_to_dcm(q)
         I = ca.DM(veh.inertia)
         m, gr = veh.mass, veh.gravity
-        ia = c[6]
+        ia = C["alt_int"]
 
         if not ref_mode:
             # --- command filter (exact discretisation), reference at the current filter state
-            a, ad = c[0:3], c[3:6]
-            add = self.gains.filter_wn ** 2 * (r[0:3] - a) - 2 * self.gains.filter_wn * ad
+            a, ad = C["filter_angle"], C["filter_rate"]
+            r_ang, r_alt = r[:3], r[3]
+            add = self.gains.filter_wn ** 2 * (r_ang - a) - 2 * self.gains.filter_wn * ad
             Rd, om_d, omdot_d = self.command_reference(a, ad, add)
             Af, Bf = self.filter_A, self.filter_B
-            a_next = Af[0, 0] * a + Af[0, 1] * ad + Bf[0] * r[0:3]
-            ad_next = Af[1, 0] * a + Af[1, 1] * ad + Bf[1] * r[0:3]
-            e_h = x[2] - r[3]
-            a_cmd = -kp * e_h - ki * ia - kd * x[5]
+            a_next = Af[0, 0] * a + Af[0, 1] * ad + Bf[0] * r_ang
+            ad_next = Af[1, 0] * a + Af[1, 1] * ad + Bf[1] * r_ang
+            e_h = pos[2] - r_alt
+            a_cmd = -kp * e_h - ki * ia - kd * vel[2]
         else:
             # --- reference trajectory: R_ref, omega_d, omegadot_d used directly
-            q_ref = r[0:4] / ca.norm_2(r[0:4])
+            Rf = REFERENCE_BLOCKS.unpack(r)
+            q_ref = Rf["quaternion"] / ca.norm_2(Rf["quaternion"])
             R_ref = att.quat_to_dcm(q_ref)
-            om_d, omdot_d = r[4:7], r[7:10]
-            T_ff, p_ref, v_ref, pos_flag = r[10], r[11:14], r[14:17], r[17]
-            e_p, e_v = x[0:3] - p_ref, x[3:6] - v_ref
+            om_d, omdot_d = Rf["omega"], Rf["omegadot"]
+            T_ff, p_ref, v_ref, pos_flag = Rf["thrust"], Rf["position"], Rf["velocity"], Rf["position_mode"]
+            e_p, e_v = pos - p_ref, vel - v_ref
             # horizontal PD (position mode): along the thrust axis -> collective, normal -> tilt
             da_h = pos_flag * ca.vertcat(-kpxy * e_p[0] - kdxy * e_v[0], -kpxy * e_p[1] - kdxy * e_v[1], 0.0)
             b1 = R_ref[:, 0]
@@ -378,7 +415,7 @@ class Controller:
             K = att.hat(dphi / th_)
             E = ca.DM.eye(3) + ca.sin(th_) * K + (1 - ca.cos(th_)) * (K @ K)
             Rd = E @ R_ref
-            a_next, ad_next = c[0:3], c[3:6]
+            a_next, ad_next = C["filter_angle"], C["filter_rate"]
             a = ca.vertcat(*att.dcm_to_zxy(Rd))
             e_h = e_p[2]
             a_cmd = -kp * e_h - ki * ia - kd * e_v[2]
@@ -405,8 +442,8 @@ class Controller:
         ia_next = ca.if_else(freeze, ia, ca.fmin(ca.fmax(ia + e_h * self.dt, -ilim), ilim))
 
         # --- mixer: saturation (attitude before thrust)
-        T_thr = ca.solve(A, ca.vertcat(T_x, 0, 0, 0))
-        T_mom = ca.solve(A, ca.vertcat(0, M))
+        T_thr = _allocate(A, ca.vertcat(T_x, 0, 0, 0))
+        T_mom = _allocate(A, ca.vertcat(0, M))
         spread = ca.mmax(T_mom) - ca.mmin(T_mom)
         room = ca.mmin(T_max - T_min)
         k = ca.fmin(1.0, room / ca.fmax(spread, 1e-9))
@@ -437,21 +474,25 @@ class Controller:
         return ca.Function("ctrl_ref" if ref_mode else "ctrl", [x, c, r, w, g], [u, c_next, diag],
                            ["x", "c", "r", "w_est", "g"], ["u", "c_next", "diag"])
 
+
     # ------------------------------------------------------------------ numeric helpers
     def initial_state(self, x0) -> np.ndarray:
         """Controller state matching vehicle state ``x0``: filter at its attitude, at rest, and the
         full-duty rotor speeds converged at ``x0``."""
-        x0 = np.asarray(x0, float)
-        th, ph, ps = att.quat_to_zxy(x0[6:10])
-        c = np.concatenate([[th, ph, ps, 0.0, 0.0, 0.0, 0.0], np.full(4, 0.9 * self.model.vehicle.battery_voltage
-                                                                       / self.model.vehicle.back_emf_constant)])
-        r = np.array([th, ph, ps, x0[2]])
+        x0 = np.asarray(x0, float)[: self.model.nx]
+        X = self.layout.unpack(x0)
+        th, ph, ps = att.quat_to_zxy(X["quaternion"])
+        veh = self.model.vehicle
+        sl = self.state_layout
+        c = sl.pack(filter_angle=[th, ph, ps], sigma_full=0.9 * veh.battery_voltage / veh.back_emf_constant)
+        r = np.array([th, ph, ps, X["position"][2]])
         g = self.gain_vector
+        sf = sl.slice("sigma_full")
         for _ in range(30):
-            _, cn, _ = self.function(x0[: self.model.nx], c, r, np.zeros(3), g)
+            _, cn, _ = self.function(x0, c, r, np.zeros(3), g)
             cn = np.asarray(cn).ravel()
-            done = np.max(np.abs(cn[7:] - c[7:])) < 1e-9
-            c[7:] = cn[7:]
+            done = np.max(np.abs(cn[sf] - c[sf])) < 1e-9
+            c[sf] = cn[sf]
             if done:
                 break
         return c
@@ -462,18 +503,28 @@ class Controller:
         g = self.gain_vector if gains is None else gains.vector(self.model.vehicle.inertia)
         u, cn, d = self.function(np.asarray(x, float)[: self.model.nx], c, r, w_est, g)
         d = np.asarray(d).ravel()
-        return np.asarray(u).ravel(), np.asarray(cn).ravel(), dict(zip(DIAG_NAMES, d))
+        return np.asarray(u).ravel(), np.asarray(cn).ravel(), dict(zip(self.diag_names, d))
 
     def hover_rotor_speed(self, x0, iters: int = 30) -> np.ndarray:
         """Rotor speeds [rad/s] the mixer commands at ``x0`` (fixed point of the inversion), used to
         start a flight in steady hover with the rotors at speed."""
         x = np.array(x0, float)
         c = self.initial_state(x)
-        r = np.array([c[0], c[1], c[2], x[2]])
+        lay = self.layout
+        rs = lay.slice("rotor_speed")
+        r = np.r_[self.state_layout.unpack(c)["filter_angle"], lay.unpack(x)["position"][2]]
         for _ in range(iters):
             _, _, d = self(x, c, r)
-            s_new = np.array([d[f"sigma_cmd_{i}"] for i in range(1, 5)])
-            if np.max(np.abs(s_new - x[13:17])) < 1e-9:
+            s_new = np.array([d[f"sigma_cmd_{i}"] for i in range(1, lay.n_rotors + 1)])
+            if np.max(np.abs(s_new - x[rs])) < 1e-9:
                 break
-            x[13:17] = s_new
-        return x[13:17].copy()
+            x[rs] = s_new
+        return x[rs].copy()
+
+
+def _allocate(A, wrench):
+    """Rotor thrusts realising ``wrench = [T_x, M]`` with allocation matrix ``A`` (4 x n): the exact
+    solution for four rotors, the minimum-norm one ``A^T (A A^T)^-1 wrench`` for more."""
+    if A.shape[1] == A.shape[0]:
+        return ca.solve(A, wrench)
+    return A.T @ ca.solve(A @ A.T, wrench)

@@ -100,7 +100,7 @@ class Dryden:
             C = k * np.array([[1 / T ** 2, np.sqrt(3) / T]])
             out.append((A, B, C, np.zeros((1, 1))))
         disc = []
-        for A, B, C, D in out:
+        for A, B, C, _D in out:
             n = A.shape[0]
             M = np.zeros((n + 1, n + 1))
             M[:n, :n], M[:n, n:] = A * dt, B * dt

@@ -1,0 +1,194 @@
+"""The simulator's engine: one CasADi Function per control period and its rollouts.
+
+The plant is the TRUTH model ``Model(vehicle, effects)`` with parameters ``p``; the controller
+uses the NOMINAL model ``Model(vehicle)``.  One Function covers a whole control period: the
+controller update followed by ``n_sub`` fixed RK4 steps of the truth model's ``step_function``,
+with the duties held (ZOH) over the period and the wind given per physics step.  That period
+Function is rolled out with ``mapaccum`` over ``n`` periods and optionally compiled with gcc
+(:func:`tailsitter_opt._jit.compile_function`, cached on disk).
+
+Engines and models are kept in small in-process caches (:class:`~tailsitter_opt._backend.BoundedCache`):
+the symbolic build is done once per process, vehicle, effects and rates.
+"""
+from __future__ import annotations
+
+import casadi as ca
+import numpy as np
+
+from tailsitter_opt._backend import BoundedCache
+from tailsitter_opt._jit import compile_function
+from tailsitter_opt.sim.controller import Controller, ControllerGains
+
+__all__ = ["Engine", "engine", "truth_model", "out_names", "check_states", "LIMITS"]
+
+#: divergence limits: speed [m/s], body rate [rad/s], rotor speed [rad/s], position [m], quaternion
+#: norm error [-], ground (``p_d`` above it is ground contact [m]; None disables the check)
+LIMITS = {"speed": 100.0, "rate": 50.0, "rotor_speed": 3000.0, "position": 1.0e4, "quat_norm": 1e-6,
+          "ground": 0.0}
+
+
+def out_names(n_rotors: int) -> list:
+    """Truth-model outputs returned per control period (after the duties and the diagnostics)."""
+    r = range(1, int(n_rotors) + 1)
+    return ["airspeed", "alpha", "beta"] + [f"current_{i}" for i in r] + [f"thrust_{i}" for i in r]
+
+
+class Engine:
+    """The period Function and its rollouts for one (truth model, controller, rates) combination.
+
+    Parameters
+    ----------
+    truth : Model
+        The plant (may carry effects).
+    ctrl : Controller
+        A controller on the nominal model (``function`` / ``function_ref``, ``nc``, ``nr``, ``nref``).
+    n_sub : int
+        Physics steps per control period.
+    dt_phys : float
+        Physics step [s].
+    """
+
+    def __init__(self, truth, ctrl, n_sub: int, dt_phys: float):
+        self.truth, self.ctrl, self.n_sub, self.dt_phys = truth, ctrl, n_sub, dt_phys
+        self.n_rotors = truth.layout.n_rotors
+        self.out_names = out_names(self.n_rotors)
+        self.period = self._period(ctrl.function, ctrl.nr, "ts_period")
+        self._period_ref = None
+        self.ny = self.n_rotors + len(ctrl.diag_names) + len(self.out_names)
+        self._roll = BoundedCache(16)
+
+    @property
+    def period_ref(self):
+        """The period Function of the reference-tracking controller (built on first use)."""
+        if self._period_ref is None:
+            self._period_ref = self._period(self.ctrl.function_ref, self.ctrl.nref, "ts_period_ref")
+        return self._period_ref
+
+    def _period(self, ctrl_fun, nr, name):
+        truth, ctrl, n_sub = self.truth, self.ctrl, self.n_sub
+        step = truth.step_function(self.dt_phys)
+        x = ca.SX.sym("x", truth.nx)
+        c = ca.SX.sym("c", ctrl.nc)
+        r = ca.SX.sym("r", nr)
+        W = ca.SX.sym("W", 3 * n_sub)
+        we = ca.SX.sym("w_est", 3)
+        p = ca.SX.sym("p", truth.np)
+        g = ca.SX.sym("g", ctrl_fun.size1_in(4))
+        u, cn, d = ctrl_fun(x[: ctrl.model.nx], c, r, we, g)
+        o = dict(zip(truth.output_names, truth.outputs(x, u, W[:3], p)))
+        y_out = ca.vertcat(o["airspeed"], o["alpha"], o["beta"], o["current"], o["thrust"])
+        xk = x
+        for j in range(n_sub):
+            xk = step(xk, u, W[3 * j: 3 * j + 3], p)
+        args = ([x, c, r, W, we, p, g], [xk, cn, ca.vertcat(u, d, y_out)],
+                ["x", "c", "r", "W", "w_est", "p", "g"], ["x_next", "c_next", "y"])
+        try:   # common-subexpression elimination (~10 % fewer instructions)
+            return ca.Function(name, *args, {"cse": True})
+        except RuntimeError:
+            return ca.Function(name, *args)
+
+    def rollout(self, n: int, jit: bool, tracking: bool = False):
+        """``mapaccum`` of the period Function over ``n`` periods (the tracking variant if ``tracking``)."""
+        def build():
+            P = self.period_ref if tracking else self.period
+            F = P.mapaccum("ts_roll_ref" if tracking else "ts_roll", n, 2)
+            return compile_function(F) if jit else F
+        return self._roll.get_or_build((n, bool(jit), bool(tracking)), build)
+
+    def period_fn(self, jit: bool, tracking: bool = False):
+        """The period Function itself (compiled if ``jit``), for the Python-loop path."""
+        def build():
+            P = self.period_ref if tracking else self.period
+            return compile_function(P) if jit else P
+        return self._roll.get_or_build(("period", bool(jit), bool(tracking)), build)
+
+    def split_outputs(self, Y) -> tuple:
+        """``(u, diag dict, outputs dict)`` from the ``y`` rows ``(N, ny)`` of a rollout."""
+        n = self.n_rotors
+        names = self.ctrl.diag_names
+        nd = len(names)
+        u = Y[:, :n]
+        diag = {nm: Y[:, n + i] for i, nm in enumerate(names)}
+        Yo = Y[:, n + nd:]
+        out = {"airspeed": Yo[:, 0], "alpha": Yo[:, 1], "beta": Yo[:, 2], "current": Yo[:, 3:3 + n],
+               "thrust": Yo[:, 3 + n:3 + 2 * n]}
+        return u, diag, out
+
+
+_MODELS = BoundedCache(16)
+_ENGINES = BoundedCache(16)
+
+
+def truth_model(vehicle, effects=(), electrical="quasi-static"):
+    """``Model(vehicle, effects, electrical)``, built once per process (cached)."""
+    from tailsitter_opt.model.dynamics import Model
+    key = (repr(vehicle), tuple(repr(e) for e in effects), tuple(type(e).__name__ for e in effects), electrical)
+    return _MODELS.get_or_build(key, lambda: Model(vehicle, effects, electrical=electrical)), key
+
+
+def engine(vehicle, effects, electrical, dt_ctrl, n_sub, filter_wn, newton_iters=4, controller="paper",
+           schedule=None) -> Engine:
+    """The (cached) :class:`Engine` for a vehicle, truth effects, rates and controller kind."""
+    truth, tkey = truth_model(vehicle, tuple(effects), electrical)
+    nominal, nkey = truth_model(vehicle)
+    key = (tkey, nkey, dt_ctrl, n_sub, filter_wn, newton_iters, controller,
+           None if schedule is None else schedule.key)
+
+    def build():
+        if controller == "paper":
+            ctrl = Controller(nominal, dt_ctrl, ControllerGains(filter_wn=filter_wn), newton_iters=newton_iters)
+        elif controller == "robust":
+            from tailsitter_opt.sim.robust import RobustController
+            ctrl = RobustController(nominal, dt_ctrl, schedule=schedule, newton_iters=newton_iters)
+        else:
+            raise ValueError(f"controller must be 'paper' or 'robust', got {controller!r}")
+        return Engine(truth, ctrl, n_sub, dt_ctrl / n_sub)
+    return _ENGINES.get_or_build(key, build)
+
+
+def check_states(X, t, names, limits=LIMITS):
+    """The first divergent sample of ``X`` (rows = samples, columns named ``names``), or None.
+
+    Returns ``(row, message, state name, value, time [s])``.  Entries are found by their labels
+    (``q_w``.., ``v_n``.., ``omega_x``.., ``sigma_*``), so any rotor count and extra states work.
+    """
+    idx = {n: i for i, n in enumerate(names)}
+    col = lambda labels: [idx[n] for n in labels]
+    iq, iv, ip = col(("q_w", "q_x", "q_y", "q_z")), col(("v_n", "v_e", "v_d")), col(("p_n", "p_e", "p_d"))
+    iw = col(("omega_x", "omega_y", "omega_z"))
+    isig = [i for n, i in idx.items() if n.startswith("sigma_")]
+    bad_rows = []
+    fin = np.isfinite(X)
+    if not fin.all():
+        i = int(np.argmax(~fin.all(1)))
+        j = int(np.argmax(~fin[i]))
+        bad_rows.append((i, names[j], X[i, j], "is not finite"))
+    Xs = np.where(fin, X, 0.0)
+    qn = np.linalg.norm(Xs[:, iq], axis=1)
+    sp = np.linalg.norm(Xs[:, iv], axis=1)
+    pm = np.max(np.abs(Xs[:, ip]), axis=1)
+    tests = [
+        (np.abs(qn - 1) > limits["quat_norm"], lambda i: ("q_w..q_z", qn[i], "quaternion norm off 1")),
+        (sp > limits["speed"], lambda i: ("v_n..v_d", sp[i], f"speed above {limits['speed']} m/s")),
+        (pm > limits["position"], lambda i: ("p_n..p_d", pm[i], f"position beyond {limits['position']} m")),
+    ]
+    if limits.get("ground") is not None:
+        pd = Xs[:, idx["p_d"]]
+        tests.append((pd > limits["ground"],
+                      lambda i: ("p_d", pd[i], f"below the ground at p_d = {limits['ground']} m: "
+                                               f"the vehicle hit the ground")))
+    for j in iw:
+        tests.append((np.abs(Xs[:, j]) > limits["rate"],
+                      lambda i, j=j: (names[j], Xs[i, j], f"body rate above {limits['rate']} rad/s")))
+    for j in isig:
+        s = Xs[:, j]
+        tests.append(((s > limits["rotor_speed"]) | (s < -10.0),
+                      lambda i, j=j: (names[j], Xs[i, j], f"rotor speed outside [-10, {limits['rotor_speed']}] rad/s")))
+    for mask, info in tests:
+        if mask.any():
+            i = int(np.argmax(mask))
+            bad_rows.append((i, *info(i)))
+    if not bad_rows:
+        return None
+    i, name, val, why = min(bad_rows, key=lambda r: r[0])
+    return i, f"simulation diverged at t = {t[i]:.4f} s: state '{name}' = {val:.6g} ({why})", name, val, float(t[i])
