@@ -11,6 +11,7 @@ import sys
 import textwrap
 from pathlib import Path
 
+import numpy as np
 import pytest
 
 from tailsitter_opt import _cache
@@ -257,3 +258,91 @@ def test_cache_file_instead_of_folder_is_a_one_line_cli_error(tmp_path):
     r = cli("simulate", "--duration", "0.1", "--jit", "yes", "--json", env={"TAILSITTER_OPT_CACHE": str(f)})
     assert one_line_error(r), r.stderr
     assert "TAILSITTER_OPT_CACHE" in r.stderr
+
+
+# ------------------------------------------------------------------ vehicle files
+
+VEHICLE = ROOT / "data" / "vehicles" / "zhang2017.toml"
+
+
+def _vehicle_text(**subs):
+    text = VEHICLE.read_text()
+    for old, new in subs.values():
+        assert old in text, old
+        text = text.replace(old, new, 1)
+    return text
+
+
+def _load(tmp_path, text, name="v.toml"):
+    from tailsitter_opt.model.vehicle import load_vehicle
+    p = tmp_path / name
+    p.write_text(text)
+    return load_vehicle(p)
+
+
+def test_misspelt_meta_key_is_flagged(tmp_path):
+    with pytest.raises(ValueError, match=r"meta\.nmae"):
+        _load(tmp_path, _vehicle_text(a=('name = "zhang2017"', 'nmae = "zhang2017"')))
+
+
+def test_rotors_at_the_same_point_rejected(tmp_path):
+    import tomllib
+
+    from tailsitter_opt.model.vehicle import vehicle_from_dict
+    doc = tomllib.loads(VEHICLE.read_text())
+    doc["rotor"][1]["position"] = dict(doc["rotor"][0]["position"])
+    with pytest.raises(ValueError, match=r"rotor\[1\]\.position.*same point"):
+        vehicle_from_dict(doc)
+
+
+def test_bad_propeller_table_names_its_field_and_never_echoes_the_file(tmp_path):
+    secret = tmp_path / "notes.csv"
+    secret.write_text("PRIVATE-HEADER-TEXT,other\n1,2\n")
+    bad = _vehicle_text(a=('value = "apc_9.5x4.5"', f'value = "{secret}"'))
+    from tailsitter_opt.model.dynamics import Model
+    with pytest.raises(ValueError) as ei:
+        Model(_load(tmp_path, bad))
+    assert "propeller.table" in str(ei.value) and "PRIVATE" not in str(ei.value)
+    missing = _vehicle_text(a=('value = "apc_9.5x4.5"', 'value = "no_such_prop"'))
+    with pytest.raises(ValueError, match=r"propeller\.table"):
+        _load(tmp_path, missing)
+    r = cli("info", "--vehicle", str(tmp_path / "v.toml"))
+    assert one_line_error(r) and "propeller.table" in r.stderr
+
+
+def test_relative_table_path_is_resolved_against_the_vehicle_file(tmp_path):
+    (tmp_path / "tables").mkdir()
+    shutil.copy(ROOT / "data" / "propellers" / "apc_9.5x4.5.csv", tmp_path / "tables" / "mine.csv")
+    veh = _load(tmp_path, _vehicle_text(a=('value = "apc_9.5x4.5"', 'value = "tables/mine.csv"')))
+    assert Path(veh.propeller_table) == (tmp_path / "tables" / "mine.csv").resolve()
+    from tailsitter_opt.model.dynamics import Model
+    assert Model(veh).propeller.diameter_m == pytest.approx(veh.prop_diameter, abs=1e-3)
+    # the same file from another working folder
+    r = cli("info", "--vehicle", str(tmp_path / "v.toml"), "--json")
+    assert r.returncode == 0, r.stderr
+
+
+def test_binary_vehicle_file_is_a_clean_error(tmp_path):
+    p = tmp_path / "v.toml"
+    p.write_bytes(bytes(range(256)))
+    from tailsitter_opt.model.vehicle import load_vehicle
+    with pytest.raises(ValueError, match="not a text"):
+        load_vehicle(p)
+
+
+# ------------------------------------------------------------------ API parameter checks
+
+def test_model_check_params_names_the_parameter():
+    from tailsitter_opt.model.dynamics import Model
+    from tailsitter_opt.model.effects_library import library
+    from tailsitter_opt.model.vehicle import load_vehicle
+    m = Model(load_vehicle(), library(["cg_offset"]))
+    assert np.array_equal(m.check_params(None), m.p0)
+    name = m.param_names[0]
+    for bad, what in ((np.nan, "finite"), (m.p_upper[0] + 1.0, "bounds")):
+        p = m.p0.copy()
+        p[0] = bad
+        with pytest.raises(ValueError, match=rf"{name}.*{what}"):
+            m.check_params(p)
+    with pytest.raises(ValueError, match="entries"):
+        m.check_params(np.zeros(m.np + 1))

@@ -58,7 +58,10 @@ BASE_STATES = [
 
 def _rotor_models(vehicle):
     from tailsitter_opt.model.propulsion import PropellerModel, load_propeller_table
-    table = load_propeller_table(vehicle.propeller_table)
+    try:
+        table = load_propeller_table(vehicle.propeller_table)
+    except (ValueError, OSError) as e:
+        raise ValueError(f"vehicle field 'propeller.table': {e}") from None
     if abs(table.diameter_m - vehicle.prop_diameter) > 1e-3:
         raise ValueError(f"vehicle field 'propeller.diameter': {vehicle.prop_diameter} m does not match "
                          f"the propeller table '{vehicle.propeller_table}' ({table.diameter_m} m)")
@@ -67,7 +70,11 @@ def _rotor_models(vehicle):
 
 def _aero_model(vehicle):
     import tailsitter_opt.model.aero as aero
-    return aero.load_fit(vehicle.aero_table)
+    try:
+        return aero.load_fit(vehicle.aero_table)
+    except (ValueError, OSError) as e:
+        msg = str(e) if "airframe.aero_table" in str(e) else f"vehicle field 'airframe.aero_table': {e}"
+        raise ValueError(msg) from None
 
 
 @dataclass(frozen=True)
@@ -342,6 +349,48 @@ class Model:
         if p.size != self.np:
             raise ValueError(f"p must have {self.np} entries ({self.param_names}), got {p.size}")
         return x, u, w, p
+
+    def check_params(self, p=None) -> np.ndarray:
+        """The effect parameters ``p`` as a float array, checked against the effects' declarations.
+
+        Parameters
+        ----------
+        p : array_like or None
+            One value per entry of :attr:`param_names` (each in the unit its
+            :class:`~tailsitter_opt.model.effects.Parameter` gives); ``None`` gives :attr:`p0`.
+
+        Returns
+        -------
+        ndarray, shape (np,)
+
+        Raises
+        ------
+        ValueError
+            Wrong length, or a value that is not finite or outside its parameter's bounds; the
+            message names the parameter.
+
+        >>> from tailsitter_opt.model.vehicle import load_vehicle
+        >>> from tailsitter_opt.model.effects import HForce
+        >>> m = Model(load_vehicle(), [HForce()])
+        >>> m.check_params([float("nan")])
+        Traceback (most recent call last):
+        ...
+        ValueError: parameter 'h_force.blade_drag_coefficient' must be finite, got nan
+        """
+        if p is None:
+            return self.p0.copy()
+        try:
+            pv = np.asarray(p, dtype=float).reshape(-1)
+        except (TypeError, ValueError):
+            raise ValueError(f"p must be {self.np} numbers ({self.param_names}), got {type(p).__name__}") from None
+        if pv.size != self.np:
+            raise ValueError(f"p must have {self.np} entries ({self.param_names}), got {pv.size}")
+        for name, q, v in zip(self.param_names, self.params, pv):
+            if not np.isfinite(v):
+                raise ValueError(f"parameter '{name}' must be finite, got {v}")
+            if not q.lower <= v <= q.upper:
+                raise ValueError(f"parameter '{name}' = {v} outside its bounds [{q.lower}, {q.upper}] {q.unit}")
+        return pv
 
     def xdot(self, x, u, w=None, p=None) -> np.ndarray:
         """Numeric ``f(x, u, w, p)`` as a 1-D numpy array (``w`` defaults to still air, ``p`` to ``p0``)."""

@@ -95,8 +95,9 @@ def read_commented_csv(path, required, kind: str = "table", strict_width: bool =
         raise ValueError(f"{path}: {kind} has no header line")
     missing = [c for c in required if c not in header]
     if missing:
+        # the header is not echoed: the path may point at any file, whose contents stay private
         raise ValueError(f"{path}: missing column(s) {', '.join(repr(c) for c in missing)} "
-                         f"(have: {', '.join(header)})")
+                         f"(its header has {len(header)} other column(s); is it a {kind}?)")
     if not rows:
         raise ValueError(f"{path}: {kind} has no data rows")
     if strict_width:

@@ -199,9 +199,17 @@ def _err(field_name, reason):
     return ValueError(f"vehicle field '{field_name}': {reason}")
 
 
+def _show(v) -> str:
+    """A value from the file for a message: its repr, cut at 60 characters."""
+    r = repr(v)
+    return r if len(r) <= 60 else r[:57] + "..."
+
+
 def _parse_param(fq, raw, kind, unit, constraint):
+    """One ``{ value, unit, source }`` table, checked: the value of the kind and constraint asked."""
     if not isinstance(raw, dict):
-        raise _err(fq, f"must be a table {{ value = ..., unit = \"{unit}\", source = \"...\" }}, got {type(raw).__name__}")
+        raise _err(fq, f"must be a table {{ value = ..., unit = \"{unit}\", source = \"...\" }}, "
+                       f"got {type(raw).__name__}")
     extra = set(raw) - {"value", "unit", "source"}
     if extra:
         raise _err(fq, f"unknown key(s) {sorted(extra)}; allowed: value, unit, source")
@@ -209,34 +217,41 @@ def _parse_param(fq, raw, kind, unit, constraint):
         if k not in raw:
             raise _err(fq, f"missing '{k}'")
     if raw["unit"] != unit:
-        raise _err(fq, f"unit must be '{unit}', got '{raw['unit']}'")
+        raise _err(fq, f"unit must be '{unit}', got {_show(raw['unit'])}")
     v = raw["value"]
     if kind == "str":
         if not isinstance(v, str) or not v:
-            raise _err(fq, f"must be a non-empty string, got {v!r}")
+            raise _err(fq, f"must be a non-empty string, got {_show(v)}")
         return v
     if kind == "spin":
         if isinstance(v, bool) or v not in (1, -1):
-            raise _err(fq, f"must be +1 or -1, got {v!r}")
+            raise _err(fq, f"must be +1 or -1, got {_show(v)}")
         return int(v)
     if kind == "float":
-        if isinstance(v, bool) or not isinstance(v, (int, float)):
-            raise _err(fq, f"must be a number, got {type(v).__name__} {v!r}")
-        v = float(v)
-        if not math.isfinite(v):
-            raise _err(fq, f"must be finite, got {v}")
-        if constraint == "pos" and not v > 0:
-            raise _err(fq, f"must be positive, got {v}")
-        if constraint == "nonneg" and v < 0:
-            raise _err(fq, f"must be non-negative, got {v}")
-        if constraint == "tilt" and abs(v) >= 45:
-            raise _err(fq, f"must lie in (-45, 45) deg, got {v}")
-        return v
-    shape = (3,) if kind == "vec3" else (3, 3)
+        return _parse_float(fq, v, constraint)
+    return _parse_array(fq, v, (3,) if kind == "vec3" else (3, 3), constraint)
+
+
+def _parse_float(fq, v, constraint) -> float:
+    if isinstance(v, bool) or not isinstance(v, (int, float)):
+        raise _err(fq, f"must be a number, got {type(v).__name__} {_show(v)}")
+    v = float(v)
+    if not math.isfinite(v):
+        raise _err(fq, f"must be finite, got {v}")
+    if constraint == "pos" and not v > 0:
+        raise _err(fq, f"must be positive, got {v}")
+    if constraint == "nonneg" and v < 0:
+        raise _err(fq, f"must be non-negative, got {v}")
+    if constraint == "tilt" and abs(v) >= 45:
+        raise _err(fq, f"must lie in (-45, 45) deg, got {v}")
+    return v
+
+
+def _parse_array(fq, v, shape, constraint) -> np.ndarray:
     try:
         arr = np.array(v, dtype=float)
     except (TypeError, ValueError):
-        raise _err(fq, f"must be numeric with shape {shape}, got {v!r}") from None
+        raise _err(fq, f"must be numeric with shape {shape}, got {_show(v)}") from None
     if arr.shape != shape:
         raise _err(fq, f"must have shape {shape}, got {arr.shape}")
     if not np.all(np.isfinite(arr)):
@@ -282,16 +297,54 @@ _FIELD_MAP = {  # (section, key) -> Vehicle attribute
 }
 
 
-def vehicle_from_dict(doc: dict, path: str | None = None) -> Vehicle:
-    """Build and validate a :class:`Vehicle` from a parsed TOML document."""
-    allowed = set(SCHEMA) | {"meta", "rotor"}
-    unknown = set(doc) - allowed
-    if unknown:
-        raise _err(sorted(unknown)[0], f"unknown section; allowed: {sorted(allowed)}")
+META_KEYS = ("name", "description")
+#: table fields -> the data folder holding their built-in names
+_TABLE_FIELDS = {("propeller", "table"): "propellers", ("airframe", "aero_table"): "aero"}
+#: rotors closer than this are "at the same point" [m]
+MIN_ROTOR_SEPARATION = 1e-3
+
+
+def _check_meta(doc: dict) -> dict:
     meta = doc.get("meta", {})
-    if not isinstance(meta, dict) or not isinstance(meta.get("name", ""), str):
-        raise _err("meta.name", "must be a string")
-    kw, sources = {}, {}
+    if not isinstance(meta, dict):
+        raise _err("meta", "must be a table")
+    for k in meta:
+        if k not in META_KEYS:
+            raise _err(f"meta.{k}", f"unknown field; allowed: {sorted(META_KEYS)}")
+        if not isinstance(meta[k], str):
+            raise _err(f"meta.{k}", f"must be a string, got {type(meta[k]).__name__}")
+    return meta
+
+
+def _resolve_table(fq: str, value: str, folder: str, base: Path | None) -> str:
+    """A table field's value: a built-in name (kept as given) or a path, resolved against the
+    vehicle file's folder when relative (returned absolute).  Raises ValueError naming the field."""
+    builtin = data_dir() / folder
+    name = value[:-4] if value.endswith(".csv") else value
+    if "/" not in value and "\\" not in value and (builtin / f"{name}.csv").is_file():
+        return value
+    p = Path(value).expanduser()
+    if not p.is_absolute():
+        p = (base if base is not None else Path.cwd()) / p
+    if not p.is_file():
+        known = sorted(q.stem for q in builtin.glob("*.csv"))
+        where = "a folder" if p.is_dir() else "no such file"
+        raise _err(fq, f"{value!r} is neither a built-in table ({', '.join(known)}) nor a file: {p} is {where}")
+    return str(p.resolve())
+
+
+def _check_rotor_positions(rotors) -> None:
+    for i, a in enumerate(rotors):
+        for j in range(i):
+            d = float(np.linalg.norm(a.position - rotors[j].position))
+            if d < MIN_ROTOR_SEPARATION:
+                raise _err(f"rotor[{i}].position", f"is {d:.3g} m from rotor[{j}]: two rotors cannot be at the "
+                                                   f"same point (minimum separation {MIN_ROTOR_SEPARATION} m)")
+
+
+def _parse_sections(doc: dict, base: Path | None, sources: dict) -> dict:
+    """The schema's sections -> Vehicle keyword arguments (table paths resolved)."""
+    kw = {}
     for sec, fields in SCHEMA.items():
         if sec not in doc:
             raise _err(sec, "missing section")
@@ -305,14 +358,23 @@ def vehicle_from_dict(doc: dict, path: str | None = None) -> Vehicle:
             fq = f"{sec}.{k}"
             if k not in body:
                 raise _err(fq, "missing")
-            kw[_FIELD_MAP[(sec, k)]] = _parse_param(fq, body[k], kind, unit, cons)
+            val = _parse_param(fq, body[k], kind, unit, cons)
+            if (sec, k) in _TABLE_FIELDS:
+                val = _resolve_table(fq, val, _TABLE_FIELDS[(sec, k)], base)
+            kw[_FIELD_MAP[(sec, k)]] = val
             sources[fq] = body[k].get("source", "")
-    rotors_raw = doc.get("rotor")
+    return kw
+
+
+def _parse_rotors(rotors_raw, sources: dict) -> tuple[Rotor, ...]:
+    """The ``[[rotor]]`` tables -> rotors (each checked; none at the same point; spins balanced)."""
     n_raw = len(rotors_raw) if isinstance(rotors_raw, list) else 0
     if n_raw < 1:
         raise _err("rotor", f"need one [[rotor]] table per rotor, got {n_raw}")
     rotors = []
     for i, r in enumerate(rotors_raw):
+        if not isinstance(r, dict):
+            raise _err(f"rotor[{i}]", f"must be a table, got {type(r).__name__}")
         for k in r:
             if k not in ROTOR_SCHEMA:
                 raise _err(f"rotor[{i}].{k}", f"unknown field; allowed: {sorted(ROTOR_SCHEMA)}")
@@ -325,10 +387,31 @@ def vehicle_from_dict(doc: dict, path: str | None = None) -> Vehicle:
             sources[fq] = r[k].get("source", "")
         rotors.append(Rotor(position=vals["position"], spin=vals["spin"], tilt_deg=vals["tilt_deg"],
                             R_m=_motor_frame(vals["position"], vals["tilt_deg"])))
+    _check_rotor_positions(rotors)
     if sum(r.spin for r in rotors) != 0:
         raise _err("rotor.spin", "two rotors must spin each way (spins must sum to zero)")
+    return tuple(rotors)
+
+
+def vehicle_from_dict(doc: dict, path: str | None = None) -> Vehicle:
+    """Build and validate a :class:`Vehicle` from a parsed TOML document.
+
+    Relative table paths (``propeller.table``, ``airframe.aero_table``) are resolved against the
+    folder of ``path`` (the vehicle file), else the working folder.
+    """
+    if not isinstance(doc, dict):
+        raise _err("(file)", "must be a TOML document")
+    allowed = set(SCHEMA) | {"meta", "rotor"}
+    unknown = set(doc) - allowed
+    if unknown:
+        raise _err(sorted(unknown)[0], f"unknown section; allowed: {sorted(allowed)}")
+    meta = _check_meta(doc)
+    base = Path(path).resolve().parent if path is not None else None
+    sources = {}
+    kw = _parse_sections(doc, base, sources)
+    rotors = _parse_rotors(doc.get("rotor"), sources)
     v = Vehicle(name=meta.get("name", "unnamed"), description=meta.get("description", ""),
-                rotors=tuple(rotors), sources=sources, path=path, **kw)
+                rotors=rotors, sources=sources, path=path, **kw)
     _validate_numbers(v)
     return v
 
@@ -358,7 +441,9 @@ def load_vehicle(path: str | Path | None = None) -> Vehicle:
     if not p.is_file():
         raise FileNotFoundError(f"vehicle file not found: {p}")
     try:
-        doc = tomllib.loads(p.read_text())
+        doc = tomllib.loads(p.read_text(encoding="utf-8"))
+    except UnicodeDecodeError:
+        raise ValueError(f"vehicle file {p}: not a text (UTF-8) file") from None
     except tomllib.TOMLDecodeError as e:
         raise ValueError(f"vehicle file {p}: not valid TOML ({e})") from None
     return vehicle_from_dict(doc, path=str(p))
