@@ -53,6 +53,7 @@ def main(argv=None):
         lins = tso.linearize(model, curve)
         t_lin.append(time.perf_counter() - t1)
     n_ok = int(curve.feasible.sum())
+    assert sum(s is not None for s in lins) == n_ok
 
     # ---- baseline: python-control on the NonlinearIOSystem of the same model
     io = tso.as_iosystem(model)

@@ -2,18 +2,33 @@
 
 :func:`linearize` differentiates the model's ``xdot = f(x, u, w, p)`` (the one CasADi model)
 exactly, with CasADi's symbolic Jacobians, and returns a ``control.StateSpace`` with named
-signals.
+signals.  A whole trim curve is linearised in one mapped call of the Jacobian function.
 
 Attitude as a three-parameter error
     The quaternion (4 numbers, unit norm) is replaced by the rotation error ``dtheta`` in body
     axes, ``R = R0 exp(hat(dtheta))``: the state ``(p, v, dtheta, omega, sigma, ...)`` has one
     entry fewer than the model's and the linear model has no spurious mode along the unit-norm
-    constraint.  Its kinematics ``dtheta_dot = omega + dtheta x omega / 2`` are the right-Jacobian
-    expansion of ``Rdot = R hat(omega)`` to the first order in ``dtheta``, which is all a Jacobian
-    at ``dtheta = 0`` sees.  The quaternion is built from ``dtheta`` as
-    ``q = q0 (1, dtheta/2)`` normalised, which agrees with ``q0 exp(dtheta/2)`` to first order.
-    Only trims without turning (``omega0 = 0``) are supported: a steady turn is not an
-    equilibrium of the earth-frame state.
+    constraint.  The quaternion is built from ``dtheta`` as ``q = q0 (1, dtheta/2)`` normalised,
+    which agrees with ``q0 exp(dtheta/2)`` to first order, which is all a Jacobian at
+    ``dtheta = 0`` sees.
+
+Frames: straight flight and steady turns
+    A straight trim (no turn) is linearised in the earth frame (NED).  A steady coordinated turn
+    at rate ``Omega`` (``TrimPoint.turn_rate_dps``) is not an equilibrium of the earth-frame
+    state (the velocity and the attitude rotate), so it is linearised in the *turning frame*:
+    axes that rotate with the turn about the earth down axis at ``Omega``, coinciding with NED
+    at the instant of linearisation, with their origin on the turn's axis.  In that frame the
+    position ``p`` [m] (relative to the turn axis), the velocity ``v`` [m/s], the attitude, the
+    body rates ``omega`` (``R0^T (0, 0, Omega)``, constant), the rotor speeds and any further
+    states are all constant on the turn (only ``p_d`` moves in a climbing turn, as in straight
+    climbing flight).  Its dynamics are the model's plus the frame terms,
+    ``pdot = v - Omega e_z x p``, ``vdot = f_v - Omega e_z x v``,
+    ``qdot = f_q - 1/2 (0, Omega e_z) q``, and in the error state
+    ``dtheta_dot = omega - E^T R0^T Omega e_z + dtheta x (...) / 2`` with ``E = exp(hat(dtheta))``.
+    The turn is flown relative to the air mass; it needs still air (a steady earth wind is not
+    steady in a rotating frame), and wind inputs are then wind components in turning-frame axes.
+    :func:`as_iosystem` with ``turn_rate_dps`` gives the same rotating-frame system as a
+    ``control.NonlinearIOSystem`` with the quaternion state.
 
 Subsets
     ``subset="longitudinal"`` keeps the motion in the plane of symmetry (body x-z; north-down for
@@ -34,85 +49,193 @@ Motor states
 """
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
 import casadi as ca
 import numpy as np
 
 import tailsitter_opt.model.attitude as att
-from tailsitter_opt.analysis.trim import TrimCurve, TrimPoint, _model_of
+from tailsitter_opt._backend import BoundedCache, to_jsonable
+from tailsitter_opt.analysis.trim import TrimCurve, TrimPoint
+from tailsitter_opt.model.dynamics import as_model
 
-__all__ = ["linearize", "as_iosystem", "modal_analysis", "ModalAnalysis",
-           "attitude_error_maps", "eigenvalues_along_curve"]
+__all__ = ["linearize", "as_iosystem", "modal_analysis", "ModalAnalysis", "LinearSettings",
+           "attitude_error_maps", "error_state_names", "eigenvalues_along_curve"]
 
-_LIN_CACHE: dict = {}
+_LIN_CACHE = BoundedCache(8)
+_TURN_F_CACHE = BoundedCache(8)
+_SUBSETS = ("full", "longitudinal", "lateral")
+_EXTRA_OUTPUTS = ("airspeed", "alpha", "beta")
+_TURNS = False
 
 
-def _lin_function(model):
-    """CasADi Function (x0, u0, w0, p) -> (A, B, Bw, C, D, Dw) on the attitude-error state."""
-    hit = _LIN_CACHE.get(id(model))
-    if hit is not None and hit[0] is model:
-        return hit[1]
-    nx, nu = model.nx, model.nu
-    ne = nx - 1
-    x0 = ca.SX.sym("x0", nx)
-    u = ca.SX.sym("u", nu)
-    w = ca.SX.sym("w", 3)
-    p = ca.SX.sym("p", model.np)
-    dz = ca.SX.sym("dz", ne)
-    dth = dz[6:9]
-    qe = ca.vertcat(1, dth / 2)
-    q = att.quat_multiply(x0[6:10], qe)
-    q = q / ca.norm_2(q)
-    x = ca.vertcat(x0[0:6] + dz[0:6], q, x0[10:] + dz[9:])
-    xd = model.f(x, u, w, p)
-    om = x[10:13]
-    fz = ca.vertcat(xd[0:6], om + 0.5 * ca.cross(dth, om), xd[10:])
-    outs = model.outputs(x, u, w, p)
-    on = model.output_names
-    yx = ca.vertcat(outs[on.index("airspeed")], outs[on.index("alpha")], outs[on.index("beta")])
-    y = ca.vertcat(dz, yx)
-    mats = [ca.jacobian(fz, dz), ca.jacobian(fz, u), ca.jacobian(fz, w),
-            ca.jacobian(y, dz), ca.jacobian(y, u), ca.jacobian(y, w)]
-    zero = ca.DM.zeros(ne)
-    mats = [ca.substitute(M, dz, zero) for M in mats]
-    F = ca.Function("linearize", [x0, u, w, p], mats, ["x0", "u0", "w0", "p"], ["A", "B", "Bw", "C", "D", "Dw"])
-    _LIN_CACHE[id(model)] = (model, F)
-    return F
+@dataclass(frozen=True)
+class LinearSettings:
+    """What :func:`linearize` keeps.
+
+    Parameters
+    ----------
+    subset : {"full", "longitudinal", "lateral"}
+        Which motion to keep (see the module docstring).
+    motor_states : bool
+        Keep the rotor speeds as states [rad/s]; if False they are residualised quasi-statically.
+    position : bool
+        Keep the position states [m] (pure integrators of the velocity).
+    wind_inputs : bool
+        Append the wind NED [m/s] as inputs ``wind_n, wind_e, wind_d``.
+    name : str, optional
+        System name.
+    """
+    subset: str = "full"
+    motor_states: bool = True
+    position: bool = True
+    wind_inputs: bool = False
+    name: str | None = None
+
+    def __post_init__(self):
+        if self.subset not in _SUBSETS:
+            raise ValueError(f"subset must be 'full', 'longitudinal' or 'lateral', got {self.subset!r}")
+
+
+# ---------------------------------------------------------------------------------------------
+# The error state (quaternion -> dtheta), from the model's layout
+# ---------------------------------------------------------------------------------------------
+@dataclass(frozen=True)
+class _ErrorLayout:
+    """Index maps between the model state ``x`` and the attitude-error state ``dz``."""
+    nx: int
+    q: slice          # quaternion in x
+    pos: slice        # position in x (and in dz: it comes before the quaternion)
+    vel: slice        # velocity in x (and in dz)
+    omega_x: slice    # body rates in x
+
+    @classmethod
+    def of(cls, model):
+        lay = model.layout
+        if not (lay.position.stop <= lay.quaternion.start and lay.velocity.stop <= lay.quaternion.start):
+            raise ValueError("the attitude-error state needs position and velocity before the quaternion")
+        return cls(lay.nx, lay.quaternion, lay.position, lay.velocity, lay.omega)
+
+    @property
+    def ne(self) -> int:
+        return self.nx - 1
+
+    @property
+    def head(self) -> slice:      # entries before the quaternion (same in x and dz)
+        return slice(0, self.q.start)
+
+    @property
+    def dtheta(self) -> slice:    # the attitude error in dz
+        return slice(self.q.start, self.q.start + 3)
+
+    @property
+    def tail_x(self) -> slice:    # entries after the quaternion in x
+        return slice(self.q.stop, self.nx)
+
+    @property
+    def tail_e(self) -> slice:    # the same entries in dz
+        return slice(self.q.start + 3, self.ne)
+
+    def to_e(self, i: int) -> int:
+        """Index in dz of model-state index ``i`` (not a quaternion entry)."""
+        return i if i < self.q.start else i - 1
 
 
 def error_state_names(model):
-    """Names of the attitude-error state: the model's with ``q_w..q_z`` -> ``dtheta_x..z``."""
-    s = model.state_names
-    return s[0:6] + ["dtheta_x", "dtheta_y", "dtheta_z"] + s[10:]
+    """Names of the attitude-error state: the model's with ``q_w..q_z`` -> ``dtheta_x..z``.
+
+    Parameters
+    ----------
+    model : Model
+
+    Returns
+    -------
+    list of str
+    """
+    el = _ErrorLayout.of(model)
+    s = list(model.state_names)
+    return s[el.head] + ["dtheta_x", "dtheta_y", "dtheta_z"] + s[el.tail_x]
+
+
+def _lin_function(model):
+    """CasADi Function (x0, u0, w0, p, Omega) -> (A, B, Bw, C, D, Dw) on the attitude-error
+    state, in the frame turning at ``Omega`` [rad/s] about earth down (0: the earth frame)."""
+    return _LIN_CACHE.get_or_build(id(model), lambda: (model, _build_lin_function(model)))[1]
+
+
+def _build_lin_function(model):
+    el = _ErrorLayout.of(model)
+    x0 = ca.SX.sym("x0", model.nx)
+    u = ca.SX.sym("u", model.nu)
+    w = ca.SX.sym("w", 3)
+    p = ca.SX.sym("p", model.np)
+    Om = ca.SX.sym("Omega")
+    dz = ca.SX.sym("dz", el.ne)
+    dth = dz[el.dtheta]
+    qe = ca.vertcat(1, dth / 2)
+    qe = qe / ca.norm_2(qe)
+    q = att.quat_multiply(x0[el.q], qe)
+    x = ca.vertcat(x0[el.head] + dz[el.head], q, x0[el.tail_x] + dz[el.tail_e])
+    xd = model.f(x, u, w, p)
+    om_e = ca.vertcat(0, 0, Om)
+    om = x[el.omega_x]
+    # body rate of the turning frame, seen in the perturbed body axes: E^T R0^T Omega e_z
+    om_ref = att.quat_to_dcm(qe).T @ (att.quat_to_dcm(x0[el.q]).T @ om_e)
+    rel = om - om_ref
+    head = xd[el.head]
+    head[el.pos] = head[el.pos] - ca.cross(om_e, x[el.pos])
+    head[el.vel] = head[el.vel] - ca.cross(om_e, x[el.vel])
+    fz = ca.vertcat(head, rel + 0.5 * ca.cross(dth, rel), xd[el.tail_x])
+    outs = model.outputs(x, u, w, p)
+    on = model.output_names
+    y = ca.vertcat(dz, *[outs[on.index(k)] for k in _EXTRA_OUTPUTS])
+    mats = [ca.jacobian(fz, dz), ca.jacobian(fz, u), ca.jacobian(fz, w),
+            ca.jacobian(y, dz), ca.jacobian(y, u), ca.jacobian(y, w)]
+    zero = ca.DM.zeros(el.ne)
+    mats = [ca.substitute(M, dz, zero) for M in mats]
+    return ca.Function("linearize", [x0, u, w, p, Om], mats, ["x0", "u0", "w0", "p", "Omega"],
+                       ["A", "B", "Bw", "C", "D", "Dw"])
 
 
 def attitude_error_maps(model, x0):
     """Linear maps between the quaternion state and the attitude-error state at ``x0``.
 
-    Returns ``(G, H)``: ``G = dx/dz`` (nx x nx-1) and ``H = dz/dx`` (nx-1 x nx) with ``H G = I``,
-    so that a quaternion-state Jacobian ``A_x`` (e.g. from finite differences) maps to the error
-    state as ``H A_x G`` (exact for trims with zero body rates).
+    Parameters
+    ----------
+    model : Model
+    x0 : array_like (nx,)
+        The state of the linearisation (its quaternion is used).
+
+    Returns
+    -------
+    G, H : ndarray
+        ``G = dx/dz`` (nx x nx-1) and ``H = dz/dx`` (nx-1 x nx) with ``H G = I``, so that a
+        quaternion-state Jacobian ``A_x`` (e.g. from finite differences) maps to the error
+        state as ``H A_x G`` (exact at an equilibrium of the system differentiated, e.g. a
+        straight trim in the earth frame or a turn in the turning frame).
     """
+    el = _ErrorLayout.of(model)
     x0 = np.asarray(x0, float).ravel()
     nx = model.nx
-    q0 = x0[6:10]
+    q0 = x0[el.q]
     G = np.zeros((nx, nx - 1))
     H = np.zeros((nx - 1, nx))
-    for i in range(6):
+    for i in range(*el.head.indices(nx)):
         G[i, i] = H[i, i] = 1.0
+    qs, ds = el.q.start, el.dtheta.start
     for k in range(3):
         e = np.zeros(4)
         e[1 + k] = 0.5
-        G[6:10, 6 + k] = att.quat_multiply(q0, e)
+        G[qs:qs + 4, ds + k] = att.quat_multiply(q0, e)
     # dtheta = 2 vec(q0^* dq) to first order
     qc = att.quat_conjugate(q0)
     for j in range(4):
         e = np.zeros(4)
         e[j] = 1.0
-        H[6:9, 6 + j] = 2.0 * np.asarray(att.quat_multiply(qc, e))[1:]
-    for i in range(10, nx):
-        G[i, i - 1] = H[i - 1, i] = 1.0
+        H[ds:ds + 3, qs + j] = 2.0 * np.asarray(att.quat_multiply(qc, e))[1:]
+    for i in range(*el.tail_x.indices(nx)):
+        G[i, el.to_e(i)] = H[el.to_e(i), i] = 1.0
     return G, H
 
 
@@ -136,6 +259,178 @@ def _mirror_pairs(vehicle):
     return pairs
 
 
+# ---------------------------------------------------------------------------------------------
+# Stages: checks -> Jacobians (one mapped call) -> subset basis -> selection -> residualisation
+# ---------------------------------------------------------------------------------------------
+@dataclass(frozen=True)
+class _Lin:
+    """A linear model with named signals, between the stages of :func:`linearize`."""
+    A: np.ndarray
+    B: np.ndarray
+    Bw: np.ndarray
+    C: np.ndarray
+    D: np.ndarray
+    Dw: np.ndarray
+    states: list
+    inputs: list
+    extra_outputs: list
+
+    @property
+    def outputs(self):
+        return self.states + self.extra_outputs
+
+
+def _check_point(model, tp):
+    if not isinstance(tp, TrimPoint):
+        raise TypeError(f"trim_point must be a TrimPoint or TrimCurve, got {type(tp).__name__}")
+    if not tp.feasible:
+        raise ValueError(f"trim point at pitch {tp.pitch_deg} deg is infeasible ({tp.reason}); nothing to linearise")
+    if tp.state.size != model.nx:
+        raise ValueError(f"trim_point has {tp.state.size} states, the model {model.nx}: "
+                         "was it solved on another model?")
+    if tp.turn_rate_dps != 0 and not _TURNS:
+        raise ValueError("trim_point: linearisation about a steady turn (turn_rate_dps != 0) is not supported "
+                         "(a turn is not an equilibrium of the earth-frame state)")
+    if tp.turn_rate_dps != 0 and np.any(np.asarray(tp.wind_ned) != 0):
+        raise ValueError("trim_point: a steady turn in wind is not steady in the turning frame; "
+                         "linearise turns in still air (wind_ned = 0)")
+
+
+def _turn_state(model, tp):
+    """The trim state in the turning frame: the position on the turn's radius (zero if straight)."""
+    x = np.array(tp.state, float)
+    if tp.turn_rate_dps == 0:
+        return x
+    om_e = np.array([0.0, 0.0, tp.turn_rate])
+    lay = model.layout
+    v = x[lay.velocity]
+    r = np.cross(v, om_e) / tp.turn_rate ** 2     # horizontal offset from the turn axis [m]
+    pos = x[lay.position]
+    pos[:2] = r[:2]
+    x[lay.position] = pos
+    return x
+
+
+def _jacobians(model, points):
+    """(A, B, Bw, C, D, Dw) per point, from one mapped call of the Jacobian function."""
+    F = _lin_function(model)
+    N = len(points)
+    X = np.column_stack([_turn_state(model, tp) for tp in points])
+    U = np.column_stack([tp.input for tp in points])
+    W = np.column_stack([tp.wind_ned for tp in points])
+    Pm = np.column_stack([tp.params for tp in points]) if model.np else np.zeros((0, N))
+    Om = np.array([[tp.turn_rate for tp in points]])
+    res = (F if N == 1 else F.map(N))(X, U, W, Pm, Om)
+    mats = []
+    for M in res:
+        a = np.asarray(M)
+        r, c = a.shape[0], a.shape[1] // N
+        mats.append(a.reshape(r, N, c).transpose(1, 0, 2))
+    return [tuple(m[k] for m in mats) for k in range(N)]
+
+
+def _full(model, mats) -> _Lin:
+    snames = error_state_names(model)
+    return _Lin(*mats, states=snames, inputs=list(model.input_names), extra_outputs=list(_EXTRA_OUTPUTS))
+
+
+def _check_symmetric(tp, subset):
+    if abs(tp.roll_deg) > 1e-6 or (np.isfinite(tp.sideslip_deg) and abs(tp.sideslip_deg) > 1e-6) \
+            or abs(tp.wind_ned[1]) > 0 or abs(tp.yaw_deg) > 1e-6:
+        raise ValueError(f"subset={subset!r} needs a symmetric trim (roll, yaw, sideslip and side wind "
+                         f"zero); this one has roll {tp.roll_deg:.3g} deg, yaw {tp.yaw_deg:.3g} deg, "
+                         f"sideslip {tp.sideslip_deg:.3g} deg")
+
+
+def _mirror_basis(model, lin: _Lin) -> tuple:
+    """Rotor speeds and duties as mirror-pair sums and differences.
+
+    Returns the transformed model and the names of the symmetric and antisymmetric rotor
+    states and inputs, and of the further states."""
+    n = model.layout.n_rotors
+    pairs = _mirror_pairs(model.vehicle)
+    el = _ErrorLayout.of(model)
+    s0 = el.to_e(model.layout.rotor_speed.start)
+    T = np.zeros((n, n))
+    sn, an, su, au = [], [], [], []
+    for k, (i, j) in enumerate(pairs):
+        T[k, i] = T[k, j] = 0.5
+        T[len(pairs) + k, i], T[len(pairs) + k, j] = 0.5, -0.5
+        tag = f"{i + 1}{j + 1}"
+        sn.append(f"sigma_sym_{tag}")
+        an.append(f"sigma_anti_{tag}")
+        su.append(f"pwm_sym_{tag}")
+        au.append(f"pwm_anti_{tag}")
+    Ti = np.linalg.inv(T)
+    S = np.eye(len(lin.states))
+    S[s0:s0 + n, s0:s0 + n] = T
+    Si = np.linalg.inv(S)
+    So = np.eye(len(lin.outputs))
+    So[s0:s0 + n, s0:s0 + n] = T
+    states = lin.states[:s0] + sn + an + lin.states[s0 + n:]
+    out = _Lin(S @ lin.A @ Si, S @ lin.B @ Ti, S @ lin.Bw, So @ lin.C @ Si, So @ lin.D @ Ti, So @ lin.Dw,
+               states=states, inputs=su + au, extra_outputs=lin.extra_outputs)
+    return out, sn, an, su, au, states[s0 + n:]
+
+
+def _subset(model, tp, lin: _Lin, settings: LinearSettings) -> _Lin:
+    """Keep the requested motion (and drop the positions if asked)."""
+    if settings.subset == "full":
+        keep, keep_u, keep_y = list(lin.states), list(lin.inputs), list(lin.extra_outputs)
+    else:
+        _check_symmetric(tp, settings.subset)
+        lin, sn, an, su, au, further = _mirror_basis(model, lin)
+        if settings.subset == "longitudinal":
+            keep = ["p_n", "p_d", "v_n", "v_d", "dtheta_y", "omega_y"] + sn
+            keep_u, keep_y = su, ["airspeed", "alpha"]
+        else:
+            keep = ["p_e", "v_e", "dtheta_x", "dtheta_z", "omega_x", "omega_z"] + an
+            keep_u, keep_y = au, ["beta"]
+        keep += list(further)  # further states (effects) stay with both
+    if not settings.position:
+        keep = [s for s in keep if s not in ("p_n", "p_e", "p_d")]
+    ix = [lin.states.index(s) for s in keep]
+    iu = [lin.inputs.index(s) for s in keep_u]
+    outs = lin.outputs
+    iy = ix + [outs.index(s) for s in keep_y]
+    return _Lin(lin.A[np.ix_(ix, ix)], lin.B[np.ix_(ix, iu)], lin.Bw[ix, :], lin.C[np.ix_(iy, ix)],
+                lin.D[np.ix_(iy, iu)], lin.Dw[iy, :], states=keep, inputs=keep_u, extra_outputs=keep_y)
+
+
+def _residualise_rotors(lin: _Lin) -> _Lin:
+    """Rotor speeds at their quasi-static value (singular perturbation, see the module docstring)."""
+    r = [k for k, s in enumerate(lin.states) if s.startswith("sigma_")]
+    o = [k for k in range(len(lin.states)) if k not in r]
+    A22inv = np.linalg.inv(lin.A[np.ix_(r, r)])
+    A12, A21 = lin.A[np.ix_(o, r)], lin.A[np.ix_(r, o)]
+    C12 = lin.C[:, r]
+    yk = [k for k in range(lin.C.shape[0]) if k >= len(lin.states) or k in o]
+    return _Lin(lin.A[np.ix_(o, o)] - A12 @ A22inv @ A21,
+                lin.B[o] - A12 @ A22inv @ lin.B[r],
+                lin.Bw[o] - A12 @ A22inv @ lin.Bw[r],
+                (lin.C[:, o] - C12 @ A22inv @ A21)[yk],
+                (lin.D - C12 @ A22inv @ lin.B[r])[yk],
+                (lin.Dw - C12 @ A22inv @ lin.Bw[r])[yk],
+                states=[lin.states[k] for k in o], inputs=lin.inputs, extra_outputs=lin.extra_outputs)
+
+
+def _statespace(model, tp, lin: _Lin, settings: LinearSettings):
+    import control
+    B, D, inputs = lin.B, lin.D, list(lin.inputs)
+    if settings.wind_inputs:
+        B, D = np.hstack([B, lin.Bw]), np.hstack([D, lin.Dw])
+        inputs += list(model.disturbance_names)
+    nm = settings.name or f"tailsitter_{settings.subset}_pitch{tp.pitch_deg:g}"
+    return control.ss(lin.A, B, lin.C, D, states=list(lin.states), inputs=inputs, outputs=lin.outputs, name=nm)
+
+
+def _assemble(model, tp, mats, settings: LinearSettings):
+    lin = _subset(model, tp, _full(model, mats), settings)
+    if not settings.motor_states:
+        lin = _residualise_rotors(lin)
+    return _statespace(model, tp, lin, settings)
+
+
 def linearize(vehicle, trim_point, *, subset: str = "full", motor_states: bool = True,
               position: bool = True, wind_inputs: bool = False, name: str | None = None):
     """Linear model about a trim point, from the model's exact Jacobians.
@@ -145,7 +440,8 @@ def linearize(vehicle, trim_point, *, subset: str = "full", motor_states: bool =
     vehicle : Vehicle or Model
         The same vehicle/model the trim was solved on.
     trim_point : TrimPoint or TrimCurve
-        A feasible trim without turning.  A TrimCurve gives a list (``None`` for infeasible points).
+        A feasible trim; a steady turn is linearised in the turning frame (module docstring).
+        A TrimCurve gives a list (``None`` for infeasible points), from one mapped Jacobian call.
     subset : {"full", "longitudinal", "lateral"}
         Which motion to keep (see the module docstring).
     motor_states : bool
@@ -159,139 +455,89 @@ def linearize(vehicle, trim_point, *, subset: str = "full", motor_states: bool =
 
     Returns
     -------
-    control.StateSpace
+    control.StateSpace or list
         States ``p_n..p_d`` [m], ``v_n..v_d`` [m/s], ``dtheta_x..z`` [rad] (body-axis attitude
         error), ``omega_x..z`` [rad/s], rotor speeds [rad/s] (deviations from the trim); inputs the
         duty deviations [-] (and wind [m/s]); outputs the states and ``airspeed`` [m/s],
-        ``alpha``, ``beta`` [rad].
+        ``alpha``, ``beta`` [rad].  For a TrimCurve, a list of these (``None`` where infeasible).
+
+    Raises
+    ------
+    ValueError
+        An infeasible trim point, a turn in wind, an unknown subset or a subset of an
+        asymmetric trim.
     """
+    settings = LinearSettings(subset, motor_states, position, wind_inputs, name)
+    model = as_model(vehicle)
     if isinstance(trim_point, TrimCurve):
-        return [linearize(vehicle, tp, subset=subset, motor_states=motor_states, position=position,
-                          wind_inputs=wind_inputs, name=name) if tp.feasible else None for tp in trim_point]
-    if not isinstance(trim_point, TrimPoint):
-        raise TypeError(f"trim_point must be a TrimPoint or TrimCurve, got {type(trim_point).__name__}")
-    if subset not in ("full", "longitudinal", "lateral"):
-        raise ValueError(f"subset must be 'full', 'longitudinal' or 'lateral', got {subset!r}")
-    if not trim_point.feasible:
-        raise ValueError(f"trim point at pitch {trim_point.pitch_deg} deg is infeasible ({trim_point.reason}); "
-                         "nothing to linearise")
-    if abs(trim_point.turn_rate_dps) > 0:
-        raise ValueError("trim_point: linearisation about a steady turn (turn_rate_dps != 0) is not supported "
-                         "(a turn is not an equilibrium of the earth-frame state)")
-    model = _model_of(vehicle)
-    if trim_point.state.size != model.nx:
-        raise ValueError(f"trim_point has {trim_point.state.size} states, the model {model.nx}: "
-                         "was it solved on another model?")
-    A, B, Bw, C, D, Dw = (np.asarray(M) for M in _lin_function(model)(
-        trim_point.state, trim_point.input, trim_point.wind_ned, trim_point.params))
-    return _assemble(model, trim_point, A, B, Bw, C, D, Dw, subset, motor_states, position, wind_inputs, name)
-
-
-def _assemble(model, tp, A, B, Bw, C, D, Dw, subset, motor_states, position, wind_inputs, name):
-    import control
-    n = model.nu
-    snames = error_state_names(model)
-    inames = list(model.input_names)
-    onames = snames + ["airspeed", "alpha", "beta"]
-    nz = len(snames)
-    sig0 = 12  # first rotor speed in the error state
-    if subset != "full":
-        if abs(tp.roll_deg) > 1e-6 or (np.isfinite(tp.sideslip_deg) and abs(tp.sideslip_deg) > 1e-6) \
-                or abs(tp.wind_ned[1]) > 0 or abs(tp.yaw_deg) > 1e-6:
-            raise ValueError(f"subset={subset!r} needs a symmetric trim (roll, yaw, sideslip and side wind "
-                             f"zero); this one has roll {tp.roll_deg:.3g} deg, yaw {tp.yaw_deg:.3g} deg, "
-                             f"sideslip {tp.sideslip_deg:.3g} deg")
-        pairs = _mirror_pairs(model.vehicle)
-        T = np.zeros((n, n))
-        sn, an, sin_, ain = [], [], [], []
-        for k, (i, j) in enumerate(pairs):
-            T[k, i] = T[k, j] = 0.5
-            T[len(pairs) + k, i], T[len(pairs) + k, j] = 0.5, -0.5
-            sn.append(f"sigma_sym_{i + 1}{j + 1}")
-            an.append(f"sigma_anti_{i + 1}{j + 1}")
-            sin_.append(f"pwm_sym_{i + 1}{j + 1}")
-            ain.append(f"pwm_anti_{i + 1}{j + 1}")
-        Ti = np.linalg.inv(T)
-        S = np.eye(nz)
-        S[sig0:sig0 + n, sig0:sig0 + n] = T
-        Si = np.linalg.inv(S)
-        So = np.eye(len(onames))
-        So[sig0:sig0 + n, sig0:sig0 + n] = T
-        A, B, Bw = S @ A @ Si, S @ B @ Ti, S @ Bw
-        C, D = So @ C @ Si, So @ D @ Ti
-        Dw = So @ Dw
-        snames = snames[:sig0] + sn + an + snames[sig0 + n:]
-        onames = snames + ["airspeed", "alpha", "beta"]
-        inames = sin_ + ain
-        if subset == "longitudinal":
-            keep = ["p_n", "p_d", "v_n", "v_d", "dtheta_y", "omega_y"] + sn
-            keep_u = sin_
-            keep_y_extra = ["airspeed", "alpha"]
-        else:
-            keep = ["p_e", "v_e", "dtheta_x", "dtheta_z", "omega_x", "omega_z"] + an
-            keep_u = ain
-            keep_y_extra = ["beta"]
-        keep += [s for s in snames[sig0 + n:]]  # further states (effects) stay with both
-    else:
-        keep = list(snames)
-        keep_u = list(inames)
-        keep_y_extra = ["airspeed", "alpha", "beta"]
-    if not position:
-        keep = [s for s in keep if s not in ("p_n", "p_e", "p_d")]
-    ix = [snames.index(s) for s in keep]
-    iu = [inames.index(s) for s in keep_u]
-    iy = ix + [onames.index(s) for s in keep_y_extra]
-    A2, B2, Bw2 = A[np.ix_(ix, ix)], B[np.ix_(ix, iu)], Bw[ix, :]
-    C2 = C[np.ix_(iy, ix)]
-    D2, Dw2 = D[np.ix_(iy, iu)], Dw[iy, :]
-    states = keep
-    if not motor_states:
-        r = [k for k, s in enumerate(states) if s.startswith("sigma_")]
-        o = [k for k in range(len(states)) if k not in r]
-        A22inv = np.linalg.inv(A2[np.ix_(r, r)])
-        A12, A21 = A2[np.ix_(o, r)], A2[np.ix_(r, o)]
-        An = A2[np.ix_(o, o)] - A12 @ A22inv @ A21
-        Bn = B2[o] - A12 @ A22inv @ B2[r]
-        Bwn = Bw2[o] - A12 @ A22inv @ Bw2[r]
-        C12 = C2[:, r]
-        Cn = C2[:, o] - C12 @ A22inv @ A21
-        Dn = D2 - C12 @ A22inv @ B2[r]
-        Dwn = Dw2 - C12 @ A22inv @ Bw2[r]
-        yk = [k for k in range(C2.shape[0]) if k >= len(states) or k in o]
-        A2, B2, Bw2, C2, D2, Dw2 = An, Bn, Bwn, Cn[yk], Dn[yk], Dwn[yk]
-        states = [states[k] for k in o]
-    outputs = states + keep_y_extra
-    inputs = [inames[k] for k in iu]
-    if wind_inputs:
-        B2 = np.hstack([B2, Bw2])
-        D2 = np.hstack([D2, Dw2])
-        inputs = inputs + list(model.disturbance_names)
-    nm = name or f"tailsitter_{subset}_pitch{tp.pitch_deg:g}"
-    return control.ss(A2, B2, C2, D2, states=states, inputs=inputs, outputs=outputs, name=nm)
+        ok = [tp for tp in trim_point if tp.feasible]
+        for tp in ok:
+            _check_point(model, tp)
+        mats = iter(_jacobians(model, ok) if ok else [])
+        return [_assemble(model, tp, next(mats), settings) if tp.feasible else None for tp in trim_point]
+    _check_point(model, trim_point)
+    return _assemble(model, trim_point, _jacobians(model, [trim_point])[0], settings)
 
 
 # ---------------------------------------------------------------------------------------------
-def as_iosystem(vehicle, *, p=None, name: str = "tailsitter"):
+def _turn_f(model):
+    """CasADi Function (x, u, w, p, Omega) -> xdot of the model in the frame turning at Omega."""
+    def build():
+        lay = model.layout
+        x, u, w, p = (ca.SX.sym(k, n) for k, n in (("x", model.nx), ("u", model.nu), ("w", 3), ("p", model.np)))
+        Om = ca.SX.sym("Omega")
+        om_e = ca.vertcat(0, 0, Om)
+        xd = model.f(x, u, w, p)
+        xd[lay.position] = xd[lay.position] - ca.cross(om_e, x[lay.position])
+        xd[lay.velocity] = xd[lay.velocity] - ca.cross(om_e, x[lay.velocity])
+        xd[lay.quaternion] = xd[lay.quaternion] - 0.5 * att.quat_multiply(ca.vertcat(0, om_e), x[lay.quaternion])
+        return model, ca.Function("f_turning", [x, u, w, p, Om], [xd], ["x", "u", "w", "p", "Omega"], ["xdot"])
+    return _TURN_F_CACHE.get_or_build(id(model), build)[1]
+
+
+def as_iosystem(vehicle, *, p=None, name: str = "tailsitter", turn_rate_dps: float = 0.0):
     """The nonlinear model as a ``control.NonlinearIOSystem``.
 
-    States are the model's (quaternion attitude, :attr:`Model.state_names`), inputs the four
-    duties and the wind NED (``wind_n, wind_e, wind_d``) [m/s], outputs the states.  The update
-    function calls the model's CasADi function ``f``; ``params={"p": ...}`` sets effect
-    parameters.
+    Parameters
+    ----------
+    vehicle : Vehicle or Model
+        The vehicle or model.
+    p : array_like, optional
+        Effect parameters (default ``model.p0``); ``params={"p": ...}`` at simulation time
+        overrides them.
+    name : str
+        System name.
+    turn_rate_dps : float
+        0 (default): the earth-frame model.  Otherwise the model in the frame turning at this
+        rate [deg/s] about earth down (module docstring), in which a steady turn is an
+        equilibrium; its wind inputs are in turning-frame axes.
+
+    Returns
+    -------
+    control.NonlinearIOSystem
+        States the model's (quaternion attitude, :attr:`Model.state_names`), inputs the duties
+        and the wind NED (``wind_n, wind_e, wind_d``) [m/s], outputs the states.  The update
+        function calls the model's CasADi function ``f``.
     """
     import control
-    model = _model_of(vehicle)
+    model = as_model(vehicle)
     nu = model.nu
-    f = model.f
+    if not math.isfinite(turn_rate_dps):
+        raise ValueError(f"turn_rate_dps must be finite, got {turn_rate_dps!r}")
     p0 = model.p0 if p is None else np.asarray(p, float).ravel()
+    if turn_rate_dps == 0:
+        f = model.f
+    else:
+        ft, om = _turn_f(model), math.radians(turn_rate_dps)
+        f = lambda x, u, w, pp: ft(x, u, w, pp, om)
 
     def upd(t, x, u, params):
         pp = params.get("p", p0) if params else p0
         return np.asarray(f(x, u[:nu], u[nu:nu + 3], pp)).ravel()
 
     return control.NonlinearIOSystem(upd, None, states=list(model.state_names),
-                      inputs=list(model.input_names) + list(model.disturbance_names),
-                      outputs=list(model.state_names), name=name, params={"p": p0})
+                                     inputs=list(model.input_names) + list(model.disturbance_names),
+                                     outputs=list(model.state_names), name=name, params={"p": p0})
 
 
 # ---------------------------------------------------------------------------------------------
@@ -316,6 +562,7 @@ class ModalAnalysis:
     controllability_rank : int
         Rank of the controllability matrix (from the PBH test: n minus the uncontrollable modes).
     states : list of str
+        State names of the linear model.
     stable : bool
         All eigenvalues in the open left half-plane (tolerance 1e-9 1/s): asymptotic stability.
     stability : str
@@ -335,20 +582,73 @@ class ModalAnalysis:
     stability: str = ""
 
     def table(self) -> str:
+        """One line per eigenvalue: value, natural frequency, damping, controllability, mode."""
         rows = [f"{'eigenvalue [1/s]':>26} {'wn [rad/s]':>10} {'zeta':>7} {'ctrb':>5}  mode"]
         for lam, wn, z, c, nm in zip(self.eigenvalues, self.wn, self.zeta, self.controllable, self.names):
             rows.append(f"{lam.real:12.4f} {lam.imag:+12.4f}j {wn:10.4f} {z:7.3f} {str(bool(c)):>5}  {nm}")
         return "\n".join(rows)
 
     def to_dict(self) -> dict:
-        def fin(v):
-            return None if not np.isfinite(v) else float(v)
-        return {"eigenvalues": [[float(l.real), float(l.imag)] for l in self.eigenvalues],
-                "modes": [{"eigenvalue": [float(l.real), float(l.imag)], "wn_rad_s": fin(w), "zeta": fin(z),
-                           "name": nm, "controllable": bool(c)}
-                          for l, w, z, nm, c in zip(self.eigenvalues, self.wn, self.zeta, self.names, self.controllable)],
-                "controllability_rank": self.controllability_rank, "n_states": len(self.states),
-                "stable": self.stable, "stability": self.stability}
+        """JSON-ready dict: eigenvalues as [re, im], the modes, controllability and stability."""
+        return to_jsonable({
+            "eigenvalues": [[float(l.real), float(l.imag)] for l in self.eigenvalues],
+            "modes": [{"eigenvalue": [float(l.real), float(l.imag)], "wn_rad_s": w, "zeta": z,
+                       "name": nm, "controllable": bool(c)}
+                      for l, w, z, nm, c in zip(self.eigenvalues, self.wn, self.zeta, self.names, self.controllable)],
+            "controllability_rank": self.controllability_rank, "n_states": len(self.states),
+            "stable": self.stable, "stability": self.stability})
+
+    def summary(self) -> str:
+        """A few lines: stability, controllability and the least damped modes."""
+        lines = [f"{len(self.states)} states, {self.stability}; controllability rank {self.controllability_rank}"]
+        order = np.argsort(-self.eigenvalues.real)
+        for k in [k for k in order if self.eigenvalues[k].imag >= 0][:3]:
+            lam = self.eigenvalues[k]
+            lines.append(f"  {lam.real:+.4f} {lam.imag:+.4f}j 1/s  {self.names[k]}")
+        return "\n".join(lines)
+
+    def plot(self, ax=None):
+        """Eigenvalues in the complex plane (see :func:`tailsitter_opt.plots.trim.plot_modes`)."""
+        from tailsitter_opt.plots.trim import plot_modes
+        return plot_modes(self, ax=ax)
+
+
+def _participation(lam, V):
+    try:
+        W = np.linalg.inv(V)  # rows: left eigenvectors
+        P = np.abs(V * W.T)   # P[i, k] state i in mode k
+    except np.linalg.LinAlgError:
+        P = np.abs(V)
+    P = (P / np.maximum(P.sum(axis=0, keepdims=True), 1e-300)).T
+    for k in range(len(lam)):  # a conjugate pair shares one participation vector (exact in theory)
+        if lam[k].imag < 0:
+            j = int(np.argmin(np.abs(lam - np.conj(lam[k]))))
+            P[k] = P[j]
+    return P
+
+
+def _pbh(A, B, lam, pbh_tol):
+    n = A.shape[0]
+    scale = np.linalg.norm(np.hstack([A, B]), 2) if B.size else np.linalg.norm(A, 2)
+    ctrb = np.zeros(n, dtype=bool)
+    for k in range(n):
+        M = np.hstack([A - lam[k] * np.eye(n), B.astype(complex)])
+        s = np.linalg.svd(M, compute_uv=False)
+        ctrb[k] = s[-1] > pbh_tol * max(scale, 1e-300)
+    return ctrb
+
+
+def _stability(lam, names, zero_tol):
+    stable = bool(np.all(lam.real < -zero_tol))
+    zero = np.abs(lam) < 1e-6
+    growing = (lam.real >= -zero_tol) & ~zero
+    if stable:
+        return stable, "asymptotically stable"
+    if not growing.any():
+        return stable, (f"marginally stable ({int(zero.sum())} zero modes: "
+                        f"{', '.join(names[k] for k in np.flatnonzero(zero))})")
+    return stable, (f"unstable ({int(growing.sum())} modes with Re >= 0: "
+                    f"{', '.join(sorted(set(names[k] for k in np.flatnonzero(growing))))})")
 
 
 def modal_analysis(sys, zero_tol: float = 1e-9, pbh_tol: float = 1e-9) -> ModalAnalysis:
@@ -363,6 +663,10 @@ def modal_analysis(sys, zero_tol: float = 1e-9, pbh_tol: float = 1e-9) -> ModalA
     pbh_tol : float
         An eigenvalue is uncontrollable if the smallest singular value of ``[A - lambda I, B]``
         is below ``pbh_tol`` times the norm of ``[A, B]``.
+
+    Returns
+    -------
+    ModalAnalysis
     """
     A, B = np.asarray(sys.A), np.asarray(sys.B)
     n = A.shape[0]
@@ -370,54 +674,44 @@ def modal_analysis(sys, zero_tol: float = 1e-9, pbh_tol: float = 1e-9) -> ModalA
     lam, V = np.linalg.eig(A)
     order = np.lexsort((np.abs(lam.imag), lam.real))
     lam, V = lam[order], V[:, order]
-    try:
-        W = np.linalg.inv(V)  # rows: left eigenvectors
-        P = np.abs(V * W.T)   # P[i, k] state i in mode k
-    except np.linalg.LinAlgError:
-        P = np.abs(V)
-    P = (P / np.maximum(P.sum(axis=0, keepdims=True), 1e-300)).T
+    P = _participation(lam, V)
     wn = np.abs(lam)
     with np.errstate(invalid="ignore", divide="ignore"):
         zeta = np.where(wn > zero_tol, -lam.real / np.where(wn > 0, wn, 1.0), np.nan)
     wn = np.where(wn > zero_tol, wn, 0.0)
-    for k in range(n):  # a conjugate pair shares one participation vector (exact in theory)
-        if lam[k].imag < 0:
-            j = int(np.argmin(np.abs(lam - np.conj(lam[k]))))
-            P[k] = P[j]
     names = []
     for k in range(n):
         pk = P[k]
         idx = [i for i in np.argsort(-pk) if pk[i] >= 0.3 * pk.max()][:3]
         names.append("+".join(states[i] for i in idx))
-    scale = np.linalg.norm(np.hstack([A, B]), 2) if B.size else np.linalg.norm(A, 2)
-    ctrb = np.zeros(n, dtype=bool)
-    for k in range(n):
-        M = np.hstack([A - lam[k] * np.eye(n), B.astype(complex)])
-        s = np.linalg.svd(M, compute_uv=False)
-        ctrb[k] = s[-1] > pbh_tol * max(scale, 1e-300)
-    # controllability rank = n - (number of distinct uncontrollable eigen-directions)
-    rank = int(n - np.count_nonzero(~ctrb))
-    stable = bool(np.all(lam.real < -zero_tol))
-    zero = np.abs(lam) < 1e-6
-    growing = (lam.real >= -zero_tol) & ~zero
-    if stable:
-        stability = "asymptotically stable"
-    elif not growing.any():
-        stability = (f"marginally stable ({int(zero.sum())} zero modes: "
-                     f"{', '.join(names[k] for k in np.flatnonzero(zero))})")
-    else:
-        stability = (f"unstable ({int(growing.sum())} modes with Re >= 0: "
-                     f"{', '.join(sorted(set(names[k] for k in np.flatnonzero(growing))))})")
+    ctrb = _pbh(A, B, lam, pbh_tol)
+    rank = int(n - np.count_nonzero(~ctrb))  # n minus the uncontrollable eigen-directions
+    stable, stability = _stability(lam, names, zero_tol)
     return ModalAnalysis(eigenvalues=lam, wn=wn, zeta=zeta, names=names, participation=P,
                          controllable=ctrb, controllability_rank=rank, states=states, stable=stable,
                          stability=stability)
 
 
 # ---------------------------------------------------------------------------------------------
-
-
 def eigenvalues_along_curve(vehicle, curve, **lin_kw):
-    """(pitch [deg], eigenvalues [1/s]) of the linear models along a trim curve (feasible points)."""
+    """Eigenvalues of the linear models along a trim curve (feasible points only).
+
+    Parameters
+    ----------
+    vehicle : Vehicle or Model
+        The vehicle/model the curve was solved on.
+    curve : TrimCurve
+        The trim curve.
+    **lin_kw
+        Options of :func:`linearize` (``subset``, ``motor_states``, ``position``, ...).
+
+    Returns
+    -------
+    pitches : ndarray
+        Pitch of each feasible point [deg].
+    eigenvalues : list of ndarray
+        Eigenvalues of each linear model [1/s].
+    """
     pitches, eigs = [], []
     for tp, sys_ in zip(curve, linearize(vehicle, curve, **lin_kw)):
         if sys_ is None:
@@ -425,3 +719,4 @@ def eigenvalues_along_curve(vehicle, curve, **lin_kw):
         pitches.append(tp.pitch_deg)
         eigs.append(np.linalg.eigvals(np.asarray(sys_.A)))
     return np.array(pitches), eigs
+

@@ -1,37 +1,47 @@
-"""Steady flight (trim) of the tail-sitter, solved with IPOPT on the symbolic model.
+"""Steady flight (trim) of the tail-sitter, on the symbolic model.
 
-A trim point is a state and four PWM duties for which the model's ``xdot = f(x, u, w, p)``
-(:attr:`tailsitter_opt.Model.f`, the one model) equals the derivative that the requested
-steady motion needs: no linear acceleration (or the centripetal one of a turn), no angular
+A trim point is a state and one PWM duty per rotor for which the model's ``xdot = f(x, u, w, p)``
+(:attr:`tailsitter_opt.Model.f`, the one model) equals the derivative that the requested steady
+motion needs: no linear acceleration (or the centripetal one of a turn), no angular
 acceleration, constant rotor speeds.
 
-The nonlinear program (built once per model, :class:`TrimSolver`)
------------------------------------------------------------------
-NLP parameters ``P`` (changing them needs no rebuild; angles held in degrees)
-    pitch ``theta`` [deg] (ZXY Euler pitch, 90 deg = hover), air-path angle ``gamma`` [deg]
-    (climb positive; equal to the flight-path angle in still air), turn rate ``Omega`` [deg/s]
-    (about earth down, positive = right turn), sideslip ``beta`` [deg], wind NED (3) [m/s],
-    the model's effect parameters.
-Decision variables
-    speed ``V`` [m/s] along the air-path direction ``d = (cos gamma, 0, -sin gamma)`` (north; a
-    negative ``V`` is tail-first flight, which lets IPOPT work with an interior point at hover),
-    roll ``phi`` and yaw ``psi`` [rad] (ZXY), the four PWM duties in [0, 1], the four rotor
-    speeds [rad/s] (scaled by 1/1000 inside the NLP), and any further model states (dynamic
-    currents, effect states), which must then be steady too.
-State built from them
+The trim system (built once per model and condition kind, :class:`TrimSolver`)
+--------------------------------------------------------------------------------
+Parameters ``P`` (changing them needs no rebuild; angles held in degrees)
+    the fixed quantity of the condition: pitch ``theta`` [deg] (ZXY Euler pitch, 90 deg =
+    hover) for a *pitch* condition, or airspeed ``V`` [m/s] for an *airspeed* condition; then
+    air-path angle ``gamma`` [deg] (climb positive; equal to the flight-path angle in still air),
+    turn rate ``Omega`` [deg/s] (about earth down, positive = right turn), sideslip ``beta``
+    [deg], wind NED (3) [m/s], the model's effect parameters.
+Unknowns ``z``
+    the free one of speed ``V`` [m/s] along the air-path direction ``d = (cos gamma, 0, -sin
+    gamma)`` (north; a negative ``V`` is tail-first flight, which lets IPOPT work with an
+    interior point at hover) or pitch ``theta`` [rad]; roll ``phi`` and yaw ``psi`` [rad] (ZXY);
+    one PWM duty per rotor in [0, 1]; one rotor speed per rotor [rad/s] (scaled by 1/1000); and
+    any further model states (dynamic currents, effect states), which must then be steady too.
+State built from them (through ``model.layout``)
     position 0, velocity ``V d + wind``, attitude ``Rz(psi) Rx(phi) Ry(theta)``, body rates
-    ``R^T (0, 0, Omega)`` (a steady turn), the rotor speeds.
-Constraints (all residuals of forces and moments, so that the residual norm has units)
+    ``R^T (0, 0, Omega)`` (a steady turn), the rotor speeds, the further states.
+Equations (all residuals of forces and moments, so that the residual norm has units)
     ``m (vdot - Omega e_z x V d) = 0`` [N]; ``I omegadot = 0`` [N m]; ``I_r sigmadot = 0`` [N m]
     per rotor; ``xdot = 0`` for the further states; and ``(R^T d)_y = sin(beta)``, which makes the
     model's sideslip exactly ``beta`` and stays well posed in hover (it fixes the yaw there).
 Counting
-    eleven equations (3 forces, 3 moments, 4 rotor torques, sideslip) in eleven unknowns (speed,
-    roll, yaw, 4 duties, 4 rotor speeds): the trim is a square system, and for a symmetric flight
-    condition the roll and the differential thrusts come out as zero by symmetry rather than
-    being imposed.  The objective, the battery power over 100 W, therefore does not shape an
-    isolated solution; it only chooses among solutions where several exist (and steers IPOPT
-    toward the low-power branch).
+    ``7 + n`` equations in ``3 + 2 n`` unknowns for ``n`` rotors (plus one of each per further
+    state): for the quadrotor the trim is a square system, and for a symmetric flight condition
+    the roll and the differential thrusts come out as zero by symmetry rather than being imposed.
+
+Two solvers on one system
+    *Newton* (CasADi ``rootfinder``, exact Jacobian) on the square system, by continuation:
+    along a curve each point starts from the extrapolation of its solved neighbours; a single
+    trim walks from hover to the condition.  A root is accepted when it lies strictly inside the
+    bounds below.  *IPOPT* on the same equations as constraints, with the battery power over
+    100 W as objective and the bounds ``|V| <= 60 m/s``, ``|phi| <= 85 deg``, duties in [0, 1]:
+    it takes the points where Newton fails, where a bound is active (a saturated motor: the
+    root lies outside the box, and IPOPT reports the condition infeasible), and every point of
+    a vehicle whose system is not square (``n != 4`` rotors), where the objective chooses among
+    the solutions.  For a square system with an isolated root inside the bounds the two give
+    the same point (tested to 1e-9); ``TrimPoint.solver`` says which one produced a point.
 
 Infeasibility
     A point is flagged ``feasible=False`` with its ``reason`` when IPOPT does not converge (its
@@ -44,6 +54,7 @@ Infeasibility
 from __future__ import annotations
 
 import csv
+import dataclasses
 import math
 import sys
 import time
@@ -54,36 +65,46 @@ import casadi as ca
 import numpy as np
 
 import tailsitter_opt.model.attitude as att
+from tailsitter_opt._backend import BoundedCache, to_jsonable
+from tailsitter_opt.model.dynamics import as_model
 
-__all__ = ["trim", "trim_curve", "TrimPoint", "TrimCurve", "TrimSolver"]
+__all__ = ["trim", "trim_curve", "TrimPoint", "TrimCurve", "TrimSolver", "TrimSettings", "get_solver"]
 
 _V_MAX = 60.0            # [m/s] search limit of the speed
 _PHI_MAX = math.radians(85.0)
 _SIGMA_SCALE = 1000.0    # [rad/s] scaling of the rotor speeds inside the NLP
 _P_REF = 100.0           # [W] scaling of the objective
+_PITCH_LIM = (-30.0, 150.0)   # [deg] accepted pitch of a condition
+_MODES = ("pitch", "airspeed")
+
+#: kept for the deprecated spelling; use :func:`tailsitter_opt.model.dynamics.as_model`
+_model_of = as_model
+
+_SOLVER_CACHE = BoundedCache(8)
 
 
-def _model_of(vehicle_or_model):
-    """A :class:`Model` for a Vehicle (cached per vehicle object) or the Model itself."""
-    from tailsitter_opt.model.dynamics import Model
-    if isinstance(vehicle_or_model, Model):
-        return vehicle_or_model
-    from tailsitter_opt.model.vehicle import Vehicle
-    if not isinstance(vehicle_or_model, Vehicle):
-        raise TypeError(f"vehicle must be a Vehicle or a Model, got {type(vehicle_or_model).__name__}")
-    key = id(vehicle_or_model)
-    hit = _MODEL_CACHE.get(key)
-    if hit is not None and hit[0] is vehicle_or_model:
-        return hit[1]
-    model = Model(vehicle_or_model)
-    if len(_MODEL_CACHE) >= 8:
-        _MODEL_CACHE.pop(next(iter(_MODEL_CACHE)))
-    _MODEL_CACHE[key] = (vehicle_or_model, model)
-    return model
+# ---------------------------------------------------------------------------------------------
+# Settings
+# ---------------------------------------------------------------------------------------------
+@dataclass(frozen=True)
+class TrimSettings:
+    """Options of the trim solvers.
 
-
-_MODEL_CACHE: dict = {}
-_SOLVER_CACHE: dict = {}
+    Parameters
+    ----------
+    residual_tol : float
+        Largest residual force [N] / moment [N m] accepted as a trim.
+    saturation_tol : float
+        A duty within this of 0 or 1 counts as saturated [-].
+    ipopt_options : tuple of (str, value)
+        Extra IPOPT options (``(("print_level", 5),)`` to see its log).
+    newton : bool
+        Solve by Newton continuation first (IPOPT for the rest); False: IPOPT only.
+    """
+    residual_tol: float = 1e-6
+    saturation_tol: float = 1e-3
+    ipopt_options: tuple = ()
+    newton: bool = True
 
 
 # ---------------------------------------------------------------------------------------------
@@ -95,9 +116,11 @@ class TrimPoint:
 
     Attributes
     ----------
-    pitch_deg, flight_path_deg, turn_rate_dps, sideslip_cmd_deg : float
-        The requested condition: pitch [deg], air-path angle [deg], turn rate [deg/s] and
-        sideslip [deg].
+    pitch_deg : float
+        Pitch [deg]: the requested one, or the one found for an airspeed condition (NaN if that
+        is infeasible).
+    flight_path_deg, turn_rate_dps, sideslip_cmd_deg : float
+        The requested air-path angle [deg], turn rate [deg/s] and sideslip [deg].
     wind_ned : ndarray (3,)
         Steady wind [m/s], NED.
     feasible : bool
@@ -105,16 +128,17 @@ class TrimPoint:
     reason : str
         Why not (empty if feasible).
     status : str
-        IPOPT's return status.
+        The solver's return status in IPOPT's words (``"Solve_Succeeded"`` also for a converged
+        Newton solve; ``solver`` says which one solved).
     residual_norm : float
-        Largest residual force [N] or moment [N m] at the solution (NaN if IPOPT failed).
+        Largest residual force [N] or moment [N m] at the solution (NaN if the solver failed).
     airspeed_mps : float
         Airspeed [m/s].
     aoa_deg, sideslip_deg : float
         Angle of attack and sideslip [deg] (NaN in still air, where they are undefined).
     roll_deg, yaw_deg : float
         Roll and yaw [deg] (ZXY) of the trim attitude.
-    thrust_N, rpm, pwm, advance_ratio, current_A : ndarray (4,)
+    thrust_N, rpm, pwm, advance_ratio, current_A : ndarray (n_rotors,)
         Per rotor: thrust [N], speed [rpm], duty [-], advance ratio [-], motor current [A].
     thrust_total_N : float
         Sum of the rotor thrusts [N].
@@ -122,15 +146,19 @@ class TrimPoint:
         Battery-side electrical power [W].
     state, input : ndarray
         The model state ``x`` and input ``u`` of the trim (NaN if infeasible).
-    wind, params : ndarray
-        The wind [m/s] and model parameters the trim was solved with.
+    params : ndarray
+        The model's effect parameters the trim was solved with.
     iterations : int
-        IPOPT iterations.
+        Iterations of the solver that produced the point.
     solve_s : float
         Wall time of the solve [s].
     last_iterate : ndarray
-        IPOPT's final iterate (speed, roll, yaw, duties, rotor speeds/1000, further states),
-        kept also for infeasible points.
+        The solver's final iterate (speed or pitch, roll, yaw, duties, rotor speeds/1000, further
+        states), kept also for infeasible points.
+    solver : str
+        ``"newton"`` or ``"ipopt"``.
+    airspeed_cmd_mps : float
+        The requested airspeed [m/s] of an airspeed condition (NaN for a pitch condition).
     """
     pitch_deg: float
     flight_path_deg: float
@@ -159,9 +187,12 @@ class TrimPoint:
     iterations: int
     solve_s: float
     last_iterate: np.ndarray = field(repr=False)
+    solver: str = "ipopt"
+    airspeed_cmd_mps: float = float("nan")
 
     @property
     def wind(self) -> np.ndarray:
+        """Steady wind NED [m/s] (same as ``wind_ned``)."""
         return self.wind_ned
 
     @property
@@ -170,15 +201,31 @@ class TrimPoint:
         return math.radians(self.turn_rate_dps)
 
     def to_dict(self) -> dict:
-        """JSON-ready dict (NaN -> None; no state vector)."""
-        def c(v):
-            if isinstance(v, np.ndarray):
-                return [None if not np.isfinite(e) else float(e) for e in v.ravel()]
-            if isinstance(v, float) and not math.isfinite(v):
-                return None
-            return v
+        """JSON-ready dict of the fields (NaN -> None), without the state, input, parameter and
+        iterate vectors."""
         skip = {"state", "input", "params", "last_iterate"}
-        return {f.name: c(getattr(self, f.name)) for f in fields(self) if f.name not in skip}
+        return to_jsonable({f.name: getattr(self, f.name) for f in fields(self) if f.name not in skip})
+
+    def summary(self) -> str:
+        """A few lines: the condition, whether it trims, and the main numbers."""
+        cond = (f"pitch {self.pitch_deg:g} deg" if math.isnan(self.airspeed_cmd_mps)
+                else f"airspeed {self.airspeed_cmd_mps:g} m/s")
+        extra = "".join(f", {lab} {v:g} {u}" for lab, v, u in (
+            ("climb", self.flight_path_deg, "deg"), ("turn", self.turn_rate_dps, "deg/s"),
+            ("sideslip", self.sideslip_cmd_deg, "deg")) if v)
+        head = f"trim at {cond}{extra}"
+        if not self.feasible:
+            return f"{head}: infeasible ({self.reason})"
+        return (f"{head}: feasible ({self.solver}, residual {self.residual_norm:.2g})\n"
+                f"  pitch {self.pitch_deg:.3f} deg, airspeed {self.airspeed_mps:.3f} m/s, "
+                f"aoa {self.aoa_deg:.2f} deg, roll {self.roll_deg:.2f} deg\n"
+                f"  thrust {self.thrust_total_N:.3f} N, power {self.power_W:.1f} W, "
+                f"pwm {' '.join(f'{v:.3f}' for v in self.pwm)}")
+
+    def plot(self, ax=None):
+        """Per-rotor thrust and duty (see :func:`tailsitter_opt.plots.trim.plot_trim_point`)."""
+        from tailsitter_opt.plots.trim import plot_trim_point
+        return plot_trim_point(self, ax=ax)
 
 
 _CSV_SCALARS = ["pitch_deg", "flight_path_deg", "turn_rate_dps", "sideslip_cmd_deg", "feasible", "reason",
@@ -189,14 +236,14 @@ _CSV_VECTORS = ["thrust_N", "rpm", "pwm", "advance_ratio", "current_A"]
 
 @dataclass(frozen=True, eq=False)
 class TrimCurve:
-    """Trim points along a sweep of pitch (the paper's Fig. 12).
+    """Trim points along a sweep of pitch (the paper's Fig. 12) or of airspeed.
 
     Attributes
     ----------
     points : tuple of TrimPoint
-        In the order of the requested pitches.
+        In the order of the requested conditions.
     build_s : float
-        Time to build the NLP solver [s] (0 if it was cached).
+        Time to build the solvers [s] (0 if they were cached).
     solve_s : float
         Time for all the solves [s].
     """
@@ -218,34 +265,42 @@ class TrimCurve:
 
     @property
     def pitch_deg(self):
+        """Pitch of each point [deg]."""
         return self._arr("pitch_deg")
 
     @property
     def airspeed_mps(self):
+        """Airspeed of each point [m/s] (NaN where infeasible)."""
         return self._arr("airspeed_mps")
 
     @property
     def thrust_total_N(self):
+        """Total thrust of each point [N]."""
         return self._arr("thrust_total_N")
 
     @property
     def power_W(self):
+        """Battery power of each point [W]."""
         return self._arr("power_W")
 
     @property
     def aoa_deg(self):
+        """Angle of attack of each point [deg]."""
         return self._arr("aoa_deg")
 
     @property
     def feasible(self):
+        """Feasibility of each point (bool array)."""
         return self._arr("feasible").astype(bool)
 
     @property
     def pwm(self):
+        """Duties (n_points, n_rotors) [-]."""
         return np.array([p.pwm for p in self.points])
 
     @property
     def rpm(self):
+        """Rotor speeds (n_points, n_rotors) [rpm]."""
         return np.array([p.rpm for p in self.points])
 
     def minimum_thrust(self):
@@ -257,14 +312,30 @@ class TrimCurve:
         return float(self.pitch_deg[i]), float(self.thrust_total_N[i])
 
     def to_dict(self) -> dict:
-        return {"points": [p.to_dict() for p in self.points], "solve_s": self.solve_s, "build_s": self.build_s}
+        """JSON-ready dict: the points (as :meth:`TrimPoint.to_dict`) and the timings [s]."""
+        return to_jsonable({"points": [p.to_dict() for p in self.points], "solve_s": self.solve_s,
+                            "build_s": self.build_s})
+
+    def summary(self) -> str:
+        """A few lines: how many points trim, the thrust minimum, the infeasible points."""
+        ok = self.feasible
+        lines = [f"trim curve: {int(ok.sum())} of {len(self)} points feasible, solved in {self.solve_s:.3f} s"]
+        if ok.any():
+            th, T = self.minimum_thrust()
+            lines.append(f"  least total thrust {T:.3f} N at pitch {th:g} deg")
+        bad = [p for p in self.points if not p.feasible]
+        if bad:
+            shown = ", ".join(f"{p.pitch_deg:g}" for p in bad[:8]) + (" ..." if len(bad) > 8 else "")
+            lines.append(f"  infeasible at pitch [deg]: {shown} (first: {bad[0].reason})")
+        return "\n".join(lines)
 
     def to_csv(self, path, overwrite: bool = False) -> Path:
         """Write one row per point; refuses to overwrite an existing file unless ``overwrite``."""
         path = Path(path)
         if path.exists() and not overwrite:
             raise FileExistsError(f"{path} exists (use overwrite=True / --force)")
-        head = list(_CSV_SCALARS) + [f"{v}_{i + 1}" for v in _CSV_VECTORS for i in range(4)]
+        n = max((np.asarray(p.pwm).size for p in self.points), default=0)
+        head = list(_CSV_SCALARS) + [f"{v}_{i + 1}" for v in _CSV_VECTORS for i in range(n)]
         with open(path, "w", newline="") as fh:
             wr = csv.writer(fh)
             wr.writerow(head)
@@ -276,229 +347,583 @@ class TrimCurve:
         return path
 
     def plot(self, ax=None, **kw):
-        """Fig. 12: speed and total thrust against pitch (see :func:`tailsitter_opt.plots_trim.plot_trim_curve`)."""
+        """Fig. 12: speed and total thrust against pitch (see
+        :func:`tailsitter_opt.plots.trim.plot_trim_curve`)."""
         from tailsitter_opt.plots.trim import plot_trim_curve
         return plot_trim_curve(self, ax=ax, **kw)
+
+
+# ---------------------------------------------------------------------------------------------
+# The trim system: symbolic stage
+# ---------------------------------------------------------------------------------------------
+@dataclass(frozen=True)
+class _Unknowns:
+    """Where each unknown sits in ``z`` (free speed or pitch, roll, yaw, duties, speeds, further)."""
+    n_rotors: int
+    n_extra: int
+
+    @property
+    def nz(self) -> int:
+        return 3 + 2 * self.n_rotors + self.n_extra
+
+    @property
+    def duty(self) -> slice:
+        return slice(3, 3 + self.n_rotors)
+
+    @property
+    def sigma(self) -> slice:
+        return slice(3 + self.n_rotors, 3 + 2 * self.n_rotors)
+
+    @property
+    def extra(self) -> slice:
+        return slice(3 + 2 * self.n_rotors, self.nz)
+
+
+@dataclass(frozen=True)
+class _System:
+    """The symbolic trim system of one condition kind."""
+    mode: str
+    z: ca.SX
+    P: ca.SX
+    x: ca.SX
+    g: ca.SX
+    power: ca.SX
+    unknowns: _Unknowns
+
+    @property
+    def square(self) -> bool:
+        return self.g.numel() == self.z.numel()
+
+
+def _extra_indices(layout):
+    """State indices of the blocks beyond the rigid body and the rotor speeds."""
+    base = ("position", "velocity", "quaternion", "omega", "rotor_speed")
+    return [i for name in layout.names if name not in base for i in range(*layout.slice(name).indices(layout.nx))]
+
+
+def _build_system(model, mode: str) -> _System:
+    """The residual ``g(z, P)`` and the state ``x(z, P)`` of a pitch or an airspeed condition."""
+    lay, veh = model.layout, model.vehicle
+    n = lay.n_rotors
+    extra_ix = _extra_indices(lay)
+    unk = _Unknowns(n, len(extra_ix))
+    z = ca.SX.sym("z", unk.nz)
+    P = ca.SX.sym("P", 7 + model.np)
+    deg = math.pi / 180.0  # the parameters hold angles in degrees (exact round trip)
+    if mode == "pitch":
+        V, theta = z[0], P[0] * deg
+    else:
+        V, theta = P[0], z[0]
+    phi, psi = z[1], z[2]
+    gam, Om, beta = P[1] * deg, P[2] * deg, P[3] * deg
+    w, pm = P[4:7], P[7:]
+    d = ca.vertcat(ca.cos(gam), 0, -ca.sin(gam))
+    q = att.zxy_to_quat(theta, phi, psi)
+    R = att.quat_to_dcm(q)
+    om_e = ca.vertcat(0, 0, Om)
+    x = ca.SX.zeros(lay.nx)
+    x[lay.velocity] = V * d + w
+    x[lay.quaternion] = q
+    x[lay.omega] = R.T @ om_e
+    x[lay.rotor_speed] = _SIGMA_SCALE * z[unk.sigma]
+    for k, i in enumerate(extra_ix):
+        x[i] = z[unk.extra][k]
+    u = z[unk.duty]
+    xd = model.f(x, u, w, pm)
+    a_req = ca.cross(om_e, V * d)
+    g = ca.vertcat(veh.mass * (xd[lay.velocity] - a_req),
+                   ca.DM(veh.inertia) @ xd[lay.omega],
+                   veh.rotor_inertia * xd[lay.rotor_speed],
+                   xd[extra_ix] if extra_ix else ca.SX.zeros(0),
+                   (R.T @ d)[1] - ca.sin(beta))
+    power = model.outputs(x, u, w, pm)[model.output_names.index("power")]
+    return _System(mode, z, P, x, g, power, unk)
+
+
+# ---------------------------------------------------------------------------------------------
+# The trim system: numeric stage (solvers of one condition kind)
+# ---------------------------------------------------------------------------------------------
+class _Problem:
+    """IPOPT and Newton solvers and the evaluation functions of one :class:`_System`."""
+
+    def __init__(self, model, system: _System, settings: TrimSettings):
+        self.model, self.system, self.settings = model, system, settings
+        z, P, g = system.z, system.P, system.g
+        unk = system.unknowns
+        nlp = {"x": z, "p": P, "f": system.power / _P_REF, "g": g}
+        opts = {"print_level": 0, "sb": "yes", "tol": 1e-10, "constr_viol_tol": 1e-9,
+                "acceptable_tol": 1e-7, "acceptable_constr_viol_tol": 1e-8, "max_iter": 150,
+                "mu_strategy": "adaptive"}
+        opts.update(dict(settings.ipopt_options))
+        self.ipopt = ca.nlpsol(f"trim_{system.mode}", "ipopt", nlp,
+                               {"ipopt": opts, "print_time": False, "verbose": False})
+        self.state_of = ca.Function("trim_state", [z, P], [system.x])
+        self.g_of = ca.Function("trim_residual", [z, P], [g])
+        self.newton = None
+        if system.square and settings.newton:
+            G = ca.Function("trim_g", [z, P], [g])
+            self.newton = ca.rootfinder(f"trim_newton_{system.mode}", "newton", G,
+                                        {"error_on_fail": False, "abstol": 1e-12, "abstolStep": 1e-14,
+                                         "max_iter": 40})
+        big = 1e20
+        n, ne = unk.n_rotors, unk.n_extra
+        first = ((-_V_MAX, _V_MAX) if system.mode == "pitch"
+                 else (math.radians(_PITCH_LIM[0]), math.radians(_PITCH_LIM[1])))
+        self.lbz = np.r_[first[0], -_PHI_MAX, -2 * math.pi, model.u_lower, np.zeros(n), -big * np.ones(ne)]
+        self.ubz = np.r_[first[1], _PHI_MAX, 2 * math.pi, model.u_upper, 3.0 * np.ones(n), big * np.ones(ne)]
+        self.zero_g = np.zeros(g.numel())
+
+    # -- solvers
+    def solve_ipopt(self, P, z0):
+        """IPOPT from ``z0`` -> (z, status, iterations, success)."""
+        sol = self.ipopt(x0=z0, p=P, lbx=self.lbz, ubx=self.ubz, lbg=self.zero_g, ubg=self.zero_g)
+        st = self.ipopt.stats()
+        status = str(st.get("return_status", "unknown"))
+        ok = bool(st.get("success", False)) or status in ("Solve_Succeeded", "Solved_To_Acceptable_Level")
+        return np.asarray(sol["x"]).ravel(), status, int(st.get("iter_count", -1)), ok
+
+    def solve_newton(self, P, z0):
+        """Newton from ``z0`` -> (z, iterations) if it converged strictly inside the bounds, else None."""
+        if self.newton is None:
+            return None
+        zs = np.asarray(self.newton(z0, P)).ravel()
+        if not np.isfinite(zs).all() or not self.newton.stats().get("success", False):
+            return None
+        if not self._inside(zs):
+            return None
+        return zs, int(self.newton.stats().get("iter_count", -1))
+
+    def _inside(self, z) -> bool:
+        unk, tol = self.system.unknowns, self.settings.saturation_tol
+        u = z[unk.duty]
+        if np.any(u <= self.model.u_lower + tol) or np.any(u >= self.model.u_upper - tol):
+            return False
+        lo, hi = self.lbz[:unk.sigma.stop], self.ubz[:unk.sigma.stop]
+        margin = np.r_[1e-3 if self.system.mode == "pitch" else 0.0, 1e-4, 0.0, np.zeros(2 * unk.n_rotors)]
+        zz = z[:unk.sigma.stop]
+        return bool(np.all(zz > lo + margin) and np.all(zz < hi - margin))
+
+    def residual(self, z, P) -> float:
+        return float(np.max(np.abs(np.asarray(self.g_of(z, P)).ravel()))) if self.zero_g.size else 0.0
+
+
+# ---------------------------------------------------------------------------------------------
+# From a solution to a TrimPoint
+# ---------------------------------------------------------------------------------------------
+@dataclass(frozen=True)
+class _Outcome:
+    """A solver's answer at one condition, before classification."""
+    z: np.ndarray
+    status: str
+    iterations: int
+    converged: bool
+    solver: str
+
+
+def _reasons(prob: _Problem, oc: _Outcome, res: float) -> list:
+    """Why a solution is not a usable trim (empty list: it is)."""
+    m, unk, tol = prob.model, prob.system.unknowns, prob.settings.saturation_tol
+    z = oc.z
+    u = z[unk.duty]
+    reasons = [] if oc.converged else [f"ipopt: {oc.status}"]
+    sat = [i for i in range(unk.n_rotors) if u[i] <= m.u_lower[i] + tol or u[i] >= m.u_upper[i] - tol]
+    if oc.converged:
+        reasons += [f"motor {i + 1} saturated at PWM {u[i]:.3f}" for i in sat]
+    elif sat:
+        reasons.append("at the last iterate " + ", ".join(f"motor {i + 1} at its PWM limit {u[i]:.3f}" for i in sat))
+    if prob.system.mode == "pitch" and abs(z[0]) >= _V_MAX - 1e-3:
+        reasons.append(f"airspeed at the search limit {_V_MAX:g} m/s")
+    if prob.system.mode == "airspeed" and not (prob.lbz[0] + 1e-6 < z[0] < prob.ubz[0] - 1e-6):
+        reasons.append(f"pitch at the search limit {math.degrees(z[0]):.1f} deg")
+    if abs(z[1]) >= _PHI_MAX - 1e-4:
+        reasons.append(f"roll at the search limit {math.degrees(_PHI_MAX):g} deg")
+    if oc.converged and not res <= prob.settings.residual_tol:
+        reasons.append(f"residual {res:.3g} exceeds tolerance {prob.settings.residual_tol:g}")
+    return reasons
+
+
+def _make_point(prob: _Problem, P, oc: _Outcome, dt: float) -> TrimPoint:
+    """Classify a solver's answer and fill a :class:`TrimPoint` from the model's outputs."""
+    m, mode = prob.model, prob.system.mode
+    n = prob.system.unknowns.n_rotors
+    z = oc.z
+    res = prob.residual(z, P)
+    reasons = _reasons(prob, oc, res)
+    feasible = not reasons
+    pitch = float(P[0]) if mode == "pitch" else (math.degrees(z[0]) if feasible else float("nan"))
+    common = dict(pitch_deg=pitch, flight_path_deg=float(P[1]), turn_rate_dps=float(P[2]),
+                  sideslip_cmd_deg=float(P[3]), wind_ned=np.array(P[4:7]), feasible=feasible,
+                  reason="; ".join(reasons), status=oc.status, residual_norm=res if oc.converged else float("nan"),
+                  params=np.array(P[7:]), iterations=oc.iterations, solve_s=dt, last_iterate=z.copy(),
+                  solver=oc.solver, airspeed_cmd_mps=float(P[0]) if mode == "airspeed" else float("nan"))
+    if not feasible:
+        nan_n = np.full(n, np.nan)
+        return TrimPoint(airspeed_mps=np.nan, aoa_deg=np.nan, sideslip_deg=np.nan, roll_deg=np.nan,
+                         yaw_deg=np.nan, thrust_N=nan_n, rpm=nan_n, pwm=nan_n, advance_ratio=nan_n,
+                         current_A=nan_n, thrust_total_N=np.nan, power_W=np.nan,
+                         state=np.full(m.nx, np.nan), input=nan_n, **common)
+    u = z[prob.system.unknowns.duty].copy()
+    x = np.asarray(prob.state_of(z, P)).ravel()
+    out = m.eval_outputs(x, u, P[4:7], P[7:])
+    V = float(z[0]) if mode == "pitch" else float(P[0])
+    still = abs(V) < 1e-3
+    sig = m.layout.unpack(x)["rotor_speed"]
+    return TrimPoint(airspeed_mps=abs(V), aoa_deg=np.nan if still else math.degrees(out["alpha"]),
+                     sideslip_deg=np.nan if still else math.degrees(out["beta"]),
+                     roll_deg=math.degrees(z[1]), yaw_deg=math.degrees(z[2]),
+                     thrust_N=out["thrust"], rpm=sig * 60.0 / (2 * math.pi), pwm=u,
+                     advance_ratio=out["advance_ratio"], current_A=out["current"],
+                     thrust_total_N=float(np.sum(out["thrust"])), power_W=out["power"],
+                     state=x, input=u.copy(), **common)
+
+
+def _with_time(pt, dt):
+    return dataclasses.replace(pt, solve_s=dt)
 
 
 # ---------------------------------------------------------------------------------------------
 # The solver
 # ---------------------------------------------------------------------------------------------
 class TrimSolver:
-    """The trim NLP of a model, built once; :meth:`solve` warm-starts from a previous solution.
+    """The trim system of a model, built once; solves it by Newton continuation and IPOPT.
 
     Parameters
     ----------
     model : Model
+        The model to trim (its ``layout`` says where each state sits).
     residual_tol : float
         Largest residual force [N] / moment [N m] accepted as a trim.
     saturation_tol : float
         A duty within this of 0 or 1 counts as saturated [-].
     ipopt_options : dict, optional
         Extra IPOPT options (``{"print_level": 5}`` to see its log).
+    newton : bool
+        Newton continuation first (default); False: IPOPT only, as in version 0.1.
+
+    Notes
+    -----
+    The solvers of a pitch condition are built at construction, those of an airspeed condition
+    on first use.  :meth:`solve` (IPOPT) and :meth:`solve_from_hover` keep their 0.1 meaning.
     """
 
     def __init__(self, model, residual_tol: float = 1e-6, saturation_tol: float = 1e-3,
-                 ipopt_options: dict | None = None):
+                 ipopt_options: dict | None = None, newton: bool = True):
         t0 = time.perf_counter()
         self.model = model
-        self.residual_tol = float(residual_tol)
-        self.saturation_tol = float(saturation_tol)
-        veh = model.vehicle
-        n, nx = model.nu, model.nx
-        self.n_extra = ne = nx - 13 - n
-        self.nz = 3 + 2 * n + ne
-        self.npar = 7 + model.np
-
-        z = ca.SX.sym("z", self.nz)
-        P = ca.SX.sym("P", self.npar)
-        V, phi, psi = z[0], z[1], z[2]
-        u = z[3:3 + n]
-        sig = _SIGMA_SCALE * z[3 + n:3 + 2 * n]
-        extra = z[3 + 2 * n:]
-        deg = math.pi / 180.0  # the NLP parameters hold angles in degrees (exact round trip)
-        theta, gam, Om, beta = P[0] * deg, P[1] * deg, P[2] * deg, P[3] * deg
-        w = P[4:7]
-        pm = P[7:]
-        d = ca.vertcat(ca.cos(gam), 0, -ca.sin(gam))
-        q = att.zxy_to_quat(theta, phi, psi)
-        R = att.quat_to_dcm(q)
-        om_e = ca.vertcat(0, 0, Om)
-        omega = R.T @ om_e
-        x = ca.vertcat(ca.SX.zeros(3), V * d + w, q, omega, sig, extra)
-        xd = model.f(x, u, w, pm)
-        a_req = ca.cross(om_e, V * d)
-        I = ca.DM(veh.inertia)
-        g = ca.vertcat(veh.mass * (xd[3:6] - a_req),
-                       I @ xd[10:13],
-                       veh.rotor_inertia * xd[13:13 + n],
-                       xd[13 + n:],
-                       (R.T @ d)[1] - ca.sin(beta))
-        self.ng = g.numel()
-        power = model.outputs(x, u, w, pm)[model.output_names.index("power")]
-        nlp = {"x": z, "p": P, "f": power / _P_REF, "g": g}
-        opts = {"print_level": 0, "sb": "yes", "tol": 1e-10, "constr_viol_tol": 1e-9,
-                "acceptable_tol": 1e-7, "acceptable_constr_viol_tol": 1e-8, "max_iter": 150,
-                "mu_strategy": "adaptive"}
-        opts.update(ipopt_options or {})
-        self.solver = ca.nlpsol("trim", "ipopt", nlp, {"ipopt": opts, "print_time": False, "verbose": False})
-        self.state_of = ca.Function("trim_state", [z, P], [x])
-        self.g_of = ca.Function("trim_residual", [z, P], [g])
-        big = 1e20
-        self.lbz = np.r_[-_V_MAX, -_PHI_MAX, -2 * math.pi, model.u_lower, np.zeros(n), -big * np.ones(ne)]
-        self.ubz = np.r_[_V_MAX, _PHI_MAX, 2 * math.pi, model.u_upper, 3.0 * np.ones(n), big * np.ones(ne)]
-        self.lbg = np.zeros(self.ng)
-        self.ubg = np.zeros(self.ng)
+        self.settings = TrimSettings(float(residual_tol), float(saturation_tol),
+                                     tuple(sorted((ipopt_options or {}).items())), bool(newton))
+        self.residual_tol = self.settings.residual_tol
+        self.saturation_tol = self.settings.saturation_tol
+        self._problems = {}
+        prob = self.problem("pitch")
+        unk = prob.system.unknowns
+        self.n_extra, self.nz, self.npar = unk.n_extra, unk.nz, 7 + model.np
+        self.ng = prob.zero_g.size
+        self.solver, self.state_of, self.g_of = prob.ipopt, prob.state_of, prob.g_of
+        self.lbz, self.ubz = prob.lbz, prob.ubz
         self.build_s = time.perf_counter() - t0
+
+    def problem(self, mode: str = "pitch") -> _Problem:
+        """The solvers of a ``"pitch"`` or ``"airspeed"`` condition (built on first use)."""
+        if mode not in _MODES:
+            raise ValueError(f"mode must be one of {_MODES}, got {mode!r}")
+        if mode not in self._problems:
+            self._problems[mode] = _Problem(self.model, _build_system(self.model, mode), self.settings)
+        return self._problems[mode]
+
+    @property
+    def square(self) -> bool:
+        """Whether the trim system is square (Newton applies)."""
+        return self.problem("pitch").system.square
 
     # -- helpers
     def hover_guess(self) -> np.ndarray:
         """An initial iterate near hover: thrust = weight shared equally, from the model's propeller."""
         m = self.model
-        n = m.nu
-        W = m.vehicle.weight
+        n = m.layout.n_rotors
+        veh = m.vehicle
+        W = veh.weight
         sig = 300.0
         for _ in range(60):  # fixed point on T(sigma) = W/n (static thrust ~ sigma^2)
-            T, _ = m.propeller.thrust_torque(sig, 0.0, m.vehicle.air_density)
+            T, _ = m.propeller.thrust_torque(sig, 0.0, veh.air_density)
             sig *= math.sqrt((W / n) / max(float(T), 1e-6))
-        veh = m.vehicle
         _, Q = m.propeller.thrust_torque(sig, 0.0, veh.air_density)
         i = (float(Q) + veh.damping * sig) / veh.torque_constant
         u = (veh.resistance * i + veh.back_emf_constant * sig) / veh.battery_voltage
         return np.r_[0.0, 0.0, 0.0, np.full(n, min(max(u, 0.05), 0.95)), np.full(n, sig / _SIGMA_SCALE),
                      np.zeros(self.n_extra)]
 
-    def params(self, pitch_deg, flight_path_deg=0.0, turn_rate_dps=0.0, sideslip_deg=0.0, wind=None, p=None):
+    def params(self, pitch_deg, flight_path_deg=0.0, turn_rate_dps=0.0, sideslip_deg=0.0, wind=None, p=None,
+               airspeed_mps=None):
+        """Checked parameter vector ``P`` of a condition (pitch [deg], or airspeed [m/s] if given)."""
         w = np.zeros(3) if wind is None else np.asarray(wind, float).reshape(-1)
         if w.size != 3 or not np.isfinite(w).all():
             raise ValueError(f"wind must be a finite NED 3-vector [m/s], got {wind!r}")
-        pm = self.model.p0 if p is None else np.asarray(p, float).reshape(-1)
-        if pm.size != self.model.np:
-            raise ValueError(f"p must have {self.model.np} entries ({self.model.param_names}), got {pm.size}")
-        for name, val, lim in (("pitch_deg", pitch_deg, (-30.0, 150.0)), ("flight_path_deg", flight_path_deg, (-89.0, 89.0)),
-                               ("turn_rate_dps", turn_rate_dps, (-360.0, 360.0)), ("sideslip_deg", sideslip_deg, (-80.0, 80.0))):
+        pm = _checked_params(self.model, p)
+        first = ("pitch_deg", pitch_deg, _PITCH_LIM) if airspeed_mps is None else \
+            ("airspeed_mps", airspeed_mps, (0.0, _V_MAX))
+        for name, val, lim in (first, ("flight_path_deg", flight_path_deg, (-89.0, 89.0)),
+                               ("turn_rate_dps", turn_rate_dps, (-360.0, 360.0)),
+                               ("sideslip_deg", sideslip_deg, (-80.0, 80.0))):
             if not (np.isfinite(val) and lim[0] <= val <= lim[1]):
                 raise ValueError(f"{name} must lie in [{lim[0]}, {lim[1]}], got {val!r}")
-        return np.r_[float(pitch_deg), float(flight_path_deg), float(turn_rate_dps), float(sideslip_deg), w, pm]
+        return np.r_[float(first[1]), float(flight_path_deg), float(turn_rate_dps), float(sideslip_deg), w, pm]
 
-    def solve(self, P, z0, lam_g0=None, lam_x0=None):
-        """Solve at NLP parameters ``P`` from iterate ``z0`` -> (TrimPoint, warm-start tuple)."""
+    # -- IPOPT (the 0.1 interface)
+    def solve(self, P, z0, lam_g0=None, lam_x0=None, mode: str = "pitch"):
+        """IPOPT at parameters ``P`` from iterate ``z0`` -> (TrimPoint, warm-start tuple).
+
+        ``lam_g0``, ``lam_x0`` are accepted for compatibility (IPOPT starts its multipliers
+        from its own estimate).
+        """
         t0 = time.perf_counter()
-        args = dict(x0=z0, p=P, lbx=self.lbz, ubx=self.ubz, lbg=self.lbg, ubg=self.ubg)
-        if lam_g0 is not None:
-            args["lam_g0"] = lam_g0
-        if lam_x0 is not None:
-            args["lam_x0"] = lam_x0
-        sol = self.solver(**args)
-        st = self.solver.stats()
-        dt = time.perf_counter() - t0
-        zs = np.asarray(sol["x"]).ravel()
-        pt = self._point(P, zs, st, dt)
-        return pt, (zs, np.asarray(sol["lam_g"]).ravel(), np.asarray(sol["lam_x"]).ravel())
+        prob = self.problem(mode)
+        zs, status, it, ok = prob.solve_ipopt(P, z0)
+        pt = _make_point(prob, P, _Outcome(zs, status, it, ok, "ipopt"), time.perf_counter() - t0)
+        return pt, (zs, None, None)
 
-    def _point(self, P, z, st, dt):
-        m = self.model
-        n = m.nu
-        status = str(st.get("return_status", "unknown"))
-        ok_ipopt = bool(st.get("success", False)) or status in ("Solve_Succeeded", "Solved_To_Acceptable_Level")
-        res = float(np.max(np.abs(np.asarray(self.g_of(z, P)).ravel())))
-        u = z[3:3 + n]
-        V = z[0]
-        reasons = []
-        if not ok_ipopt:
-            reasons.append(f"ipopt: {status}")
-        sat = [i for i in range(n)
-               if u[i] <= m.u_lower[i] + self.saturation_tol or u[i] >= m.u_upper[i] - self.saturation_tol]
-        if ok_ipopt:
-            reasons += [f"motor {i + 1} saturated at PWM {u[i]:.3f}" for i in sat]
-        elif sat:
-            reasons.append("at the last iterate " + ", ".join(f"motor {i + 1} at its PWM limit {u[i]:.3f}" for i in sat))
-        if abs(V) >= _V_MAX - 1e-3:
-            reasons.append(f"airspeed at the search limit {_V_MAX:g} m/s")
-        if abs(z[1]) >= _PHI_MAX - 1e-4:
-            reasons.append(f"roll at the search limit {math.degrees(_PHI_MAX):g} deg")
-        if ok_ipopt and not res <= self.residual_tol:
-            reasons.append(f"residual {res:.3g} exceeds tolerance {self.residual_tol:g}")
-        feasible = not reasons
-        nan4 = np.full(n, np.nan)
-        common = dict(pitch_deg=float(P[0]), flight_path_deg=float(P[1]),
-                      turn_rate_dps=float(P[2]), sideslip_cmd_deg=float(P[3]),
-                      wind_ned=np.array(P[4:7]), feasible=feasible, reason="; ".join(reasons), status=status,
-                      residual_norm=res if ok_ipopt else float("nan"), params=np.array(P[7:]),
-                      iterations=int(st.get("iter_count", -1)), solve_s=dt, last_iterate=z.copy())
-        if not feasible:
-            return TrimPoint(airspeed_mps=np.nan, aoa_deg=np.nan, sideslip_deg=np.nan, roll_deg=np.nan,
-                             yaw_deg=np.nan, thrust_N=nan4, rpm=nan4, pwm=nan4, advance_ratio=nan4,
-                             current_A=nan4, thrust_total_N=np.nan, power_W=np.nan,
-                             state=np.full(m.nx, np.nan), input=nan4, **common)
-        x = np.asarray(self.state_of(z, P)).ravel()
-        out = m.eval_outputs(x, u, P[4:7], P[7:])
-        still = abs(V) < 1e-3
-        sig = x[13:13 + n]
-        return TrimPoint(airspeed_mps=abs(float(V)),
-                         aoa_deg=np.nan if still else math.degrees(out["alpha"]),
-                         sideslip_deg=np.nan if still else math.degrees(out["beta"]),
-                         roll_deg=math.degrees(z[1]), yaw_deg=math.degrees(z[2]),
-                         thrust_N=out["thrust"], rpm=sig * 60.0 / (2 * math.pi), pwm=u.copy(),
-                         advance_ratio=out["advance_ratio"], current_A=out["current"],
-                         thrust_total_N=float(np.sum(out["thrust"])), power_W=out["power"],
-                         state=x, input=u.copy(), **common)
+    def solve_newton(self, P, z0, mode: str = "pitch"):
+        """Newton at ``P`` from ``z0`` -> (TrimPoint, warm-start tuple), or None if it did not
+        converge strictly inside the bounds."""
+        t0 = time.perf_counter()
+        prob = self.problem(mode)
+        r = prob.solve_newton(P, z0)
+        if r is None:
+            return None
+        pt = _make_point(prob, P, _Outcome(r[0], "Solve_Succeeded", r[1], True, "newton"), time.perf_counter() - t0)
+        return (pt, (r[0], None, None)) if pt.feasible else None
 
-    def solve_from_hover(self, P, steps: int = 6, refine: bool = True):
-        """Cold solve: continuation in all parameters from hover (pitch 90 deg, still air) to ``P``."""
-        P = np.asarray(P, float)
-        P_h = P.copy()
+    def solve_from_hover(self, P, steps: int = 6, refine: bool = True, mode: str = "pitch"):
+        """Cold solve: continuation in all parameters from hover (pitch 90 deg, still air) to ``P``.
+
+        Newton first (if the system is square), then IPOPT as in version 0.1.
+        """
+        t0 = time.perf_counter()
+        if mode == "pitch":
+            r = self._newton_from_hover(P, steps)
+            if r is not None:
+                return _with_time(r[0], time.perf_counter() - t0), r[1]
+        pt, warm = self._ipopt_from_hover(P, steps, refine, mode)
+        return _with_time(pt, time.perf_counter() - t0), warm
+
+    def _hover_params(self, P):
+        P_h = np.asarray(P, float).copy()
         P_h[0:7] = [90.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0]
+        return P_h
+
+    def _newton_from_hover(self, P, steps):
+        P = np.asarray(P, float)
+        P_h = self._hover_params(P)
+        if self.problem("pitch").newton is None:
+            return None
+        for k in (steps, 4 * steps):
+            z = self.hover_guess()
+            r = None
+            for j in range(k + 1):
+                r = self.solve_newton(P_h + (P - P_h) * (j / k), z)
+                if r is None:
+                    break
+                z = r[1][0]
+            if r is not None:
+                return r
+        return None
+
+    def _ipopt_from_hover(self, P, steps, refine, mode):
+        P = np.asarray(P, float)
+        P_h = self._hover_params(P)
         warm = (self.hover_guess(), None, None)
-        t0 = time.perf_counter()
+        if mode == "airspeed":  # the free unknown is the pitch: start at hover's
+            P_h[0] = 0.0
+            warm = (np.r_[math.pi / 2, warm[0][1:]], None, None)
         pt = None
         if np.allclose(P[0:7], P_h[0:7]):
             steps = 1
         for k in range(steps + 1):
-            Pk = P_h + (P - P_h) * (k / steps)
-            pt, w = self.solve(Pk, *warm)
+            pt, w = self.solve(P_h + (P - P_h) * (k / steps), warm[0], mode=mode)
             if pt.feasible or k == 0:
                 warm = w
         if not pt.feasible and refine and steps > 1:
-            # refine the homotopy once before giving up
-            pt, warm = self.solve_from_hover(P, steps=steps * 4, refine=False)
-        return _with_time(pt, time.perf_counter() - t0), warm
+            pt, warm = self._ipopt_from_hover(P, steps * 4, False, mode)  # refine the homotopy once
+        return pt, warm
 
 
-def _with_time(pt, dt):
-    import dataclasses
-    return dataclasses.replace(pt, solve_s=dt)
+def _checked_params(model, p) -> np.ndarray:
+    """Effect parameters: the model's defaults, or ``p`` checked for size, finiteness and bounds."""
+    if p is None:
+        return np.asarray(model.p0, float)
+    pm = np.asarray(p, float).reshape(-1)
+    if pm.size != model.np:
+        raise ValueError(f"p must have {model.np} entries ({model.param_names}), got {pm.size}")
+    for name, v, lo, hi in zip(model.param_names, pm, model.p_lower, model.p_upper):
+        if not math.isfinite(v):
+            raise ValueError(f"effect parameter {name!r} must be finite, got {v!r}")
+        if not lo <= v <= hi:
+            raise ValueError(f"effect parameter {name!r} = {v:g} lies outside its bounds [{lo:g}, {hi:g}]")
+    return pm
+
+
+def _solver_key(model, kw):
+    return (id(model), tuple(sorted((k, repr(v)) for k, v in kw.items())))
 
 
 def get_solver(vehicle, **kw) -> TrimSolver:
-    """The (cached) :class:`TrimSolver` of a vehicle or model."""
-    model = _model_of(vehicle)
-    key = (id(model), tuple(sorted(kw.items())))
-    hit = _SOLVER_CACHE.get(key)
-    if hit is not None and hit.model is model:
-        return hit
-    s = TrimSolver(model, **{k: v for k, v in kw.items()})
-    if len(_SOLVER_CACHE) >= 8:
-        _SOLVER_CACHE.pop(next(iter(_SOLVER_CACHE)))
-    _SOLVER_CACHE[key] = s
+    """The (cached) :class:`TrimSolver` of a vehicle or model.
+
+    Parameters
+    ----------
+    vehicle : Vehicle or Model
+        See :func:`trim`.
+    **kw
+        Options of :class:`TrimSolver` (``residual_tol``, ``saturation_tol``, ``newton``, ...).
+
+    Returns
+    -------
+    TrimSolver
+    """
+    model = as_model(vehicle)
+    key = _solver_key(model, kw)
+    s = _SOLVER_CACHE.get_or_build(key, lambda: TrimSolver(model, **kw))
+    if s.model is not model:  # an id reused by another model after eviction
+        s = TrimSolver(model, **kw)
+        _SOLVER_CACHE.clear()
+        _SOLVER_CACHE.get_or_build(key, lambda: s)
     return s
+
+
+# ---------------------------------------------------------------------------------------------
+# Continuation along a curve
+# ---------------------------------------------------------------------------------------------
+@dataclass
+class _Walk:
+    """The state of a continuation: the last feasible solutions and their parameters."""
+    z: list = field(default_factory=list)
+    P: list = field(default_factory=list)
+
+    def push(self, z, P):
+        self.z, self.P = (self.z + [z])[-2:], (self.P + [P])[-2:]
+
+    def predict(self, P):
+        """Secant extrapolation of the last two solutions to ``P`` (or the last one)."""
+        if len(self.z) < 2:
+            return self.z[-1]
+        dP = self.P[1] - self.P[0]
+        k = int(np.argmax(np.abs(dP)))
+        if abs(dP[k]) < 1e-12:
+            return self.z[-1]
+        s = (P[k] - self.P[1][k]) / dP[k]
+        if not np.allclose(self.P[1] + s * dP, P, rtol=0, atol=1e-9) or abs(s) > 3:
+            return self.z[-1]  # not on the line of the last two conditions, or too far
+        return self.z[1] + s * (self.z[1] - self.z[0])
+
+
+def _point_on_walk(s: TrimSolver, P, walk: _Walk, prev_ok: bool, mode: str):
+    """One point of a curve: Newton from the prediction, then IPOPT as in version 0.1."""
+    t0 = time.perf_counter()
+    if not walk.z:
+        if mode == "pitch":
+            return s.solve_from_hover(P)
+        return _airspeed_cold(s, P)
+    r = s.solve_newton(P, walk.predict(P), mode)
+    if r is None and prev_ok:
+        r = _newton_substeps(s, walk.P[-1], P, walk.z[-1], mode)
+    if r is not None:
+        return _with_time(r[0], time.perf_counter() - t0), r[1]
+    pt, w = s.solve(P, walk.z[-1], mode=mode)
+    if not pt.feasible and prev_ok:
+        pt, w = _ipopt_substeps(s, walk.P[-1], P, walk.z[-1], pt, w, mode)
+    return _with_time(pt, time.perf_counter() - t0), w
+
+
+def _newton_substeps(s, P0, P, z0, mode, k_max=4):
+    if s.problem(mode).newton is None:
+        return None
+    z, r = z0, None
+    for k in range(1, k_max + 1):
+        r = s.solve_newton(P0 + (P - P0) * (k / k_max), z, mode)
+        if r is None:
+            return None
+        z = r[1][0]
+    return r
+
+
+def _ipopt_substeps(s, P0, P, z0, pt, w, mode, k_max=4):
+    """One finer IPOPT continuation from the last feasible point (as version 0.1)."""
+    wk = (z0, None, None)
+    pk, wkk = pt, w
+    for k in range(1, k_max + 1):
+        pk, wkk = s.solve(P0 + (P - P0) * (k / k_max), wk[0], mode=mode)
+        if not pk.feasible:
+            break
+        wk = wkk
+    if pk.feasible:
+        return pk, wkk
+    return pt, w
+
+
+def _airspeed_cold(s: TrimSolver, P):
+    """A cold airspeed condition: bracket the airspeed on a coarse pitch curve, then solve."""
+    t0 = time.perf_counter()
+    Pp = np.asarray(P, float).copy()
+    coarse = []
+    walk = _Walk()
+    ok = False
+    for th in np.arange(90.0, -0.1, -5.0):
+        Pp[0] = th
+        pt, w = _point_on_walk(s, Pp.copy(), walk, ok, "pitch")
+        ok = pt.feasible
+        if ok:
+            walk.push(w[0], Pp.copy())
+            coarse.append(pt)
+            if pt.airspeed_mps >= P[0]:
+                break
+    z0 = _airspeed_guess(coarse, P[0], s.hover_guess())
+    r = s.solve_newton(P, z0, "airspeed")
+    if r is not None:
+        return _with_time(r[0], time.perf_counter() - t0), r[1]
+    pt, w = s.solve(P, z0, mode="airspeed")
+    return _with_time(pt, time.perf_counter() - t0), w
+
+
+def _airspeed_guess(coarse, V, hover_z):
+    """An airspeed-condition iterate interpolated between the coarse pitch trims around ``V``."""
+    if not coarse:
+        return np.r_[math.pi / 2, hover_z[1:]]
+    Vs = np.array([p.airspeed_mps for p in coarse])
+    k = int(np.searchsorted(Vs, V))
+    a, b = coarse[max(k - 1, 0)], coarse[min(k, len(coarse) - 1)]
+    t = 0.0 if b.airspeed_mps == a.airspeed_mps else float(np.clip((V - a.airspeed_mps) /
+                                                                    (b.airspeed_mps - a.airspeed_mps), 0, 1))
+    za, zb = a.last_iterate, b.last_iterate
+    z = za + t * (zb - za)
+    th = a.pitch_deg + t * (b.pitch_deg - a.pitch_deg)
+    return np.r_[math.radians(th), z[1:]]
 
 
 # ---------------------------------------------------------------------------------------------
 # Public functions
 # ---------------------------------------------------------------------------------------------
-def trim(vehicle, pitch_deg: float, *, flight_path_deg: float = 0.0, turn_rate_dps: float = 0.0,
-         sideslip_deg: float = 0.0, wind=None, p=None, initial=None, residual_tol: float = 1e-6,
-         saturation_tol: float = 1e-3) -> TrimPoint:
-    """Solve one steady flight condition.
+def _condition_kind(pitch_deg, airspeed_mps):
+    if (pitch_deg is None) == (airspeed_mps is None):
+        raise ValueError("give exactly one of pitch_deg [deg] and airspeed_mps [m/s]")
+    return "pitch" if airspeed_mps is None else "airspeed"
+
+
+def trim(vehicle, pitch_deg: float | None = None, *, airspeed_mps: float | None = None,
+         flight_path_deg: float = 0.0, turn_rate_dps: float = 0.0, sideslip_deg: float = 0.0, wind=None,
+         p=None, initial=None, residual_tol: float = 1e-6, saturation_tol: float = 1e-3,
+         newton: bool = True) -> TrimPoint:
+    """Solve one steady flight condition, at a given pitch or at a given airspeed.
 
     Parameters
     ----------
     vehicle : Vehicle or Model
         The vehicle (a default :class:`~tailsitter_opt.Model` is built and cached) or a model
         with effects.
-    pitch_deg : float
-        Pitch [deg] (ZXY Euler angle; 90 = hover, nose up).
+    pitch_deg : float, optional
+        Pitch [deg] (ZXY Euler angle; 90 = hover, nose up), in [-30, 150].
+    airspeed_mps : float, optional
+        Airspeed [m/s], in [0, 60], instead of the pitch: the pitch is then found.  Give exactly
+        one of ``pitch_deg`` and ``airspeed_mps``.
     flight_path_deg : float
         Air-path angle [deg], climb positive (the flight-path angle in still air).
     turn_rate_dps : float
@@ -508,101 +933,115 @@ def trim(vehicle, pitch_deg: float, *, flight_path_deg: float = 0.0, turn_rate_d
     wind : array_like (3,), optional
         Steady wind NED [m/s].
     p : array_like, optional
-        Effect parameters (default ``model.p0``).
+        Effect parameters (default ``model.p0``); each is checked for finiteness and against
+        its :class:`~tailsitter_opt.Parameter` bounds.
     initial : TrimPoint, optional
         Warm start from this point (else a continuation from hover).
     residual_tol : float
         Largest residual force [N] / moment [N m] accepted.
     saturation_tol : float
         Duty margin to 0 and 1 below which a motor counts as saturated [-].
+    newton : bool
+        Newton on the square trim system first (default); False: IPOPT only.
 
     Returns
     -------
     TrimPoint
         ``feasible`` says whether the condition can be held; if not, ``reason`` says why.
+
+    Raises
+    ------
+    ValueError
+        A condition or parameter out of range, naming it.
     """
-    s = get_solver(vehicle, residual_tol=residual_tol, saturation_tol=saturation_tol)
-    P = s.params(pitch_deg, flight_path_deg, turn_rate_dps, sideslip_deg, wind, p)
+    mode = _condition_kind(pitch_deg, airspeed_mps)
+    s = get_solver(vehicle, residual_tol=residual_tol, saturation_tol=saturation_tol, newton=newton)
+    P = s.params(pitch_deg, flight_path_deg, turn_rate_dps, sideslip_deg, wind, p, airspeed_mps=airspeed_mps)
     if initial is not None and np.isfinite(initial.last_iterate).all():
-        pt, _ = s.solve(P, initial.last_iterate)
+        z0 = np.asarray(initial.last_iterate, float)
+        if mode == "airspeed" and math.isnan(initial.airspeed_cmd_mps):
+            z0 = np.r_[math.radians(initial.pitch_deg), z0[1:]]
+        elif mode == "pitch" and not math.isnan(initial.airspeed_cmd_mps):
+            z0 = np.r_[initial.airspeed_mps, z0[1:]]
+        r = s.solve_newton(P, z0, mode)
+        if r is not None:
+            return r[0]
+        pt, _ = s.solve(P, z0, mode=mode)
         if pt.feasible:
             return pt
-    pt, _ = s.solve_from_hover(P)
-    return pt
+    if mode == "airspeed":
+        return _airspeed_cold(s, P)[0]
+    return s.solve_from_hover(P)[0]
 
 
-def trim_curve(vehicle, pitch_deg=None, *, flight_path_deg: float = 0.0, turn_rate_dps: float = 0.0,
-               sideslip_deg: float = 0.0, wind=None, p=None, progress: bool = False,
-               residual_tol: float = 1e-6, saturation_tol: float = 1e-3) -> TrimCurve:
-    """Trim along a sweep of pitch, by continuation on one NLP (the paper's Fig. 12).
+def trim_curve(vehicle, pitch_deg=None, *, airspeed_mps=None, flight_path_deg: float = 0.0,
+               turn_rate_dps: float = 0.0, sideslip_deg: float = 0.0, wind=None, p=None, progress: bool = False,
+               residual_tol: float = 1e-6, saturation_tol: float = 1e-3, newton: bool = True) -> TrimCurve:
+    """Trim along a sweep of pitch (the paper's Fig. 12) or of airspeed, by continuation.
 
-    The points are solved from the highest pitch down (hover is the easy end), each warm-started
-    from the last feasible neighbour (primal and dual iterate); the NLP is built once.  A point
-    that fails after a warm start is retried once with a finer continuation from the last
-    feasible point.  Other parameters as for :func:`trim`.
+    The points are solved from hover outward (highest pitch, or lowest airspeed, first), each
+    started from the extrapolation of its last feasible neighbours: Newton on the square trim
+    system, IPOPT where Newton fails or a bound is active (see the module docstring); a point
+    that fails is retried once with a finer continuation from the last feasible point.  The
+    solvers are built once per model.  Other parameters as for :func:`trim`.
 
     Parameters
     ----------
+    vehicle : Vehicle or Model
+        See :func:`trim`.
     pitch_deg : array_like, optional
-        Pitches [deg]; default 0..90 in steps of 1.
+        Pitches [deg]; default 0..90 in steps of 1 (unless ``airspeed_mps`` is given).
+    airspeed_mps : array_like, optional
+        Airspeeds [m/s] instead of pitches.
+    flight_path_deg, turn_rate_dps, sideslip_deg, wind, p, residual_tol, saturation_tol, newton
+        As for :func:`trim`.
     progress : bool
         Show a progress bar on stderr.
 
     Returns
     -------
     TrimCurve
-        The points in the order of ``pitch_deg``.
+        The points in the order of the requested conditions.
     """
-    pitch = np.arange(0.0, 91.0) if pitch_deg is None else np.atleast_1d(np.asarray(pitch_deg, float))
-    if pitch.ndim != 1 or pitch.size == 0:
-        raise ValueError(f"pitch_deg must be a non-empty 1-D array [deg], got shape {pitch.shape}")
+    if pitch_deg is None and airspeed_mps is None:
+        pitch_deg = np.arange(0.0, 91.0)
+    mode = _condition_kind(pitch_deg, airspeed_mps)
+    values = np.atleast_1d(np.asarray(pitch_deg if mode == "pitch" else airspeed_mps, float))
+    if values.ndim != 1 or values.size == 0:
+        name = "pitch_deg" if mode == "pitch" else "airspeed_mps"
+        raise ValueError(f"{name} must be a non-empty 1-D array, got shape {values.shape}")
     t_b = time.perf_counter()
-    key_known = any(isinstance(v, TrimSolver) and v.model is _model_of(vehicle) for v in _SOLVER_CACHE.values())
-    s = get_solver(vehicle, residual_tol=residual_tol, saturation_tol=saturation_tol)
-    build_s = 0.0 if key_known else time.perf_counter() - t_b
-    Ps = [s.params(th, flight_path_deg, turn_rate_dps, sideslip_deg, wind, p) for th in pitch]
-    order = np.argsort(-pitch, kind="stable")
-    out = [None] * pitch.size
+    model = as_model(vehicle)
+    kw = dict(residual_tol=residual_tol, saturation_tol=saturation_tol, newton=newton)
+    known = _solver_key(model, kw) in _SOLVER_CACHE
+    s = get_solver(model, **kw)
+    known = known and mode in s._problems
+    s.problem(mode)
+    build_s = 0.0 if known else time.perf_counter() - t_b
+    Ps = [s.params(v, flight_path_deg, turn_rate_dps, sideslip_deg, wind, p,
+                   airspeed_mps=v if mode == "airspeed" else None) for v in values]
+    order = np.argsort(-values if mode == "pitch" else values, kind="stable")
     bar = None
     if progress:
         from tqdm import tqdm
-        bar = tqdm(total=pitch.size, file=sys.stderr, desc="trim", unit="pt")
+        bar = tqdm(total=values.size, file=sys.stderr, desc="trim", unit="pt")
     t0 = time.perf_counter()
-    warm = None
-    warm_P = None
-    prev_ok = False
-    for i in order:
-        P = Ps[i]
-        if warm is None:
-            pt, w = s.solve_from_hover(P)
-        else:
-            pt, w = s.solve(P, *warm)
-            if not pt.feasible and prev_ok:
-                # one finer continuation from the last feasible point
-                t1 = time.perf_counter()
-                wk = warm
-                for k in range(1, 5):
-                    pk, wkk = s.solve(warm_P + (P - warm_P) * (k / 4), *wk)
-                    if not pk.feasible:
-                        break
-                    wk = wkk
-                if pk.feasible:  # reached the target (k == 4)
-                    pt, w = _with_time(pk, pt.solve_s + time.perf_counter() - t1), wkk
-                else:
-                    pt = _with_time(pt, pt.solve_s + time.perf_counter() - t1)
-        if pt.feasible:
-            warm, warm_P = w, P
-        prev_ok = pt.feasible
-        out[i] = pt
-        if bar is not None:
-            bar.update(1)
+    out = _walk_curve(s, Ps, order, mode, bar)
     if bar is not None:
         bar.close()
     return TrimCurve(points=tuple(out), build_s=build_s, solve_s=time.perf_counter() - t0)
 
 
-# ---------------------------------------------------------------------------------------------
-# CLI
-# ---------------------------------------------------------------------------------------------
-
-
+def _walk_curve(s, Ps, order, mode, bar):
+    out = [None] * len(Ps)
+    walk = _Walk()
+    prev_ok = False
+    for i in order:
+        pt, w = _point_on_walk(s, Ps[i], walk, prev_ok, mode)
+        if pt.feasible:
+            walk.push(w[0], Ps[i])
+        prev_ok = pt.feasible
+        out[i] = pt
+        if bar is not None:
+            bar.update(1)
+    return out

@@ -12,7 +12,8 @@ from tailsitter_opt.analysis.trim import trim_curve
 
 def register_cli(sub):
     p = sub.add_parser("trim", help="steady-flight trim curve over pitch (the paper's Fig. 12)")
-    p.add_argument("--pitch", default="0:90:1", help="pitch [deg]: 'start:stop:step', 'a,b,c' or one value (default 0:90:1)")
+    p.add_argument("--pitch", default="0:90:1",
+                   help="pitch [deg]: 'start:stop:step', 'a,b,c' or one value (default 0:90:1)")
     p.add_argument("--vehicle", metavar="FILE", help="vehicle TOML file (default: the paper's vehicle)")
     p.add_argument("--climb", type=float, default=0.0, metavar="DEG", help="air-path angle [deg], climb positive")
     p.add_argument("--turn-rate", type=float, default=0.0, metavar="DEG_S", help="turn rate [deg/s], right positive")
@@ -53,7 +54,8 @@ def run(args) -> int:
             wind = []
         if len(wind) != 3:
             raise UsageError(f"--wind: expected 'N,E,D' in m/s, got {args.wind!r}")
-    for flag, val, lim in (("climb", args.climb, 89), ("turn-rate", args.turn_rate, 360), ("sideslip", args.sideslip, 80)):
+    for flag, val, lim in (("climb", args.climb, 89), ("turn-rate", args.turn_rate, 360),
+                           ("sideslip", args.sideslip, 80)):
         if not (math.isfinite(val) and abs(val) <= lim):
             raise UsageError(f"--{flag}: must lie in [-{lim}, {lim}], got {val}")
     out = _check_out(args.out, args.force, "out")

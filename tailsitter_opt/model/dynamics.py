@@ -44,7 +44,7 @@ import tailsitter_opt.model.attitude as att
 from tailsitter_opt.model.effects import Effect, EffectContext, EffectTerms
 from tailsitter_opt.model.layout import StateLayout
 
-__all__ = ["Model"]
+__all__ = ["Model", "as_model"]
 
 _EPS_AIR = 1e-3  # [m/s] regularisation of the flow angles at zero airspeed
 
@@ -440,3 +440,42 @@ class Model:
     def __repr__(self):
         return (f"Model(vehicle={self.vehicle.name!r}, nx={self.nx}, nu={self.nu}, "
                 f"effects={[e.name for e in self.effects]}, electrical={self.electrical!r})")
+
+
+_AS_MODEL_CACHE = None
+
+
+def as_model(vehicle_or_model) -> Model:
+    """The :class:`Model` of a vehicle, or the model itself.
+
+    Parameters
+    ----------
+    vehicle_or_model : Vehicle or Model
+        A vehicle (its default model, without effects, is built once per vehicle object and
+        kept in a small in-process cache) or a model, returned unchanged.
+
+    Returns
+    -------
+    Model
+
+    Raises
+    ------
+    TypeError
+        If the argument is neither a Vehicle nor a Model.
+    """
+    global _AS_MODEL_CACHE
+    if isinstance(vehicle_or_model, Model):
+        return vehicle_or_model
+    from tailsitter_opt.model.vehicle import Vehicle
+    if not isinstance(vehicle_or_model, Vehicle):
+        raise TypeError(f"vehicle must be a Vehicle or a Model, got {type(vehicle_or_model).__name__}")
+    if _AS_MODEL_CACHE is None:
+        from tailsitter_opt._backend import BoundedCache
+        _AS_MODEL_CACHE = BoundedCache(8)
+    # keyed on the object's identity; the entry keeps the vehicle alive, so the id is not reused
+    veh, model = _AS_MODEL_CACHE.get_or_build(id(vehicle_or_model),
+                                             lambda: (vehicle_or_model, Model(vehicle_or_model)))
+    if veh is not vehicle_or_model:  # pragma: no cover - an id reused after eviction
+        _AS_MODEL_CACHE.clear()
+        return as_model(vehicle_or_model)
+    return model

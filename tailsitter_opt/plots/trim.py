@@ -3,7 +3,7 @@ from __future__ import annotations
 
 import numpy as np
 
-__all__ = ["plot_trim_curve", "plot_eigenvalues_vs_pitch"]
+__all__ = ["plot_trim_curve", "plot_eigenvalues_vs_pitch", "plot_trim_point", "plot_modes"]
 
 
 def plot_trim_curve(curve, ax=None, show_infeasible: bool = True):
@@ -73,5 +73,79 @@ def plot_eigenvalues_vs_pitch(pitches, eigs, ax=None, zero_tol: float = 1e-8):
     ax.set_ylabel("imaginary part [rad/s]")
     ax.set_title("Eigenvalues across the trim curve")
     ax.figure.colorbar(sc, ax=ax, label="pitch [deg]")
+    ax.grid(True, alpha=0.3)
+    return ax
+
+
+def plot_trim_point(tp, ax=None):
+    """Per-rotor thrust [N] (bars) and duty [-] (markers, right axis) of one trim point.
+
+    Parameters
+    ----------
+    tp : TrimPoint
+        The point to draw (an infeasible one gives an empty chart with its reason as title).
+    ax : matplotlib Axes, optional
+        Where to draw (default: a new figure).
+
+    Returns
+    -------
+    matplotlib Axes
+        The thrust axis (the duty axis is ``ax.twin_pwm``).
+    """
+    import matplotlib.pyplot as plt
+    if ax is None:
+        _, ax = plt.subplots(figsize=(5.0, 3.5))
+    T = np.asarray(tp.thrust_N, float)
+    k = np.arange(1, T.size + 1)
+    ax.bar(k, np.nan_to_num(T), color="tab:red", alpha=0.7, label="thrust")
+    ax.set_xticks(k)
+    ax.set_xlabel("rotor")
+    ax.set_ylabel("thrust [N]")
+    ax2 = ax.twinx()
+    ax2.plot(k, tp.pwm, "ko", label="PWM duty")
+    ax2.set_ylim(0, 1)
+    ax2.set_ylabel("PWM duty [-]")
+    if tp.feasible:
+        ax.set_title(f"trim at pitch {tp.pitch_deg:g} deg, {tp.airspeed_mps:.2f} m/s")
+    else:
+        ax.set_title(f"infeasible: {tp.reason}"[:80], fontsize=8)
+    ax.twin_pwm = ax2
+    return ax
+
+
+def plot_modes(ma, ax=None, zero_tol: float = 1e-8):
+    """Eigenvalues of one linear model in the complex plane [1/s], labelled by mode.
+
+    Parameters
+    ----------
+    ma : ModalAnalysis
+        From :func:`tailsitter_opt.modal_analysis`.
+    ax : matplotlib Axes, optional
+        Where to draw (default: a new figure).
+    zero_tol : float
+        Eigenvalues of smaller magnitude are drawn as open circles at the origin [1/s].
+
+    Returns
+    -------
+    matplotlib Axes
+    """
+    import matplotlib.pyplot as plt
+    if ax is None:
+        _, ax = plt.subplots(figsize=(6.4, 4.8))
+    lam = np.asarray(ma.eigenvalues)
+    zero = np.abs(lam) < zero_tol
+    ax.plot(lam.real[~zero], lam.imag[~zero], "bx")
+    if zero.any():
+        ax.plot(np.zeros(zero.sum()), np.zeros(zero.sum()), "o", mfc="none", mec="k",
+                label=f"{int(zero.sum())} zero modes")
+        ax.legend(loc="best")
+    for l, nm in zip(lam[~zero], np.asarray(ma.names, dtype=object)[~zero]):
+        if l.imag >= 0:
+            ax.annotate(nm, (l.real, l.imag), fontsize=6, xytext=(3, 3), textcoords="offset points")
+    ax.axvline(0.0, color="k", lw=0.8)
+    ax.axhline(0.0, color="k", lw=0.5, alpha=0.5)
+    ax.set_xlabel("real part [1/s]")
+    ax.set_ylabel("imaginary part [rad/s]")
+    ax.set_title(ma.stability)
     ax.grid(True, alpha=0.3)
     return ax
