@@ -29,7 +29,8 @@ _LAZY = {
     "optimize_transition": "transition", "Trajectory": "transition",
     "TransitionError": "transition", "step_command_transition": "transition",
     "diagnose": "diagnosis", "DiagnosisResult": "diagnosis", "DiagnosisSettings": "diagnosis",
-    "read_log": "io.flightlog", "write_log": "io.flightlog",
+    "read_log": "io.flightlog", "write_log": "io.flightlog", "FlightLog": "io.flightlog",
+    "read_ulog": "io.ulog", "import_ulog": "io.ulog",
 }
 
 __all__ = ["Model", "Vehicle", "load_vehicle", "attitude", "effects", "Effect", "EffectTerms",

@@ -77,3 +77,94 @@ def test_not_a_flight_log(tmp_path):
     q.write_text("\n".join(lines) + "\n")
     with pytest.raises(ValueError, match="rows do not match"):
         read_log(q)
+
+
+# ---------------------------------------------------------------------------- any rotor count, result protocol
+class _FakeModel:
+    """Only what FlightLog.states reads: the model's state layout."""
+    def __init__(self, n):
+        from tailsitter_opt.model.layout import StateLayout
+        self.layout = StateLayout.for_rotors(n)
+
+
+def rotor_columns(n, N=40):
+    from tailsitter_opt.io.flightlog import required_columns
+    t = np.arange(N) * 0.01
+    cols = {c: np.zeros(N) for c in required_columns(n) if c != "t"}
+    cols["q_w"] = np.ones(N)
+    for i in range(1, n + 1):
+        cols[f"sigma_{i}"] = np.full(N, 500.0 + i)
+        cols[f"pwm_{i}"] = np.full(N, 0.1 * i)
+    cols["p_d"] = -np.linspace(0, 1, N)
+    return t, cols
+
+
+@pytest.mark.parametrize("n", [3, 6])
+def test_rotor_count_is_the_logs_own(tmp_path, n):
+    t, cols = rotor_columns(n)
+    log = read_log(write_log(tmp_path / "a.csv", t, cols))
+    assert log.n_rotors == n and log.inputs().shape == (t.size, n)
+    X = log.states(_FakeModel(n))
+    lay = _FakeModel(n).layout
+    assert np.allclose(X[:, lay.rotor_speed], [500.0 + i for i in range(1, n + 1)])
+    assert np.allclose(X[:, lay.index("p_d")], cols["p_d"]) and np.allclose(X[:, lay.index("q_w")], 1.0)
+    with pytest.raises(ValueError, match=f"flight log has {n} rotor"):
+        log.states(_FakeModel(4))
+
+
+def test_missing_rotor_column_is_named(tmp_path):
+    t, cols = rotor_columns(3)
+    del cols["sigma_3"]
+    with pytest.raises(ValueError, match="sigma_3"):
+        write_log(tmp_path / "a.csv", t, cols)
+
+
+def test_unmeasured_rotor_speeds_are_declared_not_faked(tmp_path):
+    """A log whose sidecar lists the rotor speeds as unavailable reads without them; the model
+    state needs an estimate passed explicitly; without the sidecar entry the log is refused."""
+    t, cols = rotor_columns(4)
+    for i in range(1, 5):
+        del cols[f"sigma_{i}"]
+    with pytest.raises(ValueError, match="sigma_1"):
+        write_log(tmp_path / "b.csv", t, cols)
+    un = [f"sigma_{i}" for i in range(1, 5)]
+    log = read_log(write_log(tmp_path / "a.csv", t, cols, meta={"unavailable": un}))
+    assert not log.rotor_speed_measured and log.unavailable == un and "sigma_1" not in log
+    with pytest.raises(ValueError, match="does not measure the rotor speeds"):
+        log.states(_FakeModel(4))
+    X = log.states(_FakeModel(4), rotor_speed=np.full((t.size, 4), 321.0))
+    assert np.allclose(X[:, _FakeModel(4).layout.rotor_speed], 321.0)
+    assert "not measured: sigma_1" in log.summary()
+
+
+def test_flightlog_result_protocol(tmp_path):
+    import json
+
+    import matplotlib
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+    t, cols = rotor_columns(4)
+    log = read_log(write_log(tmp_path / "a.csv", t, cols, meta={"source": "test"}))
+    d = log.to_dict()
+    json.dumps(d, allow_nan=False)
+    assert d["n_samples"] == t.size and d["n_rotors"] == 4 and d["columns"]["sigma_2"] == "rad/s"
+    assert d["dt_s"] == pytest.approx(0.01) and "samples" not in d
+    assert log.to_dict(samples=True)["samples"]["pwm_3"][0] == pytest.approx(0.3)
+    s = log.summary()
+    assert isinstance(s, str) and "40 samples" in s and "4 rotor" in s
+    fig = log.plot()
+    assert len(fig.axes) == 5
+    ax = plt.figure().gca()
+    assert log.plot(ax=ax, columns=["p_d"]) is ax and len(ax.lines) == 1
+    plt.close("all")
+
+
+def test_sidecar_holding_a_list_is_a_clean_error(tmp_path):
+    t, cols = rotor_columns(4)
+    p = write_log(tmp_path / "a.csv", t, cols)
+    p.with_suffix(".json").write_text("[1, 2, 3]")
+    with pytest.raises(ValueError, match="JSON object.*list"):
+        read_log(p)
+    p.with_suffix(".json").write_text("{not json")
+    with pytest.raises(ValueError, match="not valid JSON"):
+        read_log(p)

@@ -18,76 +18,28 @@ import pytest
 import tailsitter_opt as tso
 from tailsitter_opt.io.ulog import MC_TO_PKG, read_ulog
 from tailsitter_opt.model import attitude as att
+from tailsitter_opt.model.layout import StateLayout
 
 sys.path.insert(0, str(Path(__file__).parent))
-from ulog_writer import ULogWriter, add_px4_formats  # noqa: E402
+from ulog_writer import (  # noqa: E402
+    BOOT_US,
+    ULogWriter,
+    add_px4_formats,
+    mc_dcm,
+    write_px4_flight,
+)
 
 pyulog = pytest.importorskip("pyulog")
 
-BOOT_US = 37_000_000          # log time of the simulator's t = 0 [us]
 ESC_SLOT_OF_MOTOR = (2, 0, 3, 1)   # ESC telemetry slots in another order than the motors
-RATES_HZ = {"vehicle_attitude": 250, "vehicle_angular_velocity": 250, "vehicle_local_position": 50,
-            "esc_status": 50, "actuator_motors": 250, "battery_status": 10}
+LAY = StateLayout.for_rotors(tso.load_vehicle().n_rotors)     # the built-in vehicle's state layout
+Q, W, SIG = LAY.quaternion, LAY.omega, LAY.rotor_speed
 
 
 # ---------------------------------------------------------------------------- PX4 conventions
-def mc_dcm(R_pkg):
-    """PX4 multicopter body frame of a tail-sitter, built from its physical definition: x out of
-    the belly (pkg z), y right wing (pkg y), z along the thrust axis pointing down in hover
-    (-pkg x).  Columns = those axes in NED.  (N, 3, 3)"""
-    return np.stack([R_pkg[:, :, 2], R_pkg[:, :, 1], -R_pkg[:, :, 0]], axis=2)
-
-
-def continuous(q):
-    q = np.array(q, float)
-    for i in range(1, len(q)):
-        if q[i] @ q[i - 1] < 0:
-            q[i] = -q[i]
-    return q
-
-
-def px4_ulog(path, t, x, u, vbat, *, drop=(), frame="multicopter"):
-    """Write the flight (t [s], x states, u duties, all on the 250 Hz simulator grid) as PX4 topics."""
-    R_pkg = att.quat_to_dcm(x[:, 6:10])
-    if frame == "multicopter":
-        R = mc_dcm(R_pkg)
-        w = x[:, 10:13] @ MC_TO_PKG.T          # omega_mc = A omega_pkg
-    else:
-        R, w = R_pkg, x[:, 10:13]
-    q = continuous(att.dcm_to_quat(R))
-    us = BOOT_US + np.round(t * 1e6).astype(np.int64)
-    dec = {k: int(round(250 / r)) for k, r in RATES_HZ.items()}
-    wr = add_px4_formats(ULogWriter(start_us=BOOT_US - 2_000_000))
-    wr.add_info("sys_name", "PX4")
-    wr.add_info("ver_hw", "SITL")
-    wr.add_param("VT_TYPE", 0)                  # tail-sitter
-    topics = {}
-    s = slice(0, None, dec["vehicle_attitude"])
-    topics["vehicle_attitude"] = {"timestamp": us[s] + 1500, "timestamp_sample": us[s],   # EKF latency 1.5 ms
-                                  **{f"q[{i}]": q[s, i] for i in range(4)}}
-    s = slice(0, None, dec["vehicle_angular_velocity"])
-    topics["vehicle_angular_velocity"] = {"timestamp": us[s] + 400, "timestamp_sample": us[s],
-                                          **{f"xyz[{i}]": w[s, i] for i in range(3)}}
-    s = slice(2, None, dec["vehicle_local_position"])    # another phase than the ESC topic
-    topics["vehicle_local_position"] = {"timestamp": us[s] + 3000, "timestamp_sample": us[s],
-                                        "xy_valid": 1, "z_valid": 1, "v_xy_valid": 1, "v_z_valid": 1,
-                                        **{f: x[s, j] for j, f in enumerate(("x", "y", "z", "vx", "vy", "vz"))}}
-    s = slice(1, None, dec["esc_status"])
-    esc = {"timestamp": us[s], "esc_count": 4, "esc_online_flags": 15}
-    for m, k in enumerate(ESC_SLOT_OF_MOTOR):
-        esc[f"esc[{k}].esc_rpm"] = np.round(x[s, 13 + m] * 60 / (2 * math.pi)).astype(np.int32)
-        esc[f"esc[{k}].actuator_function"] = 101 + m          # PX4 OutputFunction Motor1..4
-        esc[f"esc[{k}].timestamp"] = us[s]
-    topics["esc_status"] = esc
-    s = slice(0, None, dec["actuator_motors"])
-    topics["actuator_motors"] = {"timestamp": us[s], "timestamp_sample": us[s],
-                                 **{f"control[{i}]": (u[s, i] if i < 4 else np.nan) for i in range(12)}}
-    s = slice(0, None, dec["battery_status"])
-    topics["battery_status"] = {"timestamp": us[s], "voltage_v": vbat, "current_a": 10.0, "connected": 1}
-    for name, vals in topics.items():
-        if name not in drop:
-            wr.add_data(name, vals)
-    return wr.write(path)
+def px4_ulog(path, t, x, u, vbat, **kw):
+    """Write the flight (t [s], x states of the built-in vehicle, u duties; 250 Hz grid) as PX4 topics."""
+    return write_px4_flight(path, t, x, u, vbat, LAY, slots=ESC_SLOT_OF_MOTOR, **kw)
 
 
 def bound(f, H, quantum=0.0, h=0.004):
@@ -115,7 +67,7 @@ def imported(flight, tmp_path_factory):
 
 def truth_at(res, tl):
     """Simulator truth at the imported rows' times tl [s, simulator clock], linear interpolation."""
-    return np.column_stack([np.interp(tl, res.t, res.x[:, j]) for j in range(17)])
+    return np.column_stack([np.interp(tl, res.t, res.x[:, j]) for j in range(LAY.nx)])
 
 
 # ---------------------------------------------------------------------------- tests
@@ -149,7 +101,7 @@ def test_px4_frame_of_the_test_data(flight):
     flight at pkg pitch theta PX4 reports pitch theta - 90 deg (nose = belly pointing down);
     the physical axis definition equals the documented matrix: R_mc = R_pkg A^T."""
     _, res = flight
-    R_pkg = att.quat_to_dcm(res.x[:, 6:10])
+    R_pkg = att.quat_to_dcm(res.x[:, Q])
     R_mc = mc_dcm(R_pkg)
     assert np.allclose(R_mc, R_pkg @ MC_TO_PKG.T, atol=1e-12)
     assert np.allclose(R_mc[0], np.eye(3), atol=1e-9)
@@ -167,17 +119,18 @@ def test_import_matches_simulator(flight, imported):
     X = truth_at(res, tl)
     err = {}
     # position and velocity: 50 Hz float32
-    for j, H in ((0, 0.02), (3, 0.02)):
-        got = log.stack(["p_n", "p_e", "p_d"] if j == 0 else ["v_n", "v_e", "v_d"])
-        e = np.max(np.abs(got - X[:, j:j + 3]), axis=0)
-        tol = bound(res.x[:, j:j + 3], H)
-        err["position" if j == 0 else "velocity"] = (e, tol)
-        assert np.all(e <= tol), (j, e, tol)
+    for block, H in (("position", 0.02), ("velocity", 0.02)):
+        sl = LAY.slice(block)
+        got = log.stack(LAY.labels[sl])
+        e = np.max(np.abs(got - X[:, sl]), axis=0)
+        tol = bound(res.x[:, sl], H)
+        err[block] = (e, tol)
+        assert np.all(e <= tol), (block, e, tol)
     # attitude: 250 Hz, compared as a rotation angle and as ZXY pitch
     q = log.stack(["q_w", "q_x", "q_y", "q_z"])
-    qt = X[:, 6:10] / np.linalg.norm(X[:, 6:10], axis=1, keepdims=True)
+    qt = X[:, Q] / np.linalg.norm(X[:, Q], axis=1, keepdims=True)
     ang = 2 * np.arccos(np.clip(np.abs(np.sum(q * qt, axis=1)), 0, 1))
-    tol_q = float(np.linalg.norm(bound(res.x[:, 6:10], 0.004))) + 1e-6   # + arccos round-off near 1
+    tol_q = float(np.linalg.norm(bound(res.x[:, Q], 0.004))) + 1e-6   # + arccos round-off near 1
     err["attitude_rad"] = (ang.max(), tol_q)
     assert ang.max() <= tol_q
     pitch = np.degrees(att.quat_to_zxy(q)[0])
@@ -187,15 +140,15 @@ def test_import_matches_simulator(flight, imported):
     assert 9.5 < pitch[-1] < 11.0
     # body rates: 250 Hz
     w = log.stack(["omega_x", "omega_y", "omega_z"])
-    e = np.max(np.abs(w - X[:, 10:13]), axis=0)
-    tol = bound(res.x[:, 10:13], 0.004)
+    e = np.max(np.abs(w - X[:, W]), axis=0)
+    tol = bound(res.x[:, W], 0.004)
     err["rates"] = (e, tol)
     assert np.all(e <= tol)
     assert np.max(np.abs(log["omega_y"])) > 0.5          # the transition's pitch rate came through, sign and all
     # rotor speeds: 50 Hz integer rpm
     s = log.stack([f"sigma_{i}" for i in range(1, 5)])
-    e = np.max(np.abs(s - X[:, 13:17]), axis=0)
-    tol = bound(res.x[:, 13:17], 0.02, quantum=0.5 * 2 * math.pi / 60)
+    e = np.max(np.abs(s - X[:, SIG]), axis=0)
+    tol = bound(res.x[:, SIG], 0.02, quantum=0.5 * 2 * math.pi / 60)
     err["rotor_speed"] = (e, tol)
     assert np.all(e <= tol)
     # PWM: duties held over each 4 ms control period and logged once per period; row k of the
@@ -237,10 +190,7 @@ def test_arbitrary_rotation_through_yaw_180(tmp_path):
     half = 0.5 * np.linalg.norm(wb) * (t - 1.5)      # through the south-facing hover at t = 1.5 s
     dq = np.column_stack([np.cos(half), np.outer(np.sin(half), wb / np.linalg.norm(wb))])
     q = att.quat_multiply(np.tile(q0, (N, 1)), dq)
-    x = np.zeros((N, 17))
-    x[:, 6:10] = q
-    x[:, 10:13] = wb
-    x[:, 13:17] = 633.0
+    x = np.stack([LAY.pack(quaternion=qk, omega=wb, rotor_speed=633.0) for qk in q])
     u = np.full((N, 4), 0.482)
     p = px4_ulog(tmp_path / "rot.ulg", t, x, u, 16.0)
     with pytest.warns(UserWarning, match="faster than topic"):
@@ -307,14 +257,9 @@ def test_noisy_log_at_measured_rate_has_no_significant_gap(flight, tmp_path):
     veh, res = flight
     t, c = res.log_columns()
     cn = selftest.add_sensor_noise(t, c, np.random.default_rng(1))
-    xn = np.column_stack([cn[n] for n in res.state_names[:17]])
-    rates = dict(RATES_HZ)
-    RATES_HZ.update(vehicle_local_position=250, esc_status=250)
-    try:
-        p = px4_ulog(tmp_path / "noisy.ulg", res.t, xn, res.u, veh.battery_voltage)
-    finally:
-        RATES_HZ.clear()
-        RATES_HZ.update(rates)
+    xn = np.column_stack([cn[n] for n in LAY.labels])
+    p = px4_ulog(tmp_path / "noisy.ulg", res.t, xn, res.u, veh.battery_voltage,
+                 rates={"vehicle_local_position": 250, "esc_status": 250})
     log = read_ulog(p, rate=125)
     assert log.meta["topic_rates_hz"]["esc_status"] == pytest.approx(250, rel=1e-3)
     d = tso.diagnose(log, veh, ["cg_offset", "rotor_scale"], rollouts=False)

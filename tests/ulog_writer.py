@@ -189,3 +189,93 @@ def add_px4_formats(w: ULogWriter):
                                     ("float", "remaining"), ("uint8_t", "cell_count"), ("bool", "connected"),
                                     ("uint8_t[2]", "_padding0")])
     return w
+
+
+# ---------------------------------------------------------------------- a simulated flight as PX4 logs it
+BOOT_US = 37_000_000          # log time of the simulator's t = 0 [us]
+#: PX4 topic rates [Hz] of the written flight (the simulator's grid is 250 Hz)
+RATES_HZ = {"vehicle_attitude": 250, "vehicle_angular_velocity": 250, "vehicle_local_position": 50,
+            "esc_status": 50, "actuator_motors": 250, "actuator_outputs": 250, "battery_status": 10}
+#: rows = the package's body axes in the PX4 multicopter frame of a tail-sitter (v_mc = A v_pkg),
+#: written here from the axis definitions, independently of the importer's constant
+_A = np.array([[0.0, 0.0, 1.0], [0.0, 1.0, 0.0], [-1.0, 0.0, 0.0]])
+
+
+def mc_dcm(R_pkg):
+    """PX4 multicopter body frame of a tail-sitter, built from its physical definition: x out of
+    the belly (pkg z), y right wing (pkg y), z along the thrust axis pointing down in hover
+    (-pkg x).  Columns = those axes in NED.  (N, 3, 3)"""
+    return np.stack([R_pkg[:, :, 2], R_pkg[:, :, 1], -R_pkg[:, :, 0]], axis=2)
+
+
+def continuous(q):
+    q = np.array(q, float)
+    for i in range(1, len(q)):
+        if q[i] @ q[i - 1] < 0:
+            q[i] = -q[i]
+    return q
+
+
+def esc_slots(n):
+    """ESC telemetry slots of motors 1..n: (2, 0, 3, 1) for four, else reversed (another order than the motors)."""
+    return (2, 0, 3, 1) if n == 4 else tuple(range(n))[::-1]
+
+
+def write_px4_flight(path, t, x, u, vbat, layout, *, drop=(), frame="multicopter", rates=None,
+                     commands="actuator_motors", pwm_us=(1000.0, 2000.0), params=None, slots=None):
+    """Write a flight (t [s], x states through ``layout``, u duties, all on the 250 Hz simulator
+    grid) as PX4 topics.  ``commands="actuator_outputs"``: no ``actuator_motors``, the duties as
+    PWM microseconds ``pwm_us[0] + u (pwm_us[1] - pwm_us[0])`` (rounded to 1 us, as PX4 outputs
+    integers); ``params`` are written as PX4 parameters (default ``VT_TYPE = 0``, tail-sitter)."""
+    from tailsitter_opt.model import attitude as att
+    rates = dict(RATES_HZ, **(rates or {}))
+    blk = layout.unpack(x)
+    n = layout.n_rotors
+    R_pkg = att.quat_to_dcm(blk["quaternion"])
+    if frame == "multicopter":
+        R = mc_dcm(R_pkg)
+        w = blk["omega"] @ _A.T          # omega_mc = A omega_pkg
+    else:
+        R, w = R_pkg, blk["omega"]
+    q = continuous(att.dcm_to_quat(R))
+    us = BOOT_US + np.round(np.asarray(t) * 1e6).astype(np.int64)
+    dec = {k: int(round(250 / r)) for k, r in rates.items()}
+    wr = add_px4_formats(ULogWriter(start_us=BOOT_US - 2_000_000))
+    wr.add_info("sys_name", "PX4")
+    wr.add_info("ver_hw", "SITL")
+    for k, v in ({"VT_TYPE": 0} if params is None else params).items():
+        wr.add_param(k, v)
+    topics = {}
+    s = slice(0, None, dec["vehicle_attitude"])
+    topics["vehicle_attitude"] = {"timestamp": us[s] + 1500, "timestamp_sample": us[s],   # EKF latency 1.5 ms
+                                  **{f"q[{i}]": q[s, i] for i in range(4)}}
+    s = slice(0, None, dec["vehicle_angular_velocity"])
+    topics["vehicle_angular_velocity"] = {"timestamp": us[s] + 400, "timestamp_sample": us[s],
+                                          **{f"xyz[{i}]": w[s, i] for i in range(3)}}
+    s = slice(2, None, dec["vehicle_local_position"])    # another phase than the ESC topic
+    pv = np.hstack([blk["position"], blk["velocity"]])
+    topics["vehicle_local_position"] = {"timestamp": us[s] + 3000, "timestamp_sample": us[s],
+                                        "xy_valid": 1, "z_valid": 1, "v_xy_valid": 1, "v_z_valid": 1,
+                                        **{f: pv[s, j] for j, f in enumerate(("x", "y", "z", "vx", "vy", "vz"))}}
+    s = slice(1, None, dec["esc_status"])
+    esc = {"timestamp": us[s], "esc_count": n, "esc_online_flags": 2 ** n - 1}
+    for m, k in enumerate(slots or esc_slots(n)):
+        esc[f"esc[{k}].esc_rpm"] = np.round(blk["rotor_speed"][s, m] * 60 / (2 * np.pi)).astype(np.int32)
+        esc[f"esc[{k}].actuator_function"] = 101 + m          # PX4 OutputFunction Motor1..n
+        esc[f"esc[{k}].timestamp"] = us[s]
+    topics["esc_status"] = esc
+    if commands == "actuator_motors":
+        s = slice(0, None, dec["actuator_motors"])
+        topics["actuator_motors"] = {"timestamp": us[s], "timestamp_sample": us[s],
+                                     **{f"control[{i}]": (u[s, i] if i < n else np.nan) for i in range(12)}}
+    else:
+        s = slice(0, None, dec["actuator_outputs"])
+        lo, hi = pwm_us
+        topics["actuator_outputs"] = {"timestamp": us[s], "noutputs": n,
+                                      **{f"output[{i}]": np.round(lo + u[s, i] * (hi - lo)) for i in range(n)}}
+    s = slice(0, None, dec["battery_status"])
+    topics["battery_status"] = {"timestamp": us[s], "voltage_v": vbat, "current_a": 10.0, "connected": 1}
+    for name, vals in topics.items():
+        if name not in drop:
+            wr.add_data(name, vals)
+    return wr.write(path)

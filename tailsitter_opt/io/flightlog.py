@@ -3,7 +3,8 @@
 A log is a CSV file plus a JSON sidecar (``<name>.json`` beside ``<name>.csv``).
 
 CSV: one header line of column names, then one row per sample, comma separated, SI units,
-angles in RADIANS.  Required columns:
+angles in RADIANS.  Required columns (``n`` = number of rotors, read from the header: the
+columns ``pwm_1 .. pwm_n``; it must match the vehicle the log is diagnosed with):
 
 =========================  ======  ==========================================================
 column                     unit    meaning
@@ -13,17 +14,21 @@ p_n, p_e, p_d              m       position NED
 v_n, v_e, v_d              m/s     velocity NED (ground speed)
 q_w, q_x, q_y, q_z         -       attitude quaternion body-to-earth, scalar first
 omega_x, omega_y, omega_z  rad/s   body rates
-sigma_1 .. sigma_4         rad/s   rotor speeds
-pwm_1 .. pwm_4             -       PWM duties in [0, 1]
+sigma_1 .. sigma_n         rad/s   rotor speeds (unless the sidecar lists them as unavailable)
+pwm_1 .. pwm_n             -       PWM duties in [0, 1]
 =========================  ======  ==========================================================
+
+The rigid-body column names are the state labels of :mod:`tailsitter_opt.model.layout`.
 
 Optional columns (written by the simulator; a user's own data may omit them): ``airspeed``
 [m/s], ``alpha``, ``beta`` [rad], ``pitch``, ``roll``, ``yaw`` [rad] (ZXY), ``pitch_cmd``,
 ``roll_cmd``, ``yaw_cmd`` [rad], ``wind_n``, ``wind_e``, ``wind_d`` [m/s], ``battery_voltage``
-[V], ``current_1..4`` [A], ``altitude_cmd`` [m, down], and any other column (kept as is).
+[V], ``current_1..n`` [A], ``altitude_cmd`` [m, down], and any other column (kept as is).
 
 JSON sidecar: ``{"format": "tailsitter_opt.flightlog/1", "units": {...}, "vehicle": {...},
-"settings": {...}}``; free-form beyond ``format`` and ``units``.
+"settings": {...}, "unavailable": [...]}``; free-form beyond these.  ``unavailable`` lists the
+required channels the log does not measure (so far only the rotor speeds ``sigma_i``, e.g. a PX4
+log without ESC telemetry); they are absent from the CSV, never filled with made-up numbers.
 
 :func:`read_log` validates: a missing required column, a NaN, time not increasing or an angle
 column that looks like degrees raises ``ValueError`` naming the column (and row).  A gap in time
@@ -39,33 +44,83 @@ from pathlib import Path
 import numpy as np
 
 from tailsitter_opt._backend import to_jsonable
+from tailsitter_opt.model.layout import BLOCKS
 
-__all__ = ["FlightLog", "read_log", "write_log", "read_csv_columns", "REQUIRED", "UNITS", "FORMAT"]
+__all__ = ["FlightLog", "read_log", "write_log", "read_csv_columns", "required_columns", "rotor_count",
+           "REQUIRED", "BASE_COLUMNS", "UNITS", "FORMAT"]
 
 FORMAT = "tailsitter_opt.flightlog/1"
-REQUIRED = (["t", "p_n", "p_e", "p_d", "v_n", "v_e", "v_d", "q_w", "q_x", "q_y", "q_z",
-             "omega_x", "omega_y", "omega_z"]
-            + [f"sigma_{i}" for i in range(1, 5)] + [f"pwm_{i}" for i in range(1, 5)])
-UNITS = {"t": "s", "p_n": "m", "p_e": "m", "p_d": "m", "v_n": "m/s", "v_e": "m/s", "v_d": "m/s",
-         "q_w": "-", "q_x": "-", "q_y": "-", "q_z": "-", "omega_x": "rad/s", "omega_y": "rad/s",
-         "omega_z": "rad/s", "airspeed": "m/s", "alpha": "rad", "beta": "rad", "pitch": "rad",
-         "roll": "rad", "yaw": "rad", "pitch_cmd": "rad", "roll_cmd": "rad", "yaw_cmd": "rad",
-         "wind_n": "m/s", "wind_e": "m/s", "wind_d": "m/s", "battery_voltage": "V",
-         "altitude_cmd": "m"}
-UNITS.update({f"sigma_{i}": "rad/s" for i in range(1, 5)})
-UNITS.update({f"pwm_{i}": "-" for i in range(1, 5)})
-UNITS.update({f"current_{i}": "A" for i in range(1, 5)})
+#: the rigid-body state blocks a log carries, by layout block name
+STATE_BLOCKS = tuple(name for name, _labels, _unit in BLOCKS)
+#: time and the rigid-body columns, the state labels of the layout (position .. omega)
+BASE_COLUMNS = ["t"] + [lab for _name, labels, _unit in BLOCKS for lab in labels]
+_ROTOR_UNITS = {"sigma": "rad/s", "pwm": "-", "current": "A"}
+UNITS = {"t": "s", **{lab: unit for _name, labels, unit in BLOCKS for lab in labels},
+         "airspeed": "m/s", "alpha": "rad", "beta": "rad", "pitch": "rad", "roll": "rad", "yaw": "rad",
+         "pitch_cmd": "rad", "roll_cmd": "rad", "yaw_cmd": "rad", "wind_n": "m/s", "wind_e": "m/s",
+         "wind_d": "m/s", "battery_voltage": "V", "battery_current": "A", "altitude_cmd": "m"}
 _ANGLES = ("alpha", "beta", "pitch", "roll", "yaw", "pitch_cmd", "roll_cmd", "yaw_cmd")
 _RATES = ("omega_x", "omega_y", "omega_z")
+_QUAT = ("q_w", "q_x", "q_y", "q_z")
+
+
+def required_columns(n_rotors: int, rotor_speed: bool = True) -> list:
+    """The required columns of a log of ``n_rotors`` rotors (``rotor_speed=False``: without ``sigma_i``)."""
+    sig = [f"sigma_{i}" for i in range(1, n_rotors + 1)] if rotor_speed else []
+    return BASE_COLUMNS + sig + [f"pwm_{i}" for i in range(1, n_rotors + 1)]
+
+
+#: the required columns of a four-rotor log (the built-in vehicle); a log of ``n`` rotors needs
+#: :func:`required_columns` ``(n)``, and the reader takes ``n`` from the log itself
+REQUIRED = required_columns(4)
+
+
+def rotor_count(names) -> int:
+    """Number of rotors of a log with columns ``names``: the consecutive ``pwm_1 .. pwm_n``."""
+    names = set(names)
+    n = 0
+    while f"pwm_{n + 1}" in names:
+        n += 1
+    return n
+
+
+def unit_of(name: str) -> str:
+    """The unit of column ``name`` in the flight-log format ('' for a free-form column)."""
+    if name in UNITS:
+        return UNITS[name]
+    head, _, idx = name.rpartition("_")
+    if idx.isdigit() and head in _ROTOR_UNITS:
+        return _ROTOR_UNITS[head]
+    return ""
 
 
 @dataclass
 class FlightLog:
-    """A validated flight log: ``t`` [s] and named columns (1-D arrays, SI, radians)."""
+    """A validated flight log: time and named columns, SI units, radians.
+
+    Parameters
+    ----------
+    t : ndarray, shape (N,)
+        Sample times [s], strictly increasing.
+    columns : dict of str to ndarray (N,)
+        The other columns, by name (see the module docstring for names and units).
+    meta : dict
+        The JSON sidecar (``format``, ``units``, ``vehicle``, ``settings``, ``unavailable``, ...).
+    gaps : list of (float, float)
+        ``(t_before, t_after)`` [s] of each gap in time (a dropped stretch of samples).
+    path : str, optional
+        The file the log was read from.
+
+    Notes
+    -----
+    The number of rotors is the log's own (:attr:`n_rotors`, from its ``pwm_i`` columns).
+    :meth:`states` and :meth:`inputs` index the model's state through ``model.layout``.
+    """
+
     t: np.ndarray
     columns: dict
     meta: dict = field(default_factory=dict)
-    gaps: list = field(default_factory=list)   # (t_before, t_after) pairs of time gaps
+    gaps: list = field(default_factory=list)
     path: str | None = None
 
     def __getitem__(self, name) -> np.ndarray:
@@ -82,32 +137,82 @@ class FlightLog:
     def __len__(self):
         return self.t.size
 
+    # ------------------------------------------------------------------ what the log holds
     @property
     def dt(self) -> float:
         """Median sample interval [s]."""
         return float(np.median(np.diff(self.t)))
 
+    @property
+    def n_rotors(self) -> int:
+        """Number of rotors: the log's consecutive ``pwm_1 .. pwm_n`` columns."""
+        return rotor_count(self.columns)
+
+    @property
+    def unavailable(self) -> list:
+        """Required channels the log does not measure (from the sidecar's ``unavailable``)."""
+        return list((self.meta or {}).get("unavailable") or [])
+
+    @property
+    def rotor_speed_measured(self) -> bool:
+        """Whether every rotor speed ``sigma_1 .. sigma_n`` is a measured column."""
+        return all(f"sigma_{i}" in self.columns for i in range(1, self.n_rotors + 1))
+
     def stack(self, names) -> np.ndarray:
         """Columns side by side, shape (N, len(names))."""
         return np.column_stack([self[n] for n in names])
 
-    def states(self, model) -> np.ndarray:
-        """The model's base state trajectory (N, nx) from the logged columns (effect states 0)."""
-        base = REQUIRED[1:-4]
-        X = np.zeros((len(self), model.nx))
-        X[:, :len(base)] = self.stack(base)
+    # ------------------------------------------------------------------ model-shaped arrays
+    def _check_rotors(self, layout):
+        if layout.n_rotors != self.n_rotors:
+            raise ValueError(f"flight log has {self.n_rotors} rotor(s) (pwm_1..pwm_{self.n_rotors}), "
+                             f"the model has {layout.n_rotors}")
+
+    def states(self, model, rotor_speed=None) -> np.ndarray:
+        """The model's state trajectory (N, nx) from the logged columns, through ``model.layout``.
+
+        Parameters
+        ----------
+        model : Model
+            Its ``layout`` names the blocks; blocks the log does not carry (effect states,
+            currents) are 0.
+        rotor_speed : ndarray (N, n_rotors), optional
+            Rotor speeds [rad/s] to use where the log does not measure them (an estimate); without
+            it such a log raises ``ValueError`` naming the missing columns.
+
+        Returns
+        -------
+        ndarray, shape (N, model.nx)
+        """
+        lay = model.layout
+        self._check_rotors(lay)
+        X = np.zeros((len(self), lay.nx))
+        for name, labels, _unit in lay.blocks:
+            if name in STATE_BLOCKS:
+                X[:, lay.slice(name)] = self.stack(labels)
+        sig = lay.labels[lay.rotor_speed]
+        if self.rotor_speed_measured:
+            X[:, lay.rotor_speed] = self.stack(sig)
+        elif rotor_speed is not None:
+            X[:, lay.rotor_speed] = np.asarray(rotor_speed, float).reshape(len(self), lay.n_rotors)
+        else:
+            raise ValueError(f"flight log does not measure the rotor speeds ({[s for s in sig if s not in self]} "
+                             f"missing); pass an estimate (rotor_speed=)")
         return X
 
-    def inputs(self) -> np.ndarray:
-        return self.stack([f"pwm_{i}" for i in range(1, 5)])
+    def inputs(self, n_rotors: int | None = None) -> np.ndarray:
+        """PWM duties (N, n_rotors) [-], columns ``pwm_1 .. pwm_n`` (default: the log's rotor count)."""
+        n = self.n_rotors if n_rotors is None else int(n_rotors)
+        return self.stack([f"pwm_{i}" for i in range(1, n + 1)])
 
     def wind(self) -> np.ndarray:
+        """Wind NED (N, 3) [m/s]; zeros if the log has no ``wind_n/e/d`` columns."""
         if all(f"wind_{a}" in self for a in "ned"):
             return self.stack(["wind_n", "wind_e", "wind_d"])
         return np.zeros((len(self), 3))
 
     def slice(self, t0=None, t1=None) -> FlightLog:
-        """The samples with ``t0 <= t < t1``."""
+        """The samples with ``t0 <= t < t1`` [s]."""
         m = np.ones(len(self), bool)
         if t0 is not None:
             m &= self.t >= t0
@@ -117,15 +222,43 @@ class FlightLog:
                          [g for g in self.gaps if (t0 is None or g[0] >= t0) and (t1 is None or g[1] < t1)],
                          self.path)
 
+    # ------------------------------------------------------------------ result protocol
+    def to_dict(self, samples: bool = False) -> dict:
+        """JSON-safe description: size, span, rate, rotors, columns with units, gaps, sidecar.
 
-def validate(t, columns, source="flight log", gap_factor=5.0):
-    """Check a log's columns; returns the list of time gaps.  Raises ValueError naming the column."""
-    missing = [c for c in REQUIRED if c != "t" and c not in columns]
-    if missing:
-        raise ValueError(f"{source}: missing required column(s) {missing}")
-    t = np.asarray(t, dtype=float)
-    if t.ndim != 1 or t.size < 2:
-        raise ValueError(f"{source}: column 't' needs at least two samples")
+        Parameters
+        ----------
+        samples : bool
+            Also include every column's samples (lists; NaN -> None).
+        """
+        out = {"path": self.path, "n_samples": len(self), "duration_s": float(self.t[-1] - self.t[0]),
+               "dt_s": self.dt, "n_rotors": self.n_rotors, "rotor_speed_measured": self.rotor_speed_measured,
+               "columns": {n: unit_of(n) for n in ["t", *self.columns]}, "unavailable": self.unavailable,
+               "gaps": [list(g) for g in self.gaps], "meta": self.meta}
+        if samples:
+            out["samples"] = {"t": self.t, **self.columns}
+        return to_jsonable(out)
+
+    def summary(self) -> str:
+        """A few lines: source, samples, span and rate, rotors, what is unavailable, gaps."""
+        src = (self.meta or {}).get("source") or self.path or "flight log"
+        lines = [f"flight log {src}: {len(self)} samples over {self.t[-1] - self.t[0]:.3g} s "
+                 f"at {1 / self.dt:.4g} Hz, {self.n_rotors} rotor(s), {len(self.columns)} columns"]
+        if self.unavailable:
+            lines.append(f"  not measured: {', '.join(self.unavailable)}")
+        if self.gaps:
+            big = max(b - a for a, b in self.gaps)
+            lines.append(f"  {len(self.gaps)} gap(s) in time, largest {big:.3g} s")
+        return "\n".join(lines)
+
+    def plot(self, ax=None, columns=None):
+        """Draw the log (see :func:`tailsitter_opt.plots.flightlog.plot_flightlog`)."""
+        import importlib  # plots sit above io in the layers: resolved at call time only
+        return importlib.import_module("tailsitter_opt.plots.flightlog").plot_flightlog(self, ax=ax, columns=columns)
+
+
+# ============================================================================ validation
+def _check_shapes_and_finite(t, columns, source):
     for name, col in [("t", t), *columns.items()]:
         col = np.asarray(col)
         if col.shape != t.shape:
@@ -135,11 +268,18 @@ def validate(t, columns, source="flight log", gap_factor=5.0):
             if bad.size:
                 raise ValueError(f"{source}: column '{name}' has NaN/inf at row {bad[0]} (t index {bad[0]}); "
                                  f"{bad.size} bad value(s) in all")
+
+
+def _check_time(t, source):
     dt = np.diff(t)
     bad = np.flatnonzero(dt <= 0)
     if bad.size:
         raise ValueError(f"{source}: column 't' is not strictly increasing at row {bad[0] + 1} "
                          f"(t = {t[bad[0]]} then {t[bad[0] + 1]})")
+    return dt
+
+
+def _check_angles_and_rates(columns, source):
     for name in _ANGLES:
         if name in columns and np.nanmax(np.abs(columns[name])) > 2 * np.pi + 1e-6:
             raise ValueError(f"{source}: column '{name}' exceeds 2 pi in magnitude "
@@ -149,30 +289,104 @@ def validate(t, columns, source="flight log", gap_factor=5.0):
         if np.nanmax(np.abs(columns[name])) > 100.0:
             raise ValueError(f"{source}: column '{name}' exceeds 100 rad/s: degrees per second? "
                              f"the format wants rad/s")
-    qn = np.sqrt(sum(np.asarray(columns[c], float) ** 2 for c in ("q_w", "q_x", "q_y", "q_z")))
+
+
+def _check_quaternion(columns, source):
+    qn = np.sqrt(sum(np.asarray(columns[c], float) ** 2 for c in _QUAT))
     bad = np.flatnonzero(np.abs(qn - 1) > 1e-3)
     if bad.size:
         raise ValueError(f"{source}: columns 'q_w..q_z' are not a unit quaternion at row {bad[0]} "
                          f"(norm {qn[bad[0]]:.4f})")
-    for i in range(1, 5):
+
+
+def _check_duties(columns, n_rotors, source):
+    for i in range(1, n_rotors + 1):
         c = np.asarray(columns[f"pwm_{i}"], float)
         if c.min() < -1e-9 or c.max() > 1 + 1e-9:
             raise ValueError(f"{source}: column 'pwm_{i}' outside [0, 1] (range {c.min():.3g}..{c.max():.3g}); "
                              f"PWM duties are fractions, not microseconds or percent")
+
+
+def _missing(names, unavailable=()) -> list:
+    """Required columns absent from ``names`` (rotor speeds listed in ``unavailable`` excused)."""
+    n = rotor_count(names)
+    req = required_columns(max(n, 1), rotor_speed=True)
+    return [c for c in req if c not in names and c not in unavailable]
+
+
+def _find_gaps(t, dt, gap_factor, source):
     med = np.median(dt)
     gaps = [(float(t[i]), float(t[i + 1])) for i in np.flatnonzero(dt > gap_factor * med)]
     if gaps:
         warnings.warn(f"{source}: {len(gaps)} gap(s) in time (largest {max(b - a for a, b in gaps):.3g} s, "
-                      f"median step {med:.3g} s); kept as is, segments will not span them", stacklevel=3)
+                      f"median step {med:.3g} s); kept as is, segments will not span them", stacklevel=4)
     return gaps
 
 
+def validate(t, columns, source="flight log", gap_factor=5.0, unavailable=()):
+    """Check a log's columns; returns the list of time gaps.
+
+    Parameters
+    ----------
+    t : array (N,)
+        Sample times [s].
+    columns : dict of str to array (N,)
+        The other columns (SI, radians).
+    source : str
+        Named in the error messages (the file).
+    gap_factor : float
+        A step longer than this many median steps is a gap.
+    unavailable : sequence of str
+        Rotor-speed columns the log does not measure (excused from the required ones).
+
+    Returns
+    -------
+    list of (float, float)
+        ``(t_before, t_after)`` [s] of each gap.
+
+    Raises
+    ------
+    ValueError
+        Naming the column (and row) that is missing, not finite, out of order or in the wrong unit.
+    """
+    missing = [c for c in _missing(list(columns), unavailable) if c != "t"]
+    if missing:
+        raise ValueError(f"{source}: missing required column(s) {missing}")
+    t = np.asarray(t, dtype=float)
+    if t.ndim != 1 or t.size < 2:
+        raise ValueError(f"{source}: column 't' needs at least two samples")
+    _check_shapes_and_finite(t, columns, source)
+    dt = _check_time(t, source)
+    _check_angles_and_rates(columns, source)
+    _check_quaternion(columns, source)
+    _check_duties(columns, rotor_count(columns), source)
+    return _find_gaps(t, dt, gap_factor, source)
+
+
+# ============================================================================ reading and writing
 def read_csv_columns(path, kind: str = "flight log", required=()) -> dict:
     """Columns of a numeric CSV file with one header line (``#`` comment lines allowed anywhere).
 
-    Returns ``{name: 1-D float array}``; raises ValueError naming the file for a missing
-    ``required`` column (checked on the header, before the rows are parsed), a duplicate column,
-    or a row that is not numeric or whose field count differs from the header's.
+    Parameters
+    ----------
+    path : str or Path
+        The CSV file.
+    kind : str
+        What the file should be (named in the errors).
+    required : sequence of str or callable
+        Column names that must be in the header (checked before the rows are parsed); a callable
+        gets the header's names and returns the missing ones.
+
+    Returns
+    -------
+    dict of str to ndarray
+        ``{name: 1-D float array}``.
+
+    Raises
+    ------
+    ValueError
+        Naming the file: a missing ``required`` column, a duplicate column, or a row that is not
+        numeric or whose field count differs from the header's.
     """
     path = Path(path)
     if not path.is_file():
@@ -185,7 +399,7 @@ def read_csv_columns(path, kind: str = "flight log", required=()) -> dict:
     if len(set(names)) != len(names):
         dup = sorted({n for n in names if names.count(n) > 1})
         raise ValueError(f"{path}: duplicate column(s) {dup}")
-    missing = [c for c in required if c not in names]
+    missing = required(names) if callable(required) else [c for c in required if c not in names]
     if missing:
         raise ValueError(f"{path}: missing required column(s) {missing}; is this a {kind}? "
                          f"(header starts {names[:6]})")
@@ -202,32 +416,95 @@ def read_csv_columns(path, kind: str = "flight log", required=()) -> dict:
     return {n: data[:, i] for i, n in enumerate(names)}
 
 
-def read_log(path) -> FlightLog:
-    """Read and validate a flight log CSV (and its JSON sidecar, if present)."""
-    path = Path(path)
-    cols = read_csv_columns(path, "flight log", required=REQUIRED)
-    t = cols.pop("t")
-    gaps = validate(t, cols, source=str(path))
-    meta = {}
+def _read_sidecar(path: Path) -> dict:
     side = path.with_suffix(".json")
-    if side.is_file():
+    if not side.is_file():
+        return {}
+    try:
         meta = json.loads(side.read_text())
+    except (json.JSONDecodeError, UnicodeDecodeError) as e:
+        raise ValueError(f"{side}: the sidecar is not valid JSON ({e.__class__.__name__} at {e})") from None
+    if not isinstance(meta, dict):
+        raise ValueError(f"{side}: the sidecar must hold a JSON object, it holds a {type(meta).__name__}")
+    return meta
+
+
+def read_log(path) -> FlightLog:
+    """Read and validate a flight log CSV and its JSON sidecar (if present).
+
+    Parameters
+    ----------
+    path : str or Path
+        The CSV file; its sidecar is the ``.json`` beside it.
+
+    Returns
+    -------
+    FlightLog
+        ``t`` [s] and the columns (SI, radians), the sidecar as ``meta``, the gaps in time.
+
+    Raises
+    ------
+    FileNotFoundError
+        No such file.
+    ValueError
+        A one-line message naming what is wrong: a missing required column, a non-numeric row, a
+        NaN, time not increasing, a unit that looks wrong (degrees, microseconds), a sidecar that
+        is not a JSON object.
+
+    Warns
+    -----
+    UserWarning
+        Gaps in time (kept, reported in ``FlightLog.gaps``).
+    """
+    path = Path(path)
+    meta = _read_sidecar(path)
+    unavailable = tuple(meta.get("unavailable") or ())
+    cols = read_csv_columns(path, "flight log", required=lambda names: _missing(names, unavailable))
+    t = cols.pop("t")
+    gaps = validate(t, cols, source=str(path), unavailable=unavailable)
     return FlightLog(t, cols, meta, gaps, str(path))
 
 
 def write_log(path, t, columns: dict, meta: dict | None = None, overwrite: bool = False) -> Path:
-    """Write a flight log CSV and its JSON sidecar; refuses to overwrite unless ``overwrite``."""
+    """Write a flight log CSV and its JSON sidecar.
+
+    Parameters
+    ----------
+    path : str or Path
+        The CSV file; the sidecar goes to the ``.json`` beside it.
+    t : array (N,)
+        Sample times [s].
+    columns : dict of str to array (N,)
+        The columns (SI, radians), validated as :func:`read_log` does.
+    meta : dict, optional
+        More sidecar entries (``vehicle``, ``settings``, ``unavailable``, ...); ``format`` and
+        ``units`` are written by this function.
+    overwrite : bool
+        Replace existing files (CLI: ``--force``); otherwise refuse.
+
+    Returns
+    -------
+    Path
+        The CSV file written.
+
+    Raises
+    ------
+    FileExistsError
+        The CSV or its sidecar exists and ``overwrite`` is false.
+    ValueError
+        The columns do not validate (named).
+    """
     path = Path(path)
     side = path.with_suffix(".json")
     for p in (path, side):
         if p.exists() and not overwrite:
             raise FileExistsError(f"{p} exists; pass overwrite=True (CLI: --force) to replace it")
     t = np.asarray(t, dtype=float)
-    validate(t, columns, source=str(path))
+    validate(t, columns, source=str(path), unavailable=tuple((meta or {}).get("unavailable") or ()))
     names = ["t"] + list(columns)
     data = np.column_stack([t] + [np.asarray(columns[n], float) for n in columns])
     path.parent.mkdir(parents=True, exist_ok=True)
     np.savetxt(path, data, delimiter=",", header=",".join(names), comments="", fmt="%.9g")
-    sidecar = {"format": FORMAT, "units": {n: UNITS.get(n, "") for n in names}, **(meta or {})}
+    sidecar = {"format": FORMAT, "units": {n: unit_of(n) for n in names}, **(meta or {})}
     side.write_text(json.dumps(to_jsonable(sidecar), indent=1))
     return path
