@@ -168,8 +168,7 @@ def test_cli_diagnose_json_and_report(tmp_path, veh, capsys):
 def test_bench_log_thrust_scale_is_found(veh, tmp_path):
     from tailsitter_opt.diagnosis.bench import diagnose_bench
     from tailsitter_opt.io.bench_log import read_bench_log
-    from tailsitter_opt.model.dynamics import _rotor_models
-    prop = _rotor_models(veh)
+    prop = tso.Model(veh).propeller
     rng = np.random.default_rng(0)
     rpm = np.tile(np.linspace(3000, 9000, 25), 4)
     V = np.repeat([0.0, 4.0, 8.0, 12.0], 25)

@@ -3,7 +3,7 @@ from __future__ import annotations
 
 from pathlib import Path
 
-from tailsitter_opt.diagnosis.pipeline import _clean, diagnose
+from tailsitter_opt.diagnosis.pipeline import diagnose
 
 
 def register_cli(sub):
@@ -54,7 +54,7 @@ def run(args) -> int:
     if args.report:
         res.report(args.report, force=True)
     if args.json:
-        emit_json(_clean(res.to_dict()))
+        emit_json(res.to_dict())
     else:
         print(res.summary())
         if args.report:
@@ -71,7 +71,8 @@ def _run_bench(args) -> int:
     from tailsitter_opt.io.bench_log import read_bench_log
     from tailsitter_opt.model.vehicle import load_vehicle
     cands = _names_arg(args.candidates, BENCH_CANDIDATES, "--candidates", "bench candidates:")
-    out = _clean(diagnose_bench(read_bench_log(args.log), load_vehicle(args.vehicle), cands))
+    res = diagnose_bench(read_bench_log(args.log), load_vehicle(args.vehicle), cands)
+    out = res.to_dict()
     if args.report:
         d = Path(args.report)
         d.mkdir(parents=True, exist_ok=True)
@@ -79,11 +80,7 @@ def _run_bench(args) -> int:
     if args.json:
         emit_json(out)
     else:
-        print(out["verdict"])
-        for r in out["ranking"]:
-            pars = ", ".join(f"{q['name']} = {q['value']:.4g} {q['unit']}" for q in r["parameters"])
-            share = r["share"] if r["share"] is not None else float("nan")
-            print(f"  {'+'.join(r['effects']):<22} share {share:+.3f}  {'explains' if r['explains'] else ''}  {pars}")
+        print(res.summary())
         if args.report:
             print(f"report: {Path(args.report) / 'bench_diagnosis.json'}")
     return 0
@@ -96,7 +93,7 @@ def run_selftest_cli(args) -> int:
     names = _names_arg(args.effects, LIBRARY, "--effects", "the library has")
     out = selftest.run_selftest(effects=names, seed=args.seed, progress=not args.json)
     if args.json:
-        emit_json(_clean(out))
+        emit_json(out.to_dict())
     else:
-        print(selftest.format_result(out))
+        print(out.summary())
     return 0

@@ -2,13 +2,57 @@
 from __future__ import annotations
 
 import math
+from dataclasses import dataclass
 
 import casadi as ca
 import numpy as np
 
+from tailsitter_opt._backend import to_jsonable
 from tailsitter_opt.io.bench_log import BenchLog
+from tailsitter_opt.model.dynamics import Model
 
-__all__ = ["BENCH_CANDIDATES", "diagnose_bench"]
+__all__ = ["BENCH_CANDIDATES", "BenchDiagnosis", "diagnose_bench"]
+
+
+@dataclass(frozen=True)
+class BenchDiagnosis:
+    """What :func:`diagnose_bench` found.  ``to_dict()`` is the JSON report (``verdict``,
+    ``significant``, ``channels``, ``gap``, ``where``, ``ranking``, ...); ``result[key]`` reads
+    the same fields (the 0.1 dict interface)."""
+    report: dict
+
+    def to_dict(self) -> dict:
+        """The JSON report (strict JSON types)."""
+        return to_jsonable(self.report)
+
+    def __getitem__(self, key):
+        return self.report[key]
+
+    def __contains__(self, key):
+        return key in self.report
+
+    @property
+    def verdict(self) -> str:
+        return self.report["verdict"]
+
+    @property
+    def ranking(self) -> list:
+        return self.report["ranking"]
+
+    def summary(self) -> str:
+        """The verdict and the ranking, one line per candidate."""
+        lines = [self.verdict]
+        for r in self.ranking:
+            pars = ", ".join(f"{q['name']} = {q['value']:.4g} {q['unit']}" for q in r["parameters"])
+            share = r["share"] if r["share"] is not None else float("nan")
+            lines.append(f"  {'+'.join(r['effects']):<22} share {share:+.3f}  "
+                         f"{'explains' if r['explains'] else ''}  {pars}")
+        return "\n".join(lines)
+
+    def plot(self, ax=None):
+        """Held-out share of each bench candidate; returns the Axes."""
+        from tailsitter_opt.plots.diagnosis import plot_bench
+        return plot_bench(self, ax=ax)
 
 
 #: bench candidates: name -> list of (parameter, neutral, lower, upper, unit)
@@ -47,15 +91,15 @@ def diagnose_bench(bench: BenchLog, vehicle=None, candidates=None, heldout_every
     training rows and scored on held-out rows (every ``heldout_every``-th of ``n_blocks``
     blocks).  Channels are normalised by their robust spread in the nominal residual.
 
-    Returns a dict with ``gap`` (per channel RMS before), ``where`` (RMS by advance-ratio bin)
-    and ``ranking`` (share, parameters with 95 % intervals, identifiability).
+    Returns a :class:`BenchDiagnosis`; its ``to_dict()`` has ``gap`` (per channel RMS before),
+    ``where`` (RMS by advance-ratio bin) and ``ranking`` (share, parameters with 95 % intervals,
+    identifiability).
     """
     from scipy.optimize import least_squares
 
     from tailsitter_opt.model.vehicle import load_vehicle
-    from tailsitter_opt.model.dynamics import _rotor_models
     vehicle = vehicle or load_vehicle()
-    prop = _rotor_models(vehicle)
+    prop = Model(vehicle).propeller
     names = list(BENCH_CANDIDATES) if candidates is None else list(candidates)
     N = len(bench)
     chans = [c for c, v in (("thrust", bench.thrust), ("torque", bench.torque), ("current", bench.current),
@@ -103,8 +147,8 @@ def diagnose_bench(bench: BenchLog, vehicle=None, candidates=None, heldout_every
         lo = np.array([s[2] for s in spec])
         hi = np.array([s[3] for s in spec])
         x0 = np.array([s[1] for s in spec])
-        fun = lambda p: (resid(f, p)[0][train] / scale).ravel()
-        jac = lambda p: (resid(f, p)[1][train] / scale[None, :, None]).reshape(-1, len(p))
+        fun = lambda p, f=f: (resid(f, p)[0][train] / scale).ravel()  # noqa: E731
+        jac = lambda p, f=f: (resid(f, p)[1][train] / scale[None, :, None]).reshape(-1, len(p))  # noqa: E731
         sol = least_squares(fun, x0, jac=jac, bounds=(lo, hi), method="trf", x_scale=hi - lo)
         r, J = resid(f, sol.x)
         Jt = (J[train] / scale[None, :, None]).reshape(-1, len(spec))
@@ -127,5 +171,5 @@ def diagnose_bench(bench: BenchLog, vehicle=None, candidates=None, heldout_every
     verdict = ("no significant gap" if not significant else
                (f"gap explained by {ranking[0]['effects'][0]}" if ranking and ranking[0]["explains"]
                 else "no bench candidate explains the gap"))
-    return {"verdict": verdict, "significant": significant, "channels": chans, "gap": gap, "where": where,
-            "ranking": ranking, "heldout_ms_without": ms0}
+    return BenchDiagnosis({"verdict": verdict, "significant": significant, "channels": chans, "gap": gap,
+                           "where": where, "ranking": ranking, "heldout_ms_without": ms0})

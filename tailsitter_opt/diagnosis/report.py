@@ -13,6 +13,9 @@ from pathlib import Path
 
 import numpy as np
 
+from tailsitter_opt._backend import to_jsonable
+from tailsitter_opt.diagnosis.channels import REGIMES
+
 __all__ = ["write_report"]
 
 _FILES = ("report.md", "diagnosis.json", "residuals.png", "ranking.png", "regimes.png", "rollout.png")
@@ -27,31 +30,54 @@ def _fmt(v, nd=3):
 
 
 def write_report(result, directory, force: bool = False) -> Path:
-    """Write the report of a :class:`~tailsitter_opt.diagnosis.DiagnosisResult` into ``directory``
-    (created if needed); returns the path of ``report.md``."""
-    import matplotlib.pyplot as plt
+    """Write the report of a :class:`~tailsitter_opt.diagnosis.DiagnosisResult` into ``directory``.
 
-    from tailsitter_opt.diagnosis.pipeline import CHANNELS, REGIMES, _clean
+    Parameters
+    ----------
+    result : DiagnosisResult
+    directory : str or Path
+        Created if needed.
+    force : bool
+        Replace existing report files.
 
+    Returns
+    -------
+    Path
+        The path of ``report.md``.
+    """
     d = Path(directory)
     d.mkdir(parents=True, exist_ok=True)
     clash = [f for f in _FILES if (d / f).exists()]
     if clash and not force:
         raise FileExistsError(f"{d}: {clash} exist; pass force=True (CLI: --force) to replace them")
-    (d / "diagnosis.json").write_text(json.dumps(_clean(result.to_dict()), indent=1))
+    (d / "diagnosis.json").write_text(json.dumps(to_jsonable(result.to_dict()), indent=1))
+    _plot_residuals(result, d)
+    _plot_ranking(result, d)
+    _plot_regimes(result, d)
+    _plot_rollouts(result, d)
+    out = d / "report.md"
+    out.write_text("\n".join(_markdown(result)))
+    return out
 
+
+def _winner(result) -> str:
+    return "+".join(result.gap_after.get("effects", [])) or "-"
+
+
+def _plot_residuals(result, d):
+    """Residual channels over time, before and after the best candidate, regimes shaded."""
+    import matplotlib.pyplot as plt
     ex = result.extra
     r0, cidx, t = ex["residual"], ex["centres"], ex["t"]
     ra = ex.get("residual_after")
     tc = t[cidx]
-    test = np.zeros(cidx.size, bool)
-    test[ex["test"]] = True
     regimes = ex["regimes"][cidx]
-
-    # --- residuals over time
-    groups = [("force [N]", [0, 1, 2]), ("moment [N m]", [3, 4, 5]), ("rotor torque [N m]", [6, 7, 8, 9])]
+    chans = list(result.gap["channels"])
+    groups = [("force [N]", [0, 1, 2]), ("moment [N m]", [3, 4, 5]),
+              ("rotor torque [N m]", list(range(6, len(chans))))]
     fig, axes = plt.subplots(len(groups), 1, figsize=(11, 8), sharex=True)
     colours = {"hover": "#dde8f7", "transition": "#f7efdd", "cruise": "#e0f2e0"}
+    jump = np.diff(tc, prepend=tc[0]) > 2 * result.gap["dt"]
     for ax, (lab, idx) in zip(axes, groups):
         for rg, col in colours.items():
             m = regimes == rg
@@ -59,22 +85,21 @@ def write_report(result, directory, force: bool = False) -> Path:
                 ax.fill_between(tc, 0, 1, where=m, color=col, transform=ax.get_xaxis_transform(), step="mid",
                                 linewidth=0, label=rg if ax is axes[0] else None)
         for j in idx:
-            y = np.where(np.diff(tc, prepend=tc[0]) > 2 * result.gap["dt"], np.nan, r0[:, j])
-            ax.plot(tc, y, lw=0.7, label=f"{CHANNELS[j]} before")
+            ax.plot(tc, np.where(jump, np.nan, r0[:, j]), lw=0.7, label=f"{chans[j]} before")
             if ra is not None:
-                ya = np.where(np.diff(tc, prepend=tc[0]) > 2 * result.gap["dt"], np.nan, ra[:, j])
-                ax.plot(tc, ya, lw=0.7, ls="--", label=f"{CHANNELS[j]} after")
+                ax.plot(tc, np.where(jump, np.nan, ra[:, j]), lw=0.7, ls="--", label=f"{chans[j]} after")
         ax.set_ylabel(lab)
         ax.legend(fontsize=6, ncol=4, loc="upper right")
         ax.grid(alpha=0.3)
     axes[-1].set_xlabel("t [s]")
-    win = "+".join(result.gap_after.get("effects", [])) or "-"
-    axes[0].set_title(f"equation-error residuals (before: nominal model; after: with {win})")
+    axes[0].set_title(f"equation-error residuals (before: nominal model; after: with {_winner(result)})")
     fig.tight_layout()
     fig.savefig(d / "residuals.png", dpi=110)
     plt.close(fig)
 
-    # --- ranking
+
+def _plot_ranking(result, d):
+    import matplotlib.pyplot as plt
     rk = result.ranking
     fig, ax = plt.subplots(figsize=(8, 0.35 * max(len(rk), 3) + 1.2))
     names = ["+".join(e["effects"]) for e in rk][::-1]
@@ -91,18 +116,21 @@ def write_report(result, directory, force: bool = False) -> Path:
     fig.savefig(d / "ranking.png", dpi=110)
     plt.close(fig)
 
-    # --- regimes
+
+def _plot_regimes(result, d):
+    import matplotlib.pyplot as plt
+    chans = list(result.gap["channels"])
     byr = result.where["by_regime"]
     rgs = [rg for rg in REGIMES if rg in byr]
     after = result.gap_after.get("by_regime_ms_ratio", {})
     fig, axes = plt.subplots(1, 2, figsize=(11, 3.2))
     for ax, title, src in ((axes[0], "before (all data)", {rg: byr[rg]["ms_ratio"] for rg in rgs}),
-                           (axes[1], f"after, held out ({win})", {rg: after[rg]["after"] for rg in after})):
+                           (axes[1], f"after, held out ({_winner(result)})", {rg: after[rg]["after"] for rg in after})):
         rr = [rg for rg in rgs if rg in src]
-        M = np.array([[src[rg][c] for c in CHANNELS] for rg in rr]) if rr else np.zeros((0, len(CHANNELS)))
-        im = ax.imshow(np.log10(np.maximum(M, 1e-3)) if M.size else np.zeros((1, len(CHANNELS))), aspect="auto",
+        M = np.array([[src[rg][c] for c in chans] for rg in rr]) if rr else np.zeros((0, len(chans)))
+        im = ax.imshow(np.log10(np.maximum(M, 1e-3)) if M.size else np.zeros((1, len(chans))), aspect="auto",
                        cmap="magma_r", vmin=0, vmax=max(1.0, float(np.log10(max(M.max(), 1))) if M.size else 1))
-        ax.set_xticks(range(len(CHANNELS)), CHANNELS, fontsize=7)
+        ax.set_xticks(range(len(chans)), chans, fontsize=7)
         ax.set_yticks(range(len(rr)), rr)
         ax.set_title(title, fontsize=9)
         for i in range(M.shape[0]):
@@ -113,18 +141,22 @@ def write_report(result, directory, force: bool = False) -> Path:
     fig.savefig(d / "regimes.png", dpi=110)
     plt.close(fig)
 
-    # --- rollouts
+
+_QTY = [("position_m", "position [m]"), ("velocity_mps", "velocity [m/s]"), ("attitude_rad", "attitude [rad]"),
+        ("rates_radps", "rates [rad/s]")]
+
+
+def _plot_rollouts(result, d):
+    import matplotlib.pyplot as plt
     rb, ra_ = result.gap_after.get("rollout_before"), result.gap_after.get("rollout_after")
-    qty = [("position_m", "position [m]"), ("velocity_mps", "velocity [m/s]"), ("attitude_rad", "attitude [rad]"),
-           ("rates_radps", "rates [rad/s]")]
     fig, axes = plt.subplots(1, 4, figsize=(12, 2.8))
     if rb:
         hs = [h for h in rb if rb[h]]
-        for ax, (k, lab) in zip(axes, qty):
+        for ax, (k, lab) in zip(axes, _QTY):
             ax.plot([float(h) for h in hs], [rb[h].get(k, np.nan) for h in hs], "o-", label="nominal")
             if ra_:
                 ax.plot([float(h) for h in hs], [ra_[h].get(k, np.nan) if ra_.get(h) else np.nan for h in hs],
-                        "s--", label=f"with {win}")
+                        "s--", label=f"with {_winner(result)}")
             ax.set_xlabel("horizon [s]")
             ax.set_title(lab, fontsize=9)
             ax.set_yscale("log")
@@ -134,62 +166,98 @@ def write_report(result, directory, force: bool = False) -> Path:
     fig.savefig(d / "rollout.png", dpi=110)
     plt.close(fig)
 
-    # --- markdown
+
+def _md_gap(result) -> list:
     g = result.gap
-    L = ["# Sim-to-real gap diagnosis", "", f"**{result.verdict}**", ""]
-    if result.notes:
-        L += ["Notes: " + "; ".join(result.notes), ""]
-    L += ["## The gap", "",
-          f"{g['n_samples']} samples at {1 / g['dt']:.0f} Hz; {g['filter']}; {g['n_train']} training and "
-          f"{g['n_heldout']} held-out residual samples.  Test: {g['test']}.", "",
-          "| channel | RMS | noise floor | resolution floor | MS / floor MS | z | significant |",
-          "|---|---|---|---|---|---|---|"]
+    L = ["## The gap", "",
+         f"{g['n_samples']} samples at {1 / g['dt']:.0f} Hz; {g['filter']}; {g['n_train']} training and "
+         f"{g['n_heldout']} held-out residual samples.  Test: {g['test']}.", "",
+         "| channel | RMS | noise floor | resolution floor | MS / floor MS | z | significant |",
+         "|---|---|---|---|---|---|---|"]
     for c, v in g["channels"].items():
-        L.append(f"| {c} [{v['unit']}] | {v['rms']:.3g} | {v['noise']:.3g} | {v.get('resolution', float('nan')):.3g} | "
+        L.append(f"| {c} [{v['unit']}] | {v['rms']:.3g} | {v['noise']:.3g} | {_fmt(v.get('resolution'))} | "
                  f"{v['ms_ratio']:.3g} | {v['z']:.3g} | {'yes' if v['significant'] else ''} |")
+    return L
+
+
+def _md_where(result) -> list:
+    chans = list(result.gap["channels"])
     h = result.where.get("headline", {})
-    L += ["", "## Where it lies", "", f"Largest in **{h.get('channel')}** (then {', '.join(h.get('channels', [])[1:]) or '-'}), "
-          f"mostly during **{h.get('regime')}**.", "", "![residuals](residuals.png)", "", "![regimes](regimes.png)", "",
-          "| regime | seconds | " + " | ".join(CHANNELS) + " |", "|---|---|" + "---|" * len(CHANNELS)]
-    for rg, v in byr.items():
-        L.append(f"| {rg} | {v['seconds']:.1f} | " + " | ".join(f"{v['ms_ratio'][c]:.3g}" for c in CHANNELS) + " |")
+    L = ["", "## Where it lies", ""]
+    if result.significant:
+        L += [f"Largest in **{h.get('channel')}** (then {', '.join(h.get('channels', [])[1:]) or '-'}), "
+              f"mostly during **{h.get('regime')}**.", ""]
+    else:
+        L += ["No channel has a significant gap: the residual is at the noise and resolution floor "
+              "everywhere (the table below shows how close).", ""]
+    L += ["![residuals](residuals.png)", "", "![regimes](regimes.png)", "",
+          "| regime | seconds | " + " | ".join(chans) + " |", "|---|---|" + "---|" * len(chans)]
+    for rg, v in result.where["by_regime"].items():
+        L.append(f"| {rg} | {v['seconds']:.1f} | " + " | ".join(f"{v['ms_ratio'][c]:.3g}" for c in chans) + " |")
     L += ["", "(mean square of the residual over the floor's, noise and resolution combined; 1 = floor only)", ""]
     wt = result.where.get("whiteness", {})
     if wt:
-        L += ["Whiteness (residual decimated by the window; Ljung-Box, 10 lags): " +
-              ", ".join(f"{c} {'white' if v['white'] else 'coloured'} (p={v['p_value']:.2g})" for c, v in wt.items()), ""]
+        L += ["Whiteness (residual decimated by the window; Ljung-Box, 10 lags): "
+              + ", ".join(f"{c} {'white' if v['white'] else 'coloured'} (p={v['p_value']:.2g})"
+                          for c, v in wt.items()), ""]
     cc = result.where.get("cross_correlation", {})
-    if cc and h.get("channel") in cc:
+    if result.significant and cc and h.get("channel") in cc:
         row = cc[h["channel"]]
         top = sorted(((abs(v), k, v) for k, v in row.items() if not k.startswith("rotor_acceleration_best")),
                      reverse=True)[:5]
-        L += [f"Strongest correlations of {h['channel']}: " + ", ".join(f"{k} {v:+.2f}" for _, k, v in top) +
-              f"; best lag against rotor acceleration {row['rotor_acceleration_best_lag_s']:+.3f} s.", ""]
-    L += ["## Which effect", "", "![ranking](ranking.png)", "",
-          "| rank | effect(s) | held-out share | excess explained | assessment | parameters (95 % CI) |",
-          "|---|---|---|---|---|---|"]
-    for i, e in enumerate(rk, 1):
-        ps = "; ".join(f"{q['name'].split('.', 1)[1]} = {q['value']:.4g} [{q['ci95'][0]:.4g}, {q['ci95'][1]:.4g}] {q['unit']}"
-                       + ("" if q["identifiable"] else " (not identifiable)") + (" (at bound)" if q["at_bound"] else "")
-                       for q in e["parameters"])
+        L += [f"Strongest correlations of {h['channel']}: " + ", ".join(f"{k} {v:+.2f}" for _, k, v in top)
+              + f"; best lag against rotor acceleration {row['rotor_acceleration_best_lag_s']:+.3f} s.", ""]
+    return L
+
+
+def _md_param(q) -> str:
+    nm = q["name"].split(".", 1)[-1]
+    s = f"{nm} = {q['value']:.4g} [{q['ci95'][0]:.4g}, {q['ci95'][1]:.4g}] {q['unit']}"
+    if not q["identifiable"]:
+        s += " (not identifiable)"
+    if q.get("at_bound"):
+        s += " (at bound)"
+    if q.get("plausible") is False:
+        s += " (implausible)"
+    return s
+
+
+def _md_ranking(result) -> list:
+    L = ["## Which effect", "", "![ranking](ranking.png)", "",
+         "| rank | effect(s) | held-out share | excess explained | assessment | parameters (95 % CI) |",
+         "|---|---|---|---|---|---|"]
+    for i, e in enumerate(result.ranking, 1):
+        ps = "; ".join(_md_param(q) for q in e["parameters"])
         L.append(f"| {i} | {'+'.join(e['effects'])} | {e['share']:.3f} | {e['excess_explained']:.3f} | "
                  f"{e.get('assessment', 'explains' if e['explains'] else '')} | {ps} |")
+    return L
+
+
+def _md_after(result) -> list:
     ga = result.gap_after
-    if ga:
-        L += ["", f"## How far it shrinks ({'+'.join(ga['effects'])}{'' if ga['applied'] else ', best candidate, not explaining'})",
-              "", f"Held-out normalised RMSE {ga['heldout_rmse_before']:.3g} -> {ga['heldout_rmse_after']:.3g}; "
-              f"significant channels after: {', '.join(ga['significant_channels_after']) or 'none'}.", "",
-              "| channel | RMS before | RMS after |", "|---|---|---|"]
-        for c, v in ga["by_channel"].items():
-            L.append(f"| {c} [{v['unit']}] | {v['before_rms']:.3g} | {v['after_rms']:.3g} |")
-        if ga.get("rollout_before"):
-            L += ["", "![rollout](rollout.png)", "", "| horizon [s] | position [m] | velocity [m/s] | attitude [rad] | "
-                  "rates [rad/s] |", "|---|---|---|---|---|"]
-            for hz, v in ga["rollout_before"].items():
-                a = (ga.get("rollout_after") or {}).get(hz) or {}
-                if v:
-                    L.append(f"| {hz} | " + " | ".join(f"{_fmt(v.get(k))} -> {_fmt(a.get(k))}" for k, _ in qty) + " |")
+    if not ga:
+        return []
+    applied = "" if ga["applied"] else ", best candidate, not explaining"
+    L = ["", f"## How far it shrinks ({'+'.join(ga['effects'])}{applied})",
+         "", f"Held-out normalised RMSE {ga['heldout_rmse_before']:.3g} -> {ga['heldout_rmse_after']:.3g}; "
+         f"significant channels after: {', '.join(ga['significant_channels_after']) or 'none'}.", "",
+         "| channel | RMS before | RMS after |", "|---|---|---|"]
+    for c, v in ga["by_channel"].items():
+        L.append(f"| {c} [{v['unit']}] | {v['before_rms']:.3g} | {v['after_rms']:.3g} |")
+    if ga.get("rollout_before"):
+        L += ["", "![rollout](rollout.png)", "", "| horizon [s] | position [m] | velocity [m/s] | attitude [rad] | "
+              "rates [rad/s] |", "|---|---|---|---|---|"]
+        for hz, v in ga["rollout_before"].items():
+            a = (ga.get("rollout_after") or {}).get(hz) or {}
+            if v:
+                L.append(f"| {hz} | " + " | ".join(f"{_fmt(v.get(k))} -> {_fmt(a.get(k))}" for k, _ in _QTY) + " |")
+    return L
+
+
+def _markdown(result) -> list:
+    L = ["# Sim-to-real gap diagnosis", "", f"**{result.verdict}**", ""]
+    if result.notes:
+        L += ["Notes: " + "; ".join(result.notes), ""]
+    L += _md_gap(result) + _md_where(result) + _md_ranking(result) + _md_after(result)
     L += ["", f"Timing: {result.timing.get('total_s', float('nan')):.1f} s.", ""]
-    out = d / "report.md"
-    out.write_text("\n".join(L))
-    return out
+    return L

@@ -35,14 +35,16 @@ from __future__ import annotations
 import math
 import sys
 import time
+from dataclasses import dataclass
 
 import casadi as ca
 import numpy as np
 
+from tailsitter_opt._backend import to_jsonable
 from tailsitter_opt.io.flightlog import FlightLog
 from tailsitter_opt.model.effects import Effect, EffectTerms, Parameter
 
-__all__ = ["SENSOR_NOISE", "TRUTH", "PitchDamping", "manoeuvres", "fly", "add_sensor_noise",
+__all__ = ["SENSOR_NOISE", "TRUTH", "PitchDamping", "ValidationResult", "manoeuvres", "fly", "add_sensor_noise",
            "run_case", "run_selftest", "format_result"]
 
 SENSOR_NOISE = {"position_m": 0.02, "velocity_mps": 0.02, "attitude_rad": math.radians(0.2),
@@ -140,8 +142,10 @@ def add_sensor_noise(t, columns, rng, noise=None):
         c[a] = qn[:, i]
     for a in ("omega_x", "omega_y", "omega_z"):
         c[a] += nz["gyro_bias_radps"] * rng.standard_normal() + nz["gyro_radps"] * rng.standard_normal(N)
-    for i in range(1, 5):
+    i = 1
+    while f"sigma_{i}" in c:                    # every rotor of the vehicle, however many
         c[f"sigma_{i}"] += nz["rotor_speed_radps"] * rng.standard_normal(N)
+        i += 1
     return c
 
 
@@ -158,8 +162,8 @@ def run_case(name, vehicle=None, seed=1, candidates=None, settings=None):
 
     Returns a dict: truth, the diagnosis' ranking of names, top-1 hit, parameter recovery, the
     held-out gap shrink, and the timing."""
-    from tailsitter_opt.model.vehicle import load_vehicle
     from tailsitter_opt.diagnosis.pipeline import diagnose
+    from tailsitter_opt.model.vehicle import load_vehicle
     vehicle = vehicle or load_vehicle()
     rng = np.random.default_rng(seed)
     t0 = time.perf_counter()
@@ -213,10 +217,64 @@ def run_case(name, vehicle=None, seed=1, candidates=None, settings=None):
     return out
 
 
-def run_selftest(effects=None, vehicle=None, seed=1, progress=False, extra_cases=True) -> dict:
+@dataclass(frozen=True)
+class ValidationResult:
+    """The result of :func:`run_selftest`.  ``to_dict()`` is the JSON result (``top1_accuracy``,
+    ``median_heldout_gap_shrink``, ``confusion``, ``cases``, ``no_effect``, ``outside_library``,
+    ...); ``result[key]`` reads the same fields (the 0.1 dict interface)."""
+    report: dict
+
+    def to_dict(self) -> dict:
+        """The JSON result (strict JSON types)."""
+        return to_jsonable(self.report)
+
+    def __getitem__(self, key):
+        return self.report[key]
+
+    def __contains__(self, key):
+        return key in self.report
+
+    @property
+    def cases(self) -> list:
+        return self.report["cases"]
+
+    @property
+    def top1_accuracy(self):
+        return self.report["top1_accuracy"]
+
+    def summary(self) -> str:
+        """Readable summary with the confusion matrix (:func:`format_result`)."""
+        return format_result(self.report)
+
+    def plot(self, ax=None):
+        """Held-out gap shrink of each case; returns the Axes."""
+        from tailsitter_opt.plots.diagnosis import plot_validation
+        return plot_validation(self, ax=ax)
+
+
+def run_selftest(effects=None, vehicle=None, seed=1, progress=False, extra_cases=True) -> ValidationResult:
     """The whole check: every library effect (or those in ``effects``), then the no-effect and
-    out-of-library cases.  Returns a dict with ``top1_accuracy``, ``median_heldout_gap_shrink``,
-    ``confusion`` (truth -> ranked first), ``cases`` and ``no_effect`` / ``outside_library``."""
+    out-of-library cases.
+
+    Parameters
+    ----------
+    effects : sequence of str, optional
+        Library effects to check (default all).
+    vehicle : Vehicle, optional
+        The nominal vehicle (default the built-in one).
+    seed : int
+        Base seed of the flights and the sensor noise.
+    progress : bool
+        A progress bar on stderr.
+    extra_cases : bool
+        Also run the no-effect and out-of-library cases.
+
+    Returns
+    -------
+    ValidationResult
+        ``top1_accuracy``, ``median_heldout_gap_shrink``, ``confusion`` (truth -> ranked first),
+        ``cases`` and ``no_effect`` / ``outside_library``.
+    """
     from tailsitter_opt.model.effects_library import LIBRARY
     names = list(LIBRARY) if effects is None else list(effects)
     t0 = time.perf_counter()
@@ -246,11 +304,13 @@ def run_selftest(effects=None, vehicle=None, seed=1, progress=False, extra_cases
         out["no_effect"] = extra["none"]
     if "outside" in extra:
         out["outside_library"] = extra["outside"]
-    return out
+    return ValidationResult(out)
 
 
 def format_result(out) -> str:
-    """Readable summary with the confusion matrix."""
+    """Readable summary with the confusion matrix (of a :class:`ValidationResult` or its dict)."""
+    if isinstance(out, ValidationResult):
+        out = out.report
     cases = out["cases"]
     names = out["effects"]
     cols = names + ["(none explains)"]

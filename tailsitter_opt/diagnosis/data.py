@@ -1,0 +1,203 @@
+"""A flight log prepared for the diagnosis: arrays, contiguous pieces, the modulating-function
+filter, held inputs and the train / held-out split.
+
+The state is indexed only through the model's :class:`~tailsitter_opt.model.layout.StateLayout`:
+``X`` holds the rigid-body and rotor-speed blocks (everything up to ``layout.rotor_speed``),
+whatever the number of rotors.
+"""
+from __future__ import annotations
+
+import numpy as np
+from scipy import sparse
+
+import tailsitter_opt.model.attitude as att
+from tailsitter_opt.io.flightlog import FlightLog
+from tailsitter_opt.model.dynamics import Model
+
+__all__ = ["LogData", "DataView", "derivative_rows", "as_log", "as_vehicle", "input_hold"]
+
+
+def derivative_rows(layout) -> list:
+    """State rows whose derivatives the equation error compares: velocity, body rates, rotor speeds."""
+    rows = []
+    for blk in ("velocity", "omega", "rotor_speed"):
+        s = layout.slice(blk)
+        rows.extend(range(s.start, s.stop))
+    return rows
+
+
+class LogData:
+    """A log turned into arrays, its contiguous pieces, filter matrices and splits.
+
+    Parameters
+    ----------
+    log : FlightLog
+        The flight log.
+    model : Model
+        The nominal model (its layout and vehicle).
+    settings : DiagnosisSettings
+        ``window_s`` [s], ``segment_s`` [s], ``heldout_every``.
+    """
+
+    def __init__(self, log: FlightLog, model: Model, settings):
+        st = settings
+        self.log = log
+        self.layout = lay = model.layout
+        t = np.asarray(log.t, float)
+        self.t = t
+        self.N = N = t.size
+        self.dt = dt = log.dt
+        nb = lay.rotor_speed.stop
+        self.nxb = nb
+        self.n_rotors = lay.n_rotors
+        self.X = log.states(model)[:, :nb].copy()
+        self.U = log.inputs().astype(float)
+        self.has_wind = all(f"wind_{a}" in log for a in "ned")
+        self.W = log.wind().astype(float)
+        # contiguous pieces (split at gaps and at any step > 1.5 dt)
+        brk = np.flatnonzero(np.diff(t) > 1.5 * dt) + 1
+        starts = np.r_[0, brk]
+        ends = np.r_[brk, N]
+        self.pieces = [(int(a), int(b)) for a, b in zip(starts, ends)]
+        self.piece_id = np.zeros(N, int)
+        self.reset = np.zeros(N)
+        for i, (a, b) in enumerate(self.pieces):
+            self.piece_id[a:b] = i
+            self.reset[a] = 1.0
+        Ub = self.U.copy()
+        prev = np.vstack([self.U[:1], self.U[:-1]])
+        inside = self.reset == 0
+        Ub[inside] = 0.5 * (self.U[inside] + prev[inside])
+        self.Ubar = Ub
+        self._filter(st)
+        self._split(st)
+        self.set_states(self.X)
+
+    def _filter(self, st):
+        """The Hann modulating window and its sparse smoothing / derivative matrices."""
+        dt, N = self.dt, self.N
+        K = max(2, int(round(st.window_s / dt / 2)))
+        self.K = K
+        j = np.arange(-K, K + 1)
+        Tw = 2 * (K + 1) * dt
+        tau = j * dt
+        h = np.cos(np.pi * tau / Tw) ** 2
+        h /= h.sum() * dt
+        dh = -np.pi / Tw * np.sin(2 * np.pi * tau / Tw)
+        dh /= -(dh * tau).sum() * dt          # exact for a linear signal
+        self.h, self.dh = h, dh
+        centres = []
+        for a, b in self.pieces:
+            centres.extend(range(a + K, b - K))
+        self.centres = c = np.asarray(centres, int)
+        M = c.size
+        if M < 20:
+            raise ValueError(f"flight log too short for the diagnosis: {M} usable samples (need contiguous "
+                             f"stretches longer than the {st.window_s} s window)")
+        rows = np.repeat(np.arange(M), 2 * K + 1)
+        cols = (c[:, None] + j[None, :]).ravel()
+        self._window_cols = cols
+        self.Hs = sparse.csr_matrix((np.tile(h * dt, M), (rows, cols)), shape=(M, N))
+        self.Ds = sparse.csr_matrix((np.tile(-dh * dt, M), (rows, cols)), shape=(M, N))
+
+    def _split(self, st):
+        """Train / held-out split on blocks of ``segment_s``: every ``heldout_every``-th block held out."""
+        t, N = self.t, self.N
+        lab = np.zeros(N, int)
+        blk = 0
+        for a, b in self.pieces:
+            nblk = max(1, int(round((t[b - 1] - t[a]) / st.segment_s)))
+            edges = np.linspace(a, b, nblk + 1).astype(int)
+            for e0, e1 in zip(edges[:-1], edges[1:]):
+                lab[e0:e1] = 1 if (blk % st.heldout_every) == st.heldout_every - 1 else 0
+                blk += 1
+        self.set_label(lab)
+
+    def set_label(self, lab):
+        """Set the per-sample held-out label (1 held out) and the train / test centre rows from it."""
+        self.label = np.asarray(lab, int)
+        M = self.centres.size
+        win = self.label[self._window_cols].reshape(M, -1)
+        self.train = np.flatnonzero(win.max(axis=1) == 0)
+        self.test = np.flatnonzero(win.min(axis=1) == 1)
+        if self.test.size < 10 or self.train.size < 10:
+            # too short for blocks: alternate halves
+            half = M // 2
+            self.train, self.test = np.arange(half), np.arange(half + self.K, M)
+
+    def set_states(self, X):
+        """The measured derivatives and attitudes of the states ``X`` (no parameter dependence)."""
+        lay = self.layout
+        self.X = X
+        self.Dv = self.Ds @ X[:, lay.velocity]
+        self.Dw = self.Ds @ X[:, lay.omega]
+        self.Dsig = self.Ds @ X[:, lay.rotor_speed]
+        self.R = att.quat_to_dcm(X[:, lay.quaternion])          # (N, 3, 3)
+        self.Rc = self.R[self.centres]
+
+    def noisy_states(self, sx, rng) -> np.ndarray:
+        """A copy of the logged states with a fresh draw of white noise of std ``sx`` (per column)."""
+        lay = self.layout
+        Xn = self.X + rng.standard_normal(self.X.shape) * sx
+        q = lay.quaternion
+        Xn[:, q] /= np.linalg.norm(Xn[:, q], axis=1, keepdims=True)
+        return Xn
+
+
+class DataView:
+    """The same log with other state values (for the noise draws)."""
+
+    def __init__(self, data: LogData, X):
+        self.__dict__.update(data.__dict__)
+        LogData.set_states(self, X)
+
+
+def as_log(log) -> FlightLog:
+    """A FlightLog from a FlightLog or a path (``.ulg`` through the PX4 import, else the CSV format)."""
+    from pathlib import Path
+
+    from tailsitter_opt.io.flightlog import read_log
+    if isinstance(log, FlightLog):
+        return log
+    if isinstance(log, (str, Path)):
+        p = Path(log)
+        if p.suffix.lower() == ".ulg":
+            from tailsitter_opt.io.ulog import read_ulog
+            return read_ulog(p)
+        return read_log(p)
+    raise TypeError(f"log must be a FlightLog or a path, got {type(log).__name__}")
+
+
+def as_vehicle(vehicle):
+    """A Vehicle from a Vehicle, a path, or None (the built-in vehicle)."""
+    from tailsitter_opt.model.vehicle import Vehicle, load_vehicle
+    if vehicle is None:
+        return load_vehicle()
+    if isinstance(vehicle, Vehicle):
+        return vehicle
+    return load_vehicle(vehicle)
+
+
+def input_hold(log: FlightLog, dt: float):
+    """Are the logged inputs held over each log interval, as the equation error assumes?  From the
+    control rate the log's sidecar gives (``settings.control_rate`` [Hz]) and the log's own sample
+    interval ``dt`` [s] (the rate the rows actually have, which the sidecar's ``log_rate`` should
+    match).  None when the sidecar does not say."""
+    sett = (log.meta or {}).get("settings") or {}
+    try:
+        cr = float(sett.get("control_rate"))
+    except (TypeError, ValueError):
+        return None
+    if not (cr > 0 and dt > 0):
+        return None
+    lr = 1.0 / dt
+    held = cr * dt <= 1 + 1e-3
+    out = {"control_rate": cr, "log_rate": lr, "sidecar_log_rate": sett.get("log_rate"), "held": bool(held),
+           "message": None}
+    if not held:
+        out["message"] = (f"the log's sidecar says control_rate {cr:g} Hz but the log has {lr:.4g} Hz: the logged "
+                          f"inputs hold for only {lr / cr:.2g} of each log interval (the controller changed them "
+                          f"between log rows, unlogged), so the equation error is biased (most in the rotor "
+                          f"torques Q_1..Q_n) and a gap found may be spurious; log at the control rate "
+                          f"(tailsitter-opt simulate --log-rate {cr:g})")
+    return out

@@ -1,0 +1,238 @@
+"""Fitting candidate effects to the residual channels, and scoring them on held-out data.
+
+For each candidate, ``Model(vehicle, effects=[candidate])`` is fitted on the training rows:
+bounded nonlinear least squares on the floor-normalised residuals (scipy's trust-region
+reflective solver) with the exact CasADi Jacobian; Newey-West sandwich covariance; SIMEX
+errors-in-variables bias (Cook & Stefanski 1994).  :func:`ranking_entry` scores a fit on the
+held-out rows of the gap region.
+"""
+from __future__ import annotations
+
+import math
+import time
+import warnings
+from dataclasses import dataclass
+
+import numpy as np
+from scipy.optimize import least_squares
+
+from tailsitter_opt.diagnosis.channels import channels_for
+from tailsitter_opt.diagnosis.data import DataView
+from tailsitter_opt.diagnosis.equation_error import Evaluator, residual_channels, residual_jacobian
+from tailsitter_opt.model.dynamics import Model
+
+__all__ = ["Fit", "fit_effects", "ranking_entry", "assessment", "region_ms", "NO_CHANGE"]
+
+#: held-out RMSE change [fraction] below which a candidate counts as changing nothing
+NO_CHANGE = 0.01
+
+
+@dataclass
+class Fit:
+    """One fitted model: parameters, intervals, residual channels at the fit, scores."""
+    names: list
+    effects: list
+    model: Model
+    evaluator: Evaluator
+    p: np.ndarray
+    sd: np.ndarray
+    ci_low: np.ndarray
+    ci_high: np.ndarray
+    identifiable: np.ndarray
+    at_bound: np.ndarray
+    status: str
+    nfev: int
+    r: np.ndarray           # residual channels (M, channels) at the fit
+    train_ms: float
+    test_ms: float
+    test_rmse: float
+    fit_s: float
+    correlation: np.ndarray | None = None
+    p_corrected: np.ndarray | None = None
+    bias: np.ndarray | None = None
+
+
+class _Objective:
+    """Residuals and Jacobian of one model on the training rows, cached on the last parameters."""
+
+    def __init__(self, model, ev, data, s):
+        self.model, self.ev, self.data, self.s = model, ev, data, s
+        self.cache = {}
+
+    def evaluate(self, p, need_jac):
+        key = p.tobytes()
+        cache = self.cache
+        if key not in cache or (need_jac and cache[key][1] is None):
+            if key not in cache:
+                cache.clear()
+            if need_jac:
+                G, J = self.ev.GJ(p)
+                cache[key] = (residual_channels(self.data, self.model, G),
+                              residual_jacobian(self.data, self.model, J))
+            else:
+                G, _ = self.ev.G(p)
+                cache[key] = (residual_channels(self.data, self.model, G), None)
+        return cache[key]
+
+    def fun(self, p):
+        r, _ = self.evaluate(p, True)      # trf asks for the Jacobian at most accepted points
+        return (r[self.data.train] / self.s).ravel()
+
+    def jac(self, p):
+        _, Jr = self.evaluate(p, True)
+        return (Jr[self.data.train] / self.s[None, :, None]).reshape(-1, p.size)
+
+
+def _sandwich(Jt, rt, K, span):
+    """Newey-West sandwich covariance and rank deficiency of the scaled normal matrix."""
+    A = np.einsum("kcp,kcq->pq", Jt, Jt)
+    g = np.einsum("kcp,kc->kp", Jt, rt)     # per-sample scores
+    g = g - g.mean(axis=0)
+    L = 2 * K + 2
+    Om = g.T @ g
+    for lag in range(1, L + 1):
+        w = 1 - lag / (L + 1)
+        C = g[:-lag].T @ g[lag:]
+        Om += w * (C + C.T)
+    Sc = np.diag(1 / span)
+    As = Sc @ A @ Sc
+    sv = np.linalg.svd(As, compute_uv=False)
+    rank_def = sv.min() < 1e-9 * sv.max() if sv.size else False
+    Ainv = np.linalg.pinv(A)
+    return Ainv @ Om @ Ainv, rank_def
+
+
+def _simex_bias(data, ev, model, p, Jt, s, st, noise):
+    """Errors-in-variables bias: SIMEX with one extra noise level.  A fresh noise draw doubles the
+    noise variance; the Gauss-Newton step it causes is the bias increment b, and the linear
+    extrapolation to zero noise is p - b (Cook & Stefanski 1994)."""
+    b = np.zeros_like(p)
+    if noise is None or not p.size:
+        return b
+    sx, rng = noise
+    tr = data.train
+    steps = []
+    for _ in range(st.n_noise_draws):
+        Xn = data.noisy_states(sx, rng)
+        dn = DataView(data, Xn)
+        Gn, _ = ev.G(p, X=Xn)
+        rn = (residual_channels(dn, model, Gn)[tr] / s).ravel()
+        Jf = Jt.reshape(-1, p.size)
+        steps.append(-np.linalg.lstsq(Jf, rn, rcond=None)[0])
+    return np.mean(steps, axis=0)
+
+
+def fit_effects(effects, vehicle, data, s, st, x0=None, noise=None) -> Fit:
+    """Fit ``Model(vehicle, effects)`` to the training rows of ``data``.
+
+    Parameters
+    ----------
+    effects : sequence of Effect
+        The candidate effect(s), fitted jointly.
+    vehicle : Vehicle
+        The nominal vehicle.
+    data : LogData
+        The prepared log.
+    s : ndarray
+        Floor of each channel [N or N m] (the residual normalisation).
+    st : DiagnosisSettings
+        ``max_nfev``, ``n_noise_draws``.
+    x0 : ndarray, optional
+        Start parameters (default the effects' neutral values).
+    noise : tuple (state noise, Generator), optional
+        For the SIMEX bias correction.
+
+    Returns
+    -------
+    Fit
+    """
+    t0 = time.perf_counter()
+    model = Model(vehicle, effects=list(effects))
+    ev = Evaluator(model, data)
+    tr = data.train
+    lo, hi = model.p_lower.copy(), model.p_upper.copy()
+    p0 = np.clip(model.p0 if x0 is None else x0, lo, hi)
+    span = np.where(hi > lo, hi - lo, 1.0)
+    obj = _Objective(model, ev, data, s)
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        sol = least_squares(obj.fun, p0, jac=obj.jac, bounds=(lo, hi), method="trf", x_scale=span,
+                            max_nfev=st.max_nfev, xtol=1e-7, ftol=1e-8, gtol=1e-8)
+    p = sol.x
+    r, Jr = obj.evaluate(p, True)
+    Jt = Jr[tr] / s[None, :, None]           # (Mt, channels, np)
+    rt = r[tr] / s                           # (Mt, channels)
+    cov, rank_def = _sandwich(Jt, rt, data.K, span)
+    sd = np.sqrt(np.clip(np.diag(cov), 0, None))
+    corr = cov / np.outer(sd, sd) if sd.size and np.all(sd > 0) else None
+    b = _simex_bias(data, ev, model, p, Jt, s, st, noise)
+    pc = np.clip(p - b, lo, hi)
+    sd = np.sqrt(sd ** 2 + b ** 2)
+    half = 1.96 * sd
+    ident = (half < 0.5 * span) & (not rank_def)
+    atb = (p - lo < 1e-6 * span) | (hi - p < 1e-6 * span)
+    ms_tr = float(np.mean((r[tr] / s) ** 2))
+    ms_te = float(np.mean((r[data.test] / s) ** 2))
+    return Fit([e.name for e in effects], list(effects), model, ev, p, sd, pc - half, pc + half, ident, atb,
+               f"{sol.status}: {sol.message}", int(sol.nfev), r, ms_tr, ms_te, math.sqrt(ms_te),
+               time.perf_counter() - t0, corr, pc, b)
+
+
+def region_ms(r, s, region):
+    """Mean square of the floor-normalised residual ``r`` on ``region = (rows, channel columns)``."""
+    rows, cols = region
+    return float(np.mean((r[np.ix_(rows, cols)] / s[cols]) ** 2))
+
+
+def assessment(share, excess, explains, significant, ms_with, ms_without, min_excess):
+    """A candidate's effect on the held-out gap, in words.  It *worsens the fit* when the held-out
+    RMSE grows (by more than 1 %) and the growth of the mean square is itself a detectable amount
+    of the floor (more than ``min_excess``, the least gap the significance test counts); a change
+    far below the floor is no change at all."""
+    if share < -NO_CHANGE and ms_with - ms_without > min_excess:
+        return "worsens the fit"
+    if not significant:
+        return "no significant gap to explain"
+    if explains:
+        return "explains"
+    if share > NO_CHANGE and excess > 0:
+        return "explains part"
+    return "no improvement"
+
+
+def _parameter_rows(fit: Fit) -> list:
+    params = []
+    for i, nm in enumerate(fit.model.param_names):
+        q = fit.model.params[i]
+        params.append({"name": nm, "value": float(fit.p_corrected[i]), "fitted": float(fit.p[i]),
+                       "noise_bias": float(fit.bias[i]), "sd": float(fit.sd[i]),
+                       "ci95": [float(fit.ci_low[i]), float(fit.ci_high[i])],
+                       "bounds": [q.lower, q.upper], "unit": q.unit, "identifiable": bool(fit.identifiable[i]),
+                       "at_bound": bool(fit.at_bound[i])})
+    return params
+
+
+def ranking_entry(fit: Fit, base_ms_test, base_r, data, s, st, region, significant=True) -> dict:
+    """The ranking row of one fit: held-out share and excess explained in the gap region,
+    per-channel held-out mean-square ratios, parameters with intervals, assessment."""
+    te = data.test
+    ms_w = region_ms(fit.r, s, region)
+    ms_b = region_ms(base_r, s, region)
+    share = 1 - math.sqrt(ms_w) / math.sqrt(ms_b)
+    exc_b = ms_b - 1
+    excess_raw = 1 - (ms_w - 1) / exc_b if exc_b > 0 else 0.0
+    excess = min(excess_raw, 1.0)      # above 1: the fit went below the noise estimate (noise)
+    chans = channels_for(data.n_rotors)
+    ch = {c: {"before": float(np.mean((base_r[te, j] / s[j]) ** 2)),
+              "after": float(np.mean((fit.r[te, j] / s[j]) ** 2))} for j, c in enumerate(chans)}
+    explains = bool(significant and excess >= st.explain_threshold)
+    return {"effects": fit.names, "share": float(share), "excess_explained": float(excess),
+            "excess_explained_raw": float(excess_raw),
+            "gap_region_ms_without": ms_b, "gap_region_ms_with": ms_w,
+            "heldout_rmse_without": math.sqrt(base_ms_test), "heldout_rmse_with": fit.test_rmse,
+            "train_ms": fit.train_ms, "heldout_ms": ms_w,
+            "explains": explains,
+            "assessment": assessment(share, excess, explains, significant, ms_w, ms_b, st.min_excess),
+            "parameters": _parameter_rows(fit), "identifiable": bool(np.all(fit.identifiable)), "channels": ch,
+            "solver_status": fit.status, "nfev": fit.nfev, "fit_s": fit.fit_s}
+
