@@ -7,7 +7,7 @@ import pytest
 
 import tailsitter_opt as tso
 from tailsitter_opt.transition import TransitionError, optimize_transition, step_command_transition
-from tailsitter_opt.transition import optimize as tr_mod
+from tailsitter_opt.transition import check as tr_mod
 
 # a transition the simulator's altitude-hold controller can follow: pitch rate and PWM headroom
 GENTLE = dict(objective="min-time", pitch_rate_max_deg=90.0, pwm_bounds=(0.1, 0.8), altitude_band=0.5)
@@ -40,7 +40,7 @@ def test_constraints_hold_on_the_solution(gentle_col, model):
     np.testing.assert_allclose(tr.x[0, 3:6], 0.0, atol=1e-6)
     # dynamics: an independent fine RK4 of model.f from every node lands on the next one
     assert tr.stats["max_defect"] < 1e-2
-    d = tr_mod._fine_defects(model, tr.duration_s, np.column_stack([tr.x, tr.stats["_quad"]]), tr.u,
+    d = tr_mod.fine_defects(model, tr.duration_s, np.column_stack([tr.x, tr.stats["_quad"]]), tr.u,
                              lambda t, p: np.zeros(3), M=40)
     assert d[:, 0:6].max() < 1e-2 and d[:, 10:13].max() < 1e-2 and d[:, 13:17].max() < 1.0
     # a consistent energy: the quadrature equals the trapezoid rule per interval (control of that

@@ -6,7 +6,7 @@ import sys
 
 import numpy as np
 
-from tailsitter_opt.transition.optimize import OBJECTIVES, TransitionError, optimize_transition, step_command_transition
+from tailsitter_opt.transition import OBJECTIVES, TransitionError, optimize_transition, step_command_transition
 
 
 def register_cli(sub):
@@ -63,7 +63,7 @@ def run(args) -> int:
         else:
             print(f"tailsitter-opt transition: {e}", file=sys.stderr)
         return 1
-    out = tr.summary()
+    out = tr.to_dict()
     if not args.no_closed_loop:
         try:
             cl = tr.closed_loop(veh, mode=args.track)

@@ -3,7 +3,7 @@ from __future__ import annotations
 
 import numpy as np
 
-__all__ = ["plot_transition", "plot_comparison"]
+__all__ = ["plot_transition", "plot_comparison", "plot_trajectory"]
 
 
 def plot_transition(traj, path=None, closed_loop=None, title=None, overwrite=True):
@@ -31,27 +31,11 @@ def plot_transition(traj, path=None, closed_loop=None, title=None, overwrite=Tru
         raise FileExistsError(f"{path} exists; pass overwrite=True (CLI: --force)")
     fig, ax = plt.subplots(2, 2, figsize=(10, 7))
     t = traj.t
-    a = ax[0, 0]
-    a.plot(traj.x[:, 0], traj.height, "C0", label="optimised")
-    if closed_loop is not None:
-        a.plot(closed_loop.x[:, 0], -closed_loop.x[:, 2], "C1--", label="closed loop")
-    band = traj.problem.get("altitude_band_m", [np.nan, np.nan])
-    h0 = traj.height[0]
-    a.axhspan(h0 - band[0], h0 + band[1], color="0.9", zorder=0, label="altitude band")
-    # nose direction every few nodes
-    k = np.arange(0, traj.x.shape[0], max(1, traj.x.shape[0] // 12))
-    th = traj.euler_zxy[k, 0]
-    L = 0.05 * max(1.0, traj.x[-1, 0] - traj.x[0, 0])
-    a.quiver(traj.x[k, 0], traj.height[k], L * np.cos(th), L * np.sin(th), angles="xy", scale_units="xy",
-             scale=1, width=0.004, color="C0", alpha=0.6)
-    a.set_xlabel("north [m]")
-    a.set_ylabel("height [m]")
-    a.set_title("side view (arrows: nose)")
-    a.legend(fontsize=8)
+    _side_view(ax[0, 0], traj, closed_loop)
     a = ax[0, 1]
     a.plot(t, np.degrees(traj.euler_zxy[:, 0]), "C0", label="pitch")
     a.plot(t, np.degrees(traj.alpha), "C2", label="alpha")
-    a.plot(t, np.degrees(traj.x[:, 11]), "C3", lw=0.8, label="pitch rate [deg/s]")
+    a.plot(t, np.degrees(traj.x[:, traj.layout.index("omega_y")]), "C3", lw=0.8, label="pitch rate [deg/s]")
     if closed_loop is not None:
         a.plot(closed_loop.t, np.degrees(closed_loop.euler[:, 0]), "C1--", label="pitch, closed loop")
     a.set_xlabel("t [s]")
@@ -74,13 +58,52 @@ def plot_transition(traj, path=None, closed_loop=None, title=None, overwrite=Tru
     a.set_ylabel("duty [-]")
     a.set_title("PWM")
     a.legend(fontsize=8, ncol=2)
-    s = traj.summary()
+    s = traj.to_dict()
     fig.suptitle(title or (f"{traj.method}, N={traj.N}: {s['duration_s']:.2f} s, "
                            f"{s['energy_J']:.0f} J, dh {s['altitude_change_m']:+.2f} m ({traj.status})"), fontsize=10)
     fig.tight_layout()
     if path is not None:
         fig.savefig(path, dpi=120)
     return fig
+
+
+def _side_view(a, traj, closed_loop=None):
+    """Height against north, the altitude band and the nose direction every few nodes."""
+    i_pn, i_pd = traj.layout.index("p_n"), traj.layout.index("p_d")
+    north = traj.x[:, i_pn]
+    a.plot(north, traj.height, "C0", label="optimised")
+    if closed_loop is not None:
+        a.plot(closed_loop.x[:, i_pn], -closed_loop.x[:, i_pd], "C1--", label="closed loop")
+    band = traj.problem.get("altitude_band_m", [np.nan, np.nan])
+    h0 = traj.height[0]
+    a.axhspan(h0 - band[0], h0 + band[1], color="0.9", zorder=0, label="altitude band")
+    k = np.arange(0, traj.x.shape[0], max(1, traj.x.shape[0] // 12))
+    th = traj.euler_zxy[k, 0]
+    L = 0.05 * max(1.0, north[-1] - north[0])
+    a.quiver(north[k], traj.height[k], L * np.cos(th), L * np.sin(th), angles="xy", scale_units="xy",
+             scale=1, width=0.004, color="C0", alpha=0.6)
+    a.set_xlabel("north [m]")
+    a.set_ylabel("height [m]")
+    a.set_title("side view (arrows: nose)")
+    a.legend(fontsize=8)
+    return a
+
+
+def plot_trajectory(traj, ax=None):
+    """Draw a Trajectory: the side view on ``ax``, or (without ``ax``) the four panels of :func:`plot_transition`.
+
+    Parameters
+    ----------
+    traj : Trajectory
+    ax : matplotlib Axes, optional
+
+    Returns
+    -------
+    matplotlib Axes (with ``ax``) or Figure
+    """
+    if ax is None:
+        return plot_transition(traj)
+    return _side_view(ax, traj)
 
 
 def plot_comparison(trajs, labels=None, path=None):

@@ -1,0 +1,258 @@
+"""The transition's NLP on one grid: scaling, augmented dynamics, stage and end constraints, bounds.
+
+Variables ``z = [T / sT, z_x (N+1 nodes), z_c (inner points, N intervals), u (N intervals)]``, all
+scaled (``z = physical / scale``).  The state is indexed only through ``model.layout``.  The start
+state and the end condition are NLP parameters, so one built NLP serves a sweep over end points.
+"""
+from __future__ import annotations
+
+import math
+import time
+from dataclasses import dataclass
+
+import casadi as ca
+import numpy as np
+
+import tailsitter_opt.model.attitude as att
+from tailsitter_opt._backend import BoundedCache
+from tailsitter_opt.transition.structured_nlp import GlobalBlock, StageBlock, build_structured_nlp
+
+__all__ = ["TransitionNLP", "get_nlp", "state_scales", "WARM_OPTIONS"]
+
+WARM_OPTIONS = {"ipopt.mu_init": 1e-3}
+_T_SCALE = 2.0          # [s]
+
+
+def state_scales(layout) -> np.ndarray:
+    """Scales of the augmented state (state, energy [J], int dh^2 [m^2 s]): 10 m, 10 m/s, 1, 2 rad/s, 600 rad/s."""
+    sx = np.ones(layout.nx + 2)
+    sx[layout.position] = 10.0
+    sx[layout.velocity] = 10.0
+    sx[layout.omega] = 2.0
+    sx[layout.rotor_speed] = 600.0
+    sx[layout.nx] = 200.0
+    return sx
+
+
+def _augmented_dynamics(model, wind_fn):
+    """``(x_aug, u, T, s, pd0) -> T d/dt [x, E, H]`` in normalised time, and the model's outputs."""
+    nx, nu, lay = model.nx, model.nu, model.layout
+    xs, us, Ts, ss, pds = ca.SX.sym("x", nx + 2), ca.SX.sym("u", nu), ca.SX.sym("T"), ca.SX.sym("s"), ca.SX.sym("pd0")
+    X = xs[:nx]
+    w = wind_fn(Ts * ss, X[lay.position])
+    p = ca.DM(model.p0) if model.np else ca.DM.zeros(0)
+    outs = model.outputs(X, us, w, p)
+    on = model.output_names
+    fa = ca.vertcat(model.f(X, us, w, p), outs[on.index("power")], (X[lay.index("p_d")] - pds) ** 2)
+    f_aug = ca.Function("f_aug", [xs, us, Ts, ss, pds], [Ts * fa])
+    return f_aug, (xs, us, Ts, ss, outs[on.index("air_velocity_body")])
+
+
+def _alpha_cone(alpha_bounds, syms):
+    """Angle-of-attack bounds as a cone on the body air velocity (harmless at zero airspeed)."""
+    xs, us, Ts, ss, ua = syms
+    lo, hi = alpha_bounds
+    cone = ca.vertcat(ua[2] * math.cos(hi) - ua[0] * math.sin(hi), ua[2] * math.cos(lo) - ua[0] * math.sin(lo)) / 10.0
+    return ca.Function("cone", [xs, us, Ts, ss], [cone])
+
+
+@dataclass(frozen=True)
+class _Offsets:
+    X: int
+    C: int
+    U: int
+    nz: int
+
+
+class TransitionNLP:
+    """The transcribed NLP for one grid size, method and set of bounds.
+
+    Parameters
+    ----------
+    model : Model
+    spec : TransitionSpec
+        The problem statement (its end points only set the first parameter values).
+    N : int
+        Number of intervals.
+    method : Collocation or MultipleShooting
+    hessian : {"exact", "gauss-newton", "limited-memory"}
+    settings : TransitionSettings
+    warm : bool
+        IPOPT's warm-start options (``mu_init`` 1e-3).
+    derivatives : {"structured", "expand"}
+    """
+
+    def __init__(self, model, spec, N, method, hessian, settings, warm=False, derivatives="structured", jit=False):
+        t0 = time.perf_counter()
+        lay = model.layout
+        self.model, self.N, self.method, self.layout = model, N, method, lay
+        self.nx, self.nu, self.na = model.nx, model.nu, model.nx + 2
+        self.nc = self.na * method.n_inner()
+        self.sx, self.sT = state_scales(lay), _T_SCALE
+        self.spec = spec
+        f_aug, syms = _augmented_dynamics(model, spec.wind.fn)
+        self.cone = None if spec.alpha_bounds is None else _alpha_cone(spec.alpha_bounds, syms)
+        self.F = method.interval(f_aug, self.na, self.nu, N, ca.DM(self.sx))
+        na, nu, nc = self.na, self.nu, self.nc
+        self.off = _Offsets(1, 1 + na * (N + 1), 1 + na * (N + 1) + nc * N, 1 + na * (N + 1) + nc * N + nu * N)
+        self.nz = self.off.nz
+        stage = self._stage_block()
+        glob = self._global_block()
+        nlp = build_structured_nlp(stage, glob, hessian=hessian, derivatives=derivatives, jit=jit,
+                                   max_iter=settings.max_iter, tol=settings.tol, verbose=settings.verbose,
+                                   warm_options=WARM_OPTIONS if warm else None,
+                                   ipopt_options=settings.ipopt_options, name="transition")
+        self.solver, self.lbg, self.ubg = nlp.solver, nlp.lbg, nlp.ubg
+        self.set_points(spec)
+        self.build_s = time.perf_counter() - t0
+
+    # ------------------------------------------------------------------ blocks
+    def _stage_block(self) -> StageBlock:
+        """Interval k: local ``w = [zT, zx_k, zc_k, u_k, zx_k+1]``, parameters ``q = [k/N, pd0]``."""
+        N, na, nu, nc, o = self.N, self.na, self.nu, self.nc, self.off
+        idx = np.array([np.concatenate([[0], o.X + na * k + np.arange(na), o.C + nc * k + np.arange(nc),
+                                        o.U + nu * k + np.arange(nu), o.X + na * (k + 1) + np.arange(na)])
+                        for k in range(N)], dtype=np.int64).T
+        w, q = ca.SX.sym("w", idx.shape[0]), ca.SX.sym("q", 2)
+        zT, zx, zc = w[0], w[1:1 + na], w[1 + na:1 + na + nc]
+        u, zn = w[1 + na + nc:1 + na + nc + nu], w[1 + na + nc + nu:]
+        dfc, xe = self.F(zx, zc, u, zT * self.sT, q[0], q[1])
+        g, lb, ub = [zn - xe, dfc], [np.zeros(na), np.zeros(nc)], [np.zeros(na), np.zeros(nc)]
+        if self.cone is not None:       # the alpha cone at node k (control of interval k)
+            g.append(self.cone(zx * ca.DM(self.sx), u, zT * self.sT, q[0]))
+            lb.append(np.array([-np.inf, 0.0]))
+            ub.append(np.array([0.0, np.inf]))
+        svec = ca.DM(np.arange(N) / N).T
+        i_pd = self.layout.index("p_d")
+
+        def q_of_p(P):
+            return ca.vertcat(svec, ca.repmat(P[i_pd], 1, N))
+        return StageBlock(w, q, ca.vertcat(*g), idx, q_of_p, np.concatenate(lb), np.concatenate(ub))
+
+    def _end_conditions(self, zs, Ps):
+        """Velocity, attitude error (3), body rates and rotor speeds of the last node = the end point's."""
+        lay, N, na, nx, o = self.layout, self.N, self.na, self.nx, self.off
+        zxN = zs[o.X + na * N:o.X + na * (N + 1)]
+        xN = zxN[:nx] * ca.DM(self.sx[:nx])
+        nv, nq, nw, nr = 3, 4, 3, lay.n_rotors
+        e_v, e_q, e_w = nx, nx + nv, nx + nv + nq
+        e_r = e_w + nw
+        qe = Ps[e_q:e_q + nq]
+        qerr = att.quat_multiply(ca.vertcat(qe[0], -qe[1], -qe[2], -qe[3]), xN[lay.quaternion])
+        ge = [xN[lay.velocity] - Ps[e_v:e_v + nv], qerr[1:4] * 10.0, xN[lay.omega] - Ps[e_w:e_w + nw],
+              (xN[lay.rotor_speed] - Ps[e_r:e_r + nr]) / 100.0]
+        n = 3 + 3 + 3 + nr
+        lb, ub = [np.zeros(n)], [np.zeros(n)]
+        if self.cone is not None:
+            ge.append(self.cone(zxN * ca.DM(self.sx), zs[o.U + self.nu * (N - 1):o.U + self.nu * N],
+                                zs[0] * self.sT, 1.0))
+            lb.append(np.array([-np.inf, 0.0]))
+            ub.append(np.array([0.0, np.inf]))
+        return ca.vertcat(*ge), np.concatenate(lb), np.concatenate(ub)
+
+    def _objective(self, zs):
+        """(weighted objective, smoothing term) in SX."""
+        N, na, nx, nu, o, w = self.N, self.na, self.nx, self.nu, self.off, self.spec.weights
+        zxN = zs[o.X + na * N:o.X + na * (N + 1)]
+        J = w.get("time", 0.0) * zs[0] * self.sT + w.get("energy", 0.0) * zxN[nx] * self.sx[nx] \
+            + w.get("altitude", 0.0) * zxN[nx + 1] * self.sx[nx + 1]
+        ZU = ca.reshape(zs[o.U:o.U + nu * N], nu, N)
+        return J, self.spec.smoothing * ca.sumsqr(ZU[:, 1:] - ZU[:, :-1])
+
+    def _global_block(self) -> GlobalBlock:
+        nP = self.nx + 3 + 4 + 3 + self.layout.n_rotors
+        zs, Ps = ca.SX.sym("z", self.nz), ca.SX.sym("P", nP)
+        e, lbe, ube = self._end_conditions(zs, Ps)
+        J, Jsm = self._objective(zs)
+        self.objective_parts = ca.Function("Jparts", [zs], [J, Jsm])
+        return GlobalBlock(zs, Ps, J + Jsm, e, lbe, ube)
+
+    # ------------------------------------------------------------------ bounds and parameters
+    def _node_bounds(self, spec, pd0):
+        lay, na, N, sx = self.layout, self.na, self.N, self.sx
+        lo, hi = np.full((na, N + 1), -np.inf), np.full((na, N + 1), np.inf)
+        i_pd = lay.index("p_d")
+        # height h = -p_d; h - h0 in [-loss, gain]  <=>  p_d in [pd0 - gain, pd0 + loss]
+        lo[i_pd, :] = (pd0 - spec.band[1]) / sx[i_pd]
+        hi[i_pd, :] = (pd0 + spec.band[0]) / sx[i_pd]
+        lo[lay.rotor_speed, :] = 0.0
+        limits = []
+        if spec.pitch_rate_max is not None:
+            limits.append((lay.index("omega_y"), spec.pitch_rate_max))
+        if spec.lateral is not None:
+            limits += [(lay.index("q_x"), spec.lateral), (lay.index("q_z"), spec.lateral)]
+        for j, lim in limits:
+            lo[j, :], hi[j, :] = -lim / sx[j], lim / sx[j]
+        return lo, hi
+
+    def set_points(self, spec):
+        """Start state and end condition of ``spec`` (NLP parameters and bounds; no rebuild)."""
+        N, nu, sx, d = self.N, self.nu, self.sx, self.method.n_inner()
+        x0 = spec.x0
+        self.pval = np.concatenate([x0, spec.end_values(self.layout)])
+        lo, hi = self._node_bounds(spec, float(x0[self.layout.index("p_d")]))
+        z0 = np.concatenate([x0, [0.0, 0.0]]) / sx
+        lo[:, 0], hi[:, 0] = z0, z0
+        loC = np.tile(lo[:, 1:2], (d, N)) if d else np.zeros((0, N))
+        hiC = np.tile(hi[:, 1:2], (d, N)) if d else np.zeros((0, N))
+        self.lbx = np.concatenate([[spec.T_bounds[0] / self.sT], lo.ravel("F"), loC.ravel("F"),
+                                   np.full(nu * N, spec.u_bounds[0])])
+        self.ubx = np.concatenate([[spec.T_bounds[1] / self.sT], hi.ravel("F"), hiC.ravel("F"),
+                                   np.full(nu * N, spec.u_bounds[1])])
+
+    # ------------------------------------------------------------------ pack / unpack
+    def pack(self, T, X, C, U) -> np.ndarray:
+        """Physical T [s], X (N+1, na), C (N, degree, na) or None, U (N, nu) -> scaled z."""
+        zX = (X / self.sx).T.ravel("F")
+        zC = (C / self.sx).reshape(self.N, -1).T.ravel("F") if self.nc else np.zeros(0)
+        return np.concatenate([[T / self.sT], zX, zC, U.T.ravel("F")])
+
+    def unpack(self, z):
+        """Scaled z -> (T [s], X (N+1, na), C (N, degree, na) or None, U (N, nu))."""
+        N, na, nu, o = self.N, self.na, self.nu, self.off
+        z = np.asarray(z, float).ravel()
+        X = z[o.X:o.C].reshape(N + 1, na) * self.sx
+        C = z[o.C:o.U].reshape(N, self.method.n_inner(), na) * self.sx if self.nc else None
+        return z[0] * self.sT, X, C, z[o.U:o.U + nu * N].reshape(N, nu)
+
+    # ------------------------------------------------------------------ solve
+    def solve(self, z0):
+        """Run IPOPT from ``z0`` -> (z, stage statistics)."""
+        t0 = time.perf_counter()
+        r = self.solver(x0=np.clip(z0, self.lbx, self.ubx), p=self.pval, lbx=self.lbx, ubx=self.ubx,
+                        lbg=self.lbg, ubg=self.ubg)
+        wall = time.perf_counter() - t0
+        st = self.solver.stats()
+        z = np.asarray(r["x"]).ravel()
+        gv = np.asarray(r["g"]).ravel()
+        viol_g = np.maximum(0, np.maximum(self.lbg - gv, gv - self.ubg))
+        viol_x = np.maximum(0, np.maximum(self.lbx - z, z - self.ubx))
+        viol = float(max(viol_g.max(initial=0.0), viol_x.max(initial=0.0)))
+        return z, {"status": st.get("return_status", "unknown"), "success": bool(st.get("success", False)),
+                   "iterations": int(st.get("iter_count", -1)),
+                   "solve_s": float(st.get("t_wall_total", wall)), "wall_s": wall,
+                   "constraint_violation": viol, "objective": float(r["f"]), "N": self.N}
+
+
+_NLP_CACHE = BoundedCache(12)
+
+
+def get_nlp(model, spec, N, method, hessian, settings, warm=False, jit=False) -> TransitionNLP:
+    """A built :class:`TransitionNLP` (cached in the process: start and end points are NLP parameters)."""
+    s = settings
+    key = (id(model), N, method, hessian, spec.bounds_key(), warm, bool(jit), s.max_iter, s.tol, s.verbose,
+           repr(sorted((s.ipopt_options or {}).items())))
+    built = []
+
+    def build():
+        built.append(True)
+        return (model, TransitionNLP(model, spec, N, method, hessian, settings, warm=warm, jit=jit))
+    hit_model, nlp = _NLP_CACHE.get_or_build(key, build)
+    if hit_model is not model:      # an id reused by a new model
+        _NLP_CACHE.clear()
+        return get_nlp(model, spec, N, method, hessian, settings, warm, jit)
+    if not built:
+        nlp.set_points(spec)
+        nlp.spec = spec
+        nlp.build_s = 0.0
+    return nlp

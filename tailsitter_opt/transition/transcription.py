@@ -1,0 +1,154 @@
+"""Transcriptions of the continuous dynamics: one method object per scheme.
+
+A method object says what one interval of the grid contributes to the NLP: its inner variables
+(collocation states; none for shooting) and its constraints (collocation defects and the state at
+the interval's end, which the caller equates with the next node).  Both work on scaled variables
+``z = x / Sx`` in normalised time ``s`` in [0, 1] (the duration ``T`` is a variable), on any
+augmented dynamics ``f_aug(x, u, T, s, p)`` = ``T dx/dt``: they know nothing of tail-sitters.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import casadi as ca
+import numpy as np
+
+__all__ = ["Collocation", "MultipleShooting", "as_method", "METHODS"]
+
+METHODS = ("collocation", "shooting")
+
+
+def _lagrange_coefficients(tau):
+    """Derivative matrix C[j, r] = dL_j/dtau(tau_r) and continuity weights D[j] = L_j(1)."""
+    d = len(tau) - 1
+    C = np.zeros((d + 1, d + 1))
+    D = np.zeros(d + 1)
+    for j in range(d + 1):
+        coeff = np.poly1d([1.0])
+        for r in range(d + 1):
+            if r != j:
+                coeff *= np.poly1d([1.0, -tau[r]]) / (tau[j] - tau[r])
+        D[j] = coeff(1.0)
+        dp = np.polyder(coeff)
+        for r in range(d + 1):
+            C[j, r] = dp(tau[r])
+    return C, D
+
+
+@dataclass(frozen=True)
+class Collocation:
+    """Direct collocation on Legendre points.
+
+    Parameters
+    ----------
+    degree : int
+        Degree of the state polynomial on each interval (number of collocation points), 1..9.
+        Degree 2 (the default) is of order 4 at the nodes.
+
+    Notes
+    -----
+    On each interval the state is the polynomial through the node and ``degree`` inner points;
+    the defects ``h f(x_j) - x'(tau_j)`` vanish at the inner points and the polynomial's end value
+    is the next node.
+    """
+
+    degree: int = 2
+    name = "collocation"
+
+    def __post_init__(self):
+        if isinstance(self.degree, bool) or int(self.degree) != self.degree or not 1 <= int(self.degree) <= 9:
+            raise ValueError(f"degree must be an integer in 1..9, got {self.degree}")
+        object.__setattr__(self, "degree", int(self.degree))
+
+    @property
+    def tau(self) -> np.ndarray:
+        """Inner points of an interval in [0, 1] (without the start 0)."""
+        return np.array(ca.collocation_points(self.degree, "legendre"))
+
+    def n_inner(self) -> int:
+        """Inner state copies per interval (collocation points)."""
+        return self.degree
+
+    def describe(self, N: int) -> dict:
+        """The transcription's fields of :attr:`Trajectory.problem`."""
+        return {"method": self.name, "degree": self.degree, "substeps": None}
+
+    def interval(self, f_aug, na: int, nu: int, N: int, Sx) -> ca.Function:
+        """``(zk, zc, uk, T, sk, p) -> (defects, z_end)`` of one interval of a grid of ``N``."""
+        d, h = self.degree, 1.0 / N
+        tau = [0.0] + list(self.tau)
+        C, D = _lagrange_coefficients(tau)
+        zk, uk, T, sk, pk = ca.SX.sym("zk", na), ca.SX.sym("uk", nu), ca.SX.sym("T"), ca.SX.sym("sk"), ca.SX.sym("p")
+        zc = ca.SX.sym("zc", na, d)
+        xc = [zk * Sx] + [zc[:, j] * Sx for j in range(d)]
+        defects = []
+        for j in range(1, d + 1):
+            xp = sum((C[r, j] * xc[r] for r in range(d + 1)), ca.SX.zeros(na))
+            defects.append((h * f_aug(xc[j], uk, T, sk + h * tau[j], pk) - xp) / Sx)
+        xend = sum((D[r] * xc[r] for r in range(d + 1)), ca.SX.zeros(na))
+        return ca.Function("interval", [zk, ca.reshape(zc, -1, 1), uk, T, sk, pk], [ca.vertcat(*defects), xend / Sx])
+
+
+@dataclass(frozen=True)
+class MultipleShooting:
+    """Multiple shooting: explicit Runge-Kutta steps of the dynamics over each interval.
+
+    Parameters
+    ----------
+    substeps : int or None
+        Integrator steps per interval; None: 1 for ``N >= 40``, else 2.  (The independent
+        fine-integration check of every result guards the accuracy either way.)
+    integrator : {"rk4"}
+        The classical fourth-order Runge-Kutta scheme.
+    """
+
+    substeps: int | None = None
+    integrator: str = "rk4"
+    name = "shooting"
+
+    def __post_init__(self):
+        if self.substeps is not None:
+            if isinstance(self.substeps, bool) or int(self.substeps) != self.substeps or int(self.substeps) < 1:
+                raise ValueError(f"substeps must be an integer >= 1 or None, got {self.substeps}")
+            object.__setattr__(self, "substeps", int(self.substeps))
+        if self.integrator != "rk4":
+            raise ValueError(f"integrator must be 'rk4', got {self.integrator!r}")
+
+    def steps(self, N: int) -> int:
+        """Integrator steps per interval on a grid of ``N`` intervals."""
+        return self.substeps if self.substeps is not None else (1 if N >= 40 else 2)
+
+    def n_inner(self) -> int:
+        """Inner state copies per interval (none)."""
+        return 0
+
+    def describe(self, N: int) -> dict:
+        """The transcription's fields of :attr:`Trajectory.problem`."""
+        return {"method": self.name, "degree": None, "substeps": self.steps(N)}
+
+    def interval(self, f_aug, na: int, nu: int, N: int, Sx) -> ca.Function:
+        """``(zk, zc (empty), uk, T, sk, p) -> (no defects, z_end)`` of one interval of a grid of ``N``."""
+        M = self.steps(N)
+        hh = 1.0 / N / M
+        zk, uk, T, sk, pk = ca.SX.sym("zk", na), ca.SX.sym("uk", nu), ca.SX.sym("T"), ca.SX.sym("sk"), ca.SX.sym("p")
+        xi = zk * Sx
+        for i in range(M):
+            si = sk + i * hh
+            k1 = f_aug(xi, uk, T, si, pk)
+            k2 = f_aug(xi + hh / 2 * k1, uk, T, si + hh / 2, pk)
+            k3 = f_aug(xi + hh / 2 * k2, uk, T, si + hh / 2, pk)
+            k4 = f_aug(xi + hh * k3, uk, T, si + hh, pk)
+            xi = xi + hh / 6 * (k1 + 2 * k2 + 2 * k3 + k4)
+        return ca.Function("interval", [zk, ca.SX.sym("zc", 0), uk, T, sk, pk], [ca.SX.zeros(0), xi / Sx])
+
+
+def as_method(method, degree=2, substeps=None):
+    """A method object, or ``"collocation"`` / ``"shooting"`` with the legacy ``degree``/``substeps``."""
+    if isinstance(method, (Collocation, MultipleShooting)):
+        return method
+    if method == "collocation":
+        return Collocation(degree=degree)
+    if method == "shooting":
+        return MultipleShooting(substeps=substeps)
+    raise ValueError(f"method must be 'collocation', 'shooting', Collocation(...) or MultipleShooting(...), "
+                     f"got {method!r}")
