@@ -47,7 +47,7 @@ def run(veh, model, start, end, **kw):
     except TransitionError as e:
         ok, st = False, e.trajectory
     wall = time.perf_counter() - t0
-    s = st.summary()
+    s = st.to_dict()
     return {"converged": ok, "status": s["status"], "duration_s": s["duration_s"], "energy_J": s["energy_J"],
             "altitude_change_m": s["altitude_change_m"], "ipopt_s": st.stats["solve_s"],
             "ipopt_per_stage_s": [x["solve_s"] for x in st.stats["stages"]],
@@ -58,13 +58,12 @@ def run(veh, model, start, end, **kw):
 
 
 def build_time(model, veh, N, method, derivatives):
-    p0 = T._resolve_point("hover", model, veh, "start")
-    p1 = T._resolve_point(12.0, model, veh, "end")
-    xs = {"v": p1.x[3:6], "q": p1.x[6:10], "omega": p1.x[10:13], "sigma": p1.x[13:17]}
-    wf, _ = T._wind_fn(None)
+    from tailsitter_opt.transition.problem import TransitionNLP
+    from tailsitter_opt.transition.spec import make_spec
+    spec = make_spec(model, "hover", 12.0, "min-time", max_roll_yaw_deg=5.0)
+    meth = T.Collocation(degree=2) if method == "collocation" else T.MultipleShooting(substeps=1)
     t0 = time.perf_counter()
-    T._Problem(model, p0.x, xs, N, method, 2, 1, {"time": 1.0}, 1e-3, (0.2, 30.0), (1.0, 1.0), None, None, wf,
-               "exact", None, 1000, 1e-6, False, lateral=np.sin(np.radians(2.5)), derivatives=derivatives)
+    TransitionNLP(model, spec, N, meth, "exact", T.TransitionSettings(N=N), derivatives=derivatives)
     return time.perf_counter() - t0
 
 

@@ -164,3 +164,62 @@ def test_cli_json(capsys, tmp_path):
     for k in ("status", "duration_s", "altitude_change_m", "energy_J", "solve_s", "iterations"):
         assert k in out
     assert "max_altitude_error_m" in out["closed_loop"] and "attitude_rms_deg" in out["closed_loop"]
+
+
+# ---------------------------------------------------------------------------------------------
+# issue 9: the problem statement apart from its transcription, the result protocol, any rotor count
+# ---------------------------------------------------------------------------------------------
+def test_method_objects_are_the_strings(veh, model, gentle_ms):
+    from tailsitter_opt.transition import Collocation, MultipleShooting, TransitionSettings
+    tr = optimize_transition(veh, "hover", 12.0, method=MultipleShooting(substeps=2), model=model,
+                             settings=TransitionSettings(N=N_TEST), **GENTLE)
+    assert tr.method == "shooting" and tr.problem["substeps"] == 2
+    assert tr.duration_s == pytest.approx(gentle_ms.duration_s, rel=1e-9)
+    with pytest.raises(ValueError, match="degree"):
+        Collocation(degree=0)
+    with pytest.raises(ValueError, match="substeps"):
+        MultipleShooting(substeps=0)
+    with pytest.raises(ValueError, match="N "):
+        TransitionSettings(N=2)
+
+
+def test_trajectory_result_protocol(gentle_col):
+    import matplotlib
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+    d = gentle_col.to_dict()
+    json.dumps(d, allow_nan=False)
+    assert d["duration_s"] == pytest.approx(gentle_col.duration_s) and d["N"] == N_TEST
+    # the fields of `transition --json` (measured on the 0.1 command before the split)
+    assert set(d) == {"status", "success", "method", "N", "duration_s", "altitude_change_m",
+                      "max_altitude_deviation_m", "energy_J", "solve_s", "iterations", "constraint_violation",
+                      "max_defect", "start_pitch_deg", "end_pitch_deg", "end_airspeed_mps"}
+    s = gentle_col.summary()
+    assert isinstance(s, str) and "duration" in s and f"{gentle_col.duration_s:.3f}" in s
+    fig, ax = plt.subplots()
+    assert gentle_col.plot(ax=ax) is ax
+    assert len(ax.lines) >= 1
+    plt.close("all")
+    fig = gentle_col.plot()
+    assert len(fig.axes) == 4
+    plt.close("all")
+
+
+def test_cli_objectives_are_the_transition_objectives():
+    from tailsitter_opt.cli import transition as cli_tr
+    from tailsitter_opt.transition import OBJECTIVES
+    assert tuple(cli_tr.OBJECTIVES) == tuple(OBJECTIVES)
+
+
+def test_a_six_rotor_vehicle_transitions(veh):
+    """Nothing in the transition assumes four rotors: six PWM channels, six rotor speeds, the end at
+    the six-rotor vehicle's own trim."""
+    from test_layout import _hexa
+    hexa = _hexa(veh)
+    m = tso.Model(hexa)
+    tr = optimize_transition(hexa, "hover", 12.0, N=12, model=m)
+    assert tr.success, tr.status
+    assert tr.u.shape == (12, 6) and tr.x.shape == (13, m.nx)
+    tp = tso.trim(m, 12.0)
+    np.testing.assert_allclose(tr.x[-1, m.layout.rotor_speed], tp.state[m.layout.rotor_speed], atol=1e-3)
+    assert abs(tr.pitch_deg[-1] - 12.0) < 1e-3

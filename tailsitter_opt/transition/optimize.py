@@ -78,7 +78,7 @@ _SETTING_NAMES = tuple(f.name for f in dataclasses.fields(TransitionSettings))
 class WorkEstimate:
     """Size of the NLP of the requested grid, known before anything is built.
 
-    Attributes
+    Parameters
     ----------
     n_variables, n_constraints : int
         Decision variables and constraints.

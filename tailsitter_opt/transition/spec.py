@@ -36,7 +36,7 @@ MAX_NLP_VARIABLES = 130_000
 class Endpoint:
     """A resolved start or end point.
 
-    Attributes
+    Parameters
     ----------
     x : ndarray (nx,)
         Full state (position as given; replaced for a trimmed start).
@@ -249,7 +249,7 @@ def _lateral(max_roll_yaw_deg):
 class TransitionSpec:
     """What is asked: end points, objective and constraints (SI units, angles in radians).
 
-    Attributes
+    Parameters
     ----------
     start, end : Endpoint
     x0 : ndarray (nx,)
@@ -344,7 +344,7 @@ def make_spec(model, start, end, objective, *, duration=None, altitude_band=(1.0
 class TransitionSettings:
     """How the transition is solved (the problem itself is a :class:`TransitionSpec`).
 
-    Attributes
+    Parameters
     ----------
     N : int
         Number of control intervals.

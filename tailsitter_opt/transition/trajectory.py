@@ -17,8 +17,10 @@ __all__ = ["Trajectory", "TransitionError"]
 class TransitionError(RuntimeError):
     """IPOPT did not converge (or the solution failed the independent constraint check).
 
-    Attributes
+    Parameters
     ----------
+    message : str
+        What failed (status, iterations, violation).
     status : str
         IPOPT return status.
     iterations : int
@@ -41,7 +43,7 @@ class TransitionError(RuntimeError):
 class Trajectory:
     """An optimised transition (all SI, angles in radians unless the name ends in ``_deg``).
 
-    Attributes
+    Parameters
     ----------
     t : ndarray (N+1,)
         Node times [s].
@@ -85,6 +87,8 @@ class Trajectory:
         The problem as stated (bounds in degrees and metres, grid, method).
     wind : ndarray (3,) or (N+1, 3)
         Wind NED [m/s] at the nodes (one row if constant).
+    _model : Model, optional
+        The model the trajectory was optimised on (for the feed-forward and the closed loop).
     """
 
     t: np.ndarray
