@@ -146,7 +146,7 @@ def _plan(force=False, **outs):
 def test_log_whose_sidecar_is_itself_is_refused(tmp_path):
     # before: simulate --out run.json wrote the CSV, then its sidecar over it (log lost, exit 0)
     plan = _plan(out=(tmp_path / "run.json", {"sidecars": (".json",)}))
-    with pytest.raises(UsageError, match="same file"):
+    with pytest.raises(UsageError, match="own sidecar"):
         plan.check()
 
 
@@ -346,3 +346,107 @@ def test_model_check_params_names_the_parameter():
             m.check_params(p)
     with pytest.raises(ValueError, match="entries"):
         m.check_params(np.zeros(m.np + 1))
+
+
+def test_api_refuses_parameters_outside_bounds_naming_them():
+    # before: tso.simulate(p=...) accepted any value, and a NaN was blamed on the state p_n
+    import tailsitter_opt as tso
+    from tailsitter_opt.model.effects_library import library
+    eff = library(["cg_offset"])
+    m = tso.Model(tso.load_vehicle(), eff)
+    bad = m.p0.copy()
+    bad[0] = np.nan
+    with pytest.raises(ValueError, match=m.param_names[0]):
+        tso.simulate(None, "fig11", effects=eff, p=bad, duration=0.1, jit=False, progress=False)
+    bad[0] = m.p_upper[0] * 10 + 1
+    with pytest.raises(ValueError, match=rf"{m.param_names[0]}.*bounds"):
+        tso.trim(m, 12.0, p=bad)  # a model with effects is accepted in place of a vehicle
+
+
+# ------------------------------------------------------------------ every command's outputs
+
+def _files(d):
+    return sorted(q.name for q in Path(d).iterdir())
+
+
+def test_simulate_out_json_refused_before_work(tmp_path):
+    r = cli("simulate", "--out", str(tmp_path / "run.json"))
+    assert one_line_error(r) and "sidecar" in r.stderr
+    assert _files(tmp_path) == []
+
+
+def test_transition_log_json_refused_before_work(tmp_path):
+    r = cli("transition", "--log", str(tmp_path / "t.json"))
+    assert one_line_error(r) and "sidecar" in r.stderr
+    assert _files(tmp_path) == []
+
+
+def test_out_and_plot_on_the_same_path_refused_in_every_command(tmp_path):
+    x = str(tmp_path / "x.png")
+    for args in (["simulate", "--out", x, "--plot", x], ["trim", "--pitch", "12", "--out", x, "--plot", x],
+                 ["transition", "--log", x, "--plot", x]):
+        r = cli(*args)
+        assert one_line_error(r) and "same file" in r.stderr, (args, r.stderr)
+    assert _files(tmp_path) == []
+
+
+def test_diagnose_report_given_a_file_refused_also_with_bench(tmp_path):
+    log = tmp_path / "log.csv"
+    log.write_text("t\n0\n")
+    f = tmp_path / "report.txt"
+    f.write_text("keep me")
+    for extra in ([], ["--bench"], ["--force"]):
+        r = cli("diagnose", str(log), "--report", str(f), *extra)
+        assert one_line_error(r) and "is a file" in r.stderr, (extra, r.stderr)
+    r = cli("diagnose", str(log), "--report", str(log), "--force")
+    assert one_line_error(r)
+    assert f.read_text() == "keep me" and log.read_text() == "t\n0\n"
+
+
+def test_force_on_a_folder_refused(tmp_path):
+    d = tmp_path / "d"
+    d.mkdir()
+    (d / "inside").write_text("keep")
+    for args in (["simulate", "--out", str(d), "--force"], ["trim", "--pitch", "12", "--out", str(d), "--force"],
+                 ["transition", "--plot", str(d) + ".png", "--log", str(d), "--force"]):
+        r = cli(*args)
+        assert one_line_error(r) and "folder" in r.stderr, (args, r.stderr)
+    assert (d / "inside").read_text() == "keep"
+
+
+def test_unbounded_work_refused_quickly():
+    for args in (["simulate", "--duration", "1e7"], ["simulate", "--physics-rate", "1e9"],
+                 ["transition", "--N", "100000"], ["trim", "--pitch", "0:90:1e-6"],
+                 ["linearize", "--pitch", "0:90:1e-6"]):
+        r = cli(*args, timeout=60)
+        assert one_line_error(r) and "--allow-large" in r.stderr, (args, r.stderr)
+
+
+def test_transition_infinite_duration_is_a_usage_error():
+    r = cli("transition", "--duration", "inf", timeout=60)
+    assert one_line_error(r) and "--duration" in r.stderr
+
+
+def test_missing_parent_folders_are_created_by_every_command(tmp_path):
+    # before: trim --out refused a missing folder while simulate created one
+    out = tmp_path / "a" / "b" / "trim.csv"
+    r = cli("trim", "--pitch", "12", "--out", str(out))
+    assert r.returncode == 0, r.stderr
+    assert out.is_file() and _files(out.parent) == ["trim.csv"]
+    log = tmp_path / "c" / "run.csv"
+    r = cli("simulate", "--duration", "0.2", "--jit", "no", "--out", str(log), "--json")
+    assert r.returncode == 0, r.stderr
+    assert json.loads(r.stdout)["log"] == str(log)
+    assert _files(log.parent) == ["run.csv", "run.json"]  # no temporaries left
+
+
+def test_existing_outputs_kept_without_force(tmp_path):
+    log = tmp_path / "run.csv"
+    log.write_text("precious")
+    r = cli("simulate", "--duration", "0.2", "--out", str(log))
+    assert one_line_error(r) and "--force" in r.stderr
+    side = tmp_path / "t.json"
+    side.write_text("precious")
+    r = cli("transition", "--log", str(tmp_path / "t.csv"))
+    assert one_line_error(r) and "t.json" in r.stderr
+    assert log.read_text() == "precious" and side.read_text() == "precious"

@@ -524,7 +524,7 @@ def as_iosystem(vehicle, *, p=None, name: str = "tailsitter", turn_rate_dps: flo
     nu = model.nu
     if not math.isfinite(turn_rate_dps):
         raise ValueError(f"turn_rate_dps must be finite, got {turn_rate_dps!r}")
-    p0 = model.p0 if p is None else np.asarray(p, float).ravel()
+    p0 = model.check_params(p)
     if turn_rate_dps == 0:
         f = model.f
     else:

@@ -749,17 +749,7 @@ class TrimSolver:
 
 def _checked_params(model, p) -> np.ndarray:
     """Effect parameters: the model's defaults, or ``p`` checked for size, finiteness and bounds."""
-    if p is None:
-        return np.asarray(model.p0, float)
-    pm = np.asarray(p, float).reshape(-1)
-    if pm.size != model.np:
-        raise ValueError(f"p must have {model.np} entries ({model.param_names}), got {pm.size}")
-    for name, v, lo, hi in zip(model.param_names, pm, model.p_lower, model.p_upper):
-        if not math.isfinite(v):
-            raise ValueError(f"effect parameter {name!r} must be finite, got {v!r}")
-        if not lo <= v <= hi:
-            raise ValueError(f"effect parameter {name!r} = {v:g} lies outside its bounds [{lo:g}, {hi:g}]")
-    return pm
+    return model.check_params(p)
 
 
 def _solver_key(model, kw):

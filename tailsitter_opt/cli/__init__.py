@@ -79,22 +79,37 @@ def emit_json(obj) -> None:
     print(json.dumps(obj, default=conv, allow_nan=False))
 
 
-def parse_range(text: str, name: str = "range"):
-    """``"a:b:step"`` (inclusive of b), ``"a,b,c"`` or ``"a"`` -> numpy array."""
+def parse_range(text: str, name: str = "range", max_points: float | None = None):
+    """``"a:b:step"`` (inclusive of b), ``"a,b,c"`` or ``"a"`` -> numpy array of finite values.
+
+    With ``max_points``, a range of more points is refused (before it is built) with a
+    :class:`UsageError` that names ``--allow-large``."""
+    import math
+
     import numpy as np
+    bad = UsageError(f"--{name}: expected 'start:stop:step', 'a,b,c' or a number, got {text!r}")
     try:
         if ":" in text:
             parts = [float(t) for t in text.split(":")]
-            if len(parts) != 3 or parts[2] == 0:
-                raise ValueError
+            if len(parts) != 3 or parts[2] == 0 or not all(map(math.isfinite, parts)):
+                raise bad
             a, b, s = parts
-            n = int(np.floor((b - a) / s + 1e-9)) + 1
-            if n < 1:
-                raise ValueError
-            return a + s * np.arange(n)
-        return np.array([float(t) for t in text.split(",")])
-    except ValueError:
-        raise UsageError(f"--{name}: expected 'start:stop:step', 'a,b,c' or a number, got {text!r}") from None
+            n_float = math.floor((b - a) / s + 1e-9) + 1
+            if n_float < 1:
+                raise bad
+            if max_points is not None and n_float > max_points:
+                raise UsageError(f"--{name}: {text!r} has {n_float:.3g} points, more than the limit of "
+                                 f"{max_points:.3g}; pass --allow-large to run it anyway")
+            return a + s * np.arange(int(n_float))
+        vals = np.array([float(t) for t in text.split(",")])
+    except (ValueError, OverflowError):
+        raise bad from None
+    if not np.all(np.isfinite(vals)):
+        raise bad
+    if max_points is not None and vals.size > max_points:
+        raise UsageError(f"--{name}: {vals.size} points, more than the limit of {max_points:.3g}; "
+                         f"pass --allow-large to run it anyway")
+    return vals
 
 
 def _quiet_environment() -> None:

@@ -12,8 +12,8 @@ Output files (:class:`OutputPlan`)
       removes a folder);
     * a parent that is a file, or a folder that is not writable.
 
-    Missing parent folders are **created** (as ``mkdir -p``), after every check has passed; they
-    are removed again if the command then fails before writing anything into them.
+    Missing parent folders are **created** (as ``mkdir -p``) when the output is written; a run
+    that fails leaves no folder it created.
 
     Every output is written to a hidden temporary file in its own folder and moved onto its name
     with ``os.replace`` only when the whole command has succeeded, so an interrupted or failed run
@@ -151,15 +151,17 @@ class OutputPlan:
                     yield o.flag, str(o.target / n), o.target / n
 
     def check(self) -> OutputPlan:
-        """Run every check (raises UsageError); then create the missing parent folders."""
+        """Run every check (raises UsageError); nothing is written."""
         for o in self._outs:
             self._check_one(o)
         seen = []
         for flag, desc, p in self._paths():
             for flag2, desc2, q in seen:
                 if _same(p, q):
-                    what = f"{flag} and {flag2}" if flag != flag2 else flag
-                    raise _usage(f"{what}: {desc} and {desc2} are the same file; give different names")
+                    if flag == flag2:
+                        raise _usage(f"{flag}: {q} would be overwritten by its own sidecar; give it another "
+                                     f"suffix (e.g. .csv)")
+                    raise _usage(f"{flag} and {flag2}: {desc} and {desc2} are the same file; give different names")
             for iflag, ip in self._inputs:
                 if _same(p, ip):
                     raise _usage(f"{flag}: {desc} is the input {iflag}; it would be overwritten")
@@ -169,8 +171,6 @@ class OutputPlan:
                 raise _usage(f"{flag}: {desc} is a folder; give a file name")
             if p.exists() and not self.force:
                 raise _usage(f"{flag}: {desc} exists; pass --force to overwrite")
-        for o in self._outs:
-            self._make_parents(o.target if o.kind == "dir" else o.target.parent)
         self._checked = True
         return self
 
@@ -225,6 +225,7 @@ class OutputPlan:
         if not self._checked:
             self.check()
         o = self._get(flag)
+        self._make_parents(o.target.parent)
         if o.kind == "file":
             if o.tmp is None:
                 o.tmp = _tmp_name(o.target)
@@ -262,7 +263,7 @@ class OutputPlan:
                         q.unlink()
             if o.tmp_dir is not None:
                 _rmtree_quiet(o.tmp_dir)
-        for d in self._made_dirs:
+        for d in sorted(set(self._made_dirs), key=lambda q: len(q.parts), reverse=True):
             with contextlib.suppress(OSError):
                 d.rmdir()
         self._made_dirs = []

@@ -3,6 +3,7 @@ from __future__ import annotations
 
 from pathlib import Path
 
+from tailsitter_opt.cli._common import OutputPlan
 from tailsitter_opt.diagnosis.pipeline import diagnose
 
 
@@ -43,16 +44,16 @@ def _names_arg(text, known, flag, known_label):
 
 
 def run(args) -> int:
-    from tailsitter_opt.cli import UsageError, emit_json
+    from tailsitter_opt.cli import emit_json
     from tailsitter_opt.model.effects_library import LIBRARY
-    cands = _names_arg(args.candidates, LIBRARY, "--candidates", "the library has")
-    if args.report and Path(args.report).exists() and any(Path(args.report).iterdir()) and not args.force:
-        raise UsageError(f"--report: {args.report} exists and is not empty; pass --force to overwrite")
+    cands = None if args.bench else _names_arg(args.candidates, LIBRARY, "--candidates", "the library has")
+    plan = _report_plan(args)
     if args.bench:
-        return _run_bench(args)
+        return _run_bench(args, plan)
     res = diagnose(args.log, args.vehicle, cands, rollouts=not args.no_rollouts, progress=not args.json)
     if args.report:
-        res.report(args.report, force=True)
+        with plan:  # written into a temporary folder, moved in when complete
+            res.report(plan.tmp("--report"), force=True)
     if args.json:
         emit_json(res.to_dict())
     else:
@@ -62,7 +63,18 @@ def run(args) -> int:
     return 0
 
 
-def _run_bench(args) -> int:
+def _report_plan(args) -> OutputPlan:
+    """The ``--report`` folder, checked before any work (a folder, not a file; not the log)."""
+    plan = OutputPlan(force=args.force)
+    plan.input("LOG", args.log)
+    plan.input("LOG's sidecar", Path(args.log).with_suffix(".json"))
+    plan.input("--vehicle", args.vehicle)
+    plan.folder("--report", args.report,
+                files=("bench_diagnosis.json",) if args.bench else ("report.md", "diagnosis.json"))
+    return plan.check()
+
+
+def _run_bench(args, plan) -> int:
     """``diagnose --bench``: a propulsion bench log against the propeller and motor model."""
     import json as _json
 
@@ -74,9 +86,8 @@ def _run_bench(args) -> int:
     res = diagnose_bench(read_bench_log(args.log), load_vehicle(args.vehicle), cands)
     out = res.to_dict()
     if args.report:
-        d = Path(args.report)
-        d.mkdir(parents=True, exist_ok=True)
-        (d / "bench_diagnosis.json").write_text(_json.dumps(out, indent=1, default=str))
+        with plan:
+            (plan.tmp("--report") / "bench_diagnosis.json").write_text(_json.dumps(out, indent=1, default=str))
     if args.json:
         emit_json(out)
     else:

@@ -10,9 +10,9 @@ def register_cli(sub):
 
 
 def run(args):
+    from tailsitter_opt.cli import emit_json
     from tailsitter_opt.model.dynamics import Model
     from tailsitter_opt.model.vehicle import load_vehicle
-    from tailsitter_opt.cli import emit_json
     veh = load_vehicle(args.vehicle)
     model = Model(veh)
     info = {

@@ -6,6 +6,7 @@ import math
 import numpy as np
 
 from tailsitter_opt.analysis.linear import linearize, modal_analysis
+from tailsitter_opt.cli._common import LIMITS, add_allow_large
 
 
 def register_cli(sub):
@@ -18,6 +19,7 @@ def register_cli(sub):
     p.add_argument("--no-motor-states", action="store_true", help="residualise the rotor speeds")
     p.add_argument("--no-position", action="store_true", help="drop the position states")
     p.add_argument("--json", action="store_true", help="print one JSON object")
+    add_allow_large(p)
     p.set_defaults(func=run)
 
 
@@ -25,7 +27,7 @@ def run(args) -> int:
     from tailsitter_opt.analysis.trim import trim_curve
     from tailsitter_opt.cli import UsageError, emit_json, parse_range
     from tailsitter_opt.model.vehicle import load_vehicle
-    pitch = parse_range(args.pitch, "pitch")
+    pitch = parse_range(args.pitch, "pitch", max_points=None if args.allow_large else LIMITS["trim_points"][0])
     if not np.all((pitch >= -30) & (pitch <= 150)):
         raise UsageError(f"--pitch: values must lie in [-30, 150] deg, got {args.pitch!r}")
     if not (math.isfinite(args.climb) and abs(args.climb) <= 89):

@@ -1,6 +1,7 @@
 """``tailsitter-opt simulate``: command-line front end (arguments, output, exit codes)."""
 from __future__ import annotations
 
+import math
 import sys
 from dataclasses import replace
 from pathlib import Path
@@ -8,6 +9,7 @@ from pathlib import Path
 import numpy as np
 
 from tailsitter_opt._backend import to_jsonable
+from tailsitter_opt.cli._common import IMAGE_SUFFIXES, OutputPlan, add_allow_large, check_work
 from tailsitter_opt.sim.setpoints import CommandSet, JoystickCommand
 from tailsitter_opt.sim.simulator import SCENARIOS, SimulationError, get_scenario, simulate
 
@@ -69,6 +71,7 @@ def register_cli(subparsers):
     ap.add_argument("--jit", choices=["auto", "yes", "no"], default="auto", help="compile the rollout with gcc")
     ap.add_argument("--force", action="store_true", help="overwrite existing output files")
     ap.add_argument("--json", action="store_true", help="print the metrics as one JSON object")
+    add_allow_large(ap)
     ap.set_defaults(func=_run_cli)
 
 
@@ -101,32 +104,54 @@ def _wind_from_args(text):
     return wind
 
 
+def _check_sim_work(args, sc) -> None:
+    """Refuse, before any work, a flight beyond the documented limits (``--allow-large`` lifts them)."""
+    from tailsitter_opt.cli import UsageError
+    for flag, rate in (("--physics-rate", args.physics_rate), ("--control-rate", args.control_rate),
+                       ("--log-rate", args.log_rate)):
+        if rate is not None and not (math.isfinite(rate) and rate > 0):
+            raise UsageError(f"{flag} must be a positive number of Hz, got {rate}")
+    duration = sc.duration if args.duration is None else args.duration
+    if args.joystick and args.duration is None:
+        return  # a live flight runs until stopped
+    check_work("--duration x --physics-rate", duration * args.physics_rate, "sim_steps", args.allow_large)
+    # held in memory: the wind per physics step (3 floats, twice), the log per control period
+    # (state, input, outputs and command: about 60 floats, three copies while assembled)
+    nbytes = 8 * (6 * duration * args.physics_rate + 180 * duration * args.control_rate)
+    check_work("--duration", nbytes, "memory", args.allow_large)
+
+
 def _run_cli(args) -> int:
     from tailsitter_opt.cli import UsageError, emit_json
     sc = _scenario_from_args(args)
     wind = _wind_from_args(args.wind)
     if args.turbulence is not None and args.turbulence not in ("light", "moderate", "severe", "none"):
         raise UsageError(f"--turbulence: expected light, moderate, severe or none, got {args.turbulence!r}")
-    if args.plot and Path(args.plot).exists() and not args.force:
-        raise UsageError(f"--plot: {args.plot} exists; pass --force to replace it")
     if args.duration is not None and not args.duration > 0:
         raise UsageError(f"--duration must be positive, got {args.duration}")
+    _check_sim_work(args, sc)
+    plan = OutputPlan(force=args.force)
+    plan.input("--vehicle", args.vehicle)
+    plan.input("--commands", args.commands)
+    plan.file("--out", args.out, sidecars=(".json",))
+    plan.file("--plot", args.plot, suffixes=IMAGE_SUFFIXES)
+    plan.check()
     effects, p = _effects_from_cli(args.effect)
     try:
-        res = simulate(args.vehicle, sc, duration=args.duration, wind=wind, turbulence=args.turbulence,
-                       effects=effects, p=p,
-                       seed=args.seed, physics_rate=args.physics_rate, control_rate=args.control_rate,
-                       log_rate=args.log_rate, log_path=args.out, overwrite=args.force,
-                       jit={"auto": "auto", "yes": True, "no": False}[args.jit], live_plot=args.live_plot,
-                       wind_known=not args.wind_unknown, progress=not args.json)
-    except FileExistsError as e:
-        raise UsageError(str(e)) from None
+        with plan:
+            res = simulate(args.vehicle, sc, duration=args.duration, wind=wind, turbulence=args.turbulence,
+                           effects=effects, p=p,
+                           seed=args.seed, physics_rate=args.physics_rate, control_rate=args.control_rate,
+                           log_rate=args.log_rate, log_path=plan.tmp("--out") if args.out else None,
+                           overwrite=True, jit={"auto": "auto", "yes": True, "no": False}[args.jit],
+                           live_plot=args.live_plot, wind_known=not args.wind_unknown, progress=not args.json)
+            if args.plot:
+                res.plot(path=plan.tmp("--plot"))
     except SimulationError as e:
         print(f"tailsitter-opt simulate: error: {e}", file=sys.stderr)
         return 1
-    if args.plot:
-        res.plot(path=args.plot)
-    m = dict(to_jsonable(res.metrics), scenario=sc.name, log=res.log_path, plot=args.plot)
+    m = dict(to_jsonable(res.metrics), scenario=sc.name, log=args.out and str(plan.target("--out")),
+             plot=args.plot)
     if args.json:
         emit_json(m)
     else:

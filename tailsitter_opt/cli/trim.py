@@ -3,11 +3,11 @@ from __future__ import annotations
 
 import math
 import sys
-from pathlib import Path
 
 import numpy as np
 
 from tailsitter_opt.analysis.trim import trim_curve
+from tailsitter_opt.cli._common import IMAGE_SUFFIXES, LIMITS, OutputPlan, add_allow_large
 
 
 def register_cli(sub):
@@ -24,26 +24,14 @@ def register_cli(sub):
     p.add_argument("--force", action="store_true", help="overwrite existing --out/--plot files")
     p.add_argument("--json", action="store_true", help="print one JSON object")
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
+    add_allow_large(p)
     p.set_defaults(func=run)
-
-
-def _check_out(path, force, flag):
-    if path is None:
-        return None
-    path = Path(path)
-    if path.exists() and not force:
-        from tailsitter_opt.cli import UsageError
-        raise UsageError(f"--{flag}: {path} exists (use --force to overwrite)")
-    if not path.parent.exists():
-        from tailsitter_opt.cli import UsageError
-        raise UsageError(f"--{flag}: directory {path.parent} does not exist")
-    return path
 
 
 def run(args) -> int:
     from tailsitter_opt.cli import UsageError, emit_json, parse_range
     from tailsitter_opt.model.vehicle import load_vehicle
-    pitch = parse_range(args.pitch, "pitch")
+    pitch = parse_range(args.pitch, "pitch", max_points=None if args.allow_large else LIMITS["trim_points"][0])
     if not np.all((pitch >= -30) & (pitch <= 150)):
         raise UsageError(f"--pitch: values must lie in [-30, 150] deg, got {args.pitch!r}")
     wind = None
@@ -58,18 +46,22 @@ def run(args) -> int:
                            ("sideslip", args.sideslip, 80)):
         if not (math.isfinite(val) and abs(val) <= lim):
             raise UsageError(f"--{flag}: must lie in [-{lim}, {lim}], got {val}")
-    out = _check_out(args.out, args.force, "out")
-    plot = _check_out(args.plot, args.force, "plot")
+    plan = OutputPlan(force=args.force)
+    plan.input("--vehicle", args.vehicle)
+    out = plan.file("--out", args.out)
+    plot = plan.file("--plot", args.plot, suffixes=IMAGE_SUFFIXES)
+    plan.check()
     veh = load_vehicle(args.vehicle)
     curve = trim_curve(veh, pitch, flight_path_deg=args.climb, turn_rate_dps=args.turn_rate,
                        sideslip_deg=args.sideslip, wind=wind,
                        progress=(not args.no_progress and not args.json and pitch.size > 5) or
                                 (not args.no_progress and pitch.size > 20))
-    if out is not None:
-        curve.to_csv(out, overwrite=True)
-    if plot is not None:
-        fig = curve.plot().figure
-        fig.savefig(plot, dpi=120, bbox_inches="tight")
+    with plan:  # both files appear together, atomically, or neither
+        if out is not None:
+            curve.to_csv(plan.tmp("--out"), overwrite=True)
+        if plot is not None:
+            fig = curve.plot().figure
+            fig.savefig(plan.tmp("--plot"), dpi=120, bbox_inches="tight")
     if args.json:
         pts = []
         for q in curve.points:

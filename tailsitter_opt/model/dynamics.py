@@ -375,7 +375,7 @@ class Model:
         >>> m.check_params([float("nan")])
         Traceback (most recent call last):
         ...
-        ValueError: parameter 'h_force.blade_drag_coefficient' must be finite, got nan
+        ValueError: effect parameter 'h_force.blade_drag_coefficient' must be finite, got nan
         """
         if p is None:
             return self.p0.copy()
@@ -387,9 +387,10 @@ class Model:
             raise ValueError(f"p must have {self.np} entries ({self.param_names}), got {pv.size}")
         for name, q, v in zip(self.param_names, self.params, pv):
             if not np.isfinite(v):
-                raise ValueError(f"parameter '{name}' must be finite, got {v}")
+                raise ValueError(f"effect parameter '{name}' must be finite, got {v}")
             if not q.lower <= v <= q.upper:
-                raise ValueError(f"parameter '{name}' = {v} outside its bounds [{q.lower}, {q.upper}] {q.unit}")
+                raise ValueError(f"effect parameter '{name}' = {v:g} lies outside its bounds "
+                                 f"[{q.lower:g}, {q.upper:g}] {q.unit}")
         return pv
 
     def xdot(self, x, u, w=None, p=None) -> np.ndarray:

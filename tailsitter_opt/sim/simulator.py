@@ -251,9 +251,7 @@ def _prepare(vehicle, scenario, st: SimSettings, effects, p, gains, seed, schedu
     build_s = time.perf_counter() - t_build
     truth, ctrl = eng.truth, eng.ctrl
     g = gains.vector(vehicle.inertia) if st.controller == "paper" else ctrl.gain_vector
-    pv = truth.p0 if p is None else np.asarray(p, float).ravel()
-    if pv.size != truth.np:
-        raise ValueError(f"p must have {truth.np} entries ({truth.param_names}), got {pv.size}")
+    pv = truth.check_params(p)  # length, finiteness, Parameter bounds
     N = int(round(scenario.duration * st.control_rate))
     if N < 2:
         raise ValueError(f"duration {scenario.duration} s is shorter than two control periods")
@@ -620,7 +618,7 @@ def simulate_batch(vehicle=None, scenario="hover", *, n_runs=100, seeds=None, tu
         pd_ref = R[3]
     Ws = [_wind_series(replace(sc, turbulence=turb), N, n_sub, dt_c, s, True)[0] for s in seeds]
     x0, c0 = _initial_states(sc, truth, ctrl)
-    pv = truth.p0 if p is None else np.asarray(p, float)
+    pv = truth.check_params(p)
     F = eng.rollout(N, jit, sc.reference is not None).map(n_runs, "thread", n_threads)
     wall1 = time.perf_counter()
     Xn, Cn, Yk = F(np.tile(x0[:, None], (1, n_runs)), np.tile(c0[:, None], (1, n_runs)), np.tile(R, (1, n_runs)),
