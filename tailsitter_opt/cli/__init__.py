@@ -23,6 +23,8 @@ COMMANDS = [
     "tailsitter_opt.cli.simulate",
     "tailsitter_opt.cli.transition",
     "tailsitter_opt.cli.diagnose",
+    "tailsitter_opt.cli.airframe",
+    "tailsitter_opt.cli.propeller",
 ]
 
 

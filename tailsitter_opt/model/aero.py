@@ -298,13 +298,14 @@ def _smooth_section(a_tab, CL_tab, CD_tab, sigma_deg, step=0.5):
 
 
 def _wing_normal_axial(a, Re, Re_tab, a_tab, CL_tab, CD_tab, tau, kappa, cdmax3, s_w, d_w,
-                       vc_end_deg=55.0):
+                       vc_end_deg=55.0, a0=0.0):
     """Finite-wing body-normal / axial force coefficients (C_N along -z, C_A along -x) at the
     angles ``a`` [rad, a fine grid over -pi..pi] for one Reynolds number.  See steps 2-3 of
-    :func:`build_flying_wing_table`."""
+    :func:`build_flying_wing_table`; ``a0`` [rad] is the section's zero-lift angle (the induced
+    angle is proportional to the lift, so to alpha - a0)."""
     ca, sa = np.cos(a), np.sin(a)
     W = 1.0 / (1.0 + np.exp((sa ** 2 - s_w) / d_w))
-    delta = (1 - tau) * 0.5 * np.sin(2 * a) * W
+    delta = (1 - tau) * 0.5 * np.sin(2 * (a - a0)) * W
     CL2, CD2 = _section_interp(Re_tab, a_tab, CL_tab, CD_tab, np.degrees(a - delta),
                                np.full(a.shape, Re))
     CLa = CL2 * np.cos(delta) - CD2 * np.sin(delta)
@@ -344,7 +345,8 @@ def build_flying_wing_table(airfoil_path=None, span_m=0.90, chord_m=0.26, static
                             beta_deg=(0, 15, 30, 45, 60, 75, 90), rho=1.225, nu=1.5e-5,
                             oswald_e=DEFAULT_OSWALD_E, fin_aspect_ratio=DEFAULT_FIN_ASPECT_RATIO,
                             stall_window_deg=(28.0, 7.0),
-                            spanwise_smoothing_deg=DEFAULT_SPANWISE_SMOOTHING_DEG) -> AeroTable:
+                            spanwise_smoothing_deg=DEFAULT_SPANWISE_SMOOTHING_DEG,
+                            section=None, alpha_zero_lift_deg=0.0, cm0_section=0.0) -> AeroTable:
     """Build a full-attitude coefficient table for a low-aspect-ratio flying wing.
 
     Source: Sheldahl, R. E. & Klimas, P. C. (1981), *Aerodynamic characteristics of seven
@@ -410,13 +412,27 @@ def build_flying_wing_table(airfoil_path=None, span_m=0.90, chord_m=0.26, static
        S); acting at the half-wing centroid y_bar = 4 (b/2)/(3 pi) this gives
        C_l = -(y_bar/cbar) tan(Lambda) sin(2 beta) C_N: C_l,beta < 0 at positive lift.
 
+    Other sections (used by :mod:`tailsitter_opt.model.airframe_build`): ``section`` =
+    ``(title, source, Re (nRe,), alpha_deg (nA,), CL, CD (nRe, nA))`` replaces the file; a cambered
+    section gives its zero-lift angle ``alpha_zero_lift_deg`` (the induced angle of step 2 is
+    then proportional to alpha - alpha_0) and its moment about the quarter chord ``cm0_section``,
+    added as ``cm0 cos^2(beta) W(alpha) (1 + cos alpha)/2`` (forward attached flow only).
+
     Not modelled: rotor slipstream, wing yaw moment from sweep, dynamic stall, fin-wing
     interference, ground effect.  C_L, C_D, C_m even and C_Y, C_l, C_n odd in beta by
     construction (left/right symmetric airframe), so only beta >= 0 is tabulated.
     """
-    if airfoil_path is None:
-        airfoil_path = _default_airfoil_path()
-    title, Re_tab, a_tab, CL_tab, CD_tab = read_section_data(airfoil_path)
+    if section is not None:
+        title, section_source, Re_tab, a_tab, CL_tab, CD_tab = section
+        Re_tab, a_tab, CL_tab, CD_tab = (np.asarray(x, float) for x in (Re_tab, a_tab, CL_tab, CD_tab))
+    else:
+        if airfoil_path is None:
+            airfoil_path = _default_airfoil_path()
+        title, Re_tab, a_tab, CL_tab, CD_tab = read_section_data(airfoil_path)
+        section_source = ("Sheldahl & Klimas (1981), SAND80-2114, section data "
+                          f"{title} ({Path(airfoil_path).name}) as distributed with Sandia's CACTUS "
+                          "(BSD-3-Clause)")
+    a0 = math.radians(alpha_zero_lift_deg)
     if spanwise_smoothing_deg and spanwise_smoothing_deg > 0:
         a_tab, CL_tab, CD_tab = _smooth_section(a_tab, CL_tab, CD_tab, spanwise_smoothing_deg)
 
@@ -457,7 +473,7 @@ def build_flying_wing_table(airfoil_path=None, span_m=0.90, chord_m=0.26, static
     for iv in range(V.size):
         for ib in range(B.size):
             cn_f, ca_f = _wing_normal_axial(a_fine, float(Re[iv, 0, ib]), Re_tab, a_tab, CL_tab, CD_tab,
-                                            tau, kappa, cdmax3, s_w, d_w)
+                                            tau, kappa, cdmax3, s_w, d_w, a0=a0)
             CN[iv, :, ib] = np.interp(a[iv, :, ib], a_fine, cn_f)
             CA[iv, :, ib] = np.interp(a[iv, :, ib], a_fine, ca_f)
     cx = -cb ** 2 * CA
@@ -477,6 +493,8 @@ def build_flying_wing_table(airfoil_path=None, span_m=0.90, chord_m=0.26, static
     # 4: pitching moment about the CG
     x_cp = 0.5 - 0.25 * ca
     Cm = -(x_cp - x_cg) * cb ** 2 * CN
+    if cm0_section:
+        Cm = Cm + cm0_section * cb ** 2 * (1.0 + ca) / 2 / (1.0 + np.exp((sa ** 2 - s_w) / d_w))
     # 8: sweep dihedral effect
     Cl = -(ybar / chord_m) * math.tan(lam) * np.sin(2 * b) * CN
     # body -> the paper's (D, Y, L)
@@ -486,9 +504,7 @@ def build_flying_wing_table(airfoil_path=None, span_m=0.90, chord_m=0.26, static
     data = {k: np.where(np.abs(v) < 1e-12, 0.0, v) for k, v in data.items()}
 
     meta = {
-        "source": "Sheldahl & Klimas (1981), SAND80-2114, section data "
-                  f"{title} ({Path(airfoil_path).name}) as distributed with Sandia's CACTUS "
-                  "(BSD-3-Clause)",
+        "source": section_source,
         "builder": "tailsitter_opt.aero.build_flying_wing_table",
         "corrections": [
             "cross-flow principle: section sees V cos(beta), Re = V cos(beta) c/nu (log-Re interp.)",

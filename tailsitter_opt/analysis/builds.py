@@ -1,0 +1,241 @@
+"""A user's own vehicle data from geometry: airframe tables and propeller tables, as results.
+
+:func:`build_airframe` turns a geometry file into the full-attitude table the model reads
+(:mod:`tailsitter_opt.model.airframe_build`) and reports the fit residuals of the model's smooth fit
+to it; :func:`build_propeller` turns a blade geometry into the C_T(J, rpm), C_Q(J, rpm) table
+(:mod:`tailsitter_opt.model.bem`).  Both optionally compare with a reference table and return a
+result with ``to_dict()``, ``summary()`` and ``plot(ax=None)``.
+"""
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+from tailsitter_opt._backend import to_jsonable
+from tailsitter_opt.model import aero, bem
+from tailsitter_opt.model.airframe_build import AirframeSettings, build_airframe_table, compare_tables
+from tailsitter_opt.model.geometry import load_geometry
+from tailsitter_opt.model.propulsion import PropellerModel, PropellerTable, load_propeller_table
+
+__all__ = ["AirframeBuild", "PropellerBuild", "build_airframe", "build_propeller", "load_blade"]
+
+
+def _progress_bar(total: int, desc: str, enabled: bool):
+    if not enabled:
+        return None, (lambda: None)
+    from tqdm.auto import tqdm
+    bar = tqdm(total=total, desc=desc, leave=False)
+
+    def step(i, n):
+        bar.n = i
+        bar.refresh()
+    return step, bar.close
+
+
+# =============================================================================================
+# Airframe
+# =============================================================================================
+@dataclass(frozen=True, eq=False)
+class AirframeBuild:
+    """An airframe table built from geometry, with the fit residuals and an optional comparison.
+
+    ``table`` (:class:`~tailsitter_opt.model.aero.AeroTable`), ``planform`` and ``drag`` numbers,
+    ``fit_residual`` (per coefficient: mean|fit - table| / mean|table|, the model's smooth fit),
+    ``mean_relative_error`` against ``reference`` (per coefficient, or None), ``wall_s`` [s].
+    """
+
+    table: aero.AeroTable
+    geometry_name: str
+    attached_method: str
+    section: str
+    planform: dict
+    drag: dict
+    fit_residual: dict
+    wall_s: float
+    mean_relative_error: dict | None = None
+    reference: aero.AeroTable | None = field(default=None, repr=False)
+
+    @property
+    def points(self) -> int:
+        return int(np.prod(self.table.shape))
+
+    def to_dict(self) -> dict:
+        d = {"geometry": self.geometry_name, "points": self.points, "wall_s": self.wall_s,
+             "attached_method": self.attached_method, "section": self.section, "planform": self.planform,
+             "drag_buildup": self.drag, "fit_mean_residual": self.fit_residual,
+             "grid": {"airspeeds_mps": self.table.airspeed_mps, "alpha_deg": [float(self.table.alpha_deg[0]),
+                      float(self.table.alpha_deg[-1]), self.table.alpha_deg.size],
+                      "beta_deg": self.table.beta_deg}}
+        if self.mean_relative_error is not None:
+            d["mean_relative_error"] = self.mean_relative_error
+        return to_jsonable(d)
+
+    def summary(self) -> str:
+        p = self.planform
+        lines = [f"airframe {self.geometry_name}: {self.points} points in {self.wall_s:.1f} s "
+                 f"(attached flow: {self.attached_method})",
+                 f"  S {p['S_m2']:.4f} m^2, AR {p['AR']:.2f}, MAC {p['mac_m']:.3f} m, static margin "
+                 f"{p['static_margin']:.3f} MAC, e {p['oswald_e']:.3f}, C_D0 {p['cd0_parasitic']:.4f}",
+                 "  fit mean residual: " + ", ".join(f"{c} {v:.3f}" for c, v in self.fit_residual.items())]
+        if self.mean_relative_error is not None:
+            lines.append("  vs reference: " + ", ".join(f"{c} {v:.3f}" for c, v in self.mean_relative_error.items()))
+        return "\n".join(lines)
+
+    def plot(self, ax=None):
+        from tailsitter_opt.plots.builds import plot_airframe_build
+        return plot_airframe_build(self, ax=ax)
+
+
+def build_airframe(geometry, settings: AirframeSettings = AirframeSettings(), compare=None,
+                   progress: bool = False) -> AirframeBuild:
+    """Build the full-attitude airframe table of a geometry file.
+
+    Parameters
+    ----------
+    geometry : str, Path or AirframeGeometry
+        Geometry TOML file (see :mod:`tailsitter_opt.model.geometry`) or a loaded geometry.
+    settings : AirframeSettings
+        Grid (default the paper's: its airspeeds [m/s], alpha -180..180 deg step 5, beta 0..90 deg
+        step 15) and options.
+    compare : str, Path or AeroTable, optional
+        Reference table on the same grid: the result then carries the mean relative error of
+        each coefficient.
+    progress : bool
+        Progress bar on stderr (the attached-flow airspeeds).
+
+    Returns
+    -------
+    AirframeBuild
+    """
+    t0 = time.perf_counter()
+    geom = geometry if not isinstance(geometry, (str, Path)) else load_geometry(geometry)
+    ref = compare if (compare is None or isinstance(compare, aero.AeroTable)) else aero.AeroTable.from_csv(compare)
+    step, close = _progress_bar(len(settings.airspeeds), f"airframe {geom.name}", progress)
+    try:
+        b = build_airframe_table(geom, settings, progress=step)
+    finally:
+        close()
+    fit = aero.fit_aero_table(b.table).residual_report()
+    wall = time.perf_counter() - t0
+    mre = compare_tables(b.table, ref) if ref is not None else None
+    return AirframeBuild(table=b.table, geometry_name=geom.name, attached_method=b.attached_method,
+                         section=b.section.source, planform=b.planform,
+                         drag={"items": dict(b.drag.items), "cd0": b.drag.cd0, "method": b.drag.method},
+                         fit_residual={c: v["mean_residual"] for c, v in fit.items()}, wall_s=wall,
+                         mean_relative_error=mre, reference=ref)
+
+
+# =============================================================================================
+# Propeller
+# =============================================================================================
+def load_blade(path) -> bem.BladeGeometry:
+    """A blade geometry: an APC ``*.PE0`` file, else a radius / chord / twist CSV table."""
+    p = Path(path)
+    if not p.is_file():
+        raise FileNotFoundError(f"blade geometry not found: {p}")
+    if p.suffix.upper() == ".PE0" or "RADIUS:" in p.read_text(errors="replace")[:20000]:
+        return bem.BladeGeometry.from_apc_pe0(p)
+    return bem.BladeGeometry.from_table(p)
+
+
+@dataclass(frozen=True, eq=False)
+class PropellerBuild:
+    """A propeller table built by BEM from blade geometry, optionally compared with a reference.
+
+    ``table`` (:class:`~tailsitter_opt.model.propulsion.PropellerTable`), ``fit`` (errors of the
+    model's smooth fit to it), ``compare`` (``ct_rel_rms``, ``cp_rel_rms`` = rms(C - C_ref) /
+    rms(C_ref) over the reference's points, or None), ``wall_s`` [s].
+    """
+
+    table: PropellerTable
+    blade: bem.BladeGeometry
+    polar: str
+    settings: bem.BEMSettings
+    fit: dict
+    wall_s: float
+    compare: dict | None = None
+    reference: PropellerTable | None = field(default=None, repr=False)
+
+    @property
+    def points(self) -> int:
+        return int(self.table.J.size)
+
+    def to_dict(self) -> dict:
+        d = {"blade": self.blade.name, "diameter_m": self.blade.diameter_m, "n_blades": self.blade.n_blades,
+             "pitch_075_m": self.blade.pitch_at(0.75), "polar": self.polar, "points": self.points,
+             "wall_s": self.wall_s, "rpm_range": [float(self.table.rpm.min()), float(self.table.rpm.max())],
+             "J_max": float(self.table.J.max()), "settings": self.settings,
+             "fit_ct_max_abs_err": self.fit.get("ct_max_abs_err"), "fit_cq_max_abs_err": self.fit.get("cq_max_abs_err")}
+        if self.compare is not None:
+            d.update(self.compare)
+        return to_jsonable(d)
+
+    def summary(self) -> str:
+        b = self.blade
+        lines = [f"propeller {b.name}: D {b.diameter_m:.4f} m, {b.n_blades} blades, pitch(0.75R) "
+                 f"{b.pitch_at(0.75):.4f} m; {self.points} points, {self.table.rpm.min():.0f}-"
+                 f"{self.table.rpm.max():.0f} rpm, J 0-{self.table.J.max():.2f}, in {self.wall_s:.1f} s",
+                 f"  polar {self.polar}; static C_T {self.table.CT[self.table.J == 0].mean():.4f}, "
+                 f"C_Q {self.table.CQ[self.table.J == 0].mean():.5f}"]
+        if self.compare is not None:
+            lines.append(f"  vs reference ({self.compare['n_points']} points): C_T rel. rms "
+                         f"{self.compare['ct_rel_rms']:.3f}, C_P rel. rms {self.compare['cp_rel_rms']:.3f}")
+        return "\n".join(lines)
+
+    def plot(self, ax=None):
+        from tailsitter_opt.plots.builds import plot_propeller_build
+        return plot_propeller_build(self, ax=ax)
+
+
+def build_propeller(blade, polar=None, rpm=None, *, compare=None, dJ: float = 0.02,
+                    settings: bem.BEMSettings = bem.BEMSettings(), rho: float = 1.225,
+                    progress: bool = False) -> PropellerBuild:
+    """Build the C_T(J, rpm), C_Q(J, rpm) table of a blade by BEM.
+
+    Parameters
+    ----------
+    blade : str, Path or BladeGeometry
+        APC ``*.PE0`` geometry file, radius / chord / twist CSV, or a loaded blade.
+    polar : str, Path or SectionPolar, optional
+        360-degree section polar (default: the modified Clark-Y of ``data/airfoils/``).
+    rpm : array_like, optional
+        Rotor speeds [rev/min] (default 1000..10000 step 1000).
+    compare : str, Path or PropellerTable, optional
+        Reference table (the project's CSV): adds ``ct_rel_rms`` and ``cp_rel_rms``.
+    dJ : float
+        Advance-ratio step of the table.
+    settings : BEMSettings
+        BEM options.
+    rho : float
+        Air density [kg/m^3].
+    progress : bool
+        Progress bar on stderr.
+
+    Returns
+    -------
+    PropellerBuild
+    """
+    from tailsitter_opt._paths import data_dir
+    t0 = time.perf_counter()
+    bl = blade if isinstance(blade, bem.BladeGeometry) else load_blade(blade)
+    if polar is None:
+        polar = data_dir() / "airfoils" / "clarky_tudelft_360.csv"
+    pol = polar if isinstance(polar, bem.SectionPolar) else bem.SectionPolar.from_file(polar)
+    rpms = np.arange(1000.0, 10001.0, 1000.0) if rpm is None else np.atleast_1d(np.asarray(rpm, float))
+    step, close = _progress_bar(rpms.size, f"propeller {bl.name}", progress)
+    try:
+        table = bem.build_propeller_table(bl, pol, rpms, dJ=dJ, rho=rho, settings=settings, progress=step)
+    finally:
+        close()
+    fit = PropellerModel.from_table(table, rpm_max=None).fit_report() if rpms.size >= 4 else {}
+    ref = None
+    cmp = None
+    if compare is not None:
+        ref = compare if isinstance(compare, PropellerTable) else load_propeller_table(str(compare))
+        cmp = bem.compare_with_table(bl, pol, ref, rpm_range=(float(rpms.min()), float(rpms.max())),
+                                     rho=rho, settings=settings)
+    return PropellerBuild(table=table, blade=bl, polar=pol.name, settings=settings, fit=fit,
+                          wall_s=time.perf_counter() - t0, compare=cmp, reference=ref)

@@ -1,0 +1,43 @@
+"""``tailsitter-opt airframe build``: a full-attitude airframe table from a geometry file."""
+from __future__ import annotations
+
+
+def register_cli(sub):
+    p = sub.add_parser("airframe", help="airframe tables from geometry")
+    s = p.add_subparsers(dest="airframe_command", metavar="ACTION")
+    b = s.add_parser("build", help="geometry TOML -> full-attitude aero table (CSV) on the paper's grid")
+    b.add_argument("geometry", metavar="GEOMETRY.toml", help="geometry file (see data/geometry/)")
+    b.add_argument("--out", required=True, metavar="CSV", help="write the table here")
+    b.add_argument("--compare", metavar="TABLE.csv",
+                   help="report the mean relative error of each coefficient against this table")
+    b.add_argument("--plot", metavar="PNG", help="save C_L, C_D, C_m against alpha")
+    b.add_argument("--force", action="store_true", help="overwrite existing --out/--plot files")
+    b.add_argument("--json", action="store_true", help="print one JSON object")
+    b.add_argument("--no-progress", action="store_true", help="no progress bar")
+    b.set_defaults(func=run_build)
+    p.set_defaults(func=lambda args: p.print_help() or 0)
+
+
+def run_build(args) -> int:
+    from tailsitter_opt.analysis.builds import build_airframe
+    from tailsitter_opt.cli import emit_json
+    from tailsitter_opt.cli._common import IMAGE_SUFFIXES, OutputPlan
+    plan = OutputPlan(force=args.force)
+    plan.input("GEOMETRY", args.geometry)
+    plan.input("--compare", args.compare)
+    plan.file("--out", args.out, suffixes=(".csv",))
+    plan.file("--plot", args.plot, suffixes=IMAGE_SUFFIXES)
+    with plan:
+        res = build_airframe(args.geometry, compare=args.compare, progress=not (args.no_progress or args.json))
+        res.table.to_csv(plan.tmp("--out"), overwrite=True)
+        if args.plot:
+            import matplotlib.pyplot as plt
+            ax = res.plot()
+            ax.figure.savefig(plan.tmp("--plot"), dpi=120)
+            plt.close(ax.figure)
+    if args.json:
+        emit_json(res.to_dict())
+    else:
+        print(res.summary())
+        print(f"wrote {args.out}")
+    return 0

@@ -1,0 +1,177 @@
+"""Airframes from geometry: the loader, the rebuilt default table, the section model, the reflexed vehicle, CLI."""
+import dataclasses
+import json
+import math
+import re
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+import tailsitter_opt as tso
+from tailsitter_opt._paths import data_dir
+from tailsitter_opt.model import aero
+from tailsitter_opt.model import airframe_build as ab
+from tailsitter_opt.model.geometry import load_geometry
+
+ROOT = Path(__file__).resolve().parents[1]
+SHARED = next((p for p in (ROOT.parent / "shared" / "data", Path("/work/shared/data")) if p.is_dir()),
+              ROOT.parent / "shared" / "data")
+SHELDAHL = SHARED / "airfoil" / "NACA_0015.dat"
+GEOM = data_dir() / "geometry" / "zhang2017.toml"
+REFLEXED = data_dir() / "geometry" / "zhang2017_reflexed.toml"
+needs_sheldahl = pytest.mark.skipif(not SHELDAHL.is_file(), reason="../shared/data/airfoil not present")
+
+
+@pytest.fixture(scope="module")
+def default_table():
+    return aero.AeroTable.from_csv(data_dir() / "aero" / aero.DEFAULT_TABLE_NAME)
+
+
+def test_geometry_file_loads_with_derived_planform():
+    g = load_geometry(GEOM)
+    w = g.wing
+    assert w.area == pytest.approx(0.234) and w.aspect_ratio == pytest.approx(0.9 / 0.26)
+    assert w.mac == pytest.approx(0.26) and w.static_margin == pytest.approx(0.05, abs=1e-4)
+    assert len(g.fins) == 2 and len(g.bodies) == 5 and len(g.rotor_positions) == 4
+    tapered = dataclasses.replace(w, tip_chord=0.13)
+    assert tapered.mac == pytest.approx(2 / 3 * 0.26 * (1 + 0.5 + 0.25) / 1.5)
+    assert tapered.y_mac == pytest.approx(0.9 / 6 * 2 / 1.5)
+
+
+@pytest.mark.parametrize("old,new,field", [
+    ('span = { value = 0.90, unit = "m"', 'span = { value = 0.90, unit = "mm"', "wing.span"),
+    ('sweep_deg = { value = 15.0,', 'sweep_deg = { value = 75.0,', "wing.sweep_deg"),
+    ('dihedral_deg = { value = 0.0, unit = "deg"', 'dihedral = { value = 0.0, unit = "deg"', "wing.dihedral"),
+    ('height = { value = 0.15, unit = "m", source = "as fin[0]" }', 'height = { value = "tall", unit = "m" }',
+     "fin[1].height"),
+    ('diameter = { value = 0.03, unit = "m", source = "as pod[0]" }', 'diameter = { value = -0.03, unit = "m" }',
+     "pod[1].diameter"),
+    ('attached = { value = "strip"', 'attached = { value = "vlm"', "method.attached"),
+    ('[[extra_drag]]', '[[spoiler]]', "spoiler"),
+])
+def test_bad_geometry_names_the_field(tmp_path, old, new, field):
+    text = GEOM.read_text()
+    assert old in text
+    p = tmp_path / "g.toml"
+    p.write_text(text.replace(old, new, 1))
+    with pytest.raises(ValueError, match=re.escape(f"'{field}'")):
+        load_geometry(p)
+
+
+def test_missing_aerosandbox_names_the_extra(monkeypatch):
+    monkeypatch.setitem(sys.modules, "aerosandbox", None)
+    with pytest.raises(ImportError, match=r"tailsitter_opt\[geometry\]"):
+        ab.require_aerosandbox()
+
+
+@needs_sheldahl
+def test_default_geometry_rebuilds_the_default_table(default_table):
+    """Same section data and the default table's e and C_D0: the same table (to CSV rounding)."""
+    g = load_geometry(GEOM)
+    same = dataclasses.replace(g, method={"attached": "strip", "oswald_e": aero.DEFAULT_OSWALD_E,
+                                          "cd0_parasitic": aero.DEFAULT_CD0_PARASITIC})
+    err = ab.compare_tables(ab.build_airframe_table(same).table, default_table)
+    assert max(err.values()) < 1e-4, err
+
+
+@needs_sheldahl
+def test_default_geometry_as_written_differs_by_its_drag_and_e(default_table):
+    """As the file stands: Raymer's e (0.946 instead of 0.85) and the component drag build-up
+    (C_D0 0.0205 instead of 0.08).  At alpha = 0 the drag falls by exactly the C_D0 difference; the
+    lift in deep stall (60 <= |alpha| <= 130 deg: Sheldahl data, same corrections) is unchanged (below,
+    the Viterna-Corrigan branch starts from the finite-wing stall point, which moves with e; above,
+    reversed attached flow feels the induced angle); the attached lift slope rises."""
+    b = ab.build_airframe_table(load_geometry(GEOM))
+    t, r = b.table, default_table
+    assert b.planform["oswald_e"] == pytest.approx(0.946, abs=1e-3)
+    assert 0.015 < b.drag.cd0 < 0.03
+    ia0 = int(np.argmin(np.abs(t.alpha_deg)))
+    dcd = t.data["CD"][:, ia0, 0] - r.data["CD"][:, ia0, 0]
+    assert np.allclose(dcd, b.drag.cd0 - aero.DEFAULT_CD0_PARASITIC, atol=2e-6)
+    deep = (np.abs(t.alpha_deg) >= 60) & (np.abs(t.alpha_deg) <= 130)
+    assert np.max(np.abs(t.data["CL"][:, deep, :] - r.data["CL"][:, deep, :])) < 1e-3
+    ia5 = int(np.argmin(np.abs(t.alpha_deg - 5)))
+    assert np.all(t.data["CL"][:, ia5, 0] > r.data["CL"][:, ia5, 0])
+
+
+@needs_sheldahl
+def test_neuralfoil_360_polar_against_sheldahl_post_stall():
+    """NeuralFoil (attached) + Viterna-Corrigan / AirfoilPrep extension of the NACA 0015 against the
+    Sheldahl & Klimas measurements, Re 3.6e5, 30..150 deg.  Measured when written: c_l rms 0.101,
+    c_d rms 0.169 (of a c_d up to 1.8; Viterna's c_d is 0.2 low at 30 deg); lift slope at 4 deg
+    0.1105 / deg against Sheldahl's 0.110."""
+    pytest.importorskip("aerosandbox")
+    title, Re, a, CL, CD = aero.read_section_data(SHELDAHL)
+    i = int(np.searchsorted(Re, 3.6e5))
+    g = load_geometry(GEOM)
+    w = dataclasses.replace(g.wing, airfoil="naca0015")
+    sec = ab.section_data(dataclasses.replace(g, wing=w), ab.AirframeSettings(section_re=(3.6e5,)))
+    m = (np.abs(a) >= 30) & (np.abs(a) <= 150)
+    cl = np.interp(a[m], sec.alpha_deg, sec.CL[0])
+    cd = np.interp(a[m], sec.alpha_deg, sec.CD[0])
+    rms_cl = math.sqrt(np.mean((cl - CL[i][m]) ** 2))
+    rms_cd = math.sqrt(np.mean((cd - CD[i][m]) ** 2))
+    assert rms_cl < 0.12 and rms_cd < 0.19, (rms_cl, rms_cd)
+    slope = np.interp(4.0, sec.alpha_deg, sec.CL[0]) / 4.0
+    slope_s = np.interp(4.0, a, CL[i]) / 4.0
+    assert slope == pytest.approx(slope_s, rel=0.02)
+
+
+def test_reflexed_table_is_reproduced_from_its_geometry():
+    pytest.importorskip("aerosandbox")
+    shipped = aero.AeroTable.from_csv(data_dir() / "aero" / "flying_wing_mh45.csv")
+    b = ab.build_airframe_table(load_geometry(REFLEXED))
+    for c in aero.COEFFS:
+        assert np.allclose(b.table.data[c], shipped.data[c], atol=2e-6), c
+    assert b.section.alpha_zero_lift_deg < 0          # cambered: lifts at zero incidence
+    assert b.planform["cd0_parasitic"] == pytest.approx(b.drag.cd0)
+
+
+def test_reflexed_vehicle_trims_at_every_pitch():
+    """zhang2017_reflexed: all 91 points of 0:90:1 trim (the symmetric default cannot at 0-1 deg), and
+    with the build-up drag the minimum thrust is below the default vehicle's."""
+    v = tso.load_vehicle(data_dir() / "vehicles" / "zhang2017_reflexed.toml")
+    c = tso.trim_curve(v, np.arange(0.0, 91.0))
+    assert c.feasible.all(), c.pitch_deg[~c.feasible]
+    T = c.thrust_total_N
+    i = int(np.argmin(T))
+    default = tso.trim_curve(tso.load_vehicle(), np.arange(5.0, 31.0))
+    assert T[i] < np.min(default.thrust_total_N[default.feasible])
+    assert 0 < c.pitch_deg[i] < 90 and c.airspeed_mps[0] > c.airspeed_mps[i]
+
+
+@needs_sheldahl
+def test_cli_airframe_build_json(tmp_path, capsys):
+    from tailsitter_opt.cli import main
+    out = tmp_path / "a.csv"
+    rc = main(["airframe", "build", str(GEOM), "--out", str(out), "--json",
+               "--compare", str(data_dir() / "aero" / aero.DEFAULT_TABLE_NAME)])
+    assert rc == 0
+    d = json.loads(capsys.readouterr().out)
+    assert d["points"] == 11 * 73 * 7 and d["wall_s"] > 0
+    assert set(d["mean_relative_error"]) == set(aero.COEFFS)
+    assert aero.AeroTable.from_csv(out).shape == (11, 73, 7)
+    assert main(["airframe", "build", str(GEOM), "--out", str(out)]) == 2      # exists, no --force
+
+
+def test_cli_propeller_build_json_and_result_protocol(tmp_path, capsys):
+    from tailsitter_opt.analysis.builds import build_propeller
+    from tailsitter_opt.cli import main
+    blade = data_dir() / "geometry" / "tudelft_8in_blade.csv"
+    out = tmp_path / "p.csv"
+    rc = main(["propeller", "build", str(blade), "--rpm", "3000,8000", "--out", str(out), "--json",
+               "--compare", str(data_dir() / "propellers" / "tudelft_8in_bem.csv")])
+    assert rc == 0
+    d = json.loads(capsys.readouterr().out)
+    assert d["ct_rel_rms"] < 1e-4 and d["cp_rel_rms"] < 1e-4      # the shipped table is this BEM
+    assert d["points"] > 40 and d["diameter_m"] == pytest.approx(0.2032)
+    assert main(["propeller", "build", str(blade), "--rpm", "0:10:1", "--out", str(tmp_path / "q.csv")]) == 2
+    res = build_propeller(blade, rpm=[4000.0, 6000.0, 8000.0, 10000.0])
+    json.dumps(res.to_dict(), allow_nan=False)
+    assert "propeller" in res.summary()
+    import matplotlib
+    matplotlib.use("Agg")
+    ax = res.plot()
+    assert ax.get_xlabel() == "advance ratio J"
