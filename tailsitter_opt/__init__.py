@@ -31,6 +31,8 @@ _LAZY = {
     "diagnose": "diagnosis", "DiagnosisResult": "diagnosis", "DiagnosisSettings": "diagnosis",
     "read_log": "io.flightlog", "write_log": "io.flightlog", "FlightLog": "io.flightlog",
     "read_ulog": "io.ulog", "import_ulog": "io.ulog",
+    "build_airframe": "analysis.builds", "build_propeller": "analysis.builds", "AirframeBuild": "analysis.builds",
+    "PropellerBuild": "analysis.builds", "load_geometry": "model.geometry",
 }
 
 __all__ = ["Model", "Vehicle", "load_vehicle", "attitude", "effects", "Effect", "EffectTerms",

@@ -42,9 +42,28 @@ def _progress_bar(total: int, desc: str, enabled: bool):
 class AirframeBuild:
     """An airframe table built from geometry, with the fit residuals and an optional comparison.
 
-    ``table`` (:class:`~tailsitter_opt.model.aero.AeroTable`), ``planform`` and ``drag`` numbers,
-    ``fit_residual`` (per coefficient: mean|fit - table| / mean|table|, the model's smooth fit),
-    ``mean_relative_error`` against ``reference`` (per coefficient, or None), ``wall_s`` [s].
+    Parameters
+    ----------
+    table : AeroTable
+        The full-attitude table (the model's CSV form).
+    geometry_name : str
+        ``meta.name`` of the geometry file.
+    attached_method : str
+        ``"aerobuildup"`` or ``"strip"``.
+    section : str
+        Where the section polars came from.
+    planform : dict
+        Area [m^2], aspect ratio, MAC [m], static margin [MAC], Oswald e, C_D0, fin numbers.
+    drag : dict
+        The drag build-up: C_D A [m^2] per item, C_D0, method.
+    fit_residual : dict
+        Per coefficient: mean|fit - table| / mean|table| of the model's smooth fit.
+    wall_s : float
+        Wall time of the build [s].
+    mean_relative_error : dict, optional
+        Per coefficient: mean|C - C_ref| / mean|C_ref| against ``reference``.
+    reference : AeroTable, optional
+        The table compared with.
     """
 
     table: aero.AeroTable
@@ -145,9 +164,25 @@ def load_blade(path) -> bem.BladeGeometry:
 class PropellerBuild:
     """A propeller table built by BEM from blade geometry, optionally compared with a reference.
 
-    ``table`` (:class:`~tailsitter_opt.model.propulsion.PropellerTable`), ``fit`` (errors of the
-    model's smooth fit to it), ``compare`` (``ct_rel_rms``, ``cp_rel_rms`` = rms(C - C_ref) /
-    rms(C_ref) over the reference's points, or None), ``wall_s`` [s].
+    Parameters
+    ----------
+    table : PropellerTable
+        C_T(J, rpm), C_Q(J, rpm) (the model's table form).
+    blade : BladeGeometry
+        The blade it was built from.
+    polar : str
+        Name of the section polar.
+    settings : BEMSettings
+        BEM options used.
+    fit : dict
+        Errors of the model's smooth fit to the table (``PropellerModel.fit_report``).
+    wall_s : float
+        Wall time of the build [s].
+    compare : dict, optional
+        ``ct_rel_rms``, ``cp_rel_rms`` = rms(C - C_ref) / rms(C_ref) over the reference's points
+        (and static errors, point count).
+    reference : PropellerTable, optional
+        The table compared with.
     """
 
     table: PropellerTable
