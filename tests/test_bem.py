@@ -163,3 +163,22 @@ def test_bad_inputs_name_the_problem(tmp_path):
     with pytest.raises(ValueError, match="rpm"):
         bem.solve_bem(bem.BladeGeometry("b", 0.1, 0.01, 2, [0.02, 0.1], [0.01, 0.01], [20, 10]),
                       bem.thin_airfoil_polar(), 1.0, 0.0)
+
+
+def test_vectorised_bisection_matches_brentq_per_station(polar):
+    """An independent root finder: scipy's brentq on the same residual, station by station."""
+    from scipy.optimize import brentq
+    blade = bem.BladeGeometry.from_table(data_dir() / "geometry" / "tudelft_8in_blade.csv")
+    st = bem.BEMSettings(n_stations=25)
+    V, rpm = 9.0, 6000.0
+    sol = bem.solve_bem(blade, polar, V, rpm, settings=st)
+    r, dr = bem._stations(blade, st.n_stations)
+    chord = np.interp(r, blade.r_m, blade.chord_m)
+    theta = np.radians(np.interp(r, blade.r_m, blade.twist_deg))
+    omega_r = rpm * 2 * math.pi / 60 * r
+    phis = []
+    for i in range(r.size):
+        loads = bem._Loads(blade, polar, st, r[i:i + 1], theta[i:i + 1], chord[i:i + 1], V, omega_r[i:i + 1])
+        phis.append(brentq(lambda p: float(loads.residual(np.array([p]))[0]), 1e-6, math.pi / 2, xtol=1e-14))
+    assert np.allclose(sol.phi, phis, atol=1e-10)
+    assert sol.bracketed.all()

@@ -60,6 +60,27 @@ def test_bad_geometry_names_the_field(tmp_path, old, new, field):
         load_geometry(p)
 
 
+def test_inline_airfoil_coordinates(tmp_path):
+    """Coordinates in the file give the same section as the same coordinates by file."""
+    pytest.importorskip("aerosandbox")
+    xy = [[float(a) for a in ln.split()] for ln in (data_dir() / "airfoils" / "mh45.dat").read_text().splitlines()[1:]
+          if ln.strip()]
+    text = REFLEXED.read_text().replace(
+        'airfoil = { value = "../airfoils/mh45.dat", unit = "-", source = "MH 45 reflexed flying-wing section (Hepperle);'
+        ' UIUC Airfoil Coordinates Database" }', f'airfoil_coordinates = {{ value = {xy}, unit = "-" }}')
+    p = tmp_path / "g.toml"
+    p.write_text(text)
+    g = load_geometry(p)
+    assert g.wing.airfoil_coordinates.shape == (len(xy), 2)
+    st = ab.AirframeSettings(section_re=(1e5,))
+    a = ab.section_data(g, st)
+    b = ab.section_data(load_geometry(REFLEXED), st)
+    assert np.allclose(a.CL, b.CL, atol=1e-6) and a.cm0 == pytest.approx(b.cm0, abs=1e-6)
+    p.write_text(text.replace("airfoil_coordinates = { value = [", "airfoil_coordinates = { value = [[2.0, 0.0], "))
+    with pytest.raises(ValueError, match="wing.airfoil_coordinates"):
+        load_geometry(p)
+
+
 def test_missing_aerosandbox_names_the_extra(monkeypatch):
     monkeypatch.setitem(sys.modules, "aerosandbox", None)
     with pytest.raises(ImportError, match=r"tailsitter_opt\[geometry\]"):

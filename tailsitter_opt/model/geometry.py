@@ -13,7 +13,8 @@ Sections
 twist_deg (tip incidence relative to the root, negative = washout), root_le_x (x of the root
 leading edge, positive ahead of the CG), airfoil (``"sheldahl:NACA_0015"`` for the Sheldahl &
 Klimas 360-degree data, a name of the UIUC airfoil coordinate database as shipped with
-AeroSandbox such as ``"mh45"``, or a Selig-format coordinate file relative to the geometry file).
+AeroSandbox such as ``"mh45"``, or a Selig-format coordinate file relative to the geometry file),
+or instead airfoil_coordinates (``[[x, y], ...]`` chord fractions, Selig order).
 ``[[fin]]`` vertical fins / landing struts in the x-z plane: x_le, y, z_root, height (signed
 along z), root_chord, tip_chord, thickness_ratio.
 ``[[pod]]`` and ``[[boom]]`` bodies: position (centre), length, diameter, interference (Raymer's
@@ -53,7 +54,8 @@ _WING = {
     "incidence_deg": ("float", "deg", (-15, 15), False),
     "root_le_x": ("float", "m", None, True),
     "z": ("float", "m", None, False),
-    "airfoil": ("str", "-", None, True),
+    "airfoil": ("str", "-", None, False),
+    "airfoil_coordinates": ("coords", "-", None, False),
 }
 _FIN = {
     "x_le": ("float", "m", None, True),
@@ -94,6 +96,16 @@ def _param(fq, raw, kind, unit, rng):
         if not isinstance(v, str) or not v.strip():
             raise _err(fq, f"must be a non-empty string, got {v!r}")
         return v.strip()
+    if kind == "coords":
+        try:
+            arr = np.array(v, dtype=float)
+        except (TypeError, ValueError):
+            raise _err(fq, "must be a list of [x, y] pairs (chord fractions)") from None
+        if arr.ndim != 2 or arr.shape[1] != 2 or arr.shape[0] < 10 or not np.all(np.isfinite(arr)):
+            raise _err(fq, f"must be at least 10 finite [x, y] pairs, got shape {arr.shape}")
+        if arr[:, 0].min() < -0.05 or arr[:, 0].max() > 1.05:
+            raise _err(fq, "x must lie in 0..1 (chord fractions, Selig order: upper TE -> LE -> lower TE)")
+        return arr
     if kind == "vec3":
         try:
             arr = np.array(v, dtype=float)
@@ -135,11 +147,12 @@ class Wing:
     tip_chord: float
     sweep_deg: float
     root_le_x: float
-    airfoil: str
+    airfoil: str = "custom"
     dihedral_deg: float = 0.0
     twist_deg: float = 0.0
     incidence_deg: float = 0.0
     z: float = 0.0
+    airfoil_coordinates: np.ndarray | None = field(default=None, compare=False, repr=False)
 
     @property
     def area(self) -> float:
@@ -272,6 +285,8 @@ def geometry_from_dict(doc: dict, path: str | None = None) -> AirframeGeometry:
     if "wing" not in doc:
         raise _err("wing", "missing section")
     w, sources = _section("wing", doc["wing"], _WING)
+    if ("airfoil" in w) == ("airfoil_coordinates" in w):
+        raise _err("wing.airfoil", "give exactly one of 'airfoil' (a name or file) and 'airfoil_coordinates'")
     wing = Wing(**w)
     if wing.tip_chord > 3 * wing.root_chord:
         raise _err("wing.tip_chord", f"more than three times the root chord ({wing.tip_chord} vs {wing.root_chord})")
