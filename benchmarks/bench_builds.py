@@ -28,7 +28,7 @@ def brentq_point(blade, polar, st, V, rpm, r, theta, chord):
     T = 0.0
     for i in range(r.size):
         loads = bem._Loads(blade, polar, st, r[i:i + 1], theta[i:i + 1], chord[i:i + 1], V, omega_r[i:i + 1])
-        phi = brentq(lambda p: float(loads.residual(np.array([p]))[0]), 1e-6, math.pi / 2, xtol=1e-12)
+        phi = brentq(lambda p, L=loads: float(L.residual(np.array([p]))[0]), 1e-6, math.pi / 2, xtol=1e-12)
         T += float(loads.coefficients(np.array([phi]))[1][0])
     return T
 

@@ -179,6 +179,6 @@ def test_vectorised_bisection_matches_brentq_per_station(polar):
     phis = []
     for i in range(r.size):
         loads = bem._Loads(blade, polar, st, r[i:i + 1], theta[i:i + 1], chord[i:i + 1], V, omega_r[i:i + 1])
-        phis.append(brentq(lambda p: float(loads.residual(np.array([p]))[0]), 1e-6, math.pi / 2, xtol=1e-14))
+        phis.append(brentq(lambda p, L=loads: float(L.residual(np.array([p]))[0]), 1e-6, math.pi / 2, xtol=1e-14))
     assert np.allclose(sol.phi, phis, atol=1e-10)
     assert sol.bracketed.all()

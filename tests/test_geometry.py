@@ -63,11 +63,11 @@ def test_bad_geometry_names_the_field(tmp_path, old, new, field):
 def test_inline_airfoil_coordinates(tmp_path):
     """Coordinates in the file give the same section as the same coordinates by file."""
     pytest.importorskip("aerosandbox")
-    xy = [[float(a) for a in ln.split()] for ln in (data_dir() / "airfoils" / "mh45.dat").read_text().splitlines()[1:]
-          if ln.strip()]
+    lines = (data_dir() / "airfoils" / "mh45.dat").read_text().splitlines()[1:]
+    xy = [[float(a) for a in ln.split()] for ln in lines if ln.strip()]
     text = REFLEXED.read_text().replace(
-        'airfoil = { value = "../airfoils/mh45.dat", unit = "-", source = "MH 45 reflexed flying-wing section (Hepperle);'
-        ' UIUC Airfoil Coordinates Database" }', f'airfoil_coordinates = {{ value = {xy}, unit = "-" }}')
+        'airfoil = { value = "../airfoils/mh45.dat", unit = "-", source = "MH 45 reflexed flying-wing section '
+        '(Hepperle); UIUC Airfoil Coordinates Database" }', f'airfoil_coordinates = {{ value = {xy}, unit = "-" }}')
     p = tmp_path / "g.toml"
     p.write_text(text)
     g = load_geometry(p)

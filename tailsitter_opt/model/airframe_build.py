@@ -176,7 +176,8 @@ def extend_360(alpha_deg, cl, cd, cdmax: float = 1.8, reverse_factor: float = 0.
 def _asb_airfoil(spec: str, geom: AirframeGeometry):
     asb = require_aerosandbox()
     if geom.wing.airfoil_coordinates is not None:
-        return asb.Airfoil(name=spec, coordinates=geom.wing.airfoil_coordinates), "coordinates given in the geometry file"
+        af = asb.Airfoil(name=spec, coordinates=geom.wing.airfoil_coordinates)
+        return af, "coordinates given in the geometry file"
     p = geom.resolve(spec)
     if p.is_file():
         return asb.Airfoil(name=p.stem, coordinates=str(p)), f"coordinates {p.name}"

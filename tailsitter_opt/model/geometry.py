@@ -81,6 +81,23 @@ _METHOD = {
 }
 
 
+def _array(fq, v, kind):
+    """A 3-vector ("vec3") or a list of airfoil [x, y] pairs ("coords")."""
+    try:
+        arr = np.array(v, dtype=float)
+    except (TypeError, ValueError):
+        raise _err(fq, "must be three numbers" if kind == "vec3" else "must be a list of [x, y] pairs") from None
+    if kind == "vec3":
+        if arr.shape != (3,) or not np.all(np.isfinite(arr)):
+            raise _err(fq, f"must be three finite numbers, got {v!r}")
+        return arr
+    if arr.ndim != 2 or arr.shape[1] != 2 or arr.shape[0] < 10 or not np.all(np.isfinite(arr)):
+        raise _err(fq, f"must be at least 10 finite [x, y] pairs, got shape {arr.shape}")
+    if arr[:, 0].min() < -0.05 or arr[:, 0].max() > 1.05:
+        raise _err(fq, "x must lie in 0..1 (chord fractions, Selig order: upper TE -> LE -> lower TE)")
+    return arr
+
+
 def _param(fq, raw, kind, unit, rng):
     if not isinstance(raw, dict):
         raise _err(fq, f"must be a table {{ value = ..., unit = \"{unit}\", source = \"...\" }}")
@@ -96,24 +113,8 @@ def _param(fq, raw, kind, unit, rng):
         if not isinstance(v, str) or not v.strip():
             raise _err(fq, f"must be a non-empty string, got {v!r}")
         return v.strip()
-    if kind == "coords":
-        try:
-            arr = np.array(v, dtype=float)
-        except (TypeError, ValueError):
-            raise _err(fq, "must be a list of [x, y] pairs (chord fractions)") from None
-        if arr.ndim != 2 or arr.shape[1] != 2 or arr.shape[0] < 10 or not np.all(np.isfinite(arr)):
-            raise _err(fq, f"must be at least 10 finite [x, y] pairs, got shape {arr.shape}")
-        if arr[:, 0].min() < -0.05 or arr[:, 0].max() > 1.05:
-            raise _err(fq, "x must lie in 0..1 (chord fractions, Selig order: upper TE -> LE -> lower TE)")
-        return arr
-    if kind == "vec3":
-        try:
-            arr = np.array(v, dtype=float)
-        except (TypeError, ValueError):
-            raise _err(fq, f"must be three numbers, got {v!r}") from None
-        if arr.shape != (3,) or not np.all(np.isfinite(arr)):
-            raise _err(fq, f"must be three finite numbers, got {v!r}")
-        return arr
+    if kind in ("coords", "vec3"):
+        return _array(fq, v, kind)
     if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v):
         raise _err(fq, f"must be a finite number, got {v!r}")
     v = float(v)
