@@ -450,3 +450,179 @@ def test_existing_outputs_kept_without_force(tmp_path):
     r = cli("transition", "--log", str(tmp_path / "t.csv"))
     assert one_line_error(r) and "t.json" in r.stderr
     assert log.read_text() == "precious" and side.read_text() == "precious"
+
+
+def test_low_simulation_rates_warn():
+    # before: --physics-rate 10 --control-rate 10 exited 0 with a 19 m altitude error and no word
+    r = cli("simulate", "--physics-rate", "10", "--control-rate", "10", "--json")
+    assert r.returncode == 0, r.stderr
+    assert json.loads(r.stdout)["altitude_error_max_m"] > 1.0  # the flight really is bad
+    warn = [ln for ln in r.stderr.splitlines() if "warning" in ln]
+    assert any("--control-rate 10 Hz is too low" in ln for ln in warn)
+    assert any("--physics-rate 10 Hz is too low" in ln for ln in warn)
+    r = cli("simulate", "--physics-rate", "500", "--control-rate", "100", "--json")
+    assert r.returncode == 0 and "warning" not in r.stderr, r.stderr
+
+
+# ------------------------------------------------------------------ property-based bad-input suite
+
+from hypothesis import HealthCheck, given, settings  # noqa: E402
+from hypothesis import strategies as st  # noqa: E402
+
+_VALUES = st.one_of(
+    st.none(), st.booleans(), st.integers(-10**6, 10**6), st.floats(allow_nan=True, allow_infinity=True),
+    st.text(max_size=30), st.lists(st.floats(-10, 10), max_size=4),
+    st.lists(st.lists(st.floats(-1, 1), min_size=3, max_size=3), min_size=3, max_size=3),
+    st.dictionaries(st.text(max_size=8), st.integers(), max_size=3))
+
+
+def _mutations():
+    import tomllib
+    doc = tomllib.loads(VEHICLE.read_text())
+    paths = []
+    for sec, body in doc.items():
+        if isinstance(body, dict):
+            paths.append((sec,))
+            for k, v in body.items():
+                paths.append((sec, k))
+                if isinstance(v, dict):
+                    paths += [(sec, k, kk) for kk in v]
+        else:
+            for i, r in enumerate(body):
+                paths += [(sec, i, k) for k in r] + [(sec, i, k, "value") for k in r]
+    return doc, paths
+
+
+_DOC, _PATHS = _mutations()
+
+
+def _apply(doc, path, op, value, new_key):
+    import copy
+    d = copy.deepcopy(doc)
+    node = d
+    for k in path[:-1]:
+        node = node[k]
+    last = path[-1]
+    if op == "delete":
+        del node[last]
+    elif op == "rename" and isinstance(last, str):
+        node[new_key or "x"] = node.pop(last)
+    else:
+        node[last] = value
+    return d
+
+
+@settings(max_examples=200, deadline=None)
+@given(path=st.sampled_from(_PATHS), op=st.sampled_from(["delete", "rename", "set"]), value=_VALUES,
+       new_key=st.text(min_size=1, max_size=10))
+def test_vehicle_loader_property_clean_error_or_valid_vehicle(path, op, value, new_key):
+    from tailsitter_opt.model.vehicle import Vehicle, vehicle_from_dict
+    doc = _apply(_DOC, path, op, value, new_key)
+    try:
+        v = vehicle_from_dict(doc, path=str(VEHICLE))
+    except ValueError as e:
+        msg = str(e)
+        assert msg.startswith("vehicle field") and "\n" not in msg and len(msg) < 600, msg
+        return
+    assert isinstance(v, Vehicle)
+    assert v.mass > 0 and np.all(np.linalg.eigvalsh(v.inertia) > 0) and v.n_rotors >= 1
+
+
+@settings(max_examples=60, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture])
+@given(data=st.one_of(st.text(max_size=200).map(str.encode), st.binary(max_size=200)))
+def test_vehicle_file_property_garbage_is_a_clean_error(tmp_path, data):
+    from tailsitter_opt.model.vehicle import load_vehicle
+    p = tmp_path / "v.toml"
+    p.write_bytes(data)
+    with pytest.raises(ValueError) as ei:
+        load_vehicle(p)
+    assert "\n" not in str(ei.value)
+
+
+class _Reached(BaseException):
+    """Raised by the stand-ins of the capabilities: the arguments were accepted."""
+
+
+def _reached(*a, **k):
+    raise _Reached
+
+
+_FLAG_VALUES = st.one_of(st.sampled_from(["0", "12", "-1", "1e9", "nan", "inf", "-inf", "0:90:1", "0:90:0",
+                                          "90:0:-1", "0:90:1e-9", "1,2,3", "a:b", "", " ", "1,2", "1,2,x",
+                                          "--json", "1e308", "light", "fig11", "nosuch"]),
+                         st.text(max_size=12))
+_COMMAND_FLAGS = {
+    "trim": ["--pitch", "--climb", "--turn-rate", "--sideslip", "--wind", "--out", "--plot", "--vehicle"],
+    "linearize": ["--pitch", "--climb", "--subset", "--vehicle"],
+    "simulate": ["--scenario", "--duration", "--wind", "--turbulence", "--seed", "--effect", "--physics-rate",
+                 "--control-rate", "--log-rate", "--out", "--plot", "--jit", "--vehicle"],
+    "transition": ["--to-pitch", "--objective", "--N", "--method", "--duration", "--altitude-band",
+                   "--pitch-rate-max", "--plot", "--log", "--track", "--vehicle"],
+    "diagnose": ["--report", "--candidates", "--vehicle"],
+    "info": ["--vehicle"],
+}
+_SWITCHES = ["--json", "--force", "--allow-large", "--back", "--no-closed-loop", "--bench", "--no-rollouts"]
+
+
+@st.composite
+def _argv(draw, paths):
+    cmd = draw(st.sampled_from(sorted(_COMMAND_FLAGS)))
+    argv = [cmd]
+    if cmd == "diagnose":
+        argv.append(draw(st.sampled_from(paths)))
+    for flag in draw(st.lists(st.sampled_from(_COMMAND_FLAGS[cmd] + _SWITCHES), max_size=4)):
+        argv.append(flag)
+        if flag not in _SWITCHES:
+            path_flag = flag in ("--out", "--plot", "--log", "--report", "--vehicle")
+            argv.append(draw(st.sampled_from(paths)) if path_flag and draw(st.booleans())
+                        else draw(_FLAG_VALUES))
+    return argv
+
+
+def test_cli_argument_property_clean_error_or_accepted(tmp_path, monkeypatch, capsys):
+    """Every generated command line ends in exit 2 with one line on stderr, or reaches the work
+    (the capabilities are replaced by stand-ins); no file the user has is changed."""
+    import tailsitter_opt.analysis.trim as trim_mod
+    import tailsitter_opt.cli.diagnose as cdiag
+    import tailsitter_opt.cli.simulate as csim
+    import tailsitter_opt.cli.trim as ctrim
+    import tailsitter_opt.model.dynamics as dyn
+    import tailsitter_opt.transition as tmod
+    from tailsitter_opt.cli import main
+    for mod, name in ((ctrim, "trim_curve"), (trim_mod, "trim_curve"), (csim, "simulate"),
+                      (tmod, "optimize_transition"), (cdiag, "diagnose"), (dyn, "Model")):
+        monkeypatch.setattr(mod, name, _reached)
+    import tailsitter_opt.diagnosis.bench as bench
+    monkeypatch.setattr(bench, "diagnose_bench", _reached)
+    keep = {tmp_path / "keep.csv": "precious csv", tmp_path / "keep.json": "{\"precious\": 1}",
+            tmp_path / "keep.png": "precious png"}
+    for p, text in keep.items():
+        p.write_text(text)
+    (tmp_path / "dir").mkdir()
+    paths = [str(p) for p in keep] + [str(tmp_path / "dir"), str(tmp_path / "new" / "out.csv"),
+                                      str(tmp_path / "new.png"), str(VEHICLE), str(tmp_path / "missing.toml")]
+
+    @settings(max_examples=150, deadline=None, suppress_health_check=list(HealthCheck))
+    @given(argv=_argv(paths))
+    def run(argv):
+        capsys.readouterr()
+        try:
+            code = main(argv)
+        except _Reached:
+            code = None
+        except SystemExit as e:  # argparse
+            code = e.code
+        seen.add("reached" if code is None else code)
+        err = capsys.readouterr().err
+        if code is not None:
+            assert code in (0, 2), (argv, code, err)
+            if code == 2:
+                assert err.strip().count("\n") == 0 and "error" in err, (argv, err)
+            assert "Traceback" not in err
+        for p, text in keep.items():
+            assert p.read_text() == text, (argv, p)
+        assert not [q for q in tmp_path.rglob("*.part*")], argv
+
+    seen = set()
+    run()
+    assert {"reached", 2} <= seen  # both kinds of outcome were generated

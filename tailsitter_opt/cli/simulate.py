@@ -121,6 +121,42 @@ def _check_sim_work(args, sc) -> None:
     check_work("--duration", nbytes, "memory", args.allow_large)
 
 
+#: rate warnings: the controller's fastest loop [rad/s] times the control period, and the plant's
+#: fastest mode [1/s] times the physics step, above which results are not to be trusted
+MAX_CONTROL_PHASE = 0.5   # zero-order-hold delay T/2 costs omega_c T / 2 = 0.25 rad (14 deg) of phase margin
+MAX_RK4_STEP = 1.0        # |lambda| dt: RK4 local error ~ (lambda dt)^5 / 120 < 1 %, stability limit 2.78
+
+
+def rate_warnings(res, vehicle, effects=()) -> list[str]:
+    """Warnings when the control rate is too low for the controller's bandwidth or the physics
+    rate too low for the integrator on the plant's fastest mode (eigenvalues of the truth model's
+    Jacobian at five states along the flight)."""
+    import casadi as ca
+
+    from tailsitter_opt.sim.controller import ControllerGains
+    from tailsitter_opt.sim.engine import truth_model
+    st = res.settings
+    physics_rate, control_rate = float(st["physics_rate"]), float(st["control_rate"])
+    g = ControllerGains().resolved(vehicle.inertia)
+    Id = np.diag(np.asarray(vehicle.inertia, float))
+    w_c = float(max(np.max(np.asarray(g.k_omega) / Id), np.max(np.sqrt(np.asarray(g.k_R) / Id)), g.kd,
+                    math.sqrt(g.kp)))
+    out = []
+    if w_c / control_rate > MAX_CONTROL_PHASE:
+        out.append(f"--control-rate {control_rate:g} Hz is too low for the controller, whose fastest loop is "
+                   f"{w_c:.3g} rad/s: use at least {w_c / MAX_CONTROL_PHASE:.0f} Hz")
+    model, _ = truth_model(vehicle, tuple(effects))
+    x = ca.SX.sym("x", model.nx)
+    u = ca.SX.sym("u", model.nu)
+    J = ca.Function("J", [x, u], [ca.jacobian(model.f(x, u, ca.DM.zeros(3), model.p0), x)])
+    idx = np.unique(np.linspace(0, len(res.t) - 1, 5).astype(int))
+    lam = max(float(np.max(np.abs(np.linalg.eigvals(np.asarray(J(res.x[i], res.u[i])))))) for i in idx)
+    if lam / physics_rate > MAX_RK4_STEP:
+        out.append(f"--physics-rate {physics_rate:g} Hz is too low for the RK4 integrator on the plant's "
+                   f"fastest mode ({lam:.3g} 1/s): use at least {lam / MAX_RK4_STEP:.0f} Hz")
+    return out
+
+
 def _run_cli(args) -> int:
     from tailsitter_opt.cli import UsageError, emit_json
     sc = _scenario_from_args(args)
@@ -150,6 +186,10 @@ def _run_cli(args) -> int:
     except SimulationError as e:
         print(f"tailsitter-opt simulate: error: {e}", file=sys.stderr)
         return 1
+    if args.physics_rate < 1000 or args.control_rate < 250:  # the defaults are known to be fine
+        from tailsitter_opt.model.vehicle import load_vehicle
+        for w in rate_warnings(res, load_vehicle(args.vehicle), effects):
+            print(f"tailsitter-opt simulate: warning: {w}", file=sys.stderr)
     m = dict(to_jsonable(res.metrics), scenario=sc.name, log=args.out and str(plan.target("--out")),
              plot=args.plot)
     if args.json:

@@ -196,7 +196,10 @@ def default_vehicle_path() -> Path:
 
 
 def _err(field_name, reason):
-    return ValueError(f"vehicle field '{field_name}': {reason}")
+    name = str(field_name)
+    if not name.isprintable() or len(name) > 80:  # a key from the file: keep the message on one line
+        name = _show(name)[1:-1]
+    return ValueError(f"vehicle field '{name}': {' '.join(str(reason).split())}")
 
 
 def _show(v) -> str:
@@ -321,12 +324,16 @@ def _resolve_table(fq: str, value: str, folder: str, base: Path | None) -> str:
     vehicle file's folder when relative (returned absolute).  Raises ValueError naming the field."""
     builtin = data_dir() / folder
     name = value[:-4] if value.endswith(".csv") else value
-    if "/" not in value and "\\" not in value and (builtin / f"{name}.csv").is_file():
-        return value
-    p = Path(value).expanduser()
-    if not p.is_absolute():
-        p = (base if base is not None else Path.cwd()) / p
-    if not p.is_file():
+    try:
+        if "/" not in value and "\\" not in value and (builtin / f"{name}.csv").is_file():
+            return value
+        p = Path(value).expanduser()
+        if not p.is_absolute():
+            p = (base if base is not None else Path.cwd()) / p
+        is_file = p.is_file()
+    except (OSError, ValueError, RuntimeError):  # embedded NUL, unknown ~user, name too long
+        raise _err(fq, f"{_show(value)} is not a usable file name") from None
+    if not is_file:
         known = sorted(q.stem for q in builtin.glob("*.csv"))
         where = "a folder" if p.is_dir() else "no such file"
         raise _err(fq, f"{value!r} is neither a built-in table ({', '.join(known)}) nor a file: {p} is {where}")
