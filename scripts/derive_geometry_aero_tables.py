@@ -78,6 +78,13 @@ def main(argv=None) -> int:
     report["zhang2017_as_file_vs_default_table"] = compare_tables(b.table, ref)
     report["zhang2017_as_file_planform"] = b.planform
     report["zhang2017_drag_buildup"] = dict(b.drag.items) | {"cd0": b.drag.cd0}
+    try:   # the same wing with NeuralFoil NACA 0015 sections and AeroBuildup at attached flow
+        nf = dataclasses.replace(g, wing=dataclasses.replace(g.wing, airfoil="naca0015"),
+                                 method={"attached": "aerobuildup"})
+        report["zhang2017_neuralfoil_aerobuildup_vs_default_table"] = compare_tables(build_airframe_table(nf).table,
+                                                                                     ref)
+    except ImportError as e:
+        report["zhang2017_neuralfoil_aerobuildup_vs_default_table"] = str(e)
 
     gr = load_geometry(DATA / "geometry" / "zhang2017_reflexed.toml")
     br = build_airframe_table(gr)

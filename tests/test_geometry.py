@@ -81,10 +81,14 @@ def test_inline_airfoil_coordinates(tmp_path):
         load_geometry(p)
 
 
-def test_missing_aerosandbox_names_the_extra(monkeypatch):
+def test_missing_aerosandbox_names_the_extra(monkeypatch, tmp_path, capsys):
+    from tailsitter_opt.cli import main
     monkeypatch.setitem(sys.modules, "aerosandbox", None)
     with pytest.raises(ImportError, match=r"tailsitter_opt\[geometry\]"):
         ab.require_aerosandbox()
+    rc = main(["airframe", "build", str(REFLEXED), "--out", str(tmp_path / "a.csv"), "--no-progress"])
+    assert rc == 2 and "tailsitter_opt[geometry]" in capsys.readouterr().err
+    assert not (tmp_path / "a.csv").exists()
 
 
 @needs_sheldahl

@@ -20,7 +20,7 @@ def register_cli(sub):
 
 def run_build(args) -> int:
     from tailsitter_opt.analysis.builds import build_airframe
-    from tailsitter_opt.cli import emit_json
+    from tailsitter_opt.cli import UsageError, emit_json
     from tailsitter_opt.cli._common import IMAGE_SUFFIXES, OutputPlan
     plan = OutputPlan(force=args.force)
     plan.input("GEOMETRY", args.geometry)
@@ -28,7 +28,10 @@ def run_build(args) -> int:
     plan.file("--out", args.out, suffixes=(".csv",))
     plan.file("--plot", args.plot, suffixes=IMAGE_SUFFIXES)
     with plan:
-        res = build_airframe(args.geometry, compare=args.compare, progress=not (args.no_progress or args.json))
+        try:
+            res = build_airframe(args.geometry, compare=args.compare, progress=not (args.no_progress or args.json))
+        except ImportError as e:        # the optional 'geometry' extra is missing: say which, exit 2
+            raise UsageError(str(e)) from None
         res.table.to_csv(plan.tmp("--out"), overwrite=True)
         if args.plot:
             import matplotlib.pyplot as plt
