@@ -18,15 +18,23 @@ from tailsitter_opt.model.geometry import load_geometry
 ROOT = Path(__file__).resolve().parents[1]
 SHARED = next((p for p in (ROOT.parent / "shared" / "data", Path("/work/shared/data")) if p.is_dir()),
               ROOT.parent / "shared" / "data")
-SHELDAHL = SHARED / "airfoil" / "NACA_0015.dat"
+SHELDAHL = data_dir() / "airfoils" / "sheldahl_naca0015.csv"   # packaged copy of ../shared/data/airfoil/NACA_0015.dat
 GEOM = data_dir() / "geometry" / "zhang2017.toml"
 REFLEXED = data_dir() / "geometry" / "zhang2017_reflexed.toml"
-needs_sheldahl = pytest.mark.skipif(not SHELDAHL.is_file(), reason="../shared/data/airfoil not present")
 
 
 @pytest.fixture(scope="module")
 def default_table():
     return aero.AeroTable.from_csv(data_dir() / "aero" / aero.DEFAULT_TABLE_NAME)
+
+
+@pytest.mark.skipif(not (SHARED / "airfoil" / "NACA_0015.dat").is_file(), reason="../shared/data not present")
+def test_packaged_sheldahl_table_equals_the_shared_file():
+    a = aero.read_section_data(SHARED / "airfoil" / "NACA_0015.dat")
+    b = ab.read_section_csv(SHELDAHL)
+    assert a[0] == b[0]
+    for x, y in zip(a[1:], b[1:]):
+        assert np.array_equal(x, y)
 
 
 def test_geometry_file_loads_with_derived_planform():
@@ -91,7 +99,6 @@ def test_missing_aerosandbox_names_the_extra(monkeypatch, tmp_path, capsys):
     assert not (tmp_path / "a.csv").exists()
 
 
-@needs_sheldahl
 def test_default_geometry_rebuilds_the_default_table(default_table):
     """Same section data and the default table's e and C_D0: the same table (to CSV rounding)."""
     g = load_geometry(GEOM)
@@ -101,7 +108,6 @@ def test_default_geometry_rebuilds_the_default_table(default_table):
     assert max(err.values()) < 1e-4, err
 
 
-@needs_sheldahl
 def test_default_geometry_as_written_differs_by_its_drag_and_e(default_table):
     """As the file stands: Raymer's e (0.946 instead of 0.85) and the component drag build-up
     (C_D0 0.0205 instead of 0.08).  At alpha = 0 the drag falls by exactly the C_D0 difference; the
@@ -121,14 +127,13 @@ def test_default_geometry_as_written_differs_by_its_drag_and_e(default_table):
     assert np.all(t.data["CL"][:, ia5, 0] > r.data["CL"][:, ia5, 0])
 
 
-@needs_sheldahl
 def test_neuralfoil_360_polar_against_sheldahl_post_stall():
     """NeuralFoil (attached) + Viterna-Corrigan / AirfoilPrep extension of the NACA 0015 against the
     Sheldahl & Klimas measurements, Re 3.6e5, 30..150 deg.  Measured when written: c_l rms 0.101,
     c_d rms 0.169 (of a c_d up to 1.8; Viterna's c_d is 0.2 low at 30 deg); lift slope at 4 deg
     0.1105 / deg against Sheldahl's 0.110."""
     pytest.importorskip("aerosandbox")
-    title, Re, a, CL, CD = aero.read_section_data(SHELDAHL)
+    title, Re, a, CL, CD = ab.read_section_csv(SHELDAHL)
     i = int(np.searchsorted(Re, 3.6e5))
     g = load_geometry(GEOM)
     w = dataclasses.replace(g.wing, airfoil="naca0015")
@@ -167,7 +172,6 @@ def test_reflexed_vehicle_trims_at_every_pitch():
     assert 0 < c.pitch_deg[i] < 90 and c.airspeed_mps[0] > c.airspeed_mps[i]
 
 
-@needs_sheldahl
 def test_cli_airframe_build_json(tmp_path, capsys):
     from tailsitter_opt.cli import main
     out = tmp_path / "a.csv"

@@ -4,7 +4,9 @@ grid the model uses: the paper's airspeeds, alpha -180..180 deg, beta 0..90 deg)
 Stages (each a function returning a small frozen dataclass):
 
 1. :func:`section_data` -- the wing section's 360-degree polar on a set of Reynolds numbers:
-   either the Sheldahl & Klimas (1981) wind-tunnel data (``airfoil = "sheldahl:NACA_0015"``) or,
+   either the Sheldahl & Klimas (1981) wind-tunnel data (``airfoil = "sheldahl:NACA_0015"``,
+   carried in ``data/airfoils/sheldahl_naca0015.csv``; other Sheldahl sections are read from a
+   CACTUS-format file next to the geometry file or in ``../shared/data/airfoil/``) or,
    for any other section (a name of the UIUC coordinate database as shipped with AeroSandbox, or
    a Selig-format coordinate file), NeuralFoil (Sharpe & Hansman 2025, "NeuralFoil: an airfoil
    aerodynamics analysis tool using physics-informed machine learning", arXiv 2503.16323) in
@@ -48,7 +50,7 @@ from tailsitter_opt.model import aero
 from tailsitter_opt.model.geometry import AirframeGeometry
 
 __all__ = ["AirframeSettings", "SectionData", "DragBuildup", "section_data", "extend_360", "drag_buildup",
-           "oswald_raymer", "strip_table", "aerobuildup_attached", "build_airframe_table",
+           "oswald_raymer", "strip_table", "read_section_csv", "aerobuildup_attached", "build_airframe_table",
            "compare_tables", "require_aerosandbox"]
 
 EXTRA_HINT = "pip install 'tailsitter_opt[geometry]' (AeroSandbox with NeuralFoil)"
@@ -105,7 +107,40 @@ class SectionData:
     cm0: float = 0.0
 
 
+def read_section_csv(path):
+    """Read a multi-Reynolds 360-degree section table (columns ``Re, alpha_deg, cl, cd``, ``#``
+    comments, ``# name: X``; the form of ``data/airfoils/sheldahl_*.csv``) ->
+    (title, Re (nRe,), alpha_deg (nA,), CL, CD (nRe, nA)).  Every Reynolds block needs the same angles."""
+    path = Path(path)
+    title, rows = path.stem, []
+    for lineno, raw in enumerate(path.read_text().splitlines(), 1):
+        line = raw.strip()
+        if line.startswith("# name:"):
+            title = line.split(":", 1)[1].strip()
+        if not line or line.startswith("#") or line.lower().startswith("re,"):
+            continue
+        try:
+            rows.append([float(x) for x in line.split(",")])
+        except ValueError:
+            raise ValueError(f"{path}:{lineno}: not a number in {line!r}") from None
+        if len(rows[-1]) != 4:
+            raise ValueError(f"{path}:{lineno}: expected 4 columns Re, alpha_deg, cl, cd")
+    arr = np.array(rows)
+    if arr.size == 0:
+        raise ValueError(f"{path}: no data rows")
+    Re = np.unique(arr[:, 0])
+    blocks = [arr[arr[:, 0] == r] for r in Re]
+    a = blocks[0][:, 1]
+    if any(b.shape != blocks[0].shape or np.any(b[:, 1] != a) for b in blocks):
+        raise ValueError(f"{path}: Reynolds blocks have different alpha grids")
+    return title, Re, a, np.array([b[:, 2] for b in blocks]), np.array([b[:, 3] for b in blocks])
+
+
 def _sheldahl_file(name: str, geom: AirframeGeometry) -> Path:
+    from tailsitter_opt._paths import data_dir
+    packaged = data_dir() / "airfoils" / f"sheldahl_{name.lower().replace('_', '')}.csv"
+    if packaged.is_file():
+        return packaged
     cands = [geom.resolve(name), geom.resolve(f"{name}.dat")]
     here = Path(__file__).resolve()
     for base in (here.parents[2].parent / "shared" / "data" / "airfoil", Path("/work/shared/data/airfoil")):
@@ -215,7 +250,8 @@ def section_data(geom: AirframeGeometry, settings: AirframeSettings = AirframeSe
     spec = geom.wing.airfoil
     if spec.lower().startswith("sheldahl:"):
         path = _sheldahl_file(spec.split(":", 1)[1], geom)
-        title, Re, a, CL, CD = aero.read_section_data(path)
+        reader = read_section_csv if path.suffix == ".csv" else aero.read_section_data
+        title, Re, a, CL, CD = reader(path)
         return SectionData(title, f"Sheldahl & Klimas (1981), SAND80-2114, {title} ({path.name}), as "
                            "distributed with Sandia's CACTUS (BSD-3-Clause)", "sheldahl", Re, a, CL, CD)
     return _neuralfoil_section(spec, geom, settings)
