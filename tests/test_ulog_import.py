@@ -10,6 +10,7 @@ quantisation of the logged fields.
 """
 import math
 import sys
+import warnings
 from pathlib import Path
 
 import numpy as np
@@ -216,8 +217,7 @@ def test_arbitrary_rotation_through_yaw_180(tmp_path):
     assert np.max(np.abs(qd - pred)) < 1e-4
 
 
-@pytest.mark.parametrize("drop, named", [(("esc_status",), "'esc_status'"),
-                                          (("vehicle_local_position",), "'vehicle_local_position'"),
+@pytest.mark.parametrize("drop, named", [(("vehicle_local_position",), "'vehicle_local_position'"),
                                           (("vehicle_angular_velocity",), "'sensor_combined'"),
                                           (("actuator_motors",), "'actuator_outputs'")])
 def test_missing_topic_is_named(flight, tmp_path, drop, named):
@@ -265,3 +265,112 @@ def test_noisy_log_at_measured_rate_has_no_significant_gap(flight, tmp_path):
     d = tso.diagnose(log, veh, ["cg_offset", "rotor_scale"], rollouts=False)
     print("\nnoisy, 250 Hz topics, 125 Hz:", d.verdict, "| normalised RMSE", round(d.gap["rmse_normalised"], 2))
     assert not d.significant, d.summary()
+
+
+# ---------------------------------------------------------------------------- logs without rotor-speed telemetry
+TAILSITTER = {"MAV_TYPE": 20, "VT_TYPE": 0, "SYS_AUTOSTART": 13200, "CA_ROTOR_COUNT": 4}
+PWM_PARAMS = {**{f"PWM_MAIN_MIN{c}": 1100 for c in range(1, 9)}, **{f"PWM_MAIN_MAX{c}": 1900 for c in range(1, 9)},
+              # motor k on output OUT[k] (PX4 output functions 101 + k), in another order than the motors
+              **{f"PWM_MAIN_FUNC{o + 1}": 101 + k for k, o in enumerate((1, 3, 0, 2))}}
+
+
+def test_no_esc_status_commands_from_pwm_microseconds(flight, tmp_path):
+    """No esc_status, commands only in actuator_outputs as integer PWM microseconds on outputs
+    permuted by PWM_MAIN_FUNCn, range from PWM_MAIN_MINn/MAXn (1100..1900 us): the import
+    recovers the duties within the 1 us quantisation (0.5 / 800 per sample) of the same flight's
+    actuator_motors import, lists the rotor speeds as unavailable (absent, not faked) and says
+    where every signal came from."""
+    veh, res = flight
+    n = 750
+    u = res.u[:n]
+    OUT = (1, 3, 0, 2)
+    # the writer puts duty i on output i: permute so that motor k's duty sits on output OUT[k]
+    u_out = np.zeros_like(u)
+    for k, o in enumerate(OUT):
+        u_out[:, o] = u[:, k]
+    p = px4_ulog(tmp_path / "pwm.ulg", res.t[:n], res.x[:n], u_out, veh.battery_voltage, drop=("esc_status",),
+                 commands="actuator_outputs", pwm_us=(1100.0, 1900.0), params={**TAILSITTER, **PWM_PARAMS})
+    imp = tso.import_ulog(p, rate=50)
+    log, rep = imp.log, imp.report
+    ref = read_ulog(px4_ulog(tmp_path / "ref.ulg", res.t[:n], res.x[:n], u, veh.battery_voltage,
+                             params=TAILSITTER), rate=50)
+    ta = np.round((log.t + log.meta["log_time_offset_s"]) * 1e6).astype(np.int64)     # absolute row times [us]
+    tb = np.round((ref.t + ref.meta["log_time_offset_s"]) * 1e6).astype(np.int64)
+    common, ia, ib = np.intersect1d(ta, tb, return_indices=True)
+    assert common.size > 100
+    P, R = log.inputs()[ia], ref.inputs()[ib]
+    assert np.max(np.abs(P - R)) <= 0.5 / 800 + 1e-6, np.max(np.abs(P - R))
+    assert np.max(np.abs(P - R)) > 0          # the quantisation is there: not the same numbers read twice
+    assert not log.rotor_speed_measured and log.unavailable == [f"sigma_{i}" for i in range(1, 5)]
+    assert not any(c.startswith("sigma_") for c in log.columns)
+    by = {s.signal: s for s in rep.signals}
+    assert by["rotor_speed"].status == "unavailable" and "esc_status" in by["rotor_speed"].note
+    cmd = by["motor_commands"]
+    assert cmd.status == "mapped" and cmd.topic == "actuator_outputs"
+    assert cmd.fields == ("output[1]", "output[3]", "output[0]", "output[2]")
+    assert "1100..1900 us (PWM_MAIN_MIN1 / PWM_MAIN_MAX1)" in cmd.note and "PWM_MAIN_FUNCn" in cmd.note
+    assert by["attitude"].topic == "vehicle_attitude" and by["attitude"].rate_hz == pytest.approx(250, rel=1e-3)
+    assert by["battery_voltage"].status == "measured"
+    assert all(s.topic for s in rep.signals if s.status != "unavailable")
+    assert rep.airframe["mav_type"] == 20 and rep.airframe["is_tailsitter"]
+    table = rep.table()
+    assert "actuator_outputs" in table and "unavailable" in table and "vehicle_local_position" in table
+    # the written flight log keeps the declaration: read back, the rotor speeds are still unavailable
+    from tailsitter_opt.io.flightlog import read_log, write_log
+    back = read_log(write_log(tmp_path / "f.csv", log.t, log.columns, meta=log.meta))
+    assert back.unavailable == log.unavailable and np.allclose(back.inputs(), log.inputs(), atol=1e-8)
+
+
+@pytest.mark.parametrize("params, refused", [
+    ({"MAV_TYPE": 22, "VT_TYPE": 2}, "standard VTOL"),
+    ({"MAV_TYPE": 2}, "quadrotor \\(multicopter\\)"),
+    ({"MAV_TYPE": 1}, "fixed wing"),
+    ({"MAV_TYPE": 20, "VT_TYPE": 1}, "VT_TYPE 1"),
+    ({"MAV_TYPE": 19}, "duo-rotor tail-sitter"),
+    ({"MAV_TYPE": 20, "VT_TYPE": 0}, None),
+    ({"VT_TYPE": 0}, None),
+    ({}, None),
+])
+def test_airframe_from_the_parameters(flight, tmp_path, params, refused):
+    veh, res = flight
+    n = 200
+    p = px4_ulog(tmp_path / "a.ulg", res.t[:n], res.x[:n], res.u[:n], veh.battery_voltage, params=params)
+    if refused is None:
+        imp = tso.import_ulog(p, rate=50)
+        assert imp.log.n_rotors == 4
+        if not params:
+            assert any("airframe not stated" in n for n in imp.report.notes)
+        return
+    with pytest.raises(ValueError, match=f"log is of a .*{refused}.*--airframe tailsitter") as e:
+        tso.import_ulog(p, rate=50)
+    assert "\n" not in str(e.value)
+    imp = tso.import_ulog(p, rate=50, airframe="tailsitter")      # forced: imported, and said so
+    assert any("forced" in n for n in imp.report.notes)
+
+
+def test_diagnosis_without_rotor_speeds_finds_the_effect_from_the_body_channels(veh, tmp_path):
+    """A noisy flight with a hidden cg_offset, logged as PX4 without esc_status (commands as PWM
+    microseconds): the diagnosis estimates the rotor speeds through the motor model, marks
+    Q_1..Q_4 unavailable, and still finds cg_offset, from the force and moment channels only."""
+    from tailsitter_opt.diagnosis import validation as selftest
+    e, ptrue = selftest._truth_effect("cg_offset", veh)
+    t, cols = selftest.fly(veh, (e,), ptrue, seed=5)
+    cols = selftest.add_sensor_noise(t, cols, np.random.default_rng(5))
+    x = np.column_stack([cols[n] for n in LAY.labels])
+    u = np.column_stack([cols[f"pwm_{i}"] for i in range(1, LAY.n_rotors + 1)])
+    every_row = {k: 250 for k in ("vehicle_attitude", "vehicle_angular_velocity", "vehicle_local_position",
+                                  "actuator_outputs", "battery_status")}     # each topic at the 100 Hz log rate
+    wind = np.column_stack([cols[f"wind_{a}"] for a in "ned"])
+    p = px4_ulog(tmp_path / "cg.ulg", t, x, u, veh.battery_voltage, drop=("esc_status",), rates=every_row,
+                 commands="actuator_outputs", params=TAILSITTER, wind=wind)
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", UserWarning)       # the 1 s gaps between manoeuvres
+        d = tso.diagnose(str(p), veh, ["cg_offset", "rotor_scale", "battery_sag"], rollouts=False)
+    ch = d.gap["channels"]
+    assert [c for c in ch if not ch[c]["available"]] == ["Q_1", "Q_2", "Q_3", "Q_4"]
+    assert d.significant and d.explained and d.winner == ["cg_offset"], d.summary()
+    assert set(d.gap["significant_channels"]) <= {"F_x", "F_y", "F_z", "M_x", "M_y", "M_z"}
+    assert any("rotor speeds not measured" in n for n in d.notes)
+    assert d.gap["log_import"]["signals"][4]["status"] == "unavailable"
+    print("\nno ESC telemetry, cg_offset:", d.verdict, [(q["name"], round(q["value"], 4), q["ci95"])
+                                                        for q in d.ranking[0]["parameters"]])

@@ -185,6 +185,10 @@ def add_px4_formats(w: ULogWriter):
                                      ("uint8_t[6]", "_padding0")])
     w.add_format("actuator_outputs", [("uint64_t", "timestamp"), ("uint32_t", "noutputs"),
                                       ("float[16]", "output"), ("uint8_t[4]", "_padding0")])
+    w.add_format("wind", [("uint64_t", "timestamp"), ("uint64_t", "timestamp_sample"), ("float", "windspeed_north"),
+                          ("float", "windspeed_east"), ("float", "variance_north"), ("float", "variance_east"),
+                          ("float", "tas_innov"), ("float", "tas_innov_var"), ("float", "beta_innov"),
+                          ("float", "beta_innov_var")])
     w.add_format("battery_status", [("uint64_t", "timestamp"), ("float", "voltage_v"), ("float", "current_a"),
                                     ("float", "remaining"), ("uint8_t", "cell_count"), ("bool", "connected"),
                                     ("uint8_t[2]", "_padding0")])
@@ -222,11 +226,12 @@ def esc_slots(n):
 
 
 def write_px4_flight(path, t, x, u, vbat, layout, *, drop=(), frame="multicopter", rates=None,
-                     commands="actuator_motors", pwm_us=(1000.0, 2000.0), params=None, slots=None):
+                     commands="actuator_motors", pwm_us=(1000.0, 2000.0), params=None, slots=None, wind=None):
     """Write a flight (t [s], x states through ``layout``, u duties, all on the 250 Hz simulator
     grid) as PX4 topics.  ``commands="actuator_outputs"``: no ``actuator_motors``, the duties as
     PWM microseconds ``pwm_us[0] + u (pwm_us[1] - pwm_us[0])`` (rounded to 1 us, as PX4 outputs
-    integers); ``params`` are written as PX4 parameters (default ``VT_TYPE = 0``, tail-sitter)."""
+    integers); ``params`` are written as PX4 parameters (default ``VT_TYPE = 0``, tail-sitter);
+    ``wind`` (N, 3) [m/s] NED is written as PX4's horizontal wind estimate (topic ``wind``)."""
     from tailsitter_opt.model import attitude as att
     rates = dict(RATES_HZ, **(rates or {}))
     blk = layout.unpack(x)
@@ -273,6 +278,10 @@ def write_px4_flight(path, t, x, u, vbat, layout, *, drop=(), frame="multicopter
         lo, hi = pwm_us
         topics["actuator_outputs"] = {"timestamp": us[s], "noutputs": n,
                                       **{f"output[{i}]": np.round(lo + u[s, i] * (hi - lo)) for i in range(n)}}
+    if wind is not None:
+        s = slice(2, None, dec["vehicle_local_position"])
+        topics["wind"] = {"timestamp": us[s], "timestamp_sample": us[s], "windspeed_north": wind[s, 0],
+                          "windspeed_east": wind[s, 1]}
     s = slice(0, None, dec["battery_status"])
     topics["battery_status"] = {"timestamp": us[s], "voltage_v": vbat, "current_a": 10.0, "connected": 1}
     for name, vals in topics.items():

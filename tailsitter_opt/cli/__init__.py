@@ -25,6 +25,7 @@ COMMANDS = [
     "tailsitter_opt.cli.diagnose",
     "tailsitter_opt.cli.airframe",
     "tailsitter_opt.cli.propeller",
+    "tailsitter_opt.cli.import_ulog",
 ]
 
 

@@ -11,6 +11,7 @@ import numpy as np
 from scipy import sparse
 
 import tailsitter_opt.model.attitude as att
+from tailsitter_opt.diagnosis.unmeasured import channel_mask, estimate_rotor_speeds
 from tailsitter_opt.io.flightlog import FlightLog
 from tailsitter_opt.model.dynamics import Model
 
@@ -50,16 +51,28 @@ class LogData:
         nb = lay.rotor_speed.stop
         self.nxb = nb
         self.n_rotors = lay.n_rotors
-        self.X = log.states(model)[:, :nb].copy()
         self.U = log.inputs().astype(float)
         self.has_wind = all(f"wind_{a}" in log for a in "ned")
         self.W = log.wind().astype(float)
+        # rotor speeds: measured, or estimated through the motor model (channels Q_i then unavailable)
         # contiguous pieces (split at gaps and at any step > 1.5 dt)
         brk = np.flatnonzero(np.diff(t) > 1.5 * dt) + 1
         starts = np.r_[0, brk]
         ends = np.r_[brk, N]
         self.pieces = [(int(a), int(b)) for a, b in zip(starts, ends)]
-        self.piece_id = np.zeros(N, int)
+        reset = np.zeros(N)
+        reset[starts] = 1.0
+        # rotor speeds: measured, or estimated through the motor model (channels Q_i then unavailable;
+        # the first rows of each piece, while the unknown initial rotor speed is remembered, unused)
+        self.rotor_estimate = None
+        if not log.rotor_speed_measured:
+            X0 = log.states(model, rotor_speed=np.zeros((N, lay.n_rotors)))
+            self.rotor_estimate = estimate_rotor_speeds(model, log, X0, self.U, self.W, reset)
+            self.pieces = self.rotor_estimate.settled(self.pieces, dt)
+        est = None if self.rotor_estimate is None else self.rotor_estimate.sigma
+        self.X = log.states(model, rotor_speed=est)[:, :nb].copy()
+        self.available = channel_mask(lay.n_rotors, log.rotor_speed_measured)
+        self.piece_id = np.full(N, -1)
         self.reset = np.zeros(N)
         for i, (a, b) in enumerate(self.pieces):
             self.piece_id[a:b] = i
@@ -103,7 +116,7 @@ class LogData:
     def _split(self, st):
         """Train / held-out split on blocks of ``segment_s``: every ``heldout_every``-th block held out."""
         t, N = self.t, self.N
-        lab = np.zeros(N, int)
+        lab = np.full(N, 2, int)       # 2: in no piece (neither trained on nor held out)
         blk = 0
         for a, b in self.pieces:
             nblk = max(1, int(round((t[b - 1] - t[a]) / st.segment_s)))
@@ -114,7 +127,8 @@ class LogData:
         self.set_label(lab)
 
     def set_label(self, lab):
-        """Set the per-sample held-out label (1 held out) and the train / test centre rows from it."""
+        """Set the per-sample held-out label (1 held out, 0 train, 2 neither) and the train / test
+        centre rows from it."""
         self.label = np.asarray(lab, int)
         M = self.centres.size
         win = self.label[self._window_cols].reshape(M, -1)
@@ -152,8 +166,9 @@ class DataView:
         LogData.set_states(self, X)
 
 
-def as_log(log) -> FlightLog:
-    """A FlightLog from a FlightLog or a path (``.ulg`` through the PX4 import, else the CSV format)."""
+def as_log(log, vehicle=None) -> FlightLog:
+    """A FlightLog from a FlightLog or a path (``.ulg`` through the PX4 import, with the vehicle's
+    rotor count, else the CSV format)."""
     from pathlib import Path
 
     from tailsitter_opt.io.flightlog import read_log
@@ -163,7 +178,7 @@ def as_log(log) -> FlightLog:
         p = Path(log)
         if p.suffix.lower() == ".ulg":
             from tailsitter_opt.io.ulog import read_ulog
-            return read_ulog(p)
+            return read_ulog(p, vehicle=vehicle)
         return read_log(p)
     raise TypeError(f"log must be a FlightLog or a path, got {type(log).__name__}")
 

@@ -40,7 +40,7 @@ def residual_channels(data, model: Model, G: np.ndarray) -> np.ndarray:
     rF = veh.mass * np.einsum("kji,kj->ki", data.Rc, ra)
     rM = (data.Dw - P[:, 3:6]) @ np.asarray(veh.inertia).T
     rQ = veh.rotor_inertia * (data.Dsig - P[:, 6:])
-    return np.hstack([rF, rM, rQ])
+    return np.hstack([rF, rM, rQ]) * data.available      # unavailable channels (unmeasured rotor speeds): 0
 
 
 def residual_jacobian(data, model: Model, JG: np.ndarray) -> np.ndarray:
@@ -51,7 +51,7 @@ def residual_jacobian(data, model: Model, JG: np.ndarray) -> np.ndarray:
     JF = -veh.mass * np.einsum("kji,kjp->kip", data.Rc, P[:, 0:3])
     JM = -np.einsum("ij,kjp->kip", np.asarray(veh.inertia), P[:, 3:6])
     JQ = -veh.rotor_inertia * P[:, 6:]
-    return np.concatenate([JF, JM, JQ], axis=1)
+    return np.concatenate([JF, JM, JQ], axis=1) * data.available[None, :, None]
 
 
 def steady_effect_states(model: Model, u, p) -> np.ndarray:

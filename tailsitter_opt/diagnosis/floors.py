@@ -173,7 +173,8 @@ def gap_stats(r, s, neff, idx, st, D=None, Rr=None):
 def compute_floors(data, ev0, r0, st) -> Floors:
     """Noise floor (from noise draws) and resolution floor (re-integrated copy), combined."""
     s_noise, neff, sx, D = noise_floor(data, ev0, r0, st)
-    Rr = resolution_floor(data, ev0.model)
+    Rr = resolution_floor(data, ev0.model) * data.available
     s_res = np.sqrt(np.mean(Rr ** 2, axis=0))
     s = np.sqrt(s_noise ** 2 + s_res ** 2)           # the floor a real gap must exceed
+    s = np.where(data.available, s, 1.0)             # unavailable channels: residual 0, normalised 0
     return Floors(s_noise, s_res, s, neff, sx, D, Rr)

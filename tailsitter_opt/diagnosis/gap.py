@@ -86,7 +86,7 @@ def find_gap(data, base, r0, fl: Floors, st, hold) -> GapFinding:
            "channels": {c: {"rms": float(np.sqrt(np.mean(r0[:, j] ** 2))), "noise": float(fl.s_noise[j]),
                             "resolution": float(fl.s_res[j]), "floor": float(s[j]),
                             "ms_ratio": float(F[j]), "z": float(z[j]), "significant": bool(sig[j]),
-                            "unit": units[c]} for j, c in enumerate(chans)},
+                            "unit": units[c], "available": bool(data.available[j])} for j, c in enumerate(chans)},
            "test": (f"per channel, on all data and on each regime and near the ground: F = mean(r^2)/s^2 "
                     f"against the floor s^2 = s_noise^2 + s_res^2 (noise from {st.n_noise_draws} noise draws; "
                     f"resolution from the residual of a model-consistent re-integrated copy of the log); "

@@ -154,12 +154,12 @@ def _candidates(candidates, vehicle) -> list:
 
 
 def _prepare(log, vehicle, candidates, st) -> _Prepared:
-    log = as_log(log)
     vehicle = as_vehicle(vehicle)
+    log = as_log(log, vehicle)
     cands = _candidates(candidates, vehicle)
     base = Model(vehicle)
     data = LogData(log, base, st)
-    notes = []
+    notes = [] if data.rotor_estimate is None else [data.rotor_estimate.note]
     hold = input_hold(log, data.dt)
     if hold is not None and not hold["held"]:
         warnings.warn(hold["message"], UserWarning, stacklevel=3)
@@ -207,6 +207,7 @@ def diagnose(log, vehicle=None, candidates=None, *, settings: DiagnosisSettings 
     r0 = residual_channels(data, base, ev0.G(base.p0)[0])
     fl = compute_floors(data, ev0, r0, st)
     gapf = find_gap(data, base, r0, fl, st, pre.hold)
+    gapf.gap["log_import"] = (data.log.meta or {}).get("import")     # a PX4 import's per-signal table
     timing = {"prepare_s": time.perf_counter() - T0}
     # rank
     rk = rank_candidates(pre.cands, pre.vehicle, data, r0, fl, gapf, st, progress=progress)

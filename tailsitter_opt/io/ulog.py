@@ -28,6 +28,8 @@ PX4 ULog (optional extra ``ulog``: ``pip install tailsitter_opt[ulog]``, i.e. py
 """
 from __future__ import annotations
 
+import contextlib
+import io
 import math
 import warnings
 from dataclasses import dataclass
@@ -37,9 +39,11 @@ import numpy as np
 
 import tailsitter_opt.model.attitude as att
 from tailsitter_opt._backend import to_jsonable
+from tailsitter_opt.io import px4
 from tailsitter_opt.io.flightlog import FlightLog, validate
 
-__all__ = ["read_ulog", "import_ulog", "ULogImport", "ImportReport", "SignalReport", "MC_TO_PKG"]
+__all__ = ["read_ulog", "import_ulog", "ULogImport", "ImportReport", "SignalReport", "MC_TO_PKG",
+           "signal_table_markdown"]
 
 #: rows = this package's body axes in the PX4 multicopter frame of a tail-sitter (v_mc = A v_pkg)
 MC_TO_PKG = np.array([[0.0, 0.0, 1.0], [0.0, 1.0, 0.0], [-1.0, 0.0, 0.0]])
@@ -55,10 +59,11 @@ class ULogOptions:
     rate: float | None
     frame: str
     motor_map: tuple | None
-    pwm_range: tuple
+    pwm_range: tuple | None
     t_start: float | None
     t_end: float | None
     n_rotors_vehicle: int | None
+    airframe: str | None = None
 
 
 @dataclass(frozen=True)
@@ -132,6 +137,17 @@ class SignalReport:
                    s.status, rate, n, gaps, largest, s.note)
 
 
+def signal_table_markdown(report: dict) -> list:
+    """The per-signal table of an import report (``ImportReport.to_dict()``) as markdown lines."""
+    L = ["| signal | topic | fields | rate [Hz] | gaps | status | note |", "|---|---|---|---|---|---|---|"]
+    for s in report.get("signals") or []:
+        rate = f"{s['rate_hz']:.4g}" if s.get("rate_hz") else "-"
+        gaps = f"{s['n_gaps']} (max {s['largest_gap_s']:.3g} s)" if s.get("n_gaps") else "0"
+        L.append(f"| {s['signal']} | {s.get('topic') or '-'} | {', '.join(s.get('fields') or []) or '-'} | {rate} | "
+                 f"{gaps if s.get('n_samples') else '-'} | {s['status']} | {s.get('note') or ''} |")
+    return L + [f"- {n}" for n in report.get("notes") or []]
+
+
 # ============================================================================ the import report
 @dataclass(frozen=True)
 class ImportReport:
@@ -155,6 +171,8 @@ class ImportReport:
         The log's body frame convention (``multicopter`` or ``fixed_wing``).
     notes : tuple of str
         Anything else the import had to decide (stated).
+    airframe : dict
+        What the log's parameters say the vehicle is (:class:`tailsitter_opt.io.px4.Airframe`).
     """
     path: str
     signals: tuple
@@ -164,6 +182,7 @@ class ImportReport:
     motor_map: tuple
     frame: str
     notes: tuple = ()
+    airframe: dict | None = None
 
     def to_dict(self) -> dict:
         """JSON-safe dict of every field (signals as a list of dicts)."""
@@ -183,9 +202,11 @@ class ImportReport:
 
     def summary(self) -> str:
         """A few lines: file, rows, rotors, then the per-signal table."""
+        af = self.airframe or {}
         lines = [f"PX4 ULog {Path(self.path).name}: rows at {self.rate_hz:.4g} Hz over "
                  f"{self.span_s[1] - self.span_s[0]:.3g} s of log time, {self.n_rotors} rotor(s) "
-                 f"(PX4 motors {list(self.motor_map)}), {self.frame} frame", self.table()]
+                 f"(PX4 motors {list(self.motor_map)}), {self.frame} frame; vehicle: {af.get('kind', '?')}",
+                 self.table()]
         lines += [f"note: {n}" for n in self.notes]
         return "\n".join(lines)
 
@@ -221,7 +242,7 @@ class ULogImport:
 
 
 # ============================================================================ stage 0: options, file
-def _options(rate, frame, motor_map, pwm_range, t_start, t_end, vehicle) -> ULogOptions:
+def _options(rate, frame, motor_map, pwm_range, t_start, t_end, vehicle, airframe) -> ULogOptions:
     if frame not in ("multicopter", "fixed_wing"):
         raise ValueError(f"frame must be 'multicopter' or 'fixed_wing', got {frame!r}")
     if rate is not None and not (isinstance(rate, (int, float)) and math.isfinite(rate) and rate > 0):
@@ -232,22 +253,98 @@ def _options(rate, frame, motor_map, pwm_range, t_start, t_end, vehicle) -> ULog
             raise ValueError(f"motor_map needs distinct non-negative PX4 motor indices, got {list(motor_map)}")
         if vehicle is not None and len(motor_map) != vehicle.n_rotors:
             raise ValueError(f"motor_map has {len(motor_map)} entries, the vehicle {vehicle.n_rotors} rotors")
-    lo, hi = (float(v) for v in pwm_range)
-    if not (math.isfinite(lo) and math.isfinite(hi) and hi > lo):
-        raise ValueError(f"pwm_range needs min < max [us], got {pwm_range!r}")
-    return ULogOptions(None if rate is None else float(rate), frame, motor_map, (lo, hi), t_start, t_end,
-                       None if vehicle is None else int(vehicle.n_rotors))
+    if pwm_range is not None:
+        lo, hi = (float(v) for v in pwm_range)
+        if not (math.isfinite(lo) and math.isfinite(hi) and hi > lo):
+            raise ValueError(f"pwm_range needs min < max [us], got {pwm_range!r}")
+        pwm_range = (lo, hi)
+    if airframe not in (None, "tailsitter"):
+        raise ValueError(f"airframe must be None or 'tailsitter', got {airframe!r}")
+    return ULogOptions(None if rate is None else float(rate), frame, motor_map, pwm_range, t_start, t_end,
+                       None if vehicle is None else int(vehicle.n_rotors), airframe)
 
 
-def _open_ulog(path: Path):
-    """The parsed ULog (pyulog), or a one-line error naming why the file is not one."""
+#: the topics the import reads (pyulog parses only these: less time and memory)
+TOPICS = ("vehicle_local_position", "vehicle_attitude", "vehicle_angular_velocity", "sensor_combined",
+          "esc_status", "actuator_motors", "actuator_outputs", "battery_status", "wind", "wind_estimate",
+          "airspeed_validated", "airspeed")
+_MAGIC = b"ULog\x01\x12\x35"
+
+
+class _ShortReadFile:
+    """A binary file that remembers where a ULog message was cut short: a read that returned
+    less than asked, and not a clean end of file (nothing read where a message header would start;
+    a payload read that follows a complete 3-byte message header and gets less is a cut)."""
+
+    def __init__(self, fh):
+        self._fh = fh
+        self.short_read_at = None
+        self._after_header = False
+
+    def read(self, n=-1):
+        pos = self._fh.tell()
+        b = self._fh.read(n)
+        if n is not None and n > 0 and len(b) < n and (b or self._after_header) and self.short_read_at is None:
+            self.short_read_at = pos - 3 if self._after_header else pos      # where the cut message starts
+        self._after_header = n == 3 and len(b) == 3
+        return b
+
+    def __getattr__(self, name):
+        return getattr(self._fh, name)
+
+
+@dataclass(frozen=True)
+class _Opened:
+    ulog: object
+    size: int
+    truncated_at: int | None
+    corrupt: bool
+
+
+def _check_header(path: Path, size: int):
+    if size == 0:
+        raise ValueError(f"{path}: empty file (0 bytes), not a PX4 ULog")
+    with path.open("rb") as fh:
+        head = fh.read(16)
+    if not head.startswith(_MAGIC[:min(len(head), 7)]) or len(head) < 7:
+        text = all(32 <= b < 127 or b in (9, 10, 13) for b in head)
+        hint = " (a CSV or text file renamed .ulg?)" if text else ""
+        raise ValueError(f"{path}: not a PX4 ULog: the file does not start with the ULog header{hint}")
+    if size < 16:
+        raise ValueError(f"{path}: ULog cut short inside its 16-byte header ({size} bytes)")
+
+
+def _open_ulog(path: Path) -> _Opened:
+    """The parsed ULog (pyulog), or a one-line error naming why the file is not a usable one."""
     try:
         from pyulog import ULog
     except ImportError as e:  # pragma: no cover - depends on the environment
         raise ImportError("reading PX4 ULog files needs pyulog: pip install 'tailsitter_opt[ulog]'") from e
     if not path.is_file():
         raise FileNotFoundError(f"ULog file not found: {path}")
-    return ULog(str(path))
+    size = path.stat().st_size
+    _check_header(path, size)
+    with path.open("rb") as raw:
+        fh = _ShortReadFile(raw)
+        try:
+            with warnings.catch_warnings(), contextlib.redirect_stdout(io.StringIO()):
+                warnings.simplefilter("ignore")
+                ulog = ULog(fh, message_name_filter_list=list(TOPICS))
+        except Exception as e:   # pyulog raises many kinds on damaged files; name the cause in one line
+            first = (str(e).strip().splitlines() or [""])[0][:120]
+            at = f" (data not valid ULog from about byte {fh.short_read_at} of {size})" \
+                if fh.short_read_at is not None else ""
+            raise ValueError(f"{path}: damaged ULog, the reader stopped with {type(e).__name__}: "
+                             f"{first}{at}") from None
+    opened = _Opened(ulog, size, fh.short_read_at, bool(getattr(ulog, "file_corruption", False)))
+    if opened.truncated_at is not None and ulog.data_list:
+        warnings.warn(f"{path}: ULog truncated (the file ends inside a message at byte {opened.truncated_at}); "
+                      f"read up to there", UserWarning, stacklevel=4)
+    if not ulog.data_list:
+        why = (f"cut short at byte {opened.truncated_at} of {size}" if opened.truncated_at is not None
+               else "it holds only its header and definitions")
+        raise ValueError(f"{path}: ULog without logged data ({why})")
+    return opened
 
 
 # ============================================================================ stage 1: topics
@@ -270,9 +367,10 @@ def _times(d):
 class _Reader:
     """Field access on one ULog with errors that name the file, topic and field."""
 
-    def __init__(self, ulog, path: Path):
+    def __init__(self, ulog, path: Path, truncated_at=None):
         self.ulog, self.path = ulog, path
         self.params = dict(getattr(ulog, "initial_parameters", {}) or {})
+        self.truncated_at = truncated_at
 
     def topic(self, name, multi=0):
         return _topic(self.ulog, name, multi)
@@ -283,7 +381,8 @@ class _Reader:
             if d is not None:
                 return d
         alt = " or ".join(f"'{n}'" for n in names)
-        raise ValueError(f"{self.path}: ULog has no topic {alt} (needed for the flight log)")
+        cut = f"; the file is cut short at byte {self.truncated_at}" if self.truncated_at is not None else ""
+        raise ValueError(f"{self.path}: ULog has no topic {alt} (needed for the flight log){cut}")
 
     def col(self, d, name, what):
         if name not in d.data:
@@ -363,17 +462,24 @@ def _esc_index(es, motor):
 
 
 def _rotor_speed(r: _Reader, motor_map):
-    es = r.need("esc_status")
+    """Rotor speeds from ``esc_status`` rpm, or an *unavailable* signal (never filled in)."""
+    cols = tuple(f"sigma_{i + 1}" for i in range(len(motor_map)))
+    es = r.topic("esc_status")
+    if es is None:
+        return Signal("rotor_speed", cols, None, (), status="unavailable", required=False,
+                      note="no esc_status topic (no rotor-speed telemetry): not measured, not filled in")
     slots = [_esc_index(es, m) for m in motor_map]
     fields = tuple(f"esc[{k}].esc_rpm" for k in slots)
     rpm = np.column_stack([r.col(es, f, f"rotor speed of rotor {i + 1}, PX4 motor {m}")
                            for i, (f, m) in enumerate(zip(fields, motor_map))])
-    cols = tuple(f"sigma_{i + 1}" for i in range(len(motor_map)))
+    if not np.any(rpm):
+        return Signal("rotor_speed", cols, es.name, fields, _times(es), None, status="unavailable", required=False,
+                      note="esc_status reports 0 rpm throughout (ESCs without telemetry): not measured")
     return _signal("rotor_speed", cols, es, fields, _times(es), np.abs(rpm) * 2 * math.pi / 60,
                    note="|rpm| * 2 pi / 60")
 
 
-def _commands(r: _Reader, motor_map, pwm_range):
+def _commands(r: _Reader, motor_map, opts: ULogOptions):
     cols = tuple(f"pwm_{i + 1}" for i in range(len(motor_map)))
     am = r.topic("actuator_motors")
     if am is not None:
@@ -382,12 +488,25 @@ def _commands(r: _Reader, motor_map, pwm_range):
         return _signal("motor_commands", cols, am, fields, _times(am), np.clip(np.nan_to_num(c, nan=0.0), 0, 1),
                        held=True, state=False, note="normalised 0..1 (NaN: stopped -> 0)")
     ao = r.need("actuator_motors", "actuator_outputs")
-    lo, hi = pwm_range
-    fields = tuple(f"output[{m}]" for m in motor_map)
-    c = np.column_stack([r.col(ao, f, f"PWM [us] of rotor {i + 1}") for i, f in enumerate(fields)])
-    duty = np.clip((np.nan_to_num(c, nan=lo) - lo) / (hi - lo), 0, 1)
-    return _signal("motor_commands", cols, ao, fields, _times(ao), duty, held=True, state=False,
-                   status="mapped", note=f"PWM {lo:g}..{hi:g} us -> 0..1")
+    outputs, how = tuple(motor_map), "motor_map given"
+    if opts.motor_map is None:
+        found, how = px4.motor_outputs(r.params, len(motor_map))
+        outputs = found or outputs
+    fields = tuple(f"output[{m}]" for m in outputs)
+    duty, ranges = [], []
+    for i, f in enumerate(fields):
+        c = r.col(ao, f, f"PWM [us] of rotor {i + 1}")
+        if opts.pwm_range is not None:
+            lo, hi, src = *opts.pwm_range, "pwm_range given"
+        else:
+            lo, hi, src = px4.pwm_limits(r.params, outputs[i])
+        duty.append(np.clip((np.nan_to_num(c, nan=lo) - lo) / (hi - lo), 0, 1))
+        ranges.append(f"{lo:g}..{hi:g} us ({src})")
+    same = len(set(ranges)) == 1
+    note = (f"PWM {ranges[0]} -> 0..1" if same else "PWM -> 0..1: " + "; ".join(
+        f"rotor {i + 1} {rg}" for i, rg in enumerate(ranges))) + f"; {how}"
+    return _signal("motor_commands", cols, ao, fields, _times(ao), np.column_stack(duty), held=True, state=False,
+                   status="mapped", note=note)
 
 
 def _optional(r: _Reader):
@@ -400,6 +519,9 @@ def _optional(r: _Reader):
         if "current_a" in bs.data:
             out.append(_signal("battery_current", ("battery_current",), bs, ("current_a",), _times(bs),
                                r.col(bs, "current_a", "battery current"), state=False, required=False))
+    air = _airspeed(r)
+    if air is not None:
+        out.append(air)
     wd = r.topic("wind") or r.topic("wind_estimate")
     if wd is not None:
         f = ("windspeed_north", "windspeed_east")
@@ -408,6 +530,30 @@ def _optional(r: _Reader):
                            np.column_stack([v, np.zeros(len(v))]), state=False, required=False,
                            note="wind_d = 0 (PX4 estimates horizontal wind only)"))
     return out
+
+
+def _airspeed(r: _Reader):
+    """True airspeed [m/s]: ``airspeed_validated`` (PX4's checked value), else the raw ``airspeed``;
+    the raw sensor when the validated topic is sparse (< 5 Hz) and the raw one is not."""
+    cand = []
+    for name in ("airspeed_validated", "airspeed"):
+        d = r.topic(name)
+        if d is not None and "true_airspeed_m_s" in d.data and d.data["timestamp"].size >= 2:
+            t = _times(d)
+            cand.append((name, d, t, 1.0 / max(np.median(np.diff(np.sort(t))), 1e-9)))
+    if not cand:
+        return None
+    name, d, t, rate = cand[0]
+    note = ""
+    if rate < 5 and len(cand) > 1 and cand[1][3] >= 5:
+        note = f"airspeed_validated only {rate:.2g} Hz: the raw airspeed sensor is used"
+        name, d, t, rate = cand[1]
+    v = np.asarray(d.data["true_airspeed_m_s"], float)
+    ok = np.isfinite(v)
+    if ok.sum() < 2:
+        return None
+    return _signal("airspeed", ("airspeed",), d, ("true_airspeed_m_s",), t[ok], v[ok], state=False, required=False,
+                   note=note or "true airspeed")
 
 
 # ============================================================================ stage 3: rows
@@ -452,7 +598,17 @@ def _grid(signals, opts: ULogOptions, path: Path) -> _Grid:
                       ": their rows in between are interpolated, not measured, so their noise is correlated "
                       "from row to row (the diagnosis' noise floor assumes independent rows); "
                       "prefer rate <= the slowest state topic's", stacklevel=4)
-    return _Grid(np.arange(t0, t1, 1.0 / rate), float(rate), rates)
+    t = np.arange(t0, t1, 1.0 / rate)
+    keep = np.ones(t.size, bool)
+    for s in req:               # rows inside a required topic's gap would be made up: dropped (a gap in the log)
+        d = np.diff(s.t)
+        pos = d[d > 0]
+        if pos.size:
+            for i in np.flatnonzero(d > _GAP_FACTOR * np.median(pos)):
+                keep &= ~((t > s.t[i]) & (t < s.t[i + 1]))
+    if keep.sum() < 2:
+        raise ValueError(f"{path}: no rows left outside the gaps of the required topics")
+    return _Grid(t[keep], float(rate), rates)
 
 
 def _held_mean(ts, v, t, dt):
@@ -484,29 +640,62 @@ def _resample(signals, g: _Grid) -> dict:
 
 
 # ============================================================================ the entry points
-def _rotor_map(r: _Reader, opts: ULogOptions) -> tuple:
+def _rotor_map(r: _Reader, opts: ULogOptions):
+    """PX4 motor index of each rotor, and where the rotor count came from."""
     if opts.motor_map is not None:
-        return opts.motor_map
+        return opts.motor_map, None
     if opts.n_rotors_vehicle is not None:
-        return tuple(range(opts.n_rotors_vehicle))
-    n = int(r.params.get("CA_ROTOR_COUNT") or 0)
+        return tuple(range(opts.n_rotors_vehicle)), None
+    n, src = int(r.params.get("CA_ROTOR_COUNT") or 0), "CA_ROTOR_COUNT"
     es = r.topic("esc_status")
     if not n and es is not None and "esc_count" in es.data and es.data["esc_count"].size:
-        n = int(np.median(es.data["esc_count"]))
+        n, src = int(np.median(es.data["esc_count"])), "esc_status.esc_count"
     am = r.topic("actuator_motors")
     if not n and am is not None:      # PX4 logs NaN for the motors the airframe does not have
         n = sum(1 for k in range(16) if f"control[{k}]" in am.data and np.any(np.isfinite(am.data[f"control[{k}]"])))
+        src = "actuator_motors (motors not NaN)"
     if not n:
         raise ValueError(f"{r.path}: cannot tell the number of rotors (no CA_ROTOR_COUNT parameter, no ESC "
-                         f"count, no actuator_motors); pass motor_map= or vehicle=")
-    return tuple(range(n))
+                         f"count, no actuator_motors); pass motor_map= or vehicle= (CLI: --vehicle)")
+    return tuple(range(n)), f"{n} rotors from {src}"
+
+
+def _notes(op: _Opened, af_note, signals, mmap_note) -> tuple:
+    notes = [n for n in (af_note, mmap_note) if n]
+    if op.truncated_at is not None:
+        notes.append(f"ULog truncated: the file ends inside a message at byte {op.truncated_at} of {op.size}; "
+                     f"read up to there")
+    if op.corrupt:
+        notes.append("ULog has corrupt stretches; the reader skipped them")
+    if any(s.name == "rotor_speed" and s.status == "unavailable" for s in signals):
+        notes.append("rotor speeds not measured: columns sigma_i absent, listed as unavailable in the sidecar")
+    return tuple(notes)
 
 
 def import_ulog(path, rate: float | None = None, frame: str = "multicopter", motor_map=None,
-                pwm_range=(1000.0, 2000.0), t_start=None, t_end=None, vehicle=None) -> ULogImport:
+                pwm_range=None, t_start=None, t_end=None, vehicle=None, airframe=None) -> ULogImport:
     """Convert a PX4 ULog file into a flight log, with a report of what was found.
 
-    Parameters are those of :func:`read_ulog`.
+    See :func:`read_ulog` for the details of the conversion.
+
+    Parameters
+    ----------
+    path : str or Path
+        A ``.ulg`` file.
+    rate : float, optional
+        Row rate [Hz]; default: the slowest state topic's.
+    frame : {"multicopter", "fixed_wing"}
+        The log's body frame (see the module docstring).
+    motor_map : sequence of int, optional
+        PX4 motor index of rotors 1..n.
+    pwm_range : (float, float), optional
+        PWM [us] mapped to duty 0..1 (``actuator_outputs`` only); default: the log's parameters.
+    t_start, t_end : float, optional
+        Time window [s] in log time.
+    vehicle : Vehicle, optional
+        Gives the rotor count when ``motor_map`` is not given.
+    airframe : {None, "tailsitter"}
+        ``"tailsitter"``: import a log of another airframe anyway (stated).
 
     Returns
     -------
@@ -514,25 +703,30 @@ def import_ulog(path, rate: float | None = None, frame: str = "multicopter", mot
         ``.log`` the :class:`~tailsitter_opt.io.flightlog.FlightLog`, ``.report`` the
         :class:`ImportReport` (per signal: topic, fields, rate, gaps, status).
     """
-    opts = _options(rate, frame, motor_map, pwm_range, t_start, t_end, vehicle)
+    opts = _options(rate, frame, motor_map, pwm_range, t_start, t_end, vehicle, airframe)
     path = Path(path)
-    r = _Reader(_open_ulog(path), path)
-    mmap = _rotor_map(r, opts)
+    op = _open_ulog(path)
+    r = _Reader(op.ulog, path, op.truncated_at)
+    af = px4.airframe_of(r.params)
+    af_note = px4.check_airframe(af, path, opts.airframe)
+    mmap, mmap_note = _rotor_map(r, opts)
     signals = [*_position_velocity(r), *_attitude_rates(r, opts.frame), _rotor_speed(r, mmap),
-               _commands(r, mmap, opts.pwm_range), *_optional(r)]
+               _commands(r, mmap, opts), *_optional(r)]
     g = _grid(signals, opts, path)
     cols = _resample(signals, g)
-    gaps = validate(g.t, cols, source=str(path))
+    unavailable = [c for s in signals if s.status == "unavailable" for c in s.columns]
+    gaps = validate(g.t, cols, source=str(path), unavailable=unavailable)
     report = ImportReport(str(path), tuple(SignalReport.of(s) for s in signals), g.rate,
-                          (float(g.t[0]), float(g.t[-1])), len(mmap), mmap, opts.frame)
+                          (float(g.t[0]), float(g.t[-1])), len(mmap), mmap, opts.frame,
+                          _notes(op, af_note, signals, mmap_note), af.to_dict())
     meta = {"source": f"PX4 ULog {path.name}", "frame": opts.frame, "motor_map": list(mmap),
             "log_time_offset_s": float(g.t[0]), "rate_hz": g.rate, "topic_rates_hz": g.topic_rates,
-            "import": report.to_dict()}
+            "airframe": af.to_dict(), "unavailable": unavailable, "import": report.to_dict()}
     return ULogImport(FlightLog(g.t - g.t[0], cols, meta, gaps, str(path)), report)
 
 
 def read_ulog(path, rate: float | None = None, frame: str = "multicopter", motor_map=None,
-              pwm_range=(1000.0, 2000.0), t_start=None, t_end=None, vehicle=None) -> FlightLog:
+              pwm_range=None, t_start=None, t_end=None, vehicle=None, airframe=None) -> FlightLog:
     """Convert a PX4 ULog file into a flight log (see the module docstring).
 
     Sample times are each topic's ``timestamp_sample`` where it has one (attitude, rates,
@@ -555,12 +749,16 @@ def read_ulog(path, rate: float | None = None, frame: str = "multicopter", motor
         The log's body frame (tail-sitter convention, see the module docstring).
     motor_map : sequence of int, optional
         PX4 motor index of rotors 1..n (default: identity over the rotor count).
-    pwm_range : (float, float)
-        PWM [us] mapped to duty 0..1 (``actuator_outputs`` only).
+    pwm_range : (float, float), optional
+        PWM [us] mapped to duty 0..1 (``actuator_outputs`` only); default: the log's own
+        ``PWM_MAIN_MINn/MAXn`` (or group / global) parameters, see :mod:`tailsitter_opt.io.px4`.
     t_start, t_end : float, optional
         Time window [s] in log time (ULog timestamps in seconds).
     vehicle : Vehicle, optional
         Gives the rotor count when ``motor_map`` is not given.
+    airframe : {None, "tailsitter"}
+        ``"tailsitter"``: import a log whose parameters say it is another airframe (stated in
+        the report); by default such a log is refused (see :mod:`tailsitter_opt.io.px4`).
 
     Returns
     -------
@@ -582,6 +780,8 @@ def read_ulog(path, rate: float | None = None, frame: str = "multicopter", motor
     FileNotFoundError
         No such file.
     ValueError
-        A required topic or field is missing (named), or the file is not a usable ULog.
+        One line naming the cause: a required topic or field is missing, the file is empty, not
+        a ULog (e.g. a CSV renamed ``.ulg``), damaged or cut short before any data, or the log is
+        of another airframe (unless ``airframe="tailsitter"``).
     """
-    return import_ulog(path, rate, frame, motor_map, pwm_range, t_start, t_end, vehicle).log
+    return import_ulog(path, rate, frame, motor_map, pwm_range, t_start, t_end, vehicle, airframe).log

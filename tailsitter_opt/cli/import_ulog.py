@@ -1,0 +1,71 @@
+"""``tailsitter-opt import-ulog``: convert a PX4 ULog to the flight-log format and say what was found."""
+from __future__ import annotations
+
+from tailsitter_opt.cli._common import OutputPlan
+
+
+def register_cli(sub):
+    ap = sub.add_parser("import-ulog", help="convert a PX4 ULog (.ulg) into a flight log (CSV + JSON sidecar)",
+                        description="Convert a PX4 ULog into the project's flight-log format and report, per "
+                                    "signal, the PX4 topic it came from, its rate, its gaps, and whether it was "
+                                    "measured, mapped through the log's parameters, or is unavailable.")
+    ap.add_argument("log", metavar="LOG.ulg", help="PX4 ULog file")
+    ap.add_argument("--out", metavar="FILE.csv", help="write the flight log here (and FILE.json beside it)")
+    ap.add_argument("--force", action="store_true", help="overwrite existing output files")
+    ap.add_argument("--json", action="store_true", help="print the import report as JSON on stdout")
+    ap.add_argument("--vehicle", metavar="FILE", help="vehicle TOML: gives the rotor count (default: built-in)")
+    ap.add_argument("--airframe", choices=["tailsitter"],
+                    help="import a log whose parameters say it is another airframe, as a tail-sitter")
+    ap.add_argument("--frame", choices=["multicopter", "fixed_wing"], default="multicopter",
+                    help="the log's body frame (PX4 tail-sitters log the multicopter frame; default)")
+    ap.add_argument("--rate", type=float, metavar="HZ", help="row rate [Hz] (default: the slowest state topic's)")
+    ap.add_argument("--motor-map", metavar="I,J,..", help="PX4 motor index of rotors 1..n (default: identity)")
+    ap.add_argument("--pwm-range", metavar="MIN:MAX",
+                    help="PWM range [us] of actuator_outputs (default: the log's PWM_MAIN_MIN/MAX parameters)")
+    ap.add_argument("--t-start", type=float, metavar="S", help="start of the window [s, log time]")
+    ap.add_argument("--t-end", type=float, metavar="S", help="end of the window [s, log time]")
+    ap.set_defaults(func=run)
+
+
+def _ints(text, flag):
+    from tailsitter_opt.cli import UsageError
+    try:
+        return [int(v) for v in text.split(",")]
+    except ValueError:
+        raise UsageError(f"{flag}: expected comma-separated integers, got {text!r}") from None
+
+
+def _range(text, flag):
+    from tailsitter_opt.cli import UsageError
+    try:
+        lo, hi = (float(v) for v in text.split(":"))
+    except ValueError:
+        raise UsageError(f"{flag}: expected MIN:MAX in microseconds, got {text!r}") from None
+    return lo, hi
+
+
+def run(args) -> int:
+    from tailsitter_opt.cli import emit_json
+    from tailsitter_opt.io.flightlog import write_log
+    from tailsitter_opt.io.ulog import import_ulog
+    from tailsitter_opt.model.vehicle import load_vehicle
+    plan = OutputPlan(force=args.force)
+    plan.input("LOG", args.log)
+    plan.file("--out", args.out, sidecars=(".json",), suffixes=(".csv",))
+    plan.check()
+    mm = _ints(args.motor_map, "--motor-map") if args.motor_map else None
+    pr = _range(args.pwm_range, "--pwm-range") if args.pwm_range else None
+    veh = load_vehicle(args.vehicle) if mm is None else None
+    res = import_ulog(args.log, rate=args.rate, frame=args.frame, motor_map=mm, pwm_range=pr,
+                      t_start=args.t_start, t_end=args.t_end, vehicle=veh, airframe=args.airframe)
+    with plan:
+        if args.out:
+            log = res.log
+            write_log(plan.tmp("--out"), log.t, log.columns, meta=log.meta)
+    if args.json:
+        emit_json({**res.to_dict(), "out": args.out})
+    else:
+        print(res.summary())
+        if args.out:
+            print(f"flight log: {args.out} (+ {plan.target('--out').with_suffix('.json').name})")
+    return 0
