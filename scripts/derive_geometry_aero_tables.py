@@ -4,7 +4,7 @@
 Writes data/aero/flying_wing_mh45.csv from data/geometry/zhang2017_reflexed.toml: the default
 vehicle's geometry with the reflexed MH 45 section (Hepperle; UIUC Airfoil Coordinates Database
 coordinates in data/airfoils/mh45.dat), NeuralFoil section polars (Sharpe & Hansman 2025), AeroBuildup
-at attached flow (AeroSandbox, Sharpe 2021), the strip / cross-flow model beyond (Sheldahl-table
+of the wing at attached flow (AeroSandbox, Sharpe 2021), the strip / cross-flow model beyond (Sheldahl-table
 corrections of tailsitter_opt.model.aero; Viterna & Corrigan 1982), parasitic drag by the component
 build-up of Raymer (2018) sec. 12.5.  Needs the 'geometry' extra (AeroSandbox).
 
@@ -38,8 +38,9 @@ def header(build, geom_rel: str) -> str:
         f"Full-attitude airframe table of {build.table.meta['geometry_name']}, built from {geom_rel}",
         "by scripts/derive_geometry_aero_tables.py (tailsitter_opt.model.airframe_build; do not edit by hand).",
         f"Section: {build.section.source}.",
-        "Attached flow (|alpha| <= 8..16 deg, beta <= 20..40 deg, cosine blend): AeroSandbox AeroBuildup of wing",
-        "  and fins (Sharpe 2021) + the bodies' build-up drag; beyond: strip / cross-flow model of",
+        "Attached flow (|alpha| <= 8..16 deg, beta <= 20..40 deg, cosine blend): AeroSandbox AeroBuildup of the",
+        "  wing (Sharpe 2021) + the build-up drag of fins and bodies; beyond, and fins and lateral coefficients",
+        "  everywhere: strip / cross-flow model of",
         "  tailsitter_opt.model.aero.build_flying_wing_table (Helmbold, Viterna & Corrigan 1982, cross-flow, fins).",
         f"Planform: S = {p['S_m2']:.4f} m^2, AR = {p['AR']:.3f}, MAC = {p['mac_m']:.3f} m, static margin "
         f"{p['static_margin']:.3f} MAC (quarter-MAC), Oswald e = {p['oswald_e']:.3f} (Raymer eq. 12.48).",

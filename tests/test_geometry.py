@@ -159,6 +159,25 @@ def test_reflexed_table_is_reproduced_from_its_geometry():
     assert b.planform["cd0_parasitic"] == pytest.approx(b.drag.cd0)
 
 
+def test_aerobuildup_forces_in_the_tables_axes():
+    """The attached-flow values are the paper's D and L (along / normal to the airspeed's projection
+    on the body x-z plane), not AeroSandbox's wind-axis drag: a pure drag D_w along the airspeed
+    appears as D_w cos(beta).  Checked against AeroSandbox's own wind-axis output."""
+    asb = pytest.importorskip("aerosandbox")
+    g = load_geometry(REFLEXED)
+    st = ab.AirframeSettings(airspeeds=(12.5,))
+    drag = ab.drag_buildup(g)
+    att = ab.aerobuildup_attached(g, drag, np.array([0.0, 5.0]), np.array([0.0, 30.0]), st)
+    plane = ab._asb_airplane(g, ab._asb_airfoil(g.wing.airfoil, g)[0])
+    r = asb.AeroBuildup(airplane=plane, op_point=asb.OperatingPoint(velocity=12.5, alpha=np.array([0.0, 5.0]),
+                                                                       beta=np.array([30.0, 30.0]))).run()
+    body = drag.cd0 * math.cos(math.radians(30))
+    cd_w, cy_w = np.asarray(r["CD"]), np.asarray(r["CY"])
+    s30, c30 = math.sin(math.radians(30)), math.cos(math.radians(30))
+    assert np.allclose(att["CD"][0, :, 1] - body, cd_w * c30 + cy_w * s30, atol=1e-9)
+    assert np.allclose(att["CL"][0, :, 1], r["CL"], atol=1e-9)      # lift: the same direction
+
+
 def test_reflexed_vehicle_trims_at_every_pitch():
     """zhang2017_reflexed: all 91 points of 0:90:1 trim (the symmetric default cannot at 0-1 deg), and
     with the build-up drag the minimum thrust is below the default vehicle's."""

@@ -28,11 +28,15 @@ Stages (each a function returning a small frozen dataclass):
 4. :func:`aerobuildup_attached` (``method.attached = "aerobuildup"``, the default; needs the
    ``geometry`` extra) -- AeroSandbox's AeroBuildup (Sharpe 2021, MIT thesis "AeroSandbox: a
    differentiable framework for aircraft design optimization"; NeuralFoil sections with
-   lifting-line corrections) on the wing and fins gives C_L, C_D, C_m at attached flow,
-   |alpha| <= 20 deg and beta <= 40 deg, plus the bodies' build-up drag; it is blended into the
-   strip table with a cosine taper: full weight for |alpha| <= 8 deg, none beyond 16 deg, full
-   weight for beta <= 20 deg, none beyond 40 deg.  The lateral coefficients (C_Y, C_l, C_n) stay
-   those of the strip model.  ``attached = "strip"`` uses the strip model everywhere (no
+   lifting-line corrections) on the wing gives C_L, C_D, C_m at attached flow, |alpha| <= 16 deg
+   and beta <= 40 deg, taken from its body-axis forces into the table's (D, L) (along / normal to
+   the airspeed's projection on the x-z plane, not wind axes), plus the build-up drag of fins and
+   bodies; it is blended into the strip table with a cosine taper: full weight for
+   |alpha| <= 8 deg, none beyond 16 deg, full weight for beta <= 20 deg, none beyond 40 deg.  The
+   fins stay the strip model's (normal force only: AeroBuildup's lifting-line fins would carry
+   leading-edge suction, a forward force worth up to 0.03 in C_D at 20 deg sideslip here, which
+   sharp-edged low-aspect-ratio fins do not develop; Polhamus 1966, NASA TN D-3767), and so do the
+   lateral coefficients (C_Y, C_l, C_n).  ``attached = "strip"`` uses the strip model everywhere (no
    AeroSandbox needed with Sheldahl data).
 
 Not modelled: rotor slipstream over the wing, wing dihedral and twist in the lateral
@@ -374,8 +378,9 @@ def _taper(x, lo, hi):
     return 0.5 * (1 + np.cos(math.pi * t))
 
 
-def _asb_airplane(geom: AirframeGeometry, wing_airfoil):
-    """AeroSandbox airplane of the wing and fins (asb geometry axes: x aft, y right, z up)."""
+def _asb_airplane(geom: AirframeGeometry, wing_airfoil, with_fins: bool = False):
+    """AeroSandbox airplane of the wing, and the fins if ``with_fins`` (asb geometry axes: x aft,
+    y right, z up)."""
     asb = require_aerosandbox()
     w = geom.wing
     half = 0.5 * w.span
@@ -386,7 +391,7 @@ def _asb_airplane(geom: AirframeGeometry, wing_airfoil):
         asb.WingXSec(xyz_le=[-w.x_le_at(half), half, -w.z + dz], chord=w.tip_chord,
                      twist=w.incidence_deg + w.twist_deg, airfoil=wing_airfoil)])
     wings = [wing]
-    for i, f in enumerate(geom.fins):
+    for i, f in enumerate(geom.fins if with_fins else ()):
         t = int(round(100 * f.thickness_ratio))
         af = asb.Airfoil(f"naca00{t:02d}")
         sweep_dx = 0.25 * (f.root_chord - f.tip_chord)   # unswept quarter-chord line
@@ -399,8 +404,8 @@ def _asb_airplane(geom: AirframeGeometry, wing_airfoil):
 
 def aerobuildup_attached(geom: AirframeGeometry, drag: DragBuildup, alpha_deg, beta_deg,
                          settings: AirframeSettings = AirframeSettings(), progress=None) -> dict:
-    """C_L, C_D, C_m of the wing and fins by AeroBuildup (+ the bodies' build-up drag) on the table
-    grid where the attached weight is non-zero; NaN elsewhere.  Stage 4."""
+    """C_L, C_D, C_m of the wing by AeroBuildup (+ the build-up drag of fins and bodies) on the
+    table grid where the attached weight is non-zero; NaN elsewhere.  Stage 4."""
     asb = require_aerosandbox()
     spec = geom.wing.airfoil
     if spec.lower().startswith("sheldahl:"):
@@ -412,12 +417,18 @@ def aerobuildup_attached(geom: AirframeGeometry, drag: DragBuildup, alpha_deg, b
     A, B = np.meshgrid(np.asarray(alpha_deg, float), np.asarray(beta_deg, float), indexing="ij")
     use = (np.abs(A) < settings.alpha_blend_deg[1]) & (B < settings.beta_blend_deg[1])
     out = {k: np.full((V.size,) + A.shape, np.nan) for k in ("CL", "CD", "Cm")}
-    body_cd = drag.without("fin") / geom.reference_area
+    body_cd = drag.cd0                      # fins, pods, booms, extra items: the build-up
+    a, b = np.radians(A[use]), np.radians(B[use])
     for iv, v in enumerate(V):
         op = asb.OperatingPoint(velocity=float(v), alpha=A[use], beta=B[use])
         r = asb.AeroBuildup(airplane=plane, op_point=op).run()
-        out["CL"][iv][use] = np.asarray(r["CL"], float)
-        out["CD"][iv][use] = np.asarray(r["CD"], float) + body_cd * np.cos(np.radians(B[use]))
+        # body-axis forces (asb body axes = ours: x nose, y right, z belly) -> the paper's (D, L),
+        # which lie along / normal to the airspeed's projection on the x-z plane (not wind axes)
+        qS = op.dynamic_pressure() * plane.s_ref
+        cx = np.asarray(r["F_b"][0], float) / qS
+        cz = np.asarray(r["F_b"][2], float) / qS
+        out["CL"][iv][use] = cx * np.sin(a) - cz * np.cos(a)
+        out["CD"][iv][use] = -(cx * np.cos(a) + cz * np.sin(a)) + body_cd * np.cos(b)
         out["Cm"][iv][use] = np.asarray(r["Cm"], float)
         if progress is not None:
             progress(iv + 1, V.size)
