@@ -11,15 +11,14 @@ from __future__ import annotations
 
 import importlib
 
-from tailsitter_opt.model import attitude, effects
-from tailsitter_opt.model.dynamics import Model
-from tailsitter_opt.model.effects import Effect, EffectTerms, HForce, Parameter
-from tailsitter_opt.model.vehicle import Vehicle, load_vehicle
-
 __version__ = "0.1.0"
 
-# Capabilities built on the model, imported on first use (keeps `import tailsitter_opt` fast).
+# Every public name is imported on first use: `import tailsitter_opt` loads neither numpy nor
+# CasADi, and a command imports only what it uses.
 _LAZY = {
+    "Model": "model.dynamics", "Vehicle": "model.vehicle", "load_vehicle": "model.vehicle",
+    "Effect": "model.effects", "EffectTerms": "model.effects", "HForce": "model.effects",
+    "Parameter": "model.effects",
     "trim": "analysis.trim", "trim_curve": "analysis.trim", "TrimPoint": "analysis.trim",
     "TrimCurve": "analysis.trim",
     "linearize": "analysis.linear", "as_iosystem": "analysis.linear", "modal_analysis": "analysis.linear",
@@ -35,12 +34,19 @@ _LAZY = {
     "PropellerBuild": "analysis.builds", "load_geometry": "model.geometry",
 }
 
-__all__ = ["Model", "Vehicle", "load_vehicle", "attitude", "effects", "Effect", "EffectTerms",
-           "HForce", "Parameter", *_LAZY]
+_LAZY_MODULES = {"attitude": "model.attitude", "effects": "model.effects"}
+
+__all__ = ["attitude", "effects", *_LAZY]
 
 
 def __getattr__(name):
+    if name in _LAZY_MODULES:
+        return importlib.import_module(f"{__name__}.{_LAZY_MODULES[name]}")
     mod = _LAZY.get(name)
     if mod is None:
         raise AttributeError(f"module 'tailsitter_opt' has no attribute {name!r}")
     return getattr(importlib.import_module(f"{__name__}.{mod}"), name)
+
+
+def __dir__():
+    return sorted(set(globals()) | set(__all__))

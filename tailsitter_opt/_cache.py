@@ -25,7 +25,7 @@ from collections.abc import Callable, Iterator
 from pathlib import Path
 
 __all__ = ["ENV_VAR", "cache_root", "atomic_path", "atomic_write_bytes", "Artefact", "get_or_build",
-           "cached_function", "function_key"]
+           "cached_function", "cached_functions", "function_key", "content_digest", "prune"]
 
 #: environment variable naming the cache folder
 ENV_VAR = "TAILSITTER_OPT_CACHE"
@@ -187,6 +187,44 @@ def get_or_build(folder: Path, name: str, build: Callable[[Path], None]) -> Path
 
 # ---------------------------------------------------------------- serialized casadi.Functions
 
+def content_digest(o) -> str:
+    """SHA-256 of a canonical form of ``o`` (dicts, sequences, numpy arrays, numbers, strings,
+    dataclasses, bytes); numbers by their exact binary value."""
+    h = hashlib.sha256()
+    _feed(h, o)
+    return h.hexdigest()
+
+
+def _feed(h, o) -> None:
+    import dataclasses
+
+    import numpy as np
+    if isinstance(o, dict):
+        h.update(b"{")
+        for k in sorted(o, key=repr):
+            _feed(h, k)
+            _feed(h, o[k])
+        h.update(b"}")
+    elif isinstance(o, (list, tuple)):
+        h.update(b"[")
+        for v in o:
+            _feed(h, v)
+        h.update(b"]")
+    elif isinstance(o, np.ndarray):
+        a = np.ascontiguousarray(o)
+        h.update(f"nd{a.dtype.str}{a.shape}".encode() + a.tobytes())
+    elif isinstance(o, (bytes, bytearray)):
+        h.update(b"b%d:" % len(o) + bytes(o))
+    elif isinstance(o, float):
+        h.update(b"f" + np.float64(o).tobytes())
+    elif dataclasses.is_dataclass(o) and not isinstance(o, type):
+        h.update(type(o).__qualname__.encode())
+        _feed(h, {f.name: getattr(o, f.name) for f in dataclasses.fields(o)})
+    else:
+        r = repr(o).encode()
+        h.update(b"r%d:" % len(r) + r)
+
+
 def function_key(*parts) -> str:
     """A short hex key for a cached Function: the package and CasADi versions plus ``parts``
     (e.g. the vehicle file's content, the effects' reprs, the settings)."""
@@ -194,19 +232,28 @@ def function_key(*parts) -> str:
 
     import casadi as ca
     version = getattr(sys.modules.get("tailsitter_opt"), "__version__", "unknown")
-    h = hashlib.sha256()
-    for part in (version, ca.__version__, *parts):
-        b = part if isinstance(part, bytes) else repr(part).encode()
-        h.update(len(b).to_bytes(8, "little") + b)
-    return h.hexdigest()[:24]
+    return content_digest([version, ca.__version__, *parts])[:24]
 
 
-def cached_function(name: str, key: str, build: Callable[[], object]):
-    """The ``casadi.Function`` stored under ``name``/``key`` in the cache (serialized form), or
-    ``build()`` stored there first.  A damaged or unreadable file is rebuilt.
+#: serialized Functions kept per name (oldest dropped first): about 1 MB each for the model
+MAX_ENTRIES = 32
 
-    Falls back to ``build()`` alone if the cache folder is unusable only when
-    ``TAILSITTER_OPT_CACHE`` is not set (an explicitly given bad folder is an error).
+
+def prune(folder: Path, pattern: str, keep: int) -> None:
+    """Drop all but the ``keep`` most recently written artefacts matching ``pattern``."""
+    files = sorted(Path(folder).glob(pattern), key=lambda q: q.stat().st_mtime, reverse=True)
+    for f in files[keep:]:
+        Artefact(f.parent, f.name).discard()
+
+
+def cached_functions(name: str, key: str, build: Callable[[], dict]) -> tuple[dict, bool]:
+    """The ``casadi.Function`` objects stored under ``name``/``key`` in the cache (serialized form), or
+    ``build()`` (a dict name -> Function) stored there first.
+
+    Returns ``(functions, loaded)``: ``loaded`` is True when they came from the disk cache.  A
+    damaged file is rebuilt (size and SHA-256 checked first); a file this CasADi cannot read is
+    replaced.  Without ``TAILSITTER_OPT_CACHE`` set, an unusable default folder means no cache
+    (``build()`` alone); an explicitly given unusable folder is an error naming the variable.
     """
     import casadi as ca
     try:
@@ -214,19 +261,25 @@ def cached_function(name: str, key: str, build: Callable[[], object]):
     except ValueError:
         if os.environ.get(ENV_VAR):
             raise
-        return build()
+        return build(), False
     built = {}
 
     def _write(tmp: Path) -> None:
-        fun = build()
-        built["f"] = fun
-        tmp.write_text(fun.serialize())
+        built.update(build())
+        tmp.write_text(json.dumps({k: f.serialize() for k, f in built.items()}))
 
-    path = get_or_build(folder, f"{name}_{key}.casadi", _write)
-    if "f" in built:
-        return built["f"]
+    path = get_or_build(folder, f"{name}_{key}.casadi.json", _write)
+    if built:
+        prune(folder, f"{name}_*.casadi.json", keep=MAX_ENTRIES)
+        return built, False
     try:
-        return ca.Function.deserialize(path.read_text())
-    except (RuntimeError, OSError, UnicodeDecodeError):  # verified but unreadable (other CasADi build)
+        stored = json.loads(path.read_text())
+        return {k: ca.Function.deserialize(v) for k, v in stored.items()}, True
+    except (RuntimeError, OSError, ValueError, AttributeError):  # verified but unreadable here
         Artefact(folder, path.name).discard()
-        return build()
+        return build(), False
+
+
+def cached_function(name: str, key: str, build: Callable[[], object]):
+    """One ``casadi.Function`` through :func:`cached_functions`."""
+    return cached_functions(name, key, lambda: {"f": build()})[0]["f"]

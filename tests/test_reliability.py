@@ -583,14 +583,13 @@ def test_cli_argument_property_clean_error_or_accepted(tmp_path, monkeypatch, ca
     """Every generated command line ends in exit 2 with one line on stderr, or reaches the work
     (the capabilities are replaced by stand-ins); no file the user has is changed."""
     import tailsitter_opt.analysis.trim as trim_mod
-    import tailsitter_opt.cli.diagnose as cdiag
-    import tailsitter_opt.cli.simulate as csim
-    import tailsitter_opt.cli.trim as ctrim
+    import tailsitter_opt.diagnosis.pipeline as pipe
     import tailsitter_opt.model.dynamics as dyn
+    import tailsitter_opt.sim.simulator as simmod
     import tailsitter_opt.transition as tmod
     from tailsitter_opt.cli import main
-    for mod, name in ((ctrim, "trim_curve"), (trim_mod, "trim_curve"), (csim, "simulate"),
-                      (tmod, "optimize_transition"), (cdiag, "diagnose"), (dyn, "Model")):
+    for mod, name in ((trim_mod, "trim_curve"), (simmod, "simulate"), (tmod, "optimize_transition"),
+                      (pipe, "diagnose"), (dyn, "Model")):
         monkeypatch.setattr(mod, name, _reached)
     import tailsitter_opt.diagnosis.bench as bench
     monkeypatch.setattr(bench, "diagnose_bench", _reached)
@@ -626,3 +625,90 @@ def test_cli_argument_property_clean_error_or_accepted(tmp_path, monkeypatch, ca
     seen = set()
     run()
     assert {"reached", 2} <= seen  # both kinds of outcome were generated
+
+
+# ------------------------------------------------------------------ serialized model Functions (issue 13)
+
+MODEL_SCRIPT = textwrap.dedent("""
+    import json, sys
+    import numpy as np
+    import tailsitter_opt as tso
+    if len(sys.argv) > 2:
+        tso.__version__ = sys.argv[2]
+    veh = tso.load_vehicle(sys.argv[1] if sys.argv[1] != "-" else None)
+    m = tso.Model(veh)
+    rng = np.random.default_rng(3)
+    out = []
+    for _ in range(3):
+        x = m.make_state(velocity=rng.normal(0, 5, 3), omega=rng.normal(0, 1, 3), rotor_speed=600 + 50 * rng.random())
+        u, w = rng.random(m.nu), rng.normal(0, 2, 3)
+        vals = [m.xdot(x, u, w)] + list(m.eval_breakdown(x, u, w).values()) + \\
+               [np.atleast_1d(v) for v in m.eval_outputs(x, u, w).values()]
+        out.append(np.concatenate([np.ravel(v) for v in vals]).tolist())
+    import casadi as ca
+    e = ca.Function("e", [m.sym.x, m.sym.u, m.sym.w, m.sym.p], [m.expr("m_aero"), m.expr("R")])
+    out.append(np.concatenate([np.ravel(np.asarray(v)) for v in e(x, u, w, m.p0)]).tolist())
+    print(json.dumps({"from_cache": m.from_cache, "values": out}))
+""")
+
+
+def _model_run(cache, vehicle="-", version=None):
+    env = dict(os.environ, TAILSITTER_OPT_CACHE=str(cache), OPENBLAS_NUM_THREADS="1",
+               PYTHONPATH=str(ROOT) + os.pathsep + os.environ.get("PYTHONPATH", ""))
+    args = [sys.executable, "-c", MODEL_SCRIPT, str(vehicle)] + ([version] if version else [])
+    r = subprocess.run(args, capture_output=True, text=True, env=env, timeout=300)
+    assert r.returncode == 0, r.stderr
+    return json.loads(r.stdout)
+
+
+def _model_files(cache):
+    return sorted((cache / "functions").glob("model_*.casadi.json"))
+
+
+def test_cached_model_functions_in_a_new_process_equal_a_fresh_build(tmp_path):
+    cache = tmp_path / "cache"
+    fresh = _model_run(cache)
+    assert fresh["from_cache"] is False and len(_model_files(cache)) == 1
+    loaded = _model_run(cache)
+    assert loaded["from_cache"] is True
+    assert loaded["values"] == fresh["values"]  # bit for bit: the same instructions
+    # a damaged file is rebuilt, never used
+    f = _model_files(cache)[0]
+    f.write_bytes(f.read_bytes()[:1000])
+    again = _model_run(cache)
+    assert again["from_cache"] is False and again["values"] == fresh["values"]
+    assert _model_run(cache)["from_cache"] is True
+
+
+def test_model_cache_of_another_vehicle_table_or_version_is_not_used(tmp_path):
+    cache = tmp_path / "cache"
+    base = _model_run(cache)
+    heavier = tmp_path / "heavier.toml"
+    heavier.write_text(VEHICLE.read_text().replace("value = 1.50, unit = \"kg\"", "value = 1.60, unit = \"kg\""))
+    other = _model_run(cache, heavier)
+    assert other["from_cache"] is False and other["values"] != base["values"]
+    # same numbers, another propeller table file with one coefficient changed
+    table = (ROOT / "data" / "propellers" / "apc_9.5x4.5.csv").read_text().splitlines()
+    i = next(k for k, ln in enumerate(table) if ln and ln[0].isdigit())
+    cells = table[i].split(",")
+    cells[-1] = repr(float(cells[-1]) * 1.01)
+    table[i] = ",".join(cells)
+    (tmp_path / "prop.csv").write_text("\n".join(table) + "\n")
+    tabled = tmp_path / "tabled.toml"
+    tabled.write_text(VEHICLE.read_text().replace('value = "apc_9.5x4.5"', 'value = "prop.csv"'))
+    assert _model_run(cache, tabled)["from_cache"] is False
+    assert _model_run(cache, version="99.0")["from_cache"] is False
+    assert len(_model_files(cache)) == 4
+    assert _model_run(cache)["from_cache"] is True
+
+
+def test_function_cache_keeps_a_bounded_number_of_entries(tmp_path, monkeypatch):
+    import casadi as ca
+    monkeypatch.setenv("TAILSITTER_OPT_CACHE", str(tmp_path))
+    monkeypatch.setattr(_cache, "MAX_ENTRIES", 3)
+    x = ca.SX.sym("x")
+    for k in range(5):
+        f = _cache.cached_function("demo", f"key{k}", lambda k=k: ca.Function("f", [x], [x + k]))
+        assert float(f(1.0)) == 1.0 + k
+    assert len(list((tmp_path / "functions").glob("demo_*.casadi.json"))) == 3
+    assert float(_cache.cached_function("demo", "key4", lambda: None)(1.0)) == 5.0  # loaded, not rebuilt

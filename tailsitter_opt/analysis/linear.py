@@ -60,7 +60,7 @@ from tailsitter_opt._backend import BoundedCache, to_jsonable
 from tailsitter_opt.analysis.trim import TrimCurve, TrimPoint
 from tailsitter_opt.model.dynamics import as_model
 
-__all__ = ["linearize", "as_iosystem", "modal_analysis", "ModalAnalysis", "LinearSettings",
+__all__ = ["linearize", "LinearModel", "as_iosystem", "modal_analysis", "ModalAnalysis", "LinearSettings",
            "attitude_error_maps", "error_state_names", "eigenvalues_along_curve"]
 
 _LIN_CACHE = BoundedCache(8)
@@ -414,25 +414,56 @@ def _residualise_rotors(lin: _Lin) -> _Lin:
                 states=[lin.states[k] for k in o], inputs=lin.inputs, extra_outputs=lin.extra_outputs)
 
 
-def _statespace(model, tp, lin: _Lin, settings: LinearSettings):
-    import control
+@dataclass(frozen=True)
+class LinearModel:
+    """``dx/dt = A x + B u``, ``y = C x + D u`` with named signals, held without python-control
+    (what :func:`linearize` returns with ``statespace=False``; :meth:`to_statespace` converts).
+
+    Parameters
+    ----------
+    A, B, C, D : ndarray
+        State, input, output and feed-through matrices (SI units of the labelled signals).
+    state_labels, input_labels, output_labels : list of str
+        Signal names, as :func:`linearize` documents them.
+    name : str
+        System name.
+    """
+    A: np.ndarray
+    B: np.ndarray
+    C: np.ndarray
+    D: np.ndarray
+    state_labels: list
+    input_labels: list
+    output_labels: list
+    name: str
+
+    def to_statespace(self):
+        """The same model as a ``control.StateSpace``."""
+        import control
+        return control.ss(self.A, self.B, self.C, self.D, states=list(self.state_labels),
+                          inputs=list(self.input_labels), outputs=list(self.output_labels), name=self.name)
+
+
+def _plain(model, tp, lin: _Lin, settings: LinearSettings) -> LinearModel:
     B, D, inputs = lin.B, lin.D, list(lin.inputs)
     if settings.wind_inputs:
         B, D = np.hstack([B, lin.Bw]), np.hstack([D, lin.Dw])
         inputs += list(model.disturbance_names)
     nm = settings.name or f"tailsitter_{settings.subset}_pitch{tp.pitch_deg:g}"
-    return control.ss(lin.A, B, lin.C, D, states=list(lin.states), inputs=inputs, outputs=lin.outputs, name=nm)
+    return LinearModel(lin.A, B, lin.C, D, list(lin.states), inputs, list(lin.outputs), nm)
 
 
-def _assemble(model, tp, mats, settings: LinearSettings):
+def _assemble(model, tp, mats, settings: LinearSettings, statespace: bool = True):
     lin = _subset(model, tp, _full(model, mats), settings)
     if not settings.motor_states:
         lin = _residualise_rotors(lin)
-    return _statespace(model, tp, lin, settings)
+    plain = _plain(model, tp, lin, settings)
+    return plain.to_statespace() if statespace else plain
 
 
 def linearize(vehicle, trim_point, *, subset: str = "full", motor_states: bool = True,
-              position: bool = True, wind_inputs: bool = False, name: str | None = None):
+              position: bool = True, wind_inputs: bool = False, name: str | None = None,
+              statespace: bool = True):
     """Linear model about a trim point, from the model's exact Jacobians.
 
     Parameters
@@ -452,10 +483,13 @@ def linearize(vehicle, trim_point, *, subset: str = "full", motor_states: bool =
         Append the wind NED [m/s] as inputs ``wind_n, wind_e, wind_d``.
     name : str, optional
         System name.
+    statespace : bool
+        Return a ``control.StateSpace`` (default); False gives the same matrices and labels as a
+        :class:`LinearModel`, without importing python-control (faster start-up).
 
     Returns
     -------
-    control.StateSpace or list
+    control.StateSpace or LinearModel or list
         States ``p_n..p_d`` [m], ``v_n..v_d`` [m/s], ``dtheta_x..z`` [rad] (body-axis attitude
         error), ``omega_x..z`` [rad/s], rotor speeds [rad/s] (deviations from the trim); inputs the
         duty deviations [-] (and wind [m/s]); outputs the states and ``airspeed`` [m/s],
@@ -474,9 +508,10 @@ def linearize(vehicle, trim_point, *, subset: str = "full", motor_states: bool =
         for tp in ok:
             _check_point(model, tp)
         mats = iter(_jacobians(model, ok) if ok else [])
-        return [_assemble(model, tp, next(mats), settings) if tp.feasible else None for tp in trim_point]
+        return [_assemble(model, tp, next(mats), settings, statespace) if tp.feasible else None
+                for tp in trim_point]
     _check_point(model, trim_point)
-    return _assemble(model, trim_point, _jacobians(model, [trim_point])[0], settings)
+    return _assemble(model, trim_point, _jacobians(model, [trim_point])[0], settings, statespace)
 
 
 # ---------------------------------------------------------------------------------------------

@@ -121,6 +121,10 @@ def _quiet_environment() -> None:
     os.environ.setdefault("MPLBACKEND", "Agg")  # no window, whatever the display
     os.environ.setdefault("PYGAME_HIDE_SUPPORT_PROMPT", "1")
     os.environ.setdefault("SDL_AUDIODRIVER", "dummy")  # the joystick needs no sound device
+    # the commands' matrices are small: a multi-threaded BLAS only spins (10x slower least squares
+    # on a busy 2-core machine); set the variables to override
+    for var in ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS", "MKL_NUM_THREADS"):
+        os.environ.setdefault(var, "1")
 
 
 def _stdout_to_devnull() -> None:

@@ -4,7 +4,6 @@ from __future__ import annotations
 from pathlib import Path
 
 from tailsitter_opt.cli._common import OutputPlan
-from tailsitter_opt.diagnosis.pipeline import diagnose
 
 
 def register_cli(sub):
@@ -50,6 +49,7 @@ def run(args) -> int:
     plan = _report_plan(args)
     if args.bench:
         return _run_bench(args, plan)
+    from tailsitter_opt.diagnosis.pipeline import diagnose
     res = diagnose(args.log, args.vehicle, cands, rollouts=not args.no_rollouts, progress=not args.json)
     if args.report:
         with plan:  # written into a temporary folder, moved in when complete

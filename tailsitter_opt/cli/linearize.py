@@ -3,9 +3,6 @@ from __future__ import annotations
 
 import math
 
-import numpy as np
-
-from tailsitter_opt.analysis.linear import linearize, modal_analysis
 from tailsitter_opt.cli._common import LIMITS, add_allow_large
 
 
@@ -24,6 +21,9 @@ def register_cli(sub):
 
 
 def run(args) -> int:
+    import numpy as np
+
+    from tailsitter_opt.analysis.linear import linearize, modal_analysis
     from tailsitter_opt.analysis.trim import trim_curve
     from tailsitter_opt.cli import UsageError, emit_json, parse_range
     from tailsitter_opt.model.vehicle import load_vehicle
@@ -40,7 +40,7 @@ def run(args) -> int:
             results.append({"pitch_deg": tp.pitch_deg, "feasible": False, "reason": tp.reason})
             continue
         sys_ = linearize(veh, tp, subset=args.subset, motor_states=not args.no_motor_states,
-                         position=not args.no_position)
+                         position=not args.no_position, statespace=False)  # no python-control import
         ma = modal_analysis(sys_)
         results.append({"pitch_deg": tp.pitch_deg, "feasible": True, "airspeed_mps": tp.airspeed_mps,
                         "states": list(sys_.state_labels), "inputs": list(sys_.input_labels),

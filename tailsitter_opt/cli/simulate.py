@@ -6,16 +6,16 @@ import sys
 from dataclasses import replace
 from pathlib import Path
 
-import numpy as np
-
-from tailsitter_opt._backend import to_jsonable
 from tailsitter_opt.cli._common import IMAGE_SUFFIXES, OutputPlan, add_allow_large, check_work
-from tailsitter_opt.sim.setpoints import CommandSet, JoystickCommand
-from tailsitter_opt.sim.simulator import SCENARIOS, SimulationError, get_scenario, simulate
+
+#: the built-in scenarios (tailsitter_opt.sim.scenarios.SCENARIOS, named here: the help needs no import)
+SCENARIO_NAMES = ("fig11", "back_transition", "sine", "hover")
 
 
 def _effects_from_cli(specs):
     """``["cg_offset:dx=0.01,dz=0.012", "h_force"]`` -> (effects, p) for the truth model."""
+    import numpy as np
+
     from tailsitter_opt.cli import UsageError
     from tailsitter_opt.model.effects_library import LIBRARY, library
     effects, p = [], []
@@ -46,7 +46,8 @@ def register_cli(subparsers):
     ap = subparsers.add_parser("simulate", help="closed-loop flight simulation (controller + mixer in the loop)",
                                description="Fly a scenario with the SO(3) attitude controller, altitude hold and "
                                            "mixer in the loop; write a flight log and the Fig. 11 plot.")
-    ap.add_argument("--scenario", default="fig11", help=f"built-in scenario: {', '.join(SCENARIOS)} (default fig11)")
+    ap.add_argument("--scenario", default="fig11",
+                    help=f"built-in scenario: {', '.join(SCENARIO_NAMES)} (default fig11)")
     ap.add_argument("--vehicle", default=None, help="vehicle TOML file (default: the built-in zhang2017)")
     ap.add_argument("--commands", default=None, help="CSV time table of set points (t, pitch_deg|pitch, ...) "
                                                      "replacing the scenario's commands")
@@ -77,6 +78,8 @@ def register_cli(subparsers):
 
 def _scenario_from_args(args):
     from tailsitter_opt.cli import UsageError
+    from tailsitter_opt.sim.scenarios import get_scenario
+    from tailsitter_opt.sim.setpoints import CommandSet, JoystickCommand
     try:
         sc = get_scenario(args.scenario)
     except ValueError as e:
@@ -132,6 +135,7 @@ def rate_warnings(res, vehicle, effects=()) -> list[str]:
     rate too low for the integrator on the plant's fastest mode (eigenvalues of the truth model's
     Jacobian at five states along the flight)."""
     import casadi as ca
+    import numpy as np
 
     from tailsitter_opt.sim.controller import ControllerGains
     from tailsitter_opt.sim.engine import truth_model
@@ -158,7 +162,9 @@ def rate_warnings(res, vehicle, effects=()) -> list[str]:
 
 
 def _run_cli(args) -> int:
+    from tailsitter_opt._backend import to_jsonable
     from tailsitter_opt.cli import UsageError, emit_json
+    from tailsitter_opt.sim.simulator import SimulationError, simulate
     sc = _scenario_from_args(args)
     wind = _wind_from_args(args.wind)
     if args.turbulence is not None and args.turbulence not in ("light", "moderate", "severe", "none"):

@@ -4,9 +4,6 @@ from __future__ import annotations
 import math
 import sys
 
-import numpy as np
-
-from tailsitter_opt.analysis.trim import trim_curve
 from tailsitter_opt.cli._common import IMAGE_SUFFIXES, LIMITS, OutputPlan, add_allow_large
 
 
@@ -29,6 +26,9 @@ def register_cli(sub):
 
 
 def run(args) -> int:
+    import numpy as np
+
+    from tailsitter_opt.analysis.trim import trim_curve
     from tailsitter_opt.cli import UsageError, emit_json, parse_range
     from tailsitter_opt.model.vehicle import load_vehicle
     pitch = parse_range(args.pitch, "pitch", max_points=None if args.allow_large else LIMITS["trim_points"][0])

@@ -56,6 +56,61 @@ BASE_STATES = [
 ]
 
 
+def _table_digest(name: str, folder: str) -> str:
+    """SHA-256 of the table file a vehicle field names (a path, or a name in ``data/<folder>/``)."""
+    import hashlib
+    from pathlib import Path
+
+    from tailsitter_opt._paths import data_dir
+    p = Path(name)
+    for q in (p, data_dir() / folder / p.name, data_dir() / folder / f"{name}.csv"):
+        try:
+            if q.is_file():
+                return hashlib.sha256(q.read_bytes()).hexdigest()
+        except (OSError, ValueError):
+            pass
+    return f"missing:{name}"
+
+
+_SOURCE_DIGEST = []
+
+
+def _source_digest() -> str:
+    """SHA-256 of the model's source (this package and the numpy/CasADi dispatch), once per process."""
+    if not _SOURCE_DIGEST:
+        import hashlib
+        from pathlib import Path
+        h = hashlib.sha256()
+        here = Path(__file__).resolve().parent
+        for f in sorted(here.glob("*.py")) + [here.parent / "_backend.py"]:
+            h.update(f.name.encode() + f.read_bytes())
+        _SOURCE_DIGEST.append(h.hexdigest())
+    return _SOURCE_DIGEST[0]
+
+
+def _model_key(model) -> str | None:
+    """The disk-cache key of a model's Functions, or None if it cannot be made safely (an effect
+    defined outside this package whose source is not available)."""
+    import dataclasses
+    import inspect
+
+    from tailsitter_opt._cache import function_key
+    veh = model.vehicle
+    content = {f.name: getattr(veh, f.name) for f in dataclasses.fields(veh) if f.name not in ("path", "sources")}
+    effects = []
+    for e in model.effects:
+        cls = type(e)
+        src = ""
+        if not cls.__module__.startswith("tailsitter_opt."):
+            try:
+                src = inspect.getsource(cls)
+            except (OSError, TypeError):
+                return None
+        effects.append((cls.__module__, cls.__qualname__, src, repr(e), dict(vars(e))))
+    return function_key("model", content, _table_digest(veh.propeller_table, "propellers"),
+                        _table_digest(veh.aero_table, "aero"), model.electrical, effects, _source_digest())
+
+
 def _rotor_models(vehicle):
     from tailsitter_opt.model.propulsion import PropellerModel, load_propeller_table
     try:
@@ -122,7 +177,7 @@ class Model:
         self.effects = effects
         self.electrical = electrical
         self.propeller = _rotor_models(vehicle)
-        self.aero = _aero_model(vehicle)
+        self._aero = None  # fitted on first use (see the aero property)
         n = vehicle.n_rotors
         states = list(BASE_STATES) + [(f"sigma_{i + 1}", "rad/s") for i in range(n)]
         if electrical == "dynamic":
@@ -147,7 +202,50 @@ class Model:
                                              effect_states=[(e.name, e.states) for e in effects])
         if self.layout.labels != self.state_names:  # pragma: no cover - guards the two descriptions
             raise AssertionError("state layout and state names disagree")
-        self._build()
+        self._expr = None
+        self.from_cache = self._functions()
+
+    @property
+    def aero(self):
+        """The airframe's aerodynamic fit (:class:`~tailsitter_opt.model.aero.AeroFit`), fitted on first use."""
+        if self._aero is None:
+            self._aero = _aero_model(self.vehicle)
+        return self._aero
+
+    # ------------------------------------------------------------------ disk cache
+    def _functions(self) -> bool:
+        """``f``, ``breakdown`` and ``outputs``: loaded from the disk cache (serialized, keyed on the
+        vehicle's content and tables, the effects, the electrical model, the model's source and the
+        CasADi version), else built (and stored).  Returns True when loaded."""
+        from tailsitter_opt._cache import cached_functions
+        key = _model_key(self)
+        if key is None:  # an effect whose source cannot be read: build every time
+            self._build()
+            return False
+
+        def build():
+            self._build()
+            return {"f": self.f, "breakdown": self.breakdown, "outputs": self.outputs}
+
+        fns, loaded = cached_functions("model", key, build)
+        if loaded:
+            self.f, self.breakdown, self.outputs = fns["f"], fns["breakdown"], fns["outputs"]
+            self.breakdown_names = list(self.breakdown.name_out())
+            self.output_names = list(self.outputs.name_out())
+            self.sym = _Sym(ca.SX.sym("x", self.nx), ca.SX.sym("u", self.nu), ca.SX.sym("w", 3),
+                            ca.SX.sym("p", self.np))
+        return loaded
+
+    def _derived_expressions(self) -> dict:
+        """The named intermediates of :meth:`expr`, from the three Functions called on :attr:`sym`
+        (used when the Functions came from the disk cache)."""
+        x, u, w, p = self.sym.x, self.sym.u, self.sym.w, self.sym.p
+        b = dict(zip(self.breakdown_names, self.breakdown(x, u, w, p)))
+        o = dict(zip(self.output_names, self.outputs(x, u, w, p)))
+        return dict(xdot=self.f(x, u, w, p), R=att.quat_to_dcm(self.layout.unpack(x)["quaternion"]),
+                    F_body=b["force_total"], M_body=b["moment_total"], f_aero=b["force_aero"],
+                    m_aero=b["moment_aero"], thrust=o["thrust"], torque=o["torque"], current=o["current"],
+                    power=o["power"], airspeed=o["airspeed"], alpha=o["alpha"], beta=o["beta"])
 
     # ------------------------------------------------------------------ symbolic build
     def _build(self):
@@ -296,6 +394,8 @@ class Model:
         """A symbolic intermediate (``xdot``, ``R``, ``F_body``, ``M_body``, ``f_aero``, ``m_aero``,
         ``thrust``, ``torque``, ``current``, ``power``, ``airspeed``, ``alpha``, ``beta``) in terms of
         ``self.sym.x, u, w, p``."""
+        if self._expr is None:
+            self._expr = self._derived_expressions()
         return self._expr[name]
 
     def step_function(self, dt: float, substeps: int = 1, method: str = "rk4",

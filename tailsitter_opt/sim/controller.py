@@ -85,7 +85,6 @@ from dataclasses import asdict, dataclass
 
 import casadi as ca
 import numpy as np
-from scipy.linalg import expm
 
 import tailsitter_opt.model.attitude as att
 from tailsitter_opt.model.layout import StateLayout
@@ -210,6 +209,7 @@ GAIN_NAMES = GAIN_LAYOUT.labels
 
 def _filter_matrices(wn, dt):
     """Exact ZOH discretisation of x'' = wn^2 (r - x) - 2 wn x' (state [x, x'])."""
+    from scipy.linalg import expm  # on use
     A = np.array([[0.0, 1.0], [-wn ** 2, -2 * wn]])
     B = np.array([[0.0], [wn ** 2]])
     M = np.zeros((3, 3))

@@ -28,8 +28,6 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
-from scipy import signal
-from scipy.linalg import expm
 
 __all__ = ["Dryden", "INTENSITY_KT"]
 
@@ -84,6 +82,7 @@ class Dryden:
                 "airspeed": self.airspeed, "altitude_ft": h, "W20": self.w20}
 
     def _filters(self, dt):
+        from scipy.linalg import expm  # on use: keeps `import tailsitter_opt.sim` light
         P = self.parameters()
         V = self.airspeed
         out = []
@@ -113,6 +112,7 @@ class Dryden:
 
         The filters run in from rest over 12 of their slowest time constants before the first
         sample, so the series is statistically stationary from its start."""
+        from scipy import signal  # on use: scipy.signal costs ~0.7 s to import
         if n < 1 or not dt > 0:
             raise ValueError(f"need n >= 1 and dt > 0, got n={n}, dt={dt}")
         rngs = [np.random.default_rng(ss) for ss in np.random.SeedSequence(seed).spawn(3)]
