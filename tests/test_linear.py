@@ -52,7 +52,9 @@ def test_exact_jacobians_match_central_differences(model, which, request):
     A_fd = np.zeros((n, n))
     B_fd = np.zeros((n, model.nu))
     for j in range(n):
-        h = 1e-6 * (100.0 if sys_.state_labels[j].startswith("sigma") else 1.0)
+        # step 1e-5: at 1e-6 the roundoff of the rotor torques (terms ~1e4 rad/s^2 cancelling to 0)
+        # is ~5e-8 per ulp of the trim state, above the 1e-5 relative tolerance of small entries
+        h = 1e-5 * (100.0 if sys_.state_labels[j].startswith("sigma") else 1.0)
         e = np.zeros(n)
         e[j] = h
         A_fd[:, j] = (_f_err(model, tp, e, tp.input) - _f_err(model, tp, -e, tp.input)) / (2 * h)
@@ -161,8 +163,11 @@ def test_modal_analysis(model, tp12):
     assert len(d["eigenvalues"]) == sys_.nstates and len(d["eigenvalues"][0]) == 2
 
 
-def test_refuses_turns_and_infeasible_points(model):
-    turn = tso.trim(model, 20.0, turn_rate_dps=15.0)
+def test_refuses_turns_in_wind_and_infeasible_points(model):
+    # a turn is linearised in the turning frame (below), but only in still air: a steady earth
+    # wind is not steady in a rotating frame
+    turn = tso.trim(model, 20.0, turn_rate_dps=15.0, wind=[2.0, 0.0, 0.0])
+    assert turn.feasible, turn.reason
     with pytest.raises(ValueError, match="turn"):
         tso.linearize(model, turn)
     bad = tso.trim(model, 0.0)
@@ -187,3 +192,39 @@ def test_stability_classification(poles, word):
     ma = tso.modal_analysis(sys)
     assert ma.stability.startswith(word), ma.stability
     assert ma.stable == (word == "asymptotically stable")
+
+
+@pytest.mark.parametrize("pitch, rate, climb", [(20.0, 20.0, 0.0), (30.0, -15.0, 3.0)])
+def test_turn_linearisation_matches_python_control_in_the_turning_frame(model, pitch, rate, climb):
+    """A steady coordinated turn is an equilibrium of the model in the frame turning with it;
+    our exact Jacobians agree with python-control's finite differences of that system."""
+    from tailsitter_opt.analysis.linear import _turn_state
+    tp = tso.trim(model, pitch, turn_rate_dps=rate, flight_path_deg=climb)
+    assert tp.feasible, tp.reason
+    io = tso.as_iosystem(model, turn_rate_dps=rate)
+    x0 = _turn_state(model, tp)
+    u0 = np.r_[tp.input, 0.0, 0.0, 0.0]
+    xd = io.updfcn(0.0, x0, u0, {})
+    lay = model.layout
+    # steady in the turning frame: everything but the height of a climbing turn
+    steady = [i for i in range(model.nx) if i != lay.index("p_d")]
+    assert np.max(np.abs(xd[steady])) < 1e-9
+    assert xd[lay.index("p_d")] == pytest.approx(-tp.airspeed_mps * math.sin(math.radians(climb)), abs=1e-9)
+    lin = control.linearize(io, x0, u0)
+    G, H = attitude_error_maps(model, x0)
+    sys_ = tso.linearize(model, tp, wind_inputs=True)
+    A, B = np.asarray(sys_.A), np.asarray(sys_.B)
+    assert np.max(np.abs(A - H @ np.asarray(lin.A) @ G)) < 1e-4 * np.abs(A).max()
+    assert np.max(np.abs(B - H @ np.asarray(lin.B))) < 1e-4 * np.abs(B).max()
+    # the horizontal position rotates in the turning frame: a pair +-j Omega, and no unstable
+    # mode is created by the frame (the heading and the height stay integrators)
+    lam = np.linalg.eigvals(A)
+    om = math.radians(abs(rate))
+    assert np.min(np.abs(lam - 1j * om)) < 1e-9 and np.min(np.abs(lam + 1j * om)) < 1e-9
+    # the straight-flight linearisation is the zero-rate case of the same function
+    straight = tso.trim(model, pitch, flight_path_deg=climb)
+    io0 = tso.as_iosystem(model)
+    lin0 = control.linearize(io0, straight.state, np.r_[straight.input, 0.0, 0.0, 0.0])
+    G0, H0 = attitude_error_maps(model, straight.state)
+    A0 = np.asarray(tso.linearize(model, straight).A)
+    assert np.max(np.abs(A0 - H0 @ np.asarray(lin0.A) @ G0)) < 1e-4 * np.abs(A0).max()

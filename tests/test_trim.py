@@ -142,3 +142,85 @@ def test_csv_refuses_overwrite(tmp_path, model):
         c.to_csv(f)
     text = f.read_text().splitlines()
     assert text[0].startswith("pitch_deg,") and len(text) == 3
+
+
+def test_newton_equals_ipopt_on_every_feasible_point(model, curve):
+    """The curve by Newton continuation (IPOPT only where Newton fails or a bound is active)
+    gives the points of IPOPT alone: same feasibility, statuses and reasons, same solution."""
+    ref = tso.trim_curve(model, np.arange(0.0, 91.0, 1.0), newton=False)
+    assert sum(tp.solver == "newton" for tp in curve) >= 85          # Newton really did the work
+    assert all(tp.solver == "ipopt" for tp in ref)
+    for a, b in zip(curve, ref):
+        assert a.feasible == b.feasible and a.pitch_deg == b.pitch_deg
+        if not b.feasible:
+            assert (a.status, a.reason) == (b.status, b.reason)
+            continue
+        assert a.status == b.status == "Solve_Succeeded"
+        # the unknowns: speed [m/s], roll and yaw [rad], duties [-], rotor speeds / 1000 [rad/s]
+        assert np.max(np.abs(a.last_iterate - b.last_iterate)) < 1e-9, a.pitch_deg
+        assert np.max(np.abs(a.state - b.state) / np.maximum(np.abs(b.state), 1.0)) < 1e-9
+        assert a.residual_norm < 1e-9 and b.residual_norm < 1e-6
+
+
+def test_trim_at_a_given_airspeed_agrees_with_trim_at_the_pitch_it_finds(model):
+    for V, climb in ((15.0, 0.0), (6.0, 0.0), (22.0, 0.0), (15.0, 5.0)):
+        tp = tso.trim(model, airspeed_mps=V, flight_path_deg=climb)
+        assert tp.feasible, tp.reason
+        assert tp.airspeed_mps == pytest.approx(V, abs=1e-12) and tp.airspeed_cmd_mps == V
+        back = tso.trim(model, tp.pitch_deg, flight_path_deg=climb)
+        assert back.feasible
+        assert back.airspeed_mps == pytest.approx(V, abs=1e-8)
+        assert np.max(np.abs(back.state - tp.state) / np.maximum(np.abs(tp.state), 1.0)) < 1e-8
+        assert np.max(np.abs(back.pwm - tp.pwm)) < 1e-8
+    # a sweep of airspeed, solved by continuation, gives the same points
+    c = tso.trim_curve(model, airspeed_mps=[10.0, 15.0, 20.0])
+    assert c.feasible.all() and np.allclose(c.airspeed_mps, [10.0, 15.0, 20.0], atol=1e-12)
+    assert np.all(np.diff(c.pitch_deg) < 0)            # faster: flatter
+    one = tso.trim(model, airspeed_mps=15.0)
+    assert c[1].pitch_deg == pytest.approx(one.pitch_deg, abs=1e-8)
+    with pytest.raises(ValueError, match="exactly one"):
+        tso.trim(model, 12.0, airspeed_mps=15.0)
+    with pytest.raises(ValueError, match="airspeed_mps"):
+        tso.trim(model, airspeed_mps=-3.0)
+
+
+def test_effect_parameters_are_checked_by_name(veh):
+    m = tso.Model(veh, [tso.HForce()])
+    name = m.param_names[0]
+    for bad in (float("nan"), m.p_upper[0] + 1.0 if np.isfinite(m.p_upper[0]) else -1e30):
+        with pytest.raises(ValueError, match=name.split(".")[-1]):
+            tso.trim(m, 30.0, p=[bad])
+    assert tso.trim(m, 30.0, p=m.p0).feasible
+
+
+def test_compiled_and_interpreted_solvers_agree_and_the_library_is_keyed_on_the_model(model, veh):
+    from tailsitter_opt.analysis.trim import TrimSolver
+    from tailsitter_opt.analysis.trim_system import _library_key
+    fast, slow = TrimSolver(model), TrimSolver(model, compiled=False)
+    P = fast.params(25.0)
+    a = fast.solve_from_hover(P)[0]
+    b = slow.solve_from_hover(P)[0]
+    assert a.solver == b.solver == "newton"
+    assert np.max(np.abs(a.last_iterate - b.last_iterate)) < 1e-12
+    other = tso.Model(veh.replace(mass=veh.mass * 1.1))
+    assert _library_key(model, "pitch") != _library_key(other, "pitch")
+    assert _library_key(model, "pitch") != _library_key(model, "airspeed")
+    assert _library_key(model, "pitch") == _library_key(tso.Model(veh), "pitch")
+
+
+def test_result_protocol(model, curve, tmp_path):
+    import json
+
+    import matplotlib
+    matplotlib.use("Agg")
+    for obj in (curve, curve[0], curve[40]):
+        d = obj.to_dict()
+        json.dumps(d, allow_nan=False)
+        text = obj.summary()
+        assert isinstance(text, str) and text
+        ax = obj.plot()
+        assert hasattr(ax, "figure")
+    assert "infeasible" in curve[0].summary() and "89 of 91" in curve.summary()
+    ma = tso.modal_analysis(tso.linearize(model, curve[40]))
+    json.dumps(ma.to_dict(), allow_nan=False)
+    assert "stable" in ma.summary() and hasattr(ma.plot(), "figure")

@@ -51,12 +51,14 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
+from pathlib import Path
 
 import casadi as ca
 import numpy as np
 
 import tailsitter_opt.model.attitude as att
 from tailsitter_opt._backend import BoundedCache, to_jsonable
+from tailsitter_opt.analysis.compiled import Evaluator, library_for
 from tailsitter_opt.analysis.trim import TrimCurve, TrimPoint
 from tailsitter_opt.model.dynamics import as_model
 
@@ -67,7 +69,7 @@ _LIN_CACHE = BoundedCache(8)
 _TURN_F_CACHE = BoundedCache(8)
 _SUBSETS = ("full", "longitudinal", "lateral")
 _EXTRA_OUTPUTS = ("airspeed", "alpha", "beta")
-_TURNS = False
+_TURNS = True
 
 
 @dataclass(frozen=True)
@@ -161,7 +163,39 @@ def error_state_names(model):
 def _lin_function(model):
     """CasADi Function (x0, u0, w0, p, Omega) -> (A, B, Bw, C, D, Dw) on the attitude-error
     state, in the frame turning at ``Omega`` [rad/s] about earth down (0: the earth frame)."""
-    return _LIN_CACHE.get_or_build(id(model), lambda: (model, _build_lin_function(model)))[1]
+    return _lin_engine(model).F
+
+
+class _LinEngine:
+    """The Jacobian function of a model, compiled into the disk cache when a compiler is there,
+    with one output vector ``[vec A, vec B, vec Bw, vec C, vec D, vec Dw]`` (column-major), and
+    its maps over N points evaluated in place."""
+
+    def __init__(self, model):
+        self.F = _build_lin_function(model)
+        ins = self.F.sx_in()
+        flat = ca.Function("linearize_flat", ins, [ca.vertcat(*[ca.vec(ca.densify(M)) for M in self.F.call(ins)])])
+        self.shapes = [self.F.size_out(i) for i in range(self.F.n_out())]
+        here = Path(__file__)
+        lib = library_for("linearize", lambda: ("linearize-1", here.read_bytes(), model.f.serialize(),
+                                                model.outputs.serialize(), model.output_names),
+                          lambda: ([flat], None), what="linearisation")
+        self.flat = flat if lib is None else ca.external("linearize_flat", str(lib))
+        self._maps = BoundedCache(8)
+
+    def __call__(self, X, U, W, Pm, Om):
+        N = X.shape[1]
+        ev = self._maps.get_or_build(N, lambda: Evaluator(self.flat if N == 1 else self.flat.map(N)))
+        out = ev(X, U, W, Pm, Om).reshape(-1, N, order="F")
+        mats, k = [], 0
+        for r, c in self.shapes:
+            mats.append(out[k:k + r * c].reshape(r, c, N, order="F").transpose(2, 0, 1))
+            k += r * c
+        return [tuple(m[i] for m in mats) for i in range(N)]
+
+
+def _lin_engine(model):
+    return _LIN_CACHE.get_or_build(id(model), lambda: (model, _LinEngine(model)))[1]
 
 
 def _build_lin_function(model):
@@ -313,20 +347,13 @@ def _turn_state(model, tp):
 
 def _jacobians(model, points):
     """(A, B, Bw, C, D, Dw) per point, from one mapped call of the Jacobian function."""
-    F = _lin_function(model)
     N = len(points)
     X = np.column_stack([_turn_state(model, tp) for tp in points])
     U = np.column_stack([tp.input for tp in points])
     W = np.column_stack([tp.wind_ned for tp in points])
     Pm = np.column_stack([tp.params for tp in points]) if model.np else np.zeros((0, N))
     Om = np.array([[tp.turn_rate for tp in points]])
-    res = (F if N == 1 else F.map(N))(X, U, W, Pm, Om)
-    mats = []
-    for M in res:
-        a = np.asarray(M)
-        r, c = a.shape[0], a.shape[1] // N
-        mats.append(a.reshape(r, N, c).transpose(1, 0, 2))
-    return [tuple(m[k] for m in mats) for k in range(N)]
+    return _lin_engine(model)(X, U, W, Pm, Om)
 
 
 def _full(model, mats) -> _Lin:
@@ -376,6 +403,8 @@ def _mirror_basis(model, lin: _Lin) -> tuple:
 def _subset(model, tp, lin: _Lin, settings: LinearSettings) -> _Lin:
     """Keep the requested motion (and drop the positions if asked)."""
     if settings.subset == "full":
+        if settings.position:
+            return lin
         keep, keep_u, keep_y = list(lin.states), list(lin.inputs), list(lin.extra_outputs)
     else:
         _check_symmetric(tp, settings.subset)

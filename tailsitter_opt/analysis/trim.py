@@ -61,21 +61,15 @@ import time
 from dataclasses import dataclass, field, fields
 from pathlib import Path
 
-import casadi as ca
 import numpy as np
 
-import tailsitter_opt.model.attitude as att
 from tailsitter_opt._backend import BoundedCache, to_jsonable
+from tailsitter_opt.analysis.trim_system import MODES, PHI_MAX, PITCH_LIM, SIGMA_SCALE, V_MAX, TrimProblem
 from tailsitter_opt.model.dynamics import as_model
 
 __all__ = ["trim", "trim_curve", "TrimPoint", "TrimCurve", "TrimSolver", "TrimSettings", "get_solver"]
 
-_V_MAX = 60.0            # [m/s] search limit of the speed
-_PHI_MAX = math.radians(85.0)
-_SIGMA_SCALE = 1000.0    # [rad/s] scaling of the rotor speeds inside the NLP
-_P_REF = 100.0           # [W] scaling of the objective
-_PITCH_LIM = (-30.0, 150.0)   # [deg] accepted pitch of a condition
-_MODES = ("pitch", "airspeed")
+_V_MAX, _PHI_MAX, _SIGMA_SCALE, _PITCH_LIM, _MODES = V_MAX, PHI_MAX, SIGMA_SCALE, PITCH_LIM, MODES
 
 #: kept for the deprecated spelling; use :func:`tailsitter_opt.model.dynamics.as_model`
 _model_of = as_model
@@ -100,11 +94,16 @@ class TrimSettings:
         Extra IPOPT options (``(("print_level", 5),)`` to see its log).
     newton : bool
         Solve by Newton continuation first (IPOPT for the rest); False: IPOPT only.
+    compiled : bool or None
+        True: the solvers compiled to C (built once per model into the disk cache); False:
+        CasADi's interpreter (same numbers, slower); None: the package's compile policy
+        (:func:`tailsitter_opt.analysis.compiled.compile_policy`).
     """
     residual_tol: float = 1e-6
     saturation_tol: float = 1e-3
     ipopt_options: tuple = ()
     newton: bool = True
+    compiled: bool | None = None
 
 
 # ---------------------------------------------------------------------------------------------
@@ -354,160 +353,6 @@ class TrimCurve:
 
 
 # ---------------------------------------------------------------------------------------------
-# The trim system: symbolic stage
-# ---------------------------------------------------------------------------------------------
-@dataclass(frozen=True)
-class _Unknowns:
-    """Where each unknown sits in ``z`` (free speed or pitch, roll, yaw, duties, speeds, further)."""
-    n_rotors: int
-    n_extra: int
-
-    @property
-    def nz(self) -> int:
-        return 3 + 2 * self.n_rotors + self.n_extra
-
-    @property
-    def duty(self) -> slice:
-        return slice(3, 3 + self.n_rotors)
-
-    @property
-    def sigma(self) -> slice:
-        return slice(3 + self.n_rotors, 3 + 2 * self.n_rotors)
-
-    @property
-    def extra(self) -> slice:
-        return slice(3 + 2 * self.n_rotors, self.nz)
-
-
-@dataclass(frozen=True)
-class _System:
-    """The symbolic trim system of one condition kind."""
-    mode: str
-    z: ca.SX
-    P: ca.SX
-    x: ca.SX
-    g: ca.SX
-    power: ca.SX
-    unknowns: _Unknowns
-
-    @property
-    def square(self) -> bool:
-        return self.g.numel() == self.z.numel()
-
-
-def _extra_indices(layout):
-    """State indices of the blocks beyond the rigid body and the rotor speeds."""
-    base = ("position", "velocity", "quaternion", "omega", "rotor_speed")
-    return [i for name in layout.names if name not in base for i in range(*layout.slice(name).indices(layout.nx))]
-
-
-def _build_system(model, mode: str) -> _System:
-    """The residual ``g(z, P)`` and the state ``x(z, P)`` of a pitch or an airspeed condition."""
-    lay, veh = model.layout, model.vehicle
-    n = lay.n_rotors
-    extra_ix = _extra_indices(lay)
-    unk = _Unknowns(n, len(extra_ix))
-    z = ca.SX.sym("z", unk.nz)
-    P = ca.SX.sym("P", 7 + model.np)
-    deg = math.pi / 180.0  # the parameters hold angles in degrees (exact round trip)
-    if mode == "pitch":
-        V, theta = z[0], P[0] * deg
-    else:
-        V, theta = P[0], z[0]
-    phi, psi = z[1], z[2]
-    gam, Om, beta = P[1] * deg, P[2] * deg, P[3] * deg
-    w, pm = P[4:7], P[7:]
-    d = ca.vertcat(ca.cos(gam), 0, -ca.sin(gam))
-    q = att.zxy_to_quat(theta, phi, psi)
-    R = att.quat_to_dcm(q)
-    om_e = ca.vertcat(0, 0, Om)
-    x = ca.SX.zeros(lay.nx)
-    x[lay.velocity] = V * d + w
-    x[lay.quaternion] = q
-    x[lay.omega] = R.T @ om_e
-    x[lay.rotor_speed] = _SIGMA_SCALE * z[unk.sigma]
-    for k, i in enumerate(extra_ix):
-        x[i] = z[unk.extra][k]
-    u = z[unk.duty]
-    xd = model.f(x, u, w, pm)
-    a_req = ca.cross(om_e, V * d)
-    g = ca.vertcat(veh.mass * (xd[lay.velocity] - a_req),
-                   ca.DM(veh.inertia) @ xd[lay.omega],
-                   veh.rotor_inertia * xd[lay.rotor_speed],
-                   xd[extra_ix] if extra_ix else ca.SX.zeros(0),
-                   (R.T @ d)[1] - ca.sin(beta))
-    power = model.outputs(x, u, w, pm)[model.output_names.index("power")]
-    return _System(mode, z, P, x, g, power, unk)
-
-
-# ---------------------------------------------------------------------------------------------
-# The trim system: numeric stage (solvers of one condition kind)
-# ---------------------------------------------------------------------------------------------
-class _Problem:
-    """IPOPT and Newton solvers and the evaluation functions of one :class:`_System`."""
-
-    def __init__(self, model, system: _System, settings: TrimSettings):
-        self.model, self.system, self.settings = model, system, settings
-        z, P, g = system.z, system.P, system.g
-        unk = system.unknowns
-        nlp = {"x": z, "p": P, "f": system.power / _P_REF, "g": g}
-        opts = {"print_level": 0, "sb": "yes", "tol": 1e-10, "constr_viol_tol": 1e-9,
-                "acceptable_tol": 1e-7, "acceptable_constr_viol_tol": 1e-8, "max_iter": 150,
-                "mu_strategy": "adaptive"}
-        opts.update(dict(settings.ipopt_options))
-        self.ipopt = ca.nlpsol(f"trim_{system.mode}", "ipopt", nlp,
-                               {"ipopt": opts, "print_time": False, "verbose": False})
-        self.state_of = ca.Function("trim_state", [z, P], [system.x])
-        self.g_of = ca.Function("trim_residual", [z, P], [g])
-        self.newton = None
-        if system.square and settings.newton:
-            G = ca.Function("trim_g", [z, P], [g])
-            self.newton = ca.rootfinder(f"trim_newton_{system.mode}", "newton", G,
-                                        {"error_on_fail": False, "abstol": 1e-12, "abstolStep": 1e-14,
-                                         "max_iter": 40})
-        big = 1e20
-        n, ne = unk.n_rotors, unk.n_extra
-        first = ((-_V_MAX, _V_MAX) if system.mode == "pitch"
-                 else (math.radians(_PITCH_LIM[0]), math.radians(_PITCH_LIM[1])))
-        self.lbz = np.r_[first[0], -_PHI_MAX, -2 * math.pi, model.u_lower, np.zeros(n), -big * np.ones(ne)]
-        self.ubz = np.r_[first[1], _PHI_MAX, 2 * math.pi, model.u_upper, 3.0 * np.ones(n), big * np.ones(ne)]
-        self.zero_g = np.zeros(g.numel())
-
-    # -- solvers
-    def solve_ipopt(self, P, z0):
-        """IPOPT from ``z0`` -> (z, status, iterations, success)."""
-        sol = self.ipopt(x0=z0, p=P, lbx=self.lbz, ubx=self.ubz, lbg=self.zero_g, ubg=self.zero_g)
-        st = self.ipopt.stats()
-        status = str(st.get("return_status", "unknown"))
-        ok = bool(st.get("success", False)) or status in ("Solve_Succeeded", "Solved_To_Acceptable_Level")
-        return np.asarray(sol["x"]).ravel(), status, int(st.get("iter_count", -1)), ok
-
-    def solve_newton(self, P, z0):
-        """Newton from ``z0`` -> (z, iterations) if it converged strictly inside the bounds, else None."""
-        if self.newton is None:
-            return None
-        zs = np.asarray(self.newton(z0, P)).ravel()
-        if not np.isfinite(zs).all() or not self.newton.stats().get("success", False):
-            return None
-        if not self._inside(zs):
-            return None
-        return zs, int(self.newton.stats().get("iter_count", -1))
-
-    def _inside(self, z) -> bool:
-        unk, tol = self.system.unknowns, self.settings.saturation_tol
-        u = z[unk.duty]
-        if np.any(u <= self.model.u_lower + tol) or np.any(u >= self.model.u_upper - tol):
-            return False
-        lo, hi = self.lbz[:unk.sigma.stop], self.ubz[:unk.sigma.stop]
-        margin = np.r_[1e-3 if self.system.mode == "pitch" else 0.0, 1e-4, 0.0, np.zeros(2 * unk.n_rotors)]
-        zz = z[:unk.sigma.stop]
-        return bool(np.all(zz > lo + margin) and np.all(zz < hi - margin))
-
-    def residual(self, z, P) -> float:
-        return float(np.max(np.abs(np.asarray(self.g_of(z, P)).ravel()))) if self.zero_g.size else 0.0
-
-
-# ---------------------------------------------------------------------------------------------
 # From a solution to a TrimPoint
 # ---------------------------------------------------------------------------------------------
 @dataclass(frozen=True)
@@ -520,9 +365,9 @@ class _Outcome:
     solver: str
 
 
-def _reasons(prob: _Problem, oc: _Outcome, res: float) -> list:
+def _reasons(prob: TrimProblem, settings: TrimSettings, oc: _Outcome, res: float) -> list:
     """Why a solution is not a usable trim (empty list: it is)."""
-    m, unk, tol = prob.model, prob.system.unknowns, prob.settings.saturation_tol
+    m, unk, tol = prob.model, prob.unknowns, settings.saturation_tol
     z = oc.z
     u = z[unk.duty]
     reasons = [] if oc.converged else [f"ipopt: {oc.status}"]
@@ -531,24 +376,35 @@ def _reasons(prob: _Problem, oc: _Outcome, res: float) -> list:
         reasons += [f"motor {i + 1} saturated at PWM {u[i]:.3f}" for i in sat]
     elif sat:
         reasons.append("at the last iterate " + ", ".join(f"motor {i + 1} at its PWM limit {u[i]:.3f}" for i in sat))
-    if prob.system.mode == "pitch" and abs(z[0]) >= _V_MAX - 1e-3:
+    if prob.mode == "pitch" and abs(z[0]) >= _V_MAX - 1e-3:
         reasons.append(f"airspeed at the search limit {_V_MAX:g} m/s")
-    if prob.system.mode == "airspeed" and not (prob.lbz[0] + 1e-6 < z[0] < prob.ubz[0] - 1e-6):
+    if prob.mode == "airspeed" and not (prob.lbz[0] + 1e-6 < z[0] < prob.ubz[0] - 1e-6):
         reasons.append(f"pitch at the search limit {math.degrees(z[0]):.1f} deg")
     if abs(z[1]) >= _PHI_MAX - 1e-4:
         reasons.append(f"roll at the search limit {math.degrees(_PHI_MAX):g} deg")
-    if oc.converged and not res <= prob.settings.residual_tol:
-        reasons.append(f"residual {res:.3g} exceeds tolerance {prob.settings.residual_tol:g}")
+    if oc.converged and not res <= settings.residual_tol:
+        reasons.append(f"residual {res:.3g} exceeds tolerance {settings.residual_tol:g}")
     return reasons
 
 
-def _make_point(prob: _Problem, P, oc: _Outcome, dt: float) -> TrimPoint:
-    """Classify a solver's answer and fill a :class:`TrimPoint` from the model's outputs."""
-    m, mode = prob.model, prob.system.mode
-    n = prob.system.unknowns.n_rotors
+def _inside(prob: TrimProblem, settings: TrimSettings, z) -> bool:
+    """Whether ``z`` lies strictly inside the bounds (with the saturation margin on the duties)."""
+    unk, tol = prob.unknowns, settings.saturation_tol
+    u = z[unk.duty]
+    if np.any(u <= prob.model.u_lower + tol) or np.any(u >= prob.model.u_upper - tol):
+        return False
+    k = unk.sigma.stop
+    return bool(np.all(z[:k] > prob.inner_lb) and np.all(z[:k] < prob.inner_ub))
+
+
+def _make_point(prob: TrimProblem, settings: TrimSettings, P, oc: _Outcome, dt: float, newton=None) -> TrimPoint:
+    """Classify a solver's answer and fill a :class:`TrimPoint` from the model's outputs (those
+    of a Newton call when given, else evaluated here)."""
+    m, mode = prob.model, prob.mode
+    n = prob.unknowns.n_rotors
     z = oc.z
-    res = prob.residual(z, P)
-    reasons = _reasons(prob, oc, res)
+    res = prob.residual(z, P) if newton is None else newton.residual
+    reasons = _reasons(prob, settings, oc, res)
     feasible = not reasons
     pitch = float(P[0]) if mode == "pitch" else (math.degrees(z[0]) if feasible else float("nan"))
     common = dict(pitch_deg=pitch, flight_path_deg=float(P[1]), turn_rate_dps=float(P[2]),
@@ -562,9 +418,12 @@ def _make_point(prob: _Problem, P, oc: _Outcome, dt: float) -> TrimPoint:
                          yaw_deg=np.nan, thrust_N=nan_n, rpm=nan_n, pwm=nan_n, advance_ratio=nan_n,
                          current_A=nan_n, thrust_total_N=np.nan, power_W=np.nan,
                          state=np.full(m.nx, np.nan), input=nan_n, **common)
-    u = z[prob.system.unknowns.duty].copy()
-    x = np.asarray(prob.state_of(z, P)).ravel()
-    out = m.eval_outputs(x, u, P[4:7], P[7:])
+    u = z[prob.unknowns.duty].copy()
+    if newton is not None:
+        x, out = newton.x, newton.outputs
+    else:
+        x = np.asarray(prob.state_of(z, P)).ravel()
+        out = m.eval_outputs(x, u, P[4:7], P[7:])
     V = float(z[0]) if mode == "pitch" else float(P[0])
     still = abs(V) < 1e-3
     sig = m.layout.unpack(x)["rotor_speed"]
@@ -599,6 +458,8 @@ class TrimSolver:
         Extra IPOPT options (``{"print_level": 5}`` to see its log).
     newton : bool
         Newton continuation first (default); False: IPOPT only, as in version 0.1.
+    compiled : bool or None
+        See :class:`TrimSettings`.
 
     Notes
     -----
@@ -607,38 +468,45 @@ class TrimSolver:
     """
 
     def __init__(self, model, residual_tol: float = 1e-6, saturation_tol: float = 1e-3,
-                 ipopt_options: dict | None = None, newton: bool = True):
+                 ipopt_options: dict | None = None, newton: bool = True, compiled: bool | None = None):
         t0 = time.perf_counter()
         self.model = model
         self.settings = TrimSettings(float(residual_tol), float(saturation_tol),
-                                     tuple(sorted((ipopt_options or {}).items())), bool(newton))
+                                     tuple(sorted((ipopt_options or {}).items())), bool(newton),
+                                     None if compiled is None else bool(compiled))
         self.residual_tol = self.settings.residual_tol
         self.saturation_tol = self.settings.saturation_tol
         self._problems = {}
         prob = self.problem("pitch")
-        unk = prob.system.unknowns
+        unk = prob.unknowns
         self.n_extra, self.nz, self.npar = unk.n_extra, unk.nz, 7 + model.np
-        self.ng = prob.zero_g.size
+        self.ng = prob.ng
         self.solver, self.state_of, self.g_of = prob.ipopt, prob.state_of, prob.g_of
         self.lbz, self.ubz = prob.lbz, prob.ubz
         self.build_s = time.perf_counter() - t0
 
-    def problem(self, mode: str = "pitch") -> _Problem:
-        """The solvers of a ``"pitch"`` or ``"airspeed"`` condition (built on first use)."""
+    def problem(self, mode: str = "pitch") -> TrimProblem:
+        """The solvers of a ``"pitch"`` or ``"airspeed"`` condition (built or loaded on first use)."""
         if mode not in _MODES:
             raise ValueError(f"mode must be one of {_MODES}, got {mode!r}")
         if mode not in self._problems:
-            self._problems[mode] = _Problem(self.model, _build_system(self.model, mode), self.settings)
+            self._problems[mode] = TrimProblem(self.model, mode, self.settings.ipopt_options,
+                                               compiled=self.settings.compiled)
         return self._problems[mode]
 
     @property
     def square(self) -> bool:
         """Whether the trim system is square (Newton applies)."""
-        return self.problem("pitch").system.square
+        return self.problem("pitch").square
 
     # -- helpers
     def hover_guess(self) -> np.ndarray:
         """An initial iterate near hover: thrust = weight shared equally, from the model's propeller."""
+        if getattr(self, "_hover_z", None) is None:
+            self._hover_z = self._hover_guess()
+        return self._hover_z.copy()
+
+    def _hover_guess(self) -> np.ndarray:
         m = self.model
         n = m.layout.n_rotors
         veh = m.vehicle
@@ -679,19 +547,37 @@ class TrimSolver:
         t0 = time.perf_counter()
         prob = self.problem(mode)
         zs, status, it, ok = prob.solve_ipopt(P, z0)
-        pt = _make_point(prob, P, _Outcome(zs, status, it, ok, "ipopt"), time.perf_counter() - t0)
+        pt = _make_point(prob, self.settings, P, _Outcome(zs, status, it, ok, "ipopt"), time.perf_counter() - t0)
         return pt, (zs, None, None)
+
+    def newton_attempt(self, P, z0, mode: str = "pitch"):
+        """Newton at ``P`` from ``z0`` -> (TrimPoint or None, converged).
+
+        The point is None unless Newton converged to a root strictly inside the bounds;
+        ``converged`` says whether it converged at all (a root outside the bounds is a
+        saturated condition, which IPOPT then reports).
+        """
+        t0 = time.perf_counter()
+        prob = self.problem(mode)
+        if not self.settings.newton:
+            return None, False
+        if mode == "pitch" and abs(z0[0]) < 0.1 and P[0] != 90.0:
+            # the forces grow with V^2: at V = 0 their derivative in V vanishes, so start off it
+            z0 = np.r_[math.copysign(0.5, 90.0 - P[0]), z0[1:]]
+        r = prob.solve_newton(P, z0)
+        if r is None:
+            return None, False
+        if not _inside(prob, self.settings, r.z):
+            return None, True
+        oc = _Outcome(r.z, "Solve_Succeeded", r.iterations, True, "newton")
+        pt = _make_point(prob, self.settings, P, oc, time.perf_counter() - t0, newton=r)
+        return (pt if pt.feasible else None), True
 
     def solve_newton(self, P, z0, mode: str = "pitch"):
         """Newton at ``P`` from ``z0`` -> (TrimPoint, warm-start tuple), or None if it did not
         converge strictly inside the bounds."""
-        t0 = time.perf_counter()
-        prob = self.problem(mode)
-        r = prob.solve_newton(P, z0)
-        if r is None:
-            return None
-        pt = _make_point(prob, P, _Outcome(r[0], "Solve_Succeeded", r[1], True, "newton"), time.perf_counter() - t0)
-        return (pt, (r[0], None, None)) if pt.feasible else None
+        pt, _ = self.newton_attempt(P, z0, mode)
+        return None if pt is None else (pt, (pt.last_iterate, None, None))
 
     def solve_from_hover(self, P, steps: int = 6, refine: bool = True, mode: str = "pitch"):
         """Cold solve: continuation in all parameters from hover (pitch 90 deg, still air) to ``P``.
@@ -714,7 +600,7 @@ class TrimSolver:
     def _newton_from_hover(self, P, steps):
         P = np.asarray(P, float)
         P_h = self._hover_params(P)
-        if self.problem("pitch").newton is None:
+        if not (self.settings.newton and self.square):
             return None
         for k in (steps, 4 * steps):
             z = self.hover_guess()
@@ -748,8 +634,9 @@ class TrimSolver:
 
 
 def _checked_params(model, p) -> np.ndarray:
-    """Effect parameters: the model's defaults, or ``p`` checked for size, finiteness and bounds."""
-    return model.check_params(p)
+    """Effect parameters: the model's defaults, or ``p`` checked for size, finiteness and bounds
+    (:meth:`Model.check_params`, which names the parameter)."""
+    return np.asarray(model.check_params(p), float)
 
 
 def _solver_key(model, kw):
@@ -796,12 +683,13 @@ class _Walk:
         """Secant extrapolation of the last two solutions to ``P`` (or the last one)."""
         if len(self.z) < 2:
             return self.z[-1]
-        dP = self.P[1] - self.P[0]
+        P0, P1 = self.P
+        dP = P1 - P0
         k = int(np.argmax(np.abs(dP)))
-        if abs(dP[k]) < 1e-12:
+        if dP[k] == 0.0:
             return self.z[-1]
-        s = (P[k] - self.P[1][k]) / dP[k]
-        if not np.allclose(self.P[1] + s * dP, P, rtol=0, atol=1e-9) or abs(s) > 3:
+        s = (P[k] - P1[k]) / dP[k]
+        if abs(s) > 3 or np.max(np.abs(P1 + s * dP - P)) > 1e-9:
             return self.z[-1]  # not on the line of the last two conditions, or too far
         return self.z[1] + s * (self.z[1] - self.z[0])
 
@@ -813,19 +701,21 @@ def _point_on_walk(s: TrimSolver, P, walk: _Walk, prev_ok: bool, mode: str):
         if mode == "pitch":
             return s.solve_from_hover(P)
         return _airspeed_cold(s, P)
-    r = s.solve_newton(P, walk.predict(P), mode)
-    if r is None and prev_ok:
+    pt, converged = s.newton_attempt(P, walk.predict(P), mode)
+    if pt is not None:
+        return pt, (pt.last_iterate, None, None)
+    if prev_ok and not converged:  # a convergence failure: finer steps
         r = _newton_substeps(s, walk.P[-1], P, walk.z[-1], mode)
-    if r is not None:
-        return _with_time(r[0], time.perf_counter() - t0), r[1]
+        if r is not None:
+            return _with_time(r[0], time.perf_counter() - t0), r[1]
     pt, w = s.solve(P, walk.z[-1], mode=mode)
-    if not pt.feasible and prev_ok:
+    if not pt.feasible and prev_ok and not converged:
         pt, w = _ipopt_substeps(s, walk.P[-1], P, walk.z[-1], pt, w, mode)
     return _with_time(pt, time.perf_counter() - t0), w
 
 
 def _newton_substeps(s, P0, P, z0, mode, k_max=4):
-    if s.problem(mode).newton is None:
+    if not (s.settings.newton and s.square):
         return None
     z, r = z0, None
     for k in range(1, k_max + 1):

@@ -1,0 +1,300 @@
+"""The trim system of a model and its solvers: symbolic build, compiled library, Newton and IPOPT.
+
+:func:`build_system` writes the trim equations ``g(z, P) = 0`` of one condition kind (a given
+pitch or a given airspeed, see :mod:`tailsitter_opt.analysis.trim`) on the model's ``f``, with
+the state assembled through ``model.layout``.  :class:`TrimProblem` holds, for that system,
+
+* a Newton solver: ``K`` steps ``z <- z - J(z)^-1 g(z)`` with the exact Jacobian, one call
+  returning the iterate, the residual norm after each step, the state and the model's outputs
+  at the iterate (so that a converged point needs no further call);
+* IPOPT on the same equations (constraints) with the battery power as objective and the
+  bounds of the unknowns;
+* the state and residual functions.
+
+All of them are compiled to C once per model (gcc, ``-O1``) into one shared library in the disk
+cache (:mod:`tailsitter_opt._cache`: atomic, verified, locked), keyed on the serialized model
+functions, so a later process loads the library instead of building anything: a cold build takes
+10-20 s on a 2-core machine and says so on stderr.  When to build is the package's compile
+policy (:func:`tailsitter_opt.analysis.compiled.compile_policy`: by default a cached library is
+used but none is built; the command line builds it on first use).  Without a library the same
+functions run in CasADi's interpreter, slower but identical.
+"""
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from pathlib import Path
+
+import casadi as ca
+import numpy as np
+
+import tailsitter_opt.model.attitude as att
+from tailsitter_opt.analysis.compiled import Evaluator, library_for, library_key
+
+__all__ = ["V_MAX", "PHI_MAX", "SIGMA_SCALE", "PITCH_LIM", "MODES", "Unknowns", "TrimSystem",
+           "build_system", "TrimProblem", "NewtonResult"]
+
+V_MAX = 60.0                 # [m/s] search limit of the speed
+PHI_MAX = math.radians(85.0)  # [rad] search limit of the roll
+SIGMA_SCALE = 1000.0         # [rad/s] scaling of the rotor speeds among the unknowns
+PITCH_LIM = (-30.0, 150.0)   # [deg] accepted pitch of a condition
+MODES = ("pitch", "airspeed")
+_P_REF = 100.0               # [W] scaling of the objective
+_NEWTON_STEPS = 3            # Newton steps per call
+_NEWTON_TOL = 1e-10          # [N, N m] residual norm at which Newton has converged
+_CODE_VERSION = "trim-system-1"   # change when the generated functions change
+_POST = ("thrust", "current", "power", "alpha", "beta", "advance_ratio")
+
+
+@dataclass(frozen=True)
+class Unknowns:
+    """Where each unknown sits in ``z``: the free speed or pitch, roll, yaw, duties, rotor
+    speeds / 1000, further states."""
+    n_rotors: int
+    n_extra: int
+
+    @property
+    def nz(self) -> int:
+        return 3 + 2 * self.n_rotors + self.n_extra
+
+    @property
+    def duty(self) -> slice:
+        return slice(3, 3 + self.n_rotors)
+
+    @property
+    def sigma(self) -> slice:
+        return slice(3 + self.n_rotors, 3 + 2 * self.n_rotors)
+
+    @property
+    def extra(self) -> slice:
+        return slice(3 + 2 * self.n_rotors, self.nz)
+
+
+@dataclass(frozen=True)
+class TrimSystem:
+    """The symbolic trim system of one condition kind."""
+    mode: str
+    z: ca.SX
+    P: ca.SX
+    x: ca.SX
+    g: ca.SX
+    power: ca.SX
+    post: tuple
+    unknowns: Unknowns
+
+    @property
+    def square(self) -> bool:
+        return self.g.numel() == self.z.numel()
+
+
+def _extra_indices(layout):
+    """State indices of the blocks beyond the rigid body and the rotor speeds."""
+    base = ("position", "velocity", "quaternion", "omega", "rotor_speed")
+    return [i for name in layout.names if name not in base for i in range(*layout.slice(name).indices(layout.nx))]
+
+
+def build_system(model, mode: str) -> TrimSystem:
+    """The residual ``g(z, P)`` and the state ``x(z, P)`` of a pitch or an airspeed condition.
+
+    Parameters
+    ----------
+    model : Model
+        The model (its layout places the state entries).
+    mode : {"pitch", "airspeed"}
+        Which quantity ``P[0]`` fixes; the other one is the unknown ``z[0]`` (speed [m/s] or
+        pitch [rad]).
+
+    Returns
+    -------
+    TrimSystem
+    """
+    if mode not in MODES:
+        raise ValueError(f"mode must be one of {MODES}, got {mode!r}")
+    lay, veh = model.layout, model.vehicle
+    extra_ix = _extra_indices(lay)
+    unk = Unknowns(lay.n_rotors, len(extra_ix))
+    z = ca.SX.sym("z", unk.nz)
+    P = ca.SX.sym("P", 7 + model.np)
+    deg = math.pi / 180.0  # the parameters hold angles in degrees (exact round trip)
+    V, theta = (z[0], P[0] * deg) if mode == "pitch" else (P[0], z[0])
+    gam, Om, beta = P[1] * deg, P[2] * deg, P[3] * deg
+    w, pm = P[4:7], P[7:]
+    d = ca.vertcat(ca.cos(gam), 0, -ca.sin(gam))
+    q = att.zxy_to_quat(theta, z[1], z[2])
+    R = att.quat_to_dcm(q)
+    om_e = ca.vertcat(0, 0, Om)
+    x = ca.SX.zeros(lay.nx)
+    x[lay.velocity] = V * d + w
+    x[lay.quaternion] = q
+    x[lay.omega] = R.T @ om_e
+    x[lay.rotor_speed] = SIGMA_SCALE * z[unk.sigma]
+    for k, i in enumerate(extra_ix):
+        x[i] = z[unk.extra][k]
+    u = z[unk.duty]
+    xd = model.f(x, u, w, pm)
+    g = ca.vertcat(veh.mass * (xd[lay.velocity] - ca.cross(om_e, V * d)),
+                   ca.DM(veh.inertia) @ xd[lay.omega],
+                   veh.rotor_inertia * xd[lay.rotor_speed],
+                   xd[extra_ix] if extra_ix else ca.SX.zeros(0),
+                   (R.T @ d)[1] - ca.sin(beta))
+    outs = model.outputs(x, u, w, pm)
+    on = model.output_names
+    post = tuple(outs[on.index(k)] for k in _POST)
+    return TrimSystem(mode, z, P, x, g, outs[on.index("power")], post, unk)
+
+
+# ---------------------------------------------------------------------------------------------
+# The functions of one system, compiled or interpreted
+# ---------------------------------------------------------------------------------------------
+def _functions(system: TrimSystem):
+    """The CasADi functions of a system: newton, state, residual; and the NLP."""
+    z, P, g = system.z, system.P, system.g
+    res = ca.norm_inf(g) if g.numel() else ca.SX(0)
+    fns = [ca.Function("trim_state", [z, P], [system.x]),
+           ca.Function("trim_residual", [z, P], [ca.densify(g)])]
+    if system.square:
+        step = ca.Function("trim_newton_step", [z, P], [z - ca.solve(ca.jacobian(g, z), g), res])
+        post = ca.Function("trim_post", [z, P], [system.x, *system.post])
+        z0, Pm = ca.MX.sym("z0", z.numel()), ca.MX.sym("P", P.numel())
+        zk, hist = z0, []
+        for _ in range(_NEWTON_STEPS):
+            zk, r = step(zk, Pm)
+            hist.append(r)
+        hist.append(ca.Function("trim_res_norm", [z, P], [res])(zk, Pm))
+        # one output vector (one conversion per call): z, residual history, state, outputs
+        fns.append(ca.Function("trim_newton", [z0, Pm], [ca.densify(ca.vertcat(zk, *hist, *post(zk, Pm)))]))
+    nlp = {"x": z, "p": P, "f": system.power / _P_REF, "g": g}
+    return fns, nlp
+
+
+def _ipopt_options(extra):
+    opts = {"print_level": 0, "sb": "yes", "tol": 1e-10, "constr_viol_tol": 1e-9,
+            "acceptable_tol": 1e-7, "acceptable_constr_viol_tol": 1e-8, "max_iter": 150,
+            "mu_strategy": "adaptive"}
+    opts.update(dict(extra))
+    return {"ipopt": opts, "print_time": False, "verbose": False}
+
+
+def _key_parts(model, mode):
+    # this file's text stands for the code that generates the functions
+    return (_CODE_VERSION, Path(__file__).read_bytes(), mode, model.f.serialize(), model.outputs.serialize(),
+            model.output_names, model.vehicle.mass, model.vehicle.rotor_inertia,
+            np.asarray(model.vehicle.inertia).tolist())
+
+
+def _library_key(model, mode):
+    return library_key(*_key_parts(model, mode))
+
+
+@dataclass(frozen=True)
+class NewtonResult:
+    """One Newton call: the iterate, whether it converged, the steps it took, the outputs."""
+    z: np.ndarray
+    converged: bool
+    iterations: int
+    x: np.ndarray
+    outputs: dict
+    residual: float
+
+
+class TrimProblem:
+    """Newton and IPOPT solvers and the evaluation functions of one condition kind.
+
+    Parameters
+    ----------
+    model : Model
+    mode : {"pitch", "airspeed"}
+    ipopt_options : tuple of (str, value)
+        Extra IPOPT options.
+    compiled : bool or None
+        True: use the compiled library, building it if missing; False: CasADi's interpreter;
+        None: as :func:`~tailsitter_opt.analysis.compiled.compile_policy` says.
+    """
+
+    def __init__(self, model, mode: str, ipopt_options=(), compiled: bool | None = None):
+        self.model, self.mode = model, mode
+        n = model.layout.n_rotors
+        ne = len(_extra_indices(model.layout))
+        self.unknowns = Unknowns(n, ne)
+        self.square = 7 + n == 3 + 2 * n
+        self.compiled = False
+        opts = _ipopt_options(ipopt_options)
+        policy = None if compiled is None else ("always" if compiled else "never")
+        lib = library_for(f"trim_{mode}", lambda: _key_parts(model, mode), lambda: self._build_parts(opts),
+                          what=f"{mode} trim solver", policy=policy)
+        if lib is not None:
+            self._load(str(lib), opts)
+        else:
+            fns, solver = self._build_parts(opts)
+            self._set(fns, solver)
+        self._bounds()
+        self._newton_ev = None if self.newton is None else Evaluator(self.newton)
+        self._g_ev = Evaluator(self.g_of) if self.ng else None
+
+    # -- construction
+    def _build_parts(self, opts):
+        fns, nlp = _functions(build_system(self.model, self.mode))
+        return fns, ca.nlpsol(f"trim_{self.mode}", "ipopt", nlp, opts)
+
+    def _set(self, fns, solver):
+        by = {f.name(): f for f in fns}
+        self.state_of, self.g_of = by["trim_state"], by["trim_residual"]
+        self.newton = by.get("trim_newton")
+        self.ipopt = solver
+
+    def _load(self, so, opts):
+        self.state_of = ca.external("trim_state", so)
+        self.g_of = ca.external("trim_residual", so)
+        self.newton = ca.external("trim_newton", so) if self.square else None
+        self.ipopt = ca.nlpsol(f"trim_{self.mode}", "ipopt", so, opts)
+        self.compiled = True
+
+    def _bounds(self):
+        m, unk = self.model, self.unknowns
+        big = 1e20
+        n, ne = unk.n_rotors, unk.n_extra
+        first = ((-V_MAX, V_MAX) if self.mode == "pitch"
+                 else (math.radians(PITCH_LIM[0]), math.radians(PITCH_LIM[1])))
+        self.lbz = np.r_[first[0], -PHI_MAX, -2 * math.pi, m.u_lower, np.zeros(n), -big * np.ones(ne)]
+        self.ubz = np.r_[first[1], PHI_MAX, 2 * math.pi, m.u_upper, 3.0 * np.ones(n), big * np.ones(ne)]
+        self.ng = 7 + n + ne
+        self.zero_g = np.zeros(self.ng)
+        # where z, the residual history, x and each output end in the Newton output vector
+        sizes = [unk.nz, _NEWTON_STEPS + 1, m.nx, n, n, 1, 1, 1, n]
+        self._cuts = np.cumsum(sizes).tolist()
+        k = unk.sigma.stop  # the bounded unknowns: first, roll, yaw, duties, rotor speeds
+        margin = np.r_[1e-3 if self.mode == "pitch" else 1e-6, 1e-4, 0.0, np.zeros(2 * n)]
+        self.inner_lb, self.inner_ub = self.lbz[:k] + margin, self.ubz[:k] - margin
+
+    # -- solvers
+    def solve_ipopt(self, P, z0):
+        """IPOPT from ``z0`` -> (z, status, iterations, success)."""
+        sol = self.ipopt(x0=z0, p=P, lbx=self.lbz, ubx=self.ubz, lbg=self.zero_g, ubg=self.zero_g)
+        st = self.ipopt.stats()
+        status = str(st.get("return_status", "unknown"))
+        ok = bool(st.get("success", False)) or status in ("Solve_Succeeded", "Solved_To_Acceptable_Level")
+        return np.asarray(sol["x"]).ravel(), status, int(st.get("iter_count", -1)), ok
+
+    def solve_newton(self, P, z0, calls: int = 4) -> NewtonResult | None:
+        """Newton from ``z0`` (up to ``calls`` x 3 steps); None if it did not converge."""
+        if self.newton is None:
+            return None
+        z, it = z0, 0
+        cut = self._cuts
+        for _ in range(calls):
+            out = self._newton_ev(z, P)
+            z = out[:cut[0]]
+            hist = out[cut[0]:cut[1]]
+            if not np.isfinite(hist[-1]):
+                return None
+            done = np.flatnonzero(hist <= _NEWTON_TOL)
+            if done.size:
+                it += int(done[0])
+                outputs = {k: (out[a] if b == a + 1 else out[a:b]) for k, a, b in zip(_POST, cut[2:-1], cut[3:])}
+                return NewtonResult(z, True, it, out[cut[1]:cut[2]], outputs, float(hist[-1]))
+            it += _NEWTON_STEPS
+        return None
+
+    def residual(self, z, P) -> float:
+        """Largest residual [N, N m] at ``z``."""
+        return float(np.max(np.abs(self._g_ev(z, P)))) if self.ng else 0.0
