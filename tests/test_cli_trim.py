@@ -61,3 +61,30 @@ def test_linearize_infeasible_and_bad_argument():
     assert json.loads(r.stdout)["feasible"] is False
     r = run("linearize", "--pitch", "x")
     assert r.returncode == 2 and r.stderr.strip().count("\n") == 0
+
+
+def test_trim_at_airspeeds_and_the_exit_rule():
+    """One exit rule for trim and linearize: 0 if any requested point trims, 1 if none, 2 bad input."""
+    r = run("trim", "--airspeed", "10:25:5", "--json")
+    assert r.returncode == 0, r.stderr
+    pts = json.loads(r.stdout)["points"]
+    assert [p["airspeed_cmd_mps"] for p in pts] == [10, 15, 20, 25]
+    assert all(p["feasible"] and abs(p["airspeed_mps"] - p["airspeed_cmd_mps"]) < 1e-9 for p in pts)
+    assert all(a["pitch_deg"] > b["pitch_deg"] for a, b in zip(pts, pts[1:]))
+    r = run("trim", "--pitch", "0", "--json")                # infeasible only: exit 1, with its reason
+    assert r.returncode == 1 and json.loads(r.stdout)["points"][0]["reason"]
+    r = run("trim", "--pitch", "0,45", "--json")             # one feasible point: exit 0
+    assert r.returncode == 0 and json.loads(r.stdout)["n_feasible"] == 1
+    r = run("linearize", "--pitch", "0,45", "--json")
+    assert r.returncode == 0 and [p["feasible"] for p in json.loads(r.stdout)["points"]] == [False, True]
+    r = run("trim", "--pitch", "12", "--airspeed", "15")
+    assert r.returncode == 2 and r.stderr.strip().count("\n") == 0
+    assert "exit status" in run("trim", "--help").stdout and "exit status" in run("linearize", "--help").stdout
+
+
+def test_linearize_a_turn_in_the_turning_frame():
+    r = run("linearize", "--pitch", "20", "--turn-rate", "20", "--json")
+    assert r.returncode == 0, r.stderr
+    d = json.loads(r.stdout)
+    assert d["frame"] == "turning" and len(d["states"]) == 16
+    assert d["stability"].startswith(("marginally stable", "unstable", "asymptotically"))

@@ -62,7 +62,7 @@ from tailsitter_opt.analysis.compiled import Evaluator, library_for
 from tailsitter_opt.analysis.trim import TrimCurve, TrimPoint
 from tailsitter_opt.model.dynamics import as_model
 
-__all__ = ["linearize", "LinearModel", "as_iosystem", "modal_analysis", "ModalAnalysis", "LinearSettings",
+__all__ = ["linearize", "as_iosystem", "modal_analysis", "ModalAnalysis", "LinearSettings", "LinearModel",
            "attitude_error_maps", "error_state_names", "eigenvalues_along_curve"]
 
 _LIN_CACHE = BoundedCache(8)
@@ -88,12 +88,16 @@ class LinearSettings:
         Append the wind NED [m/s] as inputs ``wind_n, wind_e, wind_d``.
     name : str, optional
         System name.
+    statespace : bool
+        Return ``control.StateSpace`` (default) or a :class:`LinearModel` (plain arrays with the
+        same signal names; no python-control import).
     """
     subset: str = "full"
     motor_states: bool = True
     position: bool = True
     wind_inputs: bool = False
     name: str | None = None
+    statespace: bool = True
 
     def __post_init__(self):
         if self.subset not in _SUBSETS:
@@ -443,51 +447,91 @@ def _residualise_rotors(lin: _Lin) -> _Lin:
                 states=[lin.states[k] for k in o], inputs=lin.inputs, extra_outputs=lin.extra_outputs)
 
 
-@dataclass(frozen=True)
+@dataclass(frozen=True, eq=False)
 class LinearModel:
-    """``dx/dt = A x + B u``, ``y = C x + D u`` with named signals, held without python-control
-    (what :func:`linearize` returns with ``statespace=False``; :meth:`to_statespace` converts).
+    """A linear model ``dx/dt = A x + B u``, ``y = C x + D u`` with named signals, as plain arrays.
+
+    What :func:`linearize` returns with ``statespace=False``: the same matrices and names as
+    its ``control.StateSpace``, without importing python-control (which imports matplotlib).
 
     Parameters
     ----------
     A, B, C, D : ndarray
-        State, input, output and feed-through matrices (SI units of the labelled signals).
-    state_labels, input_labels, output_labels : list of str
-        Signal names, as :func:`linearize` documents them.
+        The matrices (SI units of the named signals; see :func:`linearize`).
+    states, inputs, outputs : list of str
+        Signal names.
     name : str
         System name.
+    frame : str
+        ``"earth"`` (straight flight) or ``"turning"`` (a steady turn, see the module docstring).
     """
     A: np.ndarray
     B: np.ndarray
     C: np.ndarray
     D: np.ndarray
-    state_labels: list
-    input_labels: list
-    output_labels: list
+    states: list
+    inputs: list
+    outputs: list
     name: str
+    frame: str = "earth"
+
+    @property
+    def state_labels(self) -> list:
+        """State names (as ``control.StateSpace.state_labels``)."""
+        return list(self.states)
+
+    @property
+    def input_labels(self) -> list:
+        """Input names."""
+        return list(self.inputs)
+
+    @property
+    def output_labels(self) -> list:
+        """Output names."""
+        return list(self.outputs)
+
+    @property
+    def nstates(self) -> int:
+        """Number of states."""
+        return len(self.states)
 
     def to_statespace(self):
         """The same model as a ``control.StateSpace``."""
         import control
-        return control.ss(self.A, self.B, self.C, self.D, states=list(self.state_labels),
-                          inputs=list(self.input_labels), outputs=list(self.output_labels), name=self.name)
+        return control.ss(self.A, self.B, self.C, self.D, states=list(self.states), inputs=list(self.inputs),
+                          outputs=list(self.outputs), name=self.name)
+
+    def to_dict(self) -> dict:
+        """JSON-ready dict of the matrices and names."""
+        return to_jsonable({"name": self.name, "frame": self.frame, "states": self.states, "inputs": self.inputs,
+                            "outputs": self.outputs, "A": self.A, "B": self.B, "C": self.C, "D": self.D})
+
+    def summary(self) -> str:
+        """One line: size, frame and stability."""
+        return (f"{self.name}: {self.nstates} states, {len(self.inputs)} inputs, {len(self.outputs)} outputs "
+                f"({self.frame} frame); {modal_analysis(self).stability}")
+
+    def plot(self, ax=None):
+        """Its eigenvalues in the complex plane (see :func:`tailsitter_opt.plots.trim.plot_modes`)."""
+        return modal_analysis(self).plot(ax=ax)
 
 
-def _plain(model, tp, lin: _Lin, settings: LinearSettings) -> LinearModel:
+def _statespace(model, tp, lin: _Lin, settings: LinearSettings):
     B, D, inputs = lin.B, lin.D, list(lin.inputs)
     if settings.wind_inputs:
         B, D = np.hstack([B, lin.Bw]), np.hstack([D, lin.Dw])
         inputs += list(model.disturbance_names)
     nm = settings.name or f"tailsitter_{settings.subset}_pitch{tp.pitch_deg:g}"
-    return LinearModel(lin.A, B, lin.C, D, list(lin.states), inputs, list(lin.outputs), nm)
+    out = LinearModel(lin.A, B, lin.C, D, list(lin.states), inputs, lin.outputs, nm,
+                      "turning" if tp.turn_rate_dps else "earth")
+    return out.to_statespace() if settings.statespace else out
 
 
-def _assemble(model, tp, mats, settings: LinearSettings, statespace: bool = True):
+def _assemble(model, tp, mats, settings: LinearSettings):
     lin = _subset(model, tp, _full(model, mats), settings)
     if not settings.motor_states:
         lin = _residualise_rotors(lin)
-    plain = _plain(model, tp, lin, settings)
-    return plain.to_statespace() if statespace else plain
+    return _statespace(model, tp, lin, settings)
 
 
 def linearize(vehicle, trim_point, *, subset: str = "full", motor_states: bool = True,
@@ -513,8 +557,7 @@ def linearize(vehicle, trim_point, *, subset: str = "full", motor_states: bool =
     name : str, optional
         System name.
     statespace : bool
-        Return a ``control.StateSpace`` (default); False gives the same matrices and labels as a
-        :class:`LinearModel`, without importing python-control (faster start-up).
+        True: ``control.StateSpace``; False: :class:`LinearModel` (same arrays and names).
 
     Returns
     -------
@@ -530,17 +573,16 @@ def linearize(vehicle, trim_point, *, subset: str = "full", motor_states: bool =
         An infeasible trim point, a turn in wind, an unknown subset or a subset of an
         asymmetric trim.
     """
-    settings = LinearSettings(subset, motor_states, position, wind_inputs, name)
+    settings = LinearSettings(subset, motor_states, position, wind_inputs, name, statespace)
     model = as_model(vehicle)
     if isinstance(trim_point, TrimCurve):
         ok = [tp for tp in trim_point if tp.feasible]
         for tp in ok:
             _check_point(model, tp)
         mats = iter(_jacobians(model, ok) if ok else [])
-        return [_assemble(model, tp, next(mats), settings, statespace) if tp.feasible else None
-                for tp in trim_point]
+        return [_assemble(model, tp, next(mats), settings) if tp.feasible else None for tp in trim_point]
     _check_point(model, trim_point)
-    return _assemble(model, trim_point, _jacobians(model, [trim_point])[0], settings, statespace)
+    return _assemble(model, trim_point, _jacobians(model, [trim_point])[0], settings)
 
 
 # ---------------------------------------------------------------------------------------------
@@ -609,7 +651,7 @@ def as_iosystem(vehicle, *, p=None, name: str = "tailsitter", turn_rate_dps: flo
 class ModalAnalysis:
     """Modes of a linear model.
 
-    Attributes
+    Parameters
     ----------
     eigenvalues : ndarray (complex)
         [1/s], sorted by real part (one entry per eigenvalue; conjugates both listed).
@@ -632,7 +674,9 @@ class ModalAnalysis:
     stability : str
         "asymptotically stable", "marginally stable (n zero modes: ...)" when the only
         eigenvalues off the open left half-plane are zeros (position and heading integrators,
-        |lambda| < 1e-6 1/s), or "unstable (n modes with Re > 0: ...)".
+        |lambda| < 1e-6 1/s) or lie on the imaginary axis (the horizontal position in a turning
+        frame, ``+-j Omega``; listed as "m imaginary-axis modes"), or "unstable (n modes with
+        Re > 0: ...)".
     """
     eigenvalues: np.ndarray
     wn: np.ndarray
@@ -705,12 +749,16 @@ def _pbh(A, B, lam, pbh_tol):
 def _stability(lam, names, zero_tol):
     stable = bool(np.all(lam.real < -zero_tol))
     zero = np.abs(lam) < 1e-6
-    growing = (lam.real >= -zero_tol) & ~zero
+    axis = (np.abs(lam.real) <= zero_tol) & ~zero          # on the imaginary axis (e.g. a turning frame)
+    growing = (lam.real >= -zero_tol) & ~zero & ~axis
     if stable:
         return stable, "asymptotically stable"
     if not growing.any():
-        return stable, (f"marginally stable ({int(zero.sum())} zero modes: "
-                        f"{', '.join(names[k] for k in np.flatnonzero(zero))})")
+        parts = [f"{int(zero.sum())} zero modes: {', '.join(names[k] for k in np.flatnonzero(zero))}"]
+        if axis.any():
+            parts.append(f"{int(axis.sum())} imaginary-axis modes: "
+                         f"{', '.join(sorted(set(names[k] for k in np.flatnonzero(axis))))}")
+        return stable, f"marginally stable ({'; '.join(parts)})"
     return stable, (f"unstable ({int(growing.sum())} modes with Re >= 0: "
                     f"{', '.join(sorted(set(names[k] for k in np.flatnonzero(growing))))})")
 
@@ -720,7 +768,7 @@ def modal_analysis(sys, zero_tol: float = 1e-9, pbh_tol: float = 1e-9) -> ModalA
 
     Parameters
     ----------
-    sys : control.StateSpace
+    sys : control.StateSpace or LinearModel
         From :func:`linearize` (named states).
     zero_tol : float
         |lambda| below this [1/s] counts as zero (wn = 0, zeta NaN).

@@ -113,7 +113,7 @@ class TrimSettings:
 class TrimPoint:
     """One steady flight condition (SI units; angles in degrees where the name ends in ``_deg``).
 
-    Attributes
+    Parameters
     ----------
     pitch_deg : float
         Pitch [deg]: the requested one, or the one found for an airspeed condition (NaN if that
@@ -237,7 +237,7 @@ _CSV_VECTORS = ["thrust_N", "rpm", "pwm", "advance_ratio", "current_A"]
 class TrimCurve:
     """Trim points along a sweep of pitch (the paper's Fig. 12) or of airspeed.
 
-    Attributes
+    Parameters
     ----------
     points : tuple of TrimPoint
         In the order of the requested conditions.

@@ -1,17 +1,27 @@
-"""``tailsitter-opt linearize``: command-line front end (arguments, output, exit codes)."""
+"""``tailsitter-opt linearize``: command-line front end (arguments, output, exit codes).
+
+Imports only what the command uses: the trim and linear capabilities, with the linear models as
+plain arrays (:class:`~tailsitter_opt.analysis.linear.LinearModel`), so neither python-control
+nor matplotlib.
+"""
 from __future__ import annotations
 
 import math
 
-from tailsitter_opt.cli._common import LIMITS, add_allow_large
+from tailsitter_opt.cli._common import add_allow_large
+from tailsitter_opt.cli.trim import EXIT_RULE, conditions, use_compiled_solvers
 
 
 def register_cli(sub):
-    p = sub.add_parser("linearize", help="linear model and modes about a level-flight trim")
-    p.add_argument("--pitch", default="12", help="pitch [deg] of the level-flight trim: one value or a range "
-                                                   "'start:stop:step' (default 12)")
+    p = sub.add_parser("linearize", help="linear model and modes about a trim (straight flight or a steady turn)",
+                       epilog=EXIT_RULE)
+    p.add_argument("--pitch", default=None, help="pitch [deg] of the trim: one value or a range "
+                                                 "'start:stop:step' (default 12)")
+    p.add_argument("--airspeed", default=None, metavar="M_S", help="airspeed [m/s] of the trim instead of the pitch")
     p.add_argument("--vehicle", metavar="FILE", help="vehicle TOML file (default: the paper's vehicle)")
     p.add_argument("--climb", type=float, default=0.0, metavar="DEG", help="air-path angle [deg]")
+    p.add_argument("--turn-rate", type=float, default=0.0, metavar="DEG_S",
+                   help="steady coordinated turn [deg/s], right positive: linearised in the turning frame")
     p.add_argument("--subset", choices=("full", "longitudinal", "lateral"), default="full")
     p.add_argument("--no-motor-states", action="store_true", help="residualise the rotor speeds")
     p.add_argument("--no-position", action="store_true", help="drop the position states")
@@ -20,47 +30,45 @@ def register_cli(sub):
     p.set_defaults(func=run)
 
 
-def run(args) -> int:
+def _point(tp, sys_, ma):
     import numpy as np
+    return {"pitch_deg": tp.pitch_deg, "feasible": True, "airspeed_mps": tp.airspeed_mps,
+            "frame": sys_.frame,
+            "states": list(sys_.state_labels), "inputs": list(sys_.input_labels),
+            "A": np.asarray(sys_.A), "B": np.asarray(sys_.B), **ma.to_dict(), "_ma": ma}
 
+
+def run(args) -> int:
+    from tailsitter_opt.cli import UsageError, emit_json
+    args.default_pitch = "12"
+    kind, values = conditions(args)
+    for flag, val, lim in (("climb", args.climb, 89), ("turn-rate", args.turn_rate, 360)):
+        if not (math.isfinite(val) and abs(val) <= lim):
+            raise UsageError(f"--{flag}: must lie in [-{lim}, {lim}], got {val}")
     from tailsitter_opt.analysis.linear import linearize, modal_analysis
     from tailsitter_opt.analysis.trim import trim_curve
-    from tailsitter_opt.cli import UsageError, emit_json, parse_range
     from tailsitter_opt.model.vehicle import load_vehicle
-    pitch = parse_range(args.pitch, "pitch", max_points=None if args.allow_large else LIMITS["trim_points"][0])
-    if not np.all((pitch >= -30) & (pitch <= 150)):
-        raise UsageError(f"--pitch: values must lie in [-30, 150] deg, got {args.pitch!r}")
-    if not (math.isfinite(args.climb) and abs(args.climb) <= 89):
-        raise UsageError(f"--climb: must lie in [-89, 89] deg, got {args.climb}")
+    use_compiled_solvers()
     veh = load_vehicle(args.vehicle)
-    curve = trim_curve(veh, pitch, flight_path_deg=args.climb)
+    sweep = {"pitch_deg": values} if kind == "pitch" else {"airspeed_mps": values}
+    curve = trim_curve(veh, **sweep, flight_path_deg=args.climb, turn_rate_dps=args.turn_rate)
+    systems = linearize(veh, curve, subset=args.subset, motor_states=not args.no_motor_states,
+                        position=not args.no_position, statespace=False)  # no python-control import
     results = []
-    for tp in curve:
-        if not tp.feasible:
+    for tp, sys_ in zip(curve, systems):
+        if sys_ is None:
             results.append({"pitch_deg": tp.pitch_deg, "feasible": False, "reason": tp.reason})
-            continue
-        sys_ = linearize(veh, tp, subset=args.subset, motor_states=not args.no_motor_states,
-                         position=not args.no_position, statespace=False)  # no python-control import
-        ma = modal_analysis(sys_)
-        results.append({"pitch_deg": tp.pitch_deg, "feasible": True, "airspeed_mps": tp.airspeed_mps,
-                        "states": list(sys_.state_labels), "inputs": list(sys_.input_labels),
-                        "A": np.asarray(sys_.A), "B": np.asarray(sys_.B), **ma.to_dict(), "_ma": ma})
+        else:
+            results.append(_point(tp, sys_, modal_analysis(sys_)))
     if args.json:
         clean = [{k: v for k, v in r.items() if k != "_ma"} for r in results]
-        if len(clean) == 1:
-            obj = clean[0]
-        else:
-            obj = {"points": clean}
-        if len(clean) == 1 and not clean[0]["feasible"]:
-            emit_json(obj)
-            return 1
-        emit_json(obj)
+        emit_json(clean[0] if len(clean) == 1 else {"points": clean})
     else:
         for r in results:
             if not r["feasible"]:
                 print(f"pitch {r['pitch_deg']:g} deg: infeasible trim ({r['reason']})")
                 continue
-            print(f"pitch {r['pitch_deg']:g} deg, airspeed {r['airspeed_mps']:.3f} m/s, {len(r['states'])} states, "
-                  f"controllability rank {r['controllability_rank']}, {r['stability']}")
+            print(f"pitch {r['pitch_deg']:g} deg, airspeed {r['airspeed_mps']:.3f} m/s, {len(r['states'])} states "
+                  f"({r['frame']} frame), controllability rank {r['controllability_rank']}, {r['stability']}")
             print(r["_ma"].table())
-    return 0 if all(r["feasible"] for r in results) else 1
+    return 0 if any(r["feasible"] for r in results) else 1
