@@ -10,6 +10,15 @@ import sys
 
 from tailsitter_opt.cli._common import IMAGE_SUFFIXES, LIMITS, OutputPlan, add_allow_large
 
+
+def __getattr__(name):
+    # the capability, imported when the command runs (building the parser stays light)
+    if name == "trim_curve":
+        from tailsitter_opt.analysis.trim import trim_curve
+        return trim_curve
+    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
+
+
 #: the exit-status rule of ``trim`` and ``linearize`` (shown in their --help)
 EXIT_RULE = ("exit status: 0 if at least one requested point trims (infeasible points are reported with "
              "their reason: null numbers in --json); 1 if none does; 2 for a bad argument")
@@ -109,8 +118,8 @@ def run(args) -> int:
     out = plan.file("--out", args.out)
     plot = plan.file("--plot", args.plot, suffixes=IMAGE_SUFFIXES)
     plan.check()
-    from tailsitter_opt.analysis.trim import trim_curve
     from tailsitter_opt.model.vehicle import load_vehicle
+    trim_curve = globals().get("trim_curve") or __getattr__("trim_curve")
     use_compiled_solvers()
     veh = load_vehicle(args.vehicle)
     sweep = {"pitch_deg": values} if kind == "pitch" else {"airspeed_mps": values}
