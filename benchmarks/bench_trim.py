@@ -16,6 +16,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import os
 import sys
 import time
 from pathlib import Path
@@ -27,6 +28,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 import control  # noqa: E402
 
 import tailsitter_opt as tso  # noqa: E402
+from tailsitter_opt.analysis.compiled import set_compile_policy  # noqa: E402
 from tailsitter_opt.analysis.trim import get_solver  # noqa: E402
 
 
@@ -92,6 +94,7 @@ def main(argv=None):
     ap.add_argument("--repeat", type=int, default=7)
     args = ap.parse_args(argv)
     pitch = np.arange(0.0, 91.0, 1.0)
+    set_compile_policy("always")      # as the command line: compiled solvers (built once, cached)
 
     t0 = time.perf_counter()
     model = tso.Model(tso.load_vehicle())
@@ -102,7 +105,8 @@ def main(argv=None):
     ours_trim, ours_lin = float(np.median(t_curve)), float(np.median(t_lin))
     n_ok = int(curve.feasible.sum())
     out = {
-        "machine": "2 cores shared",
+        "machine": "2 cores shared", "load_average_1min": os.getloadavg()[0],
+        "compiled": get_solver(model).problem("pitch").compiled,
         "points": 91, "feasible_points": n_ok,
         "solved_by": {k: sum(p.solver == k for p in curve) for k in ("newton", "ipopt")},
         "model_build_s": t_model, "first_trim_curve_s_incl_solver_build_or_load": t_first,

@@ -224,3 +224,31 @@ def test_result_protocol(model, curve, tmp_path):
     ma = tso.modal_analysis(tso.linearize(model, curve[40]))
     json.dumps(ma.to_dict(), allow_nan=False)
     assert "stable" in ma.summary() and hasattr(ma.plot(), "figure")
+
+
+def test_a_hexarotor_trims_and_linearises(veh):
+    """Nothing assumes four rotors: a symmetric six-rotor variant (its trim system is not square,
+    so IPOPT's power objective chooses among the solutions) trims, and splits into mirror pairs."""
+    import dataclasses
+    S = np.diag([1.0, -1.0, 1.0])
+    r0 = veh.rotors[0]
+    r5 = dataclasses.replace(r0, position=np.array([0.0, 0.3, -0.2]), tilt_deg=0.0, R_m=np.eye(3))  # untilted
+    r6 = dataclasses.replace(r5, position=S @ r5.position, spin=-r5.spin, R_m=S @ r5.R_m @ S)
+    hexa = tso.Model(veh.replace(rotors=tuple(veh.rotors) + (r5, r6)))
+    assert hexa.layout.n_rotors == 6
+    c = tso.trim_curve(hexa, [90.0, 30.0])
+    assert c.feasible.all() and all(tp.solver == "ipopt" for tp in c)
+    lay = hexa.layout
+    for tp in c:
+        assert len(tp.pwm) == 6 and abs(tp.roll_deg) < 1e-9
+        assert np.allclose(tp.pwm[[3, 2, 5]], tp.pwm[[0, 1, 4]], atol=1e-7)     # mirror pairs
+        xd = hexa.xdot(tp.state, tp.input)                                      # steady in the model
+        assert np.max(np.abs(xd[lay.velocity])) * hexa.vehicle.mass < 1e-6
+        assert np.max(np.abs(xd[lay.omega])) < 1e-4 and np.max(np.abs(xd[lay.rotor_speed])) < 1e-3
+    # pitch 90 does not pin the speed of a six-rotor vehicle: the least-power point moves slowly
+    assert 0.0 < c[0].airspeed_mps < c[1].airspeed_mps
+    full = tso.linearize(hexa, c[1])
+    lon = tso.linearize(hexa, c[1], subset="longitudinal")
+    lat = tso.linearize(hexa, c[1], subset="lateral")
+    assert full.ninputs == 6 and lon.ninputs == lat.ninputs == 3
+    assert lon.nstates + lat.nstates == full.nstates
