@@ -387,14 +387,24 @@ def _reasons(prob: TrimProblem, settings: TrimSettings, oc: _Outcome, res: float
     return reasons
 
 
-def _inside(prob: TrimProblem, settings: TrimSettings, z) -> bool:
-    """Whether ``z`` lies strictly inside the bounds (with the saturation margin on the duties)."""
-    unk, tol = prob.unknowns, settings.saturation_tol
-    u = z[unk.duty]
-    if np.any(u <= prob.model.u_lower + tol) or np.any(u >= prob.model.u_upper - tol):
-        return False
+def _inner_bounds(prob: TrimProblem, settings: TrimSettings):
+    """The box a Newton root must lie strictly inside: the bounds of the bounded unknowns (first,
+    roll, yaw, duties, rotor speeds), with the search-limit margins of :func:`_reasons` and the
+    saturation margin on the duties."""
+    unk = prob.unknowns
     k = unk.sigma.stop
-    return bool(np.all(z[:k] > prob.inner_lb) and np.all(z[:k] < prob.inner_ub))
+    margin = np.zeros(k)
+    margin[0] = 1e-3 if prob.mode == "pitch" else 1e-6
+    margin[1] = 1e-4
+    margin[unk.duty] = settings.saturation_tol
+    return prob.lbz[:k] + margin, prob.ubz[:k] - margin
+
+
+def _inside(inner, z) -> bool:
+    """Whether ``z`` lies strictly inside the box ``inner`` (from :func:`_inner_bounds`)."""
+    lb, ub = inner
+    zk = z[:lb.size]
+    return bool((zk - lb).min() > 0.0 and (ub - zk).min() > 0.0)
 
 
 def _make_point(prob: TrimProblem, settings: TrimSettings, P, oc: _Outcome, dt: float, newton=None) -> TrimPoint:
@@ -426,7 +436,7 @@ def _make_point(prob: TrimProblem, settings: TrimSettings, P, oc: _Outcome, dt: 
         out = m.eval_outputs(x, u, P[4:7], P[7:])
     V = float(z[0]) if mode == "pitch" else float(P[0])
     still = abs(V) < 1e-3
-    sig = m.layout.unpack(x)["rotor_speed"]
+    sig = x[m.layout.rotor_speed]
     return TrimPoint(airspeed_mps=abs(V), aoa_deg=np.nan if still else math.degrees(out["alpha"]),
                      sideslip_deg=np.nan if still else math.degrees(out["beta"]),
                      roll_deg=math.degrees(z[1]), yaw_deg=math.degrees(z[2]),
@@ -476,7 +486,7 @@ class TrimSolver:
                                      None if compiled is None else bool(compiled))
         self.residual_tol = self.settings.residual_tol
         self.saturation_tol = self.settings.saturation_tol
-        self._problems = {}
+        self._problems, self._inner = {}, {}
         prob = self.problem("pitch")
         unk = prob.unknowns
         self.n_extra, self.nz, self.npar = unk.n_extra, unk.nz, 7 + model.np
@@ -490,8 +500,9 @@ class TrimSolver:
         if mode not in _MODES:
             raise ValueError(f"mode must be one of {_MODES}, got {mode!r}")
         if mode not in self._problems:
-            self._problems[mode] = TrimProblem(self.model, mode, self.settings.ipopt_options,
-                                               compiled=self.settings.compiled)
+            prob = TrimProblem(self.model, mode, self.settings.ipopt_options, compiled=self.settings.compiled)
+            self._inner[mode] = _inner_bounds(prob, self.settings)
+            self._problems[mode] = prob
         return self._problems[mode]
 
     @property
@@ -535,7 +546,8 @@ class TrimSolver:
                                ("sideslip_deg", sideslip_deg, (-80.0, 80.0))):
             if not (np.isfinite(val) and lim[0] <= val <= lim[1]):
                 raise ValueError(f"{name} must lie in [{lim[0]}, {lim[1]}], got {val!r}")
-        return np.r_[float(first[1]), float(flight_path_deg), float(turn_rate_dps), float(sideslip_deg), w, pm]
+        return np.concatenate(([float(first[1]), float(flight_path_deg), float(turn_rate_dps), float(sideslip_deg)],
+                               w, pm))
 
     # -- IPOPT (the 0.1 interface)
     def solve(self, P, z0, lam_g0=None, lam_x0=None, mode: str = "pitch"):
@@ -567,7 +579,7 @@ class TrimSolver:
         r = prob.solve_newton(P, z0)
         if r is None:
             return None, False
-        if not _inside(prob, self.settings, r.z):
+        if not _inside(self._inner[mode], r.z):
             return None, True
         oc = _Outcome(r.z, "Solve_Succeeded", r.iterations, True, "newton")
         pt = _make_point(prob, self.settings, P, oc, time.perf_counter() - t0, newton=r)
@@ -685,11 +697,11 @@ class _Walk:
             return self.z[-1]
         P0, P1 = self.P
         dP = P1 - P0
-        k = int(np.argmax(np.abs(dP)))
-        if dP[k] == 0.0:
+        d0 = float(dP[0])
+        if d0 == 0.0 or abs(dP).max() > abs(d0):   # the sweeps vary the first parameter
             return self.z[-1]
-        s = (P[k] - P1[k]) / dP[k]
-        if abs(s) > 3 or np.max(np.abs(P1 + s * dP - P)) > 1e-9:
+        s = (float(P[0]) - float(P1[0])) / d0
+        if abs(s) > 3 or abs(P1 + s * dP - P).max() > 1e-9:
             return self.z[-1]  # not on the line of the last two conditions, or too far
         return self.z[1] + s * (self.z[1] - self.z[0])
 

@@ -262,9 +262,6 @@ class TrimProblem:
         # where z, the residual history, x and each output end in the Newton output vector
         sizes = [unk.nz, _NEWTON_STEPS + 1, m.nx, n, n, 1, 1, 1, n]
         self._cuts = np.cumsum(sizes).tolist()
-        k = unk.sigma.stop  # the bounded unknowns: first, roll, yaw, duties, rotor speeds
-        margin = np.r_[1e-3 if self.mode == "pitch" else 1e-6, 1e-4, 0.0, np.zeros(2 * n)]
-        self.inner_lb, self.inner_ub = self.lbz[:k] + margin, self.ubz[:k] - margin
 
     # -- solvers
     def solve_ipopt(self, P, z0):
