@@ -223,3 +223,119 @@ def test_a_six_rotor_vehicle_transitions(veh):
     tp = tso.trim(m, 12.0)
     np.testing.assert_allclose(tr.x[-1, m.layout.rotor_speed], tp.state[m.layout.rotor_speed], atol=1e-3)
     assert abs(tr.pitch_deg[-1] - 12.0) < 1e-3
+
+
+# ---------------------------------------------------------------------------------------------
+# issue 13: shooting without the exact integrator Hessian, the same solution
+# ---------------------------------------------------------------------------------------------
+def test_transcriptions_agree_on_the_duration_at_N100(veh, model):
+    """Collocation (degree 2) and multiple shooting (RK4, default first-order Hessian) at N = 100,
+    both solved to 1e-8 (so the solver's tolerance is not what is compared): the durations of the
+    two discretisations agree to 1e-6 (measured: 6e-8)."""
+    tc = optimize_transition(veh, "hover", 12.0, method="collocation", N=100, model=model, tol=1e-8)
+    ts = optimize_transition(veh, "hover", 12.0, method="shooting", N=100, model=model, tol=1e-8)
+    assert tc.success and ts.success
+    assert ts.problem["hessian"] == "first-order" and tc.problem["hessian"] == "exact"
+    assert abs(tc.duration_s - ts.duration_s) / tc.duration_s < 1e-6, (tc.duration_s, ts.duration_s)
+
+
+def test_first_order_hessian_and_sensitivity_jacobian_solve_the_same_nlp(veh, model):
+    """The shooting NLP's derivatives change, not the NLP: the 0.1 derivatives (exact Hessian of the
+    unrolled RK4 steps, Jacobian by AD of them) reach the same optimum as the default ones."""
+    from tailsitter_opt.transition import MultipleShooting
+    old = optimize_transition(veh, "hover", 12.0, method=MultipleShooting(jacobian="ad"), N=40, model=model,
+                              hessian="exact", tol=1e-9)
+    new = optimize_transition(veh, "hover", 12.0, method=MultipleShooting(), N=40, model=model, tol=1e-9)
+    assert new.problem["hessian"] == "first-order" and old.problem["hessian"] == "exact"
+    assert abs(old.duration_s - new.duration_s) / old.duration_s < 1e-8
+    np.testing.assert_allclose(new.u, old.u, atol=1e-5)
+    # below N = 40 the default is the exact Hessian (the neglected terms grow with the step)
+    assert MultipleShooting().hessian_for(20) == "exact"
+
+
+def test_sensitivity_jacobian_is_the_jacobian_of_the_rk4_interval(model):
+    import casadi as ca
+
+    from tailsitter_opt.transition import MultipleShooting
+    from tailsitter_opt.transition.problem import _augmented_dynamics, state_scales
+    from tailsitter_opt.transition.spec import wind_spec
+    f_aug, _ = _augmented_dynamics(model, wind_spec(None).fn)
+    na, nu = model.nx + 2, model.nu
+    Sx = ca.DM(state_scales(model.layout))
+    for M in (1, 3):
+        ms = MultipleShooting(substeps=M)
+        F, FJ = ms.interval(f_aug, na, nu, 50, Sx), ms.interval_jacobian(f_aug, na, nu, 50, Sx)
+        zk, uk, T, s, p = ca.SX.sym("z", na), ca.SX.sym("u", nu), ca.SX.sym("T"), ca.SX.sym("s"), ca.SX.sym("p")
+        xe = F(zk, ca.SX(0, 1), uk, T, s, p)[1]
+        Jad = ca.Function("J", [zk, uk, T, s, p], [ca.jacobian(xe, ca.vertcat(zk, uk, T))])
+        rng = np.random.default_rng(M)
+        x = model.make_state(position=(0, 0, -10), velocity=(3.0, 0.0, -0.5), euler_zxy_deg=(60.0, 2.0, -1.0),
+                             rotor_speed=600.0)
+        z = np.concatenate([x + 0.01 * rng.normal(size=model.nx), [5.0, 0.1]]) / np.asarray(Sx).ravel()
+        args = (z, rng.uniform(0.3, 0.7, nu), 0.7, 0.3, -10.0)
+        Jf = np.asarray(FJ(*args)[1])
+        np.testing.assert_allclose(Jf, np.asarray(Jad(*args)), rtol=1e-12, atol=1e-12)
+        np.testing.assert_allclose(np.asarray(FJ(*args)[0]), np.asarray(F(args[0], [], *args[1:])[1]), atol=1e-14)
+
+
+# ---------------------------------------------------------------------------------------------
+# issue 11: bad input is a one-line error naming the argument; bounded work; no lost data
+# ---------------------------------------------------------------------------------------------
+@pytest.mark.parametrize("duration", [math.inf, -math.inf, math.nan, -1.0, 0.0, (math.inf, math.inf), (math.nan, 2.0),
+                                      (2.0, 1.0)])
+def test_non_finite_or_negative_duration_names_duration(veh, model, duration):
+    # 0.1: duration=inf reached IPOPT and came back as CasADi's "Ill-posed problem" RuntimeError
+    with pytest.raises(ValueError, match="duration"):
+        optimize_transition(veh, "hover", 12.0, model=model, N=N_TEST, duration=duration)
+
+
+def test_nlp_size_is_bounded_up_front(veh, model):
+    import time
+
+    from tailsitter_opt.transition import MAX_NLP_VARIABLES, Collocation, estimate_work
+    from tailsitter_opt.transition.optimize import _check_work
+    from tailsitter_opt.transition.spec import TransitionSettings
+    # 0.1: N = 100000 ran for minutes and took 5 GB before it was killed
+    t0 = time.perf_counter()
+    with pytest.raises(ValueError, match="N: 100000 intervals.*allow_large"):
+        optimize_transition(veh, "hover", 12.0, model=model, N=100_000)
+    assert time.perf_counter() - t0 < 1.0
+    w = estimate_work(model, 100, Collocation())
+    assert w.n_variables == 1 + 19 * 101 + 38 * 100 + 4 * 100 and not w.too_large
+    assert estimate_work(model, 100_000, Collocation()).n_variables > MAX_NLP_VARIABLES
+    big = TransitionSettings(N=100_000, allow_large=True)
+    assert _check_work(model, big, Collocation()).too_large       # allowed: no error
+
+
+def test_cli_bad_inputs_exit_2_with_one_line(tmp_path, capsys, monkeypatch):
+    from tailsitter_opt import cli
+    monkeypatch.chdir(tmp_path)
+    for argv, what in ((["--duration", "inf"], "--duration"), (["--duration", "nan"], "--duration"),
+                       (["--duration", "-1"], "--duration"), (["--N", "100000"], "--N"),
+                       (["--log", "t.json"], "--log"), (["--log", "x.png", "--plot", "x.png"], "same file"),
+                       (["--plot", "fig.csv"], "--plot")):
+        rc = cli.main(["transition", "--N", "12", *argv])
+        err = capsys.readouterr().err
+        assert rc == 2, (argv, err)
+        assert what in err and "Traceback" not in err and len(err.strip().splitlines()) == 1, (argv, err)
+    assert list(tmp_path.iterdir()) == []          # nothing written
+
+
+def test_cli_never_overwrites_a_log_without_force(tmp_path, capsys):
+    from tailsitter_opt import cli
+    log = tmp_path / "t.csv"
+    log.write_text("keep me")
+    rc = cli.main(["transition", "--N", "12", "--log", str(log), "--no-closed-loop"])
+    assert rc == 2 and "exists" in capsys.readouterr().err
+    assert log.read_text() == "keep me"
+    side = tmp_path / "u.json"      # the sidecar of u.csv
+    side.write_text("keep me too")
+    rc = cli.main(["transition", "--N", "12", "--log", str(tmp_path / "u.csv"), "--no-closed-loop"])
+    assert rc == 2 and side.read_text() == "keep me too"
+
+
+def test_to_log_refuses_a_json_name(gentle_col, tmp_path):
+    # 0.1: --log t.json wrote the CSV to t.json and then the sidecar over it (the log was lost)
+    with pytest.raises(ValueError, match="sidecar"):
+        gentle_col.to_log(tmp_path / "t.json")
+    assert not (tmp_path / "t.json").exists()

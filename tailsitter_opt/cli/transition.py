@@ -77,7 +77,7 @@ def _closed_loop(args, veh, tr, out):
     from tailsitter_opt.transition import step_command_transition
     try:
         cl = tr.closed_loop(veh, mode=args.track)
-        step = step_command_transition(veh, args.to_pitch, back=args.back)
+        step = step_command_transition(veh, args.to_pitch, back=args.back, model=tr.model)
     except Exception as e:  # noqa: BLE001 - the optimisation result is still reported
         out["closed_loop"] = {"error": f"{type(e).__name__}: {e}"}
         return None

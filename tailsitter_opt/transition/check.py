@@ -236,7 +236,7 @@ def closed_loop_check(traj, vehicle=None, mode: str = "altitude", dt: float = 0.
     """
     import tailsitter_opt.sim.simulator as sim
     _check_closed_loop_args(mode, rotor_compensation, rotor_lead_s, dt)
-    vehicle = vehicle if vehicle is not None else traj._model.vehicle
+    vehicle = vehicle if vehicle is not None else traj.model.vehicle
     ref = _reference(traj, mode, dt, rotor_compensation, rotor_lead_s)
     scen = sim.Scenario.from_reference(ref, name="optimised_transition", tail_s=tail_s, initial_state=traj.x[0],
                                        wind=tuple(np.atleast_2d(traj.wind)[0]),

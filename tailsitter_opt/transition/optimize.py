@@ -83,7 +83,11 @@ class WorkEstimate:
     n_variables, n_constraints : int
         Decision variables and constraints.
     memory_bytes : float
-        Rough peak memory of building and solving [bytes] (measured ~16 kB per variable).
+        Peak memory of building and solving [bytes]: 40 MB + 4 kB per variable (fitted to the
+        measured peak RSS at N = 100 and 400, collocation and shooting).
+    solve_s : float
+        Order of magnitude of the solve time [s]: 0.3 ms per variable (the N = 100 cases on
+        this 2-core machine, extrapolated linearly).
     limit : int
         The documented limit on ``n_variables`` (:data:`~tailsitter_opt.transition.spec.MAX_NLP_VARIABLES`).
     """
@@ -91,6 +95,7 @@ class WorkEstimate:
     n_variables: int
     n_constraints: int
     memory_bytes: float
+    solve_s: float
     limit: int
 
     @property
@@ -117,7 +122,7 @@ def estimate_work(model, N: int, method) -> WorkEstimate:
     nc = na * method.n_inner()
     nz = 1 + na * (N + 1) + nc * N + nu * N
     ng = (na + nc) * N + 9 + model.layout.n_rotors
-    return WorkEstimate(int(nz), int(ng), 16e3 * nz, MAX_NLP_VARIABLES)
+    return WorkEstimate(int(nz), int(ng), 40e6 + 4e3 * nz, 3e-4 * nz, MAX_NLP_VARIABLES)
 
 
 def _settings(settings, legacy: dict) -> TransitionSettings:
@@ -138,15 +143,15 @@ def _method(method, degree, substeps):
 
 
 def _hessian(settings, method) -> str:
-    return settings.hessian if settings.hessian is not None else "exact"
+    return settings.hessian if settings.hessian is not None else method.hessian_for(settings.N)
 
 
 def _check_work(model, settings, method):
     w = estimate_work(model, settings.N, method)
     if w.too_large and not settings.allow_large:
         raise ValueError(f"N: {settings.N} intervals make an NLP of {w.n_variables} variables "
-                         f"(~{w.memory_bytes / 1e9:.1f} GB), beyond the limit of {w.limit}; lower N or pass "
-                         f"allow_large=True")
+                         f"(~{w.memory_bytes / 1e9:.1f} GB, ~{w.solve_s:.0f} s), beyond the limit of {w.limit}; "
+                         f"lower N or pass allow_large=True")
     return w
 
 
@@ -311,7 +316,8 @@ def optimize_transition(vehicle, start="hover", end=12.0, objective="min-time", 
     substeps : int or None
         RK4 steps per interval for ``method="shooting"``; None: 1 for ``N >= 40``, else 2.
     duration : None, float or (float, float)
-        Duration [s]: free in (0.2, 30) s (None), fixed (float) or bounded (tuple); finite.
+        Duration [s]: free in (0.2, 30) s (None), fixed (a finite float) or bounded (tuple; the
+        maximum may be inf).
     altitude_band : float or (float, float)
         Allowed height loss and gain from the start height [m] (a float: symmetric).
     pitch_rate_max_deg : float, optional
@@ -337,9 +343,13 @@ def optimize_transition(vehicle, start="hover", end=12.0, objective="min-time", 
         Intervals of the coarse grid.
     initial_guess : Trajectory, optional
         Warm start from a previous result (interpolated to this grid); skips the coarse stage.
-    hessian : {"exact", "gauss-newton", "limited-memory"}, optional
-        Hessian of the Lagrangian: exact (default); the exact Hessian of objective and end
-        conditions without the second derivatives of the interval constraints; or L-BFGS.
+    hessian : {"exact", "first-order", "gauss-newton", "limited-memory"}, optional
+        Hessian of the Lagrangian.  Default: the method's (``"exact"`` for collocation,
+        ``"first-order"`` for shooting with ``N >= 40``, else exact).  ``"first-order"``: exact for the objective, end
+        conditions and path constraints, and for the interval constraints the Hessian of the
+        integrator's first-order term (see :class:`MultipleShooting`; for collocation the same as
+        exact); ``"gauss-newton"``: without the interval constraints' second derivatives (slow to
+        converge here, kept for study); ``"limited-memory"``: IPOPT's L-BFGS.
     max_iter : int
         IPOPT iteration limit (default 1000).
     tol : float
@@ -363,8 +373,9 @@ def optimize_transition(vehicle, start="hover", end=12.0, objective="min-time", 
         cold compile takes ~100 s for shooting, ~13 s for collocation at N = 100).
     allow_large : bool
         Solve an NLP beyond the documented limit of
-        :data:`~tailsitter_opt.transition.spec.MAX_NLP_VARIABLES` variables (about N = 2000 with
-        collocation of degree 2, ~2 GB); without it such a request is refused at once.
+        :data:`~tailsitter_opt.transition.spec.MAX_NLP_VARIABLES` = 130,000 variables (about
+        N = 2100 with collocation of degree 2, N = 5600 with shooting; ~0.6 GB, of the order of a
+        minute); without it such a request is refused at once (:func:`estimate_work`).
 
     Returns
     -------

@@ -93,6 +93,9 @@ class TransitionNLP:
         f_aug, syms = _augmented_dynamics(model, spec.wind.fn)
         self.cone = None if spec.alpha_bounds is None else _alpha_cone(spec.alpha_bounds, syms)
         self.F = method.interval(f_aug, self.na, self.nu, N, ca.DM(self.sx))
+        self.F_curvature = method.curvature(f_aug, self.na, self.nu, N, ca.DM(self.sx))
+        self.F_jac = method.interval_jacobian(f_aug, self.na, self.nu, N, ca.DM(self.sx)) \
+            if getattr(method, "jacobian", "ad") == "sensitivities" else None
         na, nu, nc = self.na, self.nu, self.nc
         self.off = _Offsets(1, 1 + na * (N + 1), 1 + na * (N + 1) + nc * N, 1 + na * (N + 1) + nc * N + nu * N)
         self.nz = self.off.nz
@@ -117,17 +120,33 @@ class TransitionNLP:
         zT, zx, zc = w[0], w[1:1 + na], w[1 + na:1 + na + nc]
         u, zn = w[1 + na + nc:1 + na + nc + nu], w[1 + na + nc + nu:]
         dfc, xe = self.F(zx, zc, u, zT * self.sT, q[0], q[1])
+        dfc1, xe1 = self.F_curvature(zx, zc, u, zT * self.sT, q[0], q[1])
         g, lb, ub = [zn - xe, dfc], [np.zeros(na), np.zeros(nc)], [np.zeros(na), np.zeros(nc)]
+        g1 = [zn - xe1, dfc1]
         if self.cone is not None:       # the alpha cone at node k (control of interval k)
             g.append(self.cone(zx * ca.DM(self.sx), u, zT * self.sT, q[0]))
+            g1.append(g[-1])
             lb.append(np.array([-np.inf, 0.0]))
             ub.append(np.array([0.0, np.inf]))
+        jac = self._stage_jacobian(w, q, g) if self.F_jac is not None else None
         svec = ca.DM(np.arange(N) / N).T
         i_pd = self.layout.index("p_d")
 
         def q_of_p(P):
             return ca.vertcat(svec, ca.repmat(P[i_pd], 1, N))
-        return StageBlock(w, q, ca.vertcat(*g), idx, q_of_p, np.concatenate(lb), np.concatenate(ub))
+        return StageBlock(w, q, ca.vertcat(*g), idx, q_of_p, np.concatenate(lb), np.concatenate(ub), ca.vertcat(*g1),
+                          jac)
+
+    def _stage_jacobian(self, w, q, g):
+        """dg/dw from the method's own exact interval Jacobian (rows ``zn - xe``), the rest by AD."""
+        na, nu, nc = self.na, self.nu, self.nc
+        zT, zx, u = w[0], w[1:1 + na], w[1 + na + nc:1 + na + nc + nu]
+        _, Jxe = self.F_jac(zx, u, zT * self.sT, q[0], q[1])
+        rows = [ca.horzcat(-Jxe[:, na + nu] * self.sT, -Jxe[:, :na], ca.SX.zeros(na, nc), -Jxe[:, na:na + nu],
+                           ca.SX.eye(na))]
+        if len(g) > 2:      # the alpha cone
+            rows.append(ca.jacobian(ca.vertcat(*g[2:]), w))
+        return ca.vertcat(*rows)
 
     def _end_conditions(self, zs, Ps):
         """Velocity, attitude error (3), body rates and rotor speeds of the last node = the end point's."""
@@ -231,6 +250,7 @@ class TransitionNLP:
         return z, {"status": st.get("return_status", "unknown"), "success": bool(st.get("success", False)),
                    "iterations": int(st.get("iter_count", -1)),
                    "solve_s": float(st.get("t_wall_total", wall)), "wall_s": wall,
+                   "cpu_s": float(st.get("t_proc_total", float("nan"))),
                    "constraint_violation": viol, "objective": float(r["f"]), "N": self.N}
 
 

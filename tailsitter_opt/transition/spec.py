@@ -24,8 +24,10 @@ _OBJ_ALIASES = {"min-time": {"time": 1.0}, "time": {"time": 1.0},
                 "altitude": {"altitude": 1.0}}
 #: default bounds of a free duration [s]
 FREE_DURATION_S = (0.2, 30.0)
-#: the documented limit on the NLP size (decision variables), see :func:`tailsitter_opt.transition.
-#: optimize.estimate_work`; about N = 2000 intervals of collocation of degree 2 (memory ~2 GB)
+#: the documented limit on the NLP size (decision variables; see
+#: :func:`tailsitter_opt.transition.optimize.estimate_work`): about N = 2100 intervals of
+#: collocation of degree 2 or N = 5600 of shooting, ~0.6 GB and of the order of a minute;
+#: ``allow_large=True`` lifts it
 MAX_NLP_VARIABLES = 130_000
 
 
@@ -185,7 +187,7 @@ def _finite_number(name, v):
 
 
 def duration_bounds(duration) -> tuple:
-    """None (free in 0.2..30 s), a fixed duration [s] or (min, max) [s] -> (min, max) [s]."""
+    """None (free in 0.2..30 s), a fixed finite duration [s] or (min, max) [s] -> (min, max) [s]."""
     if duration is None:
         return FREE_DURATION_S
     if np.isscalar(duration):
@@ -193,9 +195,10 @@ def duration_bounds(duration) -> tuple:
         if not d > 0:
             raise ValueError(f"duration must be positive [s], got {duration}")
         return (d, d)
-    b = tuple(_finite_number("duration", d) for d in duration)
-    if len(b) != 2 or not 0 < b[0] <= b[1]:
-        raise ValueError(f"duration: expected (min, max) with 0 < min <= max [s], got {duration!r}")
+    b = tuple(float(d) for d in duration)
+    # (min, inf) is a lower bound only; a NaN, an infinite minimum or min > max is refused
+    if len(b) != 2 or any(math.isnan(d) for d in b) or not (0 < b[0] <= b[1] and math.isfinite(b[0])):
+        raise ValueError(f"duration: expected (min, max) with 0 < min <= max [s], min finite, got {duration!r}")
     return b
 
 
@@ -352,8 +355,9 @@ class TransitionSettings:
         Solve a coarse grid first and warm-start the final one from it.
     N_coarse : int or None
         Intervals of the coarse grid (default ``min(12, N // 2)``, at least 4).
-    hessian : {"exact", "limited-memory", "gauss-newton"}
-        Hessian of the Lagrangian given to IPOPT (see :func:`optimize_transition`).
+    hessian : {"exact", "first-order", "gauss-newton", "limited-memory"} or None
+        Hessian of the Lagrangian given to IPOPT (None: the method's default; see
+        :func:`~tailsitter_opt.transition.optimize_transition`).
     max_iter : int
     tol : float
         IPOPT iteration limit and tolerance.
@@ -389,8 +393,9 @@ class TransitionSettings:
         object.__setattr__(self, "N", int(self.N))
         if self.on_failure not in ("raise", "return"):
             raise ValueError(f"on_failure must be 'raise' or 'return', got {self.on_failure!r}")
-        if self.hessian not in (None, "exact", "limited-memory", "gauss-newton"):
-            raise ValueError(f"hessian must be 'exact', 'gauss-newton' or 'limited-memory', got {self.hessian!r}")
+        if self.hessian not in (None, "exact", "first-order", "limited-memory", "gauss-newton"):
+            raise ValueError(f"hessian must be 'exact', 'first-order', 'gauss-newton' or 'limited-memory', "
+                             f"got {self.hessian!r}")
         if self.N_coarse is not None and int(self.N_coarse) < 4:
             raise ValueError(f"N_coarse must be >= 4 or None, got {self.N_coarse}")
         if not (self.tol > 0 and math.isfinite(self.tol)):

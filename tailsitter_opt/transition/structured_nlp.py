@@ -7,10 +7,11 @@ Lagrangian term are small SX Functions, mapped over the stages and scattered int
 matrices (given to ``nlpsol`` as ``jac_g`` and ``hess_lag``).  Nothing of the size of the whole NLP
 is expanded to SX, so building takes a fraction of a second and the derivatives are exact.
 
-The Hessian of the stage term can be left out (``hessian="gauss-newton"``): IPOPT then sees the
-exact Hessian of the objective and of the global constraints only, a positive semi-definite
-approximation in the spirit of (generalised) Gauss-Newton that skips the second derivatives of the
-stage constraints (for a shooting transcription: of the integrator) -- by far the dearest part.
+Structured Hessians: the stage constraints' second derivatives (for a shooting transcription:
+those of the integrator, by far the dearest part) can be taken from a cheaper stand-in expression
+of the same size (``hessian="first-order"``, ``StageBlock.g_curvature``) or left out
+(``hessian="gauss-newton"``); the objective's and the global constraints' stay exact.  The stage
+Jacobian can likewise come from the caller (``StageBlock.jac``) when it has a cheaper exact form.
 
 Nothing here knows what the variables mean.
 """
@@ -24,7 +25,7 @@ import numpy as np
 
 __all__ = ["StageBlock", "GlobalBlock", "StructuredNLP", "build_structured_nlp", "HESSIANS"]
 
-HESSIANS = ("exact", "gauss-newton", "limited-memory")
+HESSIANS = ("exact", "first-order", "gauss-newton", "limited-memory")
 
 
 @dataclass(frozen=True)
@@ -43,6 +44,12 @@ class StageBlock:
         ``P (MX) -> Q (MX, nq x N)``: the stage parameters of all stages from the NLP parameters.
     lbg, ubg : ndarray
         Bounds of one stage's constraints.
+    g_curvature : SX, optional
+        Same size as ``g``: an expression whose Hessian stands in for that of ``g`` with
+        ``hessian="first-order"`` (e.g. the first-order term of an integrator).
+    jac : SX, optional
+        The Jacobian ``dg/dw`` if the caller has a cheaper exact expression of it (else
+        differentiated here).
     """
 
     w: ca.SX
@@ -52,6 +59,8 @@ class StageBlock:
     q_of_p: object
     lbg: np.ndarray
     ubg: np.ndarray
+    g_curvature: ca.SX | None = None
+    jac: ca.SX | None = None
 
 
 @dataclass(frozen=True)
@@ -102,10 +111,11 @@ class _StageFunctions:
 def _stage_functions(stage, hessian, jit):
     lam = ca.SX.sym("lam", stage.g.numel())
     G = ca.Function("G_k", [stage.w, stage.q], [stage.g])
-    J = ca.Function("J_k", [stage.w, stage.q], [ca.jacobian(stage.g, stage.w)])
+    J = ca.Function("J_k", [stage.w, stage.q], [ca.jacobian(stage.g, stage.w) if stage.jac is None else stage.jac])
     H = None
-    if hessian == "exact":
-        H = ca.Function("H_k", [stage.w, stage.q, lam], [ca.hessian(ca.dot(lam, stage.g), stage.w)[0]])
+    if hessian in ("exact", "first-order"):
+        gh = stage.g if hessian == "exact" or stage.g_curvature is None else stage.g_curvature
+        H = ca.Function("H_k", [stage.w, stage.q, lam], [ca.hessian(ca.dot(lam, gh), stage.w)[0]])
     if jit:     # gcc -O1, cached on disk (cold: ~100 s for a shooting H_k + J_k)
         from tailsitter_opt._jit import compile_function
         J = compile_function(J, flags=("-O1",))
@@ -151,9 +161,9 @@ def build_structured_nlp(stage: StageBlock, glob: GlobalBlock, *, hessian="exact
     ----------
     stage : StageBlock
     glob : GlobalBlock
-    hessian : {"exact", "gauss-newton", "limited-memory"}
-        Exact Hessian of the Lagrangian; the exact Hessian of the objective and global constraints
-        without the stage constraints' second derivatives; or IPOPT's L-BFGS.
+    hessian : {"exact", "first-order", "gauss-newton", "limited-memory"}
+        Exact Hessian of the Lagrangian; with the stage term from ``stage.g_curvature``; without
+        the stage term; or IPOPT's L-BFGS.
     derivatives : {"structured", "expand"}
         Mapped per-stage derivatives (default), or the whole NLP expanded to SX by ``nlpsol``
         (the flat baseline; exact Hessian only).

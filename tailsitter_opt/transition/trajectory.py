@@ -122,6 +122,11 @@ class Trajectory:
         return self.u.shape[0]
 
     @property
+    def model(self):
+        """The :class:`~tailsitter_opt.model.dynamics.Model` the trajectory was optimised on (or None)."""
+        return self._model
+
+    @property
     def layout(self) -> StateLayout:
         """The state layout of :attr:`x`."""
         if self._model is not None:
