@@ -179,7 +179,7 @@ def as_log(log, vehicle=None) -> FlightLog:
         if p.suffix.lower() == ".ulg":
             from tailsitter_opt.io.ulog import read_ulog
             return read_ulog(p, vehicle=vehicle)
-        return read_log(p)
+        return read_log(p, vehicle=vehicle)
     raise TypeError(f"log must be a FlightLog or a path, got {type(log).__name__}")
 
 

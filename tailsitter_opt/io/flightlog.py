@@ -31,8 +31,17 @@ required channels the log does not measure (so far only the rotor speeds ``sigma
 log without ESC telemetry); they are absent from the CSV, never filled with made-up numbers.
 
 :func:`read_log` validates: a missing required column, a NaN, time not increasing or an angle
-column that looks like degrees raises ``ValueError`` naming the column (and row).  A gap in time
-(a dropped stretch of samples) is kept, with a warning, and reported in ``FlightLog.gaps``.
+column that looks like degrees raises ``ValueError`` naming the column (and row).  It also checks
+what a log in the wrong units or conventions would get wrong, and names the likely mistake: the
+sidecar's ``format`` and ``units`` against the table above, the sample interval (2 Hz .. 100 kHz;
+time in milliseconds or microseconds is named), the rotor speeds against the motor model's range
+(rpm is named), and, with :mod:`tailsitter_opt.io.kinematics`, that attitude and body rates and
+that position and velocity are one motion (deg/s rates, a scalar-last or earth-to-body
+quaternion, millimetres, a flipped axis are named).  A gap in time (a dropped stretch of
+samples) is kept, with a warning, and reported in ``FlightLog.gaps``.
+
+The rows are parsed by numpy's typed reader straight from the file, so a large log needs about
+twice its size in memory (``benchmarks/bench_read_log.py``).
 """
 from __future__ import annotations
 
@@ -44,10 +53,11 @@ from pathlib import Path
 import numpy as np
 
 from tailsitter_opt._backend import to_jsonable
+from tailsitter_opt.io.kinematics import check_kinematics
 from tailsitter_opt.model.layout import BLOCKS
 
 __all__ = ["FlightLog", "read_log", "write_log", "read_csv_columns", "required_columns", "rotor_count",
-           "REQUIRED", "BASE_COLUMNS", "UNITS", "FORMAT"]
+           "check_sidecar", "motor_speed_limit", "REQUIRED", "BASE_COLUMNS", "UNITS", "FORMAT"]
 
 FORMAT = "tailsitter_opt.flightlog/1"
 #: the rigid-body state blocks a log carries, by layout block name
@@ -307,6 +317,82 @@ def _check_duties(columns, n_rotors, source):
                              f"PWM duties are fractions, not microseconds or percent")
 
 
+_UNIT_SPELLINGS = {"rad/s": {"rad/s", "rad s^-1", "rad*s^-1", "rad.s^-1"}, "m/s": {"m/s", "m s^-1", "m*s^-1"},
+                   "-": {"-", "", "1", "none"}, "s": {"s", "sec"}, "m": {"m"}, "rad": {"rad"}, "V": {"v"},
+                   "A": {"a"}}
+#: a wrong unit in the sidecar -> what to do
+_UNIT_HINTS = {"deg": "convert to radians", "deg/s": "convert to rad/s", "rpm": "rad/s = rpm * 2 pi / 60",
+               "ms": "convert to seconds", "us": "convert to seconds", "mm": "convert to metres",
+               "cm": "convert to metres", "ft": "convert to metres", "%": "duties are fractions 0..1"}
+
+
+def _same_unit(got, want) -> bool:
+    g = str(got).strip().lower().replace(" ", "")
+    return g in {u.replace(" ", "").lower() for u in _UNIT_SPELLINGS.get(want, {want})}
+
+
+def check_sidecar(meta: dict, names, source: str) -> None:
+    """The sidecar's ``format`` and ``units`` against the format (see the module docstring).
+
+    Raises
+    ------
+    ValueError
+        Naming the field, or the column whose unit differs from the format's.
+    """
+    fmt = meta.get("format")
+    if fmt is not None and fmt != FORMAT:
+        raise ValueError(f"{source}: the sidecar's format is {str(fmt)[:60]!r}, not {FORMAT!r}; "
+                         f"this reader reads only that format")
+    units = meta.get("units")
+    if units is None:
+        return
+    if not isinstance(units, dict):
+        raise ValueError(f"{source}: the sidecar's 'units' must be an object (column -> unit), "
+                         f"it holds a {type(units).__name__}")
+    for col in names:
+        want = unit_of(col)
+        if col in units and want and not _same_unit(units[col], want):
+            got = str(units[col])[:20]
+            hint = _UNIT_HINTS.get(got.strip().lower().replace("rad/sec", "rad/s"), "")
+            raise ValueError(f"{source}: column '{col}' is in {got!r} per the sidecar; the format wants "
+                             f"{want!r}" + (f" ({hint})" if hint else ""))
+
+
+def _check_interval(t, dt, source):
+    """The median sample interval in a plausible range for a flight log (2 Hz .. 100 kHz)."""
+    med = float(np.median(dt))
+    if med > 0.5:
+        if med >= 500:
+            unit = "microseconds"
+        elif med >= 0.5 and t[-1] - t[0] > 200:
+            unit = "milliseconds"
+        else:
+            unit = None
+        guess = f": time looks like {unit}" if unit else ""
+        raise ValueError(f"{source}: column 't' has a median step of {med:.4g} s (a flight log is sampled "
+                         f"at 2 Hz .. 100 kHz){guess}; the format wants seconds")
+    if med < 1e-5:
+        raise ValueError(f"{source}: column 't' has a median step of {med:.3g} s, implausibly short for a "
+                         f"flight log; the format wants seconds")
+
+
+def _check_rotor_speeds(columns, n_rotors, source, limit=None):
+    """Rotor speeds against a plausible range: ``limit`` [rad/s] (the motor model's no-load speed
+    with a margin, when the vehicle is known) or 5000 rad/s (48 000 rpm) otherwise."""
+    top = 5000.0 if limit is None else float(limit)
+    for i in range(1, n_rotors + 1):
+        c = columns.get(f"sigma_{i}")
+        if c is None:
+            continue
+        mx = float(np.max(np.abs(c)))
+        if mx > top:
+            rpm = mx * 2 * np.pi / 60 <= top
+            raise ValueError(f"{source}: column 'sigma_{i}' reaches {mx:.4g}, beyond "
+                             f"{'the motor model' + chr(39) + 's range' if limit else 'any plausible rotor speed'} "
+                             f"({top:.4g} rad/s)" + (": rotor speeds look like rpm; the format wants rad/s "
+                                                    "(rad/s = rpm * 2 pi / 60)" if rpm else ""))
+
+
 def _missing(names, unavailable=()) -> list:
     """Required columns absent from ``names`` (rotor speeds listed in ``unavailable`` excused)."""
     n = rotor_count(names)
@@ -323,7 +409,7 @@ def _find_gaps(t, dt, gap_factor, source):
     return gaps
 
 
-def validate(t, columns, source="flight log", gap_factor=5.0, unavailable=()):
+def validate(t, columns, source="flight log", gap_factor=5.0, unavailable=(), kinematics=False, rotor_limit=None):
     """Check a log's columns; returns the list of time gaps.
 
     Parameters
@@ -338,6 +424,12 @@ def validate(t, columns, source="flight log", gap_factor=5.0, unavailable=()):
         A step longer than this many median steps is a gap.
     unavailable : sequence of str
         Rotor-speed columns the log does not measure (excused from the required ones).
+    kinematics : bool
+        Also check that attitude and rates, position and velocity are one motion
+        (:func:`tailsitter_opt.io.kinematics.check_kinematics`; the readers do, writers need not).
+    rotor_limit : float, optional
+        Largest plausible rotor speed [rad/s] (the motor model's, when the vehicle is known);
+        default 5000 rad/s.
 
     Returns
     -------
@@ -357,13 +449,43 @@ def validate(t, columns, source="flight log", gap_factor=5.0, unavailable=()):
         raise ValueError(f"{source}: column 't' needs at least two samples")
     _check_shapes_and_finite(t, columns, source)
     dt = _check_time(t, source)
+    _check_interval(t, dt, source)
     _check_angles_and_rates(columns, source)
     _check_quaternion(columns, source)
     _check_duties(columns, rotor_count(columns), source)
+    _check_rotor_speeds(columns, rotor_count(columns), source, rotor_limit)
+    if kinematics:
+        check_kinematics(t, columns, source)
     return _find_gaps(t, dt, gap_factor, source)
 
 
 # ============================================================================ reading and writing
+def _header(fh, path: Path):
+    """The first line that is neither blank nor a ``#`` comment, split into names."""
+    for line in fh:
+        if line.strip() and not line.lstrip().startswith("#"):
+            return [h.strip() for h in line.strip().split(",")]
+    raise ValueError(f"{path}: no header line")
+
+
+def _rows(fh, path: Path, n: int, kind: str) -> np.ndarray:
+    """The numeric rows after the header: numpy's typed C reader, chunk by chunk from the file
+    (peak memory about the array itself, not the text's lines as Python strings)."""
+    try:
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore", UserWarning)         # "input contained no data": checked below
+            data = np.loadtxt(fh, delimiter=",", comments="#", dtype=float, ndmin=2)
+    except ValueError as e:
+        first = str(e).strip().splitlines()[0].strip().split("; use `usecols`")[0][:160]
+        raise ValueError(f"{path}: rows do not match the {n}-column header ({first}); "
+                         f"a {kind} is plain numeric CSV") from None
+    if data.shape[0] == 0:
+        raise ValueError(f"{path}: no data rows")
+    if data.shape[1] != n:
+        raise ValueError(f"{path}: rows have {data.shape[1]} fields, header has {n}")
+    return data
+
+
 def read_csv_columns(path, kind: str = "flight log", required=()) -> dict:
     """Columns of a numeric CSV file with one header line (``#`` comment lines allowed anywhere).
 
@@ -385,34 +507,25 @@ def read_csv_columns(path, kind: str = "flight log", required=()) -> dict:
     Raises
     ------
     ValueError
-        Naming the file: a missing ``required`` column, a duplicate column, or a row that is not
-        numeric or whose field count differs from the header's.
+        Naming the file: a missing ``required`` column, a duplicate column, a binary file, or a
+        row that is not numeric or whose field count differs from the header's.
     """
     path = Path(path)
     if not path.is_file():
         raise FileNotFoundError(f"{kind} not found: {path}")
-    with path.open() as fh:
-        lines = [ln for ln in fh if ln.strip() and not ln.lstrip().startswith("#")]
-    if not lines:
-        raise ValueError(f"{path}: no header line")
-    names = [h.strip() for h in lines[0].strip().split(",")]
-    if len(set(names)) != len(names):
-        dup = sorted({n for n in names if names.count(n) > 1})
-        raise ValueError(f"{path}: duplicate column(s) {dup}")
-    missing = required(names) if callable(required) else [c for c in required if c not in names]
-    if missing:
-        raise ValueError(f"{path}: missing required column(s) {missing}; is this a {kind}? "
-                         f"(header starts {names[:6]})")
-    if len(lines) < 2:
-        raise ValueError(f"{path}: no data rows")
     try:
-        data = np.atleast_2d(np.genfromtxt(lines[1:], delimiter=",", dtype=float))
-    except ValueError as e:
-        first = str(e).strip().splitlines()[-1].strip()
-        raise ValueError(f"{path}: rows do not match the {len(names)}-column header ({first}); "
-                         f"a {kind} is plain numeric CSV") from None
-    if data.shape[1] != len(names):
-        raise ValueError(f"{path}: rows have {data.shape[1]} fields, header has {len(names)}")
+        with path.open(encoding="utf-8") as fh:
+            names = _header(fh, path)
+            if len(set(names)) != len(names):
+                dup = sorted({n for n in names if names.count(n) > 1})
+                raise ValueError(f"{path}: duplicate column(s) {dup}")
+            missing = required(names) if callable(required) else [c for c in required if c not in names]
+            if missing:
+                raise ValueError(f"{path}: missing required column(s) {missing}; is this a {kind}? "
+                                 f"(its header has {len(names)} columns)")
+            data = _rows(fh, path, len(names), kind)
+    except UnicodeDecodeError:
+        raise ValueError(f"{path}: not a text file (a {kind} is plain numeric CSV, UTF-8)") from None
     return {n: data[:, i] for i, n in enumerate(names)}
 
 
@@ -423,19 +536,34 @@ def _read_sidecar(path: Path) -> dict:
     try:
         meta = json.loads(side.read_text())
     except (json.JSONDecodeError, UnicodeDecodeError) as e:
-        raise ValueError(f"{side}: the sidecar is not valid JSON ({e.__class__.__name__} at {e})") from None
+        where = f"line {e.lineno}, column {e.colno}: {e.msg}" if isinstance(e, json.JSONDecodeError) else "not UTF-8"
+        raise ValueError(f"{side}: the sidecar is not valid JSON ({where})") from None
     if not isinstance(meta, dict):
         raise ValueError(f"{side}: the sidecar must hold a JSON object, it holds a {type(meta).__name__}")
     return meta
 
 
-def read_log(path) -> FlightLog:
+def motor_speed_limit(vehicle) -> float:
+    """Largest plausible rotor speed of ``vehicle`` [rad/s]: 1.5 x its motors' no-load speed
+    ``V_b / K_v`` (the motor model cannot spin faster on its battery)."""
+    return 1.5 * float(vehicle.battery_voltage) / float(vehicle.back_emf_constant)
+
+
+def read_log(path, vehicle=None) -> FlightLog:
     """Read and validate a flight log CSV and its JSON sidecar (if present).
+
+    Beyond the columns themselves the reader checks the sidecar's ``format`` and ``units``, the
+    sample interval (2 Hz .. 100 kHz: time in milliseconds is named), the rotor speeds against
+    the motor model's range (rpm is named), and that attitude and rates, position and velocity
+    are one motion (:mod:`tailsitter_opt.io.kinematics`: deg/s rates, a scalar-last quaternion,
+    millimetres or a flipped down axis are named).
 
     Parameters
     ----------
     path : str or Path
         The CSV file; its sidecar is the ``.json`` beside it.
+    vehicle : Vehicle, optional
+        Gives the rotor-speed range (:func:`motor_speed_limit`); default a generic 5000 rad/s.
 
     Returns
     -------
@@ -458,10 +586,14 @@ def read_log(path) -> FlightLog:
     """
     path = Path(path)
     meta = _read_sidecar(path)
-    unavailable = tuple(meta.get("unavailable") or ())
+    unavailable = meta.get("unavailable") or []
+    if not isinstance(unavailable, list) or not all(isinstance(c, str) for c in unavailable):
+        raise ValueError(f"{path.with_suffix('.json')}: the sidecar's 'unavailable' must be a list of column names")
     cols = read_csv_columns(path, "flight log", required=lambda names: _missing(names, unavailable))
+    check_sidecar(meta, list(cols), str(path.with_suffix(".json")))
     t = cols.pop("t")
-    gaps = validate(t, cols, source=str(path), unavailable=unavailable)
+    gaps = validate(t, cols, source=str(path), unavailable=tuple(unavailable), kinematics=True,
+                    rotor_limit=None if vehicle is None else motor_speed_limit(vehicle))
     return FlightLog(t, cols, meta, gaps, str(path))
 
 

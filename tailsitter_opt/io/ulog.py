@@ -40,7 +40,7 @@ import numpy as np
 import tailsitter_opt.model.attitude as att
 from tailsitter_opt._backend import to_jsonable
 from tailsitter_opt.io import px4
-from tailsitter_opt.io.flightlog import FlightLog, validate
+from tailsitter_opt.io.flightlog import FlightLog, motor_speed_limit, validate
 
 __all__ = ["read_ulog", "import_ulog", "ULogImport", "ImportReport", "SignalReport", "MC_TO_PKG",
            "signal_table_markdown"]
@@ -399,8 +399,16 @@ def _sorted(t, v):
 
 
 def _signal(name, columns, d, fields, t, values, **kw) -> Signal:
-    t, values = _sorted(np.asarray(t, float), np.asarray(values, float).reshape(len(t), -1))
+    """A signal from a topic's samples; samples with a non-finite time or value are dropped (said)."""
+    t = np.asarray(t, float)
+    values = np.asarray(values, float).reshape(len(t), -1)
+    ok = np.isfinite(t) & np.all(np.isfinite(values), axis=1)
+    if not ok.all():
+        kw["note"] = "; ".join(x for x in (kw.get("note", ""), f"{int((~ok).sum())} non-finite sample(s) dropped") if x)
+    t, values = _sorted(t[ok], values[ok])
     topic = d.name if d.multi_id == 0 else f"{d.name}[{d.multi_id}]"
+    if t.size < 2:
+        raise ValueError(f"topic {topic}: fewer than two usable samples")
     return Signal(name, tuple(columns), topic, tuple(fields), t, values, **kw)
 
 
@@ -429,7 +437,11 @@ def _attitude_rates(r: _Reader, frame: str):
     va = r.need("vehicle_attitude")
     qf = tuple(f"q[{i}]" for i in range(4))
     q = r.cols(va, qf, "attitude quaternion, scalar first")
-    q = q / np.linalg.norm(q, axis=1, keepdims=True)
+    ta = _times(va)
+    qn = np.linalg.norm(q, axis=1)
+    ok = np.isfinite(qn) & (qn > 0.5) & (qn < 1.5) & np.isfinite(ta)     # not a unit quaternion: dropped
+    qnote = f"{int((~ok).sum())} sample(s) not a unit quaternion dropped" if not ok.all() else ""
+    q, ta = q[ok] / qn[ok, None], ta[ok]
     av = r.topic("vehicle_angular_velocity")
     if av is not None:
         wf = tuple(f"xyz[{i}]" for i in range(3))
@@ -443,9 +455,9 @@ def _attitude_rates(r: _Reader, frame: str):
         q = att.dcm_to_quat(att.quat_to_dcm(q) @ MC_TO_PKG)
         w = w @ MC_TO_PKG          # omega_pkg = A^T omega_mc, row-wise
         note = "PX4 multicopter frame of a tail-sitter -> package frame (x thrust axis)"
-    ta, q = _sorted(_times(va), q)
+    ta, q = _sorted(ta, q)
     q = _continuous_quaternions(q)
-    return (_signal("attitude", _QUAT, va, qf, ta, q, note=note),
+    return (_signal("attitude", _QUAT, va, qf, ta, q, note="; ".join(x for x in (note, qnote) if x)),
             _signal("body_rates", _RATES, av, wf, _times(av), w, note=note))
 
 
@@ -710,12 +722,18 @@ def import_ulog(path, rate: float | None = None, frame: str = "multicopter", mot
     af = px4.airframe_of(r.params)
     af_note = px4.check_airframe(af, path, opts.airframe)
     mmap, mmap_note = _rotor_map(r, opts)
-    signals = [*_position_velocity(r), *_attitude_rates(r, opts.frame), _rotor_speed(r, mmap),
-               _commands(r, mmap, opts), *_optional(r)]
+    try:
+        signals = [*_position_velocity(r), *_attitude_rates(r, opts.frame), _rotor_speed(r, mmap),
+                   _commands(r, mmap, opts), *_optional(r)]
+    except ValueError as e:
+        if str(path) in str(e):
+            raise
+        raise ValueError(f"{path}: {e}") from None
     g = _grid(signals, opts, path)
     cols = _resample(signals, g)
     unavailable = [c for s in signals if s.status == "unavailable" for c in s.columns]
-    gaps = validate(g.t, cols, source=str(path), unavailable=unavailable)
+    limit = None if vehicle is None else motor_speed_limit(vehicle)
+    gaps = validate(g.t, cols, source=str(path), unavailable=unavailable, kinematics=True, rotor_limit=limit)
     report = ImportReport(str(path), tuple(SignalReport.of(s) for s in signals), g.rate,
                           (float(g.t[0]), float(g.t[-1])), len(mmap), mmap, opts.frame,
                           _notes(op, af_note, signals, mmap_note), af.to_dict())
