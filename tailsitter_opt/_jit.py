@@ -11,6 +11,7 @@ import hashlib
 import os
 import shutil
 import subprocess
+import sys
 import tempfile
 from pathlib import Path
 
@@ -18,7 +19,7 @@ import casadi as ca
 
 from tailsitter_opt._cache import cache_root, get_or_build
 
-__all__ = ["compile_function", "cache_dir"]
+__all__ = ["compile_function", "cache_dir", "is_compiled"]
 
 
 def cache_dir() -> Path:
@@ -42,17 +43,42 @@ def _generate_c(fun: ca.Function) -> bytes:
         return src.read_bytes()
 
 
-def compile_function(fun: ca.Function, flags=("-O2",), verbose=False) -> ca.Function:
+def _artefact_name(name: str, key: str) -> str:
+    return f"{name}_{key}.so"
+
+
+def _keyed(key: str, flags) -> str:
+    return hashlib.sha256(f"{key} {' '.join(flags)} {ca.__version__}".encode()).hexdigest()[:24]
+
+
+def is_compiled(name: str, key: str, flags=("-O2",)) -> bool:
+    """True if the library of ``compile_function(..., key=key, name=name)`` is in the cache and
+    intact (size and SHA-256 checked); builds nothing."""
+    from tailsitter_opt._cache import Artefact
+    try:
+        return Artefact(cache_dir(), _artefact_name(name, _keyed(key, flags))).verified()
+    except ValueError:
+        return False
+
+
+def compile_function(fun, flags=("-O2",), verbose=False, key: str | None = None,
+                     name: str | None = None) -> ca.Function:
     """``fun`` compiled to C with gcc and loaded back (``casadi.external``).
 
     Parameters
     ----------
-    fun : casadi.Function
-        The function to compile.
+    fun : casadi.Function or callable
+        The function to compile, or (with ``key``) a callable returning it, called only when the
+        library is not in the cache.
     flags : sequence of str
         Compiler flags.
     verbose : bool
         Print a line when a library is compiled (not found in the cache).
+    key : str, optional
+        Cache key of the function's content (e.g. from :func:`tailsitter_opt._cache.function_key`);
+        default: the hash of its generated C source (which needs the function built).
+    name : str, optional
+        The function's name (required with a callable ``fun``).
 
     Returns
     -------
@@ -70,12 +96,29 @@ def compile_function(fun: ca.Function, flags=("-O2",), verbose=False) -> ca.Func
     cc = shutil.which("gcc") or shutil.which("cc")
     if cc is None:
         raise RuntimeError("no C compiler (gcc/cc) found for jit; use jit=False")
-    code = _generate_c(fun)
-    key = hashlib.sha256(code + " ".join(flags).encode() + ca.__version__.encode()).hexdigest()[:20]
+    if key is None:
+        if callable(fun) and not isinstance(fun, ca.Function):
+            fun = fun()
+        code = _generate_c(fun)
+        key = hashlib.sha256(code + " ".join(flags).encode() + ca.__version__.encode()).hexdigest()[:20]
+        name = fun.name()
+    else:
+        key = _keyed(key, flags)
+        name = name or fun.name()
+        code = None
 
     def build(tmp: Path) -> None:
+        nonlocal fun, code
+        if code is None:
+            if callable(fun) and not isinstance(fun, ca.Function):
+                fun = fun()
+            if fun.name() != name:  # e.g. a mapaccum names itself after its factors: wrap under our name
+                xs = fun.mx_in()
+                fun = ca.Function(name, xs, fun.call(xs), fun.name_in(), fun.name_out())
+            code = _generate_c(fun)
         if verbose:
-            print(f"jit: compiling {fun.name()} with {cc} ...", flush=True)
+            print(f"jit: compiling {name} with {cc} (once: the library is kept in the disk cache) ...",
+                  file=sys.stderr, flush=True)
         with tempfile.TemporaryDirectory() as td:
             c = Path(td) / "f.c"
             c.write_bytes(code)
@@ -84,5 +127,5 @@ def compile_function(fun: ca.Function, flags=("-O2",), verbose=False) -> ca.Func
         if r.returncode != 0:
             raise RuntimeError(f"jit: {cc} failed (exit {r.returncode}): {r.stderr[-2000:]}")
 
-    so = get_or_build(cache_dir(), f"{fun.name()}_{key}.so", build)
-    return ca.external(fun.name(), str(so))
+    so = get_or_build(cache_dir(), _artefact_name(name, key), build)
+    return ca.external(name, str(so))

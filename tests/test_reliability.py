@@ -712,3 +712,20 @@ def test_function_cache_keeps_a_bounded_number_of_entries(tmp_path, monkeypatch)
         assert float(f(1.0)) == 1.0 + k
     assert len(list((tmp_path / "functions").glob("demo_*.casadi.json"))) == 3
     assert float(_cache.cached_function("demo", "key4", lambda: None)(1.0)) == 5.0  # loaded, not rebuilt
+
+
+@pytest.mark.slow
+@pytest.mark.skipif(not HAVE_CC, reason="no C compiler")
+def test_compiled_rollout_is_found_by_content_and_used_by_default(tmp_path, monkeypatch):
+    import tailsitter_opt as tso
+    import tailsitter_opt.sim.engine as eng_mod
+    monkeypatch.setenv("TAILSITTER_OPT_CACHE", str(tmp_path))
+    kw = dict(duration=0.4, progress=False)
+    ref = tso.simulate(None, "fig11", jit=False, **kw)
+    assert ref.settings["jit"] is False  # auto with an empty cache: interpreted for a short flight
+    hit = tso.simulate(None, "fig11", jit=True, **kw)  # compiles once
+    assert np.allclose(hit.x, ref.x, rtol=0, atol=1e-9)
+    eng_mod._ENGINES.clear()
+    eng_mod._MODELS.clear()
+    auto = tso.simulate(None, "fig11", **kw)  # a new engine finds the library by its content key
+    assert auto.settings["jit"] is True and np.allclose(auto.x, ref.x, rtol=0, atol=1e-9)

@@ -69,7 +69,10 @@ def register_cli(subparsers):
     ap.add_argument("--out", default=None, help="flight log CSV to write (+ JSON sidecar)")
     ap.add_argument("--plot", default=None, help="Fig. 11-style PNG to write")
     ap.add_argument("--live-plot", action="store_true", help="live plot while it runs")
-    ap.add_argument("--jit", choices=["auto", "yes", "no"], default="auto", help="compile the rollout with gcc")
+    ap.add_argument("--jit", choices=["auto", "yes", "no"], default="auto",
+                    help="compile the rollout with gcc: yes (once, ~12 s of CPU; kept in the disk cache), no, or "
+                         "auto (default: the compiled rollout when it is in the cache, else interpreted for "
+                         "flights up to 60 s)")
     ap.add_argument("--force", action="store_true", help="overwrite existing output files")
     ap.add_argument("--json", action="store_true", help="print the metrics as one JSON object")
     add_allow_large(ap)

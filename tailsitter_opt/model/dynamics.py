@@ -219,6 +219,8 @@ class Model:
         CasADi version), else built (and stored).  Returns True when loaded."""
         from tailsitter_opt._cache import cached_functions
         key = _model_key(self)
+        #: content key of the model's Functions (None: not cacheable), for caches built on them
+        self.cache_key = key
         if key is None:  # an effect whose source cannot be read: build every time
             self._build()
             return False

@@ -16,7 +16,7 @@ import casadi as ca
 import numpy as np
 
 from tailsitter_opt._backend import BoundedCache
-from tailsitter_opt._jit import compile_function
+from tailsitter_opt._jit import compile_function, is_compiled
 from tailsitter_opt.sim.controller import Controller, ControllerGains
 
 __all__ = ["Engine", "engine", "truth_model", "out_names", "check_states", "LIMITS"]
@@ -46,16 +46,28 @@ class Engine:
         Physics steps per control period.
     dt_phys : float
         Physics step [s].
+    key : str or None
+        Content key of everything the period Function depends on (both models, rates, controller
+        settings, the simulator's source): compiled rollouts are found in the disk cache by it,
+        without building anything.  None: by the hash of their generated code.
     """
 
-    def __init__(self, truth, ctrl, n_sub: int, dt_phys: float):
+    def __init__(self, truth, ctrl, n_sub: int, dt_phys: float, key: str | None = None):
         self.truth, self.ctrl, self.n_sub, self.dt_phys = truth, ctrl, n_sub, dt_phys
+        self.key = key
         self.n_rotors = truth.layout.n_rotors
         self.out_names = out_names(self.n_rotors)
-        self.period = self._period(ctrl.function, ctrl.nr, "ts_period")
+        self._period_plain = None
         self._period_ref = None
         self.ny = self.n_rotors + len(ctrl.diag_names) + len(self.out_names)
         self._roll = BoundedCache(16)
+
+    @property
+    def period(self):
+        """The period Function (built on first use: a compiled rollout from the cache needs none)."""
+        if self._period_plain is None:
+            self._period_plain = self._period(self.ctrl.function, self.ctrl.nr, "ts_period")
+        return self._period_plain
 
     @property
     def period_ref(self):
@@ -87,12 +99,26 @@ class Engine:
         except RuntimeError:
             return ca.Function(name, *args)
 
+    def _roll_key(self, n: int, tracking: bool):
+        return None if self.key is None else f"{self.key}-{int(n)}-{int(bool(tracking))}"
+
+    def has_compiled(self, n: int, tracking: bool = False) -> bool:
+        """True if the compiled rollout over ``n`` periods is in the disk cache (nothing is built)."""
+        k = self._roll_key(n, tracking)
+        return k is not None and is_compiled("ts_roll_ref" if tracking else "ts_roll", k)
+
     def rollout(self, n: int, jit: bool, tracking: bool = False):
-        """``mapaccum`` of the period Function over ``n`` periods (the tracking variant if ``tracking``)."""
+        """``mapaccum`` of the period Function over ``n`` periods (the tracking variant if ``tracking``);
+        compiled (loaded from the disk cache when there, built and compiled once otherwise) if ``jit``."""
+        name = "ts_roll_ref" if tracking else "ts_roll"
+
+        def make():
+            return (self.period_ref if tracking else self.period).mapaccum(name, n, 2)
+
         def build():
-            P = self.period_ref if tracking else self.period
-            F = P.mapaccum("ts_roll_ref" if tracking else "ts_roll", n, 2)
-            return compile_function(F) if jit else F
+            if not jit:
+                return make()
+            return compile_function(make, key=self._roll_key(n, tracking), name=name, verbose=True)
         return self._roll.get_or_build((n, bool(jit), bool(tracking)), build)
 
     def period_fn(self, jit: bool, tracking: bool = False):
@@ -142,8 +168,26 @@ def engine(vehicle, effects, electrical, dt_ctrl, n_sub, filter_wn, newton_iters
             ctrl = RobustController(nominal, dt_ctrl, schedule=schedule, newton_iters=newton_iters)
         else:
             raise ValueError(f"controller must be 'paper' or 'robust', got {controller!r}")
-        return Engine(truth, ctrl, n_sub, dt_ctrl / n_sub)
+        return Engine(truth, ctrl, n_sub, dt_ctrl / n_sub, key=_engine_key(truth, nominal, key[2:]))
     return _ENGINES.get_or_build(key, build)
+
+
+def _sim_source_digest() -> str:
+    import hashlib
+    from pathlib import Path
+    h = hashlib.sha256()
+    for f in sorted(Path(__file__).resolve().parent.glob("*.py")):
+        h.update(f.name.encode() + f.read_bytes())
+    return h.hexdigest()
+
+
+def _engine_key(truth, nominal, settings) -> str | None:
+    """Content key of an engine's Functions (None when a model has no cache key)."""
+    from tailsitter_opt._cache import function_key
+    tk, nk = getattr(truth, "cache_key", None), getattr(nominal, "cache_key", None)
+    if tk is None or nk is None:
+        return None
+    return function_key("engine", tk, nk, settings, _sim_source_digest())
 
 
 def check_states(X, t, names, limits=LIMITS):

@@ -95,7 +95,8 @@ class SimSettings:
     log_rate : float or None
         Flight-log sample rate [Hz], a divisor of the control rate (default: the control rate).
     jit : bool or "auto"
-        Compile the rollout with gcc ("auto": when gcc is found and the flight is over 60 s).
+        Compile the rollout with gcc ("auto": when the compiled rollout is already in the disk
+        cache, or gcc is found and the flight is over 60 s).
     chunk_s : float
         Rollout chunk [s]; the divergence check runs after each.
     electrical : {"quasi-static", "dynamic"}
@@ -277,7 +278,7 @@ def _rollout(su: _Setup, st: SimSettings, jit, progress, name) -> _Flight:
     X = np.empty((N, eng.truth.nx))
     Y = np.empty((N, eng.ny))
     nch = max(1, min(N, int(round(st.chunk_s * st.control_rate))))
-    use_jit = _decide_jit(jit, N * dt_c)
+    use_jit = _decide_jit(jit, N * dt_c, cached=eng.has_compiled(nch, su.tracking))
     F = eng.rollout(nch, use_jit, su.tracking)
     it = range(0, N, nch)
     if progress:
@@ -403,7 +404,8 @@ def simulate(vehicle=None, scenario="fig11", *, effects=(), p=None, wind=None, t
         Replace an existing log.
     jit : bool or "auto"
         Compile the rollout to C (gcc, cached on disk; the first compile takes ~10-20 s).  "auto":
-        compile when gcc is found and the flight is longer than 60 s simulated.
+        the compiled rollout when it is already in the disk cache (found by content, nothing is
+        built), else compile when gcc is found and the flight is longer than 60 s simulated.
     chunk_s : float
         Rollout chunk [s] (the divergence check runs after each).
     electrical : str
@@ -500,8 +502,12 @@ def _reference_commands(Rref):
     return np.column_stack([np.unwrap(th), ph, np.unwrap(ps), R["position"][:, 2]])
 
 
-def _decide_jit(jit, sim_seconds):
+def _decide_jit(jit, sim_seconds, cached=False):
+    """``"auto"``: compiled when the library is already in the disk cache, or (gcc present) the
+    flight is over 60 s; else interpreted."""
     if jit == "auto":
+        if cached:
+            return True
         if shutil.which("gcc") is None:
             return False
         return sim_seconds > 60.0
