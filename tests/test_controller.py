@@ -206,3 +206,24 @@ def test_reference_variant_hover_and_signs(model, ctrl):
     xs[2] -= 1.0
     *_, d = ctrl.function_ref(xs, c, ref.sample([0.0])[0], np.zeros(3), g)
     assert dict(zip(DIAG_NAMES, np.asarray(d).ravel()))["T_x"] < 0.9 * W
+
+
+# ============================================================================ robust controller
+def test_robust_controller_hover_equilibrium_and_margins(model):
+    """The robust controller at the hover trim commands the hover duties of the paper's (no outer-loop
+    correction at zero error), and its schedule keeps the attitude loop stable with a 40 ms motor lag."""
+    from tailsitter_opt.sim.robust import RobustController
+    rc = RobustController(model, 0.004)
+    paper = Controller(model, 0.004)
+    x = hover_state(model, paper)
+    c = rc.initial_state(x)
+    u, _, d = rc(x, c, cmd_of(c))
+    u0, _, _ = paper(x, paper.initial_state(x), cmd_of(c))
+    assert np.allclose(u, u0, atol=2e-3)
+    assert d["saturated"] == 0 and abs(d["dtheta_cmd"]) < 1e-9 and d["T_x"] == pytest.approx(model.vehicle.weight,
+                                                                                             rel=1e-3)
+    assert len(rc.diag_names) == rc.function.size1_out(2)
+    for m in rc.schedule.margins:
+        assert m["closed_loop_max_real"] < 0
+        for axis in m["attitude_with_motor_lag_40ms"].values():
+            assert axis["phase_margin_deg"] > 30.0

@@ -9,7 +9,7 @@ import pytest
 
 import tailsitter_opt as tso
 from tailsitter_opt.sim import simulator as S
-from tailsitter_opt.sim.setpoints import CommandSet, JoystickCommand, Ramp, Schedule, Sine, Step, Table
+from tailsitter_opt.sim.setpoints import CommandSet, JoystickCommand, Ramp, Reference, Schedule, Sine, Step, Table
 from tailsitter_opt.sim.turbulence import Dryden
 
 
@@ -233,7 +233,6 @@ def test_compiled_matches_interpreted(veh):
 
 
 # ============================================================================ reference tracking
-from tailsitter_opt.sim.setpoints import Reference
 
 
 def _fed_back_reference(res, mode="altitude"):

@@ -63,6 +63,9 @@ def register_cli(subparsers):
                          "model), e.g. --effect cg_offset:dx=0.01,dz=0.012; repeatable. Effects: "
                          "h_force, slipstream, rotor_drag, motor_lag, battery_sag, cg_offset, rotor_scale, "
                          "aero_scale, ground_effect")
+    ap.add_argument("--controller", choices=("paper", "robust"), default="paper",
+                    help="paper: the paper's controller (eqs. 32-41, default); robust: gain-scheduled with integral "
+                         "action (see the README)")
     ap.add_argument("--physics-rate", type=float, default=1000.0, help="physics rate [Hz] (default 1000)")
     ap.add_argument("--control-rate", type=float, default=250.0, help="controller rate [Hz] (default 250)")
     ap.add_argument("--log-rate", type=float, default=None, help="log rate [Hz] (default: the control rate)")
@@ -189,7 +192,8 @@ def _run_cli(args) -> int:
                            seed=args.seed, physics_rate=args.physics_rate, control_rate=args.control_rate,
                            log_rate=args.log_rate, log_path=plan.tmp("--out") if args.out else None,
                            overwrite=True, jit={"auto": "auto", "yes": True, "no": False}[args.jit],
-                           live_plot=args.live_plot, wind_known=not args.wind_unknown, progress=not args.json)
+                           live_plot=args.live_plot, wind_known=not args.wind_unknown, progress=not args.json,
+                           controller=args.controller)
             if args.plot:
                 res.plot(path=plan.tmp("--plot"))
     except SimulationError as e:

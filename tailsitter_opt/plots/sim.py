@@ -138,3 +138,19 @@ class LivePlot:
         except Exception:
             pass
         self.updates += 1
+
+
+def plot_schedule(schedule, ax=None):
+    """The robust controller's scheduled LQR gains against the scheduling pitch [deg]."""
+    if ax is None:
+        import matplotlib.pyplot as plt
+        ax = plt.subplots(figsize=(6, 3.5))[1]
+    names = ("int e_h", "e_h", "e_V", "e_vd")
+    for i, out in enumerate(("d_theta", "d_T")):
+        for j, nm in enumerate(names):
+            ax.plot(schedule.pitch_deg, schedule.K[:, i, j], ("-" if i == 0 else "--"), label=f"{out} <- {nm}")
+    ax.set_xlabel("scheduling pitch [deg]")
+    ax.set_ylabel("LQR gain")
+    ax.legend(fontsize=7, ncol=2)
+    ax.grid(True, alpha=0.3)
+    return ax

@@ -255,16 +255,19 @@ class Controller:
                              f"(got {model.param_names}); pass the truth model's effects to simulate()")
         self.model = model
         self.layout = model.layout
-        #: named blocks of the controller state (see :func:`controller_state_layout`)
-        self.state_layout = controller_state_layout(model.vehicle.n_rotors)
-        self.nc = self.state_layout.nx
-        self.diag_names = diag_names(model.vehicle.n_rotors)
+        self._setup_layouts()
         self.dt = float(dt)
         self.gains = (gains or ControllerGains()).resolved(model.vehicle.inertia)
         self.newton_iters = int(newton_iters)
         self.filter_A, self.filter_B = _filter_matrices(self.gains.filter_wn, self.dt)
         self._function_ref = None
         self._build()
+
+    def _setup_layouts(self):
+        #: named blocks of the controller state (see :func:`controller_state_layout`)
+        self.state_layout = controller_state_layout(self.model.vehicle.n_rotors)
+        self.nc = self.state_layout.nx
+        self.diag_names = diag_names(self.model.vehicle.n_rotors)
 
     @property
     def function_ref(self) -> ca.Function:
@@ -357,7 +360,6 @@ class Controller:
         """The control law as a Function; ``kind`` "commands" (command filter, eqs. 32-41) or
         "reference" (reference-tracking variant, see the module docstring)."""
         mdl, veh = self.model, self.model.vehicle
-        n = veh.n_rotors
         ref_mode = kind == "reference"
         x = ca.SX.sym("x", mdl.nx)
         c = ca.SX.sym("c", self.nc)
@@ -371,8 +373,6 @@ class Controller:
         # nominal-model quantities at the current state (u does not enter them), rotor models
         # at the current inflow, allocation matrix
         M_a, f_a, v_ax, TQf, s_nl, T_cur, s_full, A, T_max = self._rotor_terms(x, c, w)
-        Kv, Kt, Ra, b, Vb = (veh.back_emf_constant, veh.torque_constant, veh.resistance, veh.damping,
-                             veh.battery_voltage)
         T_min = tminf * T_max
 
         X = self.layout.unpack(x)
@@ -442,7 +442,20 @@ class Controller:
         ia_next = ca.if_else(freeze, ia, ca.fmin(ca.fmax(ia + e_h * self.dt, -ilim), ilim))
 
         # --- mixer: saturation (attitude before thrust)
-        T_thr = _allocate(A, ca.vertcat(T_x, 0, 0, 0))
+        T_cmd, k, s, clipped = self.mix(A, T_x, M, T_min, T_max)
+        sat = ca.logic_or(ca.logic_or(k < 1 - 1e-9, ca.fabs(s - 1) > 1e-9), ca.logic_or(clipped, tx_sat))
+
+        # --- thrust -> rotor speed (Newton on the propeller model) -> duty (steady motor)
+        u, sig_cmd = self.duties(T_cmd, sig, v_ax, T_cur, TQf, s_nl)
+        c_next = ca.vertcat(a_next, ad_next, ia_next, *s_full)
+        diag = ca.vertcat(a, T_x, M, T_cmd, *sig_cmd, sat, k, s, e_R)
+        return ca.Function("ctrl_ref" if ref_mode else "ctrl", [x, c, r, w, g], [u, c_next, diag],
+                           ["x", "c", "r", "w_est", "g"], ["u", "c_next", "diag"])
+
+    def mix(self, A, T_x, M, T_min, T_max):
+        """Thrust allocation with saturation, attitude before thrust: ``(T_cmd, k, s, clipped)``,
+        ``T = k T_mom + s T_thr`` clipped to ``[T_min, T_max]`` (see the module docstring)."""
+        T_thr = _allocate(A, ca.vertcat(T_x, ca.DM.zeros(3)))
         T_mom = _allocate(A, ca.vertcat(0, M))
         spread = ca.mmax(T_mom) - ca.mmin(T_mom)
         room = ca.mmin(T_max - T_min)
@@ -453,11 +466,16 @@ class Controller:
         T_raw = k * T_mom + s * T_thr
         T_cmd = ca.fmin(ca.fmax(T_raw, T_min), T_max)
         clipped = ca.mmax(ca.fabs(T_cmd - T_raw)) > 1e-9
-        sat = ca.logic_or(ca.logic_or(k < 1 - 1e-9, ca.fabs(s - 1) > 1e-9), ca.logic_or(clipped, tx_sat))
+        return T_cmd, k, s, clipped
 
-        # --- thrust -> rotor speed (Newton on the propeller model) -> duty (steady motor)
+    def duties(self, T_cmd, sig, v_ax, T_cur, TQf, s_nl):
+        """Rotor thrusts -> speeds (Newton on the propeller model at the current inflow) -> duties
+        (steady motor): ``(u, sigma_cmd list)``."""
+        veh = self.model.vehicle
+        Kv, Kt, Ra, b, Vb = (veh.back_emf_constant, veh.torque_constant, veh.resistance, veh.damping,
+                             veh.battery_voltage)
         u, sig_cmd = [], []
-        for i in range(n):
+        for i in range(veh.n_rotors):
             # start from the speed that constant coefficients would give (T ~ sigma^2), then Newton
             si = ca.fmax(sig[i], 50.0)
             si = ca.fmin(si * ca.sqrt(T_cmd[i] / ca.fmax(T_cur[i], 1e-3)), s_nl)
@@ -468,12 +486,7 @@ class Controller:
             cur = (b * si + Qi) / Kt
             u.append(ca.fmin(ca.fmax((Kv * si + Ra * cur) / Vb, 0.0), 1.0))
             sig_cmd.append(si)
-        u = ca.vertcat(*u)
-        c_next = ca.vertcat(a_next, ad_next, ia_next, *s_full)
-        diag = ca.vertcat(a, T_x, M, T_cmd, *sig_cmd, sat, k, s, e_R)
-        return ca.Function("ctrl_ref" if ref_mode else "ctrl", [x, c, r, w, g], [u, c_next, diag],
-                           ["x", "c", "r", "w_est", "g"], ["u", "c_next", "diag"])
-
+        return ca.vertcat(*u), sig_cmd
 
     # ------------------------------------------------------------------ numeric helpers
     def initial_state(self, x0) -> np.ndarray:

@@ -26,8 +26,18 @@ def rigid(x) -> dict:
 class SimulationError(RuntimeError):
     """The simulation diverged.
 
-    ``t`` [s] and ``state`` name where; ``value`` the offending value; ``result`` the flight up
-    to the last good sample (a :class:`SimResult`, or None).
+    Parameters
+    ----------
+    message : str
+        What diverged, where and when.
+    t : float, optional
+        Time of the first bad sample [s].
+    state : str, optional
+        Name of the offending state (or group, e.g. ``"q_w..q_z"``).
+    value : float, optional
+        The offending value.
+    result : SimResult, optional
+        The flight up to the last good sample.
     """
 
     def __init__(self, message, t=None, state=None, value=None, result=None):

@@ -107,23 +107,36 @@ class Dryden:
             disc.append((E[:n, :n], E[:n, n:], C))
         return disc
 
-    def sample(self, n: int, dt: float, seed=None, mean_wind=(0.0, 0.0, 0.0)) -> np.ndarray:
-        """``n`` gust samples at step ``dt`` [s], NED [m/s], shape ``(n, 3)`` (mean wind excluded).
-
-        The filters run in from rest over 12 of their slowest time constants before the first
-        sample, so the series is statistically stationary from its start."""
+    def filter_coefficients(self, dt: float) -> tuple:
+        """Per component u, v, w: ``(num, den, burn)`` of the discrete shaping filter at step ``dt``
+        [s] (``burn``: samples run in before the first one).  :meth:`sample` accepts them back, so
+        that many series share coefficients computed once (their last bits come from LAPACK and may
+        differ between processes with different BLAS threading)."""
         from scipy import signal  # on use: scipy.signal costs ~0.7 s to import
-        if n < 1 or not dt > 0:
-            raise ValueError(f"need n >= 1 and dt > 0, got n={n}, dt={dt}")
-        rngs = [np.random.default_rng(ss) for ss in np.random.SeedSequence(seed).spawn(3)]
-        comps = []
-        for (Ad, Bd, C), rng in zip(self._filters(dt), rngs):
+        out = []
+        for Ad, Bd, C in self._filters(dt):
             # discrete transfer function of x+ = Ad x + Bd n, y = C x (one step of delay)
             num, den = signal.ss2tf(Ad, Bd, C, np.zeros((1, 1)))
             T = -1.0 / np.max(np.real(np.linalg.eigvals(Ad) - 1.0)) * dt  # slowest time constant [s]
             burn = int(min(12 * T / dt, 2_000_000)) + 1   # start stationary: e^-12 of the initial state left
+            out.append((tuple(float(v) for v in num[0]), tuple(float(v) for v in den), burn))
+        return tuple(out)
+
+    def sample(self, n: int, dt: float, seed=None, mean_wind=(0.0, 0.0, 0.0), coefficients=None) -> np.ndarray:
+        """``n`` gust samples at step ``dt`` [s], NED [m/s], shape ``(n, 3)`` (mean wind excluded).
+
+        The filters run in from rest over 12 of their slowest time constants before the first
+        sample, so the series is statistically stationary from its start.  ``coefficients``:
+        those of :meth:`filter_coefficients` at this ``dt`` (computed here if omitted)."""
+        from scipy import signal  # on use: scipy.signal costs ~0.7 s to import
+        if n < 1 or not dt > 0:
+            raise ValueError(f"need n >= 1 and dt > 0, got n={n}, dt={dt}")
+        rngs = [np.random.default_rng(ss) for ss in np.random.SeedSequence(seed).spawn(3)]
+        coefficients = self.filter_coefficients(dt) if coefficients is None else coefficients
+        comps = []
+        for (num, den, burn), rng in zip(coefficients, rngs):
             noise = rng.standard_normal(n + burn) / np.sqrt(dt)
-            comps.append(signal.lfilter(num[0], den, noise)[burn:])
+            comps.append(signal.lfilter(np.asarray(num), np.asarray(den), noise)[burn:])
         u, v, w = comps
         mw = np.asarray(mean_wind, float)
         hdg = np.arctan2(mw[1], mw[0]) if np.hypot(mw[0], mw[1]) > 1e-9 else 0.0

@@ -1,0 +1,678 @@
+"""Monte Carlo campaigns: many perturbed, gusty flights of one scenario, on Dask or in process.
+
+``montecarlo(vehicle, scenario, runs=N, ...)`` flies ``N`` runs of a campaign scenario
+(:mod:`tailsitter_opt.campaign.scenarios`).  Run ``i`` draws, from its own generator seeded by
+``(seed, i)`` (:func:`~tailsitter_opt.campaign.perturbations.run_rng`): the perturbations of the
+truth model (:mod:`tailsitter_opt.campaign.perturbations`), the wind (direction uniform, speed
+uniform in ``[0, wind_max]``) and the Dryden turbulence seed.  The controller keeps the nominal
+model and is told the run's mean wind (air data); the turbulence is unknown to it.
+
+Execution
+---------
+Runs are grouped in fixed batches of ``batch`` consecutive indices (independent of the number of
+workers).  A batch runs the compiled chunk rollout of the simulator's engine
+(:meth:`~tailsitter_opt.sim.engine.Engine.rollout`) mapped over its runs (``Function.map``), one
+chunk of ``chunk_s`` seconds at a time, with the per-run checks after each chunk.  Each process
+builds (or loads from the disk cache) that compiled rollout once and keeps it.  ``workers=1``
+runs the batches in this process (the map uses two threads); ``workers=K`` starts a
+``dask.distributed.LocalCluster`` of ``K`` single-threaded worker processes; ``scheduler=
+"tcp://host:8786"`` submits to an existing Dask cluster.  Every run computes the same floating-
+point operations wherever it lands, so the per-run table is identical for any number of workers.
+
+Success and failure
+-------------------
+A run fails at the first of: ground contact (``p_d > 0``), divergence (any other limit of
+:func:`~tailsitter_opt.sim.engine.check_states`: non-finite state, speed, rate, rotor speed,
+position), saturation (the controller's ``saturated`` flag held longer than ``saturation_s``
+[s] in a row), band exceeded (``|p_d - p_d,ref| > band_m`` [m]).  Metrics of a run cover the
+flight up to its failure (or its end): ``altitude_error_max_m`` (max ``|p_d - p_d,ref|``),
+``attitude_rms_deg`` (RMS rotation angle between the attitude and the controller's set point
+``R_d``), ``saturated_s`` (total time with the ``saturated`` flag), ``energy_Wh`` (battery-side
+energy ``V_b sum u_i i_i`` with the nominal battery voltage).
+"""
+from __future__ import annotations
+
+import csv
+import math
+import sys
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+import tailsitter_opt.model.attitude as att
+from tailsitter_opt._backend import BoundedCache, to_jsonable
+from tailsitter_opt.campaign.perturbations import Perturbations, parse_perturb, run_rng
+from tailsitter_opt.campaign.scenarios import CAMPAIGN_SCENARIOS, campaign_scenario
+
+__all__ = ["montecarlo", "MonteCarloResult", "CampaignSpec", "run_batch", "FAILURE_REASONS", "TURBULENCE"]
+
+FAILURE_REASONS = ("ground contact", "divergence", "saturation", "band exceeded")
+TURBULENCE = ("none", "light", "moderate", "severe")
+
+
+@dataclass(frozen=True)
+class CampaignSpec:
+    """Everything a worker needs to fly runs of a campaign (picklable).
+
+    Parameters
+    ----------
+    vehicle : Vehicle
+        The vehicle.
+    scenario : str
+        Campaign scenario name.
+    turbulence : str
+        Dryden intensity.
+    wind_max : float
+        Largest mean wind speed [m/s].
+    perturb : Perturbations
+        Half-widths of the per-run perturbations.
+    controller : str
+        ``"paper"`` or ``"robust"``.
+    seed : int
+        Campaign seed.
+    band_m : float
+        Altitude band [m].
+    saturation_s : float
+        Longest tolerated continuous saturation [s].
+    duration : float or None
+        Flight time [s] (None: the scenario's).
+    jit : bool
+        Compile the rollout with gcc.
+    chunk_s : float
+        Rollout chunk [s].
+    physics_rate, control_rate : float
+        Rates [Hz].
+    """
+    vehicle: object
+    scenario: str
+    turbulence: str = "moderate"
+    wind_max: float = 5.0
+    perturb: Perturbations = field(default_factory=Perturbations)
+    controller: str = "robust"
+    seed: int = 0
+    band_m: float = 5.0
+    saturation_s: float = 2.0
+    duration: float | None = None
+    jit: bool = True
+    chunk_s: float = 5.0
+    physics_rate: float = 1000.0
+    control_rate: float = 250.0
+    #: built once by :func:`montecarlo` and shipped to the workers (their last bits come from
+    #: LAPACK, which may round differently under another BLAS threading): the flown Scenario, the
+    #: robust controller's GainSchedule and the turbulence filter coefficients
+    flight: object = field(default=None, compare=False)
+    schedule: object = field(default=None, compare=False)
+    turbulence_filters: tuple | None = field(default=None, compare=False)
+    shipped: object = field(default=None, compare=False, repr=False)
+
+    def __post_init__(self):
+        if self.scenario not in CAMPAIGN_SCENARIOS:
+            raise ValueError(f"scenario must be one of {list(CAMPAIGN_SCENARIOS)}, got {self.scenario!r}")
+        if self.turbulence not in TURBULENCE:
+            raise ValueError(f"turbulence must be one of {list(TURBULENCE)}, got {self.turbulence!r}")
+        if not (math.isfinite(self.wind_max) and 0.0 <= self.wind_max <= 20.0):
+            raise ValueError(f"wind_max = {self.wind_max} m/s outside its documented range [0, 20]")
+        if self.controller not in ("paper", "robust"):
+            raise ValueError(f"controller must be 'paper' or 'robust', got {self.controller!r}")
+        if not self.band_m > 0 or not self.saturation_s > 0:
+            raise ValueError(f"band_m and saturation_s must be positive, got {self.band_m}, {self.saturation_s}")
+        if self.duration is not None and not (math.isfinite(self.duration) and self.duration > 0):
+            raise ValueError(f"duration must be positive, got {self.duration}")
+
+    def settings(self) -> dict:
+        """The campaign's settings as a JSON-safe dict."""
+        return to_jsonable({"vehicle": self.vehicle.name, "scenario": self.scenario, "turbulence": self.turbulence,
+                            "wind_max_mps": self.wind_max, "perturb": self.perturb.describe(),
+                            "controller": self.controller, "seed": self.seed, "band_m": self.band_m,
+                            "saturation_s": self.saturation_s, "duration_s": self.duration, "jit": self.jit,
+                            "chunk_s": self.chunk_s, "physics_rate": self.physics_rate,
+                            "control_rate": self.control_rate})
+
+
+# ============================================================================ worker side
+@dataclass(frozen=True)
+class _Shipped:
+    """What a worker needs, built once in the submitting process: the rollout Function (serialized
+    SX: every number in it, from the model's table fits to the controller's gains, is the parent's,
+    bit for bit), the inputs shared by all runs and the names to read the outputs by."""
+    key: str
+    F_ser: str
+    jit: bool
+    R: np.ndarray          # (nr, N) controller input rows
+    pd_ref: np.ndarray     # (N,)
+    x0: np.ndarray
+    c0: np.ndarray
+    u0: np.ndarray
+    g: np.ndarray
+    N: int
+    nch: int
+    dt: float
+    n_sub: int
+    n_rotors: int
+    names: tuple
+    diag_names: tuple
+    qs: slice
+    effect_slots: tuple    # (state slice, first parameter index, effect) per effect
+    n_params: int
+    battery_voltage: float
+
+
+_ROLLOUTS = BoundedCache(8)
+_MAPPED = BoundedCache(32)
+
+
+def _ship(spec: CampaignSpec) -> _Shipped:
+    import hashlib
+
+    from tailsitter_opt.sim.engine import engine
+    from tailsitter_opt.sim.reference import REFERENCE_BLOCKS
+    from tailsitter_opt.sim.simulator import _initial_states
+    veh = spec.vehicle
+    sc = spec.flight if spec.flight is not None else campaign_scenario(veh, spec.scenario, spec.duration)
+    n_sub = int(round(spec.physics_rate / spec.control_rate))
+    dt = 1.0 / spec.control_rate
+    effects = spec.perturb.effects(veh.n_rotors)
+    eng = engine(veh, effects, "quasi-static", dt, n_sub, 2.0, 4, spec.controller, spec.schedule)
+    N = int(round(sc.duration * spec.control_rate))
+    t = np.arange(N) * dt
+    tracking = sc.reference is not None
+    if tracking:
+        R = sc.reference.sample(t).T
+        pd_ref = R[REFERENCE_BLOCKS.index("p_d")]
+    else:
+        R = sc.commands.sample(t).T
+        pd_ref = R[3]
+    x0, c0 = _initial_states(sc, eng.truth, eng.ctrl)
+    g = eng.ctrl.gain_vector
+    cf = eng.ctrl.function_ref if tracking else eng.ctrl.function
+    u0 = np.asarray(cf(x0[: eng.ctrl.model.nx], c0, R[:, 0], np.asarray(sc.wind, float), g)[0]).ravel()
+    nch = max(1, min(N, int(round(spec.chunk_s * spec.control_rate))))
+    F_ser = eng.rollout(nch, False, tracking).serialize()
+    lay = eng.truth.layout
+    slots, k = [], 0
+    for e in effects:
+        if e.states and hasattr(e, "steady_states"):
+            slots.append((lay.slice(e.name), k, e))
+        k += len(e.parameters)
+    key = hashlib.sha256(F_ser.encode()).hexdigest()[:20]
+    return _Shipped(key, F_ser, spec.jit, R, pd_ref, x0, c0, u0, g, N, nch, dt, n_sub, eng.n_rotors,
+                    tuple(eng.truth.state_names), tuple(eng.ctrl.diag_names), lay.slice("quaternion"), tuple(slots),
+                    eng.truth.np, veh.battery_voltage)
+
+
+def _rollout_fn(sh: _Shipped):
+    """The shipped rollout, deserialized (and compiled with gcc, through the disk cache) once per process."""
+    import casadi as ca
+
+    def build():
+        F = ca.Function.deserialize(sh.F_ser)
+        if sh.jit:
+            from tailsitter_opt._jit import compile_function
+            F = compile_function(F)
+        return F
+    return _ROLLOUTS.get_or_build((sh.key, sh.jit), build)
+
+
+def _mapped(F, nb, threads):
+    return _MAPPED.get_or_build((id(F), nb, threads),
+                                lambda: F.map(nb, "thread", threads) if threads > 1 else F.map(nb))
+
+
+@dataclass
+class _RunDraw:
+    index: int
+    values: dict
+    p: np.ndarray
+    wind: np.ndarray
+    turb_seed: int
+
+
+def _draw(spec: CampaignSpec, index: int, n_rotors: int) -> _RunDraw:
+    rng = run_rng(spec.seed, index)
+    values = spec.perturb.draw(rng, n_rotors)
+    speed, direction = rng.uniform(0.0, spec.wind_max), rng.uniform(0.0, 360.0)
+    turb_seed = int(rng.integers(0, 2 ** 31 - 1))
+    values.update(wind_speed_mps=float(speed), wind_dir_deg=float(direction))
+    wind = speed * np.array([math.cos(math.radians(direction)), math.sin(math.radians(direction)), 0.0])
+    return _RunDraw(index, values, spec.perturb.parameter_vector(values, n_rotors), wind, turb_seed)
+
+
+def _initial_truth_state(sh: _Shipped, d: _RunDraw) -> np.ndarray:
+    """The shipped initial state with each effect's own states at their steady values (motor lag:
+    the applied duty equals the first commanded duty)."""
+    x0 = sh.x0.copy()
+    for sl, k, e in sh.effect_slots:
+        pe = {q.name: d.p[k + j] for j, q in enumerate(e.parameters)}
+        x0[sl] = e.steady_states(sh.u0, pe)
+    return x0
+
+
+class _Tracker:
+    """Running per-run metrics and the first failure, updated chunk by chunk."""
+
+    def __init__(self, nb, spec: CampaignSpec, dt):
+        self.nb, self.spec, self.dt = nb, spec, dt
+        self.alt_max = np.zeros(nb)
+        self.att_sq = np.zeros(nb)
+        self.n = np.zeros(nb, int)
+        self.sat_total = np.zeros(nb)
+        self.streak = np.zeros(nb)
+        self.energy = np.zeros(nb)
+        self.reason = [None] * nb
+        self.t_fail = np.full(nb, np.nan)
+
+    @property
+    def alive(self):
+        return np.array([r is None for r in self.reason])
+
+    def update(self, j, t, X, Xnext, pd_ref, att_err, sat, power, names, limits):
+        """Samples ``t`` (m,) of run ``j``: states at the period starts ``X`` (m, nx), the state after
+        the last period ``Xnext``; altitude reference, attitude error [deg], saturated flag, power [W]."""
+        from tailsitter_opt.sim.engine import check_states
+        if self.reason[j] is not None:
+            return
+        m = len(t)
+        cand = []
+        chk = check_states(np.vstack([X, Xnext[None, :]]), np.append(t, t[-1] + self.dt), names, limits)
+        if chk is not None:
+            cand.append((chk[0], "ground contact" if chk[2] == "p_d" and "ground" in chk[1] else "divergence"))
+        e_alt = np.abs(X[:, names.index("p_d")] - pd_ref)
+        over = np.flatnonzero(~(e_alt <= self.spec.band_m))
+        if over.size:
+            cand.append((int(over[0]), "band exceeded"))
+        s = sat > 0.5
+        streak = self.streak[j]
+        lim_n = self.spec.saturation_s / self.dt
+        for i in range(m):          # continuous saturation across chunks
+            streak = streak + 1 if s[i] else 0
+            if streak > lim_n:
+                cand.append((i, "saturation"))
+                break
+        self.streak[j] = streak
+        end = m
+        if cand:
+            i, why = min(cand, key=lambda c: c[0])
+            order = {r: k for k, r in enumerate(FAILURE_REASONS)}
+            why = min((c for c in cand if c[0] == i), key=lambda c: order[c[1]])[1]
+            end = min(i + 1, m)
+            self.reason[j], self.t_fail[j] = why, float(t[min(i, m - 1)] if i < m else t[-1] + self.dt)
+        sl = slice(0, end)
+        fin = np.isfinite(e_alt[sl])
+        if fin.any():
+            self.alt_max[j] = max(self.alt_max[j], float(np.max(e_alt[sl][fin])))
+        if self.reason[j] is not None and not fin.all():
+            self.alt_max[j] = max(self.alt_max[j], self.spec.band_m)
+        # exactly rounded sums (math.fsum): the same result whatever the memory layout of the arrays,
+        # so that a run's row is bit-identical in any process
+        a = att_err[sl]
+        self.att_sq[j] += math.fsum(v * v for v in a.tolist() if v == v)
+        self.n[j] += end
+        self.sat_total[j] += float(np.count_nonzero(s[sl])) * self.dt
+        self.energy[j] += math.fsum(v for v in power[sl].tolist() if v == v) * self.dt
+
+
+def _sample_metrics_fn(n_rotors: int, m: int):
+    """CasADi Function, mapped over ``m`` samples: ``(q, pitch_ref, roll_ref, yaw_ref, u, current,
+    V_b) -> (attitude error [deg], battery power [W])``.  Evaluated by CasADi (not numpy's SIMD
+    loops, whose last bits depend on memory alignment), so every process gets the same bits."""
+    import casadi as ca
+    q = ca.SX.sym("q", 4)
+    a = ca.SX.sym("a", 3)
+    u = ca.SX.sym("u", n_rotors)
+    cur = ca.SX.sym("i", n_rotors)
+    vb = ca.SX.sym("vb")
+    qd = att.zxy_to_quat(a[0], a[1], a[2])
+    dq = att.quat_multiply(att.quat_conjugate(qd), q)
+    ang = 2 * ca.atan2(ca.norm_2(dq[1:]), ca.fabs(dq[0])) * 180 / math.pi
+    f = ca.Function("sample_metrics", [q, a, u, cur, vb], [ang, vb * ca.dot(u, cur)])
+    return _MAPPED.get_or_build(("metrics", n_rotors, m), lambda: f.map(m))
+
+
+def run_batch(spec: CampaignSpec, indices, threads: int = 1) -> list:
+    """Fly runs ``indices`` of the campaign (in this process) and return their table rows.
+
+    Parameters
+    ----------
+    spec : CampaignSpec
+        The campaign.
+    indices : sequence of int
+        Run indices.
+    threads : int
+        Threads of the mapped rollout.
+
+    Returns
+    -------
+    list of dict
+        One row per run (see :class:`MonteCarloResult`).
+    """
+    from tailsitter_opt.sim.engine import LIMITS
+    from tailsitter_opt.sim.turbulence import Dryden
+    sh = spec.shipped if spec.shipped is not None else _ship(spec)
+    F = _rollout_fn(sh)
+    veh = spec.vehicle
+    nb, nch, N, dt, n_sub, nr = len(indices), sh.nch, sh.N, sh.dt, sh.n_sub, sh.n_rotors
+    draws = [_draw(spec, i, veh.n_rotors) for i in indices]
+    turb = None if spec.turbulence == "none" else Dryden(spec.turbulence)
+    W = []
+    for d in draws:
+        Wd = np.tile(d.wind, (N * n_sub, 1))
+        if turb is not None:
+            Wd = Wd + turb.sample(N * n_sub, dt / n_sub, seed=d.turb_seed, mean_wind=d.wind,
+                                  coefficients=spec.turbulence_filters)
+        W.append(Wd.reshape(N, 3 * n_sub).T)
+    Xk = np.column_stack([_initial_truth_state(sh, d) for d in draws])
+    Ck = np.tile(sh.c0[:, None], (1, nb))
+    pm = np.column_stack([d.p for d in draws]) if sh.n_params else np.zeros((0, nb))
+    west = [np.tile(d.wind[:, None], (1, nch)) for d in draws]
+    Fm = _mapped(F, nb, threads)
+    tr = _Tracker(nb, spec, dt)
+    names = list(sh.names)
+    idx = {n: i for i, n in enumerate(sh.diag_names)}
+    nd = len(sh.diag_names)
+    for k0 in range(0, N, nch):
+        k1 = min(N, k0 + nch)
+        m = k1 - k0
+
+        def pad(A, m=m):
+            return A if m == nch else np.hstack([A, np.repeat(A[:, -1:], nch - m, axis=1)])
+        Rk = np.tile(pad(sh.R[:, k0:k1]), (1, nb))
+        Wk = np.hstack([pad(w[:, k0:k1]) for w in W])
+        Xn, Cn, Y = Fm(Xk, Ck, Rk, Wk, np.hstack(west), pm, sh.g)
+        Xn = np.asarray(Xn).reshape(-1, nb, nch)[:, :, :m]
+        Cn = np.asarray(Cn).reshape(-1, nb, nch)[:, :, :m]
+        Y = np.asarray(Y).reshape(-1, nb, nch)[:, :, :m]
+        t = np.arange(k0, k1) * dt
+        SM = _sample_metrics_fn(nr, m)
+        for j in range(nb):
+            Xs = np.column_stack([Xk[:, j], Xn[:, j, :-1]]).T
+            Yj = Y[:, j, :]
+            u, dg = Yj[:nr], Yj[nr:nr + nd]
+            cur = Yj[nr + nd + 3:nr + nd + 3 + nr]         # outputs: airspeed, alpha, beta, currents, thrusts
+            angles = dg[[idx["pitch_ref"], idx["roll_ref"], idx["yaw_ref"]]]
+            aerr, power = (np.asarray(v).ravel() for v in SM(Xs[:, sh.qs].T, angles, u, cur, sh.battery_voltage))
+            tr.update(j, t, Xs, Xn[:, j, -1], sh.pd_ref[k0:k1], aerr, dg[idx["saturated"]], power, names, LIMITS)
+        Xk, Ck = Xn[:, :, -1], Cn[:, :, -1]
+        if not tr.alive.any():
+            break
+    rows = []
+    for j, d in enumerate(draws):
+        ok = tr.reason[j] is None
+        rows.append({"run": d.index, "seed": d.turb_seed, **d.values, "success": ok,
+                     "failure_reason": "" if ok else tr.reason[j],
+                     "failure_time_s": float("nan") if ok else float(tr.t_fail[j]),
+                     "altitude_error_max_m": float(tr.alt_max[j]),
+                     "attitude_rms_deg": float(math.sqrt(tr.att_sq[j] / max(tr.n[j], 1))),
+                     "saturated_s": float(tr.sat_total[j]), "energy_Wh": float(tr.energy[j] / 3600.0),
+                     "sim_s": float(tr.n[j] * dt)})
+    return rows
+
+
+# ============================================================================ result
+@dataclass(frozen=True)
+class MonteCarloResult:
+    """A finished campaign: the per-run table and its summary.
+
+    Parameters
+    ----------
+    rows : list of dict
+        One row per run, ordered by run index: ``run``, ``seed`` (the turbulence seed), every
+        drawn value (``cg_dx/dy/dz`` [m], ``mass_scale``, ``thrust_scale_i``, ``motor_lag_s``,
+        ``battery_resistance_ohm``, ``wind_speed_mps``, ``wind_dir_deg``), ``success``,
+        ``failure_reason``, ``failure_time_s`` [s], ``altitude_error_max_m`` [m],
+        ``attitude_rms_deg`` [deg], ``saturated_s`` [s], ``energy_Wh``, ``sim_s`` [s].
+    settings : dict
+        The campaign's settings.
+    wall_s : float
+        Wall-clock time [s] (including building the rollout).
+    scheduler : str
+        ``"in-process"``, ``"LocalCluster"`` or the scheduler address.
+    workers : int
+        Number of workers.
+    """
+    rows: list
+    settings: dict
+    wall_s: float
+    scheduler: str
+    workers: int
+
+    @property
+    def columns(self) -> list:
+        """Column names of the table."""
+        return list(self.rows[0]) if self.rows else []
+
+    def column(self, name) -> np.ndarray:
+        """One column of the table as an array."""
+        return np.array([r[name] for r in self.rows])
+
+    def to_dict(self) -> dict:
+        """The JSON summary: ``runs``, ``success_rate``, ``altitude_error_m {p50, p95, max}``,
+        ``attitude_rms_deg {p50, p95}``, ``failures`` by reason, ``wall_s``, ``sim_s_per_wall_s``,
+        ``scheduler``, ``workers`` (and ``settings``)."""
+        n = len(self.rows)
+        alt, attd = self.column("altitude_error_max_m"), self.column("attitude_rms_deg")
+        reasons = [r["failure_reason"] for r in self.rows if not r["success"]]
+        pct = lambda a, q: float(np.percentile(a, q)) if len(a) else float("nan")
+        sim_s = float(self.column("sim_s").sum()) if n else 0.0
+        return to_jsonable({"runs": n, "success_rate": float(np.mean(self.column("success"))) if n else float("nan"),
+                            "altitude_error_m": {"p50": pct(alt, 50), "p95": pct(alt, 95),
+                                                 "max": float(alt.max()) if n else float("nan")},
+                            "attitude_rms_deg": {"p50": pct(attd, 50), "p95": pct(attd, 95)},
+                            "failures": {k: reasons.count(k) for k in FAILURE_REASONS},
+                            "wall_s": self.wall_s, "sim_s_per_wall_s": sim_s / self.wall_s if self.wall_s > 0 else None,
+                            "scheduler": self.scheduler, "workers": self.workers, "settings": self.settings})
+
+    def summary(self) -> str:
+        """A few lines: success rate, error percentiles, failures, throughput."""
+        d = self.to_dict()
+        s = self.settings
+        fails = ", ".join(f"{k} {v}" for k, v in d["failures"].items() if v) or "none"
+        return (f"Monte Carlo {s['scenario']} ({s['controller']} controller, {s['turbulence']} turbulence, wind <= "
+                f"{s['wind_max_mps']} m/s): {d['runs']} runs, success {100 * d['success_rate']:.1f} %\n"
+                f"altitude error max per run: p50 {d['altitude_error_m']['p50']:.3f} m, p95 "
+                f"{d['altitude_error_m']['p95']:.3f} m, max {d['altitude_error_m']['max']:.3f} m; attitude RMS p50 "
+                f"{d['attitude_rms_deg']['p50']:.2f} deg, p95 {d['attitude_rms_deg']['p95']:.2f} deg\n"
+                f"failures: {fails}\n"
+                f"{self.wall_s:.1f} s wall, {d['sim_s_per_wall_s']:.0f} simulated s per wall s "
+                f"({self.scheduler}, {self.workers} worker(s))")
+
+    def write_csv(self, path, overwrite: bool = False) -> Path:
+        """Write the per-run table (refuses an existing file unless ``overwrite``)."""
+        path = Path(path)
+        if path.exists() and not overwrite:
+            raise FileExistsError(f"{path} exists; pass overwrite=True (CLI: --force) to replace it")
+        path.parent.mkdir(parents=True, exist_ok=True)
+        tmp = path.with_name(path.name + ".tmp")
+        with tmp.open("w", newline="") as fh:
+            w = csv.DictWriter(fh, fieldnames=self.columns)
+            w.writeheader()
+            for r in self.rows:
+                w.writerow({k: ("" if isinstance(v, float) and not math.isfinite(v) else v) for k, v in r.items()})
+        tmp.replace(path)
+        return path
+
+    def worst_run(self) -> dict:
+        """The row of the run with the largest altitude error (failed runs first)."""
+        return max(self.rows, key=lambda r: (not r["success"], r["altitude_error_max_m"]))
+
+    def replay(self, vehicle, run: int):
+        """Fly run ``run`` again with :func:`~tailsitter_opt.sim.simulator.simulate` (same draws, wind,
+        turbulence seed, initial state and controller) and return its SimResult (up to the
+        divergence for a run that diverged)."""
+        from dataclasses import replace
+
+        from tailsitter_opt.sim.result import SimulationError
+        from tailsitter_opt.sim.simulator import simulate
+        from tailsitter_opt.sim.turbulence import Dryden
+        s = self.settings
+        pert = Perturbations(**{k: s["perturb"][k] for k in ("cg", "mass", "thrust", "lag", "sag")})
+        spec = _with_shared_parts(CampaignSpec(vehicle=vehicle, scenario=s["scenario"], turbulence=s["turbulence"],
+                                               wind_max=s["wind_max_mps"], perturb=pert, controller=s["controller"],
+                                               seed=s["seed"], duration=s["duration_s"], jit=s["jit"]))
+        d = _draw(spec, run, vehicle.n_rotors)
+        sc = replace(spec.flight, initial_state=tuple(_initial_truth_state(spec.shipped, d)))
+        turb = None if spec.turbulence == "none" else Dryden(spec.turbulence, altitude=-sc.initial_position[2])
+        try:
+            return simulate(vehicle, sc, effects=pert.effects(vehicle.n_rotors), p=d.p if pert.active else None,
+                            wind=d.wind, turbulence=turb if turb is not None else "none", seed=d.turb_seed,
+                            controller=spec.controller, schedule=spec.schedule, jit=spec.jit)
+        except SimulationError as e:
+            return e.result
+
+    def replay_worst(self, vehicle):
+        """:meth:`replay` of :meth:`worst_run`."""
+        return self.replay(vehicle, self.worst_run()["run"])
+
+    def success_grid(self, bins=(0.0, 1.0, 2.0, 3.0, 4.0, 5.0)) -> dict:
+        """Success rate per mean-wind bin [m/s] for this campaign's turbulence: ``{"turbulence",
+        "wind_bins_mps", "runs", "success_rate"}``."""
+        ws = self.column("wind_speed_mps")
+        ok = self.column("success")
+        edges = np.append(np.asarray(bins, float), np.inf)
+        runs, rate = [], []
+        for a, b in zip(edges[:-1], edges[1:]):
+            sel = (ws >= a) & (ws < b)
+            runs.append(int(sel.sum()))
+            rate.append(float(ok[sel].mean()) if sel.any() else float("nan"))
+        return to_jsonable({"turbulence": self.settings["turbulence"], "wind_bins_mps": list(bins), "runs": runs,
+                            "success_rate": rate})
+
+    def plot(self, ax=None):
+        """Histogram of the per-run altitude error (:func:`tailsitter_opt.plots.campaign.plot_montecarlo`)."""
+        from tailsitter_opt.plots.campaign import plot_montecarlo
+        return plot_montecarlo(self, ax=ax)
+
+
+# ============================================================================ driver
+def _with_shared_parts(spec: CampaignSpec) -> CampaignSpec:
+    """The spec with the parts every worker must share bit for bit, computed here once."""
+    from dataclasses import replace
+
+    from tailsitter_opt.sim.robust import design_schedule
+    from tailsitter_opt.sim.turbulence import Dryden
+    flight = campaign_scenario(spec.vehicle, spec.scenario, spec.duration)
+    dt = 1.0 / spec.control_rate
+    schedule = design_schedule(spec.vehicle, dt=dt) if spec.controller == "robust" else None
+    n_sub = int(round(spec.physics_rate / spec.control_rate))
+    filt = None
+    if spec.turbulence != "none":
+        filt = Dryden(spec.turbulence, altitude=-flight.initial_position[2]).filter_coefficients(dt / n_sub)
+    spec = replace(spec, flight=flight, schedule=schedule, turbulence_filters=filt)
+    return replace(spec, shipped=_ship(spec))
+
+
+def _batches(runs, batch):
+    return [list(range(i, min(runs, i + batch))) for i in range(0, runs, batch)]
+
+
+def _execute(spec, batches, workers, scheduler, progress):
+    bar = None
+    if progress:
+        from tqdm import tqdm
+        bar = tqdm(total=sum(len(b) for b in batches), desc=f"montecarlo {spec.scenario}", unit="run",
+                   file=sys.stderr)
+    rows = []
+    try:
+        if scheduler is None and workers == 1:
+            for b in batches:
+                rows += run_batch(spec, b, threads=2)
+                if bar is not None:
+                    bar.update(len(b))
+            return rows, "in-process"
+        from dask.distributed import Client, LocalCluster, as_completed
+        cluster = None
+        if scheduler is None:
+            cluster = LocalCluster(n_workers=workers, threads_per_worker=1, processes=True,
+                                   dashboard_address=None, silence_logs=40)
+            client = Client(cluster)
+            name = "LocalCluster"
+        else:
+            client = Client(scheduler)
+            name = str(scheduler)
+        try:
+            futs = [client.submit(run_batch, spec, b, 1, pure=False) for b in batches]
+            for f in as_completed(futs):
+                part = f.result()
+                rows += part
+                if bar is not None:
+                    bar.update(len(part))
+        finally:
+            client.close()
+            if cluster is not None:
+                cluster.close()
+        return rows, name
+    finally:
+        if bar is not None:
+            bar.close()
+
+
+def montecarlo(vehicle=None, scenario: str = "transition", *, runs: int = 100, turbulence: str = "moderate",
+               wind_max: float = 5.0, perturb="default", controller: str = "robust", seed: int = 0,
+               workers: int = 1, scheduler: str | None = None, batch: int = 8, band_m: float = 5.0,
+               saturation_s: float = 2.0, duration: float | None = None, jit: bool = True, chunk_s: float = 5.0,
+               progress: bool = False) -> MonteCarloResult:
+    """Fly a Monte Carlo campaign (see the module docstring).
+
+    Parameters
+    ----------
+    vehicle : Vehicle, path or None
+        The vehicle (None: the built-in default).
+    scenario : {"hover", "fig11", "transition", "back_transition", "cruise"}
+        The flight (:mod:`tailsitter_opt.campaign.scenarios`).
+    runs : int
+        Number of runs.
+    turbulence : {"none", "light", "moderate", "severe"}
+        Dryden turbulence intensity.
+    wind_max : float
+        Largest mean wind [m/s] (each run: uniform speed in ``[0, wind_max]``, uniform direction).
+    perturb : {"none", "default"}, str or Perturbations
+        Truth-model perturbations (:func:`~tailsitter_opt.campaign.perturbations.parse_perturb`).
+    controller : {"paper", "robust"}
+        The controller flown.
+    seed : int
+        Campaign seed (run ``i`` is seeded by ``(seed, i)``).
+    workers : int
+        1: in process; K > 1: a Dask ``LocalCluster`` of K workers.
+    scheduler : str, optional
+        Address of an existing Dask scheduler (``tcp://host:8786``); overrides ``workers``.
+    batch : int
+        Runs per batch (the unit of work sent to a worker).
+    band_m : float
+        Altitude band [m] (failure "band exceeded").
+    saturation_s : float
+        Longest tolerated continuous saturation [s] (failure "saturation").
+    duration : float, optional
+        Flight time [s] (default: the scenario's).
+    jit : bool
+        Compile the rollout with gcc (cached on disk).
+    chunk_s : float
+        Rollout chunk [s] between the per-run checks.
+    progress : bool
+        Show a progress bar on stderr.
+
+    Returns
+    -------
+    MonteCarloResult
+        The per-run table and its summary.
+
+    Raises
+    ------
+    ValueError
+        An unknown scenario, turbulence or controller, a perturbation or wind outside its
+        documented range, or a non-positive count.
+    """
+    from tailsitter_opt.sim.simulator import _resolve_vehicle
+    wall0 = time.perf_counter()
+    for name, v in (("runs", runs), ("workers", workers), ("batch", batch)):
+        if not (isinstance(v, (int, np.integer)) and v >= 1):
+            raise ValueError(f"{name} must be a positive integer, got {v!r}")
+    spec = CampaignSpec(vehicle=_resolve_vehicle(vehicle), scenario=scenario, turbulence=turbulence,
+                        wind_max=float(wind_max), perturb=parse_perturb(perturb), controller=controller,
+                        seed=int(seed), band_m=float(band_m), saturation_s=float(saturation_s), duration=duration,
+                        jit=bool(jit), chunk_s=float(chunk_s))
+    spec = _with_shared_parts(spec)
+    rows, sched = _execute(spec, _batches(int(runs), int(batch)), int(workers), scheduler, progress)
+    rows.sort(key=lambda r: r["run"])
+    return MonteCarloResult(rows=rows, settings=spec.settings(), wall_s=time.perf_counter() - wall0,
+                            scheduler=sched, workers=int(workers))

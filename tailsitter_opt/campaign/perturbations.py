@@ -1,0 +1,176 @@
+"""Per-run perturbations of a Monte Carlo campaign: what is drawn, from which distribution.
+
+The TRUTH model of a perturbed campaign is ``Model(vehicle, [MassScale, CGOffset, RotorScale,
+MotorLag, BatterySag])`` (the effects extension point); each run draws a parameter vector ``p``
+for it, and the controller keeps the nominal model.  Every draw comes from the run's own random
+generator (seeded by the campaign seed and the run index), so a run is the same whatever batch
+or worker it lands in.
+
+Distributions (``--perturb default``; a SPEC changes the half-widths, see :func:`parse_perturb`):
+
+==============  ==========================================  ===========================  ==========
+quantity        distribution                                default                      allowed
+==============  ==========================================  ===========================  ==========
+CG offset       uniform on each body axis, ``[-c, c]``       ``c`` = 0.02 m               c <= 0.05 m
+mass            scale uniform ``[1 - m, 1 + m]``             ``m`` = 0.10                 m <= 0.30
+motor thrust    per motor, scale uniform ``[1 - k, 1 + k]``  ``k`` = 0.05                 k <= 0.30
+motor lag       time constant uniform ``[10 ms, L]``         ``L`` = 0.040 s              0.01 <= L <= 0.3 s
+battery sag     internal resistance uniform ``[0, R]``       ``R`` = 0.08 ohm             R <= 0.5 ohm
+wind            direction uniform in the horizontal plane,   ``W`` = the campaign's       W <= 20 m/s
+                speed uniform ``[0, W]``                     ``wind_max``
+==============  ==========================================  ===========================  ==========
+
+The allowed ranges are those the effects' parameters accept (``Parameter`` bounds of
+:mod:`tailsitter_opt.model.effects_library`; mass: a model-validity limit of this module); a
+value outside is refused with a ValueError naming it.  The 10 ms floor of the motor lag is the
+lag effect's own lower bound (below it the lag state becomes stiff for the 1 kHz RK4 step).
+"""
+from __future__ import annotations
+
+import math
+from dataclasses import asdict, dataclass
+
+import casadi as ca
+import numpy as np
+
+from tailsitter_opt.model.effects import Effect, EffectTerms, Parameter
+from tailsitter_opt.model.effects_library import BatterySag, CGOffset, MotorLag, RotorScale
+
+__all__ = ["MassScale", "Perturbations", "parse_perturb", "DEFAULT", "NONE", "LIMITS", "run_rng"]
+
+
+class MassScale(Effect):
+    """True mass ``k m`` instead of the vehicle file's ``m`` (translational motion).
+
+    The model divides the non-gravitational force ``F`` (thrust and aerodynamic force, body axes)
+    by ``m``; the truth divides it by ``k m``.  The effect adds ``(1/k - 1) F``, which makes the
+    acceleration exact for those forces (forces added by other effects are not rescaled; the
+    inertia tensor is kept).
+    """
+    name = "mass_scale"
+    description = "mass scale error (translational dynamics)"
+    neutral = {"scale": 1.0}
+
+    def __init__(self, scale: float = 1.0):
+        self.parameters = (Parameter("scale", scale, 0.5, 1.5, "-", "true mass / vehicle-file mass"),)
+
+    def terms(self, ctx, p):
+        F = ctx.aero_force_body + sum((T * n for T, n in zip(ctx.thrust, ctx.rotor_axes)), ca.SX.zeros(3))
+        return EffectTerms(force_body=(1.0 / p["scale"] - 1.0) * F)
+
+
+#: largest half-width of each perturbation (see the module docstring)
+LIMITS = {"cg": 0.05, "mass": 0.30, "thrust": 0.30, "lag": 0.30, "sag": 0.50}
+LAG_MIN = 0.01
+
+
+@dataclass(frozen=True)
+class Perturbations:
+    """Half-widths of the per-run draws (see the module docstring).
+
+    Parameters
+    ----------
+    cg : float
+        CG offset half-width per body axis [m].
+    mass : float
+        Mass scale half-width [-].
+    thrust : float
+        Per-motor thrust scale half-width [-].
+    lag : float
+        Largest motor-lag time constant [s] (0: no lag).
+    sag : float
+        Largest battery internal resistance [ohm].
+    """
+    cg: float = 0.02
+    mass: float = 0.10
+    thrust: float = 0.05
+    lag: float = 0.040
+    sag: float = 0.08
+
+    def __post_init__(self):
+        for name, hi in LIMITS.items():
+            v = getattr(self, name)
+            if not (isinstance(v, (int, float)) and math.isfinite(v) and 0.0 <= v <= hi):
+                raise ValueError(f"perturbation {name} = {v} outside its documented range [0, {hi}]")
+        if 0.0 < self.lag < LAG_MIN:
+            raise ValueError(f"perturbation lag = {self.lag} s below the motor-lag floor {LAG_MIN} s (or give 0)")
+
+    @property
+    def active(self) -> bool:
+        """Whether anything is perturbed."""
+        return any(getattr(self, n) > 0 for n in LIMITS)
+
+    def effects(self, n_rotors: int) -> tuple:
+        """The truth model's effects (empty when nothing is perturbed)."""
+        if not self.active:
+            return ()
+        eff = [MassScale(), CGOffset(), RotorScale(n_rotors=n_rotors)]
+        if self.lag > 0:
+            eff.append(MotorLag(n_rotors=n_rotors))
+        eff.append(BatterySag())
+        return tuple(eff)
+
+    def draw(self, rng: np.random.Generator, n_rotors: int) -> dict:
+        """One run's values: ``cg_dx, cg_dy, cg_dz`` [m], ``mass_scale``, ``thrust_scale_i``,
+        ``motor_lag_s``, ``battery_resistance_ohm`` (always drawn in this order, so that the
+        stream of a run does not depend on which perturbations are active)."""
+        u = rng.uniform(-1.0, 1.0, size=5 + n_rotors)
+        d = {"cg_dx": self.cg * u[0], "cg_dy": self.cg * u[1], "cg_dz": self.cg * u[2],
+             "mass_scale": 1.0 + self.mass * u[3]}
+        for i in range(n_rotors):
+            d[f"thrust_scale_{i + 1}"] = 1.0 + self.thrust * u[5 + i]
+        v = rng.uniform(0.0, 1.0, size=2)
+        d["motor_lag_s"] = LAG_MIN + (self.lag - LAG_MIN) * v[0] if self.lag > 0 else 0.0
+        d["battery_resistance_ohm"] = self.sag * v[1]
+        return {k: float(x) for k, x in d.items()}
+
+    def parameter_vector(self, values: dict, n_rotors: int) -> np.ndarray:
+        """The truth model's ``p`` for drawn ``values`` (order of :meth:`effects`)."""
+        if not self.active:
+            return np.zeros(0)
+        p = [values["mass_scale"], values["cg_dx"], values["cg_dy"], values["cg_dz"]]
+        p += [values[f"thrust_scale_{i + 1}"] for i in range(n_rotors)] + [1.0] * n_rotors
+        if self.lag > 0:
+            p.append(values["motor_lag_s"])
+        p += [values["battery_resistance_ohm"], 0.0]
+        return np.array(p, float)
+
+    def describe(self) -> dict:
+        """The half-widths and the distributions in words."""
+        return {**asdict(self), "distributions": {
+            "cg": "uniform [-cg, cg] m per body axis", "mass": "scale uniform [1 - mass, 1 + mass]",
+            "thrust": "per motor, scale uniform [1 - thrust, 1 + thrust]",
+            "lag": f"time constant uniform [{LAG_MIN}, lag] s (0: none)", "sag": "resistance uniform [0, sag] ohm",
+            "wind": "direction uniform, speed uniform [0, wind_max] m/s"}}
+
+
+DEFAULT = Perturbations()
+NONE = Perturbations(0.0, 0.0, 0.0, 0.0, 0.0)
+
+
+def parse_perturb(spec) -> Perturbations:
+    """``"none"``, ``"default"``, a :class:`Perturbations`, or a SPEC ``"cg=0.01,mass=0.05,lag=0"``
+    (keys cg [m], mass, thrust [-], lag [s], sag [ohm]; missing keys keep the default)."""
+    if isinstance(spec, Perturbations):
+        return spec
+    if spec is None or spec == "none":
+        return NONE
+    if spec == "default":
+        return DEFAULT
+    if not isinstance(spec, str):
+        raise TypeError(f"perturb must be 'none', 'default', a SPEC string or Perturbations, got {type(spec).__name__}")
+    vals = {}
+    for item in filter(None, (s.strip() for s in spec.split(","))):
+        key, eq, val = item.partition("=")
+        if not eq or key not in LIMITS:
+            raise ValueError(f"perturb SPEC: expected KEY=VALUE with KEY in {sorted(LIMITS)}, got {item!r}")
+        try:
+            vals[key] = float(val)
+        except ValueError:
+            raise ValueError(f"perturb SPEC: {key} must be a number, got {val!r}") from None
+    return Perturbations(**{**asdict(DEFAULT), **vals})
+
+
+def run_rng(seed: int, index: int) -> np.random.Generator:
+    """The generator of run ``index`` of a campaign seeded ``seed`` (independent of batching)."""
+    return np.random.default_rng(np.random.SeedSequence([int(seed), int(index)]))

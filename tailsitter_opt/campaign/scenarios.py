@@ -1,0 +1,103 @@
+"""The flights a campaign can fly: ``hover``, ``fig11``, ``transition``, ``back_transition``, ``cruise``.
+
+* ``hover``, ``fig11``, ``back_transition``: the simulator's built-in command scenarios
+  (:mod:`tailsitter_opt.sim.scenarios`).
+* ``cruise``: level flight at the trim of pitch ``CRUISE_PITCH_DEG`` (10 deg, the Fig. 11 end
+  point), started exactly at the trim state, pitch and altitude set points held, 20 s.
+* ``transition``: the optimised hover-to-cruise trajectory (``optimize_transition(vehicle,
+  "hover", 10.0, **TRANSITION_OPTIONS)``: minimum time with the pitch rate bounded to 60 deg/s,
+  duties kept in [0.1, 0.8] for control headroom, altitude band 0.5 m) flown as a reference
+  (tracking mode, altitude mode), then 15 s of the cruise it ends in.
+"""
+from __future__ import annotations
+
+from dataclasses import replace
+
+import numpy as np
+
+from tailsitter_opt._backend import BoundedCache
+
+__all__ = ["CAMPAIGN_SCENARIOS", "campaign_scenario", "CRUISE_PITCH_DEG"]
+
+CAMPAIGN_SCENARIOS = ("hover", "fig11", "transition", "back_transition", "cruise")
+CRUISE_PITCH_DEG = 10.0
+TRANSITION_TAIL_S = 15.0
+#: the optimised transition a controller can follow: pitch rate bounded, PWM headroom kept for control
+TRANSITION_OPTIONS = {"objective": "min-time", "pitch_rate_max_deg": 60.0, "pwm_bounds": (0.1, 0.8),
+                      "altitude_band": 0.5}
+_CACHE = BoundedCache(16)
+
+
+def campaign_scenario(vehicle, name: str, duration: float | None = None):
+    """The :class:`~tailsitter_opt.sim.scenarios.Scenario` of campaign scenario ``name``.
+
+    Parameters
+    ----------
+    vehicle : Vehicle
+        The vehicle (the cruise trim and the transition are solved on its nominal model).
+    name : str
+        One of :data:`CAMPAIGN_SCENARIOS`.
+    duration : float, optional
+        Flight time [s] (default: the scenario's).
+
+    Returns
+    -------
+    Scenario
+        Built once per process and vehicle (cached).
+    """
+    if name not in CAMPAIGN_SCENARIOS:
+        raise ValueError(f"unknown campaign scenario {name!r}; choose from {list(CAMPAIGN_SCENARIOS)}")
+    sc = _CACHE.get_or_build((repr(vehicle), name), lambda: _build(vehicle, name))
+    return sc if duration is None else replace(sc, duration=float(duration))
+
+
+def _build(vehicle, name):
+    from tailsitter_opt.sim.scenarios import get_scenario
+    if name in ("hover", "fig11", "back_transition"):
+        return get_scenario(name)
+    if name == "cruise":
+        return _cruise(vehicle)
+    return _transition(vehicle)
+
+
+def _cruise(vehicle):
+    import math
+
+    from tailsitter_opt.analysis.trim import trim
+    from tailsitter_opt.sim.scenarios import Scenario
+    from tailsitter_opt.sim.setpoints import CommandSet
+    tp = trim(vehicle, CRUISE_PITCH_DEG)
+    if not tp.feasible:
+        raise ValueError(f"cruise scenario: trim at pitch {CRUISE_PITCH_DEG} deg infeasible ({tp.reason})")
+    x0 = tp.state.copy()
+    pos = vehicle_layout(vehicle).slice("position")
+    x0[pos] = (0.0, 0.0, -10.0)
+    cmds = CommandSet(pitch=math.radians(CRUISE_PITCH_DEG), altitude=-10.0)
+    return Scenario("cruise", cmds, duration=20.0, initial_state=tuple(x0),
+                    initial_euler_deg=(CRUISE_PITCH_DEG, 0.0, 0.0),
+                    description=f"level cruise from the trim at pitch {CRUISE_PITCH_DEG} deg "
+                                f"({tp.airspeed_mps:.2f} m/s), pitch and altitude (-10 m) held")
+
+
+def _transition(vehicle):
+    from tailsitter_opt.sim.reference import Reference
+    from tailsitter_opt.sim.scenarios import Scenario
+    from tailsitter_opt.transition import optimize_transition
+    traj = optimize_transition(vehicle, "hover", CRUISE_PITCH_DEG, **TRANSITION_OPTIONS)
+    ref = Reference.from_trajectory(traj, dt=0.004, mode="altitude")
+    lay = vehicle_layout(vehicle)
+    x0 = traj.x[0].copy()
+    shift = -10.0 - x0[lay.index("p_d")]      # fly it 10 m above ground whatever altitude it was solved at
+    x0[lay.index("p_d")] += shift
+    pos = np.array(ref.position, float)
+    pos[:, 2] += shift
+    ref = replace(ref, position=pos)
+    return Scenario.from_reference(ref, name="transition", tail_s=TRANSITION_TAIL_S, initial_state=tuple(x0),
+                                   description=f"optimised min-time transition hover -> {CRUISE_PITCH_DEG} deg "
+                                               f"({traj.t[-1]:.2f} s) tracked, then {TRANSITION_TAIL_S} s cruise")
+
+
+def vehicle_layout(vehicle):
+    """The state layout of the vehicle's nominal model."""
+    from tailsitter_opt.model.layout import StateLayout
+    return StateLayout.for_rotors(vehicle.n_rotors)

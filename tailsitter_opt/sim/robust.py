@@ -1,0 +1,560 @@
+"""A robust flight controller beside the paper's: gain-scheduled outer loops, integral action.
+
+``simulate(..., controller="robust")`` flies :class:`RobustController`.  It keeps the paper's
+SO(3) attitude core (eqs. 33-35 with the nominal model's aerodynamic moment cancelled), its
+command filter, rotor-model mixer and motor inversion (:mod:`tailsitter_opt.sim.controller`), and
+changes what feeds them:
+
+Attitude integral
+    ``M = (paper's eq. 35) - k_I int(e_R) dt`` (body axes), so a constant unknown moment (a CG
+    offset, a thrust imbalance) leaves no attitude error.  Gains per axis from a pole placement
+    on ``I_jj s^3 + k_omega s^2 + k_R s + k_I`` = ``I_jj (s + a)(s^2 + 2 zeta wn s + wn^2)`` (default
+    ``wn`` = 8 rad/s, ``zeta`` = 0.9 as the paper's, ``a`` = 2 rad/s).  The integral is clamped to
+    ``att_int_limit`` [rad s] and frozen while the mixer scales the moments down (anti-windup).
+Longitudinal outer loop, scheduled over the trim curve
+    At each pitch of a trim curve (:func:`design_schedule`: level flight, 5..90 deg), the
+    toolbox's own linear model (:func:`tailsitter_opt.linearize`, longitudinal, rotor speeds
+    residualised) gives the velocity dynamics; with the attitude taken as tracked, the state
+    ``z = (int e_h, e_h, e_V, e_vd)`` (altitude error ``e_h = p_d - p_d,ref`` [m], its integral
+    [m s], the along-heading velocity error [m/s], the vertical velocity error [m/s]) is driven
+    by ``(d_theta, d_T)`` (a pitch offset [rad] and a collective-thrust offset [N], entering
+    along the trim's body x axis).  An LQR on that model gives ``K`` (2 x 4) per trim point,
+    interpolated linearly in the scheduling pitch at run time: ``(d_theta, d_T) = -K z``.  In
+    hover this is altitude through thrust and velocity through tilt; in forward flight altitude
+    goes mainly through pitch (lift) and speed through thrust, and the blend through the
+    transition is the schedule's.  The gain margin, phase margin and closed-loop poles of each
+    scheduled point, and of the attitude loop with the rotor lag and the sampling delay, are in
+    :attr:`GainSchedule.margins`.
+Heading in forward flight
+    Below 50 deg of scheduling pitch and above 4 m/s of air-relative speed (full effect below 30
+    deg and above 8 m/s) the heading set point turns into the air-relative velocity ``v - w_est``:
+    no sideslip from the mean wind, the vehicle crabs (the commanded yaw has no ground-track
+    meaning in command mode anyway).
+Air data
+    The velocity error uses the air-relative velocity ``v - lambda w_est`` with ``w_est`` the
+    wind the simulator hands the controller (the scenario's mean wind with ``wind_known=True``:
+    an airspeed sensor / wind estimate; turbulence stays unknown), blended with ``lambda =
+    clip(V_trim / 4 m/s, 0, 1)``: ground velocity in hover (the vehicle holds its horizontal
+    velocity at zero against the wind), airspeed in forward flight.
+Feed-forward
+    Command mode: collective ``T_x = beta T_vert + (1 - beta) T_trim(theta_s) + d_T``: ``T_vert`` is the
+    paper's vertical balance (eq. 41 without the PID, with the nominal aerodynamic force at the
+    current state), ``T_trim`` the trim curve's collective, ``beta = clip((theta_s - 15 deg) /
+    30 deg, 0, 1)`` (``T_vert`` divides by ``sin(pitch)`` and is ill-conditioned at low pitch).
+    The pitch set point becomes ``theta_cmd + d_theta`` (``|d_theta| <= dtheta_max``).  Tracking
+    mode: ``T_x = a_x T_ref + d_T`` (the reference's own thrust feed-forward).
+Saturation by priority
+    Attitude moments first, then the collective (the mixer of the paper's controller); the
+    collective is raised above the outer loop's demand when the attitude moments need the room
+    (``collective_floor`` in the diagnostics; this is the priority, not flagged as saturation),
+    reduced when the rotors are at full thrust.  ``saturated`` is set when the moments are
+    scaled down, a rotor is clipped, the collective demand exceeds ``Tx_max_frac`` of the full
+    thrust or is scaled down.  Both integrators use conditional integration (frozen while the
+    quantity they act through is saturated in their direction).
+
+Scheduling variable: the filtered pitch command (command mode) or the reference attitude's pitch
+(tracking mode), clamped to the schedule's range.  Tracking mode: the reference gives ``R_ref``,
+``omega_d``, ``omegadot_d``, the thrust feed-forward and the velocity reference; the pitch offset
+rotates it about body y (``R_d = R_ref Ry(d_theta)``).
+"""
+from __future__ import annotations
+
+import hashlib
+import json
+import math
+from dataclasses import dataclass, field
+
+import casadi as ca
+import numpy as np
+
+import tailsitter_opt.model.attitude as att
+from tailsitter_opt._backend import BoundedCache, to_jsonable
+from tailsitter_opt.model.layout import StateLayout
+from tailsitter_opt.sim.controller import Controller, ControllerGains, diag_names
+from tailsitter_opt.sim.reference import REFERENCE_BLOCKS
+
+__all__ = ["RobustController", "RobustGains", "GainSchedule", "design_schedule", "ScheduleWeights"]
+
+_DEG = math.pi / 180
+
+
+@dataclass(frozen=True)
+class ScheduleWeights:
+    """Bryson weights of the scheduled LQR: the largest acceptable value of each state and input.
+
+    Parameters
+    ----------
+    alt_int : float
+        Altitude-error integral [m s].
+    alt : float
+        Altitude error [m].
+    speed : float
+        Along-heading velocity error [m/s].
+    climb : float
+        Vertical velocity error [m/s].
+    dtheta : float
+        Pitch offset [rad].
+    dthrust : float
+        Collective thrust offset [N].
+    """
+    alt_int: float = 4.0
+    alt: float = 1.0
+    speed: float = 2.0
+    climb: float = 2.0
+    dtheta: float = 0.1
+    dthrust: float = 3.0
+
+
+@dataclass(frozen=True)
+class GainSchedule:
+    """LQR gains of the outer loop over a trim curve, and the stability margins of each point.
+
+    Parameters
+    ----------
+    pitch_deg : ndarray, shape (n,)
+        Scheduling pitch of each point [deg], increasing, uniformly spaced.
+    airspeed : ndarray, shape (n,)
+        Trim airspeed [m/s].
+    thrust_x : ndarray, shape (n,)
+        Trim collective thrust along body x [N].
+    K : ndarray, shape (n, 2, 4)
+        Gains from ``(int e_h, e_h, e_V, e_vd)`` to ``(d_theta [rad], d_T [N])``.
+    margins : list of dict
+        Per point: ``gain_margin_db`` and ``phase_margin_deg`` of the pitch and thrust loops
+        (broken one at a time, the other closed), ``closed_loop_max_real`` [1/s], and the
+        attitude loop's margins per axis with the rotor lag and sampling delay.
+    weights : ScheduleWeights
+        The LQR weights used.
+    vehicle : str
+        Name of the vehicle it was designed for.
+    """
+    pitch_deg: np.ndarray
+    airspeed: np.ndarray
+    thrust_x: np.ndarray
+    K: np.ndarray
+    margins: list
+    weights: ScheduleWeights
+    vehicle: str
+    key: str = field(default="", compare=False)
+
+    def __post_init__(self):
+        if not self.key:
+            h = hashlib.sha256(json.dumps(to_jsonable([self.pitch_deg, self.airspeed, self.thrust_x, self.K]))
+                               .encode()).hexdigest()[:16]
+            object.__setattr__(self, "key", h)
+
+    def to_dict(self) -> dict:
+        """JSON-safe dict of every field."""
+        return to_jsonable({"pitch_deg": self.pitch_deg, "airspeed": self.airspeed, "thrust_x": self.thrust_x,
+                            "K": self.K, "margins": self.margins, "weights": self.weights,
+                            "vehicle": self.vehicle, "key": self.key})
+
+    def summary(self) -> str:
+        """The schedule's range and its worst margins."""
+        gm = min(min(m["pitch_loop"]["gain_margin_db"], m["thrust_loop"]["gain_margin_db"]) for m in self.margins)
+        pm = min(min(m["pitch_loop"]["phase_margin_deg"], m["thrust_loop"]["phase_margin_deg"])
+                 for m in self.margins)
+        pa = min(min(a["phase_margin_deg"] for a in m["attitude_with_motor_lag_40ms"].values())
+                 for m in self.margins)
+        ga = min(min(a["gain_margin_db"] for a in m["attitude_with_motor_lag_40ms"].values()
+                     if a["gain_margin_db"] > 0) for m in self.margins)
+        mr = max(m["closed_loop_max_real"] for m in self.margins)
+        return (f"gain schedule for {self.vehicle}: {len(self.pitch_deg)} trim points, pitch "
+                f"{self.pitch_deg[0]:.0f}..{self.pitch_deg[-1]:.0f} deg, airspeed {self.airspeed.min():.1f}.."
+                f"{self.airspeed.max():.1f} m/s\n"
+                f"outer loop: worst gain margin {gm:.1f} dB, worst phase margin {pm:.1f} deg, slowest closed-loop "
+                f"pole {mr:.3f} 1/s\nattitude loop (rotor speed loop, 40 ms motor lag, sampling delay): "
+                f"worst upper gain "
+                f"margin {ga:.1f} dB, worst phase margin {pa:.1f} deg")
+
+    def plot(self, ax=None):
+        """Gains against the scheduling pitch (:func:`tailsitter_opt.plots.sim.plot_schedule`)."""
+        from tailsitter_opt.plots.sim import plot_schedule
+        return plot_schedule(self, ax=ax)
+
+
+@dataclass(frozen=True)
+class RobustGains:
+    """Gains and limits of the robust controller that are not scheduled.
+
+    Parameters
+    ----------
+    wn_att : float
+        Attitude natural frequency [rad/s].
+    zeta_att : float
+        Attitude damping ratio [-].
+    integral_pole : float
+        Real pole of the attitude integral [rad/s].
+    att_int_moment : float
+        Largest moment of the attitude integral per axis [N m] (the integral is clamped to
+        ``att_int_moment / k_I``).
+    rotor_speed_gain : float
+        Gain ``G`` of the rotor-speed feedback in the motor inversion [-] (see the module docstring).
+    alt_int_limit : float
+        Clamp of the altitude-error integral [m s].
+    dtheta_max : float
+        Largest pitch offset of the outer loop [rad].
+    thrust_min_frac : float
+        Lowest rotor thrust as a fraction of its full-duty thrust [-].
+    Tx_max_frac : float
+        Highest collective as a fraction of the sum of full-duty thrusts [-].
+    r31_min : float
+        Limit of ``r31`` in the vertical-balance feed-forward [-].
+    filter_wn : float
+        Command filter natural frequency [rad/s].
+    """
+    wn_att: float = 6.0
+    zeta_att: float = 0.9
+    integral_pole: float = 1.5
+    att_int_moment: float = 0.4
+    rotor_speed_gain: float = 3.0
+    alt_int_limit: float = 4.0
+    dtheta_max: float = 0.3
+    thrust_min_frac: float = 0.08
+    Tx_max_frac: float = 0.95
+    r31_min: float = 0.15
+    filter_wn: float = 2.0
+
+    def attitude_gains(self, inertia) -> tuple:
+        """``(k_R, k_omega, k_I)`` per axis [N m/rad], [N m s/rad], [N m/(rad s)]."""
+        Id = np.diag(np.asarray(inertia, float))
+        wn, z, a = self.wn_att, self.zeta_att, self.integral_pole
+        return Id * (wn ** 2 + 2 * z * wn * a), Id * (2 * z * wn + a), Id * a * wn ** 2
+
+    def vector(self, inertia) -> np.ndarray:
+        """The gain input of :attr:`RobustController.function` (order of :data:`ROBUST_GAIN_LAYOUT`)."""
+        kR, kw, kI = self.attitude_gains(inertia)
+        vals = dict(k_R=kR, k_omega=kw, k_I=kI, att_int_limit=self.att_int_moment / kI,
+                    **{n: getattr(self, n) for n in _SCALARS})
+        for n in (*_SCALARS, "att_int_moment", "rotor_speed_gain"):
+            v = getattr(self, n)
+            if not (math.isfinite(v) and v >= 0):
+                raise ValueError(f"RobustGains.{n} must be finite and >= 0, got {v}")
+        return ROBUST_GAIN_LAYOUT.pack(**vals)
+
+
+_SCALARS = ("alt_int_limit", "dtheta_max", "thrust_min_frac", "Tx_max_frac", "r31_min")
+#: the robust controller's gain vector as named blocks
+ROBUST_GAIN_LAYOUT = StateLayout((("k_R", ("k_R_x", "k_R_y", "k_R_z"), ("N m/rad",) * 3),
+                                  ("k_omega", ("k_omega_x", "k_omega_y", "k_omega_z"), ("N m s/rad",) * 3),
+                                  ("k_I", ("k_I_x", "k_I_y", "k_I_z"), ("N m/(rad s)",) * 3),
+                                  ("att_int_limit", ("att_int_x", "att_int_y", "att_int_z"), ("rad s",) * 3),
+                                  *((n, (n,), ("-",)) for n in _SCALARS)))
+
+
+# ============================================================================ schedule design
+_SCHEDULES = BoundedCache(8)
+
+
+def design_schedule(vehicle, pitch_deg=None, weights: ScheduleWeights | None = None,
+                    gains: RobustGains | None = None, dt: float = 0.004) -> GainSchedule:
+    """Design the outer-loop gain schedule on the vehicle's level-flight trim curve.
+
+    Parameters
+    ----------
+    vehicle : Vehicle
+        The vehicle (its nominal model is linearised).
+    pitch_deg : array_like, optional
+        Scheduling pitches [deg], uniformly spaced and increasing (default 5, 10, .., 90).
+    weights : ScheduleWeights, optional
+        LQR weights.
+    gains : RobustGains, optional
+        Attitude gains (for the attitude-loop margins).
+    dt : float
+        Control period [s] (the sampling delay in the attitude-loop margins).
+
+    Returns
+    -------
+    GainSchedule
+        Gains and margins per trim point (cached per vehicle and arguments).
+
+    Raises
+    ------
+    ValueError
+        A grid that is not uniform and increasing, or a trim point that is infeasible.
+    """
+    grid = np.arange(5.0, 90.1, 5.0) if pitch_deg is None else np.asarray(pitch_deg, float)
+    if grid.ndim != 1 or grid.size < 2 or np.any(np.diff(grid) <= 0) or np.ptp(np.diff(grid)) > 1e-9:
+        raise ValueError(f"pitch_deg must be a uniform increasing grid of >= 2 pitches, got {grid}")
+    weights = weights or ScheduleWeights()
+    gains = gains or RobustGains()
+    key = (repr(vehicle), tuple(grid), weights, gains, dt)
+    return _SCHEDULES.get_or_build(key, lambda: _design(vehicle, grid, weights, gains, dt))
+
+
+def _design(vehicle, grid, weights, gains, dt) -> GainSchedule:
+    from tailsitter_opt.analysis.linear import linearize
+    from tailsitter_opt.analysis.trim import trim_curve
+    curve = trim_curve(vehicle, grid)
+    bad = [tp.pitch_deg for tp in curve if not tp.feasible]
+    if bad:
+        raise ValueError(f"design_schedule: level-flight trim infeasible at pitch {bad} deg; choose another grid")
+    Ks, V, Tx, margins = [], [], [], []
+    a_x = float(np.mean([r.axis[0] for r in vehicle.rotors]))
+    for tp in curve:
+        sys = linearize(vehicle, tp, subset="longitudinal", motor_states=False)
+        Az, Bz = _outer_model(sys, math.radians(tp.pitch_deg), vehicle.mass, a_x)
+        K = _lqr(Az, Bz, weights)
+        Ks.append(K)
+        V.append(tp.airspeed_mps)
+        Tx.append(tp.thrust_total_N * a_x)
+        full = linearize(vehicle, tp, subset="longitudinal", motor_states=True)
+        margins.append(_margins(tp.pitch_deg, Az, Bz, K, full, vehicle, gains, dt))
+    return GainSchedule(pitch_deg=grid, airspeed=np.array(V), thrust_x=np.array(Tx), K=np.array(Ks),
+                        margins=margins, weights=weights, vehicle=vehicle.name)
+
+
+def _outer_model(sys, theta, mass, a_x):
+    """``(A_z, B_z)`` of ``z = (int e_h, e_h, e_V, e_vd)``, ``u = (d_theta, d_T)`` from the
+    longitudinal linear model (states p_n, p_d, v_n, v_d, dtheta_y, omega_y)."""
+    lab = list(sys.state_labels)
+    A = np.asarray(sys.A)
+    iv, iw, ith = lab.index("v_n"), lab.index("v_d"), lab.index("dtheta_y")
+    Az = np.zeros((4, 4))
+    Az[0, 1] = 1.0
+    Az[1, 3] = 1.0
+    Az[2, 2], Az[2, 3] = A[iv, iv], A[iv, iw]
+    Az[3, 2], Az[3, 3] = A[iw, iv], A[iw, iw]
+    Bz = np.zeros((4, 2))
+    Bz[2, 0], Bz[3, 0] = A[iv, ith], A[iw, ith]
+    Bz[2, 1], Bz[3, 1] = a_x * math.cos(theta) / mass, -a_x * math.sin(theta) / mass
+    return Az, Bz
+
+
+def _lqr(A, B, w: ScheduleWeights):
+    from scipy.linalg import solve_continuous_are
+    Q = np.diag([1 / w.alt_int ** 2, 1 / w.alt ** 2, 1 / w.speed ** 2, 1 / w.climb ** 2])
+    R = np.diag([1 / w.dtheta ** 2, 1 / w.dthrust ** 2])
+    P = solve_continuous_are(A, B, Q, R)
+    return np.linalg.solve(R, B.T @ P)
+
+
+def _loop_margins(sys) -> dict:
+    import control
+    gm, pm, _, _, wcg, wcp = control.stability_margins(sys)
+    return {"gain_margin_db": float(20 * np.log10(gm)) if np.isfinite(gm) and gm > 0 else float("inf"),
+            "phase_margin_deg": float(pm) if np.isfinite(pm) else float("inf"),
+            "crossover_rad_s": float(wcp) if np.isfinite(wcp) else None}
+
+
+def _margins(pitch, Az, Bz, K, full, vehicle, gains, dt) -> dict:
+    """Margins of one scheduled point (see :class:`GainSchedule`)."""
+    import control
+    out = {"pitch_deg": float(pitch)}
+    for j, name in ((0, "pitch_loop"), (1, "thrust_loop")):
+        o = 1 - j
+        Acl = Az - np.outer(Bz[:, o], K[o])
+        out[name] = _loop_margins(control.ss(Acl, Bz[:, [j]], K[[j]], 0))
+    out["closed_loop_max_real"] = float(np.max(np.linalg.eigvals(Az - Bz @ K).real))
+    # attitude loop per axis: PID on I s^2 with the rotor lag (from the linear model) and a delay of
+    # 1.5 control periods (computation + zero-order hold), Pade (2, 2)
+    lab = list(full.state_labels)
+    rs = [i for i, n in enumerate(lab) if n.startswith("sigma")]
+    lam = np.asarray(full.A)[np.ix_(rs, rs)].diagonal()
+    tau = float(-1.0 / np.mean(lam))
+    kR, kw, kI = gains.attitude_gains(vehicle.inertia)
+    Id = np.diag(np.asarray(vehicle.inertia, float))
+    num_d, den_d = control.pade(1.5 * dt, 2)
+    delay = control.tf(num_d, den_d)
+    out["rotor_time_constant_s"] = tau
+    G = gains.rotor_speed_gain
+    for key, lag in (("attitude", 0.0), ("attitude_with_motor_lag_40ms", 0.040)):
+        # rotor speed loop: sigma / sigma_cmd = (1 + G) / ((tau s + 1)(lag s + 1) + G)
+        rotor = control.tf([1 + G], np.polyadd(np.polymul([tau, 1.0], [lag, 1.0]), [G]))
+        out[key] = {axis: _loop_margins(control.tf([kw[j], kR[j], kI[j]], [Id[j], 0, 0, 0]) * delay * rotor)
+                    for j, axis in enumerate("xyz")}
+    return out
+
+
+# ============================================================================ controller
+def robust_state_layout(n_rotors: int) -> StateLayout:
+    """Controller state: the paper's blocks, then ``att_int`` (body-axis attitude-error integral [rad s])."""
+    from tailsitter_opt.sim.controller import controller_state_layout
+    base = controller_state_layout(n_rotors)
+    return StateLayout(base.blocks + (("att_int", ("att_int_x", "att_int_y", "att_int_z"), ("rad s",) * 3),))
+
+
+EXTRA_DIAG = ["dtheta_cmd", "dthrust_cmd", "collective_floor", "sched_pitch", "att_int_y", "dpsi_cmd"]
+
+
+class RobustController(Controller):
+    """The robust controller (see the module docstring): same interface as :class:`Controller`.
+
+    Parameters
+    ----------
+    model : Model
+        The NOMINAL model.
+    dt : float
+        Control period [s].
+    schedule : GainSchedule, optional
+        Outer-loop gain schedule (default: :func:`design_schedule` on the model's vehicle).
+    gains : RobustGains, optional
+        Attitude gains and limits.
+    newton_iters : int
+        Newton iterations of the thrust -> rotor-speed inversion.
+    """
+
+    def __init__(self, model, dt: float, schedule: GainSchedule | None = None, gains: RobustGains | None = None,
+                 newton_iters: int = 2):
+        self.robust_gains = gains or RobustGains()
+        self.schedule = schedule or design_schedule(model.vehicle, gains=self.robust_gains, dt=dt)
+        super().__init__(model, dt, ControllerGains(filter_wn=self.robust_gains.filter_wn), newton_iters)
+
+    def _setup_layouts(self):
+        self.state_layout = robust_state_layout(self.model.vehicle.n_rotors)
+        self.nc = self.state_layout.nx
+        self.diag_names = diag_names(self.model.vehicle.n_rotors) + EXTRA_DIAG
+
+    @property
+    def gain_vector(self) -> np.ndarray:
+        return self.robust_gains.vector(self.model.vehicle.inertia)
+
+    def describe(self) -> dict:
+        """JSON-safe description: gains, schedule (with margins) and the laws' names."""
+        return to_jsonable({"gains": self.robust_gains, "schedule": self.schedule.to_dict(),
+                            "air_data": "v - lambda w_est, w_est = the wind the simulator passes (mean wind with "
+                                        "wind_known=True); turbulence unknown to the controller",
+                            "saturation_priority": "attitude moments, then collective; outer-loop offsets clamped, "
+                                                   "integrators frozen while saturated"})
+
+    # ------------------------------------------------------------------ scheduled tables
+    def _interp(self, th):
+        """Hat-function interpolation weights on the schedule's uniform grid at pitch ``th`` [rad]."""
+        grid = np.radians(self.schedule.pitch_deg)
+        h = grid[1] - grid[0]
+        ths = ca.fmin(ca.fmax(th, grid[0]), grid[-1])
+        return [ca.fmax(0.0, 1.0 - ca.fabs(ths - gj) / h) for gj in grid], ths
+
+    def _scheduled(self, th):
+        wts, ths = self._interp(th)
+        S = self.schedule
+        K = sum((wj * ca.DM(S.K[j]) for j, wj in enumerate(wts)), ca.SX.zeros(2, 4))
+        V = sum(wj * float(S.airspeed[j]) for j, wj in enumerate(wts))
+        T = sum(wj * float(S.thrust_x[j]) for j, wj in enumerate(wts))
+        return K, V, T, ths
+
+    # ------------------------------------------------------------------ the law
+    def _make(self, kind):
+        mdl, veh = self.model, self.model.vehicle
+        ref_mode = kind == "reference"
+        x = ca.SX.sym("x", mdl.nx)
+        c = ca.SX.sym("c", self.nc)
+        r = ca.SX.sym("r", self.nref if ref_mode else self.nr)
+        w = ca.SX.sym("w_est", 3)
+        g = ca.SX.sym("g", ROBUST_GAIN_LAYOUT.nx)
+        G = ROBUST_GAIN_LAYOUT.unpack(g)
+        M_a, f_a, v_ax, TQf, s_nl, T_cur, s_full, A, T_max = self._rotor_terms(x, c, w)
+        T_min = G["thrust_min_frac"] * T_max
+        X, C = self.layout.unpack(x), self.state_layout.unpack(c)
+        R = att.quat_to_dcm(X["quaternion"])
+        m, gr = veh.mass, veh.gravity
+        if not ref_mode:
+            ref = self._command_reference(C, r)
+        else:
+            ref = self._trajectory_reference(r, C)
+        K, V_trim, T_trim, ths = self._scheduled(ref["theta_s"])
+        # --- outer loop: z = (int e_h, e_h, e_V, e_vd) -> (d_theta, d_T)
+        lam = ca.fmin(1.0, V_trim / 4.0)
+        psi = ref["psi"]
+        hd = ca.vertcat(ca.cos(psi), ca.sin(psi))
+        vel = X["velocity"]
+        v_rel = vel[:2] - lam * w[:2]
+        V_ref = V_trim if not ref_mode else ca.dot(hd, ref["v_ref"][:2])
+        e_V = ca.dot(hd, v_rel) - V_ref
+        e_h = X["position"][2] - ref["p_d"]
+        e_vd = vel[2] - ref["v_d"]
+        ia = C["alt_int"]
+        z = ca.vertcat(ia, e_h, e_V, e_vd)
+        du = -K @ z
+        dth_max = G["dtheta_max"]
+        dth = ca.fmin(ca.fmax(du[0], -dth_max), dth_max)
+        # --- attitude set point: pitch offset (rotation about body y); in forward flight the heading
+        # turns into the air-relative velocity (no sideslip from the mean wind: the vehicle crabs)
+        va = vel[:2] - w[:2]
+        V_air = ca.sqrt(ca.sumsqr(va) + 1e-6)
+        mu = (ca.fmin(1.0, ca.fmax(0.0, (V_air - 4.0) / 4.0))
+              * ca.fmin(1.0, ca.fmax(0.0, (50 * _DEG - ths) / (20 * _DEG))))
+        dpsi = mu * ca.atan2(hd[0] * va[1] - hd[1] * va[0], hd[0] * va[0] + hd[1] * va[1])
+        Rd = att.rot_z(dpsi) @ ref["R"] @ att.rot_y(dth)
+        om_d, omdot_d = ref["omega_d"], ref["omegadot_d"]
+        # --- collective: feed-forward blend + offset
+        r3 = R[2, :]
+        r31 = ca.fmin(R[2, 0], -G["r31_min"])
+        T_vert = (-m * gr - ca.dot(r3.T, f_a)) / r31
+        if ref_mode:       # the reference carries its own thrust feed-forward
+            Tx_raw = ref["T_ff"] + du[1]
+        else:
+            beta = ca.fmin(1.0, ca.fmax(0.0, (ths - 15 * _DEG) / (30 * _DEG)))
+            Tx_raw = beta * T_vert + (1 - beta) * T_trim + du[1]
+        Tx_hi = G["Tx_max_frac"] * ca.sum1(T_max)
+        Tx_lo = G["thrust_min_frac"] * ca.sum1(T_max) + 1e-3
+        T_x = ca.fmin(ca.fmax(Tx_raw, Tx_lo), Tx_hi)
+        # --- attitude (eqs. 33-35) + integral
+        e_R, M = self._attitude_moment(R, X["omega"], Rd, om_d, omdot_d, M_a, G, C["att_int"])
+        # --- mixer, priority attitude > collective
+        T_cmd, k, s, clipped = self.mix(A, T_x, M, T_min, T_max)
+        floor = s > 1 + 1e-9
+        sat = ca.logic_or(ca.logic_or(k < 1 - 1e-9, s < 1 - 1e-9), ca.logic_or(clipped, Tx_raw > Tx_hi))
+        # --- integrators, conditional integration
+        ia_next = self._alt_integral(ia, e_h, du, dth_max, Tx_raw, Tx_hi, Tx_lo, G)
+        ai = C["att_int"]
+        ail = G["att_int_limit"]
+        ai_next = ca.if_else(k < 1 - 1e-9, ai, ca.fmin(ca.fmax(ai + e_R * self.dt, -ail), ail))
+        u, sig_cmd = self.duties(T_cmd, X["rotor_speed"], v_ax, T_cur, TQf, s_nl)
+        a_diag = ca.vertcat(*att.dcm_to_zxy(Rd))
+        c_next = ca.vertcat(ref["a_next"], ref["ad_next"], ia_next, *s_full, ai_next)
+        diag = ca.vertcat(a_diag, T_x, M, T_cmd, *sig_cmd, sat, k, s, e_R, dth, du[1], floor, ths, ai[1], dpsi)
+        return ca.Function("rctrl_ref" if ref_mode else "rctrl", [x, c, r, w, g], [u, c_next, diag],
+                           ["x", "c", "r", "w_est", "g"], ["u", "c_next", "diag"])
+
+    def duties(self, T_cmd, sig, v_ax, T_cur, TQf, s_nl):
+        """The paper's inversion, plus rotor-speed feedback: ``u = u_ss(sigma_cmd) + G (u_ss(sigma_cmd)
+        - u_ss(sigma))`` with ``u_ss`` the steady motor duty at a speed and the measured rotor speed
+        ``sigma`` (the rotor's ~60 ms lag becomes ~15 ms for ``G`` = 3)."""
+        u_ff, sig_cmd = super().duties(T_cmd, sig, v_ax, T_cur, TQf, s_nl)
+        veh = self.model.vehicle
+        Kv, Kt, Ra, b, Vb = (veh.back_emf_constant, veh.torque_constant, veh.resistance, veh.damping,
+                             veh.battery_voltage)
+        G = self.robust_gains.rotor_speed_gain
+
+        def u_ss(s, v):
+            return (Kv * s + Ra * (b * s + TQf(s, v)[1]) / Kt) / Vb
+        u = [ca.fmin(ca.fmax(u_ff[i] + G * (u_ss(sig_cmd[i], v_ax[i]) - u_ss(ca.fmax(sig[i], 0.0), v_ax[i])), 0.0),
+                     1.0) for i in range(veh.n_rotors)]
+        return ca.vertcat(*u), sig_cmd
+
+    def _command_reference(self, C, r):
+        a, ad = C["filter_angle"], C["filter_rate"]
+        r_ang = r[:3]
+        wn = self.gains.filter_wn
+        add = wn ** 2 * (r_ang - a) - 2 * wn * ad
+        Rd, om_d, omdot_d = self.command_reference(a, ad, add)
+        Af, Bf = self.filter_A, self.filter_B
+        return {"R": Rd, "omega_d": om_d, "omegadot_d": omdot_d, "theta_s": a[0], "psi": a[2], "p_d": r[3],
+                "v_d": 0.0, "a_next": Af[0, 0] * a + Af[0, 1] * ad + Bf[0] * r_ang,
+                "ad_next": Af[1, 0] * a + Af[1, 1] * ad + Bf[1] * r_ang}
+
+    def _trajectory_reference(self, r, C):
+        Rf = REFERENCE_BLOCKS.unpack(r)
+        q_ref = Rf["quaternion"] / ca.norm_2(Rf["quaternion"])
+        R_ref = att.quat_to_dcm(q_ref)
+        th, _, ps = att.dcm_to_zxy(R_ref)
+        a_x = float(np.mean([rot.axis[0] for rot in self.model.vehicle.rotors]))
+        return {"R": R_ref, "omega_d": Rf["omega"], "omegadot_d": Rf["omegadot"], "theta_s": th, "psi": ps,
+                "p_d": Rf["position"][2], "v_d": Rf["velocity"][2], "v_ref": Rf["velocity"],
+                "T_ff": a_x * Rf["thrust"], "a_next": C["filter_angle"], "ad_next": C["filter_rate"]}
+
+    def _attitude_moment(self, R, om, Rd, om_d, omdot_d, M_a, G, ai):
+        I = ca.DM(self.model.vehicle.inertia)
+        e_R = 0.5 * att.vee(Rd.T @ R - R.T @ Rd)
+        e_om = om - R.T @ Rd @ om_d
+        M = (-G["k_R"] * e_R - G["k_omega"] * e_om - G["k_I"] * ai + ca.cross(om, I @ om)
+             - I @ (ca.cross(om, R.T @ Rd @ om_d) - R.T @ Rd @ omdot_d) - M_a)
+        return e_R, M
+
+    def _alt_integral(self, ia, e_h, du, dth_max, Tx_raw, Tx_hi, Tx_lo, G):
+        # frozen while the thrust or the pitch offset is saturated in the direction the error pushes
+        thr_sat = ca.logic_or(ca.logic_and(Tx_raw > Tx_hi, e_h > 0), ca.logic_and(Tx_raw < Tx_lo, e_h < 0))
+        pitch_sat = ca.fabs(du[0]) > dth_max
+        lim = G["alt_int_limit"]
+        return ca.if_else(ca.logic_or(thr_sat, pitch_sat), ia, ca.fmin(ca.fmax(ia + e_h * self.dt, -lim), lim))
