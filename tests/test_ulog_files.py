@@ -87,9 +87,19 @@ def _write(tmp_path, name, data: bytes):
 
 
 def test_valid_small_log_imports(tmp_path):
+    import matplotlib
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
     imp = import_ulog(_valid(tmp_path))
     assert len(imp.log) > 250 and not imp.log.rotor_speed_measured
     assert not [n for n in imp.report.notes if "truncated" in n or "corrupt" in n]
+    # the result protocol of the import and its report
+    json.dumps(imp.to_dict(), allow_nan=False)
+    assert isinstance(imp.summary(), str) and "rate [Hz]" in imp.summary()
+    ax = imp.report.plot()
+    assert len(ax.patches) == len(imp.report.signals)
+    assert imp.plot() is not None
+    plt.close("all")
 
 
 @pytest.mark.parametrize("make, cause", [

@@ -374,3 +374,30 @@ def test_diagnosis_without_rotor_speeds_finds_the_effect_from_the_body_channels(
     assert d.gap["log_import"]["signals"][4]["status"] == "unavailable"
     print("\nno ESC telemetry, cg_offset:", d.verdict, [(q["name"], round(q["value"], 4), q["ci95"])
                                                         for q in d.ranking[0]["parameters"]])
+
+
+def test_motor_map_from_the_logs_rotor_geometry(flight, tmp_path):
+    """PX4 numbers the motors its own way: with the log's CA_ROTORk_PX/PY/PZ (multicopter frame)
+    and the vehicle, each rotor is matched to the PX4 motor at its place, and its commands land on
+    it; a rotor count other than the vehicle's is refused."""
+    veh, res = flight
+    n = 300
+    M = (2, 0, 3, 1)                       # vehicle rotor i is PX4 motor M[i]
+    geo = {"CA_ROTOR_COUNT": 4}
+    for i, r in enumerate(veh.rotors):
+        x, y, z = r.position
+        geo.update({f"CA_ROTOR{M[i]}_PX": z, f"CA_ROTOR{M[i]}_PY": y, f"CA_ROTOR{M[i]}_PZ": -x})   # MC frame
+    u_px4 = np.zeros_like(res.u[:n])
+    for i in range(4):
+        u_px4[:, M[i]] = res.u[:n, i]
+    p = px4_ulog(tmp_path / "geo.ulg", res.t[:n], res.x[:n], u_px4, veh.battery_voltage, drop=("esc_status",),
+                 params={**TAILSITTER, **geo})
+    imp = tso.import_ulog(p, rate=50, vehicle=veh)
+    assert imp.report.motor_map == M and any("CA_ROTORn_PX/PY/PZ geometry" in n for n in imp.report.notes)
+    ref = read_ulog(px4_ulog(tmp_path / "ref.ulg", res.t[:n], res.x[:n], res.u[:n], veh.battery_voltage,
+                             drop=("esc_status",), params=TAILSITTER), rate=50, motor_map=(0, 1, 2, 3))
+    assert np.allclose(imp.log.inputs(), ref.inputs(), atol=1e-6)
+    assert not np.allclose(imp.log.inputs(), read_ulog(p, rate=50, motor_map=(0, 1, 2, 3)).inputs(), atol=1e-3)
+    with pytest.raises(ValueError, match="CA_ROTOR_COUNT is 6, the vehicle has 4"):
+        tso.import_ulog(px4_ulog(tmp_path / "six.ulg", res.t[:n], res.x[:n], res.u[:n], veh.battery_voltage,
+                                 params={**TAILSITTER, **geo, "CA_ROTOR_COUNT": 6}), rate=50, vehicle=veh)

@@ -113,7 +113,7 @@ def _trapezoid_step(model, dt, newton=4, substeps=SUBSTEPS):
     return ca.Function("rotor_step", [s0, xa, xb, u, wa, wb, reset, sss, p], [s])
 
 
-def estimate_rotor_speeds(model, log, X, U, W, reset=None) -> RotorSpeedEstimate:
+def estimate_rotor_speeds(model, log, states, U, W, reset=None) -> RotorSpeedEstimate:
     """Rotor speeds the nominal model gives under the logged commands (and voltage).
 
     From the steady state at the first row of each contiguous piece, the model's rotor equation
@@ -126,7 +126,7 @@ def estimate_rotor_speeds(model, log, X, U, W, reset=None) -> RotorSpeedEstimate
         The nominal model.
     log : FlightLog
         For the ``battery_voltage`` column [V] where it has one.
-    X : ndarray (N, nx)
+    states : ndarray (N, nx)
         Logged states (rotor-speed block ignored).
     U : ndarray (N, n)
         Logged duties [-].
@@ -149,12 +149,13 @@ def estimate_rotor_speeds(model, log, X, U, W, reset=None) -> RotorSpeedEstimate
         volt = f"the vehicle's nominal {Vb:g} V (the log has no battery voltage)"
     Ue = U * scale[:, None]
     P = np.repeat(np.asarray(model.p0, float)[:, None], N, axis=1)
-    sss, res, tau = _steady(model, X, Ue, W, P)
+    sss, res, tau = _steady(model, states, Ue, W, P)
     r = np.zeros(N) if reset is None else np.asarray(reset, float)
     r[0] = 1.0
     dt = float(np.median(np.diff(np.asarray(log.t, float))))
     acc = _trapezoid_step(model, dt).mapaccum("rotor_run", N - 1)
-    S = np.asarray(acc(sss[0], X[:-1].T, X[1:].T, Ue[:-1].T, W[:-1].T, W[1:].T, r[None, 1:], sss[1:].T,
+    before, after = states[:-1].T, states[1:].T          # each log interval's two rows
+    S = np.asarray(acc(sss[0], before, after, Ue[:-1].T, W[:-1].T, W[1:].T, r[None, 1:], sss[1:].T,
                        P[:, 1:])).T
     sigma = np.vstack([sss[:1], S])
     settle = SETTLE * tau

@@ -31,8 +31,12 @@ Frame conventions
 
 Motors
     With PX4's dynamic control allocation (v1.13 on), ``PWM_MAIN_FUNCn`` / ``PWM_AUX_FUNCn`` give
-    each output's function, ``101 + k`` for motor ``k + 1``, and ``CA_ROTOR_COUNT`` the number of
-    rotors.  Older logs have neither; the outputs are then taken in order (stated).
+    each output's function, ``101 + k`` for motor ``k + 1``, ``CA_ROTOR_COUNT`` the number of
+    rotors and ``CA_ROTORk_PX/PY/PZ`` [m] each motor's position in the multicopter frame (PX4
+    parameter reference).  Given the vehicle, each of its rotors is matched to the PX4 motor at
+    the same angle around the thrust axis (within 25 deg, one to one), which gives the motor map;
+    a rotor count that differs from the vehicle's is refused.  Older logs have none of these; the
+    motors are then taken in order (stated).
 
 PWM range
     ``actuator_outputs`` holds microseconds.  The duty is ``(pwm - min) / (max - min)`` with, per
@@ -43,9 +47,20 @@ PWM range
 """
 from __future__ import annotations
 
+import itertools
+import math
 from dataclasses import dataclass
 
-__all__ = ["Airframe", "airframe_of", "check_airframe", "motor_outputs", "pwm_limits", "MAV_TYPES"]
+import numpy as np
+
+__all__ = ["Airframe", "airframe_of", "check_airframe", "motor_outputs", "pwm_limits", "motor_map_from_geometry",
+           "MAV_TYPES", "MC_TO_PKG"]
+
+#: rows = this package's body axes in the PX4 multicopter frame of a tail-sitter (v_mc = A v_pkg):
+#: PX4's x (out of the belly in hover) is the package's z, y is y, PX4's z (down in hover, against
+#: the thrust) is the package's -x
+MC_TO_PKG = np.array([[0.0, 0.0, 1.0], [0.0, 1.0, 0.0], [-1.0, 0.0, 0.0]])
+_MATCH_DEG = 25.0      # largest angle between a vehicle rotor and the PX4 rotor matched to it
 
 #: MAVLink MAV_TYPE values (common.xml) a PX4 log may carry -> what they are
 MAV_TYPES = {0: "generic", 1: "fixed wing", 2: "quadrotor (multicopter)", 3: "coaxial helicopter",
@@ -146,8 +161,8 @@ def check_airframe(af: Airframe, path, airframe: str | None = None) -> str | Non
         return f"imported as a tail-sitter although the log says {af.kind} ({af.reason}): forced"
     if af.is_tailsitter is None:
         return f"airframe not stated in the log ({af.reason}); taken as a tail-sitter"
-    raise ValueError(f"{path}: the log is of a {af.kind} ({af.reason}), not a quadrotor tail-sitter; "
-                     f"pass --airframe tailsitter (API: airframe='tailsitter') to import it anyway")
+    raise ValueError(f"{path}: the log is of a {af.kind} ({af.reason}), not a quadrotor tail-sitter; to "
+                     f"import it anyway: tailsitter-opt import-ulog --airframe tailsitter (API: airframe='tailsitter')")
 
 
 def motor_outputs(params: dict, n_rotors: int, group: str = "MAIN"):
@@ -202,3 +217,59 @@ def pwm_limits(params: dict, channel: int, group: str = "MAIN"):
         raise ValueError(f"PWM range of output {n} ({group}) from {src[0]}/{src[1]} is empty: "
                          f"{out[0]:g}..{out[1]:g} us")
     return out[0], out[1], f"{src[0]} / {src[1]}"
+
+
+def _px4_rotor_positions(params: dict, n: int):
+    """(n, 3) CA_ROTORk_PX/PY/PZ [m] (multicopter frame), or None if any is missing."""
+    out = []
+    for k in range(n):
+        v = [params.get(f"CA_ROTOR{k}_P{a}") for a in "XYZ"]
+        if any(x is None for x in v):
+            return None
+        out.append([float(x) for x in v])
+    return np.array(out)
+
+
+def motor_map_from_geometry(params: dict, rotor_positions):
+    """The PX4 motor index of each vehicle rotor, matched by position around the thrust axis.
+
+    Parameters
+    ----------
+    params : dict
+        The log's parameters (``CA_ROTOR_COUNT``, ``CA_ROTORk_PX/PY/PZ``).
+    rotor_positions : array (n, 3)
+        The vehicle's rotor positions [m] in this package's body frame (x along the thrust).
+
+    Returns
+    -------
+    (tuple of int or None, str)
+        The map (None if the log has no geometry) and how it was found.
+
+    Raises
+    ------
+    ValueError
+        The log's rotor count differs from the vehicle's, or its geometry matches no rotor
+        one to one within 25 deg.
+    """
+    pos = np.asarray(rotor_positions, float)
+    n = len(pos)
+    count = params.get("CA_ROTOR_COUNT")
+    if count is not None and int(count) != n:
+        raise ValueError(f"the log's CA_ROTOR_COUNT is {int(count)}, the vehicle has {n} rotors")
+    px = _px4_rotor_positions(params, n)
+    if px is None:
+        return None, "no CA_ROTORn_PX/PY geometry in the log: motors taken in order"
+    p_pkg = px @ MC_TO_PKG                     # v_pkg = A^T v_mc, row-wise
+    ang_v = np.degrees(np.arctan2(pos[:, 2], pos[:, 1]))
+    ang_p = np.degrees(np.arctan2(p_pkg[:, 2], p_pkg[:, 1]))
+    diff = np.abs((ang_v[:, None] - ang_p[None, :] + 180.0) % 360.0 - 180.0)      # (vehicle rotor, PX4 motor)
+    best, err = None, math.inf
+    for perm in itertools.permutations(range(n)) if n <= 8 else ():
+        e = max(diff[i, k] for i, k in enumerate(perm))
+        if e < err:
+            best, err = perm, e
+    if best is None or err > _MATCH_DEG:
+        raise ValueError(f"the log's motor geometry (CA_ROTORn_PX/PY) matches the vehicle's rotors only within "
+                         f"{err:.0f} deg; pass motor_map= (CLI --motor-map)")
+    return tuple(int(k) for k in best), (f"motor map {list(best)} from the log's CA_ROTORn_PX/PY/PZ geometry "
+                                          f"(largest angle {err:.1f} deg)")

@@ -46,7 +46,7 @@ __all__ = ["read_ulog", "import_ulog", "ULogImport", "ImportReport", "SignalRepo
            "signal_table_markdown"]
 
 #: rows = this package's body axes in the PX4 multicopter frame of a tail-sitter (v_mc = A v_pkg)
-MC_TO_PKG = np.array([[0.0, 0.0, 1.0], [0.0, 1.0, 0.0], [-1.0, 0.0, 0.0]])
+MC_TO_PKG = px4.MC_TO_PKG
 _GAP_FACTOR = 5.0          # a step longer than this many median steps is a gap
 _QUAT = ("q_w", "q_x", "q_y", "q_z")
 _RATES = ("omega_x", "omega_y", "omega_z")
@@ -64,6 +64,7 @@ class ULogOptions:
     t_end: float | None
     n_rotors_vehicle: int | None
     airframe: str | None = None
+    rotor_positions: tuple | None = None          # the vehicle's [m], package frame
 
 
 @dataclass(frozen=True)
@@ -260,8 +261,9 @@ def _options(rate, frame, motor_map, pwm_range, t_start, t_end, vehicle, airfram
         pwm_range = (lo, hi)
     if airframe not in (None, "tailsitter"):
         raise ValueError(f"airframe must be None or 'tailsitter', got {airframe!r}")
+    pos = None if vehicle is None else tuple(tuple(float(c) for c in r.position) for r in vehicle.rotors)
     return ULogOptions(None if rate is None else float(rate), frame, motor_map, pwm_range, t_start, t_end,
-                       None if vehicle is None else int(vehicle.n_rotors), airframe)
+                       None if vehicle is None else int(vehicle.n_rotors), airframe, pos)
 
 
 #: the topics the import reads (pyulog parses only these: less time and memory)
@@ -657,7 +659,8 @@ def _rotor_map(r: _Reader, opts: ULogOptions):
     if opts.motor_map is not None:
         return opts.motor_map, None
     if opts.n_rotors_vehicle is not None:
-        return tuple(range(opts.n_rotors_vehicle)), None
+        mm, how = px4.motor_map_from_geometry(r.params, opts.rotor_positions)
+        return (mm or tuple(range(opts.n_rotors_vehicle))), how
     n, src = int(r.params.get("CA_ROTOR_COUNT") or 0), "CA_ROTOR_COUNT"
     es = r.topic("esc_status")
     if not n and es is not None and "esc_count" in es.data and es.data["esc_count"].size:
@@ -721,8 +724,8 @@ def import_ulog(path, rate: float | None = None, frame: str = "multicopter", mot
     r = _Reader(op.ulog, path, op.truncated_at)
     af = px4.airframe_of(r.params)
     af_note = px4.check_airframe(af, path, opts.airframe)
-    mmap, mmap_note = _rotor_map(r, opts)
     try:
+        mmap, mmap_note = _rotor_map(r, opts)
         signals = [*_position_velocity(r), *_attitude_rates(r, opts.frame), _rotor_speed(r, mmap),
                    _commands(r, mmap, opts), *_optional(r)]
     except ValueError as e:
