@@ -179,7 +179,7 @@ def test_bench_log_thrust_scale_is_found(veh, tmp_path):
             "current": cur + 0.05 * rng.standard_normal(V.size),
             "thrust": 0.9 * T + 0.02 * rng.standard_normal(V.size),
             "torque": Q + 2e-4 * rng.standard_normal(V.size)}
-    out = diagnose_bench(read_bench_log(cols), veh)
+    out = diagnose_bench(read_bench_log(cols, current_kind="motor"), veh)
     assert out["significant"]
     top = out["ranking"][0]
     assert top["effects"] == ["thrust_scale"] and top["explains"]
@@ -194,7 +194,8 @@ def test_bench_log_thrust_scale_is_found(veh, tmp_path):
     path = tmp_path / "bench.csv"
     names = list(cols)
     np.savetxt(path, np.column_stack([cols[n] for n in names]), delimiter=",", header=",".join(names), comments="")
-    r = subprocess.run([sys.executable, "-m", "tailsitter_opt", "diagnose", str(path), "--bench", "--json"],
+    r = subprocess.run([sys.executable, "-m", "tailsitter_opt", "diagnose", str(path), "--bench", "--json",
+                        "--current-kind", "motor"],
                        capture_output=True, text=True)
     assert r.returncode == 0, r.stderr
     assert json.loads(r.stdout)["ranking"][0]["effects"] == ["thrust_scale"]

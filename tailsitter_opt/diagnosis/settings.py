@@ -10,6 +10,7 @@ __all__ = ["DiagnosisSettings"]
 class DiagnosisSettings:
     """Tuning of :func:`~tailsitter_opt.diagnosis.diagnose` (the pipeline module docstring explains each)."""
     window_s: float = 0.15              # [s] Hann modulating window
+    burn_in_s: float = 0.5              # [s] not scored at the start of each piece (effect states settle)
     segment_s: float = 3.0              # [s] block length of the train / held-out split
     heldout_every: int = 3              # every n-th block is held out
     horizons_s: tuple = (0.1, 0.5, 1.0)  # [s] rollout horizons
@@ -25,6 +26,13 @@ class DiagnosisSettings:
     near_ground_m: float = 2.0          # [m] CG height (above p_d = 0) counted as near the ground
     max_nfev: int = 30
     seed: int = 0
+    max_effects: int = 3                # forward selection: at most this many effects together
+    min_step_gain: float = 0.1          # least channel-score gain of a selection step
+    remaining_fraction: float = 0.05    # a cell remains if the fit left more than this of its excess
+    characterise: bool = True           # characterise what is left (sparse regression on the dictionary)
+    max_terms: int = 2                  # characterisation: at most this many terms per channel
+    ambiguity: bool = True              # look for explanations the log cannot tell apart
+    heldout_by: str = "auto"            # auto (= regime) | regime | time | blocks
 
     def replace(self, **kw) -> DiagnosisSettings:
         """A copy with the fields ``kw`` changed (unknown names raise TypeError naming them)."""
