@@ -108,6 +108,10 @@ def test_no_gap_report_has_no_largest_in_headline(veh, tmp_path):
     assert res.verdict_kind == "no_gap" and res.remaining == []
     md = res.report(tmp_path / "rep").read_text()
     assert "Largest in" not in md and "no significant gap" in md.lower()
+    assert res.to_dict()["explained_by"] == [] and res.to_dict()["split"]["by"] == "regime"
+    from tailsitter_opt.diagnosis.write_fitted import write_fitted_flight
+    f = write_fitted_flight(res, None, tmp_path / "same.toml", log_name="nominal")
+    assert tso.load_vehicle(f).mass == veh.mass and "file unchanged" in f.read_text()
 
 
 # ----------------------------------------------------------------------------- bench logs
@@ -132,19 +136,33 @@ def test_noise_only_bench_log_gives_no_gap(veh):
     assert out["current_kind"] == "supply" and out["split"]["by"] == "airspeed"
 
 
-def test_supply_current_with_esc_losses_is_found_and_held_out_by_airspeed(veh):
+def test_supply_current_esc_losses_are_found_and_called_ambiguous_with_torque_scale(veh):
+    """ESC losses (eta 0.88) in a supply-current log: fitted within the interval, held out by
+    airspeed; a propeller torque scale changes the supply current the same way, so the verdict
+    is "ambiguous" and names the measurement (torque) that would separate them."""
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")
         log = read_bench_log(_synthetic_bench(veh, params={"eta": 0.88}))
         out = diagnose_bench(log, veh)
-    assert out["explained_by"] and out["explained_by"][0] == "esc_losses", out.summary()
-    eta = next(q for q in out["selection"]["entry"]["parameters"] if q["name"] == "esc_losses.eta")
+    assert out["verdict_kind"] == "ambiguous", out.summary()
+    names = set(out["explained_by"]) | {n for a in out["alternatives"] for n in a["effects"]}
+    assert {"esc_losses", "torque_scale"} <= names
+    assert out["alternatives"][0]["separating_measurement"] in ("torque", "duty", "thrust")
+    esc = next(e for e in out["ranking"] if e["effects"] == ["esc_losses"])
+    eta = next(q for q in esc["parameters"] if q["name"] == "esc_losses.eta")
     assert eta["ci95"][0] <= 0.88 <= eta["ci95"][1]
     h = out["heldout"]["current"]
     assert h["rmse_after"] < 0.5 * h["rmse_before"]
     # thrust scale has no effect on a current-only log: reported not identifiable, with the reason
     ts = next(e for e in out["ranking"] if e["effects"] == ["thrust_scale"])
     assert not ts["parameters"][0]["identifiable"] and "no effect" in ts["parameters"][0]["not_identifiable_reason"]
+    # the same log declared as motor current: ESC efficiency cannot act, so it is not identifiable
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        m = diagnose_bench(read_bench_log(_synthetic_bench(veh, kind="motor"), current_kind="motor"), veh,
+                           candidates=["esc_losses", "torque_scale"])
+    esc_m = next(e for e in m["ranking"] if e["effects"] == ["esc_losses"])
+    assert not any(q["identifiable"] for q in esc_m["parameters"])
 
 
 @pytest.mark.parametrize("n,same", [(3, False), (100, True)])
@@ -181,30 +199,41 @@ def test_bench_csv_with_unit_suffixes_and_declared_current(tmp_path, veh):
 
 @needs_tud
 def test_tudelft_run_held_out_speed_current_within_5_percent(tmp_path):
-    """The real wind-tunnel run: supply current; fitted on the 10 and 18 m/s levels, the 15 m/s
-    level held out; the held-out supply-current error is within 5 % of the mean current and no
-    selected parameter is implausible; transients are counted, the split is by airspeed."""
+    """The real wind-tunnel run: supply current; from the motor resistance of a first estimate
+    (0.08 ohm), fitted on the 10 and 18 m/s levels with the 15 m/s level held out, the held-out
+    supply-current error is within 5 % of the mean current and no selected parameter is
+    implausible; transients are counted; the split is by airspeed.  The shipped vehicle file
+    (whose resistance came from that fit) predicts the held-out level within 5 % as it is."""
+    import dataclasses
     veh = tso.load_vehicle(TUD_VEHICLE)
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")
         log = read_bench_log(TUD / "wt.mat")
     assert log.current_kind == "supply" and len(log) == 254500
-    out = diagnose_bench(log, veh, heldout_level=15.0)
+    first = dataclasses.replace(veh, resistance=0.08)
+    out = diagnose_bench(log, first, heldout_level=15.0)
     assert out["split"]["by"] == "airspeed" and out["split"]["heldout_levels_mps"] == [15.0]
     h = out["heldout"]["current"]
     assert h["rmse_after"] < 0.05 * h["mean_abs_measured"], out.summary()
-    assert h["rmse_after"] < h["rmse_before"]
+    assert h["rmse_after"] < 0.5 * h["rmse_before"]
     sel = out["selection"]["entry"]
-    assert sel is not None and all(q["plausible"] for q in sel["parameters"])
+    assert sel is not None and all(q["plausible"] for q in sel["parameters"]), out.summary()
     assert out["steady"]["n_transient"] > 0 and out["steady"]["n_points"] > 100
-    # the verdict is honest: the model is not at the noise floor of 0.2 s window means
-    assert out["verdict_kind"] in ("partly_explained", "explained")
+    # honest: the model does not reach the noise floor of 0.2 s window means
+    assert out["verdict_kind"] == "partly_explained" and out["remaining"] == ["current"]
+    shipped = diagnose_bench(log, veh, heldout_level=15.0)
+    hs = shipped["heldout"]["current"]
+    assert hs["rmse_before"] < 0.05 * hs["mean_abs_measured"]
     # write the answer back: a loadable vehicle file with the fitted values and their source
     from tailsitter_opt.diagnosis.write_fitted import write_fitted_bench
     f = write_fitted_bench(out, TUD_VEHICLE, tmp_path / "fitted.toml", log_name="wt.mat")
+    text = f.read_text()
+    assert "fitted by diagnose on wt.mat" in text
     v2 = tso.load_vehicle(f)
-    assert "fitted by diagnose on wt.mat" in f.read_text()
-    assert v2.propeller_table and v2.n_rotors == veh.n_rotors
+    dR = next(q["value"] for q in sel["parameters"] if q["name"] == "motor_resistance.dR")
+    assert v2.n_rotors == veh.n_rotors and v2.resistance == pytest.approx(veh.resistance + dR)
+    with pytest.raises(FileExistsError):
+        write_fitted_bench(out, TUD_VEHICLE, f, log_name="wt.mat")
 
 
 # ----------------------------------------------------------------------------- simulator log

@@ -159,6 +159,7 @@ class _BenchModel:
     def __init__(self, vehicle, prop, pts: BenchPoints, current_kind: str):
         self.params = _bench_parameters(vehicle)
         self.pts = pts
+        self.vehicle, self.prop = vehicle, prop
         meas = {"thrust": pts.thrust, "torque": pts.torque, "current": pts.current, "duty": pts.pwm}
         self.channels = [c for c in ("thrust", "torque", "current", "duty") if meas[c] is not None]
         self.M = np.column_stack([meas[c] for c in self.channels])
@@ -437,12 +438,54 @@ def _heldout_table(bm, r_before, r_after, rows=None):
     return out
 
 
-def _bench_verdict(bm, sig, sig_after, chosen, sel_entry, ranking):
+def _bench_rivals(sel_entry, ranking, chosen, n_test):
+    """Single candidates that explain the held-out gap as well as the selection, within the
+    uncertainty of the held-out score (``score sqrt(2 / n)``, n the held-out operating conditions)."""
+    if sel_entry is None or sel_entry["remaining"]:
+        return []
+    sw = sel_entry["heldout_score"]
+    out = []
+    for e in ranking:
+        if set(e["effects"]) & set(chosen) or not e["plausible"] or e["remaining"]:
+            continue
+        se = math.hypot(sw, e["heldout_score"]) * math.sqrt(2.0 / max(n_test, 1))
+        if e["heldout_score"] - sw <= 2 * se:
+            out.append(e)
+    return out
+
+
+def _unmeasured_difference(bm, sel, rival_free, rival_x, bench):
+    """Largest relative difference of the two fits' predictions in quantities the log lacks."""
+    pts = bm.pts
+    names = {"thrust": 0, "torque": 1, "current": 2, "duty": 3}
+    missing = [c for c in names if c not in bm.channels]
+    if not missing:
+        return None
+    pa = {k: v for k, v in zip(BENCH_PARAMETERS, bm.full(sel.free, sel.x))}
+    pb = {k: v for k, v in zip(BENCH_PARAMETERS, bm.full(rival_free, rival_x))}
+    ya = bench_prediction(bm.vehicle, bm.prop, pts.airspeed, pts.sigma, pts.voltage, pa, bench.current_kind)
+    yb = bench_prediction(bm.vehicle, bm.prop, pts.airspeed, pts.sigma, pts.voltage, pb, bench.current_kind)
+    best = None
+    for c in missing:
+        a, b = np.asarray(ya[names[c]], float), np.asarray(yb[names[c]], float)
+        rel = float(np.max(np.abs(a - b)) / max(np.max(np.abs(a)), 1e-12))
+        if best is None or rel > best[1]:
+            best = (c, rel)
+    return best
+
+
+def _bench_verdict(bm, sig, sig_after, chosen, sel_entry, ranking, rivals=(), sep=None):
     chans = bm.channels
     if not sig.any():
         return "no_gap", (f"no significant gap: the model matches the bench log to within its noise in "
                           f"{', '.join(chans)}")
     left = [c for c, g in zip(chans, sig_after) if g]
+    if chosen and not left and rivals:
+        names = ", ".join("+".join(e["effects"]) for e in rivals[:3])
+        tail = (f"; measuring {sep[0]} would separate them (their predictions differ by up to {100 * sep[1]:.0f}%)"
+                if sep else "")
+        return "ambiguous", (f"gap explained by {' + '.join(chosen)} or, as well within the uncertainty, by {names}: "
+                             f"this log cannot tell them apart{tail}")
     if chosen and not left:
         return "explained", f"gap explained by {' + '.join(chosen)} (nothing significant left on held-out data)"
     if chosen:
@@ -450,7 +493,8 @@ def _bench_verdict(bm, sig, sig_after, chosen, sel_entry, ranking):
                                     f"significant on held-out data")
     best = ranking[0] if ranking else None
     tail = f" (best: {'+'.join(best['effects'])}, {best['assessment']})" if best else ""
-    return "unexplained", f"no bench candidate explains the gap in {', '.join(c for c, g in zip(chans, sig) if g)}{tail}"
+    gap = ", ".join(c for c, g in zip(chans, sig) if g)
+    return "unexplained", f"no bench candidate explains the gap in {gap}{tail}"
 
 
 def _report(bm, pts, split, folds, r0, scale, stats, base_ms, ranking, chosen, sel, path, bench, st, clusters):
@@ -458,7 +502,16 @@ def _report(bm, pts, split, folds, r0, scale, stats, base_ms, ranking, chosen, s
     r_after = sel.r_heldout if sel is not None else r0
     sig_after = _sig_heldout(r_after, scale, clusters, st) if sel is not None else sig
     sel_entry = _entry(bm, sel, base_ms, scale, sig, st, clusters) if sel is not None else None
-    kind, text = _bench_verdict(bm, sig, sig_after, chosen, sel_entry, ranking)
+    test_any = np.zeros(len(pts), bool)
+    for _, _, te in folds:
+        test_any |= te
+    rivals = _bench_rivals(sel_entry, ranking, chosen, np.unique(clusters[test_any]).size)
+    sep = None
+    if rivals:
+        nm = rivals[0]["effects"][0]
+        xr = np.array([q["value"] for q in rivals[0]["parameters"]])
+        sep = _unmeasured_difference(bm, sel, BENCH_CANDIDATES[nm], xr, bench)
+    kind, text = _bench_verdict(bm, sig, sig_after, chosen, sel_entry, ranking, rivals, sep)
     notes = []
     info = pts.info
     if info.get("n_transient"):
@@ -480,9 +533,6 @@ def _report(bm, pts, split, folds, r0, scale, stats, base_ms, ranking, chosen, s
     by_fold = {}
     for name, _, te in folds:
         by_fold[name] = _heldout_table(bm, r0, r_after, te)
-    test_any = np.zeros(len(pts), bool)
-    for _, _, te in folds:
-        test_any |= te
     gap = {c: {"rms": float(np.sqrt(np.mean(r0[:, j] ** 2))), "noise": float(scale[j]),
                "ms_ratio": float(F[j]), "z": float(z[j]), "significant": bool(sig[j])}
            for j, c in enumerate(bm.channels)}
@@ -493,6 +543,8 @@ def _report(bm, pts, split, folds, r0, scale, stats, base_ms, ranking, chosen, s
     return {"verdict": text, "verdict_kind": kind, "significant": bool(sig.any()), "channels": bm.channels,
             "current_kind": bench.current_kind, "gap": gap, "where": where, "ranking": ranking,
             "explained_by": chosen, "selection": {"path": path, "entry": sel_entry},
+            "alternatives": [{"effects": e["effects"], "heldout_score": e["heldout_score"],
+                              "separating_measurement": sep[0] if sep else None} for e in rivals],
             "remaining": [c for c, g in zip(bm.channels, sig_after) if g] if sel is not None else
             [c for c, g in zip(bm.channels, sig) if g],
             "heldout": _heldout_table(bm, r0, r_after, test_any), "heldout_by_fold": by_fold,

@@ -150,7 +150,8 @@ def prepare_bench(bench, prop, st: BenchSettings) -> BenchPoints:
     J = prop.advance_ratio(avg["sigma"], avg["airspeed"])
     outside = (J > prop.J_hi) | (J < prop.J_lo)
     keep = steady & ~low & ~outside
-    info.update(n_excluded_low_rpm=int((steady & low).sum()), n_excluded_outside_table=int((steady & ~low & outside).sum()),
+    info.update(n_excluded_low_rpm=int((steady & low).sum()),
+                n_excluded_outside_table=int((steady & ~low & outside).sum()),
                 min_rpm=st.min_rpm, table_J_range=[prop.J_lo, prop.J_hi])
     sel = {k: (None if v is None else v[keep]) for k, v in avg.items()}
     n = int(keep.sum())

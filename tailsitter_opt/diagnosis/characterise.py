@@ -230,7 +230,8 @@ def reading(channel: str, term: str, value: float, vehicle) -> str:
             k = term[-1]
             l2 = {"x": b, "y": cbar, "z": b}[k] ** 2
             d = {"x": "C_lp", "y": "C_mq", "z": "C_nr"}[k] if channel.startswith("M_") else f"d{name}/d(omega_{k})"
-            return (f"{channel} ~ {value:.4g} * V * omega_{k}: a rate derivative {d} = {4 * value / (rho * S * l2):+.4g} "
+            return (f"{channel} ~ {value:.4g} * V * omega_{k}: a rate derivative {d} = "
+                    f"{4 * value / (rho * S * l2):+.4g} "
                     f"(missing quasi-steady damping)")
         if term.startswith("omega_"):
             return f"{channel} ~ {value:.4g} * omega_{term[-1]}: a rate damping of {value:+.4g} {coef} per rad/s"

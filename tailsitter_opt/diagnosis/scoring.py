@@ -74,9 +74,10 @@ class Scorer:
         """Significant (channel, regime) cells of residual ``r`` on the held-out rows, largest first.
 
         A cell counts when it is significant (the gap test) and the fit left more than
-        ``remaining_fraction`` of the nominal model's excess there (``F - 1 > f (F_0 - 1)``): a
-        fit that removed 99 % of a cell's excess has explained it even if the last per cent sits a
-        little above a floor estimated from white noise."""
+        ``remaining_fraction`` (default 10 %) of the nominal model's excess there
+        (``F - 1 > f (F_0 - 1)``): a fit that removed over 90 % of a cell's excess has explained it
+        even if the rest sits a little above a floor estimated from white noise (a constant gyro
+        bias, for one, is not white and leaves a few per cent through any rate-dependent term)."""
         before = self._before
         out = []
         for (nm, j), (F, sig) in self._cell_stats(r).items():

@@ -28,7 +28,7 @@ class DiagnosisSettings:
     seed: int = 0
     max_effects: int = 3                # forward selection: at most this many effects together
     min_step_gain: float = 0.1          # least channel-score gain of a selection step
-    remaining_fraction: float = 0.05    # a cell remains if the fit left more than this of its excess
+    remaining_fraction: float = 0.1     # a cell remains if the fit left more than this of its excess
     characterise: bool = True           # characterise what is left (sparse regression on the dictionary)
     max_terms: int = 2                  # characterisation: at most this many terms per channel
     ambiguity: bool = True              # look for explanations the log cannot tell apart

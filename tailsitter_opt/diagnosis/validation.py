@@ -445,7 +445,8 @@ def format_result(out) -> str:
         n = out["no_effect"]
         lines += ["", f"no effect: {'PASS' if n['pass'] else 'FAIL'} - {n['verdict']}"]
     for o in out.get("outside_cases", []):
-        lines += [f"{o['truth_effect']}: {'PASS' if o['pass'] else 'FAIL'} ({o['verdict_kind']}) - {o['verdict'][:160]}"]
+        lines += [f"{o['truth_effect']}: {'PASS' if o['pass'] else 'FAIL'} ({o['verdict_kind']}) - "
+                  f"{o['verdict'][:160]}"]
     for c in out.get("pair_cases", []):
         lines += [f"{c['truth_effect']}: {'both found' if c['both_found'] else 'NOT both found'} "
                   f"(selected {', '.join(c['selected']) or 'none'})"]

@@ -5,7 +5,8 @@ Fitted parameters that are vehicle-file fields are written into them, with the s
 
 * bench: ``motor_resistance.dR`` -> ``motor.resistance`` (+ dR), ``back_emf.k_E`` ->
   ``motor.back_emf_constant`` (x k_E);
-* flight: ``cg_offset.d*`` -> every rotor position (- d: positions are measured from the CG),
+* flight: ``cg_offset.d*`` -> every rotor position (- d: positions are measured from the CG;
+  the aerodynamic lever arm has no field and is listed),
   ``battery_sag.voltage_offset`` -> ``battery.voltage`` (+ offset).
 
 Everything else the diagnosis found (effects with no vehicle-file field, characterised residual
@@ -117,6 +118,9 @@ def write_fitted_flight(result, vehicle_path, out, log_name: str, force: bool = 
             eff, nm = q["name"].split(".", 1)
             tag = f"fitted by diagnose on {log_name}: {_ci(q)}"
             if eff == "cg_offset" and nm in ("dx", "dy", "dz"):
+                if not any("aerodynamic lever arm" in h for h in header):
+                    header.append("cg_offset: the rotor positions are moved; the aerodynamic forces' lever arm about "
+                                  "the new CG has no vehicle-file field (add CGOffset to Model for it)")
                 k = "xyz".index(nm[1])
                 for r in doc.get("rotor", []):
                     r["position"]["value"][k] = float(r["position"]["value"][k]) - q["value"]

@@ -173,7 +173,8 @@ class CGOffset(Effect):
     neutral = {"dx": 0.0, "dy": 0.0, "dz": 0.0}
 
     def __init__(self, dx: float = 0.0, dy: float = 0.0, dz: float = 0.0):
-        self.parameters = tuple(Parameter(nm, v, -0.05, 0.05, "m", f"CG offset along body {ax}", plausible=(-0.03, 0.03),
+        self.parameters = tuple(Parameter(nm, v, -0.05, 0.05, "m", f"CG offset along body {ax}",
+                                          plausible=(-0.03, 0.03),
                                           plausible_reason="a CG 3 cm off the design point shows at balancing")
                                 for nm, v, ax in (("dx", dx, "x"), ("dy", dy, "y"), ("dz", dz, "z")))
 
