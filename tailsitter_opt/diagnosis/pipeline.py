@@ -239,6 +239,8 @@ def diagnose(log, vehicle=None, candidates=None, *, settings: DiagnosisSettings 
         Compute the multi-step rollout errors (before and after).
     progress : bool
         A progress bar on stderr.
+    **kw
+        Fields of :class:`DiagnosisSettings` to override.
 
     Returns
     -------

@@ -19,7 +19,38 @@ def _heldout_of(entry):
 @dataclass
 class DiagnosisResult:
     """What :func:`~tailsitter_opt.diagnosis.diagnose` found.  ``to_dict()`` has the JSON report
-    (``gap``, ``where``, ``ranking``, ``gap_after``, ``verdict``, ``settings``, ...)."""
+    (``gap``, ``where``, ``ranking``, ``gap_after``, ``verdict``, ``verdict_kind``, ``explained_by``,
+    ``alternatives``, ``remaining``, ``characterised``, ``split``, ``settings``, ...).
+
+    Parameters
+    ----------
+    gap : dict
+        The nominal model's gap per channel (noise and resolution floors, significance).
+    where : dict
+        Where it lies: by channel, regime and bins; whiteness; cross-correlations; headline.
+    ranking : list of dict
+        Every fitted candidate (and joint fit), best first, with its held-out scores.
+    gap_after : dict
+        Held-out residual after the selected effects (or the best candidate), rollouts.
+    verdict : str
+        One line.
+    explained : bool
+        Whether the gap is explained (``verdict_kind`` explained or ambiguous).
+    winner : list of str
+        The effects that explain it (empty otherwise).
+    settings : dict
+        The :class:`DiagnosisSettings` used.
+    timing : dict
+        Seconds per stage.
+    notes : list of str
+        Qualifications of the verdict.
+    fits : dict
+        Effect names tuple -> fit (models, parameters, residuals); not in the JSON.
+    extra : dict
+        Arrays for the report's plots; not in the JSON.
+    open_world : dict
+        Selection, rivals, characterisation and split (read through the properties).
+    """
     gap: dict
     where: dict
     ranking: list

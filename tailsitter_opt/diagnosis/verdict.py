@@ -85,6 +85,10 @@ def decide(ranking, selection, significant, head, st, hold, rivals=(), separatio
     if characterised and kind in ("partly_explained", "unexplained"):
         text += "; characterised: " + "; ".join(c["reading"] for c in characterised[:2])
     notes += _quality_notes(ranking, significant, st)
+    lagged = {"input_delay", "motor_lag"} & (set(chosen) | {n for e in rivals for n in e["effects"]})
+    if significant and lagged:
+        notes.append("a transport delay (input_delay) and a first-order lag (motor_lag) are nearly equivalent "
+                     "below 1/tau (the same phase to first order): only fast duty steps separate them")
     if significant and hold is not None and not hold["held"]:
         text += " [unreliable: the inputs are not held over the log interval; see notes]"
     return Verdict(kind, text, kind in ("explained", "ambiguous"), winner, tuple(notes))
