@@ -28,6 +28,7 @@ from scipy.integrate import solve_ivp
 
 import tailsitter_opt as tso
 from tailsitter_opt.sim import simulator as S
+from tailsitter_opt.sim.controller import ControllerGains
 
 
 def main():
@@ -45,7 +46,7 @@ def main():
     S.simulate(veh, "fig11", duration=50.0, jit=True)
     warm = time.perf_counter() - t0
     best, best_roll, res = np.inf, np.inf, None
-    eng = S._engine(veh, (), "quasi-static", 1 / 250, 4, tso.simulation.ControllerGains().filter_wn)
+    eng = S._engine(veh, (), "quasi-static", 1 / 250, 4, ControllerGains().filter_wn)
     for _ in range(a.repeat):
         t0 = time.perf_counter()
         res = S.simulate(veh, "fig11", duration=50.0, jit=True)

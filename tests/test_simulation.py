@@ -408,3 +408,21 @@ def test_cli_effect_spec():
         with pytest.raises(UsageError, match=word):
             _effects_from_cli([bad])
     assert _effects_from_cli([]) == ((), None)
+
+
+def test_six_rotor_vehicle_flies_in_closed_loop(veh):
+    """Nothing in the simulator assumes four rotors: a hexacopter tail-sitter (the default vehicle
+    with six untilted rotors on a circle) hovers and steps its pitch with the minimum-norm mixer."""
+    from tailsitter_opt.model.vehicle import Rotor, _motor_frame
+    rotors = []
+    for k in range(6):
+        a = 2 * np.pi * (k + 0.5) / 6
+        pos = np.array([0.12, 0.22 * np.cos(a), 0.22 * np.sin(a)])
+        rotors.append(Rotor(pos, 1 if k % 2 == 0 else -1, 0.0, _motor_frame(pos, 0.0)))
+    hexa = veh.replace(rotors=tuple(rotors))
+    sc = S.Scenario.from_segments("hexa", [{"t": 0.0}, {"t": 0.5, "pitch_deg": 80.0}], duration=3.0)
+    r = tso.simulate(hexa, sc, jit=False)
+    assert r.u.shape[1] == 6 and r.outputs["thrust"].shape[1] == 6 and r.x.shape[1] == 13 + 6
+    assert abs(np.degrees(r.euler[-1, 0]) - 80.0) < 1.0 and r.metrics["altitude_error_max_m"] < 0.1
+    _, cols = r.log_columns()
+    assert "pwm_6" in cols and "sigma_6" in cols and "thrust_6" in cols

@@ -10,24 +10,32 @@ model and is told the run's mean wind (air data); the turbulence is unknown to i
 Execution
 ---------
 Runs are grouped in fixed batches of ``batch`` consecutive indices (independent of the number of
-workers).  A batch runs the compiled chunk rollout of the simulator's engine
+workers).  A batch runs the chunk rollout of the simulator's engine
 (:meth:`~tailsitter_opt.sim.engine.Engine.rollout`) mapped over its runs (``Function.map``), one
-chunk of ``chunk_s`` seconds at a time, with the per-run checks after each chunk.  Each process
-builds (or loads from the disk cache) that compiled rollout once and keeps it.  ``workers=1``
-runs the batches in this process (the map uses two threads); ``workers=K`` starts a
-``dask.distributed.LocalCluster`` of ``K`` single-threaded worker processes; ``scheduler=
-"tcp://host:8786"`` submits to an existing Dask cluster.  Every run computes the same floating-
-point operations wherever it lands, so the per-run table is identical for any number of workers.
+chunk of ``chunk_s`` seconds at a time, with the per-run checks after each chunk.  The submitting
+process builds the rollout once and ships it to the workers (a serialized CasADi Function, with
+the flown scenario, the robust controller's gain schedule, the turbulence filters and the initial
+states: everything whose last bits come from LAPACK, which rounds differently under another BLAS
+threading); each worker process deserializes it and compiles it with gcc (or loads it from the
+disk cache) once, and keeps it.  ``workers=1`` runs the batches in this process (the map uses two
+threads); ``workers=K`` starts a ``dask.distributed.LocalCluster`` of ``K`` single-threaded worker
+processes; ``scheduler="tcp://host:8786"`` submits to an existing Dask cluster (the package must be
+installed on its workers).  Every run then computes the same floating-point operations wherever
+it lands, and the per-run sums are exactly rounded (``math.fsum``), so the per-run table is
+identical for any number of workers.
 
 Success and failure
 -------------------
 A run fails at the first of: ground contact (``p_d > 0``), divergence (any other limit of
 :func:`~tailsitter_opt.sim.engine.check_states`: non-finite state, speed, rate, rotor speed,
-position), saturation (the controller's ``saturated`` flag held longer than ``saturation_s``
-[s] in a row), band exceeded (``|p_d - p_d,ref| > band_m`` [m]).  Metrics of a run cover the
-flight up to its failure (or its end): ``altitude_error_max_m`` (max ``|p_d - p_d,ref|``),
+position), saturation (the mixer scaling the attitude moments down or cutting the collective,
+longer than ``saturation_s`` [s] in a row: the same test for both controllers, from their
+``moment_scale`` and ``thrust_scale`` diagnostics; a collective raised above the altitude loop's
+demand to make room for the moments is not counted), band exceeded (``|p_d - p_d,ref| >
+band_m`` [m]).  Metrics of a run cover the flight up to its failure (or its end):
+``altitude_error_max_m`` (max ``|p_d - p_d,ref|``),
 ``attitude_rms_deg`` (RMS rotation angle between the attitude and the controller's set point
-``R_d``), ``saturated_s`` (total time with the ``saturated`` flag), ``energy_Wh`` (battery-side
+``R_d``), ``saturated_s`` (total time saturated in that sense), ``energy_Wh`` (battery-side
 energy ``V_b sum u_i i_i`` with the nominal battery voltage).
 """
 from __future__ import annotations
@@ -368,6 +376,7 @@ def run_batch(spec: CampaignSpec, indices, threads: int = 1) -> list:
     west = [np.tile(d.wind[:, None], (1, nch)) for d in draws]
     Fm = _mapped(F, nb, threads)
     tr = _Tracker(nb, spec, dt)
+    rolled = 0.0
     names = list(sh.names)
     idx = {n: i for i, n in enumerate(sh.diag_names)}
     nd = len(sh.diag_names)
@@ -392,8 +401,12 @@ def run_batch(spec: CampaignSpec, indices, threads: int = 1) -> list:
             cur = Yj[nr + nd + 3:nr + nd + 3 + nr]         # outputs: airspeed, alpha, beta, currents, thrusts
             angles = dg[[idx["pitch_ref"], idx["roll_ref"], idx["yaw_ref"]]]
             aerr, power = (np.asarray(v).ravel() for v in SM(Xs[:, sh.qs].T, angles, u, cur, sh.battery_voltage))
-            tr.update(j, t, Xs, Xn[:, j, -1], sh.pd_ref[k0:k1], aerr, dg[idx["saturated"]], power, names, LIMITS)
+            # saturation, the same for both controllers: the mixer scales the attitude moments down or
+            # cuts the collective (a collective raised to make room for the moments is not counted)
+            sat = (dg[idx["moment_scale"]] < 1 - 1e-9) | (dg[idx["thrust_scale"]] < 1 - 1e-9)
+            tr.update(j, t, Xs, Xn[:, j, -1], sh.pd_ref[k0:k1], aerr, sat, power, names, LIMITS)
         Xk, Ck = Xn[:, :, -1], Cn[:, :, -1]
+        rolled = k1 * dt
         if not tr.alive.any():
             break
     rows = []
@@ -405,7 +418,7 @@ def run_batch(spec: CampaignSpec, indices, threads: int = 1) -> list:
                      "altitude_error_max_m": float(tr.alt_max[j]),
                      "attitude_rms_deg": float(math.sqrt(tr.att_sq[j] / max(tr.n[j], 1))),
                      "saturated_s": float(tr.sat_total[j]), "energy_Wh": float(tr.energy[j] / 3600.0),
-                     "sim_s": float(tr.n[j] * dt)})
+                     "sim_s": float(tr.n[j] * dt), "rolled_s": float(rolled)})
     return rows
 
 
@@ -421,7 +434,9 @@ class MonteCarloResult:
         drawn value (``cg_dx/dy/dz`` [m], ``mass_scale``, ``thrust_scale_i``, ``motor_lag_s``,
         ``battery_resistance_ohm``, ``wind_speed_mps``, ``wind_dir_deg``), ``success``,
         ``failure_reason``, ``failure_time_s`` [s], ``altitude_error_max_m`` [m],
-        ``attitude_rms_deg`` [deg], ``saturated_s`` [s], ``energy_Wh``, ``sim_s`` [s].
+        ``attitude_rms_deg`` [deg], ``saturated_s`` [s], ``energy_Wh``, ``sim_s`` [s] (flown up to
+        the failure or the end), ``rolled_s`` [s] (simulated by the batch's rollout, which goes on
+        while another run of the batch still flies; the throughput counts these).
     settings : dict
         The campaign's settings.
     wall_s : float
@@ -454,7 +469,7 @@ class MonteCarloResult:
         alt, attd = self.column("altitude_error_max_m"), self.column("attitude_rms_deg")
         reasons = [r["failure_reason"] for r in self.rows if not r["success"]]
         pct = lambda a, q: float(np.percentile(a, q)) if len(a) else float("nan")
-        sim_s = float(self.column("sim_s").sum()) if n else 0.0
+        sim_s = float(self.column("rolled_s").sum()) if n else 0.0
         return to_jsonable({"runs": n, "success_rate": float(np.mean(self.column("success"))) if n else float("nan"),
                             "altitude_error_m": {"p50": pct(alt, 50), "p95": pct(alt, 95),
                                                  "max": float(alt.max()) if n else float("nan")},
@@ -591,7 +606,8 @@ def _execute(spec, batches, workers, scheduler, progress):
             client = Client(scheduler)
             name = str(scheduler)
         try:
-            futs = [client.submit(run_batch, spec, b, 1, pure=False) for b in batches]
+            shared = client.scatter(spec, broadcast=True)      # shipped once to every worker
+            futs = [client.submit(run_batch, shared, b, 1, pure=False) for b in batches]
             for f in as_completed(futs):
                 part = f.result()
                 rows += part

@@ -25,11 +25,10 @@ Longitudinal outer loop, scheduled over the trim curve
     transition is the schedule's.  The gain margin, phase margin and closed-loop poles of each
     scheduled point, and of the attitude loop with the rotor lag and the sampling delay, are in
     :attr:`GainSchedule.margins`.
-Heading in forward flight
+Heading in forward flight (optional, ``RobustGains.weathervane``, off by default)
     Below 50 deg of scheduling pitch and above 4 m/s of air-relative speed (full effect below 30
-    deg and above 8 m/s) the heading set point turns into the air-relative velocity ``v - w_est``:
-    no sideslip from the mean wind, the vehicle crabs (the commanded yaw has no ground-track
-    meaning in command mode anyway).
+    deg and above 8 m/s) the heading set point turns into the air-relative velocity ``v - w_est``
+    (no sideslip from the mean wind, the vehicle crabs).
 Air data
     The velocity error uses the air-relative velocity ``v - lambda w_est`` with ``w_est`` the
     wind the simulator hands the controller (the scenario's mean wind with ``wind_known=True``:
@@ -190,6 +189,10 @@ class RobustGains:
         ``att_int_moment / k_I``).
     rotor_speed_gain : float
         Gain ``G`` of the rotor-speed feedback in the motor inversion [-] (see the module docstring).
+    weathervane : float
+        Weight [0, 1] of the heading alignment with the air-relative velocity in forward flight
+        (default 0, off: in campaigns it let the heading wander and turned the back-transition
+        into a yaw manoeuvre).
     alt_int_limit : float
         Clamp of the altitude-error integral [m s].
     dtheta_max : float
@@ -208,9 +211,10 @@ class RobustGains:
     integral_pole: float = 1.5
     att_int_moment: float = 0.4
     rotor_speed_gain: float = 3.0
+    weathervane: float = 0.0
     alt_int_limit: float = 4.0
     dtheta_max: float = 0.3
-    thrust_min_frac: float = 0.08
+    thrust_min_frac: float = 0.05
     Tx_max_frac: float = 0.95
     r31_min: float = 0.15
     filter_wn: float = 2.0
@@ -472,7 +476,7 @@ class RobustController(Controller):
         # turns into the air-relative velocity (no sideslip from the mean wind: the vehicle crabs)
         va = vel[:2] - w[:2]
         V_air = ca.sqrt(ca.sumsqr(va) + 1e-6)
-        mu = (ca.fmin(1.0, ca.fmax(0.0, (V_air - 4.0) / 4.0))
+        mu = (self.robust_gains.weathervane * ca.fmin(1.0, ca.fmax(0.0, (V_air - 4.0) / 4.0))
               * ca.fmin(1.0, ca.fmax(0.0, (50 * _DEG - ths) / (20 * _DEG))))
         dpsi = mu * ca.atan2(hd[0] * va[1] - hd[1] * va[0], hd[0] * va[0] + hd[1] * va[1])
         Rd = att.rot_z(dpsi) @ ref["R"] @ att.rot_y(dth)
