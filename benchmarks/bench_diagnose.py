@@ -1,12 +1,17 @@
-"""Benchmark: a 60 s flight log at 100 Hz diagnosed against the whole effects library.
+"""Benchmark: the open-world diagnosis of a 60 s, 100 Hz flight log, and the bench diagnosis of
+the TU Delft wind-tunnel run.
 
-Prints one JSON object.  Target (issue 6): under 30 s on the project machine.  The baseline,
-measured in the same run, is the cost of one pass of the model over the log (the nominal
-model's derivatives at every sample, the unit of work the fits repeat), and the time the
-simulator takes to fly the log.
+Prints one JSON object.  Targets (issue 10): the flight log through the whole pipeline
+(candidates, forward selection, characterisation, ambiguity) under 20 s on the project machine;
+the bench run (read the 254 500-sample .mat, steady-state windows, fits, selection) under 10 s.
+Baselines measured in the same run: one pass of the nominal model over the log (the unit of work
+the fits repeat), the 0.1 pipeline (single candidates only: no selection, characterisation or
+ambiguity), and the time to fly the log.
 """
 import json
 import time
+import warnings
+from pathlib import Path
 
 import numpy as np
 
@@ -14,15 +19,16 @@ import tailsitter_opt as tso
 from tailsitter_opt.diagnosis import diagnose
 from tailsitter_opt.diagnosis import validation as selftest
 from tailsitter_opt.io.flightlog import FlightLog
-from tailsitter_opt.model.effects_library import library
+
+ROOT = Path(__file__).resolve().parents[1]
+TUD = next((p for p in (ROOT.parent / "shared" / "data" / "real" / "tudelft_wind_tunnel",
+                        Path("/work/shared/data/real/tudelft_wind_tunnel")) if p.is_dir()), None)
 
 
-def main():
-    veh = tso.load_vehicle()
+def flight_log(veh):
+    """60 s at 100 Hz: the self-test manoeuvres with a CG offset, repeated with fresh noise."""
     e, p = selftest._truth_effect("cg_offset", veh)
-    t0 = time.perf_counter()
     t, cols = selftest.fly(veh, (e,), p, seed=4)
-    # repeat the manoeuvres (fresh noise) until the log is 60 s long
     ts, cs = [t], [cols]
     while sum(x.size for x in ts) < 6000:
         t2, c2 = selftest.fly(veh, (e,), p, seed=5 + len(ts))
@@ -30,13 +36,35 @@ def main():
         cs.append(c2)
     t = np.concatenate(ts)
     cols = {k: np.concatenate([c[k] for c in cs]) for k in cs[0]}
-    keep = np.arange(t.size) < 6000          # 60 s of samples at 100 Hz
+    keep = np.arange(t.size) < 6000
     t = t[keep]
     cols = {k: v[keep] for k, v in cols.items() if "." not in k}
     cols = selftest.add_sensor_noise(t, cols, np.random.default_rng(0))
-    log = FlightLog(t, cols, {})
+    return FlightLog(t, cols, {})
+
+
+def bench_run():
+    if TUD is None:
+        return {"skipped": "shared TU Delft data not present"}
+    from tailsitter_opt.diagnosis.bench import diagnose_bench
+    from tailsitter_opt.io.bench_log import read_bench_log
+    veh = tso.load_vehicle(ROOT / "data" / "vehicles" / "tudelft_wt_8in.toml")
+    t0 = time.perf_counter()
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        log = read_bench_log(TUD / "wt.mat")
+        out = diagnose_bench(log, veh)
+    s = time.perf_counter() - t0
+    return {"bench_s": s, "target_s": 10.0, "meets_target": s < 10.0, "samples": len(log),
+            "points": out["steady"]["n_points"], "verdict_kind": out["verdict_kind"],
+            "heldout_current": out["heldout"]["current"]}
+
+
+def main():
+    veh = tso.load_vehicle()
+    t0 = time.perf_counter()
+    log = flight_log(veh)
     sim_s = time.perf_counter() - t0
-    # baseline: one pass of the nominal model over the log
     m = tso.Model(veh)
     X = log.states(m).T
     f = m.f.map(len(log))
@@ -44,14 +72,17 @@ def main():
     f(X, log.inputs().T, log.wind().T, np.zeros((0, len(log))))
     pass_s = time.perf_counter() - t1
     t2 = time.perf_counter()
-    res = diagnose(log, veh, library(vehicle=veh))
+    res = diagnose(log, veh)
     diag_s = time.perf_counter() - t2
+    t3 = time.perf_counter()
+    old = diagnose(log, veh, pairs=False, characterise=False, ambiguity=False, max_effects=1)
+    old_s = time.perf_counter() - t3
     print(json.dumps({"benchmark": "diagnose", "samples": len(log), "rate_hz": 1 / log.dt,
-                      "duration_s": float(sum(np.diff(t)[np.diff(t) < 0.5])),
-                      "candidates": len(library()), "diagnose_s": diag_s, "target_s": 30.0,
-                      "meets_target": diag_s < 30.0, "baseline_model_pass_s": pass_s,
-                      "diagnose_over_model_pass": diag_s / pass_s, "simulate_log_s": sim_s,
-                      "winner": res.winner, "timing": res.timing}))
+                      "candidates": len(res.ranking), "diagnose_s": diag_s, "target_s": 20.0,
+                      "meets_target": diag_s < 20.0, "verdict_kind": res.verdict_kind, "winner": res.winner,
+                      "baseline_singles_only_s": old_s, "baseline_verdict_kind": old.verdict_kind,
+                      "baseline_model_pass_s": pass_s, "diagnose_over_model_pass": diag_s / pass_s,
+                      "simulate_log_s": sim_s, "timing": res.timing, "bench": bench_run()}))
 
 
 if __name__ == "__main__":

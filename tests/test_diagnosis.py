@@ -149,12 +149,21 @@ def test_cli_diagnose_json_and_report(tmp_path, veh, capsys):
     path = tmp_path / "flight.csv"
     write_log(path, log.t, log.columns)
     rep = tmp_path / "rep"
-    rc = main(["diagnose", str(path), "--candidates", "cg_offset,battery_sag", "--report", str(rep), "--json"])
+    fitted = tmp_path / "fitted.toml"
+    rc = main(["diagnose", str(path), "--candidates", "cg_offset,battery_sag", "--report", str(rep), "--json",
+               "--write-fitted", str(fitted)])
     assert rc == 0
     out = json.loads(capsys.readouterr().out)
-    for key in ("gap", "where", "ranking", "gap_after"):
+    # the fitted vehicle: every rotor moved by minus the fitted CG offset, with the source
+    v2 = tso.load_vehicle(fitted)
+    dx = next(q["value"] for q in out["ranking"][0]["parameters"] if q["name"] == "cg_offset.dx")
+    assert v2.rotors[0].position[0] == pytest.approx(veh.rotors[0].position[0] - dx)
+    assert "fitted by diagnose on" in fitted.read_text()
+    assert main(["diagnose", str(path), "--candidates", "cg_offset", "--write-fitted", str(fitted)]) == 2
+    for key in ("gap", "where", "ranking", "gap_after", "verdict_kind", "explained_by", "alternatives", "remaining",
+                "characterised", "split"):
         assert key in out
-    assert out["winner"] == ["cg_offset"]
+    assert out["winner"] == ["cg_offset"] and out["verdict_kind"] in ("explained", "ambiguous")
     for f in ("report.md", "diagnosis.json", "residuals.png", "ranking.png", "regimes.png", "rollout.png"):
         assert (rep / f).stat().st_size > 100
     assert "cg_offset" in (rep / "report.md").read_text()
@@ -179,7 +188,7 @@ def test_bench_log_thrust_scale_is_found(veh, tmp_path):
             "current": cur + 0.05 * rng.standard_normal(V.size),
             "thrust": 0.9 * T + 0.02 * rng.standard_normal(V.size),
             "torque": Q + 2e-4 * rng.standard_normal(V.size)}
-    out = diagnose_bench(read_bench_log(cols), veh)
+    out = diagnose_bench(read_bench_log(cols, current_kind="motor"), veh)
     assert out["significant"]
     top = out["ranking"][0]
     assert top["effects"] == ["thrust_scale"] and top["explains"]
@@ -194,7 +203,8 @@ def test_bench_log_thrust_scale_is_found(veh, tmp_path):
     path = tmp_path / "bench.csv"
     names = list(cols)
     np.savetxt(path, np.column_stack([cols[n] for n in names]), delimiter=",", header=",".join(names), comments="")
-    r = subprocess.run([sys.executable, "-m", "tailsitter_opt", "diagnose", str(path), "--bench", "--json"],
+    r = subprocess.run([sys.executable, "-m", "tailsitter_opt", "diagnose", str(path), "--bench", "--json",
+                        "--current-kind", "motor"],
                        capture_output=True, text=True)
     assert r.returncode == 0, r.stderr
     assert json.loads(r.stdout)["ranking"][0]["effects"] == ["thrust_scale"]
@@ -212,7 +222,7 @@ def test_ulog_frame_conversion_maps_px4_hover_to_pitch_90():
 # ----------------------------------------------------------------------------- self-test
 @pytest.mark.slow
 def test_selftest_reduced(veh):
-    out = selftest.run_selftest(effects=["battery_sag"], vehicle=veh)
+    out = selftest.run_selftest(effects=["battery_sag"], vehicle=veh, magnitudes=False)
     assert out["top1_accuracy"] == 1.0
     assert out["median_heldout_gap_shrink"] > 0.3
     assert out["no_effect"]["pass"] and out["outside_library"]["pass"]

@@ -249,8 +249,9 @@ def test_first_order_hessian_and_sensitivity_jacobian_solve_the_same_nlp(veh, mo
     assert new.problem["hessian"] == "first-order" and old.problem["hessian"] == "exact"
     assert abs(old.duration_s - new.duration_s) / old.duration_s < 1e-8
     np.testing.assert_allclose(new.u, old.u, atol=1e-5)
-    # below N = 40 the default is the exact Hessian (the neglected terms grow with the step)
+    # below N = 40, and with a bound on the pitch rate or alpha, the default is the exact Hessian
     assert MultipleShooting().hessian_for(20) == "exact"
+    assert MultipleShooting().hessian_for(100, state_bounds=True) == "exact"
 
 
 def test_sensitivity_jacobian_is_the_jacobian_of_the_rk4_interval(model):

@@ -19,6 +19,16 @@ def register_cli(sub):
     ap.add_argument("--bench", action="store_true",
                     help="LOG is a propulsion bench log (airspeed, rpm, voltage, current, thrust, torque): "
                          "diagnose it against the propeller and motor model alone")
+    ap.add_argument("--current-kind", choices=("supply", "motor"),
+                    help="--bench: what the log's current is, when the log does not say (default: supply, the DC "
+                         "current into the ESC)")
+    ap.add_argument("--heldout-by", choices=("auto", "regime", "airspeed", "time", "blocks"), default="auto",
+                    help="held-out split: by regime (flights), tunnel-speed level (bench), time, or row blocks "
+                         "(default auto: regime for flights, airspeed for bench runs, time as the fallback)")
+    ap.add_argument("--heldout-level", type=float, metavar="V",
+                    help="--bench --heldout-by airspeed: hold out only this tunnel speed [m/s]")
+    ap.add_argument("--write-fitted", metavar="FILE.toml",
+                    help="write the vehicle with the fitted parameters (and their sources) to FILE.toml")
     ap.add_argument("--json", action="store_true", help="print the JSON report on stdout")
     ap.set_defaults(func=run)
     sp = sub.add_parser("diagnose-selftest", help="withheld-effect check of the diagnosis",
@@ -43,34 +53,49 @@ def _names_arg(text, known, flag, known_label):
 
 
 def run(args) -> int:
-    from tailsitter_opt.cli import emit_json
+    from tailsitter_opt.cli import UsageError, emit_json
     from tailsitter_opt.model.effects_library import LIBRARY
-    cands = None if args.bench else _names_arg(args.candidates, LIBRARY, "--candidates", "the library has")
+    known = [*LIBRARY, "input_delay"]
+    cands = None if args.bench else _names_arg(args.candidates, known, "--candidates", "the library has")
+    if args.bench and args.heldout_by == "regime":
+        raise UsageError("--heldout-by regime is for flight logs; a bench run splits by airspeed, time or blocks")
+    if not args.bench and args.heldout_by == "airspeed":
+        raise UsageError("--heldout-by airspeed is for bench runs (--bench); a flight log splits by regime, time "
+                         "or blocks")
     plan = _report_plan(args)
     if args.bench:
         return _run_bench(args, plan)
     from tailsitter_opt.diagnosis.pipeline import diagnose
-    res = diagnose(args.log, args.vehicle, cands, rollouts=not args.no_rollouts, progress=not args.json)
-    if args.report:
-        with plan:  # written into a temporary folder, moved in when complete
-            res.report(plan.tmp("--report"), force=True)
+    res = diagnose(args.log, args.vehicle, cands, rollouts=not args.no_rollouts, progress=not args.json,
+                   heldout_by=args.heldout_by)
+    if args.report or args.write_fitted:
+        with plan:  # written into temporary paths, moved in when complete
+            if args.report:
+                res.report(plan.tmp("--report"), force=True)
+            if args.write_fitted:
+                from tailsitter_opt.diagnosis.write_fitted import write_fitted_flight
+                write_fitted_flight(res, args.vehicle, plan.tmp("--write-fitted"), log_name=str(args.log),
+                                    force=True)
     if args.json:
         emit_json(res.to_dict())
     else:
         print(res.summary())
         if args.report:
             print(f"report: {Path(args.report) / 'report.md'}")
+        if args.write_fitted:
+            print(f"fitted vehicle: {args.write_fitted}")
     return 0
 
 
 def _report_plan(args) -> OutputPlan:
-    """The ``--report`` folder, checked before any work (a folder, not a file; not the log)."""
+    """The ``--report`` folder and ``--write-fitted`` file, checked before any work."""
     plan = OutputPlan(force=args.force)
     plan.input("LOG", args.log)
     plan.input("LOG's sidecar", Path(args.log).with_suffix(".json"))
     plan.input("--vehicle", args.vehicle)
     plan.folder("--report", args.report,
                 files=("bench_diagnosis.json",) if args.bench else ("report.md", "diagnosis.json"))
+    plan.file("--write-fitted", args.write_fitted, suffixes=(".toml",))
     return plan.check()
 
 
@@ -83,17 +108,24 @@ def _run_bench(args, plan) -> int:
     from tailsitter_opt.io.bench_log import read_bench_log
     from tailsitter_opt.model.vehicle import load_vehicle
     cands = _names_arg(args.candidates, BENCH_CANDIDATES, "--candidates", "bench candidates:")
-    res = diagnose_bench(read_bench_log(args.log), load_vehicle(args.vehicle), cands)
+    res = diagnose_bench(read_bench_log(args.log, current_kind=args.current_kind), load_vehicle(args.vehicle), cands,
+                         heldout_by=args.heldout_by, heldout_level=args.heldout_level)
     out = res.to_dict()
-    if args.report:
+    if args.report or args.write_fitted:
         with plan:
-            (plan.tmp("--report") / "bench_diagnosis.json").write_text(_json.dumps(out, indent=1, default=str))
+            if args.report:
+                (plan.tmp("--report") / "bench_diagnosis.json").write_text(_json.dumps(out, indent=1, default=str))
+            if args.write_fitted:
+                from tailsitter_opt.diagnosis.write_fitted import write_fitted_bench
+                write_fitted_bench(res, args.vehicle, plan.tmp("--write-fitted"), log_name=str(args.log), force=True)
     if args.json:
         emit_json(out)
     else:
         print(res.summary())
         if args.report:
             print(f"report: {Path(args.report) / 'bench_diagnosis.json'}")
+        if args.write_fitted:
+            print(f"fitted vehicle: {args.write_fitted}")
     return 0
 
 

@@ -99,9 +99,12 @@ class LogData:
         dh = -np.pi / Tw * np.sin(2 * np.pi * tau / Tw)
         dh /= -(dh * tau).sum() * dt          # exact for a linear signal
         self.h, self.dh = h, dh
+        # the first burn_in_s of each piece is not scored: effect states (a lag, a delay) start
+        # there from an assumed steady value that the log does not confirm
+        burn = int(round(st.burn_in_s / dt))
         centres = []
         for a, b in self.pieces:
-            centres.extend(range(a + K, b - K))
+            centres.extend(range(a + K + burn, b - K))
         self.centres = c = np.asarray(centres, int)
         M = c.size
         if M < 20:

@@ -208,13 +208,19 @@ def _parameter_rows(fit: Fit) -> list:
                        "noise_bias": float(fit.bias[i]), "sd": float(fit.sd[i]),
                        "ci95": [float(fit.ci_low[i]), float(fit.ci_high[i])],
                        "bounds": [q.lower, q.upper], "unit": q.unit, "identifiable": bool(fit.identifiable[i]),
-                       "at_bound": bool(fit.at_bound[i])})
+                       "at_bound": bool(fit.at_bound[i]), "plausible_range": list(q.plausible_range),
+                       "plausible": q.is_plausible(float(fit.p_corrected[i])),
+                       "plausible_reason": q.plausible_reason})
     return params
 
 
-def ranking_entry(fit: Fit, base_ms_test, base_r, data, s, st, region, significant=True) -> dict:
+def ranking_entry(fit: Fit, base_ms_test, base_r, data, s, st, region, significant=True, scorer=None) -> dict:
     """The ranking row of one fit: held-out share and excess explained in the gap region,
-    per-channel held-out mean-square ratios, parameters with intervals, assessment."""
+    per-channel held-out mean-square ratios, parameters with intervals and plausibility, what
+    the fit leaves behind (with a :class:`~tailsitter_opt.diagnosis.scoring.Scorer`), assessment.
+
+    A fit *explains* when the gap is significant, its excess explained reaches
+    ``explain_threshold``, every parameter is plausible and no channel becomes newly significant."""
     te = data.test
     ms_w = region_ms(fit.r, s, region)
     ms_b = region_ms(base_r, s, region)
@@ -225,14 +231,27 @@ def ranking_entry(fit: Fit, base_ms_test, base_r, data, s, st, region, significa
     chans = channels_for(data.n_rotors)
     ch = {c: {"before": float(np.mean((base_r[te, j] / s[j]) ** 2)),
               "after": float(np.mean((fit.r[te, j] / s[j]) ** 2))} for j, c in enumerate(chans)}
-    explains = bool(significant and excess >= st.explain_threshold)
-    return {"effects": fit.names, "share": float(share), "excess_explained": float(excess),
+    params = _parameter_rows(fit)
+    implausible = [q["name"] for q in params if not q["plausible"]]
+    extra = {}
+    if scorer is not None:
+        rem = scorer.remaining(fit.r)
+        new = scorer.newly_significant(rem)
+        extra = {"remaining": rem, "newly_significant": new, "worsened_channels": scorer.worsened(fit.r),
+                 "channel_excess": scorer.channel_excess(fit.r), "channel_score": scorer.channel_score(fit.r)}
+    explains = bool(significant and excess >= st.explain_threshold and not implausible
+                    and not extra.get("newly_significant"))
+    label = assessment(share, excess, explains, significant, ms_w, ms_b, st.min_excess)
+    if implausible and significant and share > NO_CHANGE:
+        label = "implausible fit (not an explanation)"
+    return {**extra, "plausible": not implausible, "implausible_parameters": implausible,
+            "effects": fit.names, "share": float(share), "excess_explained": float(excess),
             "excess_explained_raw": float(excess_raw),
             "gap_region_ms_without": ms_b, "gap_region_ms_with": ms_w,
             "heldout_rmse_without": math.sqrt(base_ms_test), "heldout_rmse_with": fit.test_rmse,
             "train_ms": fit.train_ms, "heldout_ms": ms_w,
             "explains": explains,
-            "assessment": assessment(share, excess, explains, significant, ms_w, ms_b, st.min_excess),
-            "parameters": _parameter_rows(fit), "identifiable": bool(np.all(fit.identifiable)), "channels": ch,
+            "assessment": label,
+            "parameters": params, "identifiable": bool(np.all(fit.identifiable)), "channels": ch,
             "solver_status": fit.status, "nfev": fit.nfev, "fit_s": fit.fit_s}
 

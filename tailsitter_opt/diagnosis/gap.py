@@ -11,7 +11,7 @@ from tailsitter_opt.diagnosis.channels import channel_units, channels_for
 from tailsitter_opt.diagnosis.floors import Floors, gap_stats
 from tailsitter_opt.diagnosis.locate import flight_condition, headline, regime_labels, subsets, where
 
-__all__ = ["GapFinding", "find_gap"]
+__all__ = ["GapFinding", "find_gap", "conditions"]
 
 
 @dataclass(frozen=True)
@@ -26,6 +26,7 @@ class GapFinding:
     region: tuple
     base_ms_test: float
     subsets: dict
+    cond: dict
 
     @property
     def significant(self) -> bool:
@@ -63,14 +64,18 @@ def _region(data, subs, sub_sig, sig, sig_all, n_ch):
     return (rows, gch), region_name
 
 
-def find_gap(data, base, r0, fl: Floors, st, hold) -> GapFinding:
+def conditions(data, base, st):
+    """Per-sample flight condition (:func:`flight_condition`) and regime labels."""
+    cond = flight_condition(data, base)
+    return cond, regime_labels(cond, st)
+
+
+def find_gap(data, base, r0, fl: Floors, st, hold, cond, regimes) -> GapFinding:
     """Significance, where, headline and gap region of the nominal residual ``r0``."""
     chans = channels_for(data.n_rotors)
     units = channel_units(data.n_rotors)
     s = fl.s
     allidx = np.arange(r0.shape[0])
-    cond = flight_condition(data, base)
-    regimes = regime_labels(cond, st)
     subs = subsets(data, regimes, st)
     F, z, sig_all = gap_stats(r0, s, fl.neff, allidx, st)
     sub_sig, sig_sub = _subset_significance(r0, fl, subs, st, chans)
@@ -99,4 +104,4 @@ def find_gap(data, base, r0, fl: Floors, st, hold) -> GapFinding:
            "n_samples": int(data.N), "n_centres": int(r0.shape[0]), "dt": data.dt,
            "n_train": int(data.train.size), "n_heldout": int(data.test.size),
            "input_hold": hold}
-    return GapFinding(gap, wh, regimes, sig, region, base_ms_test, subs)
+    return GapFinding(gap, wh, regimes, sig, region, base_ms_test, subs, cond)

@@ -60,7 +60,8 @@ Input timing
     ``gap["input_hold"]`` and marks a significant verdict as unreliable.
 
 Candidates, fits and scores
-    The log is cut into blocks of ``segment_s`` (3 s); every third block is held out.  For each
+    The log is cut into blocks of ``segment_s`` (3 s); every third block is held out (by default
+    stratified by regime, see :mod:`.split`; ``heldout_by``).  For each
     candidate effect a model ``Model(vehicle, effects=[candidate])`` is built and its parameters
     fitted on the training blocks: bounded nonlinear least squares on the floor-normalised
     residuals (scipy's trust-region-reflective solver) with the exact Jacobian from CasADi.
@@ -85,6 +86,19 @@ Candidates, fits and scores
     significant gap, ``no significant gap to explain``.  When most candidates worsen the fit, a
     note says the gap may be an artefact of the data rather than a missing effect.
 
+What the fit leaves behind, several effects, characterisation, ambiguity
+    Every fit is judged per channel and regime on the held-out rows, each channel against its own
+    floor (:mod:`.scoring`): which cells stay significant, which become newly significant, and the
+    per-channel excess explained (their mean is the channel score: no channel swamps another).
+    Parameters have plausible ranges (:class:`~tailsitter_opt.model.effects.Parameter`); a fit
+    outside them is reported as implausible and never explains.  Forward selection
+    (:mod:`.selection`) adds effects while cells remain and an addition helps where it acts.  What
+    is still left is characterised by sparse regression on a dictionary of physical regressors
+    (:mod:`.characterise`) into an Effect the user can add and fly; explanations that fit equally
+    well are named with the flight condition that would separate them (:mod:`.ambiguity`).  The
+    verdict (:mod:`.verdict`) is ``no_gap``, ``explained``, ``ambiguous``, ``partly_explained`` or
+    ``unexplained``; it never says "explained" while a significant cell remains.
+
 Rollouts
     From logged states, the model is rolled out open loop under the logged inputs and winds
     for each horizon (0.1, 0.5, 1 s) from start points every ``rollout_stride_s`` in the
@@ -108,15 +122,22 @@ import time
 import warnings
 from dataclasses import dataclass
 
+import numpy as np
+
 from tailsitter_opt.diagnosis.after import gap_after
+from tailsitter_opt.diagnosis.ambiguity import rivals, separating_condition
 from tailsitter_opt.diagnosis.channels import CHANNELS, REGIMES
+from tailsitter_opt.diagnosis.characterise import characterise_remaining
 from tailsitter_opt.diagnosis.data import LogData, as_log, as_vehicle, input_hold
 from tailsitter_opt.diagnosis.equation_error import Evaluator, residual_channels
+from tailsitter_opt.diagnosis.fit import ranking_entry
 from tailsitter_opt.diagnosis.floors import compute_floors
-from tailsitter_opt.diagnosis.gap import find_gap
+from tailsitter_opt.diagnosis.gap import conditions, find_gap
 from tailsitter_opt.diagnosis.rank import rank_candidates
 from tailsitter_opt.diagnosis.result import DiagnosisResult
+from tailsitter_opt.diagnosis.scoring import Scorer
 from tailsitter_opt.diagnosis.settings import DiagnosisSettings
+from tailsitter_opt.diagnosis.split import split_labels
 from tailsitter_opt.diagnosis.verdict import decide
 from tailsitter_opt.model.dynamics import Model
 from tailsitter_opt.model.effects import Effect
@@ -136,13 +157,14 @@ class _Prepared:
 
 
 def _candidates(candidates, vehicle) -> list:
-    from tailsitter_opt.model.effects_library import library
+    from tailsitter_opt.model.effects_library import InputDelay, library
     if candidates is None:
-        return library(vehicle=vehicle)
+        return library(vehicle=vehicle) + [InputDelay(n_rotors=vehicle.n_rotors)]
     cands = []
     for c in candidates:
         if isinstance(c, str):
-            cands.extend(library([c], vehicle=vehicle))
+            cands.extend([InputDelay(n_rotors=vehicle.n_rotors)] if c == "input_delay"
+                         else library([c], vehicle=vehicle))
         elif isinstance(c, Effect):
             cands.append(c)
         else:
@@ -172,6 +194,30 @@ def _prepare(log, vehicle, candidates, st) -> _Prepared:
     return _Prepared(vehicle, cands, base, data, hold, tuple(notes))
 
 
+def _ambiguity(rk, fl, gapf, data, st):
+    """Rivals of the selected explanation and the condition that would separate them."""
+    sel = rk.selection
+    if not (st.ambiguity and sel.entry is not None and not sel.entry["remaining"]):
+        return [], None
+    n_region = float(np.mean(fl.neff)) * gapf.region[0].size / max(data.centres.size, 1)
+    rv = rivals(sel.entry, rk.entries, n_region)
+    sep = None
+    if rv:
+        other = rk.fits.get(tuple(rv[0]["effects"]))
+        if other is not None:
+            sep = separating_condition(sel.fit.r, other.r, fl.s, data, gapf.cond, gapf.regimes)
+    return rv, sep
+
+
+def _split(data, base, st):
+    cond, regimes = conditions(data, base, st)
+    lab, desc = split_labels(data, regimes, st)
+    if lab is not None:
+        data.set_label(lab)
+    desc.update(n_train=int(data.train.size), n_heldout=int(data.test.size))
+    return cond, regimes, desc
+
+
 def diagnose(log, vehicle=None, candidates=None, *, settings: DiagnosisSettings | None = None,
              rollouts: bool = True, progress: bool = False, **kw) -> DiagnosisResult:
     """Diagnose the sim-to-real gap of a flight log.
@@ -184,14 +230,17 @@ def diagnose(log, vehicle=None, candidates=None, *, settings: DiagnosisSettings 
     vehicle : Vehicle or path, optional
         The nominal vehicle (default: the built-in one).
     candidates : sequence of Effect or str, optional
-        The candidate effects (instances, or library names); default the whole library
-        (:func:`tailsitter_opt.model.effects_library.library`).  Any user :class:`Effect` works.
+        The candidate effects (instances, or library names, or ``"input_delay"``); default the
+        whole library (:func:`tailsitter_opt.model.effects_library.library`) and the input delay.
+        Any user :class:`Effect` works.
     settings : DiagnosisSettings, optional
-        Tuning; keyword arguments ``**kw`` override its fields.
+        Tuning; keyword arguments ``**kw`` override its fields (e.g. ``heldout_by="time"``).
     rollouts : bool
         Compute the multi-step rollout errors (before and after).
     progress : bool
         A progress bar on stderr.
+    **kw
+        Fields of :class:`DiagnosisSettings` to override.
 
     Returns
     -------
@@ -202,22 +251,34 @@ def diagnose(log, vehicle=None, candidates=None, *, settings: DiagnosisSettings 
     pre = _prepare(log, vehicle, candidates, st)
     data, base = pre.data, pre.base
     notes = list(pre.notes)
-    # residuals -> floors -> locate
+    # residuals -> floors -> split -> locate
     ev0 = Evaluator(base, data)
     r0 = residual_channels(data, base, ev0.G(base.p0)[0])
     fl = compute_floors(data, ev0, r0, st)
-    gapf = find_gap(data, base, r0, fl, st, pre.hold)
+    cond, regimes, split = _split(data, base, st)
+    gapf = find_gap(data, base, r0, fl, st, pre.hold, cond, regimes)
     gapf.gap["log_import"] = (data.log.meta or {}).get("import")     # a PX4 import's per-signal table
+    scorer = Scorer(data, fl, r0, gapf.subsets, gapf.sig, gapf.region, st)
     timing = {"prepare_s": time.perf_counter() - T0}
-    # rank
-    rk = rank_candidates(pre.cands, pre.vehicle, data, r0, fl, gapf, st, progress=progress)
-    ranking = rk.entries
+    # rank and select -> characterise -> ambiguity -> verdict
+    rk = rank_candidates(pre.cands, pre.vehicle, data, r0, fl, gapf, st, scorer, progress=progress)
     timing["fits_s"] = time.perf_counter() - T0 - timing["prepare_s"]
-    vd = decide(ranking, gapf.significant, gapf.where["headline"], st, pre.hold)
+
+    def make_entry(f):
+        return ranking_entry(f, gapf.base_ms_test, r0, data, fl.s, st, gapf.region, gapf.significant, scorer)
+
+    sel = rk.selection
+    char, char_eff = ((), ())
+    left = sel.entry["remaining"] if sel.entry is not None else scorer.remaining(r0)
+    if st.characterise and gapf.significant and left:
+        char, char_eff = characterise_remaining(sel, left, r0, pre.vehicle, data, fl, st, make_entry)
+    rv, sep = _ambiguity(rk, fl, gapf, data, st)
+    vd = decide(rk.entries, sel, gapf.significant, gapf.where["headline"], st, pre.hold, rv, sep, char)
     notes += vd.notes
-    # rollouts and the gap after the best candidate
-    top = ranking[0] if ranking else None
-    fwin = rk.fits.get(tuple(top["effects"])) if top else None
+    timing["open_world_s"] = time.perf_counter() - T0 - timing["prepare_s"] - timing["fits_s"]
+    # rollouts and the gap after the selected effects (or the best candidate)
+    top = sel.entry or (rk.entries[0] if rk.entries else None)
+    fwin = sel.fit or (rk.fits.get(tuple(top["effects"])) if top else None)
     after, t_roll = gap_after(top, fwin, vd.explained, base, r0, fl, gapf, data, st, rollouts)
     where = gapf.where
     if t_roll is not None:
@@ -226,6 +287,8 @@ def diagnose(log, vehicle=None, candidates=None, *, settings: DiagnosisSettings 
     timing["total_s"] = time.perf_counter() - T0
     extra = {"residual": r0, "noise": fl.s, "centres": data.centres, "t": data.t, "regimes": gapf.regimes,
              "test": data.test, "residual_after": fwin.r if fwin is not None else None}
-    return DiagnosisResult(gap=gapf.gap, where=where, ranking=ranking, gap_after=after, verdict=vd.text,
+    open_world = {"verdict_kind": vd.kind, "selection": sel, "rivals": rv, "separation": sep,
+                  "characterised": char, "characterised_effects": char_eff, "split": split}
+    return DiagnosisResult(gap=gapf.gap, where=where, ranking=rk.entries, gap_after=after, verdict=vd.text,
                            explained=vd.explained, winner=vd.winner, settings=dict(st.__dict__), timing=timing,
-                           notes=notes, fits=rk.fits, extra=extra)
+                           notes=notes, fits=rk.fits, extra=extra, open_world=open_world)

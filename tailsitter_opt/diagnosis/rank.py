@@ -1,5 +1,5 @@
-"""Ranking the candidate effects: each fitted alone, then (when none explains the gap) pairs of
-the best ``n_pair_candidates`` fitted jointly; ranked by the held-out mean square in the gap region."""
+"""Ranking the candidate effects, each fitted alone and scored on held-out data in the gap
+region, then the forward selection of several at once (:mod:`tailsitter_opt.diagnosis.selection`)."""
 from __future__ import annotations
 
 from dataclasses import dataclass
@@ -7,19 +7,22 @@ from dataclasses import dataclass
 import numpy as np
 
 from tailsitter_opt.diagnosis.fit import fit_effects, ranking_entry, region_ms
+from tailsitter_opt.diagnosis.selection import Selection, forward_select
 
 __all__ = ["Ranking", "rank_candidates"]
 
 
 @dataclass(frozen=True)
 class Ranking:
-    """``fits`` (effect names tuple -> Fit) and ``entries`` (ranking rows, best first)."""
+    """``fits`` (effect names tuple -> Fit), ``entries`` (ranking rows, best first) and the
+    forward ``selection``."""
     fits: dict
     entries: list
+    selection: Selection
 
 
-def rank_candidates(cands, vehicle, data, r0, fl, gapf, st, progress=False) -> Ranking:
-    """Fit every candidate (and pairs when no single one explains), rank on held-out data."""
+def rank_candidates(cands, vehicle, data, r0, fl, gapf, st, scorer, progress=False) -> Ranking:
+    """Fit every candidate, rank on held-out data, select several effects where one is not enough."""
     s, region, significant = fl.s, gapf.region, gapf.significant
     fits = {}
     it = cands
@@ -33,17 +36,18 @@ def rank_candidates(cands, vehicle, data, r0, fl, gapf, st, progress=False) -> R
     singles = sorted(fits.values(), key=lambda f: region_ms(f.r, s, region))
 
     def entry(f):
-        return ranking_entry(f, gapf.base_ms_test, r0, data, s, st, region, significant)
+        return ranking_entry(f, gapf.base_ms_test, r0, data, s, st, region, significant, scorer=scorer)
 
     ranking = [entry(f) for f in singles]
-    if st.pairs and significant and ranking and not ranking[0]["explains"] and len(singles) > 1:
-        top = singles[:st.n_pair_candidates]
-        for i in range(len(top)):
-            for j in range(i + 1, len(top)):
-                a, b = top[i], top[j]
-                f = fit_effects([a.effects[0], b.effects[0]], vehicle, data, s, st, x0=np.r_[a.p, b.p],
-                                noise=(fl.sx, np.random.default_rng(st.seed + 2)))
-                fits[(a.names[0], b.names[0])] = f
-                ranking.append(entry(f))
+    sel = Selection([], None, None, [])
+    if significant:
+        by_name = {e["effects"][0]: e for e in ranking}
+        fit_by_name = {f.names[0]: f for f in singles}
+        sel = forward_select(fit_by_name, by_name, vehicle, data, fl, st if st.pairs else st.replace(max_effects=1),
+                             entry)
+        for e in sel.joint:
+            ranking.append(e)
+        if sel.fit is not None and len(sel.effects) > 1:
+            fits[tuple(sel.fit.names)] = sel.fit
         ranking.sort(key=lambda e: e["gap_region_ms_with"])
-    return Ranking(fits, ranking)
+    return Ranking(fits, ranking, sel)

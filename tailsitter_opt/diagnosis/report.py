@@ -254,11 +254,54 @@ def _md_after(result) -> list:
     return L
 
 
+_KIND_WORDS = {
+    "no_gap": "There is no significant gap: the model matches the log to within the noise and the method's resolution.",
+    "explained": "The gap is explained: with the effects below, no channel stays significant on held-out data.",
+    "ambiguous": "The gap is explained, but the log cannot tell the explanations below apart.",
+    "partly_explained": "The gap is only partly explained: the effects below help, but the cells listed remain.",
+    "unexplained": "No candidate explains the gap.",
+}
+
+
+def _md_findings(result) -> list:
+    L = ["## What the diagnosis found", "", _KIND_WORDS.get(result.verdict_kind, ""), ""]
+    sp = result.split
+    if sp:
+        L += [f"Held-out split: {sp.get('description', sp.get('by'))}.", ""]
+    if result.verdict_kind == "no_gap":
+        return L
+    eb = [e for e in result.explained_by if not e["characterised"]]
+    if eb:
+        L += ["Effects found (the channels each explains):", ""]
+        L += [f"- **{e['effect']}**: {', '.join(e['channels']) or '-'}" for e in eb] + [""]
+    for a in result.alternatives:
+        L += [f"- Equally good: **{'+'.join(a['effects'])}**. {a.get('advice') or ''}"]
+    if result.alternatives:
+        L.append("")
+    if result.remaining:
+        L += ["What is left (held out; mean square over the channel's own floor):", "",
+              "| channel | regime | ratio to floor |", "|---|---|---|"]
+        L += [f"| {c['channel']} | {c['regime']} | {c['ratio_to_floor']:.3g} |" for c in result.remaining[:12]] + [""]
+    for c in result.characterised:
+        if c.get("terms"):
+            L += [f"Characterised residual in {c['channel']} (an Effect to add and fly, "
+                  f"`result.characterised_effects`):", ""]
+            L += [f"- {t['reading']} (coefficient {t['coefficient']:.4g} [{t['ci95'][0]:.4g}, {t['ci95'][1]:.4g}] "
+                  f"{t['unit']})" for t in c["terms"]]
+            h = c.get("heldout") or {}
+            if h:
+                L.append(f"- held out: share {h['share']:.3f}, excess explained {h['excess_explained']:.3f}")
+            L.append("")
+        else:
+            L += [f"- {c['reading']}", ""]
+    return L
+
+
 def _markdown(result) -> list:
     L = ["# Sim-to-real gap diagnosis", "", f"**{result.verdict}**", ""]
     if result.notes:
         L += ["Notes: " + "; ".join(result.notes), ""]
-    L += _md_gap(result) + _md_where(result) + _md_ranking(result) + _md_after(result)
+    L += _md_findings(result) + _md_gap(result) + _md_where(result) + _md_ranking(result) + _md_after(result)
     imp = result.gap.get("log_import")
     if imp:
         from tailsitter_opt.io.ulog import signal_table_markdown

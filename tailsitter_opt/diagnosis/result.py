@@ -9,10 +9,48 @@ from tailsitter_opt._backend import to_jsonable
 __all__ = ["DiagnosisResult"]
 
 
+def _heldout_of(entry):
+    if not entry:
+        return None
+    return {"share": entry["share"], "excess_explained": entry["excess_explained"],
+            "channel_excess": entry.get("channel_excess"), "remaining": entry.get("remaining")}
+
+
 @dataclass
 class DiagnosisResult:
     """What :func:`~tailsitter_opt.diagnosis.diagnose` found.  ``to_dict()`` has the JSON report
-    (``gap``, ``where``, ``ranking``, ``gap_after``, ``verdict``, ``settings``, ...)."""
+    (``gap``, ``where``, ``ranking``, ``gap_after``, ``verdict``, ``verdict_kind``, ``explained_by``,
+    ``alternatives``, ``remaining``, ``characterised``, ``split``, ``settings``, ...).
+
+    Parameters
+    ----------
+    gap : dict
+        The nominal model's gap per channel (noise and resolution floors, significance).
+    where : dict
+        Where it lies: by channel, regime and bins; whiteness; cross-correlations; headline.
+    ranking : list of dict
+        Every fitted candidate (and joint fit), best first, with its held-out scores.
+    gap_after : dict
+        Held-out residual after the selected effects (or the best candidate), rollouts.
+    verdict : str
+        One line.
+    explained : bool
+        Whether the gap is explained (``verdict_kind`` explained or ambiguous).
+    winner : list of str
+        The effects that explain it (empty otherwise).
+    settings : dict
+        The :class:`DiagnosisSettings` used.
+    timing : dict
+        Seconds per stage.
+    notes : list of str
+        Qualifications of the verdict.
+    fits : dict
+        Effect names tuple -> fit (models, parameters, residuals); not in the JSON.
+    extra : dict
+        Arrays for the report's plots; not in the JSON.
+    open_world : dict
+        Selection, rivals, characterisation and split (read through the properties).
+    """
     gap: dict
     where: dict
     ranking: list
@@ -25,6 +63,73 @@ class DiagnosisResult:
     notes: list = field(default_factory=list)
     fits: dict = field(default_factory=dict, repr=False)
     extra: dict = field(default_factory=dict, repr=False)
+    open_world: dict = field(default_factory=dict, repr=False)
+
+    # ------------------------------------------------------------------ the open-world answer
+    @property
+    def verdict_kind(self) -> str:
+        """``no_gap``, ``explained``, ``partly_explained``, ``ambiguous`` or ``unexplained``."""
+        return self.open_world.get("verdict_kind", "explained" if self.explained else
+                                   ("no_gap" if not self.significant else "unexplained"))
+
+    @property
+    def explained_by(self) -> list:
+        """What the diagnosis found: selected effects (with the channels each explains) and
+        characterised residual terms (marked ``characterised``)."""
+        sel = self.open_world.get("selection")
+        out = []
+        if sel is not None and sel.entry is not None and self.significant:
+            for nm in sel.effects:
+                single = next((e for e in self.ranking if e["effects"] == [nm]), None)
+                ce = (single or {}).get("channel_excess", {})
+                out.append({"effect": nm, "characterised": False,
+                            "channels": [c for c, v in ce.items() if v["excess_explained"] > 0.25]})
+        for c in self.characterised:
+            if c.get("terms"):
+                out.append({"effect": c["effect"], "characterised": True, "channels": [c["channel"]],
+                            "terms": [t["term"] for t in c["terms"]]})
+        return out
+
+    @property
+    def alternatives(self) -> list:
+        """Explanations the log cannot tell apart from the selected one, with the separating condition."""
+        sep = self.open_world.get("separation") or {}
+        return [{"effects": e["effects"], "gap_region_ms_with": e["gap_region_ms_with"],
+                 "separating_condition": sep.get("condition"), "advice": sep.get("advice")}
+                for e in self.open_world.get("rivals", [])]
+
+    @property
+    def remaining(self) -> list:
+        """(channel, regime, ratio to floor) cells still significant on held-out data after the selection."""
+        if not self.significant:
+            return []
+        sel = self.open_world.get("selection")
+        if sel is not None and sel.entry is not None:
+            return list(sel.entry["remaining"])
+        return [{"channel": c, "regime": "all", "ratio_to_floor": v["ms_ratio"]}
+                for c, v in self.gap["channels"].items() if v["significant"]]
+
+    @property
+    def characterised(self) -> list:
+        """Characterised residual terms per channel (JSON-safe dicts)."""
+        return [{k: v for k, v in c.items() if k != "entry"} | {"heldout": _heldout_of(c.get("entry"))}
+                for c in self.open_world.get("characterised", ())]
+
+    @property
+    def characterised_effects(self) -> list:
+        """The characterised residuals as :class:`~tailsitter_opt.diagnosis.characterise.ResidualTerms`
+        effects with their fitted coefficients: add them to a Model and fly."""
+        return list(self.open_world.get("characterised_effects", ()))
+
+    @property
+    def split(self) -> dict:
+        """The train / held-out split used."""
+        return dict(self.open_world.get("split", {}))
+
+    def selected_entries(self) -> list:
+        """The ranking entry of the selected effects (joint fit), as a one-element list (or empty)."""
+        sel = self.open_world.get("selection")
+        return [sel.entry] if sel is not None and sel.entry is not None and self.significant else []
 
     @property
     def significant(self) -> bool:
@@ -34,6 +139,9 @@ class DiagnosisResult:
     def to_dict(self) -> dict:
         """The JSON report (strict JSON types)."""
         return to_jsonable({"verdict": self.verdict, "explained": self.explained, "winner": self.winner,
+                            "verdict_kind": self.verdict_kind, "explained_by": self.explained_by,
+                            "alternatives": self.alternatives, "remaining": self.remaining,
+                            "characterised": self.characterised, "split": self.split,
                             "gap": self.gap, "where": self.where, "ranking": self.ranking,
                             "gap_after": self.gap_after, "settings": self.settings, "timing": self.timing,
                             "notes": self.notes})
@@ -60,14 +168,20 @@ class DiagnosisResult:
 
     def summary(self) -> str:
         """A few readable lines: verdict, gap, where, ranking, notes."""
-        lines = [self.verdict]
+        lines = [f"[{self.verdict_kind}] {self.verdict}"]
         g = self.gap
         lines.append(f"gap: normalised RMSE {g['rmse_normalised']:.3g} (1 = noise and resolution floor); "
                      f"significant channels: "
                      f"{', '.join(g['significant_channels']) or 'none'}")
         h = self.where.get("headline", {})
-        if h:
+        if h and self.significant:
             lines.append(f"where: channel {h['channel']} ({', '.join(h['channels'])}), regime {h['regime']}")
+        for c in self.remaining[:4]:
+            lines.append(f"left: {c['channel']} in {c['regime']}, {c['ratio_to_floor']:.3g} x floor")
+        for c in self.characterised:
+            lines.append(f"characterised: {c['reading']}")
+        for a in self.alternatives:
+            lines.append(f"alternative: {'+'.join(a['effects'])} ({a.get('advice') or ''})")
         lines += self._ranking_lines()
         for n in self.notes:
             lines.append(f"note: {n}")

@@ -8,8 +8,59 @@ __all__ = ["DiagnosisSettings"]
 
 @dataclass
 class DiagnosisSettings:
-    """Tuning of :func:`~tailsitter_opt.diagnosis.diagnose` (the pipeline module docstring explains each)."""
+    """Tuning of :func:`~tailsitter_opt.diagnosis.diagnose` (the pipeline module docstring explains the method).
+
+    Parameters
+    ----------
+    window_s : float
+        Hann modulating window [s].
+    burn_in_s : float
+        Not scored at the start of each contiguous piece [s] (effect states settle there).
+    segment_s : float
+        Block length of the train / held-out split [s].
+    heldout_every : int
+        One block in ``heldout_every`` is held out.
+    horizons_s : tuple of float
+        Rollout horizons [s].
+    rollout_stride_s : float
+        Time between rollout start points [s].
+    z_threshold : float
+        One-sided standard errors for a significant gap.
+    min_excess : float
+        Least gap mean square over the noise mean square.
+    explain_threshold : float
+        Least noise-corrected share of a candidate that "explains".
+    n_pair_candidates : int
+        Candidates tried at each forward-selection step.
+    pairs : bool
+        Allow several effects at once (forward selection beyond the first effect).
+    n_noise_draws : int
+        Noise draws of the noise floor and the SIMEX bias correction.
+    hover_pitch_deg, cruise_pitch_deg : float
+        Pitch [deg] above which a sample is hover, below which cruise.
+    near_ground_m : float
+        CG height [m] counted as near the ground.
+    max_nfev : int
+        Function evaluations of each least-squares fit.
+    seed : int
+        Seed of the noise draws.
+    max_effects : int
+        At most this many effects selected together.
+    min_step_gain : float
+        Least channel-score gain of a selection step (and of a characterisation term).
+    remaining_fraction : float
+        A (channel, regime) cell remains when the fit left more than this fraction of its excess.
+    characterise : bool
+        Characterise what is left by sparse regression on the dictionary.
+    max_terms : int
+        Dictionary terms per characterised channel.
+    ambiguity : bool
+        Look for explanations the log cannot tell apart.
+    heldout_by : str
+        ``auto`` (regime), ``regime``, ``time`` or ``blocks``.
+    """
     window_s: float = 0.15              # [s] Hann modulating window
+    burn_in_s: float = 0.5              # [s] not scored at the start of each piece (effect states settle)
     segment_s: float = 3.0              # [s] block length of the train / held-out split
     heldout_every: int = 3              # every n-th block is held out
     horizons_s: tuple = (0.1, 0.5, 1.0)  # [s] rollout horizons
@@ -25,6 +76,13 @@ class DiagnosisSettings:
     near_ground_m: float = 2.0          # [m] CG height (above p_d = 0) counted as near the ground
     max_nfev: int = 30
     seed: int = 0
+    max_effects: int = 3                # forward selection: at most this many effects together
+    min_step_gain: float = 0.1          # least channel-score gain of a selection step
+    remaining_fraction: float = 0.1     # a cell remains if the fit left more than this of its excess
+    characterise: bool = True           # characterise what is left (sparse regression on the dictionary)
+    max_terms: int = 2                  # characterisation: at most this many terms per channel
+    ambiguity: bool = True              # look for explanations the log cannot tell apart
+    heldout_by: str = "auto"            # auto (= regime) | regime | time | blocks
 
     def replace(self, **kw) -> DiagnosisSettings:
         """A copy with the fields ``kw`` changed (unknown names raise TypeError naming them)."""

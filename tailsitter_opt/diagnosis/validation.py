@@ -44,7 +44,8 @@ from tailsitter_opt._backend import to_jsonable
 from tailsitter_opt.io.flightlog import FlightLog
 from tailsitter_opt.model.effects import Effect, EffectTerms, Parameter
 
-__all__ = ["SENSOR_NOISE", "TRUTH", "PitchDamping", "ValidationResult", "manoeuvres", "fly", "add_sensor_noise",
+__all__ = ["SENSOR_NOISE", "TRUTH", "OUTSIDE", "PAIRS", "PitchDamping", "RollMomentBias", "InflowTorque",
+           "ValidationResult", "manoeuvres", "fly", "add_sensor_noise",
            "run_case", "run_selftest", "format_result"]
 
 SENSOR_NOISE = {"position_m": 0.02, "velocity_mps": 0.02, "attitude_rad": math.radians(0.2),
@@ -149,33 +150,143 @@ def add_sensor_noise(t, columns, rng, noise=None):
     return c
 
 
-def _truth_effect(name, vehicle):
+class RollMomentBias(Effect):
+    """A rolling-moment coefficient bias ``M_x = q_bar S b dC_l`` (a warped wing or an aileron
+    trim error): aerodynamic, proportional to the dynamic pressure, in a channel the library's
+    aerodynamic scales (lift, drag, pitching moment) do not reach.  Outside-library truth."""
+    name = "roll_moment_bias"
+    description = "rolling-moment coefficient bias dC_l (outside the library)"
+
+    def __init__(self, dcl: float = 0.004):
+        self.parameters = (Parameter("dcl", dcl, -0.05, 0.05, "-", "rolling-moment coefficient bias"),)
+
+    def terms(self, ctx, p):
+        veh = ctx.vehicle
+        return EffectTerms(moment_body=ca.vertcat(ctx.dynamic_pressure * veh.reference_area * veh.span * p["dcl"],
+                                                  0, 0))
+
+
+class InflowTorque(Effect):
+    """Extra rotor load torque growing with the axial inflow, ``dQ_i = k v_ax,i sigma_i`` (a
+    propeller whose torque falls off with advance ratio differently from the table): a
+    rotor-torque effect that no constant per-rotor scale reproduces.  Outside-library truth."""
+    name = "inflow_torque"
+    description = "inflow-dependent rotor torque error (outside the library)"
+
+    def __init__(self, k: float = -2.0e-6):
+        self.parameters = (Parameter("k", k, -1e-4, 1e-4, "N m s^2/(m rad)", "torque per inflow x rotor speed"),)
+
+    def terms(self, ctx, p):
+        n = ctx.vehicle.n_rotors
+        return EffectTerms(rotor_torque=ca.vertcat(*[p["k"] * ctx.rotor_axial_speed[i] * ctx.rotor_speed[i]
+                                                     for i in range(n)]))
+
+
+#: the outside-library truths of the check (different physics: rate damping, an aerodynamic bias, a rotor torque)
+OUTSIDE = {"pitch_damping": PitchDamping, "roll_moment_bias": RollMomentBias, "inflow_torque": InflowTorque}
+#: two library effects at once, in different channels
+PAIRS = (("motor_lag", "cg_offset"), ("battery_sag", "aero_scale"))
+#: the second magnitude of each library effect: this fraction of the way from neutral to TRUTH
+SMALL = 0.5
+
+
+def _truth_effect(name, vehicle, scale: float = 1.0):
+    """A library effect and its truth parameters (``scale`` of the way from neutral to TRUTH)."""
     from tailsitter_opt.model.effects_library import library
     e = library([name], vehicle=vehicle)[0]
     vals = TRUTH[name]
-    p = np.array([vals[q.name] for q in e.parameters])
+    neutral = getattr(e, "neutral", {})
+    base = {q.name: neutral.get(q.name, q.value) for q in e.parameters}
+    if name == "rotor_scale":
+        base = {q.name: 1.0 for q in e.parameters}
+    if name == "motor_lag":
+        base = {"time_constant": 0.0}
+    p = np.array([base[q.name] + scale * (vals[q.name] - base[q.name]) for q in e.parameters])
+    p = np.array([min(max(v, q.lower), q.upper) for v, q in zip(p, e.parameters)])
     return e, p
 
 
-def run_case(name, vehicle=None, seed=1, candidates=None, settings=None):
-    """One case of the check: ``name`` is a library effect, ``"none"`` or ``"outside"``.
+def _truth(name, vehicle):
+    """(kind, effects, parameters, truth dict, library names of the truth) of a case name."""
+    from tailsitter_opt.model.effects_library import InputDelay
+    if name == "none":
+        return "none", (), None, {}, []
+    if name == "outside" or name.startswith("outside:"):
+        e = OUTSIDE[name.split(":", 1)[1] if ":" in name else "pitch_damping"]()
+        p = np.array([q.value for q in e.parameters])
+        return "outside", (e,), p, {f"{e.name}.{q.name}": q.value for q in e.parameters}, []
+    if name == "delay":
+        e = InputDelay(delay=0.04, n_rotors=vehicle.n_rotors)
+        return "delay", (e,), np.array([0.04]), {"input_delay.delay": 0.04}, ["input_delay"]
+    if name.startswith("pair:"):
+        a, b = name.split(":", 1)[1].split("+")
+        (ea, pa), (eb, pb) = _truth_effect(a, vehicle), _truth_effect(b, vehicle)
+        truth = {f"{e.name}.{q.name}": float(v) for e, pp in ((ea, pa), (eb, pb)) for q, v in zip(e.parameters, pp)}
+        return "pair", (ea, eb), np.r_[pa, pb], truth, [a, b]
+    lib, _, mag = name.partition("@")
+    e, p = _truth_effect(lib, vehicle, SMALL if mag == "small" else 1.0)
+    return "library", (e,), p, {f"{lib}.{q.name}": float(v) for q, v in zip(e.parameters, p)}, [lib]
 
-    Returns a dict: truth, the diagnosis' ranking of names, top-1 hit, parameter recovery, the
-    held-out gap shrink, and the timing."""
+
+def _recovery(res, names, truth):
+    rec = {}
+    entry = next((e for e in res.ranking if e["effects"] == names), None)
+    if entry is None and res.selected_entries() and sorted(res.selected_entries()[0]["effects"]) == sorted(names):
+        entry = res.selected_entries()[0]
+    if entry:
+        for q in entry["parameters"]:
+            if q["name"] not in truth:
+                continue
+            tv = truth[q["name"]]
+            rec[q["name"]] = {"truth": tv, "estimate": q["value"], "ci95": q["ci95"],
+                              "within_ci": bool(q["ci95"][0] <= tv <= q["ci95"][1]), "identifiable": q["identifiable"]}
+    return entry, rec
+
+
+def _score_case(kind, name, res, names, truth, out):
+    sel = [e["effect"] for e in res.explained_by if not e["characterised"]]
+    if kind == "library":
+        out["top1"] = bool(res.explained and res.winner == names)
+        entry, rec = _recovery(res, names, truth)
+        if entry:
+            out["heldout_gap_shrink"] = entry["share"]
+            out["excess_explained"] = entry["excess_explained"]
+        out["parameters"] = rec
+        ident = [v for v in rec.values() if v["identifiable"]]
+        out["parameters_within_ci"] = bool(ident) and all(v["within_ci"] for v in ident)
+    elif kind == "none":
+        out["pass"] = res.verdict_kind == "no_gap"
+    elif kind == "outside":
+        h = res.where.get("headline") or {}
+        out["pass"] = bool(res.significant and res.verdict_kind not in ("explained", "ambiguous"))
+        out["characterised"] = [c["reading"] for c in res.characterised if c.get("terms")]
+        out["channel"], out["regime"] = h.get("channel"), h.get("regime")
+    elif kind == "pair":
+        out["both_found"] = bool(set(names) <= set(sel))
+        out["selected"] = sel
+    elif kind == "delay":
+        alts = {n for a in res.alternatives for n in a["effects"]}
+        out["selected"] = sel
+        # right: the delay named alone, or named as one of explanations the log cannot tell apart
+        out["pass"] = bool(res.winner == names or (res.verdict_kind == "ambiguous"
+                                                   and "input_delay" in set(res.winner) | alts))
+        out["near_equivalent_named"] = bool("motor_lag" in set(res.winner) | alts)
+    return out
+
+
+def run_case(name, vehicle=None, seed=1, candidates=None, settings=None):
+    """One case of the check.
+
+    ``name``: a library effect (``"h_force"``; ``"h_force@small"`` for the second magnitude),
+    ``"none"``, ``"outside"`` / ``"outside:<name>"`` (:data:`OUTSIDE`), ``"pair:<a>+<b>"`` or
+    ``"delay"``.  Returns a dict: truth, verdict, verdict kind, ranking, and the case's scores
+    (``top1`` and parameter recovery; ``pass``; ``both_found``)."""
     from tailsitter_opt.diagnosis.pipeline import diagnose
     from tailsitter_opt.model.vehicle import load_vehicle
     vehicle = vehicle or load_vehicle()
     rng = np.random.default_rng(seed)
     t0 = time.perf_counter()
-    if name == "none":
-        effects, p, truth = (), None, {}
-    elif name == "outside":
-        e = PitchDamping()
-        effects, p, truth = (e,), np.array([e.parameters[0].value]), {"pitch_damping.cmq": e.parameters[0].value}
-    else:
-        e, p = _truth_effect(name, vehicle)
-        effects = (e,)
-        truth = {f"{name}.{q.name}": float(v) for q, v in zip(e.parameters, p)}
+    kind, effects, p, truth, names = _truth(name, vehicle)
     t, cols = fly(vehicle, effects, p, seed=seed)
     cols = add_sensor_noise(t, cols, rng)
     for k in [k for k in cols if "." in k]:          # effect states: not measurable, hide them
@@ -185,36 +296,13 @@ def run_case(name, vehicle=None, seed=1, candidates=None, settings=None):
     res = diagnose(log, vehicle, candidates, settings=settings)
     t_diag = time.perf_counter() - t0 - t_sim
     top = res.ranking[0] if res.ranking else None
-    out = {"truth_effect": name, "truth_parameters": truth, "verdict": res.verdict, "significant": res.significant,
-           "explained": res.explained, "winner": res.winner,
+    out = {"truth_effect": name, "kind": kind, "truth_parameters": truth, "verdict": res.verdict,
+           "verdict_kind": res.verdict_kind, "significant": res.significant,
+           "explained": res.explained, "winner": res.winner, "ranked_first": top["effects"] if top else None,
            "ranking": [{"effects": e["effects"], "share": e["share"], "excess_explained": e["excess_explained"]}
                        for e in res.ranking],
            "where": res.where.get("headline"), "sim_s": t_sim, "diagnosis_s": t_diag}
-    if name not in ("none", "outside"):
-        hit = bool(res.explained and res.winner == [name])
-        out["top1"] = hit
-        out["ranked_first"] = top["effects"] if top else None
-        entry = next((e for e in res.ranking if e["effects"] == [name]), None)
-        rec = {}
-        if entry:
-            for q in entry["parameters"]:
-                tv = truth[q["name"]]
-                rec[q["name"]] = {"truth": tv, "estimate": q["value"], "ci95": q["ci95"],
-                                  "within_ci": bool(q["ci95"][0] <= tv <= q["ci95"][1]),
-                                  "identifiable": q["identifiable"]}
-            out["heldout_gap_shrink"] = entry["share"]
-            out["excess_explained"] = entry["excess_explained"]
-        out["parameters"] = rec
-        ident = [v for v in rec.values() if v["identifiable"]]
-        out["parameters_within_ci"] = bool(ident) and all(v["within_ci"] for v in ident)
-    elif name == "none":
-        out["pass"] = not res.significant
-    else:
-        h = res.where.get("headline") or {}
-        out["pass"] = bool(res.significant and not res.explained)
-        out["channel"] = h.get("channel")
-        out["regime"] = h.get("regime")
-    return out
+    return _score_case(kind, name, res, names, truth, out)
 
 
 @dataclass(frozen=True)
@@ -252,9 +340,24 @@ class ValidationResult:
         return plot_validation(self, ax=ax)
 
 
-def run_selftest(effects=None, vehicle=None, seed=1, progress=False, extra_cases=True) -> ValidationResult:
-    """The whole check: every library effect (or those in ``effects``), then the no-effect and
-    out-of-library cases.
+def _todo(names, extra_cases, magnitudes):
+    todo = list(names)
+    if magnitudes:
+        todo += [f"{n}@small" for n in names]
+    if extra_cases:
+        todo += ["none"] + [f"outside:{k}" for k in OUTSIDE] + [f"pair:{a}+{b}" for a, b in PAIRS] + ["delay"]
+    return todo
+
+
+def _rate(xs):
+    return float(np.mean(xs)) if xs else None
+
+
+def run_selftest(effects=None, vehicle=None, seed=1, progress=False, extra_cases=True,
+                 magnitudes=True) -> ValidationResult:
+    """The whole check: every library effect (or those in ``effects``) at two magnitudes, then
+    the no-effect case, the out-of-library cases (:data:`OUTSIDE`), the two-effect cases
+    (:data:`PAIRS`) and a delay.
 
     Parameters
     ----------
@@ -267,43 +370,51 @@ def run_selftest(effects=None, vehicle=None, seed=1, progress=False, extra_cases
     progress : bool
         A progress bar on stderr.
     extra_cases : bool
-        Also run the no-effect and out-of-library cases.
+        Also run the no-effect, outside-library, pair and delay cases.
+    magnitudes : bool
+        Also run each library effect at the second magnitude (``SMALL`` of the way to TRUTH).
 
     Returns
     -------
     ValidationResult
-        ``top1_accuracy``, ``median_heldout_gap_shrink``, ``confusion`` (truth -> ranked first),
-        ``cases`` and ``no_effect`` / ``outside_library``.
+        ``top1_accuracy`` (library cases, both magnitudes), ``median_heldout_gap_shrink``,
+        ``confusion`` (truth -> ranked first), ``outside_library_ok`` (flagged or characterised,
+        never "explained"), ``pairs_both_found``, ``ambiguous_ok`` (the delay: named, or named
+        as one of two explanations the log cannot tell apart), ``cases``, ``no_effect``,
+        ``outside_library`` (the pitch-damping case, as in 0.1).
     """
     from tailsitter_opt.model.effects_library import LIBRARY
     names = list(LIBRARY) if effects is None else list(effects)
     t0 = time.perf_counter()
-    cases = []
-    todo = names + (["none", "outside"] if extra_cases else [])
+    todo = _todo(names, extra_cases, magnitudes)
     it = todo
     if progress:
         from tqdm import tqdm
         it = tqdm(todo, desc="selftest", file=sys.stderr)
-    extra = {}
-    for i, nm in enumerate(it):
-        c = run_case(nm, vehicle, seed=seed + 100 * i)
-        if nm in ("none", "outside"):
-            extra[nm] = c
-        else:
-            cases.append(c)
+    # seeds: the 0.1 cases keep theirs (library effects, then none and outside)
+    seeds = {nm: seed + 100 * i for i, nm in enumerate(names + ["none", "outside:pitch_damping"])}
+    allc = [run_case(nm, vehicle, seed=seeds.get(nm, seed + 100 * (len(names) + 2 + i)))
+            for i, nm in enumerate(it)]
+    cases = [c for c in allc if c["kind"] == "library"]
+    by_kind = {k: [c for c in allc if c["kind"] == k] for k in ("none", "outside", "pair", "delay")}
     conf = {c["truth_effect"]: ("+".join(c["winner"]) if c["winner"] else "(none explains)") for c in cases}
     shrink = [c.get("heldout_gap_shrink", 0.0) for c in cases]
-    out = {"top1_accuracy": float(np.mean([c["top1"] for c in cases])) if cases else None,
+    out = {"top1_accuracy": _rate([c["top1"] for c in cases]),
            "median_heldout_gap_shrink": float(np.median(shrink)) if shrink else None,
            "median_excess_explained": float(np.median([c.get("excess_explained", 0.0) for c in cases]))
            if cases else None,
-           "parameters_within_ci_rate": float(np.mean([c["parameters_within_ci"] for c in cases])) if cases else None,
+           "parameters_within_ci_rate": _rate([c["parameters_within_ci"] for c in cases]),
+           "outside_library_ok": _rate([c["pass"] for c in by_kind["outside"]]),
+           "pairs_both_found": _rate([c["both_found"] for c in by_kind["pair"]]),
+           "ambiguous_ok": _rate([c["pass"] for c in by_kind["delay"]]),
            "confusion": conf, "effects": names, "cases": cases,
+           "outside_cases": by_kind["outside"], "pair_cases": by_kind["pair"], "delay_cases": by_kind["delay"],
            "sensor_noise": SENSOR_NOISE, "seconds": time.perf_counter() - t0}
-    if "none" in extra:
-        out["no_effect"] = extra["none"]
-    if "outside" in extra:
-        out["outside_library"] = extra["outside"]
+    if by_kind["none"]:
+        out["no_effect"] = by_kind["none"][0]
+    pd = [c for c in by_kind["outside"] if c["truth_effect"] == "outside:pitch_damping"]
+    if pd:
+        out["outside_library"] = pd[0]
     return ValidationResult(out)
 
 
@@ -333,8 +444,15 @@ def format_result(out) -> str:
     if "no_effect" in out:
         n = out["no_effect"]
         lines += ["", f"no effect: {'PASS' if n['pass'] else 'FAIL'} - {n['verdict']}"]
-    if "outside_library" in out:
-        o = out["outside_library"]
-        lines += [f"outside the library (pitch damping): {'PASS' if o['pass'] else 'FAIL'} - {o['verdict']}"]
+    for o in out.get("outside_cases", []):
+        lines += [f"{o['truth_effect']}: {'PASS' if o['pass'] else 'FAIL'} ({o['verdict_kind']}) - "
+                  f"{o['verdict'][:160]}"]
+    for c in out.get("pair_cases", []):
+        lines += [f"{c['truth_effect']}: {'both found' if c['both_found'] else 'NOT both found'} "
+                  f"(selected {', '.join(c['selected']) or 'none'})"]
+    for c in out.get("delay_cases", []):
+        lines += [f"delay: {'PASS' if c['pass'] else 'FAIL'} ({c['verdict_kind']}, winner {c['winner']})"]
+    rates = [(k, out.get(k)) for k in ("outside_library_ok", "pairs_both_found", "ambiguous_ok")]
+    lines += [", ".join(f"{k} {v:.2f}" for k, v in rates if v is not None)]
     lines.append(f"({out['seconds']:.0f} s)")
     return "\n".join(lines)

@@ -1,33 +1,30 @@
-"""The verdict of a diagnosis in words, and the notes that qualify it."""
+"""The verdict of a diagnosis, from what the fit leaves behind, and the notes that qualify it.
+
+Kinds: ``no_gap`` (no channel significant); ``explained`` (the selected effects leave no
+significant (channel, regime) cell on held-out data, make none newly significant, and every
+parameter is plausible); ``ambiguous`` (explained, but another explanation fits as well within
+its uncertainty: both are named with the condition that would separate them);
+``partly_explained`` (effects were selected but cells remain: which are listed); ``unexplained``
+(no candidate helps).  A verdict never says "explained" while a significant cell remains.
+"""
 from __future__ import annotations
 
 from dataclasses import dataclass
 
-__all__ = ["Verdict", "decide"]
+__all__ = ["Verdict", "decide", "VERDICT_KINDS"]
+
+VERDICT_KINDS = ("no_gap", "explained", "partly_explained", "ambiguous", "unexplained")
 
 
 @dataclass(frozen=True)
 class Verdict:
-    """``text`` (one line), ``explained``, ``winner`` (effect names) and ``notes`` to add."""
+    """``kind`` (one of :data:`VERDICT_KINDS`), ``text`` (one line), ``explained``, ``winner``
+    (effect names) and ``notes`` to add."""
+    kind: str
     text: str
     explained: bool
     winner: list
     notes: tuple
-
-
-def _ambiguity(ranking, top, winner):
-    """Another candidate (not a superset of the winner) that explains the excess almost as well."""
-    rivals = [e for e in ranking[1:] if e["explains"] and not set(winner) <= set(e["effects"])
-              and top["share"] > 0 and e["share"] >= 0.8 * top["share"]]
-    if not rivals:
-        return "", ()
-    names = ", ".join("+".join(e["effects"]) for e in rivals[:2])
-    text = (f"; {names} explains it nearly as well (share {100 * rivals[0]['share']:.0f}%): "
-            f"this log does not clearly tell them apart")
-    note = (f"ambiguous: {names} also explains the held-out excess gap; a log that exercises the "
-            f"conditions where they differ (e.g. the effect's driving variable over a wider range) "
-            f"would separate them")
-    return text, (note,)
 
 
 def _quality_notes(ranking, significant, st):
@@ -42,32 +39,56 @@ def _quality_notes(ranking, significant, st):
                      f"{ranking[0]['gap_region_ms_without']:.3g} of the floor's in the gap region): the candidates' "
                      f"held-out scores cannot tell them apart; a longer log with the gap's conditions repeated "
                      f"would")
+    implaus = [("+".join(e["effects"]), e["implausible_parameters"]) for e in ranking
+               if e.get("implausible_parameters") and e["share"] > 0.01]
+    if significant and implaus:
+        notes.append("implausible fits (parameters outside their plausible range; not explanations): "
+                     + "; ".join(f"{n} ({', '.join(p)})" for n, p in implaus[:4]))
     return notes
 
 
-def decide(ranking, significant, head, st, hold) -> Verdict:
-    """The verdict from the ranking (best first) and the gap's headline."""
-    explained = bool(significant and ranking and ranking[0]["explains"])
-    top = ranking[0] if ranking else None
+def _cells(rem, k=3) -> str:
+    return ", ".join(f"{c['channel']} in {c['regime']} ({c['ratio_to_floor']:.3g} x floor)" for c in rem[:k])
+
+
+def decide(ranking, selection, significant, head, st, hold, rivals=(), separation=None, characterised=()) -> Verdict:
+    """The verdict from the forward ``selection``, its remaining cells, rivals and characterisation."""
     notes = []
+    chosen = list(selection.effects) if selection is not None else []
+    entry = selection.entry if selection is not None else None
     if not significant:
-        text = ("no significant gap: the model matches the log to within the noise level and the "
-                "method's resolution")
-        winner = []
-    elif explained:
-        winner = top["effects"]
-        text = (f"gap explained by {' + '.join(winner)}: {100 * top['excess_explained']:.0f}% of the held-out "
-                f"excess gap (share {100 * top['share']:.0f}% of the RMSE); largest in {head['channel']} during "
-                f"{head['regime']}")
-        amb, amb_notes = _ambiguity(ranking, top, winner)
-        text += amb
-        notes += amb_notes
+        kind, winner = "no_gap", []
+        text = "no significant gap: the model matches the log to within the noise level and the method's resolution"
+    elif chosen and not entry["remaining"]:
+        winner = chosen
+        share = f"{100 * entry['channel_score']:.0f}% of the held-out excess per channel (mean)"
+        text = (f"gap explained by {' + '.join(chosen)}: {share}, nothing significant left on held-out data; "
+                f"largest in {head['channel']} during {head['regime']}")
+        kind = "explained"
+        if rivals:
+            kind = "ambiguous"
+            names = ", ".join("+".join(e["effects"]) for e in rivals[:2])
+            text += f"; {names} explains it as well within the uncertainty: this log does not tell them apart"
+            adv = (separation or {}).get("advice", "")
+            notes.append(f"ambiguous: {' + '.join(chosen)} or {names}" + (f"; {adv}" if adv else ""))
+    elif chosen:
+        kind, winner = "partly_explained", []
+        text = (f"no candidate explains the gap fully: {' + '.join(chosen)} explains part "
+                f"({100 * entry['channel_score']:.0f}% of the held-out excess per channel); left: "
+                f"{_cells(entry['remaining'])}")
     else:
-        winner = []
-        text = (f"no candidate explains the gap (best: {'+'.join(top['effects'])}, "
-                f"{100 * top['excess_explained']:.0f}% of the excess); the gap lies in "
-                f"{', '.join(head['channels'])}, mostly during {head['regime']}")
+        kind, winner = "unexplained", []
+        top = ranking[0] if ranking else None
+        best = f" (best: {'+'.join(top['effects'])}, {top['assessment']})" if top else ""
+        text = (f"no candidate explains the gap{best}; the gap lies in {', '.join(head['channels'])}, mostly "
+                f"during {head['regime']}")
+    if characterised and kind in ("partly_explained", "unexplained"):
+        text += "; characterised: " + "; ".join(c["reading"] for c in characterised[:2])
     notes += _quality_notes(ranking, significant, st)
+    lagged = {"input_delay", "motor_lag"} & (set(chosen) | {n for e in rivals for n in e["effects"]})
+    if significant and lagged:
+        notes.append("a transport delay (input_delay) and a first-order lag (motor_lag) are nearly equivalent "
+                     "below 1/tau (the same phase to first order): only fast duty steps separate them")
     if significant and hold is not None and not hold["held"]:
         text += " [unreliable: the inputs are not held over the log interval; see notes]"
-    return Verdict(text, explained, winner, tuple(notes))
+    return Verdict(kind, text, kind in ("explained", "ambiguous"), winner, tuple(notes))

@@ -317,6 +317,7 @@ class Model:
         dQ = ca.SX.zeros(n)
         dV = ca.SX.zeros(n)
         eff_xdot = []
+        v_batt = veh.battery_voltage          # the battery's terminal voltage (an effect may change it)
         off = 0
         for e in self.effects:
             pe = {q_.name: p[off + j] for j, q_ in enumerate(e.parameters)}
@@ -329,6 +330,8 @@ class Model:
                 dQ += ca.vertcat(t.rotor_torque)
             if t.motor_voltage is not None:
                 dV += ca.vertcat(t.motor_voltage)
+            if t.battery_voltage is not None:
+                v_batt = t.battery_voltage
             if e.states:
                 if t.state_derivative is None:
                     raise ValueError(f"effect '{e.name}' declares states {e.states} but returned no state_derivative")
@@ -381,10 +384,11 @@ class Model:
         power = sum((v_applied[i] * cur[i] for i in range(n)), 0)  # battery-side power [W]
         theta, phi, psi = att.dcm_to_zxy(R)
         onames = ["airspeed", "alpha", "beta", "air_velocity_body", "advance_ratio", "axial_speed",
-                  "thrust", "torque", "current", "power", "aero_coefficients", "euler_zxy", "height"]
+                  "thrust", "torque", "current", "power", "aero_coefficients", "euler_zxy", "height",
+                  "battery_voltage"]
         ovals = [V, alpha, beta, ua, ca.vertcat(*J), ca.vertcat(*v_ax), ca.vertcat(*T),
                  ca.vertcat(*Q), ca.vertcat(*cur), power, ca.vertcat(CL, CD, CY, Cl, Cm, Cn),
-                 ca.vertcat(theta, phi, psi), -pos[2]]
+                 ca.vertcat(theta, phi, psi), -pos[2], v_batt + 0 * V]
         self.output_names = onames
         self.outputs = ca.Function("outputs", args, ovals, argn, onames)
         self._expr = dict(xdot=xdot, R=R, F_body=F_body, M_body=M_body, f_aero=f_aero, m_aero=m_aero,

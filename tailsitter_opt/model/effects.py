@@ -53,6 +53,11 @@ class Parameter:
         Unit of the value.
     description : str
         What it means.
+    plausible : tuple of float, optional
+        ``(low, high)`` inside the bounds: what a real vehicle of the kind shows.  A fitted value
+        outside it is reported as implausible by the diagnosis, not as an explanation.
+    plausible_reason : str
+        Why that range.
     """
     name: str
     value: float
@@ -60,11 +65,29 @@ class Parameter:
     upper: float
     unit: str
     description: str = ""
+    plausible: tuple | None = None
+    plausible_reason: str = ""
 
     def __post_init__(self):
         if not (self.lower <= self.value <= self.upper):
             raise ValueError(f"parameter '{self.name}': value {self.value} outside bounds "
                              f"[{self.lower}, {self.upper}]")
+        if self.plausible is not None:
+            lo, hi = self.plausible
+            if not (self.lower <= lo <= hi <= self.upper):
+                raise ValueError(f"parameter '{self.name}': plausible range {self.plausible} not inside the "
+                                 f"bounds [{self.lower}, {self.upper}]")
+
+    @property
+    def plausible_range(self) -> tuple:
+        """``(low, high)``: the plausible range, or the hard bounds when none is given."""
+        return tuple(self.plausible) if self.plausible is not None else (self.lower, self.upper)
+
+    def is_plausible(self, value: float) -> bool:
+        """Whether ``value`` lies in the plausible range (to a relative 1e-9 of its width)."""
+        lo, hi = self.plausible_range
+        tol = 1e-9 * max(hi - lo, 1e-300)
+        return bool(lo - tol <= value <= hi + tol)
 
 
 @dataclass
@@ -81,6 +104,9 @@ class EffectTerms:
         Extra load torque on each rotor [N m].
     motor_voltage : SX (n,), optional
         Voltage added at each motor's terminals [V].
+    battery_voltage : SX, optional
+        The battery's terminal voltage [V] when the effect changes it (an output of the model,
+        logged by the simulator); default the vehicle file's.
     state_derivative : SX, optional
         Time derivative of the effect's own states.
     """
@@ -88,6 +114,7 @@ class EffectTerms:
     moment_body: Any = None
     rotor_torque: Any = None
     motor_voltage: Any = None
+    battery_voltage: Any = None
     state_derivative: Any = None
 
 

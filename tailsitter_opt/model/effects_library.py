@@ -30,7 +30,7 @@ import casadi as ca
 
 from tailsitter_opt.model.effects import Effect, EffectTerms, HForce, Parameter, hub_wrench
 
-__all__ = ["HForce", "Slipstream", "RotorDrag", "MotorLag", "BatterySag", "CGOffset", "RotorScale",
+__all__ = ["InputDelay", "HForce", "Slipstream", "RotorDrag", "MotorLag", "BatterySag", "CGOffset", "RotorScale",
            "AeroScale", "GroundEffect", "library", "LIBRARY", "neutral_values"]
 
 _EPS_V = 0.05     # [m/s] smoothing of |v| in quadratic drag terms
@@ -159,7 +159,7 @@ class BatterySag(Effect):
         u, sig = ctx.u, ctx.rotor_speed
         Rb, Ra, Kv, Vb = p["internal_resistance"], veh.resistance, veh.back_emf_constant, veh.battery_voltage
         V = (Vb + p["voltage_offset"] + Rb * Kv * ca.dot(u, sig) / Ra) / (1 + Rb * ca.sumsqr(u) / Ra)
-        return EffectTerms(motor_voltage=u * (V - Vb))
+        return EffectTerms(motor_voltage=u * (V - Vb), battery_voltage=V)
 
 
 class CGOffset(Effect):
@@ -173,7 +173,9 @@ class CGOffset(Effect):
     neutral = {"dx": 0.0, "dy": 0.0, "dz": 0.0}
 
     def __init__(self, dx: float = 0.0, dy: float = 0.0, dz: float = 0.0):
-        self.parameters = tuple(Parameter(nm, v, -0.05, 0.05, "m", f"CG offset along body {ax}")
+        self.parameters = tuple(Parameter(nm, v, -0.05, 0.05, "m", f"CG offset along body {ax}",
+                                          plausible=(-0.03, 0.03),
+                                          plausible_reason="a CG 3 cm off the design point shows at balancing")
                                 for nm, v, ax in (("dx", dx, "x"), ("dy", dy, "y"), ("dz", dz, "z")))
 
     def terms(self, ctx, p):
@@ -195,9 +197,11 @@ class RotorScale(Effect):
         ts = [thrust_scale] * n_rotors if isinstance(thrust_scale, (int, float)) else list(thrust_scale)
         qs = [torque_scale] * n_rotors if isinstance(torque_scale, (int, float)) else list(torque_scale)
         self.parameters = tuple(
-            [Parameter(f"thrust_scale_{i + 1}", ts[i], 0.7, 1.3, "-", f"thrust scale of rotor {i + 1}")
+            [Parameter(f"thrust_scale_{i + 1}", ts[i], 0.7, 1.3, "-", f"thrust scale of rotor {i + 1}",
+                       plausible=(0.9, 1.1), plausible_reason=_ROTOR_SPREAD)
              for i in range(n_rotors)]
-            + [Parameter(f"torque_scale_{i + 1}", qs[i], 0.7, 1.3, "-", f"torque scale of rotor {i + 1}")
+            + [Parameter(f"torque_scale_{i + 1}", qs[i], 0.7, 1.3, "-", f"torque scale of rotor {i + 1}",
+                         plausible=(0.9, 1.1), plausible_reason=_ROTOR_SPREAD)
                for i in range(n_rotors)])
         self.neutral = {q.name: 1.0 for q in self.parameters}
 
@@ -225,9 +229,12 @@ class AeroScale(Effect):
 
     def __init__(self, lift_scale: float = 1.0, drag_scale: float = 1.0, pitch_moment_scale: float = 1.0):
         self.parameters = (
-            Parameter("lift_scale", lift_scale, 0.5, 1.5, "-", "scale k_L of C_L"),
-            Parameter("drag_scale", drag_scale, 0.5, 1.5, "-", "scale k_D of C_D"),
-            Parameter("pitch_moment_scale", pitch_moment_scale, 0.0, 2.0, "-", "scale k_m of C_m"),
+            Parameter("lift_scale", lift_scale, 0.5, 1.5, "-", "scale k_L of C_L", plausible=(0.7, 1.3),
+                      plausible_reason=_AERO_SPREAD),
+            Parameter("drag_scale", drag_scale, 0.5, 1.5, "-", "scale k_D of C_D", plausible=(0.6, 1.5),
+                      plausible_reason=_AERO_SPREAD),
+            Parameter("pitch_moment_scale", pitch_moment_scale, 0.0, 2.0, "-", "scale k_m of C_m",
+                      plausible=(0.3, 1.7), plausible_reason=_AERO_SPREAD),
         )
 
     def terms(self, ctx, p):
@@ -270,6 +277,43 @@ class GroundEffect(Effect):
 _NEUTRAL = {"h_force": {"blade_drag_coefficient": 0.0}}
 
 #: the library's candidate classes, by name
+#: why a per-rotor scale beyond 10 % is implausible
+_ROTOR_SPREAD = ("matched motors and propellers differ by a few per cent; beyond 10 % means a damaged propeller "
+                 "or a wrong table, not a scale")
+#: why aerodynamic scales beyond these are implausible
+_AERO_SPREAD = "a tunnel or CFD table of the airframe is rarely off by more than about 30 % (drag: 50 %)"
+
+
+class InputDelay(Effect):
+    """A transport delay ``tau`` between the logged PWM duty and the duty the ESC applies (a
+    sensor, link or ESC delay), as the Pade (1/1) approximant ``(1 - s tau/2) / (1 + s tau/2)``.
+
+    Own states ``z_i`` with ``z_i' = 2 (u_i - z_i) / tau``; the applied duty is ``2 z_i - u_i``
+    (the motor gets ``motor_voltage = 2 (z_i - u_i) V_b``).  Known near-equivalence: below
+    ``1 / tau`` a delay and the first-order lag of :class:`MotorLag` with time constant ``tau``
+    have the same phase to first order, so a log of slow manoeuvres cannot tell them apart; fast
+    duty steps (the all-pass zero) can.  Not in :data:`LIBRARY` (the diagnosis adds it to its
+    default candidates).
+    """
+    name = "input_delay"
+    description = "transport delay of the applied PWM duty (Pade 1/1)"
+
+    def __init__(self, delay: float = 0.03, n_rotors: int = 4):
+        self.parameters = (Parameter("delay", delay, 0.005, 0.2, "s", "duty transport delay tau",
+                                     plausible=(0.005, 0.1),
+                                     plausible_reason="ESC and link delays are a few tens of ms"),)
+        self.states = tuple(f"z_{i + 1}" for i in range(n_rotors))
+
+    def terms(self, ctx, p):
+        z = ctx.states
+        u = ctx.u
+        Vb = ctx.vehicle.battery_voltage
+        return EffectTerms(motor_voltage=2 * (z - u) * Vb, state_derivative=2 * (u - z) / p["delay"])
+
+    def steady_states(self, u, p):
+        return [float(v) for v in u]
+
+
 LIBRARY = {cls.name: cls for cls in (HForce, Slipstream, RotorDrag, MotorLag, BatterySag, CGOffset,
                                      RotorScale, AeroScale, GroundEffect)}
 

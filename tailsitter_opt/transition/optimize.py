@@ -142,8 +142,10 @@ def _method(method, degree, substeps):
     return as_method(method, degree=degree, substeps=substeps)
 
 
-def _hessian(settings, method) -> str:
-    return settings.hessian if settings.hessian is not None else method.hessian_for(settings.N)
+def _hessian(settings, method, spec) -> str:
+    if settings.hessian is not None:
+        return settings.hessian
+    return method.hessian_for(settings.N, state_bounds=spec.pitch_rate_max is not None or spec.alpha_bounds is not None)
 
 
 def _check_work(model, settings, method):
@@ -202,7 +204,7 @@ class _Solution:
 
 
 def _solve_final(model, spec, method, settings, guess: _Guess, warm: bool) -> _Solution:
-    nlp = get_nlp(model, spec, settings.N, method, _hessian(settings, method), settings, warm=warm,
+    nlp = get_nlp(model, spec, settings.N, method, _hessian(settings, method, spec), settings, warm=warm,
                   jit=settings.jit)
     z, st = nlp.solve(nlp.pack(guess.T, guess.X, guess.C, guess.U))
     st["build_s"] = nlp.build_s
@@ -255,7 +257,7 @@ def _assemble(model, spec, method, settings, sol: _Solution, total_s: float) -> 
              "n_constraints": int(sol.nlp.lbg.size), "_quad": X[:, nx:], "_omegadot": xdot[:, lay.omega]}
     J, Jsm = (float(v) for v in sol.nlp.objective_parts(sol.nlp.pack(T, X, sol.C, U)))
     stats["smoothing_term"] = Jsm
-    problem = {**spec.report, "N": N, **method.describe(N), "hessian": _hessian(settings, method)}
+    problem = {**spec.report, "N": N, **method.describe(N), "hessian": _hessian(settings, method, spec)}
     return Trajectory(t=t, x=Xs, u=U, state_names=list(model.state_names), input_names=list(model.input_names),
                       euler_zxy=eul, airspeed=od["airspeed"].ravel(), alpha=od["alpha"].ravel(),
                       power=od["power"].ravel(), thrust=od["thrust"].sum(axis=0).ravel(),
@@ -344,8 +346,9 @@ def optimize_transition(vehicle, start="hover", end=12.0, objective="min-time", 
     initial_guess : Trajectory, optional
         Warm start from a previous result (interpolated to this grid); skips the coarse stage.
     hessian : {"exact", "first-order", "gauss-newton", "limited-memory"}, optional
-        Hessian of the Lagrangian.  Default: the method's (``"exact"`` for collocation,
-        ``"first-order"`` for shooting with ``N >= 40``, else exact).  ``"first-order"``: exact for the objective, end
+        Hessian of the Lagrangian.  Default: the method's (``"exact"`` for collocation;
+        ``"first-order"`` for shooting with ``N >= 40`` and no pitch-rate or alpha bound, else
+        exact).  ``"first-order"``: exact for the objective, end
         conditions and path constraints, and for the interval constraints the Hessian of the
         integrator's first-order term (see :class:`MultipleShooting`; for collocation the same as
         exact); ``"gauss-newton"``: without the interval constraints' second derivatives (slow to

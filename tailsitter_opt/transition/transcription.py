@@ -55,8 +55,8 @@ class Collocation:
     degree: int = 2
     name = "collocation"
 
-    def hessian_for(self, N: int) -> str:
-        """The default Hessian on a grid of ``N`` intervals: exact (it is cheap here)."""
+    def hessian_for(self, N: int, state_bounds: bool = False) -> str:
+        """The default Hessian: exact (it is cheap here)."""
         return "exact"
 
     def __post_init__(self):
@@ -121,10 +121,12 @@ class MultipleShooting:
     Hessian of the integrator's first-order term ``h f(x_k, u_k, T)`` (that of RK4 is
     ``h f'' + O(h^2)`` relative to it).  One Hessian evaluation then costs about a twelfth of the
     exact one, for a few more IPOPT iterations and the same solution (measured, hover to 12 deg,
-    minimum time, N = 100: 16 instead of 14 iterations, 0.86 s instead of 2.7 s of IPOPT CPU time;
-    with a pitch-rate bound and PWM in [0.1, 0.8]: 49 instead of 30 iterations, 2.7 s instead of
-    6.0 s).  On coarser grids the neglected terms are larger (at N = 20 with those bounds IPOPT
-    did not converge in 300 iterations), so below N = 40 the exact Hessian is the default.
+    minimum time, N = 100: 16 instead of 14 iterations, 0.86 s instead of 2.7 s of IPOPT CPU time).
+    Along arcs where a bound on the pitch rate is active it converges much more slowly (pitch rate
+    <= 90 deg/s: 202 instead of 38 iterations, 10.9 s instead of 7.0 s; with PWM in [0.1, 0.8]
+    too: 49 instead of 30, 2.7 s instead of 6.0 s), and on coarser grids the neglected terms are
+    larger (at N = 20 with those bounds it did not converge in 300 iterations); so with a
+    pitch-rate or angle-of-attack bound, and below N = 40, the exact Hessian is the default.
     """
 
     substeps: int | None = None
@@ -132,9 +134,10 @@ class MultipleShooting:
     jacobian: str = "sensitivities"
     name = "shooting"
 
-    def hessian_for(self, N: int) -> str:
-        """The default Hessian on a grid of ``N`` intervals: ``"first-order"`` for ``N >= 40``, else exact."""
-        return "first-order" if N >= 40 else "exact"
+    def hessian_for(self, N: int, state_bounds: bool = False) -> str:
+        """The default Hessian on a grid of ``N`` intervals: ``"first-order"`` for ``N >= 40`` without
+        bounds on a rate or the angle of attack (``state_bounds``), else exact."""
+        return "first-order" if N >= 40 and not state_bounds else "exact"
 
     def __post_init__(self):
         if self.substeps is not None:
