@@ -32,11 +32,12 @@ Counting
     the roll and the differential thrusts come out as zero by symmetry rather than being imposed.
 
 Two solvers on one system
-    *Newton* (CasADi ``rootfinder``, exact Jacobian) on the square system, by continuation:
-    along a curve each point starts from the extrapolation of its solved neighbours; a single
+    *Newton* (exact Jacobian, compiled with the model into one C library, see
+    :mod:`tailsitter_opt.analysis.trim_system`) on the square system, by continuation: along a
+    curve each point starts from the secant extrapolation of its two solved neighbours; a single
     trim walks from hover to the condition.  A root is accepted when it lies strictly inside the
-    bounds below.  *IPOPT* on the same equations as constraints, with the battery power over
-    100 W as objective and the bounds ``|V| <= 60 m/s``, ``|phi| <= 85 deg``, duties in [0, 1]:
+    bounds below (duties at least ``saturation_tol`` inside [0, 1]).  *IPOPT* on the same
+    equations as constraints, with the battery power over 100 W as objective and the bounds ``|V| <= 60 m/s``, ``|phi| <= 85 deg``, duties in [0, 1]:
     it takes the points where Newton fails, where a bound is active (a saturated motor: the
     root lies outside the box, and IPOPT reports the condition infeasible), and every point of
     a vehicle whose system is not square (``n != 4`` rotors), where the objective chooses among
