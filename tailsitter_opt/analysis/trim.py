@@ -37,12 +37,13 @@ Two solvers on one system
     curve each point starts from the secant extrapolation of its two solved neighbours; a single
     trim walks from hover to the condition.  A root is accepted when it lies strictly inside the
     bounds below (duties at least ``saturation_tol`` inside [0, 1]).  *IPOPT* on the same
-    equations as constraints, with the battery power over 100 W as objective and the bounds ``|V| <= 60 m/s``, ``|phi| <= 85 deg``, duties in [0, 1]:
-    it takes the points where Newton fails, where a bound is active (a saturated motor: the
-    root lies outside the box, and IPOPT reports the condition infeasible), and every point of
-    a vehicle whose system is not square (``n != 4`` rotors), where the objective chooses among
-    the solutions.  For a square system with an isolated root inside the bounds the two give
-    the same point (tested to 1e-9); ``TrimPoint.solver`` says which one produced a point.
+    equations as constraints, with the battery power over 100 W as objective and the bounds
+    ``|V| <= 60 m/s``, ``|phi| <= 85 deg``, duties in [0, 1]: it takes the points where Newton
+    fails, where a bound is active (a saturated motor: the root lies outside the box, and IPOPT
+    reports the condition infeasible), and every point of a vehicle whose system is not square
+    (``n != 4`` rotors), where the objective chooses among the solutions.  For a square system
+    with an isolated root inside the bounds the two give the same point (tested to 1e-9);
+    ``TrimPoint.solver`` says which one produced a point.
 
 Infeasibility
     A point is flagged ``feasible=False`` with its ``reason`` when IPOPT does not converge (its
