@@ -69,7 +69,6 @@ _LIN_CACHE = BoundedCache(8)
 _TURN_F_CACHE = BoundedCache(8)
 _SUBSETS = ("full", "longitudinal", "lateral")
 _EXTRA_OUTPUTS = ("airspeed", "alpha", "beta")
-_TURNS = True
 
 
 @dataclass(frozen=True)
@@ -326,9 +325,6 @@ def _check_point(model, tp):
     if tp.state.size != model.nx:
         raise ValueError(f"trim_point has {tp.state.size} states, the model {model.nx}: "
                          "was it solved on another model?")
-    if tp.turn_rate_dps != 0 and not _TURNS:
-        raise ValueError("trim_point: linearisation about a steady turn (turn_rate_dps != 0) is not supported "
-                         "(a turn is not an equilibrium of the earth-frame state)")
     if tp.turn_rate_dps != 0 and np.any(np.asarray(tp.wind_ned) != 0):
         raise ValueError("trim_point: a steady turn in wind is not steady in the turning frame; "
                          "linearise turns in still air (wind_ned = 0)")
