@@ -158,3 +158,14 @@ def test_unexplained_disagreement_is_warned_not_refused(tmp_path, good):
     c = _edit(c, p_d=c["p_d"] + 0.5 * np.sin(2.0 * t))
     with pytest.warns(UserWarning, match="'p_d'.*no usual mistake"):
         read_log(write(tmp_path, t, c))
+
+
+def test_writer_keeps_what_the_reader_refuses(tmp_path, good):
+    """The reader's checks are the reader's: a flight logged at 1 Hz is written (a valid file), and
+    reading it says why it is not a usable flight log."""
+    from tailsitter_opt.io.flightlog import write_log
+    t, c = good
+    s = slice(0, None, 100)
+    p = write_log(tmp_path / "slow.csv", t[s], {k: v[s] for k, v in c.items()})
+    with pytest.raises(ValueError, match="median step of 1 s"):
+        read_log(p)

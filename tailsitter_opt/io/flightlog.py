@@ -409,7 +409,7 @@ def _find_gaps(t, dt, gap_factor, source):
     return gaps
 
 
-def validate(t, columns, source="flight log", gap_factor=5.0, unavailable=(), kinematics=False, rotor_limit=None):
+def validate(t, columns, source="flight log", gap_factor=5.0, unavailable=(), reader=False, rotor_limit=None):
     """Check a log's columns; returns the list of time gaps.
 
     Parameters
@@ -424,9 +424,11 @@ def validate(t, columns, source="flight log", gap_factor=5.0, unavailable=(), ki
         A step longer than this many median steps is a gap.
     unavailable : sequence of str
         Rotor-speed columns the log does not measure (excused from the required ones).
-    kinematics : bool
-        Also check that attitude and rates, position and velocity are one motion
-        (:func:`tailsitter_opt.io.kinematics.check_kinematics`; the readers do, writers need not).
+    reader : bool
+        Also the readers' checks of units and conventions: the sample interval (2 Hz .. 100 kHz),
+        the rotor speeds' range, and that attitude and rates, position and velocity are one motion
+        (:func:`tailsitter_opt.io.kinematics.check_kinematics`).  Writers need not (a simulation
+        logged at 1 Hz is a valid file, if not a diagnosable one).
     rotor_limit : float, optional
         Largest plausible rotor speed [rad/s] (the motor model's, when the vehicle is known);
         default 5000 rad/s.
@@ -449,12 +451,12 @@ def validate(t, columns, source="flight log", gap_factor=5.0, unavailable=(), ki
         raise ValueError(f"{source}: column 't' needs at least two samples")
     _check_shapes_and_finite(t, columns, source)
     dt = _check_time(t, source)
-    _check_interval(t, dt, source)
     _check_angles_and_rates(columns, source)
     _check_quaternion(columns, source)
     _check_duties(columns, rotor_count(columns), source)
-    _check_rotor_speeds(columns, rotor_count(columns), source, rotor_limit)
-    if kinematics:
+    if reader:
+        _check_interval(t, dt, source)
+        _check_rotor_speeds(columns, rotor_count(columns), source, rotor_limit)
         check_kinematics(t, columns, source)
     return _find_gaps(t, dt, gap_factor, source)
 
@@ -592,7 +594,7 @@ def read_log(path, vehicle=None) -> FlightLog:
     cols = read_csv_columns(path, "flight log", required=lambda names: _missing(names, unavailable))
     check_sidecar(meta, list(cols), str(path.with_suffix(".json")))
     t = cols.pop("t")
-    gaps = validate(t, cols, source=str(path), unavailable=tuple(unavailable), kinematics=True,
+    gaps = validate(t, cols, source=str(path), unavailable=tuple(unavailable), reader=True,
                     rotor_limit=None if vehicle is None else motor_speed_limit(vehicle))
     return FlightLog(t, cols, meta, gaps, str(path))
 

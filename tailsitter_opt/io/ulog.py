@@ -736,7 +736,7 @@ def import_ulog(path, rate: float | None = None, frame: str = "multicopter", mot
     cols = _resample(signals, g)
     unavailable = [c for s in signals if s.status == "unavailable" for c in s.columns]
     limit = None if vehicle is None else motor_speed_limit(vehicle)
-    gaps = validate(g.t, cols, source=str(path), unavailable=unavailable, kinematics=True, rotor_limit=limit)
+    gaps = validate(g.t, cols, source=str(path), unavailable=unavailable, reader=True, rotor_limit=limit)
     report = ImportReport(str(path), tuple(SignalReport.of(s) for s in signals), g.rate,
                           (float(g.t[0]), float(g.t[-1])), len(mmap), mmap, opts.frame,
                           _notes(op, af_note, signals, mmap_note), af.to_dict())
