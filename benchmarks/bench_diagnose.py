@@ -4,11 +4,13 @@ the TU Delft wind-tunnel run.
 Prints one JSON object.  Targets (issue 10): the flight log through the whole pipeline
 (candidates, forward selection, characterisation, ambiguity) under 20 s on the project machine;
 the bench run (read the 254 500-sample .mat, steady-state windows, fits, selection) under 10 s.
-Baselines measured in the same run: one pass of the nominal model over the log (the unit of work
-the fits repeat), the 0.1 pipeline (single candidates only: no selection, characterisation or
-ambiguity), and the time to fly the log.
+Wall and CPU (process) time are both given, with the load average: on the shared 2-core machine
+the wall time depends on the others' load.  Baselines measured in the same run: one pass of the
+nominal model over the log (the unit of work the fits repeat), the 0.1 pipeline (single
+candidates only: no selection, characterisation or ambiguity), and the time to fly the log.
 """
 import json
+import os
 import time
 import warnings
 from pathlib import Path
@@ -49,13 +51,13 @@ def bench_run():
     from tailsitter_opt.diagnosis.bench import diagnose_bench
     from tailsitter_opt.io.bench_log import read_bench_log
     veh = tso.load_vehicle(ROOT / "data" / "vehicles" / "tudelft_wt_8in.toml")
-    t0 = time.perf_counter()
+    t0, c0 = time.perf_counter(), time.process_time()
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")
         log = read_bench_log(TUD / "wt.mat")
         out = diagnose_bench(log, veh)
-    s = time.perf_counter() - t0
-    return {"bench_s": s, "target_s": 10.0, "meets_target": s < 10.0, "samples": len(log),
+    s, cpu = time.perf_counter() - t0, time.process_time() - c0
+    return {"bench_s": s, "bench_cpu_s": cpu, "target_s": 10.0, "meets_target": s < 10.0, "samples": len(log),
             "points": out["steady"]["n_points"], "verdict_kind": out["verdict_kind"],
             "heldout_current": out["heldout"]["current"]}
 
@@ -71,16 +73,19 @@ def main():
     t1 = time.perf_counter()
     f(X, log.inputs().T, log.wind().T, np.zeros((0, len(log))))
     pass_s = time.perf_counter() - t1
-    t2 = time.perf_counter()
+    t2, c2 = time.perf_counter(), time.process_time()
     res = diagnose(log, veh)
-    diag_s = time.perf_counter() - t2
-    t3 = time.perf_counter()
+    diag_s, diag_cpu = time.perf_counter() - t2, time.process_time() - c2
+    t3, c3 = time.perf_counter(), time.process_time()
     old = diagnose(log, veh, pairs=False, characterise=False, ambiguity=False, max_effects=1)
-    old_s = time.perf_counter() - t3
+    old_s, old_cpu = time.perf_counter() - t3, time.process_time() - c3
     print(json.dumps({"benchmark": "diagnose", "samples": len(log), "rate_hz": 1 / log.dt,
-                      "candidates": len(res.ranking), "diagnose_s": diag_s, "target_s": 20.0,
+                      "load_average": os.getloadavg()[0], "cpu_count": os.cpu_count(),
+                      "candidates": len(res.ranking), "diagnose_s": diag_s, "diagnose_cpu_s": diag_cpu,
+                      "target_s": 20.0,
                       "meets_target": diag_s < 20.0, "verdict_kind": res.verdict_kind, "winner": res.winner,
-                      "baseline_singles_only_s": old_s, "baseline_verdict_kind": old.verdict_kind,
+                      "baseline_singles_only_s": old_s, "baseline_singles_only_cpu_s": old_cpu,
+                      "baseline_verdict_kind": old.verdict_kind,
                       "baseline_model_pass_s": pass_s, "diagnose_over_model_pass": diag_s / pass_s,
                       "simulate_log_s": sim_s, "timing": res.timing, "bench": bench_run()}))
 

@@ -50,6 +50,7 @@ class Fit:
     correlation: np.ndarray | None = None
     p_corrected: np.ndarray | None = None
     bias: np.ndarray | None = None
+    noise_draws: np.ndarray | None = None   # (draws, M, channels): residual change under fresh state noise
 
 
 class _Objective:
@@ -105,21 +106,26 @@ def _sandwich(Jt, rt, K, span):
 def _simex_bias(data, ev, model, p, Jt, s, st, noise):
     """Errors-in-variables bias: SIMEX with one extra noise level.  A fresh noise draw doubles the
     noise variance; the Gauss-Newton step it causes is the bias increment b, and the linear
-    extrapolation to zero noise is p - b (Cook & Stefanski 1994)."""
+    extrapolation to zero noise is p - b (Cook & Stefanski 1994).  Also returns the draws' change
+    of the residual (the fitted model's own noise floor: an effect driven by noisy states, such as
+    a drag on the measured velocity, adds noise the nominal model's floor does not have)."""
     b = np.zeros_like(p)
     if noise is None or not p.size:
-        return b
+        return b, None
     sx, rng = noise
     tr = data.train
-    steps = []
+    steps, draws = [], []
+    r_clean = residual_channels(data, model, ev.G(p)[0])
     for _ in range(st.n_noise_draws):
         Xn = data.noisy_states(sx, rng)
         dn = DataView(data, Xn)
         Gn, _ = ev.G(p, X=Xn)
-        rn = (residual_channels(dn, model, Gn)[tr] / s).ravel()
+        rfull = residual_channels(dn, model, Gn)
+        draws.append(rfull - r_clean)
+        rn = (rfull[tr] / s).ravel()
         Jf = Jt.reshape(-1, p.size)
         steps.append(-np.linalg.lstsq(Jf, rn, rcond=None)[0])
-    return np.mean(steps, axis=0)
+    return np.mean(steps, axis=0), np.stack(draws)
 
 
 def fit_effects(effects, vehicle, data, s, st, x0=None, noise=None) -> Fit:
@@ -165,7 +171,7 @@ def fit_effects(effects, vehicle, data, s, st, x0=None, noise=None) -> Fit:
     cov, rank_def = _sandwich(Jt, rt, data.K, span)
     sd = np.sqrt(np.clip(np.diag(cov), 0, None))
     corr = cov / np.outer(sd, sd) if sd.size and np.all(sd > 0) else None
-    b = _simex_bias(data, ev, model, p, Jt, s, st, noise)
+    b, draws = _simex_bias(data, ev, model, p, Jt, s, st, noise)
     pc = np.clip(p - b, lo, hi)
     sd = np.sqrt(sd ** 2 + b ** 2)
     half = 1.96 * sd
@@ -175,7 +181,7 @@ def fit_effects(effects, vehicle, data, s, st, x0=None, noise=None) -> Fit:
     ms_te = float(np.mean((r[data.test] / s) ** 2))
     return Fit([e.name for e in effects], list(effects), model, ev, p, sd, pc - half, pc + half, ident, atb,
                f"{sol.status}: {sol.message}", int(sol.nfev), r, ms_tr, ms_te, math.sqrt(ms_te),
-               time.perf_counter() - t0, corr, pc, b)
+               time.perf_counter() - t0, corr, pc, b, draws)
 
 
 def region_ms(r, s, region):
@@ -235,7 +241,7 @@ def ranking_entry(fit: Fit, base_ms_test, base_r, data, s, st, region, significa
     implausible = [q["name"] for q in params if not q["plausible"]]
     extra = {}
     if scorer is not None:
-        rem = scorer.remaining(fit.r)
+        rem = scorer.remaining(fit.r, fit.noise_draws)
         new = scorer.newly_significant(rem)
         extra = {"remaining": rem, "newly_significant": new, "worsened_channels": scorer.worsened(fit.r),
                  "channel_excess": scorer.channel_excess(fit.r), "channel_score": scorer.channel_score(fit.r)}

@@ -49,15 +49,20 @@ class Scorer:
                 out.append((nm, rows))
         return out
 
-    def _cell_stats(self, r):
-        """{(subset, channel index): (ratio F, significant)} of residual ``r`` on the held-out cells."""
+    def _cell_stats(self, r, D=None):
+        """{(subset, channel index): (ratio F, significant)} of residual ``r`` on the held-out cells,
+        against the floor of the model that produced ``r``: its own noise draws ``D`` (and the
+        method's resolution) when given, else the nominal model's."""
         fl, st = self.fl, self.st
+        D = fl.D if D is None else D
+        s = np.sqrt(np.mean(D ** 2, axis=(0, 1)) + fl.s_res ** 2)
+        s = np.where(s > 0, s, 1e-12)
         out = {}
         for nm, rows in self._cells(r):
             if nm == "all":
-                F, _, sig = gap_stats(r, fl.s, fl.neff, rows, st)
+                F, _, sig = gap_stats(r, s, fl.neff, rows, st)
             else:
-                F, _, sig = gap_stats(r, fl.s, fl.neff, rows, st, fl.D, fl.Rr)
+                F, _, sig = gap_stats(r, s, fl.neff, rows, st, D, fl.Rr)
             for j in range(F.size):
                 out[(nm, j)] = (float(F[j]), bool(sig[j]))
         return out
@@ -70,7 +75,7 @@ class Scorer:
             object.__setattr__(self, "_before_cache", cache)
         return cache
 
-    def remaining(self, r) -> list:
+    def remaining(self, r, D=None) -> list:
         """Significant (channel, regime) cells of residual ``r`` on the held-out rows, largest first.
 
         A cell counts when it is significant (the gap test) and the fit left more than
@@ -80,7 +85,7 @@ class Scorer:
         bias, for one, is not white and leaves a few per cent through any rate-dependent term)."""
         before = self._before
         out = []
-        for (nm, j), (F, sig) in self._cell_stats(r).items():
+        for (nm, j), (F, sig) in self._cell_stats(r, D).items():
             F0, sig0 = before[(nm, j)]
             stays = self.sig_before[j] and F - 1 > self.st.remaining_fraction * (F0 - 1)
             made = not sig0 and not self.sig_before[j] and F - F0 > max(self.st.min_excess, 0.25 * F0)
