@@ -75,7 +75,8 @@ def test_quaternion_kinematics_is_R_hat_omega():
     q = random_quats(1)[0]
     w = RNG.normal(size=3)
     h = 1e-6
-    dR = (att.quat_to_dcm(q + h * att.quat_derivative(q, w)) - att.quat_to_dcm(q - h * att.quat_derivative(q, w))) / (2 * h)
+    qd = att.quat_derivative(q, w)
+    dR = (att.quat_to_dcm(q + h * qd) - att.quat_to_dcm(q - h * qd)) / (2 * h)
     assert np.abs(dR - att.quat_to_dcm(q) @ att.hat(w)).max() < 1e-8
 
 
