@@ -6,8 +6,6 @@ import ast
 import re
 from pathlib import Path
 
-import pytest
-
 PKG = Path(__file__).resolve().parents[1] / "tailsitter_opt"
 
 #: lowest first; a module may import its own layer or lower ones
@@ -90,7 +88,6 @@ def test_no_matplotlib_use_in_library_code():
 _SLICE = re.compile(r"\b[xX][A-Za-z0-9_]*\[(?:[^\]]*,\s*)?\d+\s*:\s*\d*\s*(?:\+[^\]]*)?\]")
 
 
-@pytest.mark.xfail(reason="literal state slices are being replaced area by area", strict=False)
 def test_no_literal_state_slices_outside_the_layout():
     bad = []
     for f in PKG.rglob("*.py"):

@@ -434,8 +434,9 @@ class Model:
             else:
                 raise ValueError(f"method must be 'rk4' or 'euler', got {method!r}")
         if normalize_quaternion:
-            qn = xk[6:10] / ca.norm_2(xk[6:10])
-            xk = ca.vertcat(xk[0:6], qn, xk[10:])
+            sq = self.layout.quaternion
+            qn = xk[sq] / ca.norm_2(xk[sq])
+            xk = ca.vertcat(xk[:sq.start], qn, xk[sq.stop:])
         F = ca.Function("step", [x, u, w, p], [xk], ["x", "u", "w", "p"], ["x_next"])
         cache[key] = F
         return F
