@@ -368,7 +368,11 @@ def test_diagnosis_without_rotor_speeds_finds_the_effect_from_the_body_channels(
         d = tso.diagnose(str(p), veh, ["cg_offset", "rotor_scale", "battery_sag"], rollouts=False)
     ch = d.gap["channels"]
     assert [c for c in ch if not ch[c]["available"]] == ["Q_1", "Q_2", "Q_3", "Q_4"]
-    assert d.significant and d.explained and d.winner == ["cg_offset"], d.summary()
+    # found from the body channels; with estimated (not measured) rotor speeds the diagnosis may
+    # leave a part of M_x / F_x in hover unexplained (issue 10: "explained" only with nothing left)
+    assert d.significant and d.ranking[0]["effects"] == ["cg_offset"], d.summary()
+    assert [e["effect"] for e in d.explained_by if not e["characterised"]][:1] == ["cg_offset"], d.summary()
+    assert d.verdict_kind in ("explained", "partly_explained") and "rotor_scale" not in d.winner
     assert set(d.gap["significant_channels"]) <= {"F_x", "F_y", "F_z", "M_x", "M_y", "M_z"}
     assert any("rotor speeds not measured" in n for n in d.notes)
     assert d.gap["log_import"]["signals"][4]["status"] == "unavailable"

@@ -103,7 +103,7 @@ def _sandwich(Jt, rt, K, span):
     return Ainv @ Om @ Ainv, rank_def
 
 
-def _simex_bias(data, ev, model, p, Jt, s, st, noise):
+def _simex_bias(data, ev, model, p, Jt, s, st, noise, r_clean):
     """Errors-in-variables bias: SIMEX with one extra noise level.  A fresh noise draw doubles the
     noise variance; the Gauss-Newton step it causes is the bias increment b, and the linear
     extrapolation to zero noise is p - b (Cook & Stefanski 1994).  Also returns the draws' change
@@ -115,7 +115,6 @@ def _simex_bias(data, ev, model, p, Jt, s, st, noise):
     sx, rng = noise
     tr = data.train
     steps, draws = [], []
-    r_clean = residual_channels(data, model, ev.G(p)[0])
     for _ in range(st.n_noise_draws):
         Xn = data.noisy_states(sx, rng)
         dn = DataView(data, Xn)
@@ -171,7 +170,7 @@ def fit_effects(effects, vehicle, data, s, st, x0=None, noise=None) -> Fit:
     cov, rank_def = _sandwich(Jt, rt, data.K, span)
     sd = np.sqrt(np.clip(np.diag(cov), 0, None))
     corr = cov / np.outer(sd, sd) if sd.size and np.all(sd > 0) else None
-    b, draws = _simex_bias(data, ev, model, p, Jt, s, st, noise)
+    b, draws = _simex_bias(data, ev, model, p, Jt, s, st, noise, r)
     pc = np.clip(p - b, lo, hi)
     sd = np.sqrt(sd ** 2 + b ** 2)
     half = 1.96 * sd
