@@ -177,7 +177,10 @@ def _ipopt_options(extra):
 
 def _key_parts(model, mode):
     # this file's text stands for the code that generates the functions
-    return (_CODE_VERSION, Path(__file__).read_bytes(), mode, model.f.serialize(), model.outputs.serialize(),
+    # the model's content key (vehicle, tables, effects, source, versions) when it has one: the
+    # serialized text of a Function differs between a fresh build and one loaded from the cache
+    ident = model.cache_key or (model.f.serialize(), model.outputs.serialize())
+    return (_CODE_VERSION, Path(__file__).read_bytes(), mode, ident,
             model.output_names, model.vehicle.mass, model.vehicle.rotor_inertia,
             np.asarray(model.vehicle.inertia).tolist())
 
