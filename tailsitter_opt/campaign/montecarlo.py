@@ -42,7 +42,6 @@ from __future__ import annotations
 
 import csv
 import math
-import sys
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -51,6 +50,7 @@ import numpy as np
 
 import tailsitter_opt.model.attitude as att
 from tailsitter_opt._backend import BoundedCache, to_jsonable
+from tailsitter_opt.campaign.engine import run_tasks
 from tailsitter_opt.campaign.perturbations import Perturbations, parse_perturb, run_rng
 from tailsitter_opt.campaign.scenarios import CAMPAIGN_SCENARIOS, campaign_scenario
 
@@ -582,45 +582,10 @@ def _batches(runs, batch):
 
 
 def _execute(spec, batches, workers, scheduler, progress):
-    bar = None
-    if progress:
-        from tqdm import tqdm
-        bar = tqdm(total=sum(len(b) for b in batches), desc=f"montecarlo {spec.scenario}", unit="run",
-                   file=sys.stderr)
-    rows = []
-    try:
-        if scheduler is None and workers == 1:
-            for b in batches:
-                rows += run_batch(spec, b, threads=2)
-                if bar is not None:
-                    bar.update(len(b))
-            return rows, "in-process"
-        from dask.distributed import Client, LocalCluster, as_completed
-        cluster = None
-        if scheduler is None:
-            cluster = LocalCluster(n_workers=workers, threads_per_worker=1, processes=True,
-                                   dashboard_address=None, silence_logs=40)
-            client = Client(cluster)
-            name = "LocalCluster"
-        else:
-            client = Client(scheduler)
-            name = str(scheduler)
-        try:
-            shared = client.scatter(spec, broadcast=True)      # shipped once to every worker
-            futs = [client.submit(run_batch, shared, b, 1, pure=False) for b in batches]
-            for f in as_completed(futs):
-                part = f.result()
-                rows += part
-                if bar is not None:
-                    bar.update(len(part))
-        finally:
-            client.close()
-            if cluster is not None:
-                cluster.close()
-        return rows, name
-    finally:
-        if bar is not None:
-            bar.close()
+    parts, name = run_tasks(run_batch, spec, batches, workers=workers, scheduler=scheduler, progress=progress,
+                            desc=f"montecarlo {spec.scenario}", unit="run", weight=len,
+                            local_kw={"threads": 2}, worker_kw={"threads": 1})
+    return [row for part in parts for row in part], name
 
 
 def montecarlo(vehicle=None, scenario: str = "transition", *, runs: int = 100, turbulence: str = "moderate",

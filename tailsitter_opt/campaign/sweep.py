@@ -27,7 +27,6 @@ from __future__ import annotations
 import csv
 import itertools
 import math
-import sys
 import time
 from dataclasses import dataclass
 from pathlib import Path
@@ -36,6 +35,7 @@ import numpy as np
 import tomllib
 
 from tailsitter_opt._backend import to_jsonable
+from tailsitter_opt.campaign.engine import run_tasks
 
 __all__ = ["sweep", "SweepResult", "vehicle_with", "JOBS"]
 
@@ -267,36 +267,11 @@ def sweep(vehicle=None, parameters: dict | None = None, *, job: str = "trim_curv
                        wall_s=time.perf_counter() - wall0, scheduler=sched, workers=int(workers))
 
 
+def _grid_task(shared, changes):
+    veh, job, job_kw = shared
+    return run_point(veh, job, changes, job_kw)
+
+
 def _run(veh, job, points, job_kw, workers, scheduler, progress):
-    bar = None
-    if progress:
-        from tqdm import tqdm
-        bar = tqdm(total=len(points), desc=f"sweep {job}", unit="point", file=sys.stderr)
-    try:
-        if scheduler is None and workers == 1:
-            rows = []
-            for pt in points:
-                rows.append(run_point(veh, job, pt, job_kw))
-                if bar is not None:
-                    bar.update(1)
-            return rows, "in-process"
-        from dask.distributed import Client, LocalCluster, as_completed
-        cluster = None
-        if scheduler is None:
-            cluster = LocalCluster(n_workers=workers, threads_per_worker=1, processes=True, dashboard_address=None,
-                                   silence_logs=40)
-        client = Client(cluster if cluster is not None else scheduler)
-        try:
-            futs = [client.submit(run_point, veh, job, pt, job_kw, pure=False) for pt in points]
-            for _f in as_completed(futs):
-                if bar is not None:
-                    bar.update(1)
-            rows = [f.result() for f in futs]
-        finally:
-            client.close()
-            if cluster is not None:
-                cluster.close()
-        return rows, "LocalCluster" if cluster is not None else str(scheduler)
-    finally:
-        if bar is not None:
-            bar.close()
+    return run_tasks(_grid_task, (veh, job, job_kw), points, workers=workers, scheduler=scheduler,
+                     progress=progress, desc=f"sweep {job}", unit="point")
