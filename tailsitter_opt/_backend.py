@@ -16,7 +16,7 @@ from types import SimpleNamespace
 import casadi as ca
 import numpy as np
 
-__all__ = ["is_casadi", "ops", "to_jsonable", "BoundedCache"]
+__all__ = ["is_casadi", "ops", "to_jsonable", "BoundedCache", "ReportView"]
 
 _CA_TYPES = (ca.SX, ca.MX, ca.DM)
 
@@ -118,3 +118,21 @@ class BoundedCache:
     def clear(self) -> None:
         """Drop every entry."""
         self._d.clear()
+
+
+class ReportView:
+    """Mixin of results that hold a JSON report in a field ``report`` (a dict).
+
+    ``to_dict()`` is the report in strict JSON types; ``result[key]`` and ``key in result`` read it
+    (the 0.1 dict interface of the bench diagnosis and the validation study).
+    """
+
+    def to_dict(self) -> dict:
+        """The report in strict JSON types."""
+        return to_jsonable(self.report)
+
+    def __getitem__(self, key):
+        return self.report[key]
+
+    def __contains__(self, key):
+        return key in self.report

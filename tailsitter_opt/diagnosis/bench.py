@@ -39,7 +39,7 @@ import casadi as ca
 import numpy as np
 from scipy.optimize import least_squares
 
-from tailsitter_opt._backend import to_jsonable
+from tailsitter_opt._backend import ReportView
 from tailsitter_opt.diagnosis.bench_data import BenchPoints, BenchSettings, bench_split, prepare_bench
 from tailsitter_opt.io.bench_log import BenchLog
 from tailsitter_opt.model.dynamics import Model
@@ -107,22 +107,12 @@ def bench_prediction(vehicle, prop, V, sig, volt, p: dict, current_kind: str):
 
 
 @dataclass(frozen=True)
-class BenchDiagnosis:
+class BenchDiagnosis(ReportView):
     """What :func:`diagnose_bench` found.  ``to_dict()`` is the JSON report (``verdict``,
     ``verdict_kind``, ``significant``, ``channels``, ``current_kind``, ``gap``, ``heldout``,
     ``ranking``, ``explained_by``, ``split``, ``steady``, ...); ``result[key]`` reads the same
     fields (the 0.1 dict interface)."""
     report: dict
-
-    def to_dict(self) -> dict:
-        """The JSON report (strict JSON types)."""
-        return to_jsonable(self.report)
-
-    def __getitem__(self, key):
-        return self.report[key]
-
-    def __contains__(self, key):
-        return key in self.report
 
     @property
     def verdict(self) -> str:

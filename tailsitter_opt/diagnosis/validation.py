@@ -40,7 +40,7 @@ from dataclasses import dataclass
 import casadi as ca
 import numpy as np
 
-from tailsitter_opt._backend import to_jsonable
+from tailsitter_opt._backend import ReportView
 from tailsitter_opt.io.flightlog import FlightLog
 from tailsitter_opt.model.effects import Effect, EffectTerms, Parameter
 
@@ -306,21 +306,11 @@ def run_case(name, vehicle=None, seed=1, candidates=None, settings=None):
 
 
 @dataclass(frozen=True)
-class ValidationResult:
+class ValidationResult(ReportView):
     """The result of :func:`run_selftest`.  ``to_dict()`` is the JSON result (``top1_accuracy``,
     ``median_heldout_gap_shrink``, ``confusion``, ``cases``, ``no_effect``, ``outside_library``,
     ...); ``result[key]`` reads the same fields (the 0.1 dict interface)."""
     report: dict
-
-    def to_dict(self) -> dict:
-        """The JSON result (strict JSON types)."""
-        return to_jsonable(self.report)
-
-    def __getitem__(self, key):
-        return self.report[key]
-
-    def __contains__(self, key):
-        return key in self.report
 
     @property
     def cases(self) -> list:
