@@ -66,6 +66,19 @@ def test_forced_multicopter_log_is_diagnosed_without_numerical_error(veh):
     assert d.significant and d.gap["log_import"]["signals"][0]["topic"] == "vehicle_local_position"
 
 
+@needs_real
+def test_forced_multicopter_log_against_the_whole_library_names_the_fits_that_fail(veh):
+    """With every library candidate, some fits are not finite on a log of another airframe: the
+    diagnosis names them and answers with the others instead of stopping with a numerical error."""
+    imp = import_ulog(REAL / "sample_px4_events.ulg", airframe="tailsitter", vehicle=veh)
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always")
+        d = tso.diagnose(imp.log, veh, rollouts=False)
+    failed = [str(w.message) for w in caught if "its fit failed" in str(w.message)]
+    assert failed and all(m.startswith("candidate ") for m in failed)
+    assert d.significant and d.verdict_kind != "explained"
+
+
 # ---------------------------------------------------------------------------- malformed files
 def _valid(tmp_path, n=300):
     """A small valid test ULog (tail-sitter, ESC and motor topics at 100 Hz)."""

@@ -2,6 +2,7 @@
 region, then the forward selection of several at once (:mod:`tailsitter_opt.diagnosis.selection`)."""
 from __future__ import annotations
 
+import warnings
 from dataclasses import dataclass
 
 import numpy as np
@@ -32,7 +33,12 @@ def rank_candidates(cands, vehicle, data, r0, fl, gapf, st, scorer, progress=Fal
         from tqdm import tqdm
         it = tqdm(cands, desc="candidates", file=sys.stderr)
     for c in it:
-        fits[(c.name,)] = fit_effects([c], vehicle, data, s, st, noise=(fl.sx, np.random.default_rng(st.seed + 1)))
+        try:
+            fits[(c.name,)] = fit_effects([c], vehicle, data, s, st,
+                                          noise=(fl.sx, np.random.default_rng(st.seed + 1)))
+        except ValueError as e:  # e.g. a model evaluation that is not finite on this log
+            warnings.warn(f"candidate {c.name}: its fit failed on this log ({e}); left out of the ranking",
+                          stacklevel=2)
     singles = sorted(fits.values(), key=lambda f: region_ms(f.r, s, region))
 
     def entry(f):
@@ -40,7 +46,7 @@ def rank_candidates(cands, vehicle, data, r0, fl, gapf, st, scorer, progress=Fal
 
     ranking = [entry(f) for f in singles]
     sel = Selection([], None, None, [])
-    if significant:
+    if significant and singles:
         by_name = {e["effects"][0]: e for e in ranking}
         fit_by_name = {f.names[0]: f for f in singles}
         sel = forward_select(fit_by_name, by_name, vehicle, data, fl, st if st.pairs else st.replace(max_effects=1),
