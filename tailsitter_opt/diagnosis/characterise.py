@@ -34,113 +34,31 @@ candidate (jointly with any selected effects), with intervals and a held-out sco
 """
 from __future__ import annotations
 
-import casadi as ca
 import numpy as np
 
 from tailsitter_opt.diagnosis.channels import channels_for
 from tailsitter_opt.diagnosis.equation_error import Evaluator, residual_jacobian
 from tailsitter_opt.model.dynamics import Model
-from tailsitter_opt.model.effects import Effect, EffectTerms, Parameter
+from tailsitter_opt.model.effects_residual import DICTIONARY, ResidualTerms, terms_for
 
 __all__ = ["DICTIONARY", "ResidualTerms", "terms_for", "characterise_channel"]
+# DICTIONARY, ResidualTerms and terms_for live in tailsitter_opt.model.effects_residual (a vehicle file
+# can carry a characterised residual); they are re-exported here.
 
-#: term -> (regressor unit, reading); see the module docstring
-DICTIONARY = {
-    "const": ("1", "a constant bias"),
-    "qbar": ("Pa", "an aerodynamic coefficient bias"),
-    "qbar_alpha": ("Pa rad", "an angle-of-attack slope error"),
-    "qbar_beta": ("Pa rad", "a sideslip derivative error"),
-    "V_omega_x": ("m rad/s^2", "roll damping"), "V_omega_y": ("m rad/s^2", "pitch damping"),
-    "V_omega_z": ("m rad/s^2", "yaw damping"),
-    "omega_x": ("rad/s", "roll-rate damping"), "omega_y": ("rad/s", "pitch-rate damping"),
-    "omega_z": ("rad/s", "yaw-rate damping"),
-    "sigma2_sum": ("rad^2/s^2", "a term proportional to the rotors' thrust"),
-    "sigma2": ("rad^2/s^2", "a torque coefficient error of the rotor"),
-    "vax_sigma": ("m rad/s^2", "an inflow (advance-ratio) dependence of the rotor"),
-}
-_AIRFRAME_TERMS = ("const", "qbar", "qbar_alpha", "qbar_beta", "V_omega_x", "V_omega_y", "V_omega_z",
-                   "omega_x", "omega_y", "omega_z", "sigma2_sum")
-_ROTOR_TERMS = ("const", "sigma2", "vax_sigma")
-
-
-def terms_for(channel: str) -> tuple:
-    """The dictionary terms tried on ``channel``."""
-    return _ROTOR_TERMS if channel.startswith("Q_") else _AIRFRAME_TERMS
-
-
-def _regressor(term, ctx, rotor):
-    V = ctx.airspeed
-    if term == "const":
-        return 1
-    if term == "qbar":
-        return ctx.dynamic_pressure
-    if term == "qbar_alpha":
-        return ctx.dynamic_pressure * ctx.alpha
-    if term == "qbar_beta":
-        return ctx.dynamic_pressure * ctx.beta
-    if term.startswith("V_omega_"):
-        return V * ctx.omega["xyz".index(term[-1])]
-    if term.startswith("omega_"):
-        return ctx.omega["xyz".index(term[-1])]
-    if term == "sigma2_sum":
-        return ca.sumsqr(ctx.rotor_speed)
-    if term == "sigma2":
-        return ctx.rotor_speed[rotor] ** 2
-    if term == "vax_sigma":
-        return ctx.rotor_axial_speed[rotor] * ctx.rotor_speed[rotor]
-    raise ValueError(f"unknown dictionary term {term!r}; known: {list(DICTIONARY)}")
-
-
-class ResidualTerms(Effect):
-    """A characterised residual: ``channel`` gets ``sum_k c_k phi_k`` added (force [N] or moment
-    [N m] about body axes, or the load torque of rotor ``i`` [N m]), with the dictionary
-    regressors ``phi_k`` of :data:`DICTIONARY`.  Add it to a :class:`~tailsitter_opt.Model` and fly it
-    like any effect.
-
-    Parameters
-    ----------
-    channel : str
-        ``F_x .. M_z`` or ``Q_i``.
-    terms : sequence of str
-        Dictionary terms.
-    values : sequence of float, optional
-        Coefficients (default 0), in the channel's unit over the regressor's.
-    bounds : sequence of float, optional
-        Symmetric bound ``|c_k| <= bounds[k]`` of each coefficient.
-    """
-    description = "a characterised residual (dictionary terms)"
-
-    def __init__(self, channel: str, terms, values=None, bounds=None):
-        self.channel = channel
-        self.terms_ = tuple(terms)
-        self.name = f"residual_{channel}"
-        vals = [0.0] * len(self.terms_) if values is None else [float(v) for v in values]
-        bnd = [1e6] * len(self.terms_) if bounds is None else [float(b) for b in bounds]
-        unit = "N" if channel.startswith("F_") else "N m"
-        self.parameters = tuple(Parameter(t, v, -b, b, f"{unit} / {DICTIONARY[t][0]}", DICTIONARY[t][1])
-                                for t, v, b in zip(self.terms_, vals, bnd))
-
-    def terms(self, ctx, p):
-        rotor = int(self.channel[2:]) - 1 if self.channel.startswith("Q_") else None
-        expr = 0
-        for t in self.terms_:
-            expr = expr + p[t] * _regressor(t, ctx, rotor)
-        z3 = [0, 0, 0]
-        if self.channel.startswith("F_"):
-            z3["xyz".index(self.channel[-1])] = expr
-            return EffectTerms(force_body=ca.vertcat(*z3))
-        if self.channel.startswith("M_"):
-            z3["xyz".index(self.channel[-1])] = expr
-            return EffectTerms(moment_body=ca.vertcat(*z3))
-        n = ctx.vehicle.n_rotors
-        q = [0] * n
-        q[rotor] = expr
-        return EffectTerms(rotor_torque=ca.vertcat(*q))
+def residual_name(vehicle, channel) -> str:
+    """``residual_<channel>``, or with a suffix ``_2``, ``_3``, ... when the vehicle file already
+    carries an effect of that name (a characterised residual from an earlier diagnosis)."""
+    taken = {e.name for e in getattr(vehicle, "effects", ())}
+    name, k = f"residual_{channel}", 1
+    while name in taken:
+        k += 1
+        name = f"residual_{channel}_{k}"
+    return name
 
 
 def _design(vehicle, data, channel, terms):
     """Regressors of ``terms`` in ``channel`` units (M, n_terms): minus the residual's Jacobian."""
-    eff = ResidualTerms(channel, terms)
+    eff = ResidualTerms(channel, terms, name=residual_name(vehicle, channel))
     model = Model(vehicle, effects=[eff])
     ev = Evaluator(model, data)
     _, J = ev.GJ(np.zeros(len(terms)))
@@ -208,7 +126,7 @@ def characterise_channel(channel, y, vehicle, data, fl, st, base=None):
         return None
     names = [terms[k] for k in chosen]
     bounds = [max(20 * abs(c), 1e-9) for c in coef]
-    return ResidualTerms(channel, names, coef, bounds), path
+    return ResidualTerms(channel, names, coef, bounds, name=residual_name(vehicle, channel)), path
 
 
 def reading(channel: str, term: str, value: float, vehicle) -> str:
@@ -276,7 +194,8 @@ def characterise_remaining(selection, remaining, r0, vehicle, data, fl, st, make
                         noise=(fl.sx, np.random.default_rng(st.seed + 3)))
         e = make_entry(f)
         pars = [q for q in e["parameters"] if q["name"].startswith(eff.name + ".")]
-        fitted = ResidualTerms(ch, eff.terms_, [q["value"] for q in pars], [q.upper for q in eff.parameters])
+        fitted = ResidualTerms(ch, eff.terms_, [q["value"] for q in pars], [q.upper for q in eff.parameters],
+                               name=eff.name)
         terms = [{"term": q["name"].split(".", 1)[1], "coefficient": q["value"], "ci95": q["ci95"], "unit": q["unit"],
                   "reading": reading(ch, q["name"].split(".", 1)[1], q["value"], vehicle)} for q in pars]
         entries.append({"channel": ch, "effect": eff.name, "characterised": True, "terms": terms,

@@ -16,7 +16,7 @@ import numpy as np
 
 import tailsitter_opt.model.attitude as att
 from tailsitter_opt.diagnosis.data import DataView, derivative_rows
-from tailsitter_opt.diagnosis.equation_error import residual_channels
+from tailsitter_opt.diagnosis.equation_error import residual_channels, steady_effect_states
 from tailsitter_opt.model.dynamics import Model
 
 __all__ = ["Floors", "state_noise", "noise_floor", "resolution_floor", "gap_stats", "compute_floors"]
@@ -124,12 +124,15 @@ def resolution_floor(data, model: Model) -> np.ndarray:
         idx = starts[:, None] + np.arange(Ls)[None, :]           # (S, Ls)
         x0 = np.zeros((model.nx, S))
         x0[:nb] = data.X[starts].T
+        for i, k in enumerate(starts):       # effects the vehicle carries: their own states start steady
+            x0[nb:, i] = steady_effect_states(model, data.U[k], model.p0)[nb:]
         Us = data.U[idx[:, :-1]].reshape(-1, model.nu).T
         Ws = data.W[idx[:, :-1]].reshape(-1, 3).T
         Xr = np.asarray(roll(x0, Us, Ws, np.zeros((model.np, S * (Ls - 1)))))
         Xs = np.concatenate([x0[:nb].T[:, None, :], Xr[:nb].reshape(nb, S, Ls - 1).transpose(1, 2, 0)], axis=1)
-        Xa = np.zeros((model.nx, S * Ls))
-        Xa[:nb] = Xs.reshape(S * Ls, nb).T
+        nx = model.nx
+        Xa = np.concatenate([x0.T[:, None, :], Xr.reshape(nx, S, Ls - 1).transpose(1, 2, 0)], axis=1)
+        Xa = Xa.reshape(S * Ls, nx).T            # base states and any effect states along the copy
         G = np.asarray(g.map(S * Ls)(Xa, data.Ubar[idx].reshape(-1, model.nu).T, data.W[idx].reshape(-1, 3).T,
                                      np.zeros((model.np, S * Ls)))).T.reshape(S, Ls, -1)
         # windows of the centres inside each segment: (S, Ls - 2K, channel, 2K + 1)

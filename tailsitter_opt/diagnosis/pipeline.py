@@ -175,13 +175,32 @@ def _candidates(candidates, vehicle) -> list:
     return cands
 
 
+def _without_carried(cands, vehicle) -> tuple:
+    """The candidates less those the vehicle file already carries (``[[effect]]``: part of the
+    nominal model, at the file's values), and a note per candidate left out."""
+    carried = {e.name: e for e in vehicle.effects}
+    keep = [c for c in cands if c.name not in carried]
+    notes = []
+    for c in cands:
+        if c.name in carried:
+            e = carried[c.name]
+            vals = ", ".join(f"{k} = {v:.4g}" for k, v in e.values.items())
+            notes.append(f"{c.name}: the vehicle file carries it ([[effect]] {e.index}: {vals}), so it is part of "
+                         f"the nominal model and not tried again as a candidate (to re-fit it, remove its "
+                         f"[[effect]] table)")
+    if cands and not keep:
+        raise ValueError(f"every candidate ({', '.join(c.name for c in cands)}) is an effect the vehicle file "
+                         f"already carries; name others with --candidates")
+    return keep, notes
+
+
 def _prepare(log, vehicle, candidates, st) -> _Prepared:
     vehicle = as_vehicle(vehicle)
     log = as_log(log, vehicle)
-    cands = _candidates(candidates, vehicle)
+    cands, carried_notes = _without_carried(_candidates(candidates, vehicle), vehicle)
     base = Model(vehicle)
     data = LogData(log, base, st)
-    notes = [] if data.rotor_estimate is None else [data.rotor_estimate.note]
+    notes = ([] if data.rotor_estimate is None else [data.rotor_estimate.note]) + carried_notes
     hold = input_hold(log, data.dt)
     if hold is not None and not hold["held"]:
         warnings.warn(hold["message"], UserWarning, stacklevel=3)

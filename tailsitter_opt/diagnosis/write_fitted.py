@@ -1,22 +1,33 @@
-"""Write a diagnosis' answer back: the vehicle file with the fitted parameters and their sources.
+"""Write a diagnosis' answer back: the vehicle file with the fitted effects and parameters and
+their sources, so that ``trim``, ``simulate`` and a second ``diagnose`` use the corrected model.
 
-Fitted parameters that are vehicle-file fields are written into them, with the source
-``"fitted by diagnose on LOG: value [95 % CI]"``:
+Every value written carries the source ``"fitted by diagnose on LOG: value [95 % CI] unit"``.
 
-* bench: ``motor_resistance.dR`` -> ``motor.resistance`` (+ dR), ``back_emf.k_E`` ->
-  ``motor.back_emf_constant`` (x k_E);
-* flight: ``cg_offset.d*`` -> every rotor position (- d: positions are measured from the CG;
-  the aerodynamic lever arm has no field and is listed),
-  ``battery_sag.voltage_offset`` -> ``battery.voltage`` (+ offset).
+Flight (:func:`write_fitted_flight`): every effect of the final selection (``explained_by``:
+library effects and characterised residuals) becomes an ``[[effect]]`` table
+(:mod:`tailsitter_opt.model.effects_file`), except where a vehicle-file field is its home:
 
-Everything else the diagnosis found (effects with no vehicle-file field, characterised residual
-terms, ESC efficiency, ...) is listed in the file's header comment with its value and interval,
-so a reader sees what the corrected model still lacks.  Relative table paths are written
-absolute, so the file works from any folder.  An existing file is replaced only with ``force``.
+* ``cg_offset.d*`` -> every rotor position (- d: positions are measured from the CG); the
+  aerodynamic lever arm about the new CG has no field and is listed in the header;
+* ``battery_sag.voltage_offset`` -> ``battery.voltage`` (+ offset); the internal resistance is
+  written as a ``battery_sag`` effect with a zero offset (the same model).
+
+Bench (:func:`write_fitted_bench`): ``motor_resistance.dR`` -> ``motor.resistance`` (+ dR),
+``back_emf.k_E`` -> ``motor.back_emf_constant`` (x k_E); ``thrust_scale.k_T`` /
+``torque_scale.k_Q`` -> a ``rotor_scale`` effect (every rotor); ``bearing_friction.Q_f`` -> a
+constant load torque on every rotor (``residual`` effects on ``Q_i``).  The tunnel speed factor
+(the tunnel's calibration, not the vehicle's) and the ESC losses (the flight model has no supply
+current) have no home and are listed in the header.
+
+A fit that is not identifiable or not plausible is written nowhere: the header lists it with the
+reason, so a reader sees what the corrected model still lacks.  Relative table paths are written
+absolute, so the file works from any folder.  The written file is loaded once before it is
+written (it must load); an existing file is replaced only with ``force``.
 """
 from __future__ import annotations
 
 import copy
+import dataclasses
 import math
 from pathlib import Path
 
@@ -29,13 +40,16 @@ except ModuleNotFoundError:  # pragma: no cover - Python < 3.11
 
 
 def _val(v) -> str:
-    if isinstance(v, bool):
+    import numpy as np
+    if isinstance(v, (bool, np.bool_)):
         return "true" if v else "false"
-    if isinstance(v, (int, float)):
-        return repr(float(v)) if isinstance(v, float) and not math.isfinite(v) else repr(v)
+    if isinstance(v, (int, np.integer)):
+        return repr(int(v))
+    if isinstance(v, (float, np.floating)):
+        return repr(float(v))           # shortest exact repr: reads back to the same float (inf, nan too)
     if isinstance(v, str):
-        return '"' + v.replace("\\", "\\\\").replace('"', '\\"') + '"'
-    if isinstance(v, (list, tuple)):
+        return '"' + v.replace("\\", "\\\\").replace('"', '\\"').replace("\n", "\\n") + '"'
+    if isinstance(v, (list, tuple, np.ndarray)):
         return "[" + ", ".join(_val(x) for x in v) + "]"
     if isinstance(v, dict):
         return "{ " + ", ".join(f"{k} = {_val(x)}" for k, x in v.items()) + " }"
@@ -43,18 +57,23 @@ def _val(v) -> str:
 
 
 def dump_vehicle_toml(doc: dict, header=()) -> str:
-    """A vehicle document (as parsed from TOML) back as TOML text, with ``header`` comment lines."""
+    """A vehicle document (as parsed from TOML) back as TOML text, with ``header`` comment lines.
+
+    Tables are written as ``[section]``, arrays of tables (``rotor``, ``effect``) as
+    ``[[section]]`` after them; :func:`~tailsitter_opt.model.vehicle.load_vehicle` reads it back."""
     lines = [f"# {h}" for h in header] + ([""] if header else [])
+    arrays = [k for k, v in doc.items() if isinstance(v, list)]
     for sec, body in doc.items():
-        if sec == "rotor":
+        if sec in arrays:
             continue
         lines.append(f"[{sec}]")
         lines += [f"{k} = {_val(v)}" for k, v in body.items()]
         lines.append("")
-    for r in doc.get("rotor", []):
-        lines.append("[[rotor]]")
-        lines += [f"{k} = {_val(v)}" for k, v in r.items()]
-        lines.append("")
+    for sec in arrays:
+        for r in doc[sec]:
+            lines.append(f"[[{sec}]]")
+            lines += [f"{k} = {_val(v)}" for k, v in r.items()]
+            lines.append("")
     return "\n".join(lines)
 
 
@@ -75,16 +94,86 @@ def _ci(q) -> str:
     return f"{q['value']:.6g} [{q['ci95'][0]:.6g}, {q['ci95'][1]:.6g}] {q['unit']}"
 
 
+def _why_not(q) -> str | None:
+    """Why a fitted parameter row is not to be written (None: it is)."""
+    if not q.get("identifiable", True):
+        return f"{q['name']} not identifiable" + (f" ({q['not_identifiable_reason']})"
+                                                 if q.get("not_identifiable_reason") else "")
+    if not q.get("plausible", True):
+        lo, hi = q.get("plausible_range", (math.nan, math.nan))
+        return f"{q['name']} = {q['value']:.4g} {q['unit']} implausible (plausible {lo:g}..{hi:g})"
+    if not math.isfinite(q["value"]):
+        return f"{q['name']} not finite"
+    return None
+
+
 def _finish(doc, src_path, out, header, force):
     from tailsitter_opt.model.vehicle import vehicle_from_dict
     out = Path(out)
     if out.exists() and not force:
         raise FileExistsError(f"{out} exists; pass force=True (CLI: --force) to overwrite")
+    if not doc.get("effect"):
+        doc.pop("effect", None)
     vehicle_from_dict(copy.deepcopy(doc), path=str(out))          # the written file must load
     doc.setdefault("meta", {})
-    doc["meta"]["description"] = (doc["meta"].get("description", "") + " (fitted)").strip()
+    desc = doc["meta"].get("description", "")
+    doc["meta"]["description"] = desc if desc.endswith("(fitted)") else (desc + " (fitted)").strip()
     out.write_text(dump_vehicle_toml(doc, [f"Written by tailsitter-opt diagnose from {src_path}."] + header))
     return out
+
+
+def _add_effect(doc, effect, values: dict, sources: dict, header: list) -> bool:
+    """Append ``effect`` with ``values`` (parameter -> value) as an ``[[effect]]`` table."""
+    from tailsitter_opt.model.effects_file import effect_entry
+    pars = []
+    for q in effect.parameters:
+        v = float(values.get(q.name, q.value))
+        if not q.lower <= v <= q.upper:
+            header.append(f"not written: {effect.name}.{q.name} = {v:.6g} {q.unit} lies outside its hard bounds "
+                          f"[{q.lower:g}, {q.upper:g}]")
+            return False
+        pars.append(dataclasses.replace(q, value=v))
+    eff = copy.copy(effect)
+    eff.parameters = tuple(pars)
+    try:
+        entry = effect_entry(eff, sources)
+    except ValueError as e:
+        header.append(f"not written: {e}")
+        return False
+    names = [x.get("name", x["kind"] if x["kind"] != "residual" else f"residual_{x['channel']}")
+             for x in doc.get("effect", [])]
+    if effect.name in names:
+        header.append(f"not written: {effect.name}: the vehicle file already carries an effect of that name")
+        return False
+    doc.setdefault("effect", []).append(entry)
+    return True
+
+
+# ----------------------------------------------------------------------------- bench
+def _bench_rows(entry):
+    return {q["name"].split(".", 1)[1]: q for q in entry.get("parameters", [])}
+
+
+def _bench_effects(doc, rows, n_rotors, tag, header):
+    """k_T, k_Q -> rotor_scale; Q_f -> constant load torques (residual on every Q_i)."""
+    from tailsitter_opt.model.effects_file import make_effect
+    from tailsitter_opt.model.effects_residual import ResidualTerms
+    scale = {k: rows[k] for k in ("k_T", "k_Q") if k in rows}
+    if scale:
+        eff = make_effect("rotor_scale", n_rotors)
+        vals, srcs = {}, {}
+        for k, q in scale.items():
+            pre = "thrust_scale_" if k == "k_T" else "torque_scale_"
+            for i in range(n_rotors):
+                vals[f"{pre}{i + 1}"] = q["value"]
+                srcs[f"{pre}{i + 1}"] = tag(q) + " (every rotor)"
+        _add_effect(doc, eff, vals, srcs, header)
+    if "Q_f" in rows:
+        q = rows["Q_f"]
+        for i in range(n_rotors):
+            eff = ResidualTerms(f"Q_{i + 1}", ["const"], [0.0], [0.05], name=f"bearing_friction_{i + 1}")
+            _add_effect(doc, eff, {"const": q["value"]}, {"const": tag(q) + " (constant load torque, every rotor)"},
+                        header)
 
 
 def write_fitted_bench(result, vehicle_path, out, log_name: str, force: bool = False) -> Path:
@@ -92,48 +181,120 @@ def write_fitted_bench(result, vehicle_path, out, log_name: str, force: bool = F
     doc, src = _load_doc(vehicle_path)
     entry = (result["selection"] or {}).get("entry") or {}
     header = []
-    for q in entry.get("parameters", []):
-        tag = f"fitted by diagnose on {log_name}: {_ci(q)}"
-        if q["name"] == "motor_resistance.dR":
-            f = doc["motor"]["resistance"]
-            f["value"] = float(f["value"]) + q["value"]
-            f["source"] = tag + f" (+ the previous {f['value'] - q['value']:.6g} ohm)"
-        elif q["name"] == "back_emf.k_E":
-            f = doc["motor"]["back_emf_constant"]
-            f["value"] = float(f["value"]) * q["value"]
-            f["source"] = tag + " (scale of the previous value)"
+
+    def tag(q):
+        return f"fitted by diagnose on {log_name} (bench run): {_ci(q)}"
+
+    rows = {}
+    for k, q in _bench_rows(entry).items():
+        why = _why_not(q)
+        if why:
+            header.append(f"not written: {why}")
         else:
-            header.append(f"also fitted (no vehicle-file field): {q['name']} = {tag}")
+            rows[k] = q
+    if "dR" in rows:
+        q, f = rows.pop("dR"), doc["motor"]["resistance"]
+        prev = float(f["value"])
+        f["value"], f["source"] = prev + q["value"], tag(q) + f" (+ the previous {prev:.6g} ohm)"
+    if "k_E" in rows:
+        q, f = rows.pop("k_E"), doc["motor"]["back_emf_constant"]
+        f["value"], f["source"] = float(f["value"]) * q["value"], tag(q) + " (scale of the previous value)"
+    for k, why in (("k_V", "the tunnel's speed calibration, not a property of the vehicle"),
+                   ("eta", "ESC efficiency: the flight model has no supply-current output, it changes no dynamics"),
+                   ("P_0", "ESC quiescent power: the flight model has no supply-current output")):
+        if k in rows:
+            q = rows.pop(k)
+            header.append(f"also fitted, no home in the vehicle file ({why}): {q['name']} = {tag(q)}")
+    _bench_effects(doc, rows, len(doc.get("rotor", [])), tag, header)
     if not entry:
         header.append(f"diagnose on {log_name} selected no effect ({result['verdict_kind']}): file unchanged")
     return _finish(doc, src, out, header, force)
 
 
+# ----------------------------------------------------------------------------- flight
+def _cg_offset(doc, rows, tag, header):
+    header.append("cg_offset: the rotor positions are moved; the aerodynamic forces' lever arm about the new CG "
+                  "has no vehicle-file field")
+    for q in rows:
+        nm = q["name"].split(".", 1)[1]
+        why = _why_not(q)
+        if why:
+            header.append(f"not written: {why} (the rotor positions keep their {nm[1]} coordinate)")
+            continue
+        k = "xyz".index(nm[1])
+        for r in doc.get("rotor", []):
+            r["position"]["value"][k] = float(r["position"]["value"][k]) - q["value"]
+            r["position"]["source"] = f"{r['position']['source']}; CG moved: {q['name']} {tag(q)}"
+
+
+def _selected(doc, result, tag, header):
+    """The selected library effects: their rows -> fields or ``[[effect]]`` tables."""
+    sel = result.open_world.get("selection")
+    entry = result.selected_entries()[0]
+    joint = [e.name for e in sel.fit.effects]
+    rows = {e.name: [q for q in entry["parameters"] if q["name"].split(".", 1)[0] == e.name] for e in sel.fit.effects}
+    written = []
+    for eff in sel.fit.effects:
+        rs = rows[eff.name]
+        jt = f" (jointly with {', '.join(n for n in joint if n != eff.name)})" if len(joint) > 1 else ""
+        if eff.name == "cg_offset":
+            _cg_offset(doc, rs, lambda q, jt=jt: tag(q) + jt, header)
+            written.append(eff.name)
+            continue
+        why = [w for w in (_why_not(q) for q in rs) if w]
+        if why:
+            header.append(f"not written: {eff.name}: {'; '.join(why)}")
+            continue
+        vals = {q["name"].split(".", 1)[1]: q["value"] for q in rs}
+        srcs = {q["name"].split(".", 1)[1]: tag(q) + jt for q in rs}
+        if eff.name == "battery_sag" and "voltage_offset" in vals:
+            f = doc["battery"]["voltage"]
+            off = vals["voltage_offset"]
+            f["value"], f["source"] = float(f["value"]) + off, srcs["voltage_offset"] + " (offset added)"
+            vals["voltage_offset"] = 0.0
+            srcs["voltage_offset"] = "zero: the fitted offset is in battery.voltage"
+        if _add_effect(doc, eff, vals, srcs, header):
+            written.append(eff.name)
+    return written
+
+
+def _characterised(doc, result, tag, header):
+    written = []
+    effects = {e.name: e for e in result.characterised_effects}
+    for c in result.open_world.get("characterised", ()):
+        if not c.get("terms") or c.get("effect") not in effects:
+            continue
+        eff = effects[c["effect"]]
+        rows = [q for q in c["entry"]["parameters"] if q["name"].split(".", 1)[0] == eff.name]
+        why = [w for w in (_why_not(q) for q in rows) if w]
+        if why:
+            header.append(f"not written: characterised {c['channel']} ({c['reading']}): {'; '.join(why)}")
+            continue
+        with_ = c.get("with_effects") or []
+        jt = f" (jointly with {', '.join(with_)})" if with_ else ""
+        vals = {q["name"].split(".", 1)[1]: q["value"] for q in rows}
+        srcs = {q["name"].split(".", 1)[1]: tag(q) + jt + "; " + t["reading"]
+                for q, t in zip(rows, c["terms"])}
+        if _add_effect(doc, eff, vals, srcs, header):
+            written.append(eff.name)
+    return written
+
+
 def write_fitted_flight(result, vehicle_path, out, log_name: str, force: bool = False) -> Path:
-    """Write the vehicle of a flight diagnosis with the fitted effects it can hold (see the module docstring)."""
+    """Write the vehicle of a flight diagnosis with the fitted effects (see the module docstring)."""
     doc, src = _load_doc(vehicle_path)
     header = []
-    for e in result.selected_entries():
-        for q in e["parameters"]:
-            eff, nm = q["name"].split(".", 1)
-            tag = f"fitted by diagnose on {log_name}: {_ci(q)}"
-            if eff == "cg_offset" and nm in ("dx", "dy", "dz"):
-                if not any("aerodynamic lever arm" in h for h in header):
-                    header.append("cg_offset: the rotor positions are moved; the aerodynamic forces' lever arm about "
-                                  "the new CG has no vehicle-file field (add CGOffset to Model for it)")
-                k = "xyz".index(nm[1])
-                for r in doc.get("rotor", []):
-                    r["position"]["value"][k] = float(r["position"]["value"][k]) - q["value"]
-                    r["position"]["source"] = f"{r['position']['source']}; CG moved: {q['name']} {tag}"
-            elif eff == "battery_sag" and nm == "voltage_offset":
-                f = doc["battery"]["voltage"]
-                f["value"] = float(f["value"]) + q["value"]
-                f["source"] = tag + " (offset added)"
-            else:
-                header.append(f"also found (no vehicle-file field; add the effect to Model): {q['name']} = {tag}")
-    for c in result.characterised:
-        header.append(f"characterised residual (add tailsitter_opt.diagnosis.characterise.ResidualTerms): "
-                      f"{c['channel']}: {c['reading']}")
-    if not header and not result.selected_entries():
-        header.append(f"diagnose on {log_name}: {result.verdict_kind}; file unchanged")
+
+    def tag(q):
+        return f"fitted by diagnose on {log_name}: {_ci(q)}"
+
+    written = _selected(doc, result, tag, header) if result.selected_entries() else []
+    written += _characterised(doc, result, tag, header)
+    for a in result.alternatives:
+        header.append(f"ambiguous: {'+'.join(a['effects'])} fits this log as well; "
+                      f"{a.get('advice') or 'a manoeuvre that separates them would tell'}")
+    if written:
+        header.insert(0, f"diagnose on {log_name}: {result.verdict_kind}; written: {', '.join(written)}")
+    else:
+        header.append(f"diagnose on {log_name}: {result.verdict_kind}; no fitted effect written, file unchanged")
     return _finish(doc, src, out, header, force)

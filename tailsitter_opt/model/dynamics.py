@@ -96,10 +96,11 @@ def _model_key(model) -> str | None:
 
     from tailsitter_opt._cache import function_key
     veh = model.vehicle
-    content = {f.name: getattr(veh, f.name) for f in dataclasses.fields(veh) if f.name not in ("path", "sources")}
+    content = {f.name: getattr(veh, f.name) for f in dataclasses.fields(veh)
+               if f.name not in ("path", "sources", "effects")}          # the effects are in model.effects
     effects = []
     for e in model.effects:
-        cls = type(e)
+        cls = type(getattr(e, "effect", e))        # a carried effect: the class it wraps
         src = ""
         if not cls.__module__.startswith("tailsitter_opt."):
             try:
@@ -148,8 +149,11 @@ class Model:
     vehicle : Vehicle
         Parameters (see :func:`tailsitter_opt.load_vehicle`).
     effects : sequence of Effect
-        Extra physics through the extension point (:mod:`tailsitter_opt.effects`).  Default: none,
-        i.e. the paper's model.
+        Extra physics through the extension point (:mod:`tailsitter_opt.effects`), their
+        parameters in ``p``.  The model also includes the effects the vehicle file carries
+        (:attr:`Vehicle.effects`, ``[[effect]]`` tables), first, with their parameters fixed at the
+        file's values (constants, not in ``p``).  Default: none besides those, i.e. for a vehicle
+        file without ``[[effect]]`` the paper's model.
     electrical : {"quasi-static", "dynamic"}
         Motor electrical model (see module docstring).
 
@@ -173,6 +177,14 @@ class Model:
         names = [e.name for e in effects]
         if len(set(names)) != len(names):
             raise ValueError(f"effect names must be unique, got {names}")
+        carried = tuple(getattr(vehicle, "effects", ()))
+        twice = [e.name for e in effects if e.name in {c.name for c in carried}]
+        if twice:
+            raise ValueError(f"effect '{twice[0]}' is given twice: the vehicle file carries it ([[effect]] "
+                             f"{next(c.index for c in carried if c.name == twice[0])}) and effects= adds it again; "
+                             f"drop one")
+        #: the effects the vehicle file carries (parameters fixed), then those passed as ``effects``
+        effects = carried + effects
         self.vehicle = vehicle
         self.effects = effects
         self.electrical = electrical

@@ -5,6 +5,11 @@ paper's tail-sitter); ``load_vehicle(path)`` reads a user's file.  Every paramet
 ``name = { value = ..., unit = "...", source = "..." }`` and the unit must be the one the schema
 expects, so that degrees cannot slip in where radians belong.  A wrong file raises
 ``ValueError`` naming the field and the reason.
+
+Besides the sections of :data:`SCHEMA` and the ``[[rotor]]`` tables, a file may carry effects in
+``[[effect]]`` tables (a library effect or a characterised residual, with its parameter values and
+their sources; schema in :mod:`tailsitter_opt.model.effects_file`).  They load as
+:attr:`Vehicle.effects` and :class:`~tailsitter_opt.Model` includes them.
 """
 from __future__ import annotations
 
@@ -144,6 +149,9 @@ class Vehicle:
         Wing span [m].
     rotors : tuple of Rotor
         Position, tilt and spin of each rotor (their number is the vehicle's rotor count).
+    effects : tuple of CarriedEffect
+        Effects the file carries (``[[effect]]`` tables, :mod:`tailsitter_opt.model.effects_file`),
+        their parameters fixed at the file's values; :class:`~tailsitter_opt.Model` includes them.
     sources : dict
         Source of each parameter, as the file gives it.
     path : str or None
@@ -170,6 +178,7 @@ class Vehicle:
     mean_chord: float           # cbar [m]
     span: float                 # b [m]
     rotors: tuple[Rotor, ...]
+    effects: tuple = ()
     sources: dict = field(default_factory=dict, compare=False, repr=False)
     path: str | None = field(default=None, compare=False)
 
@@ -188,6 +197,27 @@ class Vehicle:
         v = dataclasses.replace(self, **changes)
         _validate_numbers(v)
         return v
+
+    def with_effects(self, effects, sources=None) -> Vehicle:
+        """A copy that also carries ``effects`` (each at its parameters' current values).
+
+        Parameters
+        ----------
+        effects : sequence of Effect
+            Library effects or characterised residuals (kinds a vehicle file can hold).
+        sources : dict, optional
+            Effect name -> {parameter name -> source}.
+
+        Returns
+        -------
+        Vehicle
+        """
+        from tailsitter_opt.model.effects_file import CarriedEffect, effect_entry
+        new = []
+        for e in effects:
+            effect_entry(e)                     # a kind a file can hold, else ValueError
+            new.append(CarriedEffect(e, (sources or {}).get(e.name), index=len(self.effects) + len(new)))
+        return self.replace(effects=tuple(self.effects) + tuple(new))
 
 
 def default_vehicle_path() -> Path:
@@ -285,6 +315,23 @@ def _validate_numbers(v: Vehicle):
     I = np.asarray(v.inertia, dtype=float)
     if I.shape != (3, 3) or not np.all(np.isfinite(I)) or np.linalg.eigvalsh(0.5 * (I + I.T)).min() <= 0:
         raise _err("inertia", "must be a finite 3x3 symmetric positive definite matrix")
+    _check_effects(v.effects)
+
+
+def _check_effects(effects) -> None:
+    if not isinstance(effects, tuple):
+        raise _err("effect", f"must be a tuple of CarriedEffect, got {type(effects).__name__}")
+    if not effects:
+        return
+    from tailsitter_opt.model.effects_file import CarriedEffect
+    names = []
+    for i, e in enumerate(effects):
+        if not isinstance(e, CarriedEffect):
+            raise _err(f"effect[{i}]", f"must be a CarriedEffect (tailsitter_opt.model.effects_file), "
+                                       f"got {type(e).__name__}")
+        if e.name in names:
+            raise _err(f"effect[{i}]", f"a second effect named '{e.name}'; an effect can be carried once")
+        names.append(e.name)
 
 
 _FIELD_MAP = {  # (section, key) -> Vehicle attribute
@@ -408,7 +455,7 @@ def vehicle_from_dict(doc: dict, path: str | None = None) -> Vehicle:
     """
     if not isinstance(doc, dict):
         raise _err("(file)", "must be a TOML document")
-    allowed = set(SCHEMA) | {"meta", "rotor"}
+    allowed = set(SCHEMA) | {"meta", "rotor", "effect"}
     unknown = set(doc) - allowed
     if unknown:
         raise _err(sorted(unknown)[0], f"unknown section; allowed: {sorted(allowed)}")
@@ -417,8 +464,12 @@ def vehicle_from_dict(doc: dict, path: str | None = None) -> Vehicle:
     sources = {}
     kw = _parse_sections(doc, base, sources)
     rotors = _parse_rotors(doc.get("rotor"), sources)
+    effects = ()
+    if "effect" in doc:
+        from tailsitter_opt.model.effects_file import parse_effects
+        effects = parse_effects(doc["effect"], len(rotors), sources)
     v = Vehicle(name=meta.get("name", "unnamed"), description=meta.get("description", ""),
-                rotors=rotors, sources=sources, path=path, **kw)
+                rotors=rotors, effects=effects, sources=sources, path=path, **kw)
     _validate_numbers(v)
     return v
 
@@ -441,8 +492,9 @@ def load_vehicle(path: str | Path | None = None) -> Vehicle:
         If ``path`` does not exist.
     ValueError
         If a field is missing, unknown, of the wrong type or unit, non-finite, or physically
-        impossible (non-positive mass, inertia not positive definite, ...).  The message names
-        the field.
+        impossible (non-positive mass, inertia not positive definite, ...), or an ``[[effect]]``
+        table names an unknown kind or parameter or a value outside its hard bounds.  The message
+        names the field (``effect[i].<parameter>`` for an effect) and the value.
     """
     p = Path(path) if path is not None else default_vehicle_path()
     if not p.is_file():
