@@ -9,7 +9,16 @@ it (a compiled ``.so``, a serialized ``casadi.Function``) is
   record before it is handed out: a truncated or altered artefact is rebuilt, never loaded (a
   truncated shared library given to ``casadi.external`` kills the process with SIGBUS);
 * built under an exclusive file lock (``fcntl.flock`` on ``NAME.lock``), so concurrent runs on an
-  empty or damaged cache build it once and the others wait and load it.
+  empty or damaged cache build it once and the others wait and load it;
+* stamped when used (its modification time is set to the time of its last verified use), so a
+  size-capped folder can drop the least recently used first.
+
+The compiled libraries (``jit/``) are capped: when a new one is stored and the folder's libraries
+add up to more than ``$TAILSITTER_OPT_JIT_MAX_MB`` megabytes (default :data:`JIT_MAX_MB`), the least
+recently used are removed (:func:`evict_lru`) until they fit.  A library another process is loading
+right then (it holds the library's lock shared, see :meth:`Artefact.shared`) is skipped; one that
+is already loaded stays usable (a removed file stays mapped in the processes using it), and one
+removed is simply compiled again when it is next needed.
 
 The atomic-write helpers (:func:`atomic_path`, :func:`atomic_write_bytes`) are used by the command
 line for every output file as well.
@@ -25,10 +34,16 @@ from collections.abc import Callable, Iterator
 from pathlib import Path
 
 __all__ = ["ENV_VAR", "cache_root", "atomic_path", "atomic_write_bytes", "Artefact", "get_or_build",
-           "cached_function", "cached_functions", "function_key", "content_digest", "prune"]
+           "cached_function", "cached_functions", "cached_build", "cached_pickle", "function_key", "content_digest",
+           "prune",
+           "evict_lru", "jit_max_bytes", "source_digest", "JIT_MAX_ENV", "JIT_MAX_MB"]
 
 #: environment variable naming the cache folder
 ENV_VAR = "TAILSITTER_OPT_CACHE"
+#: environment variable capping the compiled libraries (``jit/``) in megabytes
+JIT_MAX_ENV = "TAILSITTER_OPT_JIT_MAX_MB"
+#: default cap of ``jit/`` [MB] (a compiled rollout is 0.3-0.8 MB)
+JIT_MAX_MB = 256.0
 
 
 def cache_root(sub: str | None = None) -> Path:
@@ -118,15 +133,20 @@ class Artefact:
         self.lock_path = self.folder / f"{name}.lock"
 
     def verified(self) -> bool:
-        """True if the file exists and its size and SHA-256 match the record beside it."""
+        """True if the file exists and its size and SHA-256 match the record beside it (the file is
+        then stamped as used now, see :func:`evict_lru`)."""
         try:
             meta = json.loads(self.meta_path.read_text())
             size, digest = int(meta["size"]), str(meta["sha256"])
             if self.path.stat().st_size != size:
                 return False
-            return _sha256_file(self.path) == (size, digest)
+            ok = _sha256_file(self.path) == (size, digest)
         except (OSError, ValueError, KeyError, TypeError):
             return False
+        if ok:
+            with contextlib.suppress(OSError):   # a read-only cache still serves
+                os.utime(self.path)
+        return ok
 
     def store_from(self, tmp: Path) -> None:
         """Move the finished file ``tmp`` (in the same folder) into place and record it."""
@@ -139,6 +159,8 @@ class Artefact:
             self.meta_path.unlink()
         os.replace(tmp, self.path)
         atomic_write_bytes(self.meta_path, json.dumps({"size": size, "sha256": digest}).encode())
+        if self.folder.name == "jit":
+            evict_lru(self.folder, jit_max_bytes(), keep=(self.path.name,))
 
     def discard(self) -> None:
         """Remove the file and its record (a damaged artefact)."""
@@ -147,17 +169,39 @@ class Artefact:
                 q.unlink()
 
     @contextlib.contextmanager
-    def lock(self) -> Iterator[None]:
-        """Hold an exclusive lock on this artefact (blocks while another process builds it)."""
+    def lock(self, shared: bool = False) -> Iterator[None]:
+        """Hold an exclusive lock on this artefact (blocks while another process builds it), or a
+        shared one (``shared=True``: while loading it; :func:`evict_lru` skips it meanwhile)."""
         import fcntl
         fd = os.open(self.lock_path, os.O_RDWR | os.O_CREAT, 0o644)
         try:
-            fcntl.flock(fd, fcntl.LOCK_EX)
+            fcntl.flock(fd, fcntl.LOCK_SH if shared else fcntl.LOCK_EX)
             yield
         finally:
             with contextlib.suppress(OSError):
                 fcntl.flock(fd, fcntl.LOCK_UN)
             os.close(fd)
+
+    def shared(self):
+        """``lock(shared=True)``: hold while verifying and loading the artefact."""
+        return self.lock(shared=True)
+
+    def try_discard(self) -> bool:
+        """Remove the artefact if no other process holds its lock (else leave it): True if removed."""
+        import fcntl
+        try:
+            fd = os.open(self.lock_path, os.O_RDWR | os.O_CREAT, 0o644)
+        except OSError:
+            return False
+        try:
+            try:
+                fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+            except OSError:
+                return False
+            self.discard()
+            return True
+        finally:
+            os.close(fd)      # closing releases the lock (the lock file stays: others may hold it open)
 
 
 def get_or_build(folder: Path, name: str, build: Callable[[Path], None]) -> Path:
@@ -239,6 +283,99 @@ def function_key(*parts) -> str:
 MAX_ENTRIES = 32
 
 
+def jit_max_bytes() -> int:
+    """The cap of the compiled libraries in bytes (``$TAILSITTER_OPT_JIT_MAX_MB``, default
+    :data:`JIT_MAX_MB`); raises ValueError naming the variable when it is not a positive number."""
+    raw = os.environ.get(JIT_MAX_ENV)
+    if raw is None or raw.strip() == "":
+        return int(JIT_MAX_MB * 1e6)
+    try:
+        mb = float(raw)
+    except ValueError:
+        mb = float("nan")
+    if not (mb > 0 and mb < float("inf")):
+        raise ValueError(f"{JIT_MAX_ENV}={raw!r}: expected a positive number of megabytes")
+    return int(mb * 1e6)
+
+
+def evict_lru(folder: Path, max_bytes: int, pattern: str = "*.so", keep=()) -> list:
+    """Remove the least recently used artefacts matching ``pattern`` (by their use stamp, the file's
+    modification time) until those left add up to at most ``max_bytes``.
+
+    Artefacts named in ``keep`` and those another process holds locked (being built or loaded) are
+    not removed; one process evicts at a time (others wait their turn).  Returns the names removed.
+    """
+    import fcntl
+    folder = Path(folder)
+    try:
+        fd = os.open(folder / ".evict.lock", os.O_RDWR | os.O_CREAT, 0o644)
+    except OSError:
+        return []
+    removed = []
+    try:
+        fcntl.flock(fd, fcntl.LOCK_EX)       # one evicting process at a time
+        files = []
+        for f in folder.glob(pattern):
+            with contextlib.suppress(OSError):
+                st = f.stat()
+                files.append((st.st_mtime, st.st_size, f.name))
+        total = sum(sz for _, sz, _ in files)
+        for _, size, name in sorted(files):  # oldest use first
+            if total <= max_bytes:
+                break
+            if name in keep:
+                continue
+            if Artefact(folder, name).try_discard():
+                total -= size
+                removed.append(name)
+    finally:
+        os.close(fd)
+    return removed
+
+
+def source_digest(*folders) -> str:
+    """SHA-256 of the ``*.py`` files of ``folders`` (names and bytes), computed once per process."""
+    key = tuple(str(Path(f).resolve()) for f in folders)
+    if key not in _SOURCE_DIGESTS:
+        h = hashlib.sha256()
+        for d in key:
+            for f in sorted(Path(d).glob("*.py")):
+                h.update(f.name.encode() + f.read_bytes())
+        _SOURCE_DIGESTS[key] = h.hexdigest()
+    return _SOURCE_DIGESTS[key]
+
+
+_SOURCE_DIGESTS: dict = {}
+
+
+def cached_pickle(name: str, key: str, build: Callable[[], object]) -> tuple[object, bool]:
+    """A picklable object stored under ``name``/``key`` in the cache's ``objects/`` folder, or
+    ``build()`` stored there first.  Returns ``(object, loaded)``; the same fallbacks as
+    :func:`cached_functions` (no usable default folder: just ``build()``)."""
+    import pickle
+    try:
+        folder = cache_root("objects")
+    except ValueError:
+        if os.environ.get(ENV_VAR):
+            raise
+        return build(), False
+    built = []
+
+    def _write(tmp: Path) -> None:
+        built.append(build())
+        tmp.write_bytes(pickle.dumps(built[0], protocol=pickle.HIGHEST_PROTOCOL))
+
+    path = get_or_build(folder, f"{name}_{key}.pkl", _write)
+    if built:
+        prune(folder, f"{name}_*.pkl", keep=MAX_ENTRIES)
+        return built[0], False
+    try:
+        return pickle.loads(path.read_bytes()), True
+    except Exception:   # verified but unreadable here (e.g. a class changed): rebuild
+        Artefact(folder, path.name).discard()
+        return build(), False
+
+
 def prune(folder: Path, pattern: str, keep: int) -> None:
     """Drop all but the ``keep`` most recently written artefacts matching ``pattern``."""
     files = sorted(Path(folder).glob(pattern), key=lambda q: q.stat().st_mtime, reverse=True)
@@ -283,3 +420,35 @@ def cached_functions(name: str, key: str, build: Callable[[], dict]) -> tuple[di
 def cached_function(name: str, key: str, build: Callable[[], object]):
     """One ``casadi.Function`` through :func:`cached_functions`."""
     return cached_functions(name, key, lambda: {"f": build()})[0]["f"]
+
+
+class _NotOnlyFunctions(Exception):
+    pass
+
+
+def cached_build(obj, name: str, key: str | None, build: Callable[[], None]) -> bool:
+    """Run ``build()``, which sets ``casadi.Function`` attributes on ``obj``, or set them from the disk
+    cache (stored under ``name``/``key`` by an earlier run).  Returns True if they were loaded.
+
+    Only a build that sets nothing but Functions is stored (anything else would be missing when
+    loaded); ``key`` None: just ``build()``.
+    """
+    import casadi as ca
+    if key is None:
+        build()
+        return False
+    before = dict(vars(obj))
+
+    def run() -> dict:
+        build()
+        new = {k: v for k, v in vars(obj).items() if k not in before or before[k] is not v}
+        if not all(isinstance(v, ca.Function) for v in new.values()):
+            raise _NotOnlyFunctions
+        return new
+    try:
+        fns, loaded = cached_functions(name, key, run)
+    except _NotOnlyFunctions:
+        return False         # built (attributes set) but not storable
+    for k, f in fns.items():
+        setattr(obj, k, f)
+    return loaded

@@ -3,7 +3,13 @@
 The compiled libraries live in ``jit/`` of the package's disk cache (``$TAILSITTER_OPT_CACHE`` or
 ``~/.cache/tailsitter_opt``, see :mod:`tailsitter_opt._cache`): written atomically, their size and
 SHA-256 recorded beside them and checked before every load, rebuilt when damaged, built under a
-file lock so concurrent runs compile once.
+file lock so concurrent runs compile once, loaded under a shared lock (so that the folder's size
+cap, :func:`tailsitter_opt._cache.evict_lru`, never removes a library while it is being loaded).
+
+The flags are part of a library's key.  The simulator's rollouts are compiled with
+:data:`ROLLOUT_FLAGS` (``-O3``: 1.5x faster than ``-O2`` on the closed-loop rollout, measured, with
+bit-identical results; no ``-march=native``, so a cache can be shared by machines of one
+architecture and no fused multiply-add changes the last bits).
 """
 from __future__ import annotations
 
@@ -17,9 +23,14 @@ from pathlib import Path
 
 import casadi as ca
 
-from tailsitter_opt._cache import cache_root, get_or_build
+from tailsitter_opt._cache import Artefact, cache_root, get_or_build
 
-__all__ = ["compile_function", "cache_dir", "is_compiled"]
+__all__ = ["compile_function", "cache_dir", "is_compiled", "DEFAULT_FLAGS", "ROLLOUT_FLAGS"]
+
+#: default compiler flags
+DEFAULT_FLAGS = ("-O2",)
+#: flags of the simulator's rollouts (see the module docstring)
+ROLLOUT_FLAGS = ("-O3",)
 
 
 def cache_dir() -> Path:
@@ -51,17 +62,16 @@ def _keyed(key: str, flags) -> str:
     return hashlib.sha256(f"{key} {' '.join(flags)} {ca.__version__}".encode()).hexdigest()[:24]
 
 
-def is_compiled(name: str, key: str, flags=("-O2",)) -> bool:
+def is_compiled(name: str, key: str, flags=DEFAULT_FLAGS) -> bool:
     """True if the library of ``compile_function(..., key=key, name=name)`` is in the cache and
     intact (size and SHA-256 checked); builds nothing."""
-    from tailsitter_opt._cache import Artefact
     try:
         return Artefact(cache_dir(), _artefact_name(name, _keyed(key, flags))).verified()
     except ValueError:
         return False
 
 
-def compile_function(fun, flags=("-O2",), verbose=False, key: str | None = None,
+def compile_function(fun, flags=DEFAULT_FLAGS, verbose=False, key: str | None = None,
                      name: str | None = None) -> ca.Function:
     """``fun`` compiled to C with gcc and loaded back (``casadi.external``).
 
@@ -127,5 +137,10 @@ def compile_function(fun, flags=("-O2",), verbose=False, key: str | None = None,
         if r.returncode != 0:
             raise RuntimeError(f"jit: {cc} failed (exit {r.returncode}): {r.stderr[-2000:]}")
 
-    so = get_or_build(cache_dir(), _artefact_name(name, key), build)
-    return ca.external(name, str(so))
+    folder, art_name = cache_dir(), _artefact_name(name, key)
+    for _ in range(3):
+        with Artefact(folder, art_name).shared():   # not evicted while being loaded
+            if Artefact(folder, art_name).verified():
+                return ca.external(name, str(folder / art_name))
+        get_or_build(folder, art_name, build)       # builds under the exclusive lock (not while holding ours)
+    raise RuntimeError(f"jit: {art_name} was removed from {folder} three times while loading it")

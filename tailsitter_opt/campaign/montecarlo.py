@@ -146,6 +146,7 @@ class _Shipped:
     SX: every number in it, from the model's table fits to the controller's gains, is the parent's,
     bit for bit), the inputs shared by all runs and the names to read the outputs by."""
     key: str
+    name: str
     F_ser: str
     jit: bool
     R: np.ndarray          # (nr, N) controller input rows
@@ -197,15 +198,17 @@ def _ship(spec: CampaignSpec) -> _Shipped:
     cf = eng.ctrl.function_ref if tracking else eng.ctrl.function
     u0 = np.asarray(cf(x0[: eng.ctrl.model.nx], c0, R[:, 0], np.asarray(sc.wind, float), g)[0]).ravel()
     nch = max(1, min(N, int(round(spec.chunk_s * spec.control_rate))))
-    F_ser = eng.rollout(nch, False, tracking).serialize()
+    key, F_ser = eng.rollout_serialized(nch, tracking)     # from the disk cache when there: nothing built
     lay = eng.truth.layout
     slots, k = [], 0
     for e in effects:
         if e.states and hasattr(e, "steady_states"):
             slots.append((lay.slice(e.name), k, e))
         k += len(e.parameters)
-    key = hashlib.sha256(F_ser.encode()).hexdigest()[:20]
-    return _Shipped(key, F_ser, spec.jit, R, pd_ref, x0, c0, u0, g, N, nch, dt, n_sub, eng.n_rotors,
+    if key is None:
+        key = hashlib.sha256(F_ser.encode()).hexdigest()[:20]
+    return _Shipped(key, "ts_roll_ref" if tracking else "ts_roll", F_ser, spec.jit, R, pd_ref, x0, c0, u0, g, N, nch,
+                    dt, n_sub, eng.n_rotors,
                     tuple(eng.truth.state_names), tuple(eng.ctrl.diag_names), lay.slice("quaternion"), tuple(slots),
                     eng.truth.np, veh.battery_voltage)
 
@@ -215,11 +218,12 @@ def _rollout_fn(sh: _Shipped):
     import casadi as ca
 
     def build():
-        F = ca.Function.deserialize(sh.F_ser)
-        if sh.jit:
-            from tailsitter_opt._jit import compile_function
-            F = compile_function(F)
-        return F
+        if not sh.jit:
+            return ca.Function.deserialize(sh.F_ser)
+        from tailsitter_opt._jit import ROLLOUT_FLAGS, compile_function
+        # found by its content key: loaded from the disk cache without deserializing anything
+        return compile_function(lambda: ca.Function.deserialize(sh.F_ser), flags=ROLLOUT_FLAGS, key=sh.key,
+                                name=sh.name)
     return _ROLLOUTS.get_or_build((sh.key, sh.jit), build)
 
 
@@ -291,14 +295,11 @@ class _Tracker:
         if over.size:
             cand.append((int(over[0]), "band exceeded"))
         s = sat > 0.5
-        streak = self.streak[j]
-        lim_n = self.spec.saturation_s / self.dt
-        for i in range(m):          # continuous saturation across chunks
-            streak = streak + 1 if s[i] else 0
-            if streak > lim_n:
-                cand.append((i, "saturation"))
-                break
-        self.streak[j] = streak
+        run = _streaks(s, self.streak[j])          # continuous saturation across chunks
+        over_s = np.flatnonzero(run > self.spec.saturation_s / self.dt)
+        if over_s.size:
+            cand.append((int(over_s[0]), "saturation"))
+        self.streak[j] = run[-1] if m else self.streak[j]
         end = m
         if cand:
             i, why = min(cand, key=lambda c: c[0])
@@ -321,6 +322,14 @@ class _Tracker:
         self.energy[j] += math.fsum(v for v in power[sl].tolist() if v == v) * self.dt
 
 
+def _streaks(s: np.ndarray, start: float) -> np.ndarray:
+    """Length of the saturated streak at each sample of ``s`` (bool), the streak before the first
+    sample being ``start`` (exact integers)."""
+    i = np.arange(len(s))
+    last_off = np.maximum.accumulate(np.where(s, -1, i)) if len(s) else i
+    return np.where(last_off < 0, start + i + 1, i - last_off).astype(float)
+
+
 def _sample_metrics_fn(n_rotors: int, m: int):
     """CasADi Function, mapped over ``m`` samples: ``(q, pitch_ref, roll_ref, yaw_ref, u, current,
     V_b) -> (attitude error [deg], battery power [W])``.  Evaluated by CasADi (not numpy's SIMD
@@ -336,6 +345,89 @@ def _sample_metrics_fn(n_rotors: int, m: int):
     ang = 2 * ca.atan2(ca.norm_2(dq[1:]), ca.fabs(dq[0])) * 180 / math.pi
     f = ca.Function("sample_metrics", [q, a, u, cur, vb], [ang, vb * ca.dot(u, cur)])
     return _MAPPED.get_or_build(("metrics", n_rotors, m), lambda: f.map(m))
+
+
+def _batch_wind(spec: CampaignSpec, sh: _Shipped, draws) -> np.ndarray:
+    """Wind per physics step of every run, ``(nb, N, 3 n_sub)`` (a period's steps in a row)."""
+    N, n_sub = sh.N, sh.n_sub
+    W = np.empty((len(draws), N, 3 * n_sub))
+    turb = None
+    if spec.turbulence != "none":
+        from tailsitter_opt.sim.turbulence import Dryden
+        turb = Dryden(spec.turbulence)
+    for j, d in enumerate(draws):
+        Wd = np.tile(d.wind, (N * n_sub, 1))
+        if turb is not None:
+            Wd = Wd + turb.sample(N * n_sub, sh.dt / n_sub, seed=d.turb_seed, mean_wind=d.wind,
+                                  coefficients=spec.turbulence_filters)
+        W[j] = Wd.reshape(N, 3 * n_sub)
+    return W
+
+
+class _BatchRollout:
+    """The mapped rollout of one batch evaluated on numpy buffers bound once (``Function.buffer``:
+    no conversion of inputs or outputs).  CasADi matrices are column-major, so an ``(n, nb m)``
+    input is the C-ordered numpy array ``(nb, m, n)``: run ``j``'s period ``k`` is row ``[j, k]``."""
+
+    def __init__(self, sh: _Shipped, Fm, draws, W):
+        nb, nch = len(draws), sh.nch
+        self.sh, self.W = sh, W
+        self.x = np.ascontiguousarray(np.stack([_initial_truth_state(sh, d) for d in draws]))
+        self.c = np.ascontiguousarray(np.tile(sh.c0, (nb, 1)))
+        self.r = np.empty((nb, nch, sh.R.shape[0]))
+        self.w = np.empty((nb, nch, W.shape[2]))
+        self.west = np.ascontiguousarray(np.repeat(np.stack([d.wind for d in draws])[:, None, :], nch, axis=1))
+        self.p = np.ascontiguousarray(np.stack([d.p for d in draws])) if sh.n_params else np.zeros((nb, 0))
+        self.g = np.ascontiguousarray(np.tile(sh.g, (nb, 1)))
+        self.xn = np.empty((nb, nch, self.x.shape[1]))
+        self.cn = np.empty((nb, nch, self.c.shape[1]))
+        self.y = np.empty((nb, nch, Fm.size1_out(2)))
+        self.buf, self.eval = Fm.buffer()
+        for i, a in enumerate((self.x, self.c, self.r, self.w, self.west, self.p, self.g)):
+            self.buf.set_arg(i, memoryview(a))
+        for i, a in enumerate((self.xn, self.cn, self.y)):
+            self.buf.set_res(i, memoryview(a))
+        self.Fm = Fm     # the buffer needs its Function alive
+
+    def chunk(self, k0, k1):
+        """Fly periods ``k0 .. k1 - 1`` (a last short chunk padded with its final inputs): the states
+        at the period starts ``(nb, m, nx)``, the state after the last period ``(nb, nx)`` and the
+        outputs ``(nb, m, ny)``; the next chunk starts from there."""
+        m, nch = k1 - k0, self.sh.nch
+        self.r[:, :m] = self.sh.R[:, k0:k1].T[None]
+        self.w[:, :m] = self.W[:, k0:k1]
+        if m < nch:
+            self.r[:, m:] = self.r[:, m - 1:m]
+            self.w[:, m:] = self.w[:, m - 1:m]
+        self.eval()
+        if self.buf.ret() != 0:
+            raise RuntimeError(f"campaign rollout failed (CasADi return code {self.buf.ret()})")
+        Xs = np.concatenate([self.x[:, None, :], self.xn[:, :m - 1]], axis=1)
+        Xlast = self.xn[:, m - 1].copy()
+        Y = self.y[:, :m].copy()
+        self.x[...] = Xlast
+        self.c[...] = self.cn[:, m - 1]
+        return Xs, Xlast, Y
+
+
+def _track_chunk(tr: _Tracker, sh: _Shipped, k0, k1, Xs, Xlast, Y, names, limits):
+    """Per-run checks and metrics of one chunk (``Xs``, ``Y``: ``(nb, m, .)``)."""
+    nb, m, nr = Xs.shape[0], k1 - k0, sh.n_rotors
+    idx = {n: i for i, n in enumerate(sh.diag_names)}
+    nd = len(sh.diag_names)
+    t = np.arange(k0, k1) * sh.dt
+    u, dg = Y[:, :, :nr], Y[:, :, nr:nr + nd]
+    cur = Y[:, :, nr + nd + 3:nr + nd + 3 + nr]          # outputs: airspeed, alpha, beta, currents, thrusts
+    angles = dg[:, :, [idx["pitch_ref"], idx["roll_ref"], idx["yaw_ref"]]]
+    flat = lambda A: A.reshape(nb * m, -1).T        # (n, nb m): run-major columns
+    aerr, power = (np.asarray(v).reshape(nb, m) for v in
+                   _sample_metrics_fn(nr, nb * m)(flat(Xs[:, :, sh.qs]), flat(angles), flat(u), flat(cur),
+                                                  sh.battery_voltage))
+    # saturation, the same for both controllers: the mixer scales the attitude moments down or cuts
+    # the collective (a collective raised to make room for the moments is not counted)
+    sat = (dg[:, :, idx["moment_scale"]] < 1 - 1e-9) | (dg[:, :, idx["thrust_scale"]] < 1 - 1e-9)
+    for j in range(nb):
+        tr.update(j, t, Xs[j], Xlast[j], sh.pd_ref[k0:k1], aerr[j], sat[j], power[j], names, limits)
 
 
 def run_batch(spec: CampaignSpec, indices, threads: int = 1) -> list:
@@ -356,56 +448,17 @@ def run_batch(spec: CampaignSpec, indices, threads: int = 1) -> list:
         One row per run (see :class:`MonteCarloResult`).
     """
     from tailsitter_opt.sim.engine import LIMITS
-    from tailsitter_opt.sim.turbulence import Dryden
     sh = spec.shipped if spec.shipped is not None else _ship(spec)
-    F = _rollout_fn(sh)
-    veh = spec.vehicle
-    nb, nch, N, dt, n_sub, nr = len(indices), sh.nch, sh.N, sh.dt, sh.n_sub, sh.n_rotors
-    draws = [_draw(spec, i, veh.n_rotors) for i in indices]
-    turb = None if spec.turbulence == "none" else Dryden(spec.turbulence)
-    W = []
-    for d in draws:
-        Wd = np.tile(d.wind, (N * n_sub, 1))
-        if turb is not None:
-            Wd = Wd + turb.sample(N * n_sub, dt / n_sub, seed=d.turb_seed, mean_wind=d.wind,
-                                  coefficients=spec.turbulence_filters)
-        W.append(Wd.reshape(N, 3 * n_sub).T)
-    Xk = np.column_stack([_initial_truth_state(sh, d) for d in draws])
-    Ck = np.tile(sh.c0[:, None], (1, nb))
-    pm = np.column_stack([d.p for d in draws]) if sh.n_params else np.zeros((0, nb))
-    west = [np.tile(d.wind[:, None], (1, nch)) for d in draws]
-    Fm = _mapped(F, nb, threads)
+    nb, nch, N, dt = len(indices), sh.nch, sh.N, sh.dt
+    draws = [_draw(spec, i, spec.vehicle.n_rotors) for i in indices]
+    roll = _BatchRollout(sh, _mapped(_rollout_fn(sh), nb, threads), draws, _batch_wind(spec, sh, draws))
     tr = _Tracker(nb, spec, dt)
-    rolled = 0.0
     names = list(sh.names)
-    idx = {n: i for i, n in enumerate(sh.diag_names)}
-    nd = len(sh.diag_names)
+    rolled = 0.0
     for k0 in range(0, N, nch):
         k1 = min(N, k0 + nch)
-        m = k1 - k0
-
-        def pad(A, m=m):
-            return A if m == nch else np.hstack([A, np.repeat(A[:, -1:], nch - m, axis=1)])
-        Rk = np.tile(pad(sh.R[:, k0:k1]), (1, nb))
-        Wk = np.hstack([pad(w[:, k0:k1]) for w in W])
-        Xn, Cn, Y = Fm(Xk, Ck, Rk, Wk, np.hstack(west), pm, sh.g)
-        Xn = np.asarray(Xn).reshape(-1, nb, nch)[:, :, :m]
-        Cn = np.asarray(Cn).reshape(-1, nb, nch)[:, :, :m]
-        Y = np.asarray(Y).reshape(-1, nb, nch)[:, :, :m]
-        t = np.arange(k0, k1) * dt
-        SM = _sample_metrics_fn(nr, m)
-        for j in range(nb):
-            Xs = np.column_stack([Xk[:, j], Xn[:, j, :-1]]).T
-            Yj = Y[:, j, :]
-            u, dg = Yj[:nr], Yj[nr:nr + nd]
-            cur = Yj[nr + nd + 3:nr + nd + 3 + nr]         # outputs: airspeed, alpha, beta, currents, thrusts
-            angles = dg[[idx["pitch_ref"], idx["roll_ref"], idx["yaw_ref"]]]
-            aerr, power = (np.asarray(v).ravel() for v in SM(Xs[:, sh.qs].T, angles, u, cur, sh.battery_voltage))
-            # saturation, the same for both controllers: the mixer scales the attitude moments down or
-            # cuts the collective (a collective raised to make room for the moments is not counted)
-            sat = (dg[idx["moment_scale"]] < 1 - 1e-9) | (dg[idx["thrust_scale"]] < 1 - 1e-9)
-            tr.update(j, t, Xs, Xn[:, j, -1], sh.pd_ref[k0:k1], aerr, sat, power, names, LIMITS)
-        Xk, Ck = Xn[:, :, -1], Cn[:, :, -1]
+        Xs, Xlast, Y = roll.chunk(k0, k1)
+        _track_chunk(tr, sh, k0, k1, Xs, Xlast, Y, names, LIMITS)
         rolled = k1 * dt
         if not tr.alive.any():
             break
@@ -564,11 +617,11 @@ def _with_shared_parts(spec: CampaignSpec) -> CampaignSpec:
     """The spec with the parts every worker must share bit for bit, computed here once."""
     from dataclasses import replace
 
-    from tailsitter_opt.sim.robust import design_schedule
+    from tailsitter_opt.sim.engine import robust_schedule
     from tailsitter_opt.sim.turbulence import Dryden
     flight = campaign_scenario(spec.vehicle, spec.scenario, spec.duration)
     dt = 1.0 / spec.control_rate
-    schedule = design_schedule(spec.vehicle, dt=dt) if spec.controller == "robust" else None
+    schedule = robust_schedule(spec.vehicle, dt) if spec.controller == "robust" else None
     n_sub = int(round(spec.physics_rate / spec.control_rate))
     filt = None
     if spec.turbulence != "none":

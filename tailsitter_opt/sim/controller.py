@@ -261,7 +261,20 @@ class Controller:
         self.newton_iters = int(newton_iters)
         self.filter_A, self.filter_B = _filter_matrices(self.gains.filter_wn, self.dt)
         self._function_ref = None
-        self._build()
+        self._build_or_load()
+
+    def _build_or_load(self):
+        """``_build()``, or the Functions it makes from the disk cache: keyed by the nominal model's
+        content key, every setting of this controller (its attributes so far: gains, rates,
+        schedule, ...) and the simulator's source."""
+        from pathlib import Path
+
+        from tailsitter_opt._cache import cached_build, function_key, source_digest
+        mk = getattr(self.model, "cache_key", None)
+        settings = {k: v for k, v in vars(self).items() if k not in ("model", "layout", "_function_ref")}
+        self._cache_key = None if mk is None else function_key(
+            "controller", type(self).__qualname__, mk, settings, source_digest(Path(__file__).resolve().parent))
+        cached_build(self, f"ctrl_{type(self).__name__}", self._cache_key, self._build)
 
     def _setup_layouts(self):
         #: named blocks of the controller state (see :func:`controller_state_layout`)
@@ -272,7 +285,12 @@ class Controller:
     @property
     def function_ref(self) -> ca.Function:
         if self._function_ref is None:
-            self._function_ref = self._make("reference")
+            if self._cache_key is None:
+                self._function_ref = self._make("reference")
+            else:
+                from tailsitter_opt._cache import cached_function
+                self._function_ref = cached_function(f"ctrl_{type(self).__name__}_ref", self._cache_key,
+                                                     lambda: self._make("reference"))
         return self._function_ref
 
     @property

@@ -16,10 +16,10 @@ import casadi as ca
 import numpy as np
 
 from tailsitter_opt._backend import BoundedCache
-from tailsitter_opt._jit import compile_function, is_compiled
+from tailsitter_opt._jit import ROLLOUT_FLAGS, compile_function, is_compiled
 from tailsitter_opt.sim.controller import Controller, ControllerGains
 
-__all__ = ["Engine", "engine", "truth_model", "out_names", "check_states", "LIMITS"]
+__all__ = ["Engine", "engine", "truth_model", "robust_schedule", "out_names", "check_states", "LIMITS"]
 
 #: divergence limits: speed [m/s], body rate [rad/s], rotor speed [rad/s], position [m], quaternion
 #: norm error [-], ground (``p_d`` above it is ground contact [m]; None disables the check)
@@ -106,27 +106,60 @@ class Engine:
     def has_compiled(self, n: int, tracking: bool = False) -> bool:
         """True if the compiled rollout over ``n`` periods is in the disk cache (nothing is built)."""
         k = self._roll_key(n, tracking)
-        return k is not None and is_compiled("ts_roll_ref" if tracking else "ts_roll", k)
+        return k is not None and is_compiled("ts_roll_ref" if tracking else "ts_roll", k, ROLLOUT_FLAGS)
+
+    def _make_rollout(self, n: int, tracking: bool, name: str):
+        """``mapaccum`` of the period Function over ``n`` periods, with the parameters ``p`` and the
+        gains ``g`` given once (one column, held over the ``n`` periods): mapped over runs, each run
+        then carries its own ``p`` (a mapaccum alone would take one column per period)."""
+        P = self.period_ref if tracking else self.period
+        acc = P.mapaccum(name + "_acc", n, 2)
+        x, c = ca.MX.sym("x", P.size_in(0)), ca.MX.sym("c", P.size_in(1))
+        r, W = ca.MX.sym("r", P.size1_in(2), n), ca.MX.sym("W", P.size1_in(3), n)
+        we = ca.MX.sym("w_est", P.size1_in(4), n)
+        p, g = ca.MX.sym("p", P.size1_in(5)), ca.MX.sym("g", P.size1_in(6))
+        out = acc(x, c, r, W, we, ca.repmat(p, 1, n), ca.repmat(g, 1, n))
+        return ca.Function(name, [x, c, r, W, we, p, g], list(out), ["x", "c", "r", "W", "w_est", "p", "g"],
+                           ["x_next", "c_next", "y"])
 
     def rollout(self, n: int, jit: bool, tracking: bool = False):
-        """``mapaccum`` of the period Function over ``n`` periods (the tracking variant if ``tracking``);
-        compiled (loaded from the disk cache when there, built and compiled once otherwise) if ``jit``."""
+        """The rollout over ``n`` periods (the tracking variant if ``tracking``): ``(x, c, r (nr, n),
+        W (3 n_sub, n), w_est (3, n), p, g) -> (x_next (nx, n), c_next (nc, n), y (ny, n))``; compiled
+        (loaded from the disk cache when there, built and compiled once otherwise) if ``jit``."""
         name = "ts_roll_ref" if tracking else "ts_roll"
 
         def make():
-            return (self.period_ref if tracking else self.period).mapaccum(name, n, 2)
+            return self._make_rollout(n, tracking, name)
 
         def build():
             if not jit:
                 return make()
-            return compile_function(make, key=self._roll_key(n, tracking), name=name, verbose=True)
+            return compile_function(make, flags=ROLLOUT_FLAGS, key=self._roll_key(n, tracking), name=name,
+                                    verbose=True)
         return self._roll.get_or_build((n, bool(jit), bool(tracking)), build)
+
+    def rollout_serialized(self, n: int, tracking: bool = False) -> tuple:
+        """``(key, text)``: the uncompiled rollout serialized, from the disk cache when there (nothing
+        is built then), and the key its compiled library is found by (None: no content key)."""
+        from tailsitter_opt._cache import cache_root, get_or_build
+        name = "ts_roll_ref" if tracking else "ts_roll"
+        k = self._roll_key(n, tracking)
+        if k is None:
+            return None, self.rollout(n, False, tracking).serialize()
+        try:
+            folder = cache_root("functions")
+        except ValueError:
+            return k, self.rollout(n, False, tracking).serialize()
+
+        def write(tmp):
+            tmp.write_text(self.rollout(n, False, tracking).serialize())
+        return k, get_or_build(folder, f"{name}_{k}.casadi", write).read_text()
 
     def period_fn(self, jit: bool, tracking: bool = False):
         """The period Function itself (compiled if ``jit``), for the Python-loop path."""
         def build():
             P = self.period_ref if tracking else self.period
-            return compile_function(P) if jit else P
+            return compile_function(P, flags=ROLLOUT_FLAGS) if jit else P
         return self._roll.get_or_build(("period", bool(jit), bool(tracking)), build)
 
     def split_outputs(self, Y) -> tuple:
@@ -158,6 +191,8 @@ def engine(vehicle, effects, electrical, dt_ctrl, n_sub, filter_wn, newton_iters
     """The (cached) :class:`Engine` for a vehicle, truth effects, rates and controller kind."""
     truth, tkey = truth_model(vehicle, tuple(effects), electrical)
     nominal, nkey = truth_model(vehicle)
+    if controller == "robust" and schedule is None:
+        schedule = robust_schedule(vehicle, dt_ctrl)
     key = (tkey, nkey, dt_ctrl, n_sub, filter_wn, newton_iters, controller,
            None if schedule is None else schedule.key)
 
@@ -173,13 +208,31 @@ def engine(vehicle, effects, electrical, dt_ctrl, n_sub, filter_wn, newton_iters
     return _ENGINES.get_or_build(key, build)
 
 
-def _sim_source_digest() -> str:
-    import hashlib
+def robust_schedule(vehicle, dt_ctrl: float):
+    """The robust controller's default gain schedule, ``design_schedule(vehicle, dt=dt_ctrl)``, through
+    the disk cache (keyed by the nominal model's content key, the period and the source of the
+    simulator and the analysis layer; ~3 s to design, of which ~2 s import python-control)."""
     from pathlib import Path
-    h = hashlib.sha256()
-    for f in sorted(Path(__file__).resolve().parent.glob("*.py")):
-        h.update(f.name.encode() + f.read_bytes())
-    return h.hexdigest()
+
+    from tailsitter_opt._cache import cached_pickle, function_key, source_digest
+    from tailsitter_opt.sim.robust import design_schedule
+    nominal, _ = truth_model(vehicle)
+    if getattr(nominal, "cache_key", None) is None:
+        return design_schedule(vehicle, dt=dt_ctrl)
+    here = Path(__file__).resolve().parent
+    key = function_key("schedule", nominal.cache_key, float(dt_ctrl), source_digest(here, here.parent / "analysis"))
+    return _SCHEDULES.get_or_build(key, lambda: cached_pickle("gain_schedule", key,
+                                                              lambda: design_schedule(vehicle, dt=dt_ctrl))[0])
+
+
+_SCHEDULES = BoundedCache(8)
+
+
+def _sim_source_digest() -> str:
+    from pathlib import Path
+
+    from tailsitter_opt._cache import source_digest
+    return source_digest(Path(__file__).resolve().parent)
 
 
 def _engine_key(truth, nominal, settings) -> str | None:

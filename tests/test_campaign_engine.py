@@ -1,0 +1,144 @@
+"""The campaign's batched rollout flies each run with its own truth model, the controller's Functions
+and the gain schedule come from the disk cache unchanged, and the compiled libraries' folder stays
+under its size cap without removing a library that is being loaded."""
+import json
+import multiprocessing as mp
+import os
+import time
+
+import numpy as np
+import pytest
+
+from tailsitter_opt import _cache
+from tailsitter_opt.campaign.montecarlo import montecarlo
+
+
+def test_each_run_of_a_batch_flies_its_own_perturbations(veh):
+    # runs of one batch share the mapped rollout; each must carry its own parameters for the whole
+    # flight (a mapaccum takes one parameter column per period: given one column per run, the runs
+    # of a batch used to cycle through each other's CG, mass, thrust and lag, period by period)
+    r = montecarlo(veh, "hover", runs=3, batch=3, turbulence="light", wind_max=2.0, perturb="cg=0.05,mass=0.2",
+                   controller="paper", seed=5, duration=1.0, jit=False, chunk_s=0.5)
+    for i, row in enumerate(r.rows):
+        res = r.replay(veh, i)          # simulate() with this run's draws alone
+        pd = res.x[:, res.state_names.index("p_d")]
+        err = float(np.max(np.abs(pd - res.command[:, 3])))
+        assert row["success"] and row["sim_s"] == pytest.approx(res.t[-1] + 0.004)
+        assert row["altitude_error_max_m"] == pytest.approx(err, rel=1e-9, abs=1e-12), i
+
+
+def test_saturation_streaks_match_the_sample_by_sample_count():
+    from tailsitter_opt.campaign.montecarlo import _streaks
+    rng = np.random.default_rng(0)
+    for start in (0.0, 3.0):
+        s = rng.random(200) < 0.7
+        streak, want = start, []
+        for v in s:
+            streak = streak + 1 if v else 0
+            want.append(streak)
+        assert np.array_equal(_streaks(s, start), np.array(want, float))
+    assert _streaks(np.zeros(0, bool), 2.0).size == 0
+
+
+def test_controller_functions_come_from_the_disk_cache(tmp_path, monkeypatch, model):
+    from tailsitter_opt.sim.controller import Controller
+    monkeypatch.setenv("TAILSITTER_OPT_CACHE", str(tmp_path))
+    a = Controller(model, 0.004, newton_iters=4)
+    b = Controller(model, 0.004, newton_iters=4)       # loaded: nothing built
+    assert len(list((tmp_path / "functions").glob("ctrl_Controller_*.casadi.json"))) == 1
+    x = model.make_state(position=(0, 0, -5), euler_zxy_deg=(80.0, 2.0, 1.0), rotor_speed=550.0)
+    c = a.initial_state(x)
+    assert np.array_equal(c, b.initial_state(x))
+    ua, ub = (np.asarray(k.function(x, c, [1.3, 0.05, 0.0, -5.0], np.zeros(3), k.gain_vector)[0]) for k in (a, b))
+    assert np.array_equal(ua, ub)
+    # other settings, another key
+    Controller(model, 0.004, newton_iters=2)
+    assert len(list((tmp_path / "functions").glob("ctrl_Controller_*.casadi.json"))) == 2
+
+
+def _store(folder, name, nbytes):
+    def build(tmp):
+        tmp.write_bytes(os.urandom(nbytes))
+    return _cache.get_or_build(folder, name, build)
+
+
+def test_jit_folder_evicts_least_recently_used_within_its_cap(tmp_path, monkeypatch):
+    jit = tmp_path / "jit"
+    jit.mkdir()
+    monkeypatch.setenv("TAILSITTER_OPT_JIT_MAX_MB", "0.35")     # 350 kB: three 100 kB libraries
+    for k in range(3):
+        _store(jit, f"lib{k}.so", 100_000)
+        os.utime(jit / f"lib{k}.so", (time.time() - 100 + k, time.time() - 100 + k))
+    assert _cache.Artefact(jit, "lib0.so").verified()           # used now: the most recent
+    with _cache.Artefact(jit, "lib1.so").shared():              # being loaded by someone: kept
+        _store(jit, "lib3.so", 100_000)
+    names = sorted(q.name for q in jit.glob("*.so"))
+    assert names == ["lib0.so", "lib1.so", "lib3.so"]           # lib2: least recently used and free
+    assert not (jit / "lib2.so.meta.json").exists()
+    _store(jit, "lib4.so", 100_000)                             # now lib1 is the oldest and free
+    assert sorted(q.name for q in jit.glob("*.so")) == ["lib0.so", "lib3.so", "lib4.so"]
+    # outside jit/ nothing is evicted
+    other = tmp_path / "functions"
+    other.mkdir()
+    for k in range(5):
+        _store(other, f"f{k}.so", 100_000)
+    assert len(list(other.glob("*.so"))) == 5
+
+
+def test_jit_cap_variable_is_checked(monkeypatch):
+    monkeypatch.setenv("TAILSITTER_OPT_JIT_MAX_MB", "lots")
+    with pytest.raises(ValueError, match="TAILSITTER_OPT_JIT_MAX_MB"):
+        _cache.jit_max_bytes()
+    monkeypatch.setenv("TAILSITTER_OPT_JIT_MAX_MB", "-1")
+    with pytest.raises(ValueError, match="TAILSITTER_OPT_JIT_MAX_MB"):
+        _cache.jit_max_bytes()
+    monkeypatch.delenv("TAILSITTER_OPT_JIT_MAX_MB")
+    assert _cache.jit_max_bytes() == int(_cache.JIT_MAX_MB * 1e6)
+
+
+def _writer(folder, tag, n, cap_mb, q):
+    os.environ["TAILSITTER_OPT_JIT_MAX_MB"] = str(cap_mb)
+    try:
+        for k in range(n):
+            p = _store(folder, f"{tag}{k}.so", 50_000)
+            with _cache.Artefact(folder, p.name).shared():      # what a loader does
+                data = p.read_bytes() if p.exists() else b""
+            assert len(data) in (0, 50_000)
+        q.put("ok")
+    except Exception as e:   # reported to the test
+        q.put(repr(e))
+
+
+def test_concurrent_writers_keep_the_cap_and_every_record_consistent(tmp_path):
+    jit = tmp_path / "jit"
+    jit.mkdir()
+    ctx = mp.get_context("spawn")
+    q = ctx.Queue()
+    ps = [ctx.Process(target=_writer, args=(jit, tag, 8, 0.2, q)) for tag in "ab"]
+    for p in ps:
+        p.start()
+    for p in ps:
+        p.join(60)
+    assert [q.get(timeout=5) for _ in ps] == ["ok", "ok"]
+    sos = list(jit.glob("*.so"))
+    assert sum(p.stat().st_size for p in sos) <= 200_000
+    for so in sos:                                              # every survivor intact and recorded
+        assert _cache.Artefact(jit, so.name).verified()
+    for meta in jit.glob("*.meta.json"):                        # no record without its library
+        assert (jit / meta.name[: -len(".meta.json")]).exists(), json.loads(meta.read_text())
+    assert not [q for q in jit.iterdir() if ".part" in q.name]
+
+
+def test_gain_schedule_from_the_disk_cache_equals_a_fresh_design(tmp_path, monkeypatch, veh):
+    import tailsitter_opt.sim.engine as E
+    from tailsitter_opt.sim.robust import design_schedule
+    monkeypatch.setenv("TAILSITTER_OPT_CACHE", str(tmp_path))
+    fresh = design_schedule(veh, dt=0.004)
+    E._SCHEDULES.clear()
+    first = E.robust_schedule(veh, 0.004)                       # designed, stored
+    E._SCHEDULES.clear()
+    again = E.robust_schedule(veh, 0.004)                       # loaded
+    assert len(list((tmp_path / "objects").glob("gain_schedule_*.pkl"))) == 1
+    for s in (first, again):
+        assert s.key == fresh.key and np.array_equal(s.K, fresh.K)
+        assert json.dumps(s.to_dict()) == json.dumps(fresh.to_dict())
