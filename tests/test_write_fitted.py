@@ -2,6 +2,7 @@
 diagnose -> the fitted vehicle file -> trim, linearisation and a second diagnosis on it."""
 from types import SimpleNamespace
 
+import casadi as ca
 import numpy as np
 import pytest
 
@@ -10,6 +11,7 @@ from tailsitter_opt.diagnosis import diagnose
 from tailsitter_opt.diagnosis import validation as selftest
 from tailsitter_opt.diagnosis.write_fitted import write_fitted_flight
 from tailsitter_opt.io.flightlog import FlightLog
+from tailsitter_opt.model.effects import Effect, EffectTerms, Parameter
 from tailsitter_opt.model.effects_library import MotorLag
 
 CANDS = ["motor_lag", "input_delay", "cg_offset", "battery_sag"]
@@ -112,6 +114,42 @@ def test_battery_sag_is_written_as_field_and_effect(veh, tmp_path):
     assert diagnose(log, v2, ["cg_offset"], rollouts=False).verdict_kind == "no_gap"
 
 
+class QbarPitchMoment(Effect):
+    """Truth outside the library: a pitching-moment coefficient bias, M_y = c q_bar."""
+    name = "qbar_pitch_moment"
+
+    def __init__(self, c=1.5e-3):
+        self.parameters = (Parameter("c", c, -1.0, 1.0, "N m/Pa"),)
+
+    def terms(self, ctx, p):
+        return EffectTerms(moment_body=ca.vertcat(0, p["c"] * ctx.dynamic_pressure, 0))
+
+
+def test_characterised_residual_is_written_back_and_closes_the_gap(veh, tmp_path):
+    """Outside the library: the characterised M_y ~ c q_bar is written as a residual effect (with
+    the selected effect's values from the same joint fit); the rebuilt effect equals the in-memory
+    one, and a second diagnosis on the written vehicle finds no gap."""
+    log = _log(veh, (QbarPitchMoment(1.5e-3),), None, seed=23)
+    res = diagnose(log, veh, ["cg_offset", "battery_sag"], rollouts=False)
+    assert res.verdict_kind in ("unexplained", "partly_explained"), res.summary()
+    f = write_fitted_flight(res, None, tmp_path / "fitted.toml", log_name="qbar.csv")
+    v2 = tso.load_vehicle(f)
+    mem = next(e for e in res.characterised_effects if e.channel == "M_y")
+    car = next(e for e in v2.effects if e.name == mem.name)
+    assert car.effect.terms_ == mem.terms_ and [car.values[t] for t in mem.terms_] == [q.value for q in mem.parameters]
+    assert "qbar" in car.values and 1.3e-3 < car.values["qbar"] < 1.7e-3
+    assert "fitted by diagnose on qbar.csv" in v2.sources[f"effect[{car.index}].qbar"]
+    bare = v2.replace(effects=())
+    a, b = tso.Model(bare, [mem]), tso.Model(v2)
+    rng = np.random.default_rng(4)
+    for _ in range(5):
+        x = a.make_state(velocity=rng.uniform(-5, 15, 3), omega=rng.uniform(-1, 1, 3), rotor_speed=600.0)
+        u = rng.uniform(0.3, 0.7, 4)
+        np.testing.assert_allclose(a.xdot(x, u), b.xdot(x, u), rtol=1e-13, atol=1e-12)
+    res2 = diagnose(log, v2, ["cg_offset", "battery_sag"], rollouts=False)
+    assert res2.verdict_kind == "no_gap", res2.summary()
+
+
 # ----------------------------------------------------------------------------- what is not written
 class _Result(SimpleNamespace):
     def selected_entries(self):
@@ -135,3 +173,32 @@ def test_unidentifiable_or_implausible_fit_is_listed_not_written(row, why, tmp_p
     text = f.read_text()
     assert tso.load_vehicle(f).effects == () and "[[effect]]" not in text
     assert f"# not written: motor_lag: {why}" in text or (why in text and "not written" in text)
+
+
+def test_bench_fit_maps_to_fields_effects_and_header(tmp_path, veh):
+    """Bench parameters: k_T -> rotor_scale on every rotor, Q_f -> a constant load torque on every
+    rotor (residual on Q_i), k_E -> the back-EMF field; ESC efficiency (no supply current in the
+    flight model) only in the header; a not-identifiable dR changes nothing."""
+    from tailsitter_opt.diagnosis.write_fitted import write_fitted_bench
+
+    def row(name, value, unit="-", ident=True):
+        return {"name": name, "value": value, "ci95": [value - 0.01, value + 0.01], "unit": unit,
+                "identifiable": ident, "plausible": True, "plausible_range": [0, 2]}
+    rows = [row("thrust_scale.k_T", 0.95), row("bearing_friction.Q_f", 0.004, "N m"), row("back_emf.k_E", 1.02),
+            row("esc_losses.eta", 0.9), row("motor_resistance.dR", 0.05, "ohm", ident=False)]
+    f = write_fitted_bench({"selection": {"entry": {"parameters": rows}}, "verdict_kind": "explained"}, None,
+                           tmp_path / "b.toml", log_name="bench.csv")
+    v2, text = tso.load_vehicle(f), f.read_text()
+    rs = next(e for e in v2.effects if e.name == "rotor_scale")
+    assert all(rs.values[f"thrust_scale_{i}"] == 0.95 and rs.values[f"torque_scale_{i}"] == 1.0 for i in range(1, 5))
+    fr = [e for e in v2.effects if e.name.startswith("bearing_friction_")]
+    assert [e.effect.channel for e in fr] == ["Q_1", "Q_2", "Q_3", "Q_4"]
+    assert all(e.values["const"] == 0.004 for e in fr)
+    assert v2.back_emf_constant == pytest.approx(1.02 * veh.back_emf_constant) and v2.resistance == veh.resistance
+    assert "esc_losses.eta" in text and "motor_resistance.dR not identifiable" in text
+    # the extra load torque slows the rotors at the same duty, as the bench fit says
+    m0, m2 = tso.Model(veh.replace(back_emf_constant=v2.back_emf_constant)), tso.Model(v2)
+    x, u = m0.make_state(rotor_speed=600.0), np.full(4, 0.5)
+    rs_ = m0.layout.rotor_speed
+    d = m2.xdot(x, u)[rs_] - m0.xdot(x, u)[rs_]
+    assert np.allclose(d, -0.004 / veh.rotor_inertia, rtol=1e-9)

@@ -520,6 +520,10 @@ def _report(bm, pts, split, folds, r0, scale, stats, base_ms, ranking, chosen, s
     ni = sorted({q["name"] for e in ranking for q in e["parameters"] if not q["identifiable"]})
     if ni:
         notes.append(f"not identifiable from this log: {', '.join(ni)}")
+    if bm.vehicle.effects:
+        carried = ", ".join(e.name for e in bm.vehicle.effects)
+        notes.append(f"the vehicle file carries effects ({carried}) that the bench model (propeller table and motor "
+                     f"constants) does not include")
     by_fold = {}
     for name, _, te in folds:
         by_fold[name] = _heldout_table(bm, r0, r_after, te)

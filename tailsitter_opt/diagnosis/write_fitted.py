@@ -227,11 +227,28 @@ def _cg_offset(doc, rows, tag, header):
             r["position"]["source"] = f"{r['position']['source']}; CG moved: {q['name']} {tag(q)}"
 
 
+def _joint_entry(result, header):
+    """The fit whose values are written for the selected effects, and the names fitted with them.
+
+    With one characterised residual, its fit (the selected effects and the residual, jointly: the
+    selected effects' values may move a lot once the residual takes its share); otherwise the
+    selection's fit (several residuals were each fitted jointly with the selected effects, never
+    all together: the header says so)."""
+    chars = [c for c in result.open_world.get("characterised", ()) if c.get("terms") and c.get("entry")]
+    if len(chars) == 1:
+        return chars[0]["entry"], [chars[0]["effect"]]
+    if len(chars) > 1:
+        header.append(f"the characterised residuals ({', '.join(c['effect'] for c in chars)}) were each fitted "
+                      f"jointly with the selected effects, not all together: a second diagnose on this file "
+                      f"checks the combination")
+    return result.selected_entries()[0], []
+
+
 def _selected(doc, result, tag, header):
     """The selected library effects: their rows -> fields or ``[[effect]]`` tables."""
     sel = result.open_world.get("selection")
-    entry = result.selected_entries()[0]
-    joint = [e.name for e in sel.fit.effects]
+    entry, extra = _joint_entry(result, header)
+    joint = [e.name for e in sel.fit.effects] + extra
     rows = {e.name: [q for q in entry["parameters"] if q["name"].split(".", 1)[0] == e.name] for e in sel.fit.effects}
     written = []
     for eff in sel.fit.effects:
