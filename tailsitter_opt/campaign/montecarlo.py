@@ -5,7 +5,9 @@
 ``(seed, i)`` (:func:`~tailsitter_opt.campaign.perturbations.run_rng`): the perturbations of the
 truth model (:mod:`tailsitter_opt.campaign.perturbations`), the wind (direction uniform, speed
 uniform in ``[0, wind_max]``) and the Dryden turbulence seed.  The controller keeps the nominal
-model and is told the run's mean wind (air data); the turbulence is unknown to it.
+model.  The paper's controller is told the run's mean wind, the turbulence is unknown to it; the
+robust controller flies with its air-data probe (mean wind and turbulence through a 50 ms lag,
+:func:`~tailsitter_opt.sim.robust.air_data`), as in :func:`~tailsitter_opt.sim.simulator.simulate`.
 
 Execution
 ---------
@@ -364,19 +366,29 @@ def _batch_wind(spec: CampaignSpec, sh: _Shipped, draws) -> np.ndarray:
     return W
 
 
+def _batch_west(spec: CampaignSpec, sh: _Shipped, draws, W) -> np.ndarray:
+    """The air velocity each run's controller assumes, ``(nb, N, 3)``: the robust controller's air-data
+    probe (mean wind and turbulence at the period starts, lagged: :func:`~tailsitter_opt.sim.robust.air_data`),
+    the paper's the mean wind."""
+    if spec.controller == "robust":
+        from tailsitter_opt.sim.robust import air_data
+        return np.ascontiguousarray(np.stack([air_data(W[j, :, :3].T, sh.dt).T for j in range(len(draws))]))
+    return np.ascontiguousarray(np.repeat(np.stack([d.wind for d in draws])[:, None, :], sh.N, axis=1))
+
+
 class _BatchRollout:
     """The mapped rollout of one batch evaluated on numpy buffers bound once (``Function.buffer``:
     no conversion of inputs or outputs).  CasADi matrices are column-major, so an ``(n, nb m)``
     input is the C-ordered numpy array ``(nb, m, n)``: run ``j``'s period ``k`` is row ``[j, k]``."""
 
-    def __init__(self, sh: _Shipped, Fm, draws, W):
+    def __init__(self, sh: _Shipped, Fm, draws, W, WE):
         nb, nch = len(draws), sh.nch
-        self.sh, self.W = sh, W
+        self.sh, self.W, self.WE = sh, W, WE
         self.x = np.ascontiguousarray(np.stack([_initial_truth_state(sh, d) for d in draws]))
         self.c = np.ascontiguousarray(np.tile(sh.c0, (nb, 1)))
         self.r = np.empty((nb, nch, sh.R.shape[0]))
         self.w = np.empty((nb, nch, W.shape[2]))
-        self.west = np.ascontiguousarray(np.repeat(np.stack([d.wind for d in draws])[:, None, :], nch, axis=1))
+        self.west = np.empty((nb, nch, 3))
         self.p = np.ascontiguousarray(np.stack([d.p for d in draws])) if sh.n_params else np.zeros((nb, 0))
         self.g = np.ascontiguousarray(np.tile(sh.g, (nb, 1)))
         self.xn = np.empty((nb, nch, self.x.shape[1]))
@@ -396,9 +408,11 @@ class _BatchRollout:
         m, nch = k1 - k0, self.sh.nch
         self.r[:, :m] = self.sh.R[:, k0:k1].T[None]
         self.w[:, :m] = self.W[:, k0:k1]
+        self.west[:, :m] = self.WE[:, k0:k1]
         if m < nch:
             self.r[:, m:] = self.r[:, m - 1:m]
             self.w[:, m:] = self.w[:, m - 1:m]
+            self.west[:, m:] = self.west[:, m - 1:m]
         self.eval()
         if self.buf.ret() != 0:
             raise RuntimeError(f"campaign rollout failed (CasADi return code {self.buf.ret()})")
@@ -451,7 +465,8 @@ def run_batch(spec: CampaignSpec, indices, threads: int = 1) -> list:
     sh = spec.shipped if spec.shipped is not None else _ship(spec)
     nb, nch, N, dt = len(indices), sh.nch, sh.N, sh.dt
     draws = [_draw(spec, i, spec.vehicle.n_rotors) for i in indices]
-    roll = _BatchRollout(sh, _mapped(_rollout_fn(sh), nb, threads), draws, _batch_wind(spec, sh, draws))
+    W = _batch_wind(spec, sh, draws)
+    roll = _BatchRollout(sh, _mapped(_rollout_fn(sh), nb, threads), draws, W, _batch_west(spec, sh, draws, W))
     tr = _Tracker(nb, spec, dt)
     names = list(sh.names)
     rolled = 0.0

@@ -145,7 +145,7 @@ def plot_schedule(schedule, ax=None):
     if ax is None:
         import matplotlib.pyplot as plt
         ax = plt.subplots(figsize=(6, 3.5))[1]
-    names = ("int e_h", "e_h", "e_V", "e_vd")
+    names = schedule.outer_states
     for i, out in enumerate(("d_theta", "d_T")):
         for j, nm in enumerate(names):
             ax.plot(schedule.pitch_deg, schedule.K[:, i, j], ("-" if i == 0 else "--"), label=f"{out} <- {nm}")

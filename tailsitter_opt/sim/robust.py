@@ -14,27 +14,41 @@ Attitude integral
 Longitudinal outer loop, scheduled over the trim curve
     At each pitch of a trim curve (:func:`design_schedule`: level flight, 5..90 deg), the
     toolbox's own linear model (:func:`tailsitter_opt.linearize`, longitudinal, rotor speeds
-    residualised) gives the velocity dynamics; with the attitude taken as tracked, the state
-    ``z = (int e_h, e_h, e_V, e_vd)`` (altitude error ``e_h = p_d - p_d,ref`` [m], its integral
-    [m s], the along-heading velocity error [m/s], the vertical velocity error [m/s]) is driven
-    by ``(d_theta, d_T)`` (a pitch offset [rad] and a collective-thrust offset [N], entering
-    along the trim's body x axis).  An LQR on that model gives ``K`` (2 x 4) per trim point,
-    interpolated linearly in the scheduling pitch at run time: ``(d_theta, d_T) = -K z``.  In
-    hover this is altitude through thrust and velocity through tilt; in forward flight altitude
-    goes mainly through pitch (lift) and speed through thrust, and the blend through the
-    transition is the schedule's.  The gain margin, phase margin and closed-loop poles of each
-    scheduled point, and of the attitude loop with the rotor lag and the sampling delay, are in
-    :attr:`GainSchedule.margins`.
+    residualised) gives the velocity dynamics; the pitch is driven by the attitude loop (its PID,
+    the nominal aerodynamic moment cancelled).  The state ``z`` (:data:`OUTER_STATES`: the
+    altitude-error integral [m s], the altitude error ``e_h = p_d - p_d,ref`` [m], the along-heading
+    velocity error [m/s], the vertical velocity error [m/s], the pitch error from the reference
+    attitude [rad], the pitch-rate error [rad/s] and the attitude loop's pitch integral [rad s]) is
+    driven by ``(d_theta, d_T)`` (a pitch offset of the set point [rad] and a collective-thrust
+    offset [N], entering along the trim's body x axis).  An LQR on that model gives ``K`` (2 x 7)
+    per trim point, interpolated linearly in the scheduling pitch at run time: ``(d_theta, d_T) =
+    -K z``.  Because the attitude dynamics are in the design model, the altitude weight can be
+    high (``ScheduleWeights.alt`` = 0.1 m) without the outer loop outrunning the attitude loop; the
+    feedback of the pitch error lets the pitch give way to a gust's moment (the airframe
+    weathercocks, the angle of attack and the lift change less).  In hover this is altitude
+    through thrust and velocity through tilt; in forward flight altitude goes through pitch and
+    thrust, and the blend through the transition is the schedule's.  The gain margin, phase
+    margin and closed-loop poles of each scheduled point, and of the attitude loop with the rotor
+    lag and the sampling delay, are in :attr:`GainSchedule.margins`.
+Deceleration-limited pitch-up (command mode)
+    The pitch command is held to at most the level-flight trim pitch of the present air-relative
+    speed along the heading plus ``RobustGains.pitch_margin`` (0.08 rad): a back-transition pitches
+    up as fast as the vehicle slows down, so the wing's lift does not exceed the weight and the
+    vehicle does not balloon (the trim curve read backwards, airspeed decreasing with pitch).
 Heading in forward flight (optional, ``RobustGains.weathervane``, off by default)
     Below 50 deg of scheduling pitch and above 4 m/s of air-relative speed (full effect below 30
     deg and above 8 m/s) the heading set point turns into the air-relative velocity ``v - w_est``
     (no sideslip from the mean wind, the vehicle crabs).
 Air data
-    The velocity error uses the air-relative velocity ``v - lambda w_est`` with ``w_est`` the
-    wind the simulator hands the controller (the scenario's mean wind with ``wind_known=True``:
-    an airspeed sensor / wind estimate; turbulence stays unknown), blended with ``lambda =
-    clip(V_trim / 4 m/s, 0, 1)``: ground velocity in hover (the vehicle holds its horizontal
-    velocity at zero against the wind), airspeed in forward flight.
+    The robust controller flies with an air-data probe: ``w_est`` (the air velocity it assumes) is
+    the wind at the start of each control period, mean wind AND turbulence, through a first-order
+    lag of :data:`AIR_DATA_LAG_S` (50 ms, :func:`air_data`; the simulator and the campaigns compute
+    it from the simulated wind).  It enters the nominal aerodynamic moment and force the
+    controller cancels, the rotors' inflow in the thrust inversion, and the velocity error, which
+    uses the air-relative velocity ``v - lambda w_est`` blended with ``lambda = clip(V_trim / 4 m/s,
+    0, 1)``: ground velocity in hover (the vehicle holds its horizontal velocity at zero against
+    the wind), airspeed in forward flight (a gust along the flight path does not become a lift
+    change of the square of the airspeed).  The paper's controller keeps the mean wind only.
 Feed-forward
     Command mode: collective ``T_x = beta T_vert + (1 - beta) T_trim(theta_s) + d_T``: ``T_vert`` is the
     paper's vertical balance (eq. 41 without the PID, with the nominal aerodynamic force at the
@@ -72,7 +86,8 @@ from tailsitter_opt.model.layout import StateLayout
 from tailsitter_opt.sim.controller import Controller, ControllerGains, diag_names
 from tailsitter_opt.sim.reference import REFERENCE_BLOCKS
 
-__all__ = ["RobustController", "RobustGains", "GainSchedule", "design_schedule", "ScheduleWeights"]
+__all__ = ["RobustController", "RobustGains", "GainSchedule", "design_schedule", "ScheduleWeights", "air_data",
+           "AIR_DATA_LAG_S"]
 
 _DEG = math.pi / 180
 
@@ -95,13 +110,22 @@ class ScheduleWeights:
         Pitch offset [rad].
     dthrust : float
         Collective thrust offset [N].
+    pitch : float
+        Pitch error from the reference attitude [rad].
+    rate : float
+        Pitch-rate error [rad/s].
+    att_int : float
+        Pitch-error integral of the attitude loop [rad s].
     """
     alt_int: float = 4.0
-    alt: float = 1.0
+    alt: float = 0.1
     speed: float = 2.0
-    climb: float = 2.0
-    dtheta: float = 0.1
+    climb: float = 0.3
+    dtheta: float = 0.2
     dthrust: float = 3.0
+    pitch: float = 0.5
+    rate: float = 1.0
+    att_int: float = 0.2
 
 
 @dataclass(frozen=True)
@@ -116,8 +140,8 @@ class GainSchedule:
         Trim airspeed [m/s].
     thrust_x : ndarray, shape (n,)
         Trim collective thrust along body x [N].
-    K : ndarray, shape (n, 2, 4)
-        Gains from ``(int e_h, e_h, e_V, e_vd)`` to ``(d_theta [rad], d_T [N])``.
+    K : ndarray, shape (n, 2, 7)
+        Gains from the outer-loop state (:data:`OUTER_STATES`) to ``(d_theta [rad], d_T [N])``.
     margins : list of dict
         Per point: ``gain_margin_db`` and ``phase_margin_deg`` of the pitch and thrust loops
         (broken one at a time, the other closed), ``closed_loop_max_real`` [1/s], and the
@@ -141,6 +165,11 @@ class GainSchedule:
             h = hashlib.sha256(json.dumps(to_jsonable([self.pitch_deg, self.airspeed, self.thrust_x, self.K]))
                                .encode()).hexdigest()[:16]
             object.__setattr__(self, "key", h)
+
+    @property
+    def outer_states(self) -> tuple:
+        """Names of the outer-loop states, the columns of :attr:`K`."""
+        return OUTER_STATES
 
     def to_dict(self) -> dict:
         """JSON-safe dict of every field."""
@@ -205,6 +234,9 @@ class RobustGains:
         Limit of ``r31`` in the vertical-balance feed-forward [-].
     filter_wn : float
         Command filter natural frequency [rad/s].
+    pitch_margin : float
+        Deceleration-limited pitch-up (command mode): the pitch command is held to at most the
+        level-flight trim pitch of the current air-relative speed plus this margin [rad].
     """
     wn_att: float = 6.0
     zeta_att: float = 0.9
@@ -218,6 +250,7 @@ class RobustGains:
     Tx_max_frac: float = 0.95
     r31_min: float = 0.15
     filter_wn: float = 2.0
+    pitch_margin: float = 0.08
 
     def attitude_gains(self, inertia) -> tuple:
         """``(k_R, k_omega, k_I)`` per axis [N m/rad], [N m s/rad], [N m/(rad s)]."""
@@ -237,13 +270,48 @@ class RobustGains:
         return ROBUST_GAIN_LAYOUT.pack(**vals)
 
 
-_SCALARS = ("alt_int_limit", "dtheta_max", "thrust_min_frac", "Tx_max_frac", "r31_min")
+_SCALARS = ("alt_int_limit", "dtheta_max", "thrust_min_frac", "Tx_max_frac", "r31_min", "pitch_margin")
 #: the robust controller's gain vector as named blocks
 ROBUST_GAIN_LAYOUT = StateLayout((("k_R", ("k_R_x", "k_R_y", "k_R_z"), ("N m/rad",) * 3),
                                   ("k_omega", ("k_omega_x", "k_omega_y", "k_omega_z"), ("N m s/rad",) * 3),
                                   ("k_I", ("k_I_x", "k_I_y", "k_I_z"), ("N m/(rad s)",) * 3),
                                   ("att_int_limit", ("att_int_x", "att_int_y", "att_int_z"), ("rad s",) * 3),
                                   *((n, (n,), ("-",)) for n in _SCALARS)))
+
+
+#: time constant of the robust controller's air-data probe [s] (a pitot-static / flow-angle probe's
+#: pneumatic and filter lag)
+AIR_DATA_LAG_S = 0.05
+
+
+def air_data(W, dt: float, tau: float = AIR_DATA_LAG_S) -> np.ndarray:
+    """The air velocity the robust controller's air-data probe reports at each control instant.
+
+    Parameters
+    ----------
+    W : array_like, shape (3, N)
+        The wind (mean wind and turbulence, NED [m/s]) at the start of each control period.
+    dt : float
+        Control period [s].
+    tau : float
+        First-order lag of the probe [s] (0: no lag).
+
+    Returns
+    -------
+    ndarray, shape (3, N)
+        ``w_est``: ``W`` through the lag ``w_est[k] = a w_est[k-1] + (1 - a) W[k]``, ``a = exp(-dt/tau)``,
+        started at ``W[:, 0]``.
+    """
+    W = np.asarray(W, float)
+    if W.ndim != 2 or W.shape[0] != 3:
+        raise ValueError(f"air_data: W must have shape (3, N), got {W.shape}")
+    if not (dt > 0 and tau >= 0):
+        raise ValueError(f"air_data: need dt > 0 and tau >= 0, got dt={dt}, tau={tau}")
+    if tau == 0 or W.shape[1] < 2:
+        return W.copy()
+    from scipy.signal import lfilter
+    a = math.exp(-dt / tau)
+    return lfilter([1.0 - a], [1.0, -a], W, axis=1, zi=a * W[:, :1])[0]
 
 
 # ============================================================================ schedule design
@@ -297,7 +365,8 @@ def _design(vehicle, grid, weights, gains, dt) -> GainSchedule:
     a_x = float(np.mean([r.axis[0] for r in vehicle.rotors]))
     for tp in curve:
         sys = linearize(vehicle, tp, subset="longitudinal", motor_states=False)
-        Az, Bz = _outer_model(sys, math.radians(tp.pitch_deg), vehicle.mass, a_x)
+        Az, Bz = _outer_model(sys, math.radians(tp.pitch_deg), vehicle.mass, a_x,
+                              float(np.asarray(vehicle.inertia)[1, 1]), gains)
         K = _lqr(Az, Bz, weights)
         Ks.append(K)
         V.append(tp.airspeed_mps)
@@ -308,26 +377,38 @@ def _design(vehicle, grid, weights, gains, dt) -> GainSchedule:
                         margins=margins, weights=weights, vehicle=vehicle.name)
 
 
-def _outer_model(sys, theta, mass, a_x):
-    """``(A_z, B_z)`` of ``z = (int e_h, e_h, e_V, e_vd)``, ``u = (d_theta, d_T)`` from the
-    longitudinal linear model (states p_n, p_d, v_n, v_d, dtheta_y, omega_y)."""
+#: the outer loop's state, in the order of the columns of :attr:`GainSchedule.K`
+OUTER_STATES = ("int e_h", "e_h", "e_V", "e_vd", "e_theta", "e_q", "int e_theta")
+
+
+def _outer_model(sys, theta, mass, a_x, inertia_yy, gains: RobustGains):
+    """``(A_z, B_z)`` of ``z`` (:data:`OUTER_STATES`), ``u = (d_theta, d_T)``: the velocity rows of the
+    longitudinal linear model (states p_n, p_d, v_n, v_d, dtheta_y, omega_y), with the pitch driven by
+    the attitude loop (its PID on the pitch error from the offset set point, the aerodynamic moment of
+    the nominal model cancelled): ``I_yy q' = -k_R (e_theta - d_theta) - k_omega q - k_I int(e_theta
+    - d_theta)``."""
     lab = list(sys.state_labels)
     A = np.asarray(sys.A)
     iv, iw, ith = lab.index("v_n"), lab.index("v_d"), lab.index("dtheta_y")
-    Az = np.zeros((4, 4))
+    kR, kw, kI = (float(k[1]) for k in gains.attitude_gains(np.diag([1.0, inertia_yy, 1.0])))
+    Az = np.zeros((7, 7))
     Az[0, 1] = 1.0
     Az[1, 3] = 1.0
-    Az[2, 2], Az[2, 3] = A[iv, iv], A[iv, iw]
-    Az[3, 2], Az[3, 3] = A[iw, iv], A[iw, iw]
-    Bz = np.zeros((4, 2))
-    Bz[2, 0], Bz[3, 0] = A[iv, ith], A[iw, ith]
+    Az[2, 2], Az[2, 3], Az[2, 4] = A[iv, iv], A[iv, iw], A[iv, ith]
+    Az[3, 2], Az[3, 3], Az[3, 4] = A[iw, iv], A[iw, iw], A[iw, ith]
+    Az[4, 5] = 1.0
+    Az[5, 4], Az[5, 5], Az[5, 6] = -kR / inertia_yy, -kw / inertia_yy, -kI / inertia_yy
+    Az[6, 4] = 1.0
+    Bz = np.zeros((7, 2))
+    Bz[5, 0], Bz[6, 0] = kR / inertia_yy, -1.0
     Bz[2, 1], Bz[3, 1] = a_x * math.cos(theta) / mass, -a_x * math.sin(theta) / mass
     return Az, Bz
 
 
 def _lqr(A, B, w: ScheduleWeights):
     from scipy.linalg import solve_continuous_are
-    Q = np.diag([1 / w.alt_int ** 2, 1 / w.alt ** 2, 1 / w.speed ** 2, 1 / w.climb ** 2])
+    Q = np.diag([1 / w.alt_int ** 2, 1 / w.alt ** 2, 1 / w.speed ** 2, 1 / w.climb ** 2, 1 / w.pitch ** 2,
+                 1 / w.rate ** 2, 1 / w.att_int ** 2])
     R = np.diag([1 / w.dtheta ** 2, 1 / w.dthrust ** 2])
     P = solve_continuous_are(A, B, Q, R)
     return np.linalg.solve(R, B.T @ P)
@@ -432,7 +513,7 @@ class RobustController(Controller):
     def _scheduled(self, th):
         wts, ths = self._interp(th)
         S = self.schedule
-        K = sum((wj * ca.DM(S.K[j]) for j, wj in enumerate(wts)), ca.SX.zeros(2, 4))
+        K = sum((wj * ca.DM(S.K[j]) for j, wj in enumerate(wts)), ca.SX.zeros(*S.K.shape[1:]))
         V = sum(wj * float(S.airspeed[j]) for j, wj in enumerate(wts))
         T = sum(wj * float(S.thrust_x[j]) for j, wj in enumerate(wts))
         return K, V, T, ths
@@ -453,11 +534,11 @@ class RobustController(Controller):
         R = att.quat_to_dcm(X["quaternion"])
         m, gr = veh.mass, veh.gravity
         if not ref_mode:
-            ref = self._command_reference(C, r)
+            ref = self._command_reference(C, r, X["velocity"], w, G["pitch_margin"])
         else:
             ref = self._trajectory_reference(r, C)
         K, V_trim, T_trim, ths = self._scheduled(ref["theta_s"])
-        # --- outer loop: z = (int e_h, e_h, e_V, e_vd) -> (d_theta, d_T)
+        # --- outer loop: z (OUTER_STATES) -> (d_theta, d_T)
         lam = ca.fmin(1.0, V_trim / 4.0)
         psi = ref["psi"]
         hd = ca.vertcat(ca.cos(psi), ca.sin(psi))
@@ -468,7 +549,11 @@ class RobustController(Controller):
         e_h = X["position"][2] - ref["p_d"]
         e_vd = vel[2] - ref["v_d"]
         ia = C["alt_int"]
-        z = ca.vertcat(ia, e_h, e_V, e_vd)
+        # pitch error and rate error from the reference attitude (before the outer loop's offset)
+        R_ref = ref["R"]
+        e_th = (0.5 * att.vee(R_ref.T @ R - R.T @ R_ref))[1]
+        e_q = (X["omega"] - R.T @ R_ref @ ref["omega_d"])[1]
+        z = ca.vertcat(ia, e_h, e_V, e_vd, e_th, e_q, C["att_int"][1])
         du = -K @ z
         dth_max = G["dtheta_max"]
         dth = ca.fmin(ca.fmax(du[0], -dth_max), dth_max)
@@ -527,9 +612,13 @@ class RobustController(Controller):
                      1.0) for i in range(veh.n_rotors)]
         return ca.vertcat(*u), sig_cmd
 
-    def _command_reference(self, C, r):
+    def _command_reference(self, C, r, vel, w, margin):
         a, ad = C["filter_angle"], C["filter_rate"]
-        r_ang = r[:3]
+        # deceleration-limited pitch-up: at most the level-flight trim pitch of the present air-relative
+        # speed along the heading, plus a margin (a back-transition pitches up as the vehicle slows)
+        va = vel[:2] - w[:2]
+        V = ca.fmax(0.0, ca.cos(a[2]) * va[0] + ca.sin(a[2]) * va[1])
+        r_ang = ca.vertcat(ca.fmin(r[0], self._trim_pitch(V) + margin), r[1], r[2])
         wn = self.gains.filter_wn
         add = wn ** 2 * (r_ang - a) - 2 * wn * ad
         Rd, om_d, omdot_d = self.command_reference(a, ad, add)
@@ -537,6 +626,20 @@ class RobustController(Controller):
         return {"R": Rd, "omega_d": om_d, "omegadot_d": omdot_d, "theta_s": a[0], "psi": a[2], "p_d": r[3],
                 "v_d": 0.0, "a_next": Af[0, 0] * a + Af[0, 1] * ad + Bf[0] * r_ang,
                 "ad_next": Af[1, 0] * a + Af[1, 1] * ad + Bf[1] * r_ang}
+
+    def _trim_pitch(self, V):
+        """Level-flight trim pitch [rad] at airspeed ``V`` [m/s]: the schedule's trim curve read backwards
+        (airspeed decreasing with pitch), piecewise linear, clamped to its ends."""
+        th = np.radians(self.schedule.pitch_deg)
+        Vs = np.asarray(self.schedule.airspeed, float)
+        out = float(th[0])
+        for j in range(len(th) - 1):
+            dV = Vs[j] - Vs[j + 1]
+            if dV > 1e-9:
+                out = out + float(th[j + 1] - th[j]) * ca.fmin(1.0, ca.fmax(0.0, (float(Vs[j]) - V) / float(dV)))
+            else:
+                out = out + float(th[j + 1] - th[j]) * (V <= float(Vs[j]))
+        return out
 
     def _trajectory_reference(self, r, C):
         Rf = REFERENCE_BLOCKS.unpack(r)

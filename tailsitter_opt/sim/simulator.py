@@ -232,15 +232,20 @@ def _check_log_path(log_path, overwrite):
                 raise FileExistsError(f"{q} exists; pass overwrite=True (CLI: --force) to replace it")
 
 
-def _wind_series(scenario, N, n_sub, dt_c, seed, wind_known):
-    """``(Wp, west)``: wind per physics step (3 n_sub, N) and the controller's estimate (3, N)."""
+def _wind_series(scenario, N, n_sub, dt_c, seed, wind_known, probe=False):
+    """``(Wp, west)``: wind per physics step (3 n_sub, N) and the controller's estimate (3, N): the mean
+    wind, or with ``probe`` (the robust controller) the wind through its air-data probe."""
     n_phys = N * n_sub
     Wm = np.asarray(scenario.wind, float)
     W = np.tile(Wm, (n_phys, 1))
     if scenario.turbulence is not None:
         W = W + scenario.turbulence.sample(n_phys, dt_c / n_sub, seed=seed, mean_wind=Wm)
+    Wp = W.reshape(N, 3 * n_sub).T
+    if probe and wind_known:
+        from tailsitter_opt.sim.robust import air_data
+        return Wp, air_data(Wp[:3], dt_c)
     west = np.tile(Wm if wind_known else np.zeros(3), (N, 1)).T
-    return W.reshape(N, 3 * n_sub).T, west
+    return Wp, west
 
 
 def _prepare(vehicle, scenario, st: SimSettings, effects, p, gains, seed, schedule=None) -> _Setup:
@@ -257,7 +262,7 @@ def _prepare(vehicle, scenario, st: SimSettings, effects, p, gains, seed, schedu
     if N < 2:
         raise ValueError(f"duration {scenario.duration} s is shorter than two control periods")
     t = np.arange(N) * dt_c
-    Wp, west = _wind_series(scenario, N, st.n_sub, dt_c, seed, st.wind_known)
+    Wp, west = _wind_series(scenario, N, st.n_sub, dt_c, seed, st.wind_known, st.controller == "robust")
     x0, c0 = _initial_states(scenario, truth, ctrl)
     Rref = None
     if scenario.reference is not None:
