@@ -209,6 +209,9 @@ def test_trim_and_linearisation_use_the_carried_effects(veh):
     A = tso.linearize(lag, tl, statespace=False).A
     ev = np.sort(np.linalg.eigvals(A).real)
     assert np.sum(np.abs(ev + 20.0) < 1e-6) == 4
+    # as a python-control system (no '.' allowed there: the effect states are named effect:state)
+    ss = tso.linearize(lag, tl)
+    assert ss.state_labels[-4:] == [f"motor_lag:duty_{i}" for i in range(1, 5)] and "." not in ss.name
     # 30 % more drag: more thrust for the same airspeed
     assert td.thrust_total_N > t0.thrust_total_N * 1.02 and np.all(td.pwm > t0.pwm)
 

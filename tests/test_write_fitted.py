@@ -95,6 +95,19 @@ def test_second_diagnosis_on_the_fitted_vehicle_finds_no_gap(lag_case, veh, tmp_
         diagnose(log, v2, ["motor_lag"], rollouts=False)
 
 
+def test_fitted_vehicle_without_rotor_telemetry(lag_case, veh):
+    """Without rotor-speed columns the rotor speeds are estimated through the model: on the fitted
+    vehicle that integrates the carried lag's own states along the log (zero states would mean
+    no voltage at the motors), and the gap closes there too."""
+    log, _, f = lag_case
+    bare = FlightLog(log.t, {k: v for k, v in log.columns.items() if not k.startswith("sigma_")}, {})
+    assert not bare.rotor_speed_measured
+    res0 = diagnose(bare, veh, ["cg_offset"], rollouts=False)
+    res2 = diagnose(bare, tso.load_vehicle(f), ["cg_offset"], rollouts=False)
+    assert res0.significant and res2.verdict_kind == "no_gap", res2.summary()
+    assert res2.gap["rmse_normalised"] < 1.2 < res0.gap["rmse_normalised"]
+
+
 def test_battery_sag_is_written_as_field_and_effect(veh, tmp_path):
     """battery_sag: the open-circuit offset goes into battery.voltage, the internal resistance into
     a battery_sag effect with zero offset; the trim of the fitted vehicle needs more duty."""

@@ -492,10 +492,17 @@ class LinearModel:
         return len(self.states)
 
     def to_statespace(self):
-        """The same model as a ``control.StateSpace``."""
+        """The same model as a ``control.StateSpace``.
+
+        python-control allows no ``.`` in signal and system names: an effect's state
+        ``<effect>.<state>`` is named ``<effect>:<state>`` there, and a ``.`` in the system name
+        (a pitch of 15.7655 deg) becomes ``p``."""
         import control
-        return control.ss(self.A, self.B, self.C, self.D, states=list(self.states), inputs=list(self.inputs),
-                          outputs=list(self.outputs), name=self.name)
+
+        def ok(names):
+            return [n.replace(".", ":") for n in names]
+        return control.ss(self.A, self.B, self.C, self.D, states=ok(self.states), inputs=ok(self.inputs),
+                          outputs=ok(self.outputs), name=self.name.replace(".", "p"))
 
     def to_dict(self) -> dict:
         """JSON-ready dict of the matrices and names."""

@@ -113,6 +113,28 @@ def _trapezoid_step(model, dt, newton=4, substeps=SUBSTEPS):
     return ca.Function("rotor_step", [s0, xa, xb, u, wa, wb, reset, sss, p], [s])
 
 
+def _with_effect_states(model, states, Ue, W, P, r, dt):
+    """``states`` with the effects' own states integrated along the log (the model's step, under
+    the logged commands, from their steady values at each piece's first row), the rotor speeds
+    at their per-row steady values meanwhile.  Exact for states driven by the duty alone (motor
+    lag, input delay); an approximation for states that depend on the rotor speed."""
+    from tailsitter_opt.diagnosis.equation_error import steady_effect_states
+    nb, N = model.layout.rotor_speed.stop, len(Ue)
+    X = np.array(states, float)
+    z0 = np.array([steady_effect_states(model, Ue[k], model.p0)[nb:] for k in range(N)])
+    X[:, nb:] = z0
+    X[:, model.layout.rotor_speed] = _steady(model, X, Ue, W, P)[0]
+    step = model.step_function(dt, substeps=2)
+    xk, zk = ca.SX.sym("xk", nb), ca.SX.sym("zk", model.nx - nb)
+    uk, wk, pk = ca.SX.sym("uk", model.nu), ca.SX.sym("wk", 3), ca.SX.sym("pk", model.np)
+    rk, z0k = ca.SX.sym("rk"), ca.SX.sym("z0k", model.nx - nb)
+    zn = rk * z0k + (1 - rk) * step(ca.vertcat(xk, zk), uk, wk, pk)[nb:]
+    acc = ca.Function("effect_states", [zk, xk, uk, wk, rk, z0k, pk], [zn]).mapaccum("effect_run", N - 1)
+    Z = np.asarray(acc(z0[0], X[:-1, :nb].T, Ue[:-1].T, W[:-1].T, r[None, 1:], z0[1:].T, P[:, 1:])).T
+    X[:, nb:] = np.vstack([z0[:1], Z])
+    return X
+
+
 def estimate_rotor_speeds(model, log, states, U, W, reset=None) -> RotorSpeedEstimate:
     """Rotor speeds the nominal model gives under the logged commands (and voltage).
 
@@ -149,10 +171,14 @@ def estimate_rotor_speeds(model, log, states, U, W, reset=None) -> RotorSpeedEst
         volt = f"the vehicle's nominal {Vb:g} V (the log has no battery voltage)"
     Ue = U * scale[:, None]
     P = np.repeat(np.asarray(model.p0, float)[:, None], N, axis=1)
-    sss, res, tau = _steady(model, states, Ue, W, P)
     r = np.zeros(N) if reset is None else np.asarray(reset, float)
     r[0] = 1.0
     dt = float(np.median(np.diff(np.asarray(log.t, float))))
+    states = np.array(states, float)
+    nb = model.layout.rotor_speed.stop
+    if model.nx > nb:       # effects with states of their own (a carried motor lag): along the log first
+        states = _with_effect_states(model, states, Ue, W, P, r, dt)
+    sss, res, tau = _steady(model, states, Ue, W, P)
     acc = _trapezoid_step(model, dt).mapaccum("rotor_run", N - 1)
     before, after = states[:-1].T, states[1:].T          # each log interval's two rows
     S = np.asarray(acc(sss[0], before, after, Ue[:-1].T, W[:-1].T, W[1:].T, r[None, 1:], sss[1:].T,
