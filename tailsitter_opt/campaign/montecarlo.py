@@ -318,10 +318,12 @@ class _Tracker:
         # exactly rounded sums (math.fsum): the same result whatever the memory layout of the arrays,
         # so that a run's row is bit-identical in any process
         a = att_err[sl]
-        self.att_sq[j] += math.fsum(v * v for v in a.tolist() if v == v)
+        a = a[a == a]                     # NaN left out; a * a rounds like the scalar product
+        self.att_sq[j] += math.fsum((a * a).tolist())
         self.n[j] += end
         self.sat_total[j] += float(np.count_nonzero(s[sl])) * self.dt
-        self.energy[j] += math.fsum(v for v in power[sl].tolist() if v == v) * self.dt
+        pw = power[sl]
+        self.energy[j] += math.fsum(pw[pw == pw].tolist()) * self.dt
 
 
 def _streaks(s: np.ndarray, start: float) -> np.ndarray:
@@ -332,10 +334,44 @@ def _streaks(s: np.ndarray, start: float) -> np.ndarray:
     return np.where(last_off < 0, start + i + 1, i - last_off).astype(float)
 
 
-def _sample_metrics_fn(n_rotors: int, m: int):
+def _sample_metrics_fn(n_rotors: int, m: int, jit: bool = False):
     """CasADi Function, mapped over ``m`` samples: ``(q, pitch_ref, roll_ref, yaw_ref, u, current,
     V_b) -> (attitude error [deg], battery power [W])``.  Evaluated by CasADi (not numpy's SIMD
-    loops, whose last bits depend on memory alignment), so every process gets the same bits."""
+    loops, whose last bits depend on memory alignment), so every process gets the same bits;
+    compiled with gcc (disk cache) if ``jit``.  One per thread (each has its own memory)."""
+    import threading
+
+    def build():
+        f = _MAPPED.get_or_build(("metrics_base", n_rotors, bool(jit)), lambda: _metrics_base(n_rotors, jit))
+        return f.map(m)
+    return _MAPPED.get_or_build(("metrics", n_rotors, m, bool(jit), threading.get_ident()), build)
+
+
+def _sample_metrics(SM, q, angles, u, cur, vb):
+    """``SM`` on ``(nb, m, .)`` arrays through a buffer: attitude error and power, ``(nb, m)`` each."""
+    nb, m = q.shape[:2]
+    ins = [np.ascontiguousarray(A.reshape(nb * m, -1)) for A in (q, angles, u, cur)] + [np.full(nb * m, float(vb))]
+    outs = [np.empty(nb * m), np.empty(nb * m)]
+    buf, run = SM.buffer()
+    for i, A in enumerate(ins):
+        buf.set_arg(i, memoryview(A))
+    for i, A in enumerate(outs):
+        buf.set_res(i, memoryview(A))
+    run()
+    if buf.ret() != 0:
+        raise RuntimeError(f"campaign metrics failed (CasADi return code {buf.ret()})")
+    return outs[0].reshape(nb, m), outs[1].reshape(nb, m)
+
+
+def _metrics_base(n_rotors: int, jit: bool):
+    f = _sample_metrics_base(n_rotors)
+    if jit:
+        from tailsitter_opt._jit import compile_function
+        f = compile_function(f)
+    return f
+
+
+def _sample_metrics_base(n_rotors: int):
     import casadi as ca
     q = ca.SX.sym("q", 4)
     a = ca.SX.sym("a", 3)
@@ -345,8 +381,7 @@ def _sample_metrics_fn(n_rotors: int, m: int):
     qd = att.zxy_to_quat(a[0], a[1], a[2])
     dq = att.quat_multiply(att.quat_conjugate(qd), q)
     ang = 2 * ca.atan2(ca.norm_2(dq[1:]), ca.fabs(dq[0])) * 180 / math.pi
-    f = ca.Function("sample_metrics", [q, a, u, cur, vb], [ang, vb * ca.dot(u, cur)])
-    return _MAPPED.get_or_build(("metrics", n_rotors, m), lambda: f.map(m))
+    return ca.Function("sample_metrics", [q, a, u, cur, vb], [ang, vb * ca.dot(u, cur)])
 
 
 def _batch_wind(spec: CampaignSpec, sh: _Shipped, draws) -> np.ndarray:
@@ -433,10 +468,8 @@ def _track_chunk(tr: _Tracker, sh: _Shipped, k0, k1, Xs, Xlast, Y, names, limits
     u, dg = Y[:, :, :nr], Y[:, :, nr:nr + nd]
     cur = Y[:, :, nr + nd + 3:nr + nd + 3 + nr]          # outputs: airspeed, alpha, beta, currents, thrusts
     angles = dg[:, :, [idx["pitch_ref"], idx["roll_ref"], idx["yaw_ref"]]]
-    flat = lambda A: A.reshape(nb * m, -1).T        # (n, nb m): run-major columns
-    aerr, power = (np.asarray(v).reshape(nb, m) for v in
-                   _sample_metrics_fn(nr, nb * m)(flat(Xs[:, :, sh.qs]), flat(angles), flat(u), flat(cur),
-                                                  sh.battery_voltage))
+    aerr, power = _sample_metrics(_sample_metrics_fn(nr, nb * m, sh.jit), Xs[:, :, sh.qs], angles, u, cur,
+                                  sh.battery_voltage)
     # saturation, the same for both controllers: the mixer scales the attitude moments down or cuts
     # the collective (a collective raised to make room for the moments is not counted)
     sat = (dg[:, :, idx["moment_scale"]] < 1 - 1e-9) | (dg[:, :, idx["thrust_scale"]] < 1 - 1e-9)
@@ -634,7 +667,7 @@ def _with_shared_parts(spec: CampaignSpec) -> CampaignSpec:
 
     from tailsitter_opt.sim.engine import robust_schedule
     from tailsitter_opt.sim.turbulence import Dryden
-    flight = campaign_scenario(spec.vehicle, spec.scenario, spec.duration)
+    flight = _flight(spec.vehicle, spec.scenario, spec.duration)
     dt = 1.0 / spec.control_rate
     schedule = robust_schedule(spec.vehicle, dt) if spec.controller == "robust" else None
     n_sub = int(round(spec.physics_rate / spec.control_rate))
@@ -645,14 +678,50 @@ def _with_shared_parts(spec: CampaignSpec) -> CampaignSpec:
     return replace(spec, shipped=_ship(spec))
 
 
+def _flight(vehicle, scenario: str, duration):
+    """The campaign scenario (:func:`campaign_scenario`), through the disk cache: the optimised
+    transition takes ~4 s of IPOPT per process otherwise.  Keyed by the nominal model's content key
+    and the source of every layer that shapes it (campaign, transition, simulator, analysis)."""
+    from dataclasses import replace
+    from pathlib import Path
+
+    from tailsitter_opt._cache import cached_pickle, function_key, source_digest
+    from tailsitter_opt.sim.engine import truth_model
+    nominal, _ = truth_model(vehicle)
+    if scenario in ("hover", "fig11", "back_transition") or getattr(nominal, "cache_key", None) is None:
+        return campaign_scenario(vehicle, scenario, duration)
+    pkg = Path(__file__).resolve().parent.parent
+    key = function_key("campaign_scenario", scenario, nominal.cache_key,
+                       source_digest(*(pkg / d for d in ("campaign", "transition", "sim", "analysis"))))
+    sc = _FLIGHTS.get_or_build(key, lambda: cached_pickle("campaign_scenario", key,
+                                                          lambda: campaign_scenario(vehicle, scenario))[0])
+    return sc if duration is None else replace(sc, duration=float(duration))
+
+
+_FLIGHTS = BoundedCache(8)
+
+
 def _batches(runs, batch):
     return [list(range(i, min(runs, i + batch))) for i in range(0, runs, batch)]
 
 
+def _warm_worker():
+    """Run on each Dask worker while the campaign is set up: the imports a batch needs."""
+    import casadi  # noqa: F401
+    from scipy import signal  # noqa: F401
+
+    import tailsitter_opt.sim.engine  # noqa: F401
+    import tailsitter_opt.sim.turbulence  # noqa: F401
+
+
 def _execute(spec, batches, workers, scheduler, progress):
-    parts, name = run_tasks(run_batch, spec, batches, workers=workers, scheduler=scheduler, progress=progress,
+    """The batches on the task engine; the shared parts are built while a cluster starts.  In
+    process: two threads, each batch's rollout on one (the GIL is released in it, so one thread's
+    Python-side work overlaps the other's rollout)."""
+    parts, name = run_tasks(run_batch, None, batches, workers=workers, scheduler=scheduler, progress=progress,
                             desc=f"montecarlo {spec.scenario}", unit="run", weight=len,
-                            local_kw={"threads": 2}, worker_kw={"threads": 1})
+                            local_kw={"threads": 1}, worker_kw={"threads": 1}, local_threads=2,
+                            make_shared=lambda: _with_shared_parts(spec), warm=_warm_worker)
     return [row for part in parts for row in part], name
 
 
@@ -720,7 +789,6 @@ def montecarlo(vehicle=None, scenario: str = "transition", *, runs: int = 100, t
                         wind_max=float(wind_max), perturb=parse_perturb(perturb), controller=controller,
                         seed=int(seed), band_m=float(band_m), saturation_s=float(saturation_s), duration=duration,
                         jit=bool(jit), chunk_s=float(chunk_s))
-    spec = _with_shared_parts(spec)
     rows, sched = _execute(spec, _batches(int(runs), int(batch)), int(workers), scheduler, progress)
     rows.sort(key=lambda r: r["run"])
     return MonteCarloResult(rows=rows, settings=spec.settings(), wall_s=time.perf_counter() - wall0,
