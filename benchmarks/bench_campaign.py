@@ -9,23 +9,137 @@ Prints one JSON object:
   10-40 ms, battery 0-0.08 ohm): the campaign's JSON summary (success rate, altitude error
   p50/p95/max, attitude RMS p50/p95, failures by reason, wall time, throughput).  Targets of the
   robust controller: success >= 99 %, altitude error p95 < 1 m.
-* ``throughput``: one campaign (``--tp-scenario``, ``--tp-runs`` runs, compiled rollout warm in the
-  disk cache) run in process (1 worker, the mapped rollout on 2 threads) and on a 2-worker Dask
-  ``LocalCluster``, in simulated seconds per wall-clock second (set-up included); the baseline a
-  user would otherwise write, ``simulate()`` called run after run (compiled), measured in the same
-  run.  Targets: >= 300 with 2 workers, 1 worker within 10 % of it.
+* ``throughput``: one campaign (``--tp-scenario``, ``--tp-runs`` runs, robust controller, the
+  default perturbations, ``--turbulence``, compiled rollout warm in the disk cache), each
+  configuration in a fresh process as a user runs it (``tailsitter-opt montecarlo``): in process (1
+  worker) and on a 2-worker Dask ``LocalCluster``.  Simulated seconds per wall-clock second of the
+  ``montecarlo`` call (set-up included: scenario, schedule, engine, cluster start) and of the whole
+  process (interpreter start and imports too).  Targets: >= 300 with 2 workers, 1 worker within
+  10 % of it.  The per-run tables of both must be identical.
+* ``baseline_simulate_loop``: what a user would otherwise write, in a fresh process as well: the
+  same runs (same draws, wind, turbulence seeds, initial states) flown by ``simulate()`` one after
+  the other (compiled, warm), the campaign's set-up done once before the loop (counted once, as
+  the campaign's is) and not per run; its per-run largest altitude error is compared with the
+  campaign's table (same physics: equal to rounding).
 
-Usage: ``python benchmarks/bench_campaign.py [--runs 200] [--turbulence moderate] [--tp-runs 64]``
+The load average (``os.getloadavg``) is printed before and after each timed part.
+
+Usage: ``python benchmarks/bench_campaign.py [--runs 200] [--turbulence moderate] [--tp-runs 128]
+[--baseline-runs 32] [--skip-campaigns]``
 """
 from __future__ import annotations
 
 import argparse
 import json
 import os
+import subprocess
+import sys
 import time
+from pathlib import Path
 
 import tailsitter_opt as tso
 from tailsitter_opt.campaign.montecarlo import montecarlo
+
+
+def _load():
+    return [round(v, 2) for v in os.getloadavg()]
+
+
+def _cli_campaign(a, workers, csv_path):
+    """``tailsitter-opt montecarlo`` in a fresh process: its JSON summary and the process wall time."""
+    exe = Path(sys.executable).with_name("tailsitter-opt")
+    head = [str(exe)] if exe.exists() else [sys.executable, "-c", "import sys; from tailsitter_opt.cli import main; "
+                                                                   "sys.exit(main())"]
+    cmd = [*head, "montecarlo", "--scenario", a.tp_scenario,
+           "--runs", str(a.tp_runs), "--controller", "robust", "--turbulence", a.turbulence, "--wind-max",
+           str(a.wind_max), "--perturb", "default", "--seed", "1", "--workers", str(workers), "--json", "--force",
+           "--out", str(csv_path)]
+    load0 = _load()
+    t0 = time.perf_counter()
+    p = subprocess.run(cmd, capture_output=True, text=True)
+    wall = time.perf_counter() - t0
+    if p.returncode != 0:
+        raise RuntimeError(f"{' '.join(cmd)} failed: {p.stderr[-2000:]}")
+    d = json.loads(p.stdout)
+    rolled = d["sim_s_per_wall_s"] * d["wall_s"]
+    return {"workers": workers, "scheduler": d["scheduler"], "montecarlo_wall_s": d["wall_s"],
+            "sim_s_per_wall_s": d["sim_s_per_wall_s"], "process_wall_s": wall,
+            "process_sim_s_per_wall_s": rolled / wall, "rolled_sim_s": rolled, "success_rate": d["success_rate"],
+            "load_before": load0, "load_after": _load()}
+
+
+def _read_csv(path):
+    import csv
+    with open(path, newline="") as fh:
+        return list(csv.DictReader(fh))
+
+
+def baseline_child(a):
+    """The loop a user would write (run in a fresh process by :func:`throughput`): prints JSON."""
+    t0 = time.perf_counter()
+    import tailsitter_opt as tso
+    from tailsitter_opt.campaign.montecarlo import CampaignSpec, _draw, _initial_truth_state, _with_shared_parts
+    from tailsitter_opt.campaign.perturbations import DEFAULT
+    from tailsitter_opt.sim.result import SimulationError
+    from tailsitter_opt.sim.turbulence import Dryden
+    t_import = time.perf_counter() - t0
+    t1 = time.perf_counter()
+    veh = tso.load_vehicle()
+    # set-up, once: the flight, the gain schedule, the initial state (what the campaign builds once)
+    spec = _with_shared_parts(CampaignSpec(vehicle=veh, scenario=a.tp_scenario, turbulence=a.turbulence,
+                                           wind_max=a.wind_max, perturb=DEFAULT, controller="robust", seed=1))
+    effects = DEFAULT.effects(veh.n_rotors)
+    t_setup = time.perf_counter() - t1
+    sim_s, alt = 0.0, []
+    for i in range(a.baseline_runs):
+        from dataclasses import replace
+        d = _draw(spec, i, veh.n_rotors)
+        sc = replace(spec.flight, initial_state=tuple(_initial_truth_state(spec.shipped, d)))
+        try:
+            res = tso.simulate(veh, sc, effects=effects, p=d.p, wind=d.wind, seed=d.turb_seed,
+                               turbulence=Dryden(a.turbulence, altitude=-sc.initial_position[2]),
+                               controller="robust", schedule=spec.schedule, jit=True)
+        except SimulationError as e:
+            res = e.result
+        sim_s += res.t[-1] + res.t[1] - res.t[0]
+        pd = res.x[:, res.state_names.index("p_d")]
+        alt.append(float(abs(pd - res.command[:, 3]).max()))     # p_d set point (or reference)
+    wall = time.perf_counter() - t1
+    print(json.dumps({"runs": a.baseline_runs, "import_s": t_import, "setup_s": t_setup, "wall_s": wall,
+                      "sim_s": sim_s, "sim_s_per_wall_s": sim_s / wall, "altitude_error_max_m": alt}))
+
+
+def throughput(a):
+    """The throughput part (see the module docstring)."""
+    import tempfile
+    td = Path(tempfile.mkdtemp(prefix="bench_campaign_"))
+    warm = argparse.Namespace(**{**vars(a), "tp_runs": 4})
+    _cli_campaign(warm, 1, td / "warm.csv")              # compiles the rollout if it is not in the disk cache
+    tp = {"scenario": a.tp_scenario, "runs": a.tp_runs, "turbulence": a.turbulence,
+          "in_process_1_worker": _cli_campaign(a, 1, td / "w1.csv"),
+          "local_cluster_2_workers": _cli_campaign(a, 2, td / "w2.csv")}
+    rows1, rows2 = _read_csv(td / "w1.csv"), _read_csv(td / "w2.csv")
+    tp["tables_identical"] = rows1 == rows2
+    r1, r2 = tp["in_process_1_worker"]["sim_s_per_wall_s"], tp["local_cluster_2_workers"]["sim_s_per_wall_s"]
+    tp["target_2_workers_300_met"] = r2 >= 300.0
+    tp["in_process_within_10_percent_of_2_workers"] = abs(r1 - r2) <= 0.1 * r2
+    load0 = _load()
+    t0 = time.perf_counter()
+    p = subprocess.run([sys.executable, __file__, "--baseline-child", "--tp-scenario", a.tp_scenario,
+                        "--turbulence", a.turbulence, "--wind-max", str(a.wind_max), "--baseline-runs",
+                        str(a.baseline_runs)], capture_output=True, text=True)
+    if p.returncode != 0:
+        raise RuntimeError(f"baseline failed: {p.stderr[-2000:]}")
+    b = json.loads(p.stdout)
+    b["process_wall_s"] = time.perf_counter() - t0
+    b["load_before"], b["load_after"] = load0, _load()
+    camp = [float(r["altitude_error_max_m"]) for r in rows1[: b["runs"]]]
+    alt = b.pop("altitude_error_max_m")
+    b["max_abs_diff_altitude_error_vs_campaign_m"] = max(abs(x - y) for x, y in zip(alt, camp))
+    tp["speedup_2_workers_vs_baseline"] = r2 / b["sim_s_per_wall_s"]
+    tp["speedup_in_process_vs_baseline"] = r1 / b["sim_s_per_wall_s"]
+    tp["baseline"] = {"baseline_simulate_loop": b}
+    return tp
 
 
 def main():
@@ -36,9 +150,13 @@ def main():
     ap.add_argument("--scenarios", default="transition,back_transition,cruise")
     ap.add_argument("--controllers", default="robust,paper")
     ap.add_argument("--tp-scenario", default="cruise")
-    ap.add_argument("--tp-runs", type=int, default=64)
+    ap.add_argument("--tp-runs", type=int, default=128)
+    ap.add_argument("--baseline-runs", type=int, default=32)
     ap.add_argument("--skip-campaigns", action="store_true")
+    ap.add_argument("--baseline-child", action="store_true", help=argparse.SUPPRESS)
     a = ap.parse_args()
+    if a.baseline_child:
+        return baseline_child(a)
     veh = tso.load_vehicle()
     out = {"machine_cpus": os.cpu_count(), "runs": a.runs, "turbulence": a.turbulence, "wind_max_mps": a.wind_max,
            "perturb": "default", "campaigns": {}}
@@ -53,27 +171,8 @@ def main():
                 out["campaigns"][f"{sc}/{ctrl}"] = d
                 print(json.dumps({f"{sc}/{ctrl}": {k: d[k] for k in ("success_rate", "altitude_error_m", "failures")}}),
                       flush=True, file=__import__("sys").stderr)
-    # ---- throughput: warm the compiled rollout first
-    kw = dict(turbulence=a.turbulence, wind_max=a.wind_max, perturb="default", controller="robust", seed=1, jit=True)
-    montecarlo(veh, a.tp_scenario, runs=2, **kw)
-    tp = {"scenario": a.tp_scenario, "runs": a.tp_runs}
-    r1 = montecarlo(veh, a.tp_scenario, runs=a.tp_runs, workers=1, **kw)
-    tp["in_process_1_worker"] = {"wall_s": r1.wall_s, "sim_s_per_wall_s": r1.to_dict()["sim_s_per_wall_s"]}
-    r2 = montecarlo(veh, a.tp_scenario, runs=a.tp_runs, workers=2, **kw)
-    tp["local_cluster_2_workers"] = {"wall_s": r2.wall_s, "sim_s_per_wall_s": r2.to_dict()["sim_s_per_wall_s"]}
-    same = lambda x, y: x == y or (x != x and y != y)      # NaN == NaN
-    tp["tables_identical"] = all(all(same(x, y) for x, y in zip(ra.values(), rb.values()))
-                                 for ra, rb in zip(r1.rows, r2.rows))
-    # baseline: simulate() run after run (compiled, warm), the first 8 runs of the same campaign
-    n_b = 8
-    t0 = time.perf_counter()
-    sim_s = 0.0
-    for i in range(n_b):
-        res = r1.replay(veh, i)
-        sim_s += res.metrics["duration_s"]
-    wall_b = time.perf_counter() - t0
-    tp["baseline_simulate_loop"] = {"runs": n_b, "wall_s": wall_b, "sim_s_per_wall_s": sim_s / wall_b}
-    out["throughput"] = tp
+    out["throughput"] = throughput(a)
+    out.update(out["throughput"].pop("baseline"))
     print(json.dumps(out))
 
 

@@ -142,3 +142,17 @@ def test_gain_schedule_from_the_disk_cache_equals_a_fresh_design(tmp_path, monke
     for s in (first, again):
         assert s.key == fresh.key and np.array_equal(s.K, fresh.K)
         assert json.dumps(s.to_dict()) == json.dumps(fresh.to_dict())
+
+
+def test_turbulence_filter_is_bit_for_bit_scipy_lfilter():
+    from scipy import signal
+
+    from tailsitter_opt.sim.turbulence import Dryden, lfilter
+    rng = np.random.default_rng(3)
+    for level, dt in (("light", 0.001), ("severe", 0.004)):
+        for num, den, burn in Dryden(level, altitude=12.0).filter_coefficients(dt):
+            x = rng.standard_normal(burn + 1000 + int(rng.integers(0, 40000)))
+            assert np.array_equal(lfilter(num, den, x), signal.lfilter(np.asarray(num), np.asarray(den), x))
+    num, den = (0.2, 0.5, 0.1), (2.0, -0.4, 0.1)          # not normalised, short input
+    x = rng.standard_normal(7)
+    assert np.array_equal(lfilter(num, den, x), signal.lfilter(num, den, x))

@@ -615,7 +615,9 @@ class MonteCarloResult:
     def replay(self, vehicle, run: int):
         """Fly run ``run`` again with :func:`~tailsitter_opt.sim.simulator.simulate` (same draws, wind,
         turbulence seed, initial state and controller) and return its SimResult (up to the
-        divergence for a run that diverged)."""
+        divergence for a run that diverged).  The campaign's shared parts are built once per process
+        and campaign (replaying many runs does the set-up once)."""
+        import json
         from dataclasses import replace
 
         from tailsitter_opt.sim.result import SimulationError
@@ -623,9 +625,12 @@ class MonteCarloResult:
         from tailsitter_opt.sim.turbulence import Dryden
         s = self.settings
         pert = Perturbations(**{k: s["perturb"][k] for k in ("cg", "mass", "thrust", "lag", "sag")})
-        spec = _with_shared_parts(CampaignSpec(vehicle=vehicle, scenario=s["scenario"], turbulence=s["turbulence"],
-                                               wind_max=s["wind_max_mps"], perturb=pert, controller=s["controller"],
-                                               seed=s["seed"], duration=s["duration_s"], jit=s["jit"]))
+        spec = _REPLAY_SPECS.get_or_build(
+            (repr(vehicle), json.dumps(s, sort_keys=True)),
+            lambda: _with_shared_parts(CampaignSpec(vehicle=vehicle, scenario=s["scenario"], turbulence=s["turbulence"],
+                                                    wind_max=s["wind_max_mps"], perturb=pert,
+                                                    controller=s["controller"], seed=s["seed"],
+                                                    duration=s["duration_s"], jit=s["jit"], chunk_s=s["chunk_s"])))
         d = _draw(spec, run, vehicle.n_rotors)
         sc = replace(spec.flight, initial_state=tuple(_initial_truth_state(spec.shipped, d)))
         turb = None if spec.turbulence == "none" else Dryden(spec.turbulence, altitude=-sc.initial_position[2])
@@ -699,6 +704,7 @@ def _flight(vehicle, scenario: str, duration):
 
 
 _FLIGHTS = BoundedCache(8)
+_REPLAY_SPECS = BoundedCache(4)
 
 
 def _batches(runs, batch):
@@ -708,7 +714,6 @@ def _batches(runs, batch):
 def _warm_worker():
     """Run on each Dask worker while the campaign is set up: the imports a batch needs."""
     import casadi  # noqa: F401
-    from scipy import signal  # noqa: F401
 
     import tailsitter_opt.sim.engine  # noqa: F401
     import tailsitter_opt.sim.turbulence  # noqa: F401
