@@ -156,3 +156,15 @@ def test_turbulence_filter_is_bit_for_bit_scipy_lfilter():
     num, den = (0.2, 0.5, 0.1), (2.0, -0.4, 0.1)          # not normalised, short input
     x = rng.standard_normal(7)
     assert np.array_equal(lfilter(num, den, x), signal.lfilter(num, den, x))
+
+
+def test_air_data_probe_is_bit_for_bit_scipy_lfilter():
+    import math
+
+    from scipy import signal
+
+    from tailsitter_opt.sim.robust import air_data
+    W = np.random.default_rng(4).standard_normal((3, 3000)) * 2.0
+    a = math.exp(-0.004 / 0.05)
+    want = signal.lfilter([1.0 - a], [1.0, -a], W, axis=1, zi=a * W[:, :1])[0]
+    assert np.array_equal(air_data(W, 0.004, 0.05), want)

@@ -309,9 +309,9 @@ def air_data(W, dt: float, tau: float = AIR_DATA_LAG_S) -> np.ndarray:
         raise ValueError(f"air_data: need dt > 0 and tau >= 0, got dt={dt}, tau={tau}")
     if tau == 0 or W.shape[1] < 2:
         return W.copy()
-    from scipy.signal import lfilter
+    from tailsitter_opt.sim.turbulence import lfilter  # scipy.signal.lfilter's bits, without its import
     a = math.exp(-dt / tau)
-    return lfilter([1.0 - a], [1.0, -a], W, axis=1, zi=a * W[:, :1])[0]
+    return np.stack([lfilter([1.0 - a], [1.0, -a], w, zi=[a * w[0]]) for w in W])
 
 
 # ============================================================================ schedule design

@@ -167,11 +167,13 @@ _BLOCK = 16384
 _UNROLL = 256
 
 
-def lfilter(num, den, x) -> np.ndarray:
-    """``scipy.signal.lfilter(num, den, x)`` for a 1-D ``x`` from rest: the same operations in the same
-    order (coefficients divided by ``den[0]``, then per sample ``y = z_0 + b_0 x``, ``z_k = z_{k+1} +
-    x b_{k+1} - y a_{k+1}``, ``z_last = x b_last - y a_last``), run by a compiled recursion (gcc,
-    disk cache) so the result is bit for bit lfilter's; ``lfilter`` itself without a C compiler."""
+def lfilter(num, den, x, zi=None) -> np.ndarray:
+    """``scipy.signal.lfilter(num, den, x)`` (with ``zi``: its output ``y`` alone) for a 1-D ``x``: the
+    same operations in the same order (coefficients zero-padded to one length and divided by
+    ``den[0]``, then per sample ``y = z_0 + b_0 x``, ``z_k = z_{k+1} + x b_{k+1} - y a_{k+1}``, ``z_last
+    = x b_last - y a_last``, the delays ``z`` starting at ``zi`` or 0), run by a compiled recursion
+    (gcc, disk cache) so the result is bit for bit lfilter's; ``lfilter`` itself without a C
+    compiler."""
     import shutil
     b = np.asarray(num, float).ravel()
     a = np.asarray(den, float).ravel()
@@ -179,7 +181,7 @@ def lfilter(num, den, x) -> np.ndarray:
     n = max(len(a), len(b))
     if shutil.which("gcc") is None and shutil.which("cc") is None or n < 2 or a[0] == 0 or x.ndim != 1:
         from scipy import signal
-        return signal.lfilter(b, a, x)
+        return signal.lfilter(b, a, x) if zi is None else signal.lfilter(b, a, x, zi=np.asarray(zi, float))[0]
     b = np.pad(b, (0, n - len(b)))
     a = np.pad(a, (0, n - len(a)))
     if a[0] != 1.0:
@@ -188,7 +190,9 @@ def lfilter(num, den, x) -> np.ndarray:
     nblk = -(-len(x) // _BLOCK)
     xin = np.zeros(nblk * _BLOCK)
     xin[:len(x)] = x
-    z = np.zeros(n - 1)
+    z = np.zeros(n - 1) if zi is None else np.array(np.asarray(zi, float).ravel(), float)
+    if z.shape != (n - 1,):
+        raise ValueError(f"lfilter: zi must have {n - 1} entries, got {np.size(zi)}")
     zs = np.empty((_BLOCK // _UNROLL, n - 1))
     y = np.empty(nblk * _BLOCK)
     buf, run = F.buffer()
