@@ -327,7 +327,7 @@ def design_schedule(vehicle, pitch_deg=None, weights: ScheduleWeights | None = N
     vehicle : Vehicle
         The vehicle (its nominal model is linearised).
     pitch_deg : array_like, optional
-        Scheduling pitches [deg], uniformly spaced and increasing (default 5, 10, .., 90).
+        Scheduling pitches [deg], uniformly spaced and increasing (default 3, 6, .., 90).
     weights : ScheduleWeights, optional
         LQR weights.
     gains : RobustGains, optional
@@ -345,7 +345,7 @@ def design_schedule(vehicle, pitch_deg=None, weights: ScheduleWeights | None = N
     ValueError
         A grid that is not uniform and increasing, or a trim point that is infeasible.
     """
-    grid = np.arange(5.0, 90.1, 5.0) if pitch_deg is None else np.asarray(pitch_deg, float)
+    grid = np.arange(3.0, 90.1, 3.0) if pitch_deg is None else np.asarray(pitch_deg, float)
     if grid.ndim != 1 or grid.size < 2 or np.any(np.diff(grid) <= 0) or np.ptp(np.diff(grid)) > 1e-9:
         raise ValueError(f"pitch_deg must be a uniform increasing grid of >= 2 pitches, got {grid}")
     weights = weights or ScheduleWeights()
@@ -537,12 +537,16 @@ class RobustController(Controller):
             ref = self._command_reference(C, r, X["velocity"], w, G["pitch_margin"])
         else:
             ref = self._trajectory_reference(r, C)
-        K, V_trim, T_trim, ths = self._scheduled(ref["theta_s"])
-        # --- outer loop: z (OUTER_STATES) -> (d_theta, d_T)
-        lam = ca.fmin(1.0, V_trim / 4.0)
+        _, V_trim, T_trim, ths = self._scheduled(ref["theta_s"])
         psi = ref["psi"]
         hd = ca.vertcat(ca.cos(psi), ca.sin(psi))
         vel = X["velocity"]
+        # gains of the flight condition: the trim pitch of the present airspeed when the vehicle flies
+        # faster than the reference's trim (a collective raised for moment room speeds it up)
+        V_air_h = ca.fmax(0.0, ca.dot(hd, vel[:2] - w[:2]))
+        K = self._scheduled(ca.fmin(ref["theta_s"], self._trim_pitch(V_air_h)))[0]
+        # --- outer loop: z (OUTER_STATES) -> (d_theta, d_T)
+        lam = ca.fmin(1.0, V_trim / 4.0)
         v_rel = vel[:2] - lam * w[:2]
         V_ref = V_trim if not ref_mode else ca.dot(hd, ref["v_ref"][:2])
         e_V = ca.dot(hd, v_rel) - V_ref
