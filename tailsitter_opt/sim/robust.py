@@ -251,6 +251,7 @@ class RobustGains:
     r31_min: float = 0.15
     filter_wn: float = 2.0
     pitch_margin: float = 0.08
+    rotor_speed_min_frac: float = 0.15
 
     def attitude_gains(self, inertia) -> tuple:
         """``(k_R, k_omega, k_I)`` per axis [N m/rad], [N m s/rad], [N m/(rad s)]."""
@@ -529,7 +530,7 @@ class RobustController(Controller):
         g = ca.SX.sym("g", ROBUST_GAIN_LAYOUT.nx)
         G = ROBUST_GAIN_LAYOUT.unpack(g)
         M_a, f_a, v_ax, TQf, s_nl, T_cur, s_full, A, T_max = self._rotor_terms(x, c, w)
-        T_min = G["thrust_min_frac"] * T_max
+        T_min = self._thrust_floor(TQf, s_nl, v_ax, T_max, G)
         X, C = self.layout.unpack(x), self.state_layout.unpack(c)
         R = att.quat_to_dcm(X["quaternion"])
         m, gr = veh.mass, veh.gravity
@@ -600,20 +601,54 @@ class RobustController(Controller):
         return ca.Function("rctrl_ref" if ref_mode else "rctrl", [x, c, r, w, g], [u, c_next, diag],
                            ["x", "c", "r", "w_est", "g"], ["u", "c_next", "diag"])
 
+    def _rotor_terms(self, x, c, w):
+        """The paper controller's rotor terms, with the allocation's torque/thrust ratio of a rotor whose
+        thrust at its present speed is below 0.25 N (windmilling at high inflow) taken at its full-duty
+        speed (the ratio ``Q/T`` is unbounded as ``T`` crosses zero)."""
+        M_a, f_a, v_ax, TQf, s_nl, T_cur, s_full, A, T_max = super()._rotor_terms(x, c, w)
+        sig = self.layout.unpack(x)["rotor_speed"]
+        cols = []
+        for i, rot in enumerate(self.model.vehicle.rotors):
+            T_i, Q_i, _, _ = TQf(ca.fmax(sig[i], 50.0), v_ax[i])
+            T_f, Q_f, _, _ = TQf(s_full[i], v_ax[i])
+            kappa = ca.if_else(T_i > 0.25, Q_i / ca.fmax(T_i, 0.25), Q_f / ca.fmax(T_f, 0.25))
+            ax = ca.DM(rot.axis)
+            cols.append(ca.vertcat(ax[0], ca.cross(ca.DM(rot.position), ax) - rot.spin * kappa * ax))
+        return M_a, f_a, v_ax, TQf, s_nl, T_cur, s_full, ca.horzcat(*cols), T_max
+
+    def _thrust_floor(self, TQf, s_nl, v_ax, T_max, G):
+        """Lowest thrust of each rotor [N]: the smaller of ``thrust_min_frac`` of its full-duty thrust and
+        its thrust at the lowest rotor speed ``rotor_speed_min_frac`` of the no-load speed at its present
+        inflow.  At high inflow the latter is negative (a windmilling propeller): the level-flight trim
+        of a vehicle with a CG offset needs it (the rotors' moment authority at the small cruise
+        collective is otherwise too small)."""
+        s_min = self.robust_gains.rotor_speed_min_frac * s_nl
+        return ca.vertcat(*(ca.fmin(G["thrust_min_frac"] * T_max[i], TQf(s_min, v_ax[i])[0])
+                            for i in range(self.model.vehicle.n_rotors)))
+
     def duties(self, T_cmd, sig, v_ax, T_cur, TQf, s_nl):
-        """The paper's inversion, plus rotor-speed feedback: ``u = u_ss(sigma_cmd) + G (u_ss(sigma_cmd)
-        - u_ss(sigma))`` with ``u_ss`` the steady motor duty at a speed and the measured rotor speed
-        ``sigma`` (the rotor's ~60 ms lag becomes ~15 ms for ``G`` = 3)."""
-        u_ff, sig_cmd = super().duties(T_cmd, sig, v_ax, T_cur, TQf, s_nl)
+        """Rotor thrusts -> speeds (Newton on the propeller model at the present inflow, from the speed
+        floor up: a negative thrust is a windmilling speed) -> duties, plus rotor-speed feedback: ``u =
+        u_ss(sigma_cmd) + G (u_ss(sigma_cmd) - u_ss(sigma))`` with ``u_ss`` the steady motor duty at a
+        speed and the measured rotor speed ``sigma`` (the rotor's ~60 ms lag becomes ~15 ms for ``G`` = 3)."""
         veh = self.model.vehicle
         Kv, Kt, Ra, b, Vb = (veh.back_emf_constant, veh.torque_constant, veh.resistance, veh.damping,
                              veh.battery_voltage)
         G = self.robust_gains.rotor_speed_gain
+        s_min = self.robust_gains.rotor_speed_min_frac * s_nl
 
         def u_ss(s, v):
             return (Kv * s + Ra * (b * s + TQf(s, v)[1]) / Kt) / Vb
-        u = [ca.fmin(ca.fmax(u_ff[i] + G * (u_ss(sig_cmd[i], v_ax[i]) - u_ss(ca.fmax(sig[i], 0.0), v_ax[i])), 0.0),
-                     1.0) for i in range(veh.n_rotors)]
+        u, sig_cmd = [], []
+        for i in range(veh.n_rotors):
+            si = ca.fmax(sig[i], 50.0)
+            si = ca.fmin(ca.fmax(si * ca.sqrt(ca.fmax(T_cmd[i], 0.0) / ca.fmax(T_cur[i], 1e-3)), s_min), s_nl)
+            for _ in range(self.newton_iters):
+                Ti, _, dTi, _ = TQf(si, v_ax[i])
+                si = ca.fmin(ca.fmax(si - (Ti - T_cmd[i]) / ca.fmax(dTi, 1e-6), s_min), s_nl)
+            sig_cmd.append(si)
+            u_i = u_ss(si, v_ax[i]) + G * (u_ss(si, v_ax[i]) - u_ss(ca.fmax(sig[i], 0.0), v_ax[i]))
+            u.append(ca.fmin(ca.fmax(u_i, 0.0), 1.0))
         return ca.vertcat(*u), sig_cmd
 
     def _command_reference(self, C, r, vel, w, margin):
