@@ -6,8 +6,14 @@
   point), started exactly at the trim state, pitch and altitude set points held, 20 s.
 * ``transition``: the optimised hover-to-cruise trajectory (``optimize_transition(vehicle,
   "hover", 10.0, **TRANSITION_OPTIONS)``: minimum time with the pitch rate bounded to 60 deg/s,
-  duties kept in [0.1, 0.8] for control headroom, altitude band 0.5 m) flown as a reference
-  (tracking mode, altitude mode), then 15 s of the cruise it ends in.
+  duties kept in [0.1, 0.8] for control headroom, altitude band 0.5 m, roll and yaw within 0.5 deg,
+  PWM-increment penalty 1e-2) flown as a reference (tracking mode, altitude mode), then 15 s of the
+  cruise it ends in.  The transition is a longitudinal manoeuvre: with the optimiser's defaults (roll
+  and yaw free within 5 deg, penalty 1e-3) the min-time solution used the lateral motion as a free
+  resource, +-6 deg of roll and yaw with body-x and body-z accelerations up to 31 and 26 rad/s^2 and
+  the collective switching between 7 and 31 N, more than the rotors' torque authority about the
+  thrust axis gives a vehicle carrying a CG offset; bounding them costs 2.4 % of the time (1.506 ->
+  1.543 s) and leaves roll/yaw accelerations of 2.5 rad/s^2.
 """
 from __future__ import annotations
 
@@ -24,7 +30,7 @@ CRUISE_PITCH_DEG = 10.0
 TRANSITION_TAIL_S = 15.0
 #: the optimised transition a controller can follow: pitch rate bounded, PWM headroom kept for control
 TRANSITION_OPTIONS = {"objective": "min-time", "pitch_rate_max_deg": 60.0, "pwm_bounds": (0.1, 0.8),
-                      "altitude_band": 0.5}
+                      "altitude_band": 0.5, "max_roll_yaw_deg": 0.5, "smoothing": 1e-2}
 _CACHE = BoundedCache(16)
 
 
