@@ -73,6 +73,8 @@ def test_carried_effect_is_part_of_the_model_with_its_source(veh, tmp_path):
     m2 = tso.Model(vehicle_from_dict(_with(_doc(), _lag(0.0599))))
     m3 = tso.Model(vehicle_from_dict(_with(_doc(), _lag(0.0598))))
     assert len({tso.Model(veh).cache_key, m.cache_key, m2.cache_key}) == 3 and m3.cache_key == m.cache_key
+    other_source = _lag(0.0598) | {"time_constant": {"value": 0.0598, "unit": "s", "source": "another"}}
+    assert tso.Model(vehicle_from_dict(_with(_doc(), other_source))).cache_key == m.cache_key   # sources: no physics
     # explicit effects come after the carried ones; the same name twice is an error
     both = tso.Model(v, [AeroScale()])
     assert [e.name for e in both.effects] == ["motor_lag", "aero_scale"]

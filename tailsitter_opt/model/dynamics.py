@@ -88,6 +88,10 @@ def _source_digest() -> str:
     return _SOURCE_DIGEST[0]
 
 
+#: attributes of an effect that do not change the model (kept out of its cache key)
+_NOT_PHYSICS = ("sources", "index")
+
+
 def _model_key(model) -> str | None:
     """The disk-cache key of a model's Functions, or None if it cannot be made safely (an effect
     defined outside this package whose source is not available)."""
@@ -107,7 +111,8 @@ def _model_key(model) -> str | None:
                 src = inspect.getsource(cls)
             except (OSError, TypeError):
                 return None
-        effects.append((cls.__module__, cls.__qualname__, src, repr(e), dict(vars(e))))
+        state = {k: v for k, v in vars(e).items() if k not in _NOT_PHYSICS}   # a carried effect's sources, index
+        effects.append((cls.__module__, cls.__qualname__, src, repr(e), state))
     return function_key("model", content, _table_digest(veh.propeller_table, "propellers"),
                         _table_digest(veh.aero_table, "aero"), model.electrical, effects, _source_digest())
 
