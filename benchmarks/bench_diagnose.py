@@ -7,7 +7,9 @@ the bench run (read the 254 500-sample .mat, steady-state windows, fits, selecti
 Wall and CPU (process) time are both given, with the load average: on the shared 2-core machine
 the wall time depends on the others' load.  Baselines measured in the same run: one pass of the
 nominal model over the log (the unit of work the fits repeat), the 0.1 pipeline (single
-candidates only: no selection, characterisation or ambiguity), and the time to fly the log.
+candidates only: no selection, characterisation or ambiguity), the same pipeline with the
+stratified ``blocks`` split instead of leave-one-regime-out (the cost of the folds), and the
+time to fly the log.
 """
 import json
 import os
@@ -79,6 +81,9 @@ def main():
     t3, c3 = time.perf_counter(), time.process_time()
     old = diagnose(log, veh, pairs=False, characterise=False, ambiguity=False, max_effects=1)
     old_s, old_cpu = time.perf_counter() - t3, time.process_time() - c3
+    t4, c4 = time.perf_counter(), time.process_time()
+    blk = diagnose(log, veh, heldout_by="blocks")
+    blk_s, blk_cpu = time.perf_counter() - t4, time.process_time() - c4
     print(json.dumps({"benchmark": "diagnose", "samples": len(log), "rate_hz": 1 / log.dt,
                       "load_average": os.getloadavg()[0], "cpu_count": os.cpu_count(),
                       "candidates": len(res.ranking), "diagnose_s": diag_s, "diagnose_cpu_s": diag_cpu,
@@ -86,6 +91,9 @@ def main():
                       "meets_target": diag_s < 20.0, "verdict_kind": res.verdict_kind, "winner": res.winner,
                       "baseline_singles_only_s": old_s, "baseline_singles_only_cpu_s": old_cpu,
                       "baseline_verdict_kind": old.verdict_kind,
+                      "split": res.split.get("by"), "split_folds": res.split.get("folds"),
+                      "baseline_blocks_split_s": blk_s, "baseline_blocks_split_cpu_s": blk_cpu,
+                      "baseline_blocks_split_verdict_kind": blk.verdict_kind,
                       "baseline_model_pass_s": pass_s, "diagnose_over_model_pass": diag_s / pass_s,
                       "simulate_log_s": sim_s, "timing": res.timing, "bench": bench_run()}))
 

@@ -66,16 +66,36 @@ def test_forced_multicopter_log_is_diagnosed_without_numerical_error(veh):
     assert d.significant and d.gap["log_import"]["signals"][0]["topic"] == "vehicle_local_position"
 
 
+class _NotFinite(tso.Effect):
+    """A user candidate whose model is not finite anywhere (a square root of a negative number)."""
+    name = "not_finite"
+
+    def __init__(self):
+        self.parameters = (tso.Parameter("k", 0.5, 0.0, 1.0, "-"),)
+
+    def terms(self, ctx, p):
+        import casadi as ca
+        return tso.EffectTerms(moment_body=ca.vertcat(ca.sqrt(p["k"] - 2.0), 0, 0))
+
+
 @needs_real
-def test_forced_multicopter_log_against_the_whole_library_names_the_fits_that_fail(veh):
-    """With every library candidate, some fits are not finite on a log of another airframe: the
-    diagnosis names them and answers with the others instead of stopping with a numerical error."""
+def test_forced_multicopter_log_fits_every_library_candidate_and_names_a_genuinely_non_finite_one(veh):
+    """The log is at 4 Hz: the effect states of motor_lag and input_delay (time constants down to
+    5-10 ms) used to be stepped by RK4 far beyond its stability limit and overflowed, so those fits
+    were left out.  Now every library candidate gives a finite fit; a user candidate that is not
+    finite anywhere is still named in a warning and left out, and the others answer."""
     imp = import_ulog(REAL / "sample_px4_events.ulg", airframe="tailsitter", vehicle=veh)
+    assert imp.log.dt > 0.2                       # a 4 Hz log
     with warnings.catch_warnings(record=True) as caught:
         warnings.simplefilter("always")
-        d = tso.diagnose(imp.log, veh, rollouts=False)
+        d = tso.diagnose(imp.log, veh, ["motor_lag", "input_delay", _NotFinite()], rollouts=False)
     failed = [str(w.message) for w in caught if "its fit failed" in str(w.message)]
-    assert failed and all(m.startswith("candidate ") for m in failed)
+    assert len(failed) == 1 and failed[0].startswith("candidate not_finite:"), failed
+    ranked = {e["effects"][0]: e for e in d.ranking}
+    assert set(ranked) == {"motor_lag", "input_delay"}
+    for e in ranked.values():
+        assert all(np.isfinite(q["value"]) and np.all(np.isfinite(q["ci95"])) for q in e["parameters"])
+        assert np.isfinite(e["gap_region_ms_with"])
     assert d.significant and d.verdict_kind != "explained"
 
 

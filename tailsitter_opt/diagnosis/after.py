@@ -24,7 +24,7 @@ def _by_regime(fwin, r0, s, data, regimes, chans):
         if m.sum() < 10:
             continue
         per_reg[rg] = {"before": {c: float(np.mean((r0[m, j] / s[j]) ** 2)) for j, c in enumerate(chans)},
-                       "after": {c: float(np.mean((fwin.r[m, j] / s[j]) ** 2)) for j, c in enumerate(chans)}}
+                       "after": {c: float(np.mean((fwin.r_heldout[m, j] / s[j]) ** 2)) for j, c in enumerate(chans)}}
     return per_reg
 
 
@@ -40,7 +40,7 @@ def gap_after(top, fwin, explained, base, r0, fl, gapf, data, st, rollouts=True)
            "heldout_rmse_before": math.sqrt(gapf.base_ms_test), "heldout_rmse_after": fwin.test_rmse,
            "share": top["share"], "excess_explained": top["excess_explained"],
            "by_channel": {c: {"before_rms": float(np.sqrt(np.mean(r0[te, j] ** 2))),
-                              "after_rms": float(np.sqrt(np.mean(fwin.r[te, j] ** 2))),
+                              "after_rms": float(np.sqrt(np.mean(fwin.r_heldout[te, j] ** 2))),
                               "unit": units[c]} for j, c in enumerate(chans)},
            "by_regime_ms_ratio": _by_regime(fwin, r0, s, data, gapf.regimes, chans)}
     _, _, siga = gap_stats(fwin.r, s, fl.neff, np.arange(r0.shape[0]), st)

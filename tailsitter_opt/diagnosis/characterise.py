@@ -80,8 +80,16 @@ def _stepwise(Phi, y, s, data, st, base=None):
         coef = np.linalg.lstsq(A[tr], y[tr], rcond=None)[0] if A.shape[1] else np.zeros(0)
         return coef, A
 
+    def heldout_ms(A, coef):
+        """Held-out MS; leave one regime out: each held-out row predicted by the fold without it."""
+        e = y - A @ coef
+        for f in getattr(data, "folds", None) or ():
+            cf = np.linalg.lstsq(A[f.train], y[f.train], rcond=None)[0] if A.shape[1] else coef
+            e[f.test] = y[f.test] - A[f.test] @ cf
+        return float(np.mean((e[te] / s) ** 2))
+
     coef0, A0 = solve([])
-    ms_te = float(np.mean(((y[te] - A0[te] @ coef0) / s) ** 2))
+    ms_te = heldout_ms(A0, coef0)
     chosen, path, best_coef = [], [], np.zeros(0)
     usable = [k for k in range(Phi.shape[1]) if np.linalg.norm(Phi[tr, k]) > 0]
     while len(chosen) < st.max_terms:
@@ -95,7 +103,7 @@ def _stepwise(Phi, y, s, data, st, base=None):
                 trial = (ms_tr, k, coef, A)
         if trial is None:
             break
-        ms_new = float(np.mean(((y[te] - trial[3][te] @ trial[2]) / s) ** 2))
+        ms_new = heldout_ms(trial[3], trial[2])
         if ms_te - ms_new < st.min_step_gain * max(ms_te - 1.0, 1e-12):
             break
         chosen, best_coef, ms_te = chosen + [trial[1]], trial[2][B.shape[1]:], ms_new

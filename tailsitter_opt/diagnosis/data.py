@@ -133,6 +133,7 @@ class LogData:
         """Set the per-sample held-out label (1 held out, 0 train, 2 neither) and the train / test
         centre rows from it."""
         self.label = np.asarray(lab, int)
+        self.folds = None
         M = self.centres.size
         win = self.label[self._window_cols].reshape(M, -1)
         self.train = np.flatnonzero(win.max(axis=1) == 0)
@@ -141,6 +142,15 @@ class LogData:
             # too short for blocks: alternate halves
             half = M // 2
             self.train, self.test = np.arange(half), np.arange(half + self.K, M)
+
+    def set_folds(self, lab, folds):
+        """Leave-one-regime-out: the per-sample label (1 in a held-out regime), the ``folds``
+        (:class:`~tailsitter_opt.diagnosis.split.Fold`), the pooled fit's training rows (all rows)
+        and the held-out rows (the union of the folds' held-out rows)."""
+        self.label = np.asarray(lab, int)
+        self.folds = list(folds)
+        self.train = np.arange(self.centres.size)
+        self.test = np.unique(np.concatenate([f.test for f in self.folds]))
 
     def set_states(self, X):
         """The measured derivatives and attitudes of the states ``X`` (no parameter dependence)."""

@@ -14,7 +14,13 @@ import numpy as np
 from tailsitter_opt.diagnosis.data import derivative_rows
 from tailsitter_opt.model.dynamics import Model
 
-__all__ = ["Evaluator", "residual_channels", "residual_jacobian", "steady_effect_states"]
+__all__ = ["Evaluator", "residual_channels", "residual_jacobian", "steady_effect_states", "effect_substeps"]
+
+#: RK4 sub-steps of the effect-state propagation keep ``h |lambda|`` at most this (RK4's real-axis
+#: stability limit is 2.785; beyond it the propagated states grow without bound)
+STABLE_H_LAMBDA = 2.0
+MIN_SUBSTEPS = 2
+MAX_SUBSTEPS = 400
 
 
 def residual_channels(data, model: Model, G: np.ndarray) -> np.ndarray:
@@ -67,6 +73,51 @@ def steady_effect_states(model: Model, u, p) -> np.ndarray:
     return x
 
 
+def _fastest_rate(model: Model, data, nb: int) -> float:
+    """The largest ``|lambda|`` [1/s] of the effect states' own dynamics ``d z_dot / d z`` over the
+    log (a few rows) and the parameter box (neutral start, lower and upper bounds): the stiffest
+    rate the propagation must step stably (a motor lag at its shortest time constant)."""
+    xs, us, ws, ps = model.sym.x, model.sym.u, model.sym.w, model.sym.p
+    zdot = model.f(xs, us, ws, ps)[nb:]
+    jz = ca.Function("jz", [xs, us, ws, ps], [ca.jacobian(zdot, xs[nb:])])
+    nz = model.nx - nb
+    rows = np.unique(np.r_[[a for a, _ in data.pieces], np.linspace(0, data.N - 1, 8).astype(int)])
+    lo, hi = model.p_lower, model.p_upper
+    corners = [model.p0] + [np.where(np.isfinite(b), b, model.p0) for b in (lo, hi)]
+    rate = 0.0
+    for k in rows:
+        x = steady_effect_states(model, data.U[k], model.p0)
+        x[:nb] = data.X[k]
+        for p in corners:
+            A = np.asarray(jz(x, data.U[k], data.W[k], p)).reshape(nz, nz)
+            if np.all(np.isfinite(A)):
+                rate = max(rate, float(np.max(np.abs(np.linalg.eigvals(A)))))
+    return rate
+
+
+def effect_substeps(model: Model, data, nb: int) -> int:
+    """RK4 sub-steps per log interval for the effect states: at least ``MIN_SUBSTEPS``, and enough
+    that ``h |lambda_max| <= STABLE_H_LAMBDA`` for the stiffest effect-state rate over the
+    parameter bounds (:func:`_fastest_rate`).  A slow log (a 4 Hz PX4 log) with a 0.01 s motor lag
+    would otherwise be stepped far beyond RK4's stability limit and its states overflow."""
+    rate = _fastest_rate(model, data, nb)
+    n = int(np.ceil(data.dt * rate / STABLE_H_LAMBDA - 1e-6)) if rate > 0 else 1
+    return int(min(max(MIN_SUBSTEPS, n), MAX_SUBSTEPS))
+
+
+def _substep_function(model: Model, dt: float, n: int) -> ca.Function:
+    """The model's RK4 step over ``dt`` in ``n`` sub-steps, as one function of (x, u, w, p): the
+    sub-steps inlined when few, else ``n`` calls of the one-sub-step function (a compact graph)."""
+    if n <= 4:
+        return model.step_function(dt, substeps=n)
+    sub = model.step_function(dt / n, substeps=1)
+    x, u, w, p = (ca.MX.sym(nm, sz) for nm, sz in (("x", model.nx), ("u", model.nu), ("w", 3), ("p", model.np)))
+    xk = x
+    for _ in range(n):
+        xk = sub(xk, u, w, p)
+    return ca.Function("step_n", [x, u, w, p], [xk])
+
+
 class Evaluator:
     """CasADi functions of one model on one log: per-sample derivatives (and d/dp), effect states."""
 
@@ -91,11 +142,14 @@ class Evaluator:
         Z0 = ca.MX.sym("Z0", max(nz, 1), N)
         Rs = ca.MX.sym("reset", 1, N)
         ins = [X, Ub, Uk, Wm, Z0, Rs, P]
+        self.substeps = 0
         if nz:
-            step = model.step_function(data.dt, substeps=2)
-            xk, zk = ca.SX.sym("xk", nb), ca.SX.sym("zk", nz)
-            uk, wk, pk = ca.SX.sym("uk", model.nu), ca.SX.sym("wk", 3), ca.SX.sym("pk", npar)
-            rk, z0k = ca.SX.sym("rk"), ca.SX.sym("z0k", nz)
+            self.substeps = effect_substeps(model, data, nb)
+            step = _substep_function(model, data.dt, self.substeps)
+            sym = ca.SX.sym if self.substeps <= 4 else ca.MX.sym
+            xk, zk = sym("xk", nb), sym("zk", nz)
+            uk, wk, pk = sym("uk", model.nu), sym("wk", 3), sym("pk", npar)
+            rk, z0k = sym("rk"), sym("z0k", nz)
             zn = step(ca.vertcat(xk, zk), uk, wk, pk)[nb:]
             zn = rk * z0k + (1 - rk) * zn
             acc = ca.Function("acc", [zk, xk, uk, wk, rk, z0k, pk], [zn])

@@ -25,6 +25,10 @@ __all__ = ["Fit", "fit_effects", "ranking_entry", "assessment", "region_ms", "NO
 
 #: held-out RMSE change [fraction] below which a candidate counts as changing nothing
 NO_CHANGE = 0.01
+#: a leave-one-regime-out fold whose parameter change moves the held-out residual by less than this
+#: RMS [floors] (linear estimate) is predicted linearly (its second-order error is far below it);
+#: above it the model is evaluated at the fold's parameters
+LINEAR_FOLD = 0.05
 
 
 @dataclass
@@ -51,6 +55,15 @@ class Fit:
     p_corrected: np.ndarray | None = None
     bias: np.ndarray | None = None
     noise_draws: np.ndarray | None = None   # (draws, M, channels): residual change under fresh state noise
+    r_cv: np.ndarray | None = None          # cross-validated residual (leave one regime out), None otherwise
+    folds: list | None = None               # per fold: regime, parameters, uninformed parameter names
+
+    @property
+    def r_heldout(self) -> np.ndarray:
+        """The residual the held-out scores are taken on: on each held-out row, the one of the
+        fold that did not train on it (leave one regime out); else the fit's own residual (its
+        training rows are disjoint from the held-out ones)."""
+        return self.r if self.r_cv is None else self.r_cv
 
 
 class _Objective:
@@ -115,6 +128,10 @@ def _simex_bias(data, ev, model, p, Jt, s, st, noise, r_clean):
     sx, rng = noise
     tr = data.train
     steps, draws = [], []
+    Jf = Jt.reshape(-1, p.size)
+    U, sv, Vt = np.linalg.svd(Jf, full_matrices=False)     # the least-squares solve, once for every draw
+    keep = sv > np.finfo(float).eps * max(Jf.shape) * (sv.max() if sv.size else 0.0)
+    Jpinv = (Vt[keep].T / sv[keep]) @ U[:, keep].T
     for _ in range(st.n_noise_draws):
         Xn = data.noisy_states(sx, rng)
         dn = DataView(data, Xn)
@@ -122,9 +139,43 @@ def _simex_bias(data, ev, model, p, Jt, s, st, noise, r_clean):
         rfull = residual_channels(dn, model, Gn)
         draws.append(rfull - r_clean)
         rn = (rfull[tr] / s).ravel()
-        Jf = Jt.reshape(-1, p.size)
-        steps.append(-np.linalg.lstsq(Jf, rn, rcond=None)[0])
+        steps.append(-(Jpinv @ rn))
     return np.mean(steps, axis=0), np.stack(draws)
+
+
+def _fold_residuals(obj, data, model, p, r, Jr, s, span, lo, hi):
+    """Leave-one-regime-out: each fold's parameters by one Gauss-Newton step from the pooled fit
+    ``p`` on the fold's training rows (the pooled Jacobian ``Jr``; parameters the fold does not
+    inform keep their pooled values), the held-out rows' residual there (the model evaluated at
+    the fold's parameters, or the linear prediction when the change is below ``LINEAR_FOLD``
+    floors); returns the cross-validated residual (M, channels) and the per-fold summaries."""
+    from tailsitter_opt.diagnosis.split import FOLD_INFORMED
+    r_cv = r.copy()
+    Js = Jr / s[None, :, None] * span[None, None, :]
+    info_all = np.einsum("kcp,kcp->p", Js[data.train], Js[data.train])
+    out = []
+    for f in data.folds:
+        A = Js[f.train].reshape(-1, p.size)
+        b = (r[f.train] / s).ravel()
+        info = np.einsum("ip,ip->p", A, A)
+        inf = info > FOLD_INFORMED * np.where(info_all > 0, info_all, np.inf)
+        pf = p.copy()
+        if inf.any():
+            Ai = A[:, inf]
+            d = np.linalg.lstsq(Ai.T @ Ai, -Ai.T @ b, rcond=1e-12)[0]
+            pf[inf] = np.clip(p[inf] + span[inf] * d, lo[inf], hi[inf])
+        lin = r[f.test] + np.einsum("kcp,p->kc", Jr[f.test], pf - p)
+        move = float(np.sqrt(np.mean(((lin - r[f.test]) / s) ** 2)))
+        exact = move > LINEAR_FOLD
+        if exact:       # a material change: the model itself at the fold's parameters
+            G, _ = obj.ev.G(pf)
+            lin = residual_channels(data, model, G)[f.test]
+            if not np.all(np.isfinite(lin)):
+                raise ValueError(f"the fold leaving {f.name} out is not finite at its parameters")
+        r_cv[f.test] = lin
+        out.append({"regime": f.name, "p": pf, "uninformed": [model.param_names[i] for i in np.flatnonzero(~inf)],
+                    "heldout_change_rms": move, "evaluated": "model" if exact else "linearised"})
+    return r_cv, out
 
 
 def fit_effects(effects, vehicle, data, s, st, x0=None, noise=None) -> Fit:
@@ -176,11 +227,14 @@ def fit_effects(effects, vehicle, data, s, st, x0=None, noise=None) -> Fit:
     half = 1.96 * sd
     ident = (half < 0.5 * span) & (not rank_def)
     atb = (p - lo < 1e-6 * span) | (hi - p < 1e-6 * span)
+    r_cv, folds = (None, None)
+    if getattr(data, "folds", None) and p.size:
+        r_cv, folds = _fold_residuals(obj, data, model, p, r, Jr, s, span, lo, hi)
     ms_tr = float(np.mean((r[tr] / s) ** 2))
-    ms_te = float(np.mean((r[data.test] / s) ** 2))
+    ms_te = float(np.mean(((r if r_cv is None else r_cv)[data.test] / s) ** 2))
     return Fit([e.name for e in effects], list(effects), model, ev, p, sd, pc - half, pc + half, ident, atb,
                f"{sol.status}: {sol.message}", int(sol.nfev), r, ms_tr, ms_te, math.sqrt(ms_te),
-               time.perf_counter() - t0, corr, pc, b, draws)
+               time.perf_counter() - t0, corr, pc, b, draws, r_cv, folds)
 
 
 def region_ms(r, s, region):
@@ -227,7 +281,8 @@ def ranking_entry(fit: Fit, base_ms_test, base_r, data, s, st, region, significa
     A fit *explains* when the gap is significant, its excess explained reaches
     ``explain_threshold``, every parameter is plausible and no channel becomes newly significant."""
     te = data.test
-    ms_w = region_ms(fit.r, s, region)
+    rh = fit.r_heldout            # held-out rows: each predicted by a fit that did not train on it
+    ms_w = region_ms(rh, s, region)
     ms_b = region_ms(base_r, s, region)
     share = 1 - math.sqrt(ms_w) / math.sqrt(ms_b)
     exc_b = ms_b - 1
@@ -235,15 +290,15 @@ def ranking_entry(fit: Fit, base_ms_test, base_r, data, s, st, region, significa
     excess = min(excess_raw, 1.0)      # above 1: the fit went below the noise estimate (noise)
     chans = channels_for(data.n_rotors)
     ch = {c: {"before": float(np.mean((base_r[te, j] / s[j]) ** 2)),
-              "after": float(np.mean((fit.r[te, j] / s[j]) ** 2))} for j, c in enumerate(chans)}
+              "after": float(np.mean((rh[te, j] / s[j]) ** 2))} for j, c in enumerate(chans)}
     params = _parameter_rows(fit)
     implausible = [q["name"] for q in params if not q["plausible"]]
     extra = {}
     if scorer is not None:
-        rem = scorer.remaining(fit.r, fit.noise_draws)
+        rem = scorer.remaining(rh, fit.noise_draws)
         new = scorer.newly_significant(rem)
-        extra = {"remaining": rem, "newly_significant": new, "worsened_channels": scorer.worsened(fit.r),
-                 "channel_excess": scorer.channel_excess(fit.r), "channel_score": scorer.channel_score(fit.r)}
+        extra = {"remaining": rem, "newly_significant": new, "worsened_channels": scorer.worsened(rh),
+                 "channel_excess": scorer.channel_excess(rh), "channel_score": scorer.channel_score(rh)}
     explains = bool(significant and excess >= st.explain_threshold and not implausible
                     and not extra.get("newly_significant"))
     label = assessment(share, excess, explains, significant, ms_w, ms_b, st.min_excess)
@@ -258,5 +313,15 @@ def ranking_entry(fit: Fit, base_ms_test, base_r, data, s, st, region, significa
             "explains": explains,
             "assessment": label,
             "parameters": params, "identifiable": bool(np.all(fit.identifiable)), "channels": ch,
-            "solver_status": fit.status, "nfev": fit.nfev, "fit_s": fit.fit_s}
+            "solver_status": fit.status, "nfev": fit.nfev, "fit_s": fit.fit_s,
+            "folds": _fold_rows(fit)}
 
+
+
+def _fold_rows(fit: Fit):
+    """Per leave-one-regime-out fold: the regime held out, its parameters, those it did not inform."""
+    if not fit.folds:
+        return None
+    return [{"heldout_regime": f["regime"], "parameters": dict(zip(fit.model.param_names, map(float, f["p"]))),
+             "uninformed": f["uninformed"], "heldout_change_rms": f["heldout_change_rms"],
+             "evaluated": f["evaluated"]} for f in fit.folds]

@@ -60,12 +60,18 @@ Input timing
     ``gap["input_hold"]`` and marks a significant verdict as unreliable.
 
 Candidates, fits and scores
-    The log is cut into blocks of ``segment_s`` (3 s); every third block is held out (by default
-    stratified by regime, see :mod:`.split`; ``heldout_by``).  For each
+    The held-out split is by operating condition (:mod:`.split`, ``heldout_by``): by default each
+    regime (hover, transition, cruise) with enough data is left out in turn and predicted by the
+    fit on the others (leave one regime out; each fold one Gauss-Newton step from the pooled fit
+    on all regimes, whose parameters are reported); ``blocks``: one ``segment_s`` block in three of
+    each regime; ``time``: the last third of each piece.  For each
     candidate effect a model ``Model(vehicle, effects=[candidate])`` is built and its parameters
-    fitted on the training blocks: bounded nonlinear least squares on the floor-normalised
+    fitted on the training rows: bounded nonlinear least squares on the floor-normalised
     residuals (scipy's trust-region-reflective solver) with the exact Jacobian from CasADi.
-    Effect states (e.g. a motor lag) are propagated along the log with the model's own RK4 step.
+    Effect states (e.g. a motor lag) are propagated along the log with the model's own RK4 step,
+    with enough sub-steps per log interval to be stable at the stiffest rate the parameter bounds
+    allow (``h |lambda| <= 2``; a 4 Hz log and a 10 ms lag need 13 instead of 2), and start at
+    their steady values at the start of each piece.
     The parameter covariance is the heteroscedasticity and autocorrelation consistent
     (Newey-West) sandwich, so the intervals (95 %, +-1.96 sd) account for the correlation the
     window filter puts between neighbouring samples.  A parameter is flagged *not identifiable*
@@ -74,7 +80,8 @@ Candidates, fits and scores
     estimated by SIMEX with one extra noise level (a fresh noise draw, one Gauss-Newton step;
     Cook & Stefanski 1994): the reported ``value`` is the bias-corrected estimate, ``fitted`` the
     least-squares one (used for re-simulation), and the bias is added to the interval's spread.
-    Candidates are scored on the held-out blocks, in the *gap region* (the significant channels,
+    Candidates are scored on the held-out rows (each predicted by a fit that did not train on
+    it), in the *gap region* (the significant channels,
     on all data or, if the gap is local, in the subset where it is largest), and ranked by the
     normalised residual mean square there: ``share = 1 - RMSE_with / RMSE_without`` (the issue's
     measure) and the noise-corrected ``excess_explained = 1 - (MS_with - 1) / (MS_without - 1)``
@@ -125,7 +132,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from tailsitter_opt.diagnosis.after import gap_after
-from tailsitter_opt.diagnosis.ambiguity import rivals, separating_condition
+from tailsitter_opt.diagnosis.ambiguity import rivals, separating_condition, trim_separation
 from tailsitter_opt.diagnosis.channels import CHANNELS, REGIMES
 from tailsitter_opt.diagnosis.characterise import characterise_remaining
 from tailsitter_opt.diagnosis.data import LogData, as_log, as_vehicle, input_hold
@@ -214,24 +221,44 @@ def _prepare(log, vehicle, candidates, st) -> _Prepared:
 
 
 def _ambiguity(rk, fl, gapf, data, st):
-    """Rivals of the selected explanation and the condition that would separate them."""
+    """Rivals of the selected explanation and, for each, the conditions that would separate them:
+    on the logged regimes and bins, and on the trim curve (:mod:`.ambiguity`).  Returns
+    ``(rivals, separation of the first rival (logged, with ``trim_curve``), separations of each)``."""
     sel = rk.selection
     if not (st.ambiguity and sel.entry is not None and not sel.entry["remaining"]):
-        return [], None
+        return [], None, []
     n_region = float(np.mean(fl.neff)) * gapf.region[0].size / max(data.centres.size, 1)
     rv = rivals(sel.entry, rk.entries, n_region)
-    sep = None
-    if rv:
-        other = rk.fits.get(tuple(rv[0]["effects"]))
-        if other is not None:
-            sep = separating_condition(sel.fit.r, other.r, fl.s, data, gapf.cond, gapf.regimes)
-    return rv, sep
+    seps = []
+    for e in rv:
+        other = rk.fits.get(tuple(e["effects"]))
+        if other is None:
+            seps.append(None)
+            continue
+        sep = separating_condition(sel.fit.r, other.r, fl.s, data, gapf.cond, gapf.regimes) or {}
+        sep["trim_curve"] = trim_separation(sel.fit, other, fl.s, data, fl, st)
+        seps.append(sep)
+    return rv, (seps[0] if seps else None), seps
+
+
+def _uninformed_notes(fit) -> list:
+    """Leave one regime out: the selected fit's parameters that the other regimes do not inform
+    (their held-out score in that regime uses the pooled value: not validated out of regime)."""
+    out = []
+    for f in (fit.folds or []) if fit is not None else []:
+        if f["uninformed"]:
+            out.append(f"leaving {f['regime']} out, the other regimes do not inform {', '.join(f['uninformed'])}: "
+                       f"its held-out score in {f['regime']} uses the value fitted with {f['regime']} "
+                       f"(not validated outside that regime)")
+    return out
 
 
 def _split(data, base, st):
     cond, regimes = conditions(data, base, st)
-    lab, desc = split_labels(data, regimes, st)
-    if lab is not None:
+    lab, desc, folds = split_labels(data, regimes, st)
+    if folds is not None:
+        data.set_folds(lab, folds)
+    elif lab is not None:
         data.set_label(lab)
     desc.update(n_train=int(data.train.size), n_heldout=int(data.test.size))
     return cond, regimes, desc
@@ -291,9 +318,9 @@ def diagnose(log, vehicle=None, candidates=None, *, settings: DiagnosisSettings 
     left = sel.entry["remaining"] if sel.entry is not None else scorer.remaining(r0)
     if st.characterise and gapf.significant and left:
         char, char_eff = characterise_remaining(sel, left, r0, pre.vehicle, data, fl, st, make_entry)
-    rv, sep = _ambiguity(rk, fl, gapf, data, st)
+    rv, sep, seps = _ambiguity(rk, fl, gapf, data, st)
     vd = decide(rk.entries, sel, gapf.significant, gapf.where["headline"], st, pre.hold, rv, sep, char)
-    notes += vd.notes
+    notes += list(vd.notes) + _uninformed_notes(sel.fit)
     timing["open_world_s"] = time.perf_counter() - T0 - timing["prepare_s"] - timing["fits_s"]
     # rollouts and the gap after the selected effects (or the best candidate)
     top = sel.entry or (rk.entries[0] if rk.entries else None)
@@ -306,7 +333,7 @@ def diagnose(log, vehicle=None, candidates=None, *, settings: DiagnosisSettings 
     timing["total_s"] = time.perf_counter() - T0
     extra = {"residual": r0, "noise": fl.s, "centres": data.centres, "t": data.t, "regimes": gapf.regimes,
              "test": data.test, "residual_after": fwin.r if fwin is not None else None}
-    open_world = {"verdict_kind": vd.kind, "selection": sel, "rivals": rv, "separation": sep,
+    open_world = {"verdict_kind": vd.kind, "selection": sel, "rivals": rv, "separation": sep, "separations": seps,
                   "characterised": char, "characterised_effects": char_eff, "split": split}
     return DiagnosisResult(gap=gapf.gap, where=where, ranking=rk.entries, gap_after=after, verdict=vd.text,
                            explained=vd.explained, winner=vd.winner, settings=dict(st.__dict__), timing=timing,

@@ -39,7 +39,7 @@ def rank_candidates(cands, vehicle, data, r0, fl, gapf, st, scorer, progress=Fal
         except ValueError as e:  # e.g. a model evaluation that is not finite on this log
             warnings.warn(f"candidate {c.name}: its fit failed on this log ({e}); left out of the ranking",
                           stacklevel=2)
-    singles = sorted(fits.values(), key=lambda f: region_ms(f.r, s, region))
+    singles = sorted(fits.values(), key=lambda f: region_ms(f.r_heldout, s, region))
 
     def entry(f):
         return ranking_entry(f, gapf.base_ms_test, r0, data, s, st, region, significant, scorer=scorer)

@@ -275,7 +275,10 @@ def _md_findings(result) -> list:
         L += ["Effects found (the channels each explains):", ""]
         L += [f"- **{e['effect']}**: {', '.join(e['channels']) or '-'}" for e in eb] + [""]
     for a in result.alternatives:
-        L += [f"- Equally good: **{'+'.join(a['effects'])}**. {a.get('advice') or ''}"]
+        L += [f"- Equally good: **{'+'.join(a['effects'])}**. On the logged data: {a.get('advice') or '-'}"]
+        tc = a.get("trim_curve") or {}
+        if tc.get("advice"):
+            L += [f"  On the trim curve: {tc['advice']}."]
     if result.alternatives:
         L.append("")
     if result.remaining:

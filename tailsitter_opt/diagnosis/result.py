@@ -92,11 +92,20 @@ class DiagnosisResult:
 
     @property
     def alternatives(self) -> list:
-        """Explanations the log cannot tell apart from the selected one, with the separating condition."""
-        sep = self.open_world.get("separation") or {}
-        return [{"effects": e["effects"], "gap_region_ms_with": e["gap_region_ms_with"],
-                 "separating_condition": sep.get("condition"), "advice": sep.get("advice")}
-                for e in self.open_world.get("rivals", [])]
+        """Explanations the log cannot tell apart from the selected one, each with the condition
+        that would separate them: on the logged data (``separating_condition``, ``advice``) and on
+        the trim curve (``trim_curve``: pitch, airspeed, height, difference in floor units)."""
+        rv = self.open_world.get("rivals", [])
+        seps = list(self.open_world.get("separations") or [])
+        seps += [self.open_world.get("separation")] * (len(rv) - len(seps))
+        out = []
+        for e, sep in zip(rv, seps):
+            sep = sep or {}
+            tc = dict(sep.get("trim_curve") or {})
+            out.append({"effects": e["effects"], "gap_region_ms_with": e["gap_region_ms_with"],
+                        "separating_condition": sep.get("condition"), "advice": sep.get("advice"),
+                        "trim_curve": tc or None})
+        return out
 
     @property
     def remaining(self) -> list:
@@ -182,6 +191,10 @@ class DiagnosisResult:
             lines.append(f"characterised: {c['reading']}")
         for a in self.alternatives:
             lines.append(f"alternative: {'+'.join(a['effects'])} ({a.get('advice') or ''})")
+            if (a.get("trim_curve") or {}).get("advice"):
+                lines.append(f"  {a['trim_curve']['advice']}")
+        if self.split.get("description"):
+            lines.append(f"held-out split: {self.split['description']}")
         lines += self._ranking_lines()
         for n in self.notes:
             lines.append(f"note: {n}")

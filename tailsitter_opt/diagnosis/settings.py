@@ -15,7 +15,10 @@ class DiagnosisSettings:
     window_s : float
         Hann modulating window [s].
     burn_in_s : float
-        Not scored at the start of each contiguous piece [s] (effect states settle there).
+        Not scored at the start of each contiguous piece [s].  Default 0: the effect states start
+        at their steady values for the piece's first input, as the simulator starts them; a log
+        that starts (or resumes after a gap) in the middle of a manoeuvre can skip its first
+        few effect time constants here.
     segment_s : float
         Block length of the train / held-out split [s].
     heldout_every : int
@@ -57,10 +60,13 @@ class DiagnosisSettings:
     ambiguity : bool
         Look for explanations the log cannot tell apart.
     heldout_by : str
-        ``auto`` (regime), ``regime``, ``time`` or ``blocks``.
+        ``auto`` (regime), ``regime`` (leave one regime out), ``time`` or ``blocks`` (one block
+        in ``heldout_every`` of each regime); see :mod:`~tailsitter_opt.diagnosis.split`.
+    min_regime_s : float
+        Least scored time [s] of a regime for it to be held out in the leave-one-regime-out split.
     """
     window_s: float = 0.15              # [s] Hann modulating window
-    burn_in_s: float = 0.5              # [s] not scored at the start of each piece (effect states settle)
+    burn_in_s: float = 0.0              # [s] not scored at the start of each piece (effect states start steady)
     segment_s: float = 3.0              # [s] block length of the train / held-out split
     heldout_every: int = 3              # every n-th block is held out
     horizons_s: tuple = (0.1, 0.5, 1.0)  # [s] rollout horizons
@@ -83,6 +89,7 @@ class DiagnosisSettings:
     max_terms: int = 2                  # characterisation: at most this many terms per channel
     ambiguity: bool = True              # look for explanations the log cannot tell apart
     heldout_by: str = "auto"            # auto (= regime) | regime | time | blocks
+    min_regime_s: float = 3.0           # [s] least data of a regime held out (leave one regime out)
 
     def replace(self, **kw) -> DiagnosisSettings:
         """A copy with the fields ``kw`` changed (unknown names raise TypeError naming them)."""

@@ -70,6 +70,8 @@ def decide(ranking, selection, significant, head, st, hold, rivals=(), separatio
             names = ", ".join("+".join(e["effects"]) for e in rivals[:2])
             text += f"; {names} explains it as well within the uncertainty: this log does not tell them apart"
             adv = (separation or {}).get("advice", "")
+            tc = ((separation or {}).get("trim_curve") or {}).get("advice")
+            adv = "; ".join(x for x in (adv, tc) if x)
             notes.append(f"ambiguous: {' + '.join(chosen)} or {names}" + (f"; {adv}" if adv else ""))
     elif chosen:
         kind, winner = "partly_explained", []

@@ -39,7 +39,9 @@ commands) and fed to the controller's tracking variant
 are then ignored; the result's ``command`` columns hold the reference's ZXY angles and ``p_d``,
 ``SimResult.reference`` the sampled reference, and the metrics add ``tracking_*`` errors.
 ``Scenario.initial_state`` (the truth model's full state) starts a flight exactly at a given
-state, e.g. a cruise trim.
+state, e.g. a cruise trim.  Otherwise the effects' own states (a motor lag's applied duty, a
+delay's Pade state) start at their steady values (:meth:`~tailsitter_opt.model.effects.Effect.steady_states`)
+for the controller's first command, so a flight that starts in trim starts in equilibrium.
 
 Controllers
 -----------
@@ -273,6 +275,9 @@ def _prepare(vehicle, scenario, st: SimSettings, effects, p, gains, seed, schedu
     else:
         Rcmd = scenario.commands.sample(t)
         Rin = Rcmd
+    if not _full_initial_state(scenario, truth):
+        x0 = _steady_effect_start(truth, ctrl, x0, c0, None if Rin is None else Rin[0], Rref is not None,
+                                  west[:, 0], g, pv)
     return _Setup(eng, g, pv, t, Wp, west, x0, c0, Rin, Rcmd, Rref, build_s)
 
 
@@ -497,6 +502,34 @@ def _initial_states(scenario, truth, ctrl):
     rs = truth.layout.slice("rotor_speed")
     x0[rs] = ctrl.hover_rotor_speed(x0[:nb].copy())
     return x0, ctrl.initial_state(x0)
+
+
+def _full_initial_state(scenario, truth) -> bool:
+    """True when the scenario gives the truth model's whole state (effect states included): kept as given."""
+    return scenario.initial_state is not None and np.size(scenario.initial_state) == truth.nx
+
+
+def _steady_effect_start(truth, ctrl, x0, c0, r0, tracking, w_est, g, pv):
+    """``x0`` with each effect's own states at their steady values (:meth:`Effect.steady_states`)
+    for the controller's first command ``u0`` at ``x0`` (command or reference row ``r0``; None for
+    live commands: hold the initial attitude and altitude), so that a flight starting in trim
+    starts in equilibrium (a motor lag's applied duty equal to the commanded one, not 0)."""
+    if not any(len(e.states) for e in truth.effects):
+        return x0
+    nb = ctrl.model.nx
+    if r0 is None:
+        r0 = np.r_[ctrl.state_layout.unpack(c0)["filter_angle"], ctrl.layout.unpack(x0[:nb])["position"][2]]
+    r0 = np.asarray(r0, float)
+    fun = ctrl.function_ref if tracking else ctrl.function
+    u0 = np.asarray(fun(x0[:nb], c0, r0, w_est, g)[0], float).ravel()
+    x0 = np.array(x0, float)
+    lay, k = truth.layout, 0
+    for e in truth.effects:
+        pe = {q.name: float(pv[k + j]) for j, q in enumerate(e.parameters)}
+        k += len(e.parameters)
+        if len(e.states):
+            x0[lay.slice(e.name)] = e.steady_states(u0, pe)
+    return x0
 
 
 def _reference_commands(Rref):
