@@ -251,6 +251,7 @@ class RobustGains:
     r31_min: float = 0.15
     filter_wn: float = 2.0
     pitch_margin: float = 0.08
+    pitch_margin_high: float = 0.3
     rotor_speed_min_frac: float = 0.15
 
     def attitude_gains(self, inertia) -> tuple:
@@ -271,7 +272,8 @@ class RobustGains:
         return ROBUST_GAIN_LAYOUT.pack(**vals)
 
 
-_SCALARS = ("alt_int_limit", "dtheta_max", "thrust_min_frac", "Tx_max_frac", "r31_min", "pitch_margin")
+_SCALARS = ("alt_int_limit", "dtheta_max", "thrust_min_frac", "Tx_max_frac", "r31_min", "pitch_margin",
+            "pitch_margin_high")
 #: the robust controller's gain vector as named blocks
 ROBUST_GAIN_LAYOUT = StateLayout((("k_R", ("k_R_x", "k_R_y", "k_R_z"), ("N m/rad",) * 3),
                                   ("k_omega", ("k_omega_x", "k_omega_y", "k_omega_z"), ("N m s/rad",) * 3),
@@ -535,7 +537,7 @@ class RobustController(Controller):
         R = att.quat_to_dcm(X["quaternion"])
         m, gr = veh.mass, veh.gravity
         if not ref_mode:
-            ref = self._command_reference(C, r, X["velocity"], w, G["pitch_margin"])
+            ref = self._command_reference(C, r, X["velocity"], w, (G["pitch_margin"], G["pitch_margin_high"]))
         else:
             ref = self._trajectory_reference(r, C)
         _, V_trim, T_trim, ths = self._scheduled(ref["theta_s"])
@@ -657,7 +659,12 @@ class RobustController(Controller):
         # speed along the heading, plus a margin (a back-transition pitches up as the vehicle slows)
         va = vel[:2] - w[:2]
         V = ca.fmax(0.0, ca.cos(a[2]) * va[0] + ca.sin(a[2]) * va[1])
-        r_ang = ca.vertcat(ca.fmin(r[0], self._trim_pitch(V) + margin), r[1], r[2])
+        th_v = self._trim_pitch(V)
+        # margin: margin[0] at trim pitches up to 15 deg, margin[1] from 45 deg (there the collective's
+        # vertical part holds the altitude), linear in between
+        blend = ca.fmin(1.0, ca.fmax(0.0, (th_v - 15 * _DEG) / (30 * _DEG)))
+        lim = th_v + (1 - blend) * margin[0] + blend * margin[1]
+        r_ang = ca.vertcat(ca.fmin(r[0], lim), r[1], r[2])
         wn = self.gains.filter_wn
         add = wn ** 2 * (r_ang - a) - 2 * wn * ad
         Rd, om_d, omdot_d = self.command_reference(a, ad, add)
