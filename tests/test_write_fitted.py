@@ -177,6 +177,7 @@ def _row(name, value, ident=True, plausible=True, unit="s"):
 @pytest.mark.parametrize("row, why", [
     (_row("motor_lag.time_constant", 0.05, ident=False), "motor_lag.time_constant not identifiable"),
     (_row("motor_lag.time_constant", 0.05, plausible=False), "implausible"),
+    (_row("motor_lag.time_constant", 0.01) | {"at_bound": True}, "stopped at its bound"),
 ])
 def test_unidentifiable_or_implausible_fit_is_listed_not_written(row, why, tmp_path):
     sel = SimpleNamespace(fit=SimpleNamespace(effects=[MotorLag()]))

@@ -19,10 +19,11 @@ constant load torque on every rotor (``residual`` effects on ``Q_i``).  The tunn
 (the tunnel's calibration, not the vehicle's) and the ESC losses (the flight model has no supply
 current) have no home and are listed in the header.
 
-A fit that is not identifiable or not plausible is written nowhere: the header lists it with the
-reason, so a reader sees what the corrected model still lacks.  Relative table paths are written
-absolute, so the file works from any folder.  The written file is loaded once before it is
-written (it must load); an existing file is replaced only with ``force``.
+A fit that is not identifiable, not plausible or stopped at a bound is written nowhere: the
+header lists it with the reason, so a reader sees what the corrected model still lacks.
+Relative table paths are written absolute, so the file works from any folder.  The written
+file is loaded once before it is written (it must load); an existing file is replaced only with
+``force``.
 """
 from __future__ import annotations
 
@@ -104,6 +105,8 @@ def _why_not(q) -> str | None:
         return f"{q['name']} = {q['value']:.4g} {q['unit']} implausible (plausible {lo:g}..{hi:g})"
     if not math.isfinite(q["value"]):
         return f"{q['name']} not finite"
+    if q.get("at_bound"):
+        return f"{q['name']} = {q['value']:.4g} {q['unit']} stopped at its bound (the log asks for a value beyond it)"
     return None
 
 
