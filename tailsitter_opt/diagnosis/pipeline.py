@@ -119,6 +119,12 @@ Stages
     locate (:mod:`.locate`) -> rank (:mod:`.fit`) -> rollouts (:mod:`.rollouts`) -> result
     (:mod:`.result`); each stage returns a small frozen dataclass.
 
+Speed
+    The linear algebra of the diagnosis is on small matrices (a few parameters, tens of thousands
+    of rows): it runs with one BLAS thread (``threadpoolctl``); a threaded OpenBLAS spent more time
+    synchronising than computing (the 60 s, 100 Hz benchmark log: 21.0 s CPU with 2 threads, 13.5 s
+    with one, measured in the same minute).
+
 Wind
     Wind columns ``wind_n/e/d`` are used when the log has them (the simulator writes the true
     wind); otherwise still air is assumed and the report says so.
@@ -293,6 +299,12 @@ def diagnose(log, vehicle=None, candidates=None, *, settings: DiagnosisSettings 
     DiagnosisResult
     """
     st = (settings or DiagnosisSettings()).replace(**kw)
+    from threadpoolctl import threadpool_limits
+    with threadpool_limits(limits=1, user_api="blas"):     # small matrices: threaded BLAS only spins
+        return _diagnose(log, vehicle, candidates, st, rollouts, progress)
+
+
+def _diagnose(log, vehicle, candidates, st, rollouts, progress) -> DiagnosisResult:
     T0 = time.perf_counter()
     pre = _prepare(log, vehicle, candidates, st)
     data, base = pre.data, pre.base
