@@ -236,3 +236,14 @@ def test_info_lists_the_carried_effects_with_their_sources(tmp_path):
     f.write_text(dump_vehicle_toml(doc))
     r = subprocess.run(run, capture_output=True, text=True)
     assert r.returncode == 2 and "effect[0].time_constant" in r.stderr and r.stderr.strip().count("\n") == 0
+
+
+def test_montecarlo_starts_a_carried_lag_steady(veh):
+    """A campaign on a vehicle carrying a motor lag starts the lag's states at the first commanded
+    duty: a still-air hover stays where the nominal one does (from zero lag states it dropped 0.23 m)."""
+    from tailsitter_opt.campaign.montecarlo import montecarlo
+    kw = dict(runs=1, turbulence="none", wind_max=0.0, perturb="none", controller="paper", duration=1.5, jit=False,
+              chunk_s=0.5, batch=1)
+    nominal = montecarlo(veh, "hover", **kw).rows[0]["altitude_error_max_m"]
+    lag = montecarlo(veh.with_effects([MotorLag(0.06)]), "hover", **kw).rows[0]["altitude_error_max_m"]
+    assert nominal < 1e-6 and lag < 1e-6

@@ -203,7 +203,7 @@ def _ship(spec: CampaignSpec) -> _Shipped:
     key, F_ser = eng.rollout_serialized(nch, tracking)     # from the disk cache when there: nothing built
     lay = eng.truth.layout
     slots, k = [], 0
-    for e in effects:
+    for e in eng.truth.effects:          # the vehicle file's effects (no free parameters) first, then effects
         if e.states and hasattr(e, "steady_states"):
             slots.append((lay.slice(e.name), k, e))
         k += len(e.parameters)
