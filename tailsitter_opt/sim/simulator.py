@@ -554,10 +554,15 @@ def _decide_jit(jit, sim_seconds, cached=False):
     return bool(jit)
 
 
+#: the controller's model, in the result's settings
+_NOMINAL = "Model(vehicle): the vehicle file's effects only, not those passed as effects="
+
+
 def _vehicle_meta(vehicle):
     return {"name": vehicle.name, "path": vehicle.path, "mass": vehicle.mass,
             "battery_voltage": vehicle.battery_voltage, "inertia": np.asarray(vehicle.inertia).tolist(),
-            "propeller_table": vehicle.propeller_table, "aero_table": vehicle.aero_table}
+            "propeller_table": vehicle.propeller_table, "aero_table": vehicle.aero_table,
+            "effects": [repr(e) for e in vehicle.effects]}           # the vehicle file's [[effect]] tables
 
 
 def _assemble(scenario, vehicle, su: _Setup, fl: _Flight, st: SimSettings, gains, seed, effects, wall):
@@ -579,9 +584,9 @@ def _assemble(scenario, vehicle, su: _Setup, fl: _Flight, st: SimSettings, gains
     if st.controller == "paper":
         cdesc = {"kind": "paper", "gains": gains.as_dict(vehicle.inertia), "saturation_priority":
                  "attitude moments before collective thrust (see tailsitter_opt.sim.controller)",
-                 "nominal_model": "Model(vehicle) without effects"}
+                 "nominal_model": _NOMINAL}
     else:
-        cdesc = {"kind": st.controller, **ctrl.describe(), "nominal_model": "Model(vehicle) without effects"}
+        cdesc = {"kind": st.controller, **ctrl.describe(), "nominal_model": _NOMINAL}
     settings = {"scenario": scenario.settings(), "vehicle": _vehicle_meta(vehicle), "controller": cdesc,
                 "build_s": su.build_s, "physics_rate": st.physics_rate, "control_rate": st.control_rate,
                 "log_rate": st.control_rate if st.log_rate is None else st.log_rate, "seed": seed,
