@@ -83,7 +83,7 @@ def run(args) -> int:
         if args.report:
             print(f"report: {Path(args.report) / 'report.md'}")
         if args.write_fitted:
-            print(f"fitted vehicle: {args.write_fitted}")
+            _print_fitted(args.write_fitted)
     return 0
 
 
@@ -125,7 +125,7 @@ def _run_bench(args, plan) -> int:
         if args.report:
             print(f"report: {Path(args.report) / 'bench_diagnosis.json'}")
         if args.write_fitted:
-            print(f"fitted vehicle: {args.write_fitted}")
+            _print_fitted(args.write_fitted)
     return 0
 
 
@@ -140,3 +140,12 @@ def run_selftest_cli(args) -> int:
     else:
         print(out.summary())
     return 0
+
+
+def _print_fitted(path) -> None:
+    """The written vehicle file and what its header says was (not) written."""
+    print(f"fitted vehicle: {path}")
+    for line in Path(path).read_text(encoding="utf-8").splitlines()[1:]:
+        if not line.startswith("#"):
+            break
+        print(f"  {line[2:]}")
