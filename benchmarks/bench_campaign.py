@@ -25,7 +25,7 @@ Prints one JSON object:
 The load average (``os.getloadavg``) is printed before and after each timed part.
 
 Usage: ``python benchmarks/bench_campaign.py [--runs 200] [--turbulence moderate] [--tp-runs 128]
-[--baseline-runs 32] [--skip-campaigns]``
+[--baseline-runs 32] [--skip-campaigns] [--skip-throughput]``
 """
 from __future__ import annotations
 
@@ -153,6 +153,7 @@ def main():
     ap.add_argument("--tp-runs", type=int, default=128)
     ap.add_argument("--baseline-runs", type=int, default=32)
     ap.add_argument("--skip-campaigns", action="store_true")
+    ap.add_argument("--skip-throughput", action="store_true")
     ap.add_argument("--baseline-child", action="store_true", help=argparse.SUPPRESS)
     a = ap.parse_args()
     if a.baseline_child:
@@ -171,8 +172,9 @@ def main():
                 out["campaigns"][f"{sc}/{ctrl}"] = d
                 print(json.dumps({f"{sc}/{ctrl}": {k: d[k] for k in ("success_rate", "altitude_error_m", "failures")}}),
                       flush=True, file=__import__("sys").stderr)
-    out["throughput"] = throughput(a)
-    out.update(out["throughput"].pop("baseline"))
+    if not a.skip_throughput:
+        out["throughput"] = throughput(a)
+        out.update(out["throughput"].pop("baseline"))
     print(json.dumps(out))
 
 

@@ -63,10 +63,17 @@ Saturation by priority
     reduced when the rotors are at full thrust.  ``saturated`` is set when the moments are
     scaled down, a rotor is clipped, the collective demand exceeds ``Tx_max_frac`` of the full
     thrust or is scaled down.  Both integrators use conditional integration (frozen while the
-    quantity they act through is saturated in their direction).
+    quantity they act through is saturated in their direction).  The lower thrust limit of a rotor
+    is the smaller of ``thrust_min_frac`` of its full-duty thrust and its thrust at the lowest
+    rotor speed (``rotor_speed_min_frac`` of the no-load speed) at its present inflow: negative at
+    cruise inflow (a windmilling propeller), which the level-flight trim of a vehicle with a CG
+    offset of 2 cm needs for its moments at the small cruise collective.
 
 Scheduling variable: the filtered pitch command (command mode) or the reference attitude's pitch
-(tracking mode), clamped to the schedule's range.  Tracking mode: the reference gives ``R_ref``,
+(tracking mode), clamped to the schedule's range, for the feed-forward and the speed reference;
+the gains are read at the smaller of it and the trim pitch of the present air-relative speed (a
+vehicle flying faster than the reference's trim gets the gains of its flight condition).
+Tracking mode: the reference gives ``R_ref``,
 ``omega_d``, ``omegadot_d``, the thrust feed-forward and the velocity reference; the pitch offset
 rotates it about body y (``R_d = R_ref Ry(d_theta)``).
 """

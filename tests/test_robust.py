@@ -1,0 +1,92 @@
+"""The robust controller's pieces: the air-data probe, the outer loop designed with the attitude loop
+in its model, the thrust floor at high inflow, the deceleration-limited pitch-up."""
+import math
+
+import numpy as np
+import pytest
+
+import tailsitter_opt as tso
+from tailsitter_opt.sim.robust import AIR_DATA_LAG_S, OUTER_STATES, RobustController, air_data, design_schedule
+
+
+@pytest.fixture(scope="module")
+def rc(model):
+    return RobustController(model, 0.004)
+
+
+def test_air_data_is_a_first_order_lag():
+    dt, n = 0.004, 200
+    W = np.zeros((3, n))
+    W[0, 1:] = 2.0                               # a 2 m/s step after the first sample
+    out = air_data(W, dt)
+    a = math.exp(-dt / AIR_DATA_LAG_S)
+    k = np.arange(n)
+    assert np.allclose(out[0, 1:], 2.0 * (1 - a ** k[1:]), atol=1e-12) and out[0, 0] == 0.0
+    assert np.all(out[1:] == 0.0)
+    # a steady wind passes unchanged, and no lag is the identity
+    assert np.allclose(air_data(np.full((3, 10), 3.0), dt), 3.0)
+    assert np.array_equal(air_data(W, dt, tau=0.0), W)
+    with pytest.raises(ValueError, match=r"shape \(3, N\)"):
+        air_data(np.zeros((2, 5)), dt)
+
+
+def test_schedule_covers_the_outer_states_and_reports_margins(veh):
+    s = design_schedule(veh)
+    assert s.K.shape == (len(s.pitch_deg), 2, len(OUTER_STATES)) and s.outer_states == OUTER_STATES
+    assert s.pitch_deg[0] == 3.0 and s.pitch_deg[-1] == 90.0
+    assert np.all(np.diff(s.airspeed) < 0)       # the trim curve read backwards by the pitch-up limit
+    for m in s.margins:
+        assert m["closed_loop_max_real"] < 0      # the design model with the attitude loop is stable
+        assert min(a["phase_margin_deg"] for a in m["attitude_with_motor_lag_40ms"].values()) > 30.0
+    # in hover the altitude goes through the collective, in cruise through the pitch as well
+    hover, cruise = s.K[-1], s.K[list(s.pitch_deg).index(9.0)]
+    assert hover[1, 1] < -10.0 and abs(hover[0, 1]) < 1e-6 and cruise[0, 1] < -0.5
+
+
+def test_thrust_floor_is_negative_at_cruise_inflow(rc, veh):
+    """At the 10 deg trim (13.7 m/s) a rotor may be commanded below zero thrust (windmilling): the
+    level-flight trim of a vehicle with a 2 cm CG offset needs it; in hover the floor is positive."""
+    import casadi as ca
+    for pitch, sign in ((10.0, -1), (90.0, 1)):
+        tp = tso.trim(veh, pitch)
+        x = tp.state.copy()
+        c = rc.initial_state(x)
+        g = rc.gain_vector
+        xs = ca.SX.sym("x", rc.model.nx)
+        cs = ca.SX.sym("c", rc.nc)
+        M_a, f_a, v_ax, TQf, s_nl, T_cur, s_full, A, T_max = rc._rotor_terms(xs, cs, ca.DM.zeros(3))
+        from tailsitter_opt.sim.robust import ROBUST_GAIN_LAYOUT
+        G = ROBUST_GAIN_LAYOUT.unpack(ca.DM(g))
+        floor = ca.Function("f", [xs, cs], [rc._thrust_floor(TQf, s_nl, v_ax, T_max, G)])
+        T_min = np.asarray(floor(x, c)).ravel()
+        assert np.all(np.sign(T_min) == sign), (pitch, T_min)
+
+
+def test_robust_cruises_with_a_lateral_cg_offset_by_windmilling_a_pair(veh):
+    from tailsitter_opt.campaign.scenarios import campaign_scenario
+    from tailsitter_opt.model.effects_library import CGOffset
+    sc = campaign_scenario(veh, "cruise", duration=8.0)
+    res = tso.simulate(veh, sc, effects=[CGOffset()], p=[0.0, 0.02, 0.0], turbulence="none", controller="robust",
+                       jit=False)
+    # measured: 0.05 m, one pair commanded down to -0.4 N
+    assert res.metrics["altitude_error_max_m"] < 0.5 and res.metrics["saturated_s"] == 0.0
+    T = np.column_stack([res.diag[f"thrust_cmd_{i}"] for i in range(1, 5)])
+    assert T[-250:].min() < 0.0
+
+
+def test_back_transition_pitches_up_as_it_slows(veh):
+    """Without gusts the back-transition balloons less than 1 m, and its pitch set point stays within
+    the trim pitch of the airspeed plus the margin."""
+    res = tso.simulate(veh, "back_transition", controller="robust", jit=False)
+    # measured: 0.19 m (before the limit: 1.23 m); hover pitch reached about 12 s after the command
+    assert res.metrics["altitude_error_max_m"] < 0.5
+    rc = RobustController(tso.Model(veh), 0.004)
+    s = rc.schedule
+    t = res.t
+    k = (t > 15.0) & (t < 28.0)
+    V = res.x[k][:, res.state_names.index("v_n")]
+    th_trim = np.interp(V, s.airspeed[::-1], s.pitch_deg[::-1])
+    pitch_ref = np.degrees(res.diag["pitch_ref"][k] - res.diag["dtheta_cmd"][k])
+    margin = math.degrees(rc.robust_gains.pitch_margin_high)
+    assert np.all(pitch_ref <= th_trim + margin + 1.0)
+    assert pitch_ref[-1] > 85.0                 # it does get there
