@@ -44,11 +44,17 @@ def _in_process(fn, shared, items, kw, bar, weight, threads):
 
 def _connect(workers, scheduler, warm):
     """``(cluster or None, client)``, the workers warmed up by ``warm`` (if given)."""
+    import dask
     from dask.distributed import Client, LocalCluster
     cluster = None
     if scheduler is None:
-        cluster = LocalCluster(n_workers=workers, threads_per_worker=1, processes=True,
-                               dashboard_address=None, silence_logs=40)
+        # Dask's default MALLOC_TRIM_THRESHOLD_ for worker processes disables glibc's adaptive mmap
+        # threshold: every large array of a batch is then mmapped and page-faulted anew (measured:
+        # 150 000 page faults, +0.2 s of system time per 32 runs); the statistical profiler is off
+        env = dict(dask.config.get("distributed.nanny.pre-spawn-environ"), MALLOC_TRIM_THRESHOLD_=None)
+        with dask.config.set({"distributed.nanny.pre-spawn-environ": env, "distributed.worker.profile.enabled": False}):
+            cluster = LocalCluster(n_workers=workers, threads_per_worker=1, processes=True,
+                                   dashboard_address=None, silence_logs=40)
     client = Client(cluster if cluster is not None else scheduler)
     if warm is not None:
         client.run(warm)
