@@ -32,6 +32,7 @@ from __future__ import annotations
 import argparse
 import json
 import os
+import resource
 import subprocess
 import sys
 import time
@@ -55,9 +56,12 @@ def _cli_campaign(a, workers, csv_path):
            str(a.wind_max), "--perturb", "default", "--seed", "1", "--workers", str(workers), "--json", "--force",
            "--out", str(csv_path)]
     load0 = _load()
+    r0 = resource.getrusage(resource.RUSAGE_CHILDREN)
     t0 = time.perf_counter()
     p = subprocess.run(cmd, capture_output=True, text=True)
     wall = time.perf_counter() - t0
+    r1 = resource.getrusage(resource.RUSAGE_CHILDREN)
+    cpu = (r1.ru_utime - r0.ru_utime) + (r1.ru_stime - r0.ru_stime)
     if p.returncode != 0:
         raise RuntimeError(f"{' '.join(cmd)} failed: {p.stderr[-2000:]}")
     d = json.loads(p.stdout)
@@ -65,6 +69,7 @@ def _cli_campaign(a, workers, csv_path):
     return {"workers": workers, "scheduler": d["scheduler"], "montecarlo_wall_s": d["wall_s"],
             "sim_s_per_wall_s": d["sim_s_per_wall_s"], "process_wall_s": wall,
             "process_sim_s_per_wall_s": rolled / wall, "rolled_sim_s": rolled, "success_rate": d["success_rate"],
+            "process_cpu_s": cpu, "sim_s_per_cpu_s": rolled / cpu,
             "load_before": load0, "load_after": _load()}
 
 
@@ -124,6 +129,7 @@ def throughput(a):
     tp["target_2_workers_300_met"] = r2 >= 300.0
     tp["in_process_within_10_percent_of_2_workers"] = abs(r1 - r2) <= 0.1 * r2
     load0 = _load()
+    r0 = resource.getrusage(resource.RUSAGE_CHILDREN)
     t0 = time.perf_counter()
     p = subprocess.run([sys.executable, __file__, "--baseline-child", "--tp-scenario", a.tp_scenario,
                         "--turbulence", a.turbulence, "--wind-max", str(a.wind_max), "--baseline-runs",
@@ -132,13 +138,20 @@ def throughput(a):
         raise RuntimeError(f"baseline failed: {p.stderr[-2000:]}")
     b = json.loads(p.stdout)
     b["process_wall_s"] = time.perf_counter() - t0
+    r1 = resource.getrusage(resource.RUSAGE_CHILDREN)
+    b["process_cpu_s"] = (r1.ru_utime - r0.ru_utime) + (r1.ru_stime - r0.ru_stime)
+    b["sim_s_per_cpu_s"] = b["sim_s"] / b["process_cpu_s"]
     b["load_before"], b["load_after"] = load0, _load()
-    camp = [float(r["altitude_error_max_m"]) for r in rows1[: b["runs"]]]
+    # same physics: the runs the campaign flew to the end (simulate() does not stop at the band)
     alt = b.pop("altitude_error_max_m")
-    b["max_abs_diff_altitude_error_vs_campaign_m"] = max(abs(x - y) for x, y in zip(alt, camp))
+    ok = [(x, float(r["altitude_error_max_m"])) for x, r in zip(alt, rows1) if r["success"] == "True"]
+    b["compared_successful_runs"] = len(ok)
+    b["max_abs_diff_altitude_error_vs_campaign_m"] = max((abs(x - y) for x, y in ok), default=None)
     tp["speedup_2_workers_vs_baseline"] = r2 / b["sim_s_per_wall_s"]
     tp["speedup_in_process_vs_baseline"] = r1 / b["sim_s_per_wall_s"]
     tp["baseline"] = {"baseline_simulate_loop": b}
+    import shutil
+    shutil.rmtree(td, ignore_errors=True)
     return tp
 
 
