@@ -13,18 +13,21 @@ Execution
 ---------
 Runs are grouped in fixed batches of ``batch`` consecutive indices (independent of the number of
 workers).  A batch runs the chunk rollout of the simulator's engine
-(:meth:`~tailsitter_opt.sim.engine.Engine.rollout`) mapped over its runs (``Function.map``), one
-chunk of ``chunk_s`` seconds at a time, with the per-run checks after each chunk.  The submitting
-process builds the rollout once and ships it to the workers (a serialized CasADi Function, with
-the flown scenario, the robust controller's gain schedule, the turbulence filters and the initial
-states: everything whose last bits come from LAPACK, which rounds differently under another BLAS
-threading); each worker process deserializes it and compiles it with gcc (or loads it from the
-disk cache) once, and keeps it.  ``workers=1`` runs the batches in this process (the map uses two
-threads); ``workers=K`` starts a ``dask.distributed.LocalCluster`` of ``K`` single-threaded worker
-processes; ``scheduler="tcp://host:8786"`` submits to an existing Dask cluster (the package must be
-installed on its workers).  Every run then computes the same floating-point operations wherever
-it lands, and the per-run sums are exactly rounded (``math.fsum``), so the per-run table is
-identical for any number of workers.
+(:meth:`~tailsitter_opt.sim.engine.Engine.rollout`: one compiled Function for every perturbed truth
+model, the run's perturbations being its parameters ``p``) mapped over its runs (``Function.map``,
+evaluated on numpy buffers), one chunk of ``chunk_s`` seconds at a time, with the per-run checks
+after each chunk.  The submitting process builds the shared parts once (the flown scenario, the
+robust controller's gain schedule, the turbulence filters, the initial states and the serialized
+rollout: everything whose last bits come from LAPACK, which rounds differently under another BLAS
+threading; each of them is kept in the disk cache, so a warm campaign builds nothing) and ships
+them to the workers; each worker loads the compiled rollout from the disk cache by its content key
+(or compiles the shipped Function once) and keeps it.  ``workers=1`` runs the batches in this
+process on two threads (the rollout releases the GIL, so one thread's Python-side work overlaps
+the other's rollout); ``workers=K`` starts a ``dask.distributed.LocalCluster`` of ``K``
+single-threaded worker processes, while the shared parts are built; ``scheduler="tcp://host:8786"``
+submits to an existing Dask cluster (the package must be installed on its workers).  Every run
+then computes the same floating-point operations wherever it lands, and the per-run sums are
+exactly rounded (``math.fsum``), so the per-run table is identical for any number of workers.
 
 Success and failure
 -------------------
