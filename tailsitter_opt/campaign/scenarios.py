@@ -5,7 +5,7 @@
 * ``cruise``: level flight at the trim of pitch ``CRUISE_PITCH_DEG`` (10 deg, the Fig. 11 end
   point), started exactly at the trim state, pitch and altitude set points held, 20 s.
 * ``transition``: the optimised hover-to-cruise trajectory (``optimize_transition(vehicle,
-  "hover", 10.0, **TRANSITION_OPTIONS)``: minimum time with the pitch rate bounded to 60 deg/s,
+  "hover", 10.0, **TRANSITION_OPTIONS)``: minimum time with the pitch rate bounded to 30 deg/s,
   duties kept in [0.1, 0.8] for control headroom, altitude band 0.5 m, roll and yaw within 0.5 deg,
   PWM-increment penalty 1e-2) flown as a reference (tracking mode, altitude mode), then 15 s of the
   cruise it ends in.  The transition is a longitudinal manoeuvre: with the optimiser's defaults (roll
@@ -14,6 +14,16 @@
   the collective switching between 7 and 31 N, more than the rotors' torque authority about the
   thrust axis gives a vehicle carrying a CG offset; bounding them costs 2.4 % of the time (1.506 ->
   1.543 s) and leaves roll/yaw accelerations of 2.5 rad/s^2.
+
+  Robustness margin (this campaign scenario only; :func:`~tailsitter_opt.transition.optimize_transition`'s
+  defaults are unchanged): a minimum-time trajectory rides its bounds, so at the vehicle's full
+  pitch rate it spends the whole moment authority on the manoeuvre and leaves none for a gust or a
+  CG offset.  With the bound at 60 deg/s the solution (1.543 s) needs pitch accelerations up to
+  31.2 rad/s^2 (0.78 N m) and holds a duty on its 0.1 floor; at 30 deg/s (2.720 s, +76 % of the
+  time) the peak is 21.0 rad/s^2 (0.53 N m, a third less) and no duty falls below 0.285, so every
+  rotor can still be throttled down as well as up.  Measured (200 runs, seed 0, moderate
+  turbulence, wind <= 5 m/s, default perturbations, robust controller): success 87.0 % at 60 deg/s,
+  97.5 % at 30 deg/s (altitude error p95 5.01 -> 3.48 m).
 """
 from __future__ import annotations
 
@@ -28,8 +38,9 @@ __all__ = ["CAMPAIGN_SCENARIOS", "campaign_scenario", "CRUISE_PITCH_DEG"]
 CAMPAIGN_SCENARIOS = ("hover", "fig11", "transition", "back_transition", "cruise")
 CRUISE_PITCH_DEG = 10.0
 TRANSITION_TAIL_S = 15.0
-#: the optimised transition a controller can follow: pitch rate bounded, PWM headroom kept for control
-TRANSITION_OPTIONS = {"objective": "min-time", "pitch_rate_max_deg": 60.0, "pwm_bounds": (0.1, 0.8),
+#: the optimised transition a controller can follow: pitch rate bounded to half the 60 deg/s a min-time
+#: solution would use (moment margin, see the module docstring), PWM headroom kept for control
+TRANSITION_OPTIONS = {"objective": "min-time", "pitch_rate_max_deg": 30.0, "pwm_bounds": (0.1, 0.8),
                       "altitude_band": 0.5, "max_roll_yaw_deg": 0.5, "smoothing": 1e-2}
 _CACHE = BoundedCache(16)
 
