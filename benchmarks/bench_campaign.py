@@ -129,7 +129,7 @@ def throughput(a):
     tp["target_2_workers_300_met"] = r2 >= 300.0
     tp["in_process_within_10_percent_of_2_workers"] = abs(r1 - r2) <= 0.1 * r2
     load0 = _load()
-    r0 = resource.getrusage(resource.RUSAGE_CHILDREN)
+    u0 = resource.getrusage(resource.RUSAGE_CHILDREN)
     t0 = time.perf_counter()
     p = subprocess.run([sys.executable, __file__, "--baseline-child", "--tp-scenario", a.tp_scenario,
                         "--turbulence", a.turbulence, "--wind-max", str(a.wind_max), "--baseline-runs",
@@ -138,8 +138,8 @@ def throughput(a):
         raise RuntimeError(f"baseline failed: {p.stderr[-2000:]}")
     b = json.loads(p.stdout)
     b["process_wall_s"] = time.perf_counter() - t0
-    r1 = resource.getrusage(resource.RUSAGE_CHILDREN)
-    b["process_cpu_s"] = (r1.ru_utime - r0.ru_utime) + (r1.ru_stime - r0.ru_stime)
+    u1 = resource.getrusage(resource.RUSAGE_CHILDREN)
+    b["process_cpu_s"] = (u1.ru_utime - u0.ru_utime) + (u1.ru_stime - u0.ru_stime)
     b["sim_s_per_cpu_s"] = b["sim_s"] / b["process_cpu_s"]
     b["load_before"], b["load_after"] = load0, _load()
     # same physics: the runs the campaign flew to the end (simulate() does not stop at the band)
