@@ -7,9 +7,10 @@ file lock so concurrent runs compile once, loaded under a shared lock (so that t
 cap, :func:`tailsitter_opt._cache.evict_lru`, never removes a library while it is being loaded).
 
 The flags are part of a library's key.  The simulator's rollouts are compiled with
-:data:`ROLLOUT_FLAGS` (``-O3``: 1.5x faster than ``-O2`` on the closed-loop rollout, measured, with
-bit-identical results; no ``-march=native``, so a cache can be shared by machines of one
-architecture and no fused multiply-add changes the last bits).
+:data:`ROLLOUT_FLAGS` (``-O3``: 2 % less CPU than ``-O2`` on the closed-loop rollout, measured
+by CPU time (249 against 244 simulated s per CPU s for 8 runs), with bit-identical results; no
+``-march=native``, so a cache can be shared by machines of one architecture and no fused
+multiply-add changes the last bits).
 """
 from __future__ import annotations
 
