@@ -56,7 +56,7 @@ import numpy as np
 import tailsitter_opt.model.attitude as att
 from tailsitter_opt._backend import BoundedCache, to_jsonable
 from tailsitter_opt.campaign.engine import run_tasks
-from tailsitter_opt.campaign.perturbations import Perturbations, parse_perturb, run_rng
+from tailsitter_opt.campaign.perturbations import Perturbations, check_carried, parse_perturb, run_rng
 from tailsitter_opt.campaign.scenarios import CAMPAIGN_SCENARIOS, campaign_scenario
 
 __all__ = ["montecarlo", "MonteCarloResult", "CampaignSpec", "run_batch", "FAILURE_REASONS", "TURBULENCE"]
@@ -797,6 +797,7 @@ def montecarlo(vehicle=None, scenario: str = "transition", *, runs: int = 100, t
                         wind_max=float(wind_max), perturb=parse_perturb(perturb), controller=controller,
                         seed=int(seed), band_m=float(band_m), saturation_s=float(saturation_s), duration=duration,
                         jit=bool(jit), chunk_s=float(chunk_s))
+    check_carried(spec.perturb, spec.vehicle)
     rows, sched = _execute(spec, _batches(int(runs), int(batch)), int(workers), scheduler, progress)
     rows.sort(key=lambda r: r["run"])
     return MonteCarloResult(rows=rows, settings=spec.settings(), wall_s=time.perf_counter() - wall0,

@@ -36,7 +36,7 @@ import numpy as np
 from tailsitter_opt.model.effects import Effect, EffectTerms, Parameter
 from tailsitter_opt.model.effects_library import BatterySag, CGOffset, MotorLag, RotorScale
 
-__all__ = ["MassScale", "Perturbations", "parse_perturb", "DEFAULT", "NONE", "LIMITS", "run_rng"]
+__all__ = ["MassScale", "Perturbations", "check_carried", "parse_perturb", "DEFAULT", "NONE", "LIMITS", "run_rng"]
 
 
 class MassScale(Effect):
@@ -146,6 +146,40 @@ class Perturbations:
 
 DEFAULT = Perturbations()
 NONE = Perturbations(0.0, 0.0, 0.0, 0.0, 0.0)
+
+
+#: the perturbation key that draws each effect of the truth model
+_KEY_OF_EFFECT = {"mass_scale": "mass", "cg_offset": "cg", "rotor_scale": "thrust", "motor_lag": "lag",
+                  "battery_sag": "sag"}
+
+
+def check_carried(perturb: Perturbations, vehicle) -> None:
+    """Refuse perturbations that would add an effect the vehicle file already carries.
+
+    A vehicle written by ``diagnose --write-fitted`` may carry, e.g., a fitted ``motor_lag`` or
+    ``battery_sag``.  The truth model cannot hold the same effect twice (two lags on one duty are
+    not one lag), so the campaign says which ``[[effect]]`` clashes with which perturbation key.
+
+    Parameters
+    ----------
+    perturb : Perturbations
+        The campaign's perturbations.
+    vehicle : Vehicle
+        The nominal vehicle (its ``effects`` are the carried ``[[effect]]`` tables).
+
+    Raises
+    ------
+    ValueError
+        Naming the carried effect, its ``[[effect]]`` index and the perturbation key.
+    """
+    carried = {e.name: getattr(e, "index", "?") for e in getattr(vehicle, "effects", ())}
+    for eff in perturb.effects(vehicle.n_rotors):
+        if eff.name in carried:
+            key = _KEY_OF_EFFECT.get(eff.name, eff.name)
+            hint = (f"give --perturb with {key}=0 to fly the carried value, or" if eff.name == "motor_lag"
+                    else "fly with --perturb none, or")
+            raise ValueError(f"the vehicle file carries '{eff.name}' ([[effect]] {carried[eff.name]}), which the "
+                             f"perturbations draw too (key '{key}'); {hint} remove that [[effect]] from the file")
 
 
 def parse_perturb(spec) -> Perturbations:
