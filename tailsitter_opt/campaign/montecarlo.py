@@ -232,8 +232,10 @@ def _rollout_fn(sh: _Shipped):
     return _ROLLOUTS.get_or_build((sh.key, sh.jit), build)
 
 
-def _mapped(F, nb, threads):
-    return _MAPPED.get_or_build((id(F), nb, threads),
+def _mapped(F, nb, threads, key=None):
+    """``F`` mapped over ``nb`` runs, cached by the rollout's content key (``id(F)`` could be reused by
+    another Function once ``F`` is dropped from the rollout cache)."""
+    return _MAPPED.get_or_build((key if key is not None else id(F), nb, threads),
                                 lambda: F.map(nb, "thread", threads) if threads > 1 else F.map(nb))
 
 
@@ -502,7 +504,8 @@ def run_batch(spec: CampaignSpec, indices, threads: int = 1) -> list:
     nb, nch, N, dt = len(indices), sh.nch, sh.N, sh.dt
     draws = [_draw(spec, i, spec.vehicle.n_rotors) for i in indices]
     W = _batch_wind(spec, sh, draws)
-    roll = _BatchRollout(sh, _mapped(_rollout_fn(sh), nb, threads), draws, W, _batch_west(spec, sh, draws, W))
+    Fm = _mapped(_rollout_fn(sh), nb, threads, (sh.key, sh.jit))
+    roll = _BatchRollout(sh, Fm, draws, W, _batch_west(spec, sh, draws, W))
     tr = _Tracker(nb, spec, dt)
     names = list(sh.names)
     rolled = 0.0
