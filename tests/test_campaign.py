@@ -158,3 +158,20 @@ def test_cli_montecarlo_and_sweep(tmp_path, capsys):
     assert cli.main(["sweep", "--param", "body.mass=1.4,1.6", "--json"]) == 0
     js = json.loads(capsys.readouterr().out.strip().splitlines()[-1])
     assert js["job"] == "trim_curve" and len(js["rows"]) == 2
+
+
+def test_noisy_air_data_is_recorded_and_the_table_is_the_same_on_two_workers(veh):
+    pytest.importorskip("dask.distributed")
+    kw = dict(SMALL, controller="robust", air_data="noisy probe")
+    one = montecarlo(veh, workers=1, **kw)
+    assert one.settings["air_data"].startswith("probe: lag 50 ms, noise 0.5 m/s, bias 0.3 m/s")
+    assert montecarlo(veh, workers=1, **dict(kw, air_data="mean wind")).settings["air_data"] == "mean wind only"
+    assert montecarlo(veh, workers=1, **dict(kw, controller="paper")).settings["air_data"] == "mean wind only"
+    clean = montecarlo(veh, workers=1, **dict(kw, air_data=None))
+    # the noise changes the flights (its own stream: the draws are the same)
+    assert [r["cg_dx"] for r in clean.rows] == [r["cg_dx"] for r in one.rows]
+    assert [r["attitude_rms_deg"] for r in clean.rows] != [r["attitude_rms_deg"] for r in one.rows]
+    two = montecarlo(veh, workers=2, **kw)
+    for ra, rb in zip(one.rows, two.rows):
+        for k, x in ra.items():
+            assert (isinstance(x, float) and math.isnan(x) and math.isnan(rb[k])) or x == rb[k], k

@@ -90,3 +90,36 @@ def test_back_transition_pitches_up_as_it_slows(veh):
     margin = math.degrees(rc.robust_gains.pitch_margin_high)
     assert np.all(pitch_ref <= th_trim + margin + 1.0)
     assert pitch_ref[-1] > 85.0                 # it does get there
+
+
+def test_air_data_options_noise_statistics_and_mean_wind():
+    from tailsitter_opt.sim.robust import NOISY_PROBE, AirData, parse_air_data
+    dt, n = 0.004, 200_000
+    W = np.zeros((3, n)) + np.array([[3.0], [-1.0], [0.0]])
+    wm = np.array([3.0, -1.0, 0.0])
+    assert parse_air_data(None) == AirData() and parse_air_data("noisy probe") is NOISY_PROBE
+    assert parse_air_data("mean wind").describe() == "mean wind only"
+    assert parse_air_data("probe").describe().startswith("probe: lag 50 ms, noise 0 m/s")
+    with pytest.raises(ValueError, match="air_data"):
+        parse_air_data("pitot")
+    with pytest.raises(ValueError, match="noise_mps"):
+        AirData(noise_mps=-0.1)
+    # mean wind only: the turbulence does not reach the estimate
+    Wt = W + np.random.default_rng(0).standard_normal(W.shape)
+    assert np.array_equal(AirData(source="mean wind").estimate(Wt, wm, dt), np.tile(wm[:, None], (1, n)))
+    # noise-free probe: exactly the lag
+    assert np.array_equal(AirData().estimate(Wt, wm, dt), air_data(Wt, dt))
+    # white noise through the lag: std sigma sqrt((1 - a) / (1 + a)), a = exp(-dt / tau); bias constant per run
+    ad = AirData(noise_mps=0.5, bias_mps=0.0)
+    e = ad.estimate(W, wm, dt, np.random.default_rng(1)) - W
+    a = math.exp(-dt / AIR_DATA_LAG_S)
+    want = 0.5 * math.sqrt((1 - a) / (1 + a))
+    assert np.allclose(e[:, 1000:].std(axis=1), want, rtol=0.03)
+    assert np.all(np.abs(e[:, 1000:].mean(axis=1)) < 0.01)
+    b = AirData(bias_mps=0.3).estimate(W, wm, dt, np.random.default_rng(2)) - W
+    assert np.allclose(b[:, -1], b[:, n // 2]) and np.abs(b[:, -1]).max() > 1e-3
+    # the same generator state gives the same estimate; a noisy probe without one is refused
+    assert np.array_equal(NOISY_PROBE.estimate(W, wm, dt, np.random.default_rng(3)),
+                          NOISY_PROBE.estimate(W, wm, dt, np.random.default_rng(3)))
+    with pytest.raises(ValueError, match="rng"):
+        NOISY_PROBE.estimate(W, wm, dt)

@@ -7,7 +7,9 @@ truth model (:mod:`tailsitter_opt.campaign.perturbations`), the wind (direction 
 uniform in ``[0, wind_max]``) and the Dryden turbulence seed.  The controller keeps the nominal
 model.  The paper's controller is told the run's mean wind, the turbulence is unknown to it; the
 robust controller flies with its air-data probe (mean wind and turbulence through a 50 ms lag,
-:func:`~tailsitter_opt.sim.robust.air_data`), as in :func:`~tailsitter_opt.sim.simulator.simulate`.
+:func:`~tailsitter_opt.sim.robust.air_data`), as in :func:`~tailsitter_opt.sim.simulator.simulate`;
+``air_data=`` makes it noisy or the mean wind only (:class:`~tailsitter_opt.sim.robust.AirData`,
+recorded in ``settings["air_data"]``).
 
 Execution
 ---------
@@ -97,6 +99,9 @@ class CampaignSpec:
         Rollout chunk [s].
     physics_rate, control_rate : float
         Rates [Hz].
+    air_data : AirData or None
+        The robust controller's air data (:class:`~tailsitter_opt.sim.robust.AirData`; None: the
+        noise-free probe).  The paper's controller always has the mean wind only.
     """
     vehicle: object
     scenario: str
@@ -112,6 +117,7 @@ class CampaignSpec:
     chunk_s: float = 5.0
     physics_rate: float = 1000.0
     control_rate: float = 250.0
+    air_data: object = None
     #: built once by :func:`montecarlo` and shipped to the workers (their last bits come from
     #: LAPACK, which may round differently under another BLAS threading): the flown Scenario, the
     #: robust controller's GainSchedule and the turbulence filter coefficients
@@ -141,7 +147,14 @@ class CampaignSpec:
                             "controller": self.controller, "seed": self.seed, "band_m": self.band_m,
                             "saturation_s": self.saturation_s, "duration_s": self.duration, "jit": self.jit,
                             "chunk_s": self.chunk_s, "physics_rate": self.physics_rate,
-                            "control_rate": self.control_rate})
+                            "control_rate": self.control_rate, "air_data": self.air_data_description()})
+
+    def air_data_description(self) -> str:
+        """What the controller's air data is: ``"mean wind only"`` or ``"probe: lag, noise, bias"``."""
+        if self.controller != "robust":
+            return "mean wind only"
+        from tailsitter_opt.sim.robust import parse_air_data
+        return parse_air_data(self.air_data).describe()
 
 
 # ============================================================================ worker side
@@ -411,8 +424,13 @@ def _batch_west(spec: CampaignSpec, sh: _Shipped, draws, W) -> np.ndarray:
     probe (mean wind and turbulence at the period starts, lagged: :func:`~tailsitter_opt.sim.robust.air_data`),
     the paper's the mean wind."""
     if spec.controller == "robust":
-        from tailsitter_opt.sim.robust import air_data
-        return np.ascontiguousarray(np.stack([air_data(W[j, :, :3].T, sh.dt).T for j in range(len(draws))]))
+        from tailsitter_opt.sim.robust import parse_air_data
+        ad = parse_air_data(spec.air_data)
+        # the probe's noise has its own stream per run (seed, run, 1): the run's draws are unchanged
+        return np.ascontiguousarray(np.stack([
+            ad.estimate(W[j, :, :3].T, d.wind, sh.dt,
+                        np.random.default_rng(np.random.SeedSequence([int(spec.seed), int(d.index), 1]))).T
+            for j, d in enumerate(draws)]))
     return np.ascontiguousarray(np.repeat(np.stack([d.wind for d in draws])[:, None, :], sh.N, axis=1))
 
 
@@ -736,11 +754,16 @@ def _execute(spec, batches, workers, scheduler, progress):
     return [row for part in parts for row in part], name
 
 
+def _air_data(spec):
+    from tailsitter_opt.sim.robust import parse_air_data
+    return parse_air_data(spec)
+
+
 def montecarlo(vehicle=None, scenario: str = "transition", *, runs: int = 100, turbulence: str = "moderate",
                wind_max: float = 5.0, perturb="default", controller: str = "robust", seed: int = 0,
                workers: int = 1, scheduler: str | None = None, batch: int = 8, band_m: float = 5.0,
                saturation_s: float = 2.0, duration: float | None = None, jit: bool = True, chunk_s: float = 5.0,
-               progress: bool = False) -> MonteCarloResult:
+               progress: bool = False, air_data=None) -> MonteCarloResult:
     """Fly a Monte Carlo campaign (see the module docstring).
 
     Parameters
@@ -779,6 +802,9 @@ def montecarlo(vehicle=None, scenario: str = "transition", *, runs: int = 100, t
         Rollout chunk [s] between the per-run checks.
     progress : bool
         Show a progress bar on stderr.
+    air_data : AirData, {"probe", "noisy probe", "mean wind"} or None
+        The robust controller's air data (:func:`~tailsitter_opt.sim.robust.parse_air_data`; None:
+        the noise-free probe); recorded in the result's ``settings["air_data"]``.
 
     Returns
     -------
@@ -799,7 +825,7 @@ def montecarlo(vehicle=None, scenario: str = "transition", *, runs: int = 100, t
     spec = CampaignSpec(vehicle=_resolve_vehicle(vehicle), scenario=scenario, turbulence=turbulence,
                         wind_max=float(wind_max), perturb=parse_perturb(perturb), controller=controller,
                         seed=int(seed), band_m=float(band_m), saturation_s=float(saturation_s), duration=duration,
-                        jit=bool(jit), chunk_s=float(chunk_s))
+                        jit=bool(jit), chunk_s=float(chunk_s), air_data=_air_data(air_data))
     check_carried(spec.perturb, spec.vehicle)
     rows, sched = _execute(spec, _batches(int(runs), int(batch)), int(workers), scheduler, progress)
     rows.sort(key=lambda r: r["run"])

@@ -94,7 +94,7 @@ from tailsitter_opt.sim.controller import Controller, ControllerGains, diag_name
 from tailsitter_opt.sim.reference import REFERENCE_BLOCKS
 
 __all__ = ["RobustController", "RobustGains", "GainSchedule", "design_schedule", "ScheduleWeights", "air_data",
-           "AIR_DATA_LAG_S"]
+           "AIR_DATA_LAG_S", "AirData", "NOISY_PROBE", "parse_air_data"]
 
 _DEG = math.pi / 180
 
@@ -322,6 +322,88 @@ def air_data(W, dt: float, tau: float = AIR_DATA_LAG_S) -> np.ndarray:
     from tailsitter_opt.sim.turbulence import lfilter  # scipy.signal.lfilter's bits, without its import
     a = math.exp(-dt / tau)
     return np.stack([lfilter([1.0 - a], [1.0, -a], w, zi=[a * w[0]]) for w in W])
+
+
+@dataclass(frozen=True)
+class AirData:
+    """How the robust controller's air data (``w_est``, the air velocity it assumes) is made.
+
+    Parameters
+    ----------
+    source : {"probe", "mean wind"}
+        ``"probe"``: the simulated wind (mean wind and turbulence) at the start of each control
+        period, measured with ``noise_mps`` and ``bias_mps`` and through the probe's first-order lag
+        ``lag_s`` (:func:`air_data`); ``"mean wind"``: the run's mean wind only (the turbulence is
+        unknown to the controller, as for the paper's controller).
+    lag_s : float
+        Probe lag [s] (default :data:`AIR_DATA_LAG_S`).
+    noise_mps : float
+        Standard deviation [m/s] of white Gaussian noise added per NED axis to each control-period
+        sample before the lag (0: noise-free).
+    bias_mps : float
+        Standard deviation [m/s] of a constant per-run bias per NED axis (calibration error).
+
+    Notes
+    -----
+    The noise is on the wind estimate in earth axes, independent of the flight state (the
+    estimate is computed before the flight, for the whole run): an airspeed error and a flow-angle
+    error times the airspeed both appear as an error of the estimated air velocity.  The values of
+    :data:`NOISY_PROBE` (0.5 m/s white, 0.3 m/s bias per axis) are an assumption for a small
+    pitot-static tube with flow-angle vanes on a vehicle of this size (installation and sensor
+    noise together), not a sourced figure.
+    """
+    source: str = "probe"
+    lag_s: float = AIR_DATA_LAG_S
+    noise_mps: float = 0.0
+    bias_mps: float = 0.0
+
+    def __post_init__(self):
+        if self.source not in ("probe", "mean wind"):
+            raise ValueError(f"AirData.source must be 'probe' or 'mean wind', got {self.source!r}")
+        for name in ("lag_s", "noise_mps", "bias_mps"):
+            v = getattr(self, name)
+            if not (math.isfinite(v) and 0.0 <= v <= 10.0):
+                raise ValueError(f"AirData.{name} = {v} outside its range [0, 10]")
+
+    def describe(self) -> str:
+        """``"mean wind only"`` or ``"probe: lag 50 ms, noise 0.5 m/s, bias 0.3 m/s"``."""
+        if self.source == "mean wind":
+            return "mean wind only"
+        return (f"probe: lag {1e3 * self.lag_s:g} ms, noise {self.noise_mps:g} m/s, "
+                f"bias {self.bias_mps:g} m/s (per NED axis, 1 sigma)")
+
+    def estimate(self, W, mean_wind, dt: float, rng: np.random.Generator | None = None) -> np.ndarray:
+        """``w_est`` (3, N) from the wind ``W`` (3, N) at the period starts and the mean wind (3,).
+
+        ``rng`` draws the noise and the bias (needed when either is non-zero; the campaigns seed
+        it by the run index).
+        """
+        W = np.asarray(W, float)
+        if self.source == "mean wind":
+            return np.tile(np.asarray(mean_wind, float).reshape(3, 1), (1, W.shape[1]))
+        if self.noise_mps > 0 or self.bias_mps > 0:
+            if rng is None:
+                raise ValueError("AirData.estimate: a noisy probe needs rng")
+            bias = self.bias_mps * rng.standard_normal(3)
+            W = W + bias[:, None] + self.noise_mps * rng.standard_normal(W.shape)
+        return air_data(W, dt, self.lag_s)
+
+
+#: the noisy probe of the campaigns' comparison (values: an assumption, see :class:`AirData`)
+NOISY_PROBE = AirData(noise_mps=0.5, bias_mps=0.3)
+_AIR_DATA_NAMES = {"probe": AirData(), "noisy probe": NOISY_PROBE, "mean wind": AirData(source="mean wind")}
+
+
+def parse_air_data(spec) -> AirData:
+    """An :class:`AirData` from itself, None (the noise-free probe) or ``"probe"`` | ``"noisy probe"`` |
+    ``"mean wind"``."""
+    if spec is None:
+        return AirData()
+    if isinstance(spec, AirData):
+        return spec
+    if isinstance(spec, str) and spec in _AIR_DATA_NAMES:
+        return _AIR_DATA_NAMES[spec]
+    raise ValueError(f"air_data must be an AirData or one of {list(_AIR_DATA_NAMES)}, got {spec!r}")
 
 
 # ============================================================================ schedule design
