@@ -9,6 +9,13 @@ Prints one JSON object:
   10-40 ms, battery 0-0.08 ohm): the campaign's JSON summary (success rate, altitude error
   p50/p95/max, attitude RMS p50/p95, failures by reason, wall time, throughput).  Targets of the
   robust controller: success >= 99 %, altitude error p95 < 1 m.
+  The robust controller flies with each ``--air-data`` (``probe``: the noise-free air-data probe,
+  the default; ``noisy probe``: :data:`~tailsitter_opt.sim.robust.NOISY_PROBE`; ``mean wind``: no
+  turbulence in the air data); keys ``scenario/robust`` for the probe, ``scenario/robust/<air
+  data>`` otherwise, each with its ``air_data`` description.
+  Each robust campaign also carries ``authority``: the moment margin at trim of every run's perturbed
+  vehicle (:func:`~tailsitter_opt.campaign.authority.authority_margins`), binned in quintiles against
+  the failure rate, the AUC of the margin as a failure predictor and the failed runs' margins.
 * ``throughput``: one campaign (``--tp-scenario``, ``--tp-runs`` runs, robust controller, the
   default perturbations, ``--turbulence``, compiled rollout warm in the disk cache), each
   configuration in a fresh process as a user runs it (``tailsitter-opt montecarlo``): in process (1
@@ -25,7 +32,8 @@ Prints one JSON object:
 The load average (``os.getloadavg``) is printed before and after each timed part.
 
 Usage: ``python benchmarks/bench_campaign.py [--runs 200] [--turbulence moderate] [--tp-runs 128]
-[--baseline-runs 32] [--skip-campaigns] [--skip-throughput]``
+[--baseline-runs 32] [--air-data 'probe,noisy probe,mean wind'] [--skip-campaigns] [--skip-throughput]
+[--skip-authority]``
 """
 from __future__ import annotations
 
@@ -155,6 +163,26 @@ def throughput(a):
     return tp
 
 
+def _authority(r, veh):
+    """The moment margin at trim of each run's perturbed vehicle against its outcome
+    (:func:`~tailsitter_opt.campaign.authority.authority_margins`): bins, AUC, the failed runs' margins."""
+    from tailsitter_opt.campaign.authority import authority_margins
+    am = authority_margins(r, veh)
+    d = am.to_dict()
+    failed = [{k: row[k] for k in ("run", "failure_reason", "cg_dx", "cg_dy", "cg_dz", "margin", "margin_axis",
+                                   "margin_pitch_deg")} for row in am.rows if not row["success"]]
+    return {"nominal_headroom_rad_s2": d["nominal_headroom_rad_s2"], "margin_rad_s2": d["margin_rad_s2"],
+            "bins": d["bins"], "auc_margin_predicts_failure": d["auc_margin_predicts_failure"], "failed_runs": failed}
+
+
+def _flown(a):
+    """(controller, air data) pairs: the paper's controller once, the robust one per ``--air-data``."""
+    out = []
+    for ctrl in a.controllers.split(","):
+        out += [(ctrl, ad) for ad in a.air_data.split(",")] if ctrl == "robust" else [(ctrl, "probe")]
+    return out
+
+
 def main():
     ap = argparse.ArgumentParser()
     ap.add_argument("--runs", type=int, default=200)
@@ -162,11 +190,14 @@ def main():
     ap.add_argument("--wind-max", type=float, default=5.0)
     ap.add_argument("--scenarios", default="transition,back_transition,cruise")
     ap.add_argument("--controllers", default="robust,paper")
+    ap.add_argument("--air-data", default="probe", help="robust controller's air data, comma separated: "
+                                                        "probe (noise-free), 'noisy probe', 'mean wind'")
     ap.add_argument("--tp-scenario", default="cruise")
     ap.add_argument("--tp-runs", type=int, default=128)
     ap.add_argument("--baseline-runs", type=int, default=32)
     ap.add_argument("--skip-campaigns", action="store_true")
     ap.add_argument("--skip-throughput", action="store_true")
+    ap.add_argument("--skip-authority", action="store_true", help="no moment-margin analysis of the robust campaigns")
     ap.add_argument("--baseline-child", action="store_true", help=argparse.SUPPRESS)
     a = ap.parse_args()
     if a.baseline_child:
@@ -176,15 +207,18 @@ def main():
            "perturb": "default", "campaigns": {}}
     if not a.skip_campaigns:
         for sc in a.scenarios.split(","):
-            for ctrl in a.controllers.split(","):
+            for ctrl, ad in _flown(a):
                 r = montecarlo(veh, sc, runs=a.runs, turbulence=a.turbulence, wind_max=a.wind_max, perturb="default",
-                               controller=ctrl, seed=0, workers=1, jit=True)
+                               controller=ctrl, seed=0, workers=1, jit=True, air_data=ad)
                 d = r.to_dict()
-                d.pop("settings")
+                d["air_data"] = d.pop("settings")["air_data"]
                 d["success_by_wind"] = r.success_grid()
-                out["campaigns"][f"{sc}/{ctrl}"] = d
-                print(json.dumps({f"{sc}/{ctrl}": {k: d[k] for k in ("success_rate", "altitude_error_m", "failures")}}),
-                      flush=True, file=__import__("sys").stderr)
+                if ctrl == "robust" and not a.skip_authority:
+                    d["authority"] = _authority(r, veh)
+                key = f"{sc}/{ctrl}" if ad == "probe" or ctrl == "paper" else f"{sc}/{ctrl}/{ad}"
+                out["campaigns"][key] = d
+                print(json.dumps({key: {k: d[k] for k in ("success_rate", "altitude_error_m", "failures", "authority")
+                                        if k in d}}), flush=True, file=sys.stderr)
     if not a.skip_throughput:
         out["throughput"] = throughput(a)
         out.update(out["throughput"].pop("baseline"))

@@ -30,6 +30,7 @@ _LAZY = {
     "diagnose": "diagnosis", "DiagnosisResult": "diagnosis", "DiagnosisSettings": "diagnosis",
     "read_log": "io.flightlog", "write_log": "io.flightlog",
     "montecarlo": "campaign.montecarlo", "MonteCarloResult": "campaign.montecarlo",
+    "authority_margins": "campaign.authority", "AuthorityResult": "campaign.authority",
     "sweep": "campaign.sweep", "SweepResult": "campaign.sweep", "FlightLog": "io.flightlog",
     "read_ulog": "io.ulog", "import_ulog": "io.ulog",
     "build_airframe": "analysis.builds", "build_propeller": "analysis.builds", "AirframeBuild": "analysis.builds",

@@ -3,7 +3,7 @@ from __future__ import annotations
 
 import numpy as np
 
-__all__ = ["plot_montecarlo", "plot_success", "plot_sweep"]
+__all__ = ["plot_montecarlo", "plot_success", "plot_sweep", "plot_authority"]
 
 
 def _ax(ax, **kw):
@@ -60,5 +60,23 @@ def plot_sweep(result, ax=None, metric=None):
         ax.set_ylabel(names[0])
         ax.figure.colorbar(im, ax=ax, label=metric)
     ax.set_title(f"sweep: {result.job}", fontsize=9)
+    ax.grid(True, alpha=0.3)
+    return ax
+
+
+def plot_authority(result, ax=None):
+    """Each run's moment margin at trim [rad/s^2] against its CG offset in the body x-y plane [cm],
+    failed runs in red."""
+    ax = _ax(ax, figsize=(6, 3.5))
+    m = result.column("margin").astype(float)
+    ok = result.column("success").astype(bool)
+    cg = 100 * np.hypot(result.column("cg_dx").astype(float), result.column("cg_dy").astype(float))
+    ax.scatter(cg[ok], m[ok], s=10, color="C0", label="success")
+    ax.scatter(cg[~ok], m[~ok], s=18, color="C3", marker="x", label="failed")
+    s = result.settings
+    ax.set_xlabel("CG offset in the body x-y plane [cm]")
+    ax.set_ylabel("smallest moment headroom at trim [rad/s^2]")
+    ax.set_title(f"{s['scenario']}, {s['controller']} controller, {s['turbulence']} turbulence", fontsize=9)
+    ax.legend(fontsize=8)
     ax.grid(True, alpha=0.3)
     return ax
