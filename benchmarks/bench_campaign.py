@@ -172,7 +172,10 @@ def _authority(r, veh):
     failed = [{k: row[k] for k in ("run", "failure_reason", "cg_dx", "cg_dy", "cg_dz", "margin", "margin_axis",
                                    "margin_pitch_deg")} for row in am.rows if not row["success"]]
     return {"nominal_headroom_rad_s2": d["nominal_headroom_rad_s2"], "margin_rad_s2": d["margin_rad_s2"],
-            "bins": d["bins"], "auc_margin_predicts_failure": d["auc_margin_predicts_failure"], "failed_runs": failed}
+            "bins": d["bins"], "auc_margin_predicts_failure": d["auc_margin_predicts_failure"],
+            "infeasible_trims": d["infeasible_trims"],
+            "infeasible_trims_failed": sum(1 for row in am.rows if not row["feasible"] and not row["success"]),
+            "bins_abs_cg_m": d["bins_abs_cg_m"], "failed_runs": failed}
 
 
 def _flown(a):

@@ -149,6 +149,11 @@ def test_cli_montecarlo_and_sweep(tmp_path, capsys):
               "scheduler", "workers"):
         assert k in js
     assert js["runs"] == 2 and out.read_text().startswith("run,seed,cg_dx")
+    assert js["settings"]["air_data"] == "mean wind only"                             # the paper's controller
+    assert cli.main(["montecarlo", "--scenario", "hover", "--runs", "2", "--duration", "1", "--turbulence", "light",
+                     "--jit", "no", "--air-data", "noisy-probe", "--json"]) == 0
+    js = json.loads(capsys.readouterr().out.strip().splitlines()[-1])
+    assert js["settings"]["air_data"].startswith("probe: lag 50 ms, noise 0.5 m/s, bias 0.3 m/s")
     assert cli.main(["montecarlo", "--runs", "2", "--out", str(out)]) == 2            # exists, no --force
     assert cli.main(["montecarlo", "--perturb", "mass=0.9"]) == 2
     assert "outside its documented range" in capsys.readouterr().err

@@ -54,6 +54,10 @@ def test_bins_and_auc_of_a_known_table():
     r = AuthorityResult(rows=rows, settings={}, nominal={})
     b = r.bins(5)
     assert [x["runs"] for x in b] == [2] * 5 and [x["failed"] for x in b] == [2, 1, 0, 0, 0]
+    assert b[0]["margin_lo"] == 0.0 and b[0]["margin_hi"] == 1.0
+    for row in rows:
+        row["cg_dx"] = 0.01 if row["success"] else -0.02      # failures at the largest |cg_dx|
+    assert [x["failed"] for x in r.bins(5, column="cg_dx", absolute=True)] == [0, 0, 0, 1, 2]
     assert r.auc() == 1.0                             # every failure has the smaller margin
     rows[0]["margin"] = 100.0                         # one failure now above every success
     assert AuthorityResult(rows=rows, settings={}, nominal={}).auc() == pytest.approx(2 / 3)

@@ -38,9 +38,11 @@ from tailsitter_opt._backend import to_jsonable
 __all__ = ["authority_margins", "AuthorityResult", "SCENARIO_CONDITIONS"]
 
 AXES = ("roll", "pitch", "yaw")          # about body x (the thrust axis), y, z
-#: the trim pitches [deg] at which each campaign scenario is checked (90: hover, 10: cruise)
-SCENARIO_CONDITIONS = {"hover": (90.0,), "fig11": (90.0, 10.0), "transition": (90.0, 10.0),
-                       "back_transition": (10.0, 90.0), "cruise": (10.0,)}
+#: the trim pitches [deg] at which each campaign scenario is checked (89: hover, 10: cruise).  Hover is
+#: trimmed 1 deg below 90: at exactly 90 deg roll and yaw are not determined by the force balance and
+#: the trim of 7 of the 200 perturbed vehicles of a default campaign fails there (all trim at 89 deg)
+SCENARIO_CONDITIONS = {"hover": (89.0,), "fig11": (89.0, 10.0), "transition": (89.0, 10.0),
+                       "back_transition": (10.0, 89.0), "cruise": (10.0,)}
 
 
 @dataclass
@@ -67,18 +69,20 @@ class AuthorityResult:
         """One column as an array."""
         return np.array([r[name] for r in self.rows])
 
-    def bins(self, n: int = 5) -> list:
-        """The runs in ``n`` bins of margin (quantiles): ``margin_lo``, ``margin_hi`` [rad/s^2], ``runs``,
-        ``failed``, ``failure_rate``."""
-        m, ok = self.column("margin").astype(float), self.column("success").astype(bool)
+    def bins(self, n: int = 5, column: str = "margin", absolute: bool = False) -> list:
+        """The runs in ``n`` quantile bins of ``column`` (default the margin [rad/s^2]; ``absolute``: of its
+        magnitude, e.g. ``"cg_dx"``): ``<column>_lo``, ``<column>_hi``, ``runs``, ``failed``, ``failure_rate``."""
+        m, ok = self.column(column).astype(float), self.column("success").astype(bool)
+        if absolute:
+            m = np.abs(m)
         order = np.argsort(m, kind="stable")
         out = []
         for part in np.array_split(order, min(n, len(order))):
             if part.size == 0:
                 continue
             f = int((~ok[part]).sum())
-            out.append({"margin_lo": float(m[part].min()), "margin_hi": float(m[part].max()), "runs": int(part.size),
-                        "failed": f, "failure_rate": f / part.size})
+            out.append({f"{column}_lo": float(m[part].min()), f"{column}_hi": float(m[part].max()),
+                        "runs": int(part.size), "failed": f, "failure_rate": f / part.size})
         return out
 
     def auc(self) -> float | None:
@@ -96,7 +100,10 @@ class AuthorityResult:
         return to_jsonable({"settings": self.settings, "nominal_headroom_rad_s2": self.nominal,
                             "runs": len(self.rows), "failed": int((~self.column("success").astype(bool)).sum()),
                             "margin_rad_s2": {"p5": float(np.percentile(m, 5)), "p50": float(np.median(m))},
-                            "bins": self.bins(), "auc_margin_predicts_failure": self.auc(), "rows": self.rows})
+                            "bins": self.bins(), "auc_margin_predicts_failure": self.auc(),
+                            "bins_abs_cg_m": {c: self.bins(column=c, absolute=True)
+                                              for c in ("cg_dx", "cg_dy", "cg_dz")},
+                            "infeasible_trims": int((~self.column("feasible").astype(bool)).sum()), "rows": self.rows})
 
     def summary(self) -> str:
         """The margin bins vs failure rate, as text."""

@@ -26,6 +26,9 @@ def register_cli(subparsers):
                          "motor lag 10-40 ms, battery 0-0.08 ohm) or SPEC "
                          "'cg=0.01,mass=0.05,thrust=0.02,lag=0.03,sag=0.05'")
     ap.add_argument("--controller", choices=("paper", "robust"), default="robust", help="controller (default robust)")
+    ap.add_argument("--air-data", choices=("probe", "noisy-probe", "mean-wind"), default="probe",
+                    help="robust controller's air data: the noise-free probe (default), the noisy probe "
+                         "(tailsitter_opt.sim.robust.NOISY_PROBE) or the mean wind only")
     ap.add_argument("--seed", type=int, default=0, help="campaign seed (run i is seeded by (seed, i))")
     ap.add_argument("--scheduler", default=None, metavar="ADDRESS", help="existing Dask scheduler, e.g. tcp://host:8786")
     ap.add_argument("--workers", type=int, default=1, help="1: in process; K: a local Dask cluster of K workers")
@@ -103,7 +106,7 @@ def _run_cli(args) -> int:
     res = montecarlo(veh, args.scenario, runs=args.runs, turbulence=args.turbulence, wind_max=args.wind_max,
                      perturb=perturb, controller=args.controller, seed=args.seed, workers=args.workers,
                      scheduler=args.scheduler, batch=args.batch, band_m=args.band, duration=args.duration,
-                     jit=args.jit == "yes", progress=not args.json)
+                     jit=args.jit == "yes", progress=not args.json, air_data=args.air_data.replace("-", " "))
     with plan:
         if args.out:
             res.write_csv(plan.tmp("--out"), overwrite=True)
