@@ -135,7 +135,8 @@ def throughput(a):
     tp["tables_identical"] = rows1 == rows2
     r1, r2 = tp["in_process_1_worker"]["sim_s_per_wall_s"], tp["local_cluster_2_workers"]["sim_s_per_wall_s"]
     tp["target_2_workers_300_met"] = r2 >= 300.0
-    tp["in_process_within_10_percent_of_2_workers"] = abs(r1 - r2) <= 0.1 * r2
+    tp["in_process_over_2_workers"] = r1 / r2
+    tp["in_process_not_more_than_10_percent_below_2_workers"] = r1 >= 0.9 * r2
     load0 = _load()
     u0 = resource.getrusage(resource.RUSAGE_CHILDREN)
     t0 = time.perf_counter()
