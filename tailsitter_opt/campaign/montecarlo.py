@@ -241,7 +241,7 @@ def _rollout_fn(sh: _Shipped):
         from tailsitter_opt._jit import ROLLOUT_FLAGS, compile_function
         # found by its content key: loaded from the disk cache without deserializing anything
         return compile_function(lambda: ca.Function.deserialize(sh.F_ser), flags=ROLLOUT_FLAGS, key=sh.key,
-                                name=sh.name)
+                                name=sh.name, verbose=True)
     return _ROLLOUTS.get_or_build((sh.key, sh.jit), build)
 
 
