@@ -222,7 +222,12 @@ def test_ulog_frame_conversion_maps_px4_hover_to_pitch_90():
 # ----------------------------------------------------------------------------- self-test
 @pytest.mark.slow
 def test_selftest_reduced(veh):
-    out = selftest.run_selftest(effects=["battery_sag"], vehicle=veh, magnitudes=False)
+    # the extra cases no other test covers: no effect, the 0.1 outside-library case, the delay
+    # (pairs and the other outside-library physics have their own tests in test_diagnosis_open_world)
+    out = selftest.run_selftest(effects=["battery_sag"], vehicle=veh, magnitudes=False,
+                                extra_cases=["none", "outside:pitch_damping", "delay"])
+    assert [c["truth_effect"] for c in out["outside_cases"]] == ["outside:pitch_damping"]
+    assert out["ambiguous_ok"] == 1.0 and out["pairs_both_found"] is None
     assert out["top1_accuracy"] == 1.0
     assert out["median_heldout_gap_shrink"] > 0.3
     assert out["no_effect"]["pass"] and out["outside_library"]["pass"]
@@ -285,3 +290,8 @@ def test_inputs_not_held_over_the_log_interval_are_warned_about(tmp_path, veh):
     # the bias is real and shows in the rotor torques; the verdict says it is not to be trusted
     assert res.significant and {"Q_1", "Q_2", "Q_3", "Q_4"} <= set(res.gap["significant_channels"])
     assert "unreliable" in res.verdict
+
+
+def test_selftest_refuses_an_unknown_extra_case(veh):
+    with pytest.raises(ValueError, match="unknown case 'outside:nope'"):
+        selftest.run_selftest(effects=[], vehicle=veh, magnitudes=False, extra_cases=["outside:nope"])

@@ -334,8 +334,14 @@ def _todo(names, extra_cases, magnitudes):
     todo = list(names)
     if magnitudes:
         todo += [f"{n}@small" for n in names]
-    if extra_cases:
-        todo += ["none"] + [f"outside:{k}" for k in OUTSIDE] + [f"pair:{a}+{b}" for a, b in PAIRS] + ["delay"]
+    every = ["none"] + [f"outside:{k}" for k in OUTSIDE] + [f"pair:{a}+{b}" for a, b in PAIRS] + ["delay"]
+    if extra_cases is True:
+        todo += every
+    elif extra_cases:
+        unknown = [c for c in extra_cases if c not in every]
+        if unknown:
+            raise ValueError(f"extra_cases: unknown case {unknown[0]!r}; the cases are {every}")
+        todo += [c for c in every if c in extra_cases]
     return todo
 
 
@@ -359,8 +365,9 @@ def run_selftest(effects=None, vehicle=None, seed=1, progress=False, extra_cases
         Base seed of the flights and the sensor noise.
     progress : bool
         A progress bar on stderr.
-    extra_cases : bool
-        Also run the no-effect, outside-library, pair and delay cases.
+    extra_cases : bool or sequence of str
+        Also run the no-effect, outside-library, pair and delay cases (True), none of them
+        (False), or those named (``"none"``, ``"outside:<name>"``, ``"pair:<a>+<b>"``, ``"delay"``).
     magnitudes : bool
         Also run each library effect at the second magnitude (``SMALL`` of the way to TRUTH).
 
