@@ -36,6 +36,7 @@ import math
 import casadi as ca
 
 from tailsitter_opt.model.effects import Effect
+from tailsitter_opt.model.vehicle import _err, _param_table, _show
 
 __all__ = ["CarriedEffect", "KINDS", "RESIDUAL_KIND", "make_effect", "parse_effects", "effect_entry"]
 
@@ -131,33 +132,11 @@ class CarriedEffect(Effect):
         return f"CarriedEffect({self._key()})"
 
 
-def _err(fq: str, reason: str) -> ValueError:
-    return ValueError(f"vehicle field '{fq}': {' '.join(str(reason).split())}")
-
-
-def _show(v) -> str:
-    r = repr(v)
-    return r if len(r) <= 60 else r[:57] + "..."
-
-
 def _value(fq, raw, unit, allowed=("value", "unit", "source")):
-    """A parameter table's value (a finite number) after checking its keys and unit."""
-    if not isinstance(raw, dict):
-        raise _err(fq, f"must be a table {{ value = ..., unit = \"{unit}\", source = \"...\" }}, "
-                       f"got {type(raw).__name__} {_show(raw)}")
-    extra = set(raw) - set(allowed)
-    if extra:
-        raise _err(fq, f"unknown key(s) {sorted(extra)}; allowed: {', '.join(allowed)}")
-    for k in ("value", "unit"):
-        if k not in raw:
-            raise _err(fq, f"missing '{k}'")
-    if raw["unit"] != unit:
-        raise _err(fq, f"unit must be '{unit}', got {_show(raw['unit'])}")
-    v = raw["value"]
+    """A parameter table's value (a finite number) after the vehicle file's table check."""
+    v = _param_table(fq, raw, unit, allowed)
     if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(float(v)):
         raise _err(fq, f"must be a finite number, got {_show(v)}")
-    if "source" in raw and not isinstance(raw["source"], str):
-        raise _err(fq, f"source must be a string, got {_show(raw['source'])}")
     return float(v)
 
 

@@ -238,20 +238,31 @@ def _show(v) -> str:
     return r if len(r) <= 60 else r[:57] + "..."
 
 
-def _parse_param(fq, raw, kind, unit, constraint):
-    """One ``{ value, unit, source }`` table, checked: the value of the kind and constraint asked."""
+def _param_table(fq, raw, unit, allowed=("value", "unit", "source")):
+    """The raw value of one ``{ value, unit, source }`` table after checking its keys, unit and source.
+
+    The one check of a parameter table: the vehicle's own fields and the ``[[effect]]`` tables
+    (:mod:`tailsitter_opt.model.effects_file`) both use it.
+    """
     if not isinstance(raw, dict):
         raise _err(fq, f"must be a table {{ value = ..., unit = \"{unit}\", source = \"...\" }}, "
-                       f"got {type(raw).__name__}")
-    extra = set(raw) - {"value", "unit", "source"}
+                       f"got {type(raw).__name__} {_show(raw)}")
+    extra = set(raw) - set(allowed)
     if extra:
-        raise _err(fq, f"unknown key(s) {sorted(extra)}; allowed: value, unit, source")
+        raise _err(fq, f"unknown key(s) {sorted(extra)}; allowed: {', '.join(allowed)}")
     for k in ("value", "unit"):
         if k not in raw:
             raise _err(fq, f"missing '{k}'")
     if raw["unit"] != unit:
         raise _err(fq, f"unit must be '{unit}', got {_show(raw['unit'])}")
-    v = raw["value"]
+    if "source" in raw and not isinstance(raw["source"], str):
+        raise _err(fq, f"source must be a string, got {_show(raw['source'])}")
+    return raw["value"]
+
+
+def _parse_param(fq, raw, kind, unit, constraint):
+    """One ``{ value, unit, source }`` table, checked: the value of the kind and constraint asked."""
+    v = _param_table(fq, raw, unit)
     if kind == "str":
         if not isinstance(v, str) or not v:
             raise _err(fq, f"must be a non-empty string, got {_show(v)}")
