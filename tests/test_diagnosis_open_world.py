@@ -2,6 +2,7 @@
 effects, characterisation, bench logs (CSV with units, MATLAB, supply current, steady state),
 the TU Delft wind-tunnel run, writing the fitted vehicle back, the logged battery voltage."""
 import math
+import sys
 import warnings
 from pathlib import Path
 
@@ -14,7 +15,10 @@ from tailsitter_opt.diagnosis import validation as selftest
 from tailsitter_opt.diagnosis.bench import BENCH_PARAMETERS, _bench_parameters, bench_prediction, diagnose_bench
 from tailsitter_opt.io.bench_log import read_bench_log
 from tailsitter_opt.io.flightlog import FlightLog
-from tailsitter_opt.model.effects import Effect, EffectTerms, Parameter
+from tailsitter_opt.model.effects import Parameter
+
+sys.path.insert(0, str(Path(__file__).parent))
+from truth_effects import QbarPitchMoment  # noqa: E402
 
 TUD = Path(__file__).resolve().parents[2] / "shared" / "data" / "real" / "tudelft_wind_tunnel"
 if not TUD.is_dir():
@@ -55,19 +59,6 @@ def test_implausible_fit_is_not_an_explanation(veh):
     assert not rs["plausible"] and "rotor_scale.thrust_scale_1" in rs["implausible_parameters"]
     assert rs["assessment"] == "implausible fit (not an explanation)" and not rs["explains"]
     assert res.verdict_kind != "explained" and "rotor_scale" not in res.winner
-
-
-class QbarPitchMoment(Effect):
-    """Truth outside the library: a pitching-moment coefficient bias, M_y = c q_bar."""
-    name = "qbar_pitch_moment"
-
-    def __init__(self, c=1.5e-3):
-        self.parameters = (Parameter("c", c, -1.0, 1.0, "N m/Pa"),)
-
-    def terms(self, ctx, p):
-        import casadi as ca
-        return EffectTerms(moment_body=ca.vertcat(0, p["c"] * ctx.dynamic_pressure, 0))
-
 
 def test_out_of_library_moment_is_characterised_not_explained(veh):
     """A q_bar-proportional pitching moment no candidate has: flagged, and characterised by the

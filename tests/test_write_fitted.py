@@ -1,8 +1,9 @@
 """Writing a diagnosis back (``--write-fitted``): a flight with a hidden library effect ->
 diagnose -> the fitted vehicle file -> trim, linearisation and a second diagnosis on it."""
+import sys
+from pathlib import Path
 from types import SimpleNamespace
 
-import casadi as ca
 import numpy as np
 import pytest
 
@@ -11,8 +12,10 @@ from tailsitter_opt.diagnosis import diagnose
 from tailsitter_opt.diagnosis import validation as selftest
 from tailsitter_opt.diagnosis.write_fitted import write_fitted_flight
 from tailsitter_opt.io.flightlog import FlightLog
-from tailsitter_opt.model.effects import Effect, EffectTerms, Parameter
 from tailsitter_opt.model.effects_library import MotorLag
+
+sys.path.insert(0, str(Path(__file__).parent))
+from truth_effects import QbarPitchMoment  # noqa: E402
 
 CANDS = ["motor_lag", "input_delay", "cg_offset", "battery_sag"]
 
@@ -125,18 +128,6 @@ def test_battery_sag_is_written_as_field_and_effect(veh, tmp_path):
     t0, t2 = tso.trim(veh, 90.0), tso.trim(v2, 90.0)
     assert np.all(t2.pwm > t0.pwm + 0.005)
     assert diagnose(log, v2, ["cg_offset"], rollouts=False).verdict_kind == "no_gap"
-
-
-class QbarPitchMoment(Effect):
-    """Truth outside the library: a pitching-moment coefficient bias, M_y = c q_bar."""
-    name = "qbar_pitch_moment"
-
-    def __init__(self, c=1.5e-3):
-        self.parameters = (Parameter("c", c, -1.0, 1.0, "N m/Pa"),)
-
-    def terms(self, ctx, p):
-        return EffectTerms(moment_body=ca.vertcat(0, p["c"] * ctx.dynamic_pressure, 0))
-
 
 def test_characterised_residual_is_written_back_and_closes_the_gap(veh, tmp_path):
     """Outside the library: the characterised M_y ~ c q_bar is written as a residual effect (with
