@@ -13,6 +13,16 @@ def _ax(ax, **kw):
     return plt.subplots(**kw)[1]
 
 
+def _finish_campaign_axes(ax, s, xlabel, ylabel):
+    """Labels, the campaign's title (scenario, controller, turbulence), legend and grid."""
+    ax.set_xlabel(xlabel)
+    ax.set_ylabel(ylabel)
+    ax.set_title(f"{s['scenario']}, {s['controller']} controller, {s['turbulence']} turbulence", fontsize=9)
+    ax.legend(fontsize=8)
+    ax.grid(True, alpha=0.3)
+    return ax
+
+
 def plot_montecarlo(result, ax=None):
     """Histogram of each run's largest altitude error [m], failed runs stacked in red."""
     ax = _ax(ax, figsize=(6, 3.5))
@@ -20,13 +30,7 @@ def plot_montecarlo(result, ax=None):
     ok = result.column("success").astype(bool)
     bins = np.linspace(0.0, max(float(err.max()) if err.size else 1.0, 1e-3), 30)
     ax.hist([err[ok], err[~ok]], bins=bins, stacked=True, color=["C0", "C3"], label=["success", "failed"])
-    s = result.settings
-    ax.set_xlabel("largest |p_d - p_d,ref| per run [m]")
-    ax.set_ylabel("runs")
-    ax.set_title(f"{s['scenario']}, {s['controller']} controller, {s['turbulence']} turbulence", fontsize=9)
-    ax.legend(fontsize=8)
-    ax.grid(True, alpha=0.3)
-    return ax
+    return _finish_campaign_axes(ax, result.settings, "largest |p_d - p_d,ref| per run [m]", "runs")
 
 
 def plot_success(grid, ax=None, label=None):
@@ -73,10 +77,5 @@ def plot_authority(result, ax=None):
     cg = 100 * np.hypot(result.column("cg_dx").astype(float), result.column("cg_dy").astype(float))
     ax.scatter(cg[ok], m[ok], s=10, color="C0", label="success")
     ax.scatter(cg[~ok], m[~ok], s=18, color="C3", marker="x", label="failed")
-    s = result.settings
-    ax.set_xlabel("CG offset in the body x-y plane [cm]")
-    ax.set_ylabel("smallest moment headroom at trim [rad/s^2]")
-    ax.set_title(f"{s['scenario']}, {s['controller']} controller, {s['turbulence']} turbulence", fontsize=9)
-    ax.legend(fontsize=8)
-    ax.grid(True, alpha=0.3)
-    return ax
+    return _finish_campaign_axes(ax, result.settings, "CG offset in the body x-y plane [cm]",
+                                 "smallest moment headroom at trim [rad/s^2]")
