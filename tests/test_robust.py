@@ -123,3 +123,41 @@ def test_air_data_options_noise_statistics_and_mean_wind():
                           NOISY_PROBE.estimate(W, wm, dt, np.random.default_rng(3)))
     with pytest.raises(ValueError, match="rng"):
         NOISY_PROBE.estimate(W, wm, dt)
+
+
+def test_gust_feedforward_cancels_the_vertical_acceleration_of_an_updraft(rc, model, veh):
+    """In cruise, the pitch offset the gust feed-forward commands for a 0.5 m/s updraft (the probe's
+    reading minus its slow part) undoes the updraft's vertical acceleration in the nominal model, as
+    an independent root-find of the model's own dynamics does (same rotor speeds and duties)."""
+    from scipy.optimize import brentq
+
+    import tailsitter_opt.model.attitude as att
+    tp = tso.trim(veh, 10.0)
+    x = tp.state.copy()
+    lay = model.layout
+    sl = rc.state_layout
+    c = rc.initial_state(x)
+    c[sl.slice("wind_slow_set")] = 1.0                 # slow part: still air
+    up = np.array([0.0, 0.0, -0.5])
+    r = np.array([math.radians(10.0), 0.0, 0.0, x[lay.index("p_d")]])
+    _, _, d = rc(x, c, r, w_est=up)
+    _, _, d0 = rc(x, c, r, w_est=np.zeros(3))
+    assert d0["dtheta_gust"] == 0.0
+    eps_ff = d["dtheta_gust"]
+    u = np.asarray(tp.input, float)
+    qs = lay.slice("quaternion")
+
+    def a_down(eps, w):
+        xe = x.copy()
+        xe[qs] = att.quat_multiply(x[qs], [math.cos(eps / 2), 0.0, math.sin(eps / 2), 0.0])
+        return model.xdot(xe, u, w)[lay.index("v_d")]
+    a0 = a_down(0.0, np.zeros(3))
+    assert a_down(0.0, up) - a0 < -1.0                  # the updraft lifts: measured -1.48 m/s^2
+    eps_true = brentq(lambda e: a_down(e, up) - a0, -0.2, 0.0)
+    # measured: -0.0326 rad commanded, -0.0366 rad exact (the slope is the trim's linear model, the
+    # Tikhonov floor takes 0.2 %); the commanded offset leaves 0.17 of the 1.48 m/s^2
+    assert eps_ff < 0.0 and abs(eps_ff - eps_true) < 0.15 * abs(eps_true)
+    assert abs(a_down(eps_ff, up) - a0) < 0.2 * abs(a_down(0.0, up) - a0)
+    # switched off, nothing is fed forward
+    g_off = rc.robust_gains.__class__(gust_ff=0.0)
+    assert rc(x, c, r, w_est=up, gains=g_off)[2]["dtheta_gust"] == 0.0

@@ -49,6 +49,21 @@ Air data
     0, 1)``: ground velocity in hover (the vehicle holds its horizontal velocity at zero against
     the wind), airspeed in forward flight (a gust along the flight path does not become a lift
     change of the square of the airspeed).  The paper's controller keeps the mean wind only.
+Gust feed-forward (pitch)
+    The probe's reading ``w`` minus its slow part ``w_s`` (a low-pass of ``RobustGains.gust_lp_s``,
+    3 s, a controller state started at the first reading) is the gust.  The vertical acceleration
+    the nominal model gives it at the present state, ``a = [R (f_aero(x, w) - f_aero(x, w_s))]_d / m``,
+    is cancelled by a pitch offset ``-a s / (s^2 + GUST_SLOPE_FLOOR^2)``, with ``s`` the scheduled
+    climb-acceleration slope of the trim point (:attr:`GainSchedule.climb_accel_per_pitch`, from the
+    same linear models as the gains), clamped to ``dtheta_max`` and passed through a critically
+    damped filter (``gust_filter_wn``, 12 rad/s) whose rate feeds the rate set point.  The offset
+    rotates the reference attitude before the outer loop's errors are formed, so the LQR does not
+    fight it.  In command mode it is weighted by ``1 - beta`` (where ``beta > 0`` the vertical
+    balance ``T_vert`` below already cancels the vertical aerodynamic force in the probe's air);
+    the collective gets no gust feed-forward (cancelling the gust's drag with the collective fought
+    the air-relative speed loop: cruise altitude error p50 0.49 -> 0.80 m in a 40-run test).  Cruise,
+    moderate turbulence, 40 runs, no perturbations: altitude error p50/p95 0.66/0.93 m without,
+    0.50/0.78 m with it.
 Feed-forward
     Command mode: collective ``T_x = beta T_vert + (1 - beta) T_trim(theta_s) + d_T``: ``T_vert`` is the
     paper's vertical balance (eq. 41 without the PID, with the nominal aerodynamic force at the
@@ -90,7 +105,7 @@ import numpy as np
 import tailsitter_opt.model.attitude as att
 from tailsitter_opt._backend import BoundedCache, to_jsonable
 from tailsitter_opt.model.layout import StateLayout
-from tailsitter_opt.sim.controller import Controller, ControllerGains, diag_names
+from tailsitter_opt.sim.controller import Controller, ControllerGains, _filter_matrices, diag_names
 from tailsitter_opt.sim.reference import REFERENCE_BLOCKS
 
 __all__ = ["RobustController", "RobustGains", "GainSchedule", "design_schedule", "ScheduleWeights", "air_data",
@@ -157,6 +172,10 @@ class GainSchedule:
         The LQR weights used.
     vehicle : str
         Name of the vehicle it was designed for.
+    climb_accel_per_pitch : ndarray, shape (n,)
+        Per point, the linear model's ``d(dv_d/dt)/d(theta)`` [m/s^2/rad]: the downward acceleration
+        a pitch offset gives at constant velocity (lift and tilted thrust; negative: nose up
+        climbs).  The gust feed-forward divides a gust's vertical acceleration by it.
     """
     pitch_deg: np.ndarray
     airspeed: np.ndarray
@@ -165,11 +184,13 @@ class GainSchedule:
     margins: list
     weights: ScheduleWeights
     vehicle: str
+    climb_accel_per_pitch: np.ndarray
     key: str = field(default="", compare=False)
 
     def __post_init__(self):
         if not self.key:
-            h = hashlib.sha256(json.dumps(to_jsonable([self.pitch_deg, self.airspeed, self.thrust_x, self.K]))
+            h = hashlib.sha256(json.dumps(to_jsonable([self.pitch_deg, self.airspeed, self.thrust_x, self.K,
+                                                       self.climb_accel_per_pitch]))
                                .encode()).hexdigest()[:16]
             object.__setattr__(self, "key", h)
 
@@ -182,7 +203,8 @@ class GainSchedule:
         """JSON-safe dict of every field."""
         return to_jsonable({"pitch_deg": self.pitch_deg, "airspeed": self.airspeed, "thrust_x": self.thrust_x,
                             "K": self.K, "margins": self.margins, "weights": self.weights,
-                            "vehicle": self.vehicle, "key": self.key})
+                            "vehicle": self.vehicle, "climb_accel_per_pitch": self.climb_accel_per_pitch,
+                            "key": self.key})
 
     def summary(self) -> str:
         """The schedule's range and its worst margins."""
@@ -244,6 +266,19 @@ class RobustGains:
     pitch_margin : float
         Deceleration-limited pitch-up (command mode): the pitch command is held to at most the
         level-flight trim pitch of the current air-relative speed plus this margin [rad].
+    pitch_margin_high : float
+        The same margin from a trim pitch of 45 deg on [rad] (linear in between).
+    rotor_speed_min_frac : float
+        Lowest commanded rotor speed as a fraction of the no-load speed [-].
+    gust_ff : float
+        Weight [0, 1] of the gust feed-forward (module docstring; 0: off).
+    gust_lp_s : float
+        Time constant [s] of the low-pass that splits the probe's air velocity into its slow part
+        (left to the feedback loops) and the gust (cancelled by the feed-forward).
+    gust_filter_wn : float
+        Natural frequency [rad/s] of the critically damped filter of the feed-forward's pitch
+        offset, whose rate feeds the attitude loop's rate set point (fixed when the controller is
+        built).
     """
     wn_att: float = 6.0
     zeta_att: float = 0.9
@@ -260,6 +295,9 @@ class RobustGains:
     pitch_margin: float = 0.08
     pitch_margin_high: float = 0.3
     rotor_speed_min_frac: float = 0.15
+    gust_ff: float = 1.0
+    gust_lp_s: float = 3.0
+    gust_filter_wn: float = 12.0
 
     def attitude_gains(self, inertia) -> tuple:
         """``(k_R, k_omega, k_I)`` per axis [N m/rad], [N m s/rad], [N m/(rad s)]."""
@@ -280,7 +318,7 @@ class RobustGains:
 
 
 _SCALARS = ("alt_int_limit", "dtheta_max", "thrust_min_frac", "Tx_max_frac", "r31_min", "pitch_margin",
-            "pitch_margin_high")
+            "pitch_margin_high", "gust_ff", "gust_lp_s")
 #: the robust controller's gain vector as named blocks
 ROBUST_GAIN_LAYOUT = StateLayout((("k_R", ("k_R_x", "k_R_y", "k_R_z"), ("N m/rad",) * 3),
                                   ("k_omega", ("k_omega_x", "k_omega_y", "k_omega_z"), ("N m s/rad",) * 3),
@@ -288,6 +326,11 @@ ROBUST_GAIN_LAYOUT = StateLayout((("k_R", ("k_R_x", "k_R_y", "k_R_z"), ("N m/rad
                                   ("att_int_limit", ("att_int_x", "att_int_y", "att_int_z"), ("rad s",) * 3),
                                   *((n, (n,), ("-",)) for n in _SCALARS)))
 
+
+#: Tikhonov floor [m/s^2/rad] of the gust feed-forward's division by the climb-acceleration slope: the
+#: pitch offset is ``-a slope / (slope^2 + floor^2)``, the exact inverse where the slope is large
+#: (-51 m/s^2/rad at 9 deg on the default vehicle), small near hover (-0.8 at 87 deg)
+GUST_SLOPE_FLOOR = 2.0
 
 #: time constant of the robust controller's air-data probe [s] (a pitot-static / flow-angle probe's
 #: pneumatic and filter lag)
@@ -453,7 +496,7 @@ def _design(vehicle, grid, weights, gains, dt) -> GainSchedule:
     bad = [tp.pitch_deg for tp in curve if not tp.feasible]
     if bad:
         raise ValueError(f"design_schedule: level-flight trim infeasible at pitch {bad} deg; choose another grid")
-    Ks, V, Tx, margins = [], [], [], []
+    Ks, V, Tx, margins, slope = [], [], [], [], []
     a_x = float(np.mean([r.axis[0] for r in vehicle.rotors]))
     for tp in curve:
         sys = linearize(vehicle, tp, subset="longitudinal", motor_states=False)
@@ -461,12 +504,14 @@ def _design(vehicle, grid, weights, gains, dt) -> GainSchedule:
                               float(np.asarray(vehicle.inertia)[1, 1]), gains)
         K = _lqr(Az, Bz, weights)
         Ks.append(K)
+        slope.append(Az[3, 4])
         V.append(tp.airspeed_mps)
         Tx.append(tp.thrust_total_N * a_x)
         full = linearize(vehicle, tp, subset="longitudinal", motor_states=True)
         margins.append(_margins(tp.pitch_deg, Az, Bz, K, full, vehicle, gains, dt))
     return GainSchedule(pitch_deg=grid, airspeed=np.array(V), thrust_x=np.array(Tx), K=np.array(Ks),
-                        margins=margins, weights=weights, vehicle=vehicle.name)
+                        margins=margins, weights=weights, vehicle=vehicle.name,
+                        climb_accel_per_pitch=np.array(slope))
 
 
 #: the outer loop's state, in the order of the columns of :attr:`GainSchedule.K`
@@ -545,13 +590,20 @@ def _margins(pitch, Az, Bz, K, full, vehicle, gains, dt) -> dict:
 
 # ============================================================================ controller
 def robust_state_layout(n_rotors: int) -> StateLayout:
-    """Controller state: the paper's blocks, then ``att_int`` (body-axis attitude-error integral [rad s])."""
+    """Controller state: the paper's blocks, then ``att_int`` (body-axis attitude-error integral [rad s]),
+    ``wind_slow`` (the probe's air velocity through the low-pass, NED [m/s]), ``wind_slow_set`` (0
+    until the first control period sets ``wind_slow`` to the probe's reading, then 1) and
+    ``gust_pitch`` (the gust feed-forward's filtered pitch offset [rad] and its rate [rad/s])."""
     from tailsitter_opt.sim.controller import controller_state_layout
     base = controller_state_layout(n_rotors)
-    return StateLayout(base.blocks + (("att_int", ("att_int_x", "att_int_y", "att_int_z"), ("rad s",) * 3),))
+    return StateLayout(base.blocks + (("att_int", ("att_int_x", "att_int_y", "att_int_z"), ("rad s",) * 3),
+                                      ("wind_slow", ("wind_slow_n", "wind_slow_e", "wind_slow_d"), ("m/s",) * 3),
+                                      ("wind_slow_set", ("wind_slow_set",), ("-",)),
+                                      ("gust_pitch", ("gust_pitch", "gust_pitch_rate"), ("rad", "rad/s"))))
 
 
-EXTRA_DIAG = ["dtheta_cmd", "dthrust_cmd", "collective_floor", "sched_pitch", "att_int_y", "dpsi_cmd"]
+EXTRA_DIAG = ["dtheta_cmd", "dthrust_cmd", "collective_floor", "sched_pitch", "att_int_y", "dpsi_cmd",
+              "dtheta_gust"]
 
 
 class RobustController(Controller):
@@ -575,6 +627,7 @@ class RobustController(Controller):
                  newton_iters: int = 2):
         self.robust_gains = gains or RobustGains()
         self.schedule = schedule or design_schedule(model.vehicle, gains=self.robust_gains, dt=dt)
+        self.gust_A, self.gust_B = _filter_matrices(self.robust_gains.gust_filter_wn, dt)
         super().__init__(model, dt, ControllerGains(filter_wn=self.robust_gains.filter_wn), newton_iters)
 
     def _setup_layouts(self):
@@ -636,7 +689,26 @@ class RobustController(Controller):
         # gains of the flight condition: the trim pitch of the present airspeed when the vehicle flies
         # faster than the reference's trim (a collective raised for moment room speeds it up)
         V_air_h = ca.fmax(0.0, ca.dot(hd, vel[:2] - w[:2]))
-        K = self._scheduled(ca.fmin(ref["theta_s"], self._trim_pitch(V_air_h)))[0]
+        th_k = ca.fmin(ref["theta_s"], self._trim_pitch(V_air_h))
+        K = self._scheduled(th_k)[0]
+        # --- gust feed-forward (pitch): the probe's reading w minus its slow part w_s is the gust; the
+        # vertical acceleration the nominal model gives it is cancelled by a pitch offset through the
+        # scheduled climb-acceleration slope (Tikhonov: mu = GUST_SLOPE_FLOOR, so near hover, where a
+        # pitch offset barely lifts, the offset stays small).  In command mode it is weighted by
+        # (1 - beta): where beta > 0 the collective's vertical balance T_vert already cancels the
+        # vertical part of the nominal aerodynamic force in the probe's air velocity.
+        w_s = ca.if_else(C["wind_slow_set"] > 0.5, C["wind_slow"], w)
+        a_lp = ca.exp(-self.dt / ca.fmax(G["gust_lp_s"], self.dt))
+        a_gust = (R @ (f_a - self._aero_force(x, w_s)))[2] / m
+        slope = self._scheduled_slope(th_k)
+        beta = ca.fmin(1.0, ca.fmax(0.0, (ths - 15 * _DEG) / (30 * _DEG)))
+        w_ff = G["gust_ff"] * (1.0 if ref_mode else 1.0 - beta)
+        dth_g = w_ff * -a_gust * slope / (slope ** 2 + GUST_SLOPE_FLOOR ** 2)
+        dth_g = ca.fmin(ca.fmax(dth_g, -G["dtheta_max"]), G["dtheta_max"])
+        gp = C["gust_pitch"]
+        gp_next = ca.DM(self.gust_A) @ gp + ca.DM(self.gust_B) * dth_g
+        R_ref = ref["R"] @ att.rot_y(gp[0])
+        om_ref = ref["omega_d"] + ca.vertcat(0.0, gp[1], 0.0)
         # --- outer loop: z (OUTER_STATES) -> (d_theta, d_T)
         lam = ca.fmin(1.0, V_trim / 4.0)
         v_rel = vel[:2] - lam * w[:2]
@@ -645,10 +717,10 @@ class RobustController(Controller):
         e_h = X["position"][2] - ref["p_d"]
         e_vd = vel[2] - ref["v_d"]
         ia = C["alt_int"]
-        # pitch error and rate error from the reference attitude (before the outer loop's offset)
-        R_ref = ref["R"]
+        # pitch error and rate error from the reference attitude with the gust feed-forward (before the
+        # outer loop's offset)
         e_th = (0.5 * att.vee(R_ref.T @ R - R.T @ R_ref))[1]
-        e_q = (X["omega"] - R.T @ R_ref @ ref["omega_d"])[1]
+        e_q = (X["omega"] - R.T @ R_ref @ om_ref)[1]
         z = ca.vertcat(ia, e_h, e_V, e_vd, e_th, e_q, C["att_int"][1])
         du = -K @ z
         dth_max = G["dtheta_max"]
@@ -660,8 +732,8 @@ class RobustController(Controller):
         mu = (self.robust_gains.weathervane * ca.fmin(1.0, ca.fmax(0.0, (V_air - 4.0) / 4.0))
               * ca.fmin(1.0, ca.fmax(0.0, (50 * _DEG - ths) / (20 * _DEG))))
         dpsi = mu * ca.atan2(hd[0] * va[1] - hd[1] * va[0], hd[0] * va[0] + hd[1] * va[1])
-        Rd = att.rot_z(dpsi) @ ref["R"] @ att.rot_y(dth)
-        om_d, omdot_d = ref["omega_d"], ref["omegadot_d"]
+        Rd = att.rot_z(dpsi) @ R_ref @ att.rot_y(dth)
+        om_d, omdot_d = om_ref, ref["omegadot_d"]
         # --- collective: feed-forward blend + offset
         r3 = R[2, :]
         r31 = ca.fmin(R[2, 0], -G["r31_min"])
@@ -669,7 +741,6 @@ class RobustController(Controller):
         if ref_mode:       # the reference carries its own thrust feed-forward
             Tx_raw = ref["T_ff"] + du[1]
         else:
-            beta = ca.fmin(1.0, ca.fmax(0.0, (ths - 15 * _DEG) / (30 * _DEG)))
             Tx_raw = beta * T_vert + (1 - beta) * T_trim + du[1]
         Tx_hi = G["Tx_max_frac"] * ca.sum1(T_max)
         Tx_lo = G["thrust_min_frac"] * ca.sum1(T_max) + 1e-3
@@ -687,10 +758,24 @@ class RobustController(Controller):
         ai_next = ca.if_else(k < 1 - 1e-9, ai, ca.fmin(ca.fmax(ai + e_R * self.dt, -ail), ail))
         u, sig_cmd = self.duties(T_cmd, X["rotor_speed"], v_ax, T_cur, TQf, s_nl)
         a_diag = ca.vertcat(*att.dcm_to_zxy(Rd))
-        c_next = ca.vertcat(ref["a_next"], ref["ad_next"], ia_next, *s_full, ai_next)
-        diag = ca.vertcat(a_diag, T_x, M, T_cmd, *sig_cmd, sat, k, s, e_R, dth, du[1], floor, ths, ai[1], dpsi)
+        c_next = ca.vertcat(ref["a_next"], ref["ad_next"], ia_next, *s_full, ai_next,
+                            a_lp * w_s + (1 - a_lp) * w, 1.0, gp_next)
+        diag = ca.vertcat(a_diag, T_x, M, T_cmd, *sig_cmd, sat, k, s, e_R, dth, du[1], floor, ths, ai[1], dpsi,
+                          dth_g)
         return ca.Function("rctrl_ref" if ref_mode else "rctrl", [x, c, r, w, g], [u, c_next, diag],
                            ["x", "c", "r", "w_est", "g"], ["u", "c_next", "diag"])
+
+    def _scheduled_slope(self, th):
+        """:attr:`GainSchedule.climb_accel_per_pitch` interpolated at scheduling pitch ``th`` [rad]."""
+        wts, _ = self._interp(th)
+        return sum(wj * float(self.schedule.climb_accel_per_pitch[j]) for j, wj in enumerate(wts))
+
+    def _aero_force(self, x, w):
+        """Nominal-model aerodynamic force [N, body axes] at state ``x`` in air velocity ``w`` (NED [m/s])."""
+        if getattr(self, "_f_aero", None) is None:
+            sx = self.model.sym
+            self._f_aero = ca.Function("f_aero", [sx.x, sx.w], [self.model.expr("f_aero")])
+        return self._f_aero(x, w)
 
     def _rotor_terms(self, x, c, w):
         """The paper controller's rotor terms, with the allocation's torque/thrust ratio of a rotor whose
