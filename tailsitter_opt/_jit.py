@@ -46,12 +46,9 @@ def _generate_c(fun: ca.Function) -> bytes:
         src = Path(td) / f"{fun.name()}.c"
         cg = ca.CodeGenerator(src.name, {"with_header": False})
         cg.add(fun)
-        cwd = os.getcwd()
-        try:
-            os.chdir(td)
-            cg.generate()
-        finally:
-            os.chdir(cwd)
+        # into the folder by prefix, not by changing the working directory: that is the process's,
+        # and two threads compiling at once (a campaign's two in-process threads) raced on it
+        cg.generate(str(td) + os.sep)
         return src.read_bytes()
 
 

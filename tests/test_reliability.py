@@ -102,6 +102,35 @@ def test_damaged_record_or_file_is_not_verified(tmp_path):
     assert len(built) == 3
 
 
+def test_code_generation_from_two_threads_at_once_keeps_the_working_directory():
+    """A campaign compiles from two threads in one process; the C source is generated into its own
+    folder without changing the process's working directory (the two threads used to race on
+    ``os.chdir``: one read its source from the other's folder, FileNotFoundError)."""
+    import os
+    import threading
+
+    import casadi as ca
+
+    from tailsitter_opt._jit import _generate_c
+    x = ca.SX.sym("x", 3)
+    funs = [ca.Function(f"race_{i}", [x], [ca.sin(x) * (i + 1)]) for i in range(6)]
+    cwd, out, errors = os.getcwd(), {}, []
+
+    def work(i):
+        try:
+            for _ in range(15):
+                out[i] = _generate_c(funs[i])
+        except Exception as e:      # noqa: BLE001 - collected and asserted below
+            errors.append(repr(e))
+    threads = [threading.Thread(target=work, args=(i,)) for i in range(6)]
+    for t in threads:
+        t.start()
+    for t in threads:
+        t.join()
+    assert not errors and os.getcwd() == cwd
+    assert all(f"race_{i}" in out[i].decode() for i in range(6))
+
+
 def test_failed_build_leaves_nothing(tmp_path):
     def build(tmp):
         tmp.write_bytes(b"half")
