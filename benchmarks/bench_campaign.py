@@ -15,7 +15,11 @@ Prints one JSON object:
   data>`` otherwise, each with its ``air_data`` description.
   Each robust campaign also carries ``authority``: the moment margin at trim of every run's perturbed
   vehicle (:func:`~tailsitter_opt.campaign.authority.authority_margins`), binned in quintiles against
-  the failure rate, the AUC of the margin as a failure predictor and the failed runs' margins.
+  the failure rate, the AUC of the margin as a failure predictor and the failed runs' margins;
+  and ``drivers``: the drawn quantities that order the altitude error most
+  (:func:`~tailsitter_opt.campaign.drivers.perturbation_drivers`, top 6).
+* ``cg_envelope`` (with ``--envelope``): the robust controller's success and altitude-error
+  percentiles per CG half-width, the same runs, the other perturbations at their defaults.
 * ``throughput``: one campaign (``--tp-scenario``, ``--tp-runs`` runs, robust controller, the
   default perturbations, ``--turbulence``, compiled rollout warm in the disk cache), each
   configuration in a fresh process as a user runs it (``tailsitter-opt montecarlo``): in process (1
@@ -33,7 +37,7 @@ The load average (``os.getloadavg``) is printed before and after each timed part
 
 Usage: ``python benchmarks/bench_campaign.py [--runs 200] [--turbulence moderate] [--tp-runs 128]
 [--baseline-runs 32] [--air-data 'probe,noisy probe,mean wind'] [--skip-campaigns] [--skip-throughput]
-[--skip-authority]``
+[--skip-authority] [--envelope 0,0.005,0.01,0.015,0.02]``
 """
 from __future__ import annotations
 
@@ -47,6 +51,7 @@ import time
 from pathlib import Path
 
 import tailsitter_opt as tso
+from tailsitter_opt.campaign.drivers import perturbation_drivers
 from tailsitter_opt.campaign.montecarlo import montecarlo
 
 
@@ -179,6 +184,21 @@ def _authority(r, veh):
             "bins_abs_cg_m": d["bins_abs_cg_m"], "failed_runs": failed}
 
 
+def envelope(a, veh):
+    """Success and altitude-error percentiles of the robust controller per CG half-width: the same runs
+    (a run's draws do not depend on the half-widths: its CG offset scales with them, its other
+    draws stay), the other perturbations at their defaults."""
+    out = {}
+    for sc in a.scenarios.split(","):
+        for c in (float(v) for v in a.envelope.split(",")):
+            r = montecarlo(veh, sc, runs=a.runs, turbulence=a.turbulence, wind_max=a.wind_max, perturb=f"cg={c}",
+                           controller="robust", seed=0, workers=1, jit=True)
+            d = r.to_dict()
+            out[f"{sc}/cg={c}"] = {k: d[k] for k in ("success_rate", "altitude_error_m", "failures")}
+            print(json.dumps({f"{sc}/cg={c}": out[f"{sc}/cg={c}"]}), flush=True, file=sys.stderr)
+    return out
+
+
 def _flown(a):
     """(controller, air data) pairs: the paper's controller once, the robust one per ``--air-data``."""
     out = []
@@ -202,6 +222,9 @@ def main():
     ap.add_argument("--skip-campaigns", action="store_true")
     ap.add_argument("--skip-throughput", action="store_true")
     ap.add_argument("--skip-authority", action="store_true", help="no moment-margin analysis of the robust campaigns")
+    ap.add_argument("--envelope", default="", metavar="CG,CG,...",
+                    help="also fly the robust controller (probe) with the CG half-width [m] set to each value, the "
+                         "other perturbations at their defaults (e.g. 0,0.005,0.01,0.015,0.02)")
     ap.add_argument("--baseline-child", action="store_true", help=argparse.SUPPRESS)
     a = ap.parse_args()
     if a.baseline_child:
@@ -219,10 +242,16 @@ def main():
                 d["success_by_wind"] = r.success_grid()
                 if ctrl == "robust" and not a.skip_authority:
                     d["authority"] = _authority(r, veh)
+                if ctrl == "robust":
+                    dr = perturbation_drivers(r).to_dict()
+                    d["drivers"] = {"rank_noise": dr["rank_noise"], "exceeding_1m": dr["exceeding"],
+                                    "top": dr["rows"][:6]}
                 key = f"{sc}/{ctrl}" if ad == "probe" or ctrl == "paper" else f"{sc}/{ctrl}/{ad}"
                 out["campaigns"][key] = d
                 print(json.dumps({key: {k: d[k] for k in ("success_rate", "altitude_error_m", "failures", "authority")
                                         if k in d}}), flush=True, file=sys.stderr)
+    if a.envelope:
+        out["cg_envelope"] = envelope(a, veh)
     if not a.skip_throughput:
         out["throughput"] = throughput(a)
         out.update(out["throughput"].pop("baseline"))

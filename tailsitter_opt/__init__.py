@@ -31,6 +31,7 @@ _LAZY = {
     "read_log": "io.flightlog", "write_log": "io.flightlog",
     "montecarlo": "campaign.montecarlo", "MonteCarloResult": "campaign.montecarlo",
     "authority_margins": "campaign.authority", "AuthorityResult": "campaign.authority",
+    "perturbation_drivers": "campaign.drivers", "DriversResult": "campaign.drivers",
     "sweep": "campaign.sweep", "SweepResult": "campaign.sweep", "FlightLog": "io.flightlog",
     "read_ulog": "io.ulog", "import_ulog": "io.ulog",
     "build_airframe": "analysis.builds", "build_propeller": "analysis.builds", "AirframeBuild": "analysis.builds",

@@ -64,6 +64,9 @@ BUILDERS = {
     "AuthorityResult": lambda veh, tmp: tso.authority_margins(tso.montecarlo(
         veh, "hover", runs=2, turbulence="none", wind_max=0.0, perturb="default", controller="paper", duration=1.0,
         jit=False), veh),
+    "DriversResult": lambda veh, tmp: tso.perturbation_drivers(tso.montecarlo(
+        veh, "hover", runs=4, turbulence="none", wind_max=2.0, perturb="default", controller="paper", duration=1.0,
+        jit=False)),
     "SweepResult": lambda veh, tmp: tso.sweep(veh, {"body.mass": [1.4, 1.5]}, job="trim_curve"),
     "PropellerBuild": lambda veh, tmp: tso.build_propeller(
         Path(tso.__file__).resolve().parents[1] / "data" / "geometry" / "tudelft_8in_blade.csv", rpm=[4000, 8000]),

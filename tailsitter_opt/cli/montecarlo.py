@@ -42,6 +42,9 @@ def register_cli(subparsers):
                     help="write a report folder: summary.json, success_by_wind.json, altitude_error_hist.png, "
                          "worst_run.png, runs.csv")
     ap.add_argument("--force", action="store_true", help="overwrite existing output files")
+    ap.add_argument("--drivers", action="store_true",
+                    help="also rank the drawn quantities by how they order the altitude error (Spearman rank "
+                         "correlation, failure AUC; needs >= 3 runs)")
     ap.add_argument("--json", action="store_true", help="print the summary as one JSON object")
     add_allow_large(ap)
     ap.set_defaults(func=_run_cli)
@@ -51,6 +54,8 @@ def _check_args(args):
     from tailsitter_opt.cli import UsageError
     if args.runs < 1:
         raise UsageError(f"--runs must be >= 1, got {args.runs}")
+    if args.drivers and args.runs < 3:
+        raise UsageError(f"--drivers needs --runs >= 3 (a rank correlation of fewer runs says nothing), got {args.runs}")
     if args.workers < 1 or args.batch < 1:
         raise UsageError(f"--workers and --batch must be >= 1, got {args.workers}, {args.batch}")
     if not (math.isfinite(args.wind_max) and 0 <= args.wind_max <= 20):
@@ -115,8 +120,15 @@ def _run_cli(args) -> int:
             _report(res, Path(plan.tmp("--report")), veh)
     d = res.to_dict()
     d.update(out=args.out, report=args.report)
+    drivers = None
+    if args.drivers:
+        from tailsitter_opt.campaign.drivers import perturbation_drivers
+        drivers = perturbation_drivers(res)
+        d["drivers"] = drivers.to_dict()
     if args.json:
         emit_json(d)
     else:
         print(res.summary())
+        if drivers is not None:
+            print(drivers.summary())
     return 0

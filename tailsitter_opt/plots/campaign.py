@@ -3,7 +3,7 @@ from __future__ import annotations
 
 import numpy as np
 
-__all__ = ["plot_montecarlo", "plot_success", "plot_sweep", "plot_authority"]
+__all__ = ["plot_montecarlo", "plot_success", "plot_sweep", "plot_authority", "plot_drivers"]
 
 
 def _ax(ax, **kw):
@@ -79,3 +79,19 @@ def plot_authority(result, ax=None):
     ax.scatter(cg[~ok], m[~ok], s=18, color="C3", marker="x", label="failed")
     return _finish_campaign_axes(ax, result.settings, "CG offset in the body x-y plane [cm]",
                                  "smallest moment headroom at trim [rad/s^2]")
+
+
+def plot_drivers(result, ax=None):
+    """Rank correlation of each drawn quantity (signed deviation and its magnitude) with the largest
+    altitude error, strongest at the top, with the +-2 sigma band of no association."""
+    ax = _ax(ax, figsize=(6, 4))
+    rows = result.rows[::-1]
+    y = np.arange(len(rows))
+    val = lambda r, k: 0.0 if r[k] is None else r[k]
+    ax.barh(y - 0.2, [val(r, "rho_signed") for r in rows], height=0.4, color="C0", label="deviation")
+    ax.barh(y + 0.2, [val(r, "rho_abs") for r in rows], height=0.4, color="C1", label="|deviation|")
+    band = 2 * result.rank_noise
+    ax.axvspan(-band, band, color="0.85", label="noise (2 sigma)")
+    ax.set_yticks(y)
+    ax.set_yticklabels([r["quantity"] for r in rows], fontsize=7)
+    return _finish_campaign_axes(ax, result.settings, "Spearman rank correlation with the altitude error", "")
