@@ -154,6 +154,12 @@ def test_cli_montecarlo_and_sweep(tmp_path, capsys):
                      "--jit", "no", "--air-data", "noisy-probe", "--json"]) == 0
     js = json.loads(capsys.readouterr().out.strip().splitlines()[-1])
     assert js["settings"]["air_data"].startswith("probe: lag 50 ms, noise 0.5 m/s, bias 0.3 m/s")
+    assert cli.main(["montecarlo", "--scenario", "hover", "--runs", "3", "--duration", "1", "--turbulence", "light",
+                     "--jit", "no", "--controller", "paper", "--drivers", "--json"]) == 0
+    dr = json.loads(capsys.readouterr().out.strip().splitlines()[-1])["drivers"]
+    assert dr["runs"] == 3 and {r["quantity"] for r in dr["rows"]} >= {"cg_dx", "mass_scale", "wind_speed_mps"}
+    assert cli.main(["montecarlo", "--runs", "2", "--drivers"]) == 2                 # too few runs to rank
+    assert "--drivers needs --runs >= 3" in capsys.readouterr().err
     assert cli.main(["montecarlo", "--runs", "2", "--out", str(out)]) == 2            # exists, no --force
     assert cli.main(["montecarlo", "--perturb", "mass=0.9"]) == 2
     assert "outside its documented range" in capsys.readouterr().err
