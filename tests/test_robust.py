@@ -137,7 +137,7 @@ def test_gust_feedforward_cancels_the_vertical_acceleration_of_an_updraft(rc, mo
     lay = model.layout
     sl = rc.state_layout
     c = rc.initial_state(x)
-    c[sl.slice("wind_slow_set")] = 1.0                 # slow part: still air
+    c[sl.slice("started")] = 1.0                       # slow part: still air
     up = np.array([0.0, 0.0, -0.5])
     r = np.array([math.radians(10.0), 0.0, 0.0, x[lay.index("p_d")]])
     _, _, d = rc(x, c, r, w_est=up)
@@ -161,3 +161,30 @@ def test_gust_feedforward_cancels_the_vertical_acceleration_of_an_updraft(rc, mo
     # switched off, nothing is fed forward
     g_off = rc.robust_gains.__class__(gust_ff=0.0)
     assert rc(x, c, r, w_est=up, gains=g_off)[2]["dtheta_gust"] == 0.0
+
+
+def test_disturbance_observer_holds_the_moment_of_a_cg_offset(veh):
+    """Hover with the CG 2 cm off along body z: the thrust along body x then has a pitch lever arm,
+    ``M_y = -dz T``.  The observer's estimate settles on it (the integral is left with almost nothing),
+    and the vehicle holds its attitude."""
+    from tailsitter_opt.model.effects_library import CGOffset
+    res = tso.simulate(veh, "hover", effects=[CGOffset()], p=[0.0, 0.0, 0.02], duration=6.0, turbulence="none",
+                       controller="robust", jit=False)
+    T = sum(res.diag[f"thrust_cmd_{i}"][-1] for i in range(1, 5))
+    want = -0.02 * T                                        # measured: -0.2943 N m against -0.2954
+    assert res.diag["moment_dist_y"][-1] == pytest.approx(want, rel=0.05)
+    assert abs(res.diag["att_int_y"][-1]) < 1e-3             # measured: 8e-5 rad s
+    assert res.metrics["altitude_error_max_m"] < 0.1         # measured: 9e-5 m
+
+
+def test_no_limit_cycle_with_a_slow_esc_and_a_weak_battery(veh):
+    """The case that limit-cycled with a faster observer or one on the thrust axis: cruise with a
+    40 ms motor lag and a 0.08 ohm battery, still air: the duties settle."""
+    from tailsitter_opt.campaign.scenarios import campaign_scenario
+    from tailsitter_opt.model.effects_library import BatterySag, MotorLag
+    sc = campaign_scenario(veh, "cruise", duration=10.0)
+    res = tso.simulate(veh, sc, effects=[MotorLag(), BatterySag()], p=[0.04, 0.08, 0.0], turbulence="none",
+                       controller="robust", jit=False)
+    du = np.diff(res.u[-500:], axis=0)                      # the last 2 s
+    # measured: largest duty step 9e-6, altitude error 0.004 m (50 ms observer on y and z: 0.04 and 0.17 m)
+    assert np.abs(du).max() < 1e-3 and res.metrics["altitude_error_max_m"] < 0.05

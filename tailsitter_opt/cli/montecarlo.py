@@ -55,7 +55,8 @@ def _check_args(args):
     if args.runs < 1:
         raise UsageError(f"--runs must be >= 1, got {args.runs}")
     if args.drivers and args.runs < 3:
-        raise UsageError(f"--drivers needs --runs >= 3 (a rank correlation of fewer runs says nothing), got {args.runs}")
+        raise UsageError(f"--drivers needs --runs >= 3 (a rank correlation of fewer runs says nothing), "
+                         f"got {args.runs}")
     if args.workers < 1 or args.batch < 1:
         raise UsageError(f"--workers and --batch must be >= 1, got {args.workers}, {args.batch}")
     if not (math.isfinite(args.wind_max) and 0 <= args.wind_max <= 20):

@@ -11,6 +11,21 @@ Attitude integral
     on ``I_jj s^3 + k_omega s^2 + k_R s + k_I`` = ``I_jj (s + a)(s^2 + 2 zeta wn s + wn^2)`` (default
     ``wn`` = 8 rad/s, ``zeta`` = 0.9 as the paper's, ``a`` = 2 rad/s).  The integral is clamped to
     ``att_int_limit`` [rad s] and frozen while the mixer scales the moments down (anti-windup).
+Disturbance observer (moments)
+    ``M = ... - dob * d_hat``: ``d_hat`` estimates the moment the nominal model does not explain (a
+    CG offset's lever arm on thrust and lift, a thrust imbalance) from the body rates, ``I (omega_k -
+    omega_(k-1)) / dt + omega x I omega`` minus the moments of the thrusts at the measured rotor
+    speeds and the nominal aerodynamic moment, through a low-pass of ``dob_tau_s`` (0.15 s),
+    clamped to ``dob_max`` per axis.  It acts on the pitch axis, body y (``dob`` = (0, 1, 0)),
+    where a CG behind the design point turns the lift into a destabilising moment (2 cm aft at
+    the 10 deg cruise trim: about -1.5 N m/rad, more than the attitude loop's own k_R = 1.3 N m/rad).
+    About the thrust axis x the moment comes from the rotors' drag torque, whose reaction to
+    rotor acceleration the estimate does not hold: with x included, a cruise with a 40 ms motor lag
+    and a 0.08 ohm battery went into a roll limit cycle in still air (duties between 0 and 1); with
+    y and z and a 50 ms low-pass, into a smaller pitch one (0.17 m of altitude); 150 ms is free of
+    it (test).  With z included, 200 back-transitions gave 96.5 % success against 97.0 % with y
+    alone.  It assumes noise-free rate gyros (the rates are differenced).  The integral stays for
+    what is left.
 Longitudinal outer loop, scheduled over the trim curve
     At each pitch of a trim curve (:func:`design_schedule`: level flight, 5..90 deg), the
     toolbox's own linear model (:func:`tailsitter_opt.linearize`, longitudinal, rotor speeds
@@ -279,6 +294,12 @@ class RobustGains:
         Natural frequency [rad/s] of the critically damped filter of the feed-forward's pitch
         offset, whose rate feeds the attitude loop's rate set point (fixed when the controller is
         built).
+    dob : tuple of 3 floats
+        Weights [0, 1] of the disturbance observer's moment per body axis (module docstring).
+    dob_tau_s : float
+        Time constant [s] of the disturbance observer's low-pass.
+    dob_max : float
+        Clamp of the observed moment per axis [N m].
     """
     wn_att: float = 6.0
     zeta_att: float = 0.9
@@ -298,6 +319,9 @@ class RobustGains:
     gust_ff: float = 1.0
     gust_lp_s: float = 3.0
     gust_filter_wn: float = 12.0
+    dob: tuple = (0.0, 1.0, 0.0)
+    dob_tau_s: float = 0.15
+    dob_max: float = 0.5
 
     def attitude_gains(self, inertia) -> tuple:
         """``(k_R, k_omega, k_I)`` per axis [N m/rad], [N m s/rad], [N m/(rad s)]."""
@@ -308,7 +332,10 @@ class RobustGains:
     def vector(self, inertia) -> np.ndarray:
         """The gain input of :attr:`RobustController.function` (order of :data:`ROBUST_GAIN_LAYOUT`)."""
         kR, kw, kI = self.attitude_gains(inertia)
-        vals = dict(k_R=kR, k_omega=kw, k_I=kI, att_int_limit=self.att_int_moment / kI,
+        dob = np.asarray(self.dob, float)
+        if dob.shape != (3,) or not np.all((dob >= 0) & (dob <= 1)):
+            raise ValueError(f"RobustGains.dob must be three weights in [0, 1] (body x, y, z), got {self.dob}")
+        vals = dict(k_R=kR, k_omega=kw, k_I=kI, att_int_limit=self.att_int_moment / kI, dob=dob,
                     **{n: getattr(self, n) for n in _SCALARS})
         for n in (*_SCALARS, "att_int_moment", "rotor_speed_gain"):
             v = getattr(self, n)
@@ -318,12 +345,13 @@ class RobustGains:
 
 
 _SCALARS = ("alt_int_limit", "dtheta_max", "thrust_min_frac", "Tx_max_frac", "r31_min", "pitch_margin",
-            "pitch_margin_high", "gust_ff", "gust_lp_s")
+            "pitch_margin_high", "gust_ff", "gust_lp_s", "dob_tau_s", "dob_max")
 #: the robust controller's gain vector as named blocks
 ROBUST_GAIN_LAYOUT = StateLayout((("k_R", ("k_R_x", "k_R_y", "k_R_z"), ("N m/rad",) * 3),
                                   ("k_omega", ("k_omega_x", "k_omega_y", "k_omega_z"), ("N m s/rad",) * 3),
                                   ("k_I", ("k_I_x", "k_I_y", "k_I_z"), ("N m/(rad s)",) * 3),
                                   ("att_int_limit", ("att_int_x", "att_int_y", "att_int_z"), ("rad s",) * 3),
+                                  ("dob", ("dob_x", "dob_y", "dob_z"), ("-",) * 3),
                                   *((n, (n,), ("-",)) for n in _SCALARS)))
 
 
@@ -591,19 +619,25 @@ def _margins(pitch, Az, Bz, K, full, vehicle, gains, dt) -> dict:
 # ============================================================================ controller
 def robust_state_layout(n_rotors: int) -> StateLayout:
     """Controller state: the paper's blocks, then ``att_int`` (body-axis attitude-error integral [rad s]),
-    ``wind_slow`` (the probe's air velocity through the low-pass, NED [m/s]), ``wind_slow_set`` (0
-    until the first control period sets ``wind_slow`` to the probe's reading, then 1) and
-    ``gust_pitch`` (the gust feed-forward's filtered pitch offset [rad] and its rate [rad/s])."""
+    ``started`` (0 before the first control period, then 1: the first period sets ``wind_slow``
+    and ``omega_prev`` from its readings), ``wind_slow`` (the probe's air velocity through the
+    low-pass, NED [m/s]), ``gust_pitch`` (the gust feed-forward's filtered pitch offset [rad] and its
+    rate [rad/s]), ``omega_prev`` (the body rates of the previous period [rad/s]) and
+    ``moment_dist`` (the disturbance observer's estimate of the unmodelled moment, body [N m])."""
     from tailsitter_opt.sim.controller import controller_state_layout
     base = controller_state_layout(n_rotors)
     return StateLayout(base.blocks + (("att_int", ("att_int_x", "att_int_y", "att_int_z"), ("rad s",) * 3),
+                                      ("started", ("started",), ("-",)),
                                       ("wind_slow", ("wind_slow_n", "wind_slow_e", "wind_slow_d"), ("m/s",) * 3),
-                                      ("wind_slow_set", ("wind_slow_set",), ("-",)),
-                                      ("gust_pitch", ("gust_pitch", "gust_pitch_rate"), ("rad", "rad/s"))))
+                                      ("gust_pitch", ("gust_pitch", "gust_pitch_rate"), ("rad", "rad/s")),
+                                      ("omega_prev", ("omega_prev_x", "omega_prev_y", "omega_prev_z"),
+                                       ("rad/s",) * 3),
+                                      ("moment_dist", ("moment_dist_x", "moment_dist_y", "moment_dist_z"),
+                                       ("N m",) * 3)))
 
 
 EXTRA_DIAG = ["dtheta_cmd", "dthrust_cmd", "collective_floor", "sched_pitch", "att_int_y", "dpsi_cmd",
-              "dtheta_gust"]
+              "dtheta_gust", "moment_dist_x", "moment_dist_y", "moment_dist_z"]
 
 
 class RobustController(Controller):
@@ -697,7 +731,8 @@ class RobustController(Controller):
         # pitch offset barely lifts, the offset stays small).  In command mode it is weighted by
         # (1 - beta): where beta > 0 the collective's vertical balance T_vert already cancels the
         # vertical part of the nominal aerodynamic force in the probe's air velocity.
-        w_s = ca.if_else(C["wind_slow_set"] > 0.5, C["wind_slow"], w)
+        started = C["started"] > 0.5
+        w_s = ca.if_else(started, C["wind_slow"], w)
         a_lp = ca.exp(-self.dt / ca.fmax(G["gust_lp_s"], self.dt))
         a_gust = (R @ (f_a - self._aero_force(x, w_s)))[2] / m
         slope = self._scheduled_slope(th_k)
@@ -745,8 +780,11 @@ class RobustController(Controller):
         Tx_hi = G["Tx_max_frac"] * ca.sum1(T_max)
         Tx_lo = G["thrust_min_frac"] * ca.sum1(T_max) + 1e-3
         T_x = ca.fmin(ca.fmax(Tx_raw, Tx_lo), Tx_hi)
-        # --- attitude (eqs. 33-35) + integral
+        # --- attitude (eqs. 33-35) + integral, minus the observed disturbance moment
         e_R, M = self._attitude_moment(R, X["omega"], Rd, om_d, omdot_d, M_a, G, C["att_int"])
+        d_hat = C["moment_dist"]
+        M = M - G["dob"] * d_hat
+        d_next, om_prev = self._disturbance_observer(X["omega"], C["omega_prev"], started, d_hat, A, T_cur, M_a, G)
         # --- mixer, priority attitude > collective
         T_cmd, k, s, clipped = self.mix(A, T_x, M, T_min, T_max)
         floor = s > 1 + 1e-9
@@ -758,12 +796,27 @@ class RobustController(Controller):
         ai_next = ca.if_else(k < 1 - 1e-9, ai, ca.fmin(ca.fmax(ai + e_R * self.dt, -ail), ail))
         u, sig_cmd = self.duties(T_cmd, X["rotor_speed"], v_ax, T_cur, TQf, s_nl)
         a_diag = ca.vertcat(*att.dcm_to_zxy(Rd))
-        c_next = ca.vertcat(ref["a_next"], ref["ad_next"], ia_next, *s_full, ai_next,
-                            a_lp * w_s + (1 - a_lp) * w, 1.0, gp_next)
+        c_next = ca.vertcat(ref["a_next"], ref["ad_next"], ia_next, *s_full, ai_next, 1.0,
+                            a_lp * w_s + (1 - a_lp) * w, gp_next, om_prev, d_next)
         diag = ca.vertcat(a_diag, T_x, M, T_cmd, *sig_cmd, sat, k, s, e_R, dth, du[1], floor, ths, ai[1], dpsi,
-                          dth_g)
+                          dth_g, d_hat)
         return ca.Function("rctrl_ref" if ref_mode else "rctrl", [x, c, r, w, g], [u, c_next, diag],
                            ["x", "c", "r", "w_est", "g"], ["u", "c_next", "diag"])
+
+    def _disturbance_observer(self, om, om_prev, started, d_hat, A, T_cur, M_a, G):
+        """Next estimate of the unmodelled moment [N m, body] and the rates to keep: the raw estimate
+        ``I (omega - omega_prev) / dt + omega x I omega - (M_rotors + M_a)`` (``M_rotors``: the
+        allocation's moments of the thrusts at the measured rotor speeds, so the motors' lag is not
+        mistaken for a disturbance; ``M_a``: the nominal aerodynamic moment in the probe's air),
+        through a first-order low-pass of ``dob_tau_s``, each axis clamped to ``dob_max``; no update in
+        the first period (no previous rates)."""
+        I = ca.DM(self.model.vehicle.inertia)
+        M_rot = A[1:4, :] @ ca.vertcat(*T_cur)
+        raw = I @ (om - om_prev) / self.dt + ca.cross(om, I @ om) - M_rot - M_a
+        a = self.dt / ca.fmax(G["dob_tau_s"], self.dt)
+        lim = G["dob_max"]
+        upd = ca.fmin(ca.fmax(d_hat + a * (raw - d_hat), -lim), lim)
+        return ca.if_else(started, upd, d_hat), om
 
     def _scheduled_slope(self, th):
         """:attr:`GainSchedule.climb_accel_per_pitch` interpolated at scheduling pitch ``th`` [rad]."""
