@@ -9,7 +9,7 @@ Attitude integral
     ``M = (paper's eq. 35) - k_I int(e_R) dt`` (body axes), so a constant unknown moment (a CG
     offset, a thrust imbalance) leaves no attitude error.  Gains per axis from a pole placement
     on ``I_jj s^3 + k_omega s^2 + k_R s + k_I`` = ``I_jj (s + a)(s^2 + 2 zeta wn s + wn^2)`` (default
-    ``wn`` = 8 rad/s, ``zeta`` = 0.9 as the paper's, ``a`` = 2 rad/s).  The integral is clamped to
+    ``wn`` = 6 rad/s, ``zeta`` = 0.9 as the paper's, ``a`` = 1.5 rad/s).  The integral is clamped to
     ``att_int_limit`` [rad s] and frozen while the mixer scales the moments down (anti-windup).
 Disturbance observer (moments)
     ``M = ... - dob * d_hat``: ``d_hat`` estimates the moment the nominal model does not explain (a
@@ -27,7 +27,7 @@ Disturbance observer (moments)
     alone.  It assumes noise-free rate gyros (the rates are differenced).  The integral stays for
     what is left.
 Longitudinal outer loop, scheduled over the trim curve
-    At each pitch of a trim curve (:func:`design_schedule`: level flight, 5..90 deg), the
+    At each pitch of a trim curve (:func:`design_schedule`: level flight, 3..90 deg), the
     toolbox's own linear model (:func:`tailsitter_opt.linearize`, longitudinal, rotor speeds
     residualised) gives the velocity dynamics; the pitch is driven by the attitude loop (its PID,
     the nominal aerodynamic moment cancelled).  The state ``z`` (:data:`OUTER_STATES`: the

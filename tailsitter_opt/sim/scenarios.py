@@ -190,4 +190,7 @@ def get_scenario(name: str) -> Scenario:
     try:
         return SCENARIOS[name]()
     except KeyError:
-        raise ValueError(f"unknown scenario {name!r}; built-in: {sorted(SCENARIOS)}") from None
+        hint = (f" ({name!r} is a campaign scenario: tailsitter_opt.campaign.scenarios.campaign_scenario(vehicle, "
+                f"{name!r}) builds it, or tailsitter-opt montecarlo --scenario {name})"
+                if name in ("cruise", "transition") else "")
+        raise ValueError(f"unknown scenario {name!r}; built-in: {sorted(SCENARIOS)}{hint}") from None

@@ -383,8 +383,9 @@ def simulate(vehicle=None, scenario="fig11", *, effects=(), p=None, wind=None, t
     vehicle : Vehicle, path or None
         The vehicle (None: the built-in default).
     scenario : Scenario or str
-        A :class:`Scenario` or a built-in name (``fig11``, ``back_transition``, ``sine``, ``hover``,
-        ``cruise``).
+        A :class:`Scenario` or a built-in name (``fig11``, ``back_transition``, ``sine``, ``hover``).
+        The campaigns' ``cruise`` and ``transition`` are
+        ``tailsitter_opt.campaign.scenarios.campaign_scenario(vehicle, name)``.
     effects : sequence of Effect
         Extra physics of the TRUTH model ``Model(vehicle, effects)``; the controller always uses
         the nominal ``Model(vehicle)``.
