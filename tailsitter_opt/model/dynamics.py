@@ -329,6 +329,16 @@ class Model:
             rotor_spins=spins, rotor_air_velocity=v_hub, rotor_axial_speed=v_ax, advance_ratio=J,
             thrust=T, torque=Q, motor_current=cur0, height=-pos[2])
 
+        # --- the duty the ESCs apply: u, or the output of an effect that changes it (a lag, a delay)
+        duty, off = u, 0
+        for e in self.effects:
+            pe = {q_.name: p[off + j] for j, q_ in enumerate(e.parameters)}
+            off += len(e.parameters)
+            d_e = e.applied_duty(eff_states[e.name], u, pe)
+            if d_e is not None:
+                duty = d_e
+        ctx.duty = duty
+
         # --- effects
         F_eff, M_eff = {}, {}
         dQ = ca.SX.zeros(n)

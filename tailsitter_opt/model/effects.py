@@ -11,6 +11,10 @@ contributes, through :class:`EffectTerms`, any of
   (``states``); they are appended to the model's state vector and named
   ``"<effect>.<state>"``.
 
+An effect that changes the duty the ESCs apply (a lag, a delay) says so through
+:meth:`Effect.applied_duty`; the model puts that duty in ``ctx.duty`` for the effects that depend
+on what the motors see (the battery sag's current), so that the two compose.
+
 Each effect's parameters are :class:`Parameter` objects (value, bounds, unit).  The model stacks
 them into its parameter vector ``p`` (names ``"<effect>.<parameter>"``), so trim, simulation and
 the sim-to-real diagnosis can all set or fit them.
@@ -173,6 +177,10 @@ class EffectContext:
         -p_down [m], height above the NED origin (ground at p_down = 0).
     states : SX, optional
         The effect's own states (may be empty).
+    duty : SX (n,), optional
+        The PWM duty the ESCs apply: ``u``, or the output of an effect that changes it (a lag or a
+        delay of the duty, :meth:`Effect.applied_duty`).  An effect that depends on the duty the
+        motor sees (the battery sag's current) reads it here, so that two such effects compose.
     extra : dict
         Further named quantities.
     """
@@ -206,6 +214,7 @@ class EffectContext:
     motor_current: list          # i_i [A] (before any motor_voltage term of effects)
     height: Any                  # -p_down [m], height above the NED origin (ground at p_down = 0)
     states: Any = None
+    duty: Any = None
     extra: dict = field(default_factory=dict)
 
 
@@ -226,6 +235,13 @@ class Effect:
     def steady_states(self, u, p: dict):
         """Values of the effect's own states in a steady condition with inputs ``u`` (numeric)."""
         return [0.0] * len(self.states)
+
+    def applied_duty(self, states, u, p: dict):
+        """The duty the ESCs apply when this effect changes it (SX (n,)), else None (the default).
+
+        ``states``: the effect's own states; ``u``: the duty the model is given (or the applied
+        duty of an earlier effect that changes it)."""
+        return None
 
     def parameter_names(self) -> list[str]:
         """The model's names of this effect's parameters (``<effect>.<parameter>``)."""

@@ -114,6 +114,10 @@ class CarriedEffect(Effect):
         """The wrapped effect's steady states at the carried values."""
         return self.effect.steady_states(u, dict(self.values))
 
+    def applied_duty(self, states, u, p):
+        """The wrapped effect's applied duty at the carried values (None if it does not change it)."""
+        return self.effect.applied_duty(states, u, {k: ca.SX(v) for k, v in self.values.items()})
+
     def _key(self) -> str:
         try:
             e = effect_entry(self.effect)

@@ -129,6 +129,9 @@ class MotorLag(Effect):
         Vb = ctx.vehicle.battery_voltage
         return EffectTerms(motor_voltage=(d - u) * Vb, state_derivative=(u - d) / p["time_constant"])
 
+    def applied_duty(self, states, u, p):
+        return states
+
     def steady_states(self, u, p):
         return [float(v) for v in u]
 
@@ -136,10 +139,13 @@ class MotorLag(Effect):
 class BatterySag(Effect):
     """Battery voltage below the vehicle file's ``V_b``: an open-circuit offset and internal
     resistance.  The battery delivers ``V = V_b + dV_0 - R_b I_b`` with the battery current
-    ``I_b = sum u_j i_j`` (ideal ESCs) and the quasi-static motor currents
-    ``i_j = (u_j V - K_v sigma_j) / R_a``; solved exactly (it is linear in ``V``):
-    ``V = (V_b + dV_0 + R_b K_v sum u_j sigma_j / R_a) / (1 + R_b sum u_j^2 / R_a)``.
-    Each motor gets ``u_i (V - V_b)`` added to its voltage.  (With the dynamic electrical model
+    ``I_b = sum d_j i_j`` (ideal ESCs) and the quasi-static motor currents
+    ``i_j = (d_j V - K_v sigma_j) / R_a``; solved exactly (it is linear in ``V``):
+    ``V = (V_b + dV_0 + R_b K_v sum d_j sigma_j / R_a) / (1 + R_b sum d_j^2 / R_a)``.
+    Each motor gets ``d_i (V - V_b)`` added to its voltage.  ``d`` is the duty the ESCs apply
+    (:attr:`~tailsitter_opt.model.effects.EffectContext.duty`): the input ``u``, or the output of a
+    :class:`MotorLag` or :class:`InputDelay` in the same model, whose own voltage term
+    ``(d - u) V_b`` then makes the motor voltage exactly ``d V``.  (With the dynamic electrical model
     the quasi-static current is used for ``I_b``, an approximation.)
     """
     name = "battery_sag"
@@ -156,7 +162,7 @@ class BatterySag(Effect):
 
     def terms(self, ctx, p):
         veh = ctx.vehicle
-        u, sig = ctx.u, ctx.rotor_speed
+        u, sig = (ctx.u if ctx.duty is None else ctx.duty), ctx.rotor_speed
         Rb, Ra, Kv, Vb = p["internal_resistance"], veh.resistance, veh.back_emf_constant, veh.battery_voltage
         V = (Vb + p["voltage_offset"] + Rb * Kv * ca.dot(u, sig) / Ra) / (1 + Rb * ca.sumsqr(u) / Ra)
         return EffectTerms(motor_voltage=u * (V - Vb), battery_voltage=V)
@@ -309,6 +315,9 @@ class InputDelay(Effect):
         u = ctx.u
         Vb = ctx.vehicle.battery_voltage
         return EffectTerms(motor_voltage=2 * (z - u) * Vb, state_derivative=2 * (u - z) / p["delay"])
+
+    def applied_duty(self, states, u, p):
+        return 2 * states - u
 
     def steady_states(self, u, p):
         return [float(v) for v in u]

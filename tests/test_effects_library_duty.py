@@ -1,0 +1,35 @@
+"""Composition of effects that act on the motors: the applied duty."""
+import pytest
+
+import tailsitter_opt as tso
+
+
+def test_battery_sag_composes_with_a_motor_lag_through_the_applied_duty(veh):
+    """With a lag and a sag in one model the motor sees ``d V`` (``d`` the lagged duty, ``V`` the sagged
+    battery computed from the applied duties), not ``d V_b + u (V - V_b)`` with ``V`` from the
+    commanded ones: the rotor acceleration equals the motor equations written out by hand."""
+    import numpy as np
+
+    from tailsitter_opt.model.effects_library import BatterySag, MotorLag
+    m = tso.Model(veh, [MotorLag(), BatterySag()])
+    lay = m.layout
+    x = m.make_state(euler_zxy_deg=(90.0, 0.0, 0.0), rotor_speed=700.0)
+    d = np.array([0.35, 0.6, 0.45, 0.5])                   # applied (lagged) duties
+    x[lay.slice("motor_lag")] = d
+    u = np.array([0.9, 0.1, 0.8, 0.2])                     # commanded: far from the applied ones
+    p = [0.04, 0.08, 0.0]
+    Kv, Kt, Ra, b, Vb = veh.back_emf_constant, veh.torque_constant, veh.resistance, veh.damping, veh.battery_voltage
+    sig = x[lay.slice("rotor_speed")]
+    V = (Vb + 0.08 * Kv * np.dot(d, sig) / Ra) / (1 + 0.08 * np.sum(d ** 2) / Ra)
+    out = m.eval_outputs(x, u, np.zeros(3), p)
+    assert float(np.ravel(out["battery_voltage"])[0]) == pytest.approx(V, rel=1e-12)
+    Q = np.ravel(out["torque"])
+    want = (Kt * (d * V - Kv * sig) / Ra - b * sig - Q) / veh.rotor_inertia
+    got = m.xdot(x, u, np.zeros(3), p)[lay.slice("rotor_speed")]
+    assert np.allclose(got, want, rtol=1e-10, atol=1e-8)
+    # the sag alone still uses the input (no applied duty to read)
+    m1 = tso.Model(veh, [BatterySag()])
+    x1 = m1.make_state(euler_zxy_deg=(90.0, 0.0, 0.0), rotor_speed=700.0)
+    V1 = (Vb + 0.08 * Kv * np.dot(u, sig) / Ra) / (1 + 0.08 * np.sum(u ** 2) / Ra)
+    assert float(np.ravel(m1.eval_outputs(x1, u, np.zeros(3), [0.08, 0.0])["battery_voltage"])[0]) == \
+        pytest.approx(V1, rel=1e-12)
