@@ -84,14 +84,18 @@ def plot_authority(result, ax=None):
 def plot_drivers(result, ax=None):
     """Rank correlation of each drawn quantity (signed deviation and its magnitude) with the largest
     altitude error, strongest at the top, with the +-2 sigma band of no association."""
-    ax = _ax(ax, figsize=(6, 4))
+    own = ax is None
+    ax = _ax(ax, figsize=(7, 4))
+    if own:
+        ax.figure.subplots_adjust(left=0.3)
     rows = result.rows[::-1]
     y = np.arange(len(rows))
     val = lambda r, k: 0.0 if r[k] is None else r[k]
-    ax.barh(y - 0.2, [val(r, "rho_signed") for r in rows], height=0.4, color="C0", label="deviation")
-    ax.barh(y + 0.2, [val(r, "rho_abs") for r in rows], height=0.4, color="C1", label="|deviation|")
     band = 2 * result.rank_noise
-    ax.axvspan(-band, band, color="0.85", label="noise (2 sigma)")
+    ax.axvspan(-band, band, color="0.9", zorder=0, label="noise (2 sigma)")
+    ax.barh(y - 0.2, [val(r, "rho_signed") for r in rows], height=0.4, color="C0", zorder=2, label="deviation")
+    ax.barh(y + 0.2, [val(r, "rho_abs") for r in rows], height=0.4, color="C1", zorder=2, label="|deviation|")
+    ax.set_xlim(-1.0, 1.0)
     ax.set_yticks(y)
     ax.set_yticklabels([r["quantity"] for r in rows], fontsize=7)
     return _finish_campaign_axes(ax, result.settings, "Spearman rank correlation with the altitude error", "")
