@@ -178,13 +178,13 @@ def test_disturbance_observer_holds_the_moment_of_a_cg_offset(veh):
 
 
 def test_no_limit_cycle_with_a_slow_esc_and_a_weak_battery(veh):
-    """The case that limit-cycled with a faster observer or one on the thrust axis: cruise with a
-    40 ms motor lag and a 0.08 ohm battery, still air: the duties settle."""
+    """Cruise with a 40 ms motor lag and a 0.08 ohm battery, still air: the duties settle.  (It limit-
+    cycled with a faster observer while the truth model composed the sag on the commanded duty.)"""
     from tailsitter_opt.campaign.scenarios import campaign_scenario
     from tailsitter_opt.model.effects_library import BatterySag, MotorLag
     sc = campaign_scenario(veh, "cruise", duration=10.0)
     res = tso.simulate(veh, sc, effects=[MotorLag(), BatterySag()], p=[0.04, 0.08, 0.0], turbulence="none",
                        controller="robust", jit=False)
     du = np.diff(res.u[-500:], axis=0)                      # the last 2 s
-    # measured: largest duty step 9e-6, altitude error 0.004 m (50 ms observer on y and z: 0.04 and 0.17 m)
+    # measured: largest duty step 9e-6, altitude error 0.004 m
     assert np.abs(du).max() < 1e-3 and res.metrics["altitude_error_max_m"] < 0.05

@@ -23,7 +23,7 @@
   time) the peak is 21.0 rad/s^2 (0.53 N m, a third less) and no duty falls below 0.285, so every
   rotor can still be throttled down as well as up.  Measured (200 runs, seed 0, moderate
   turbulence, wind <= 5 m/s, default perturbations, robust controller before its gust feed-forward
-  and pitch observer): success 87.0 % at 60 deg/s,
+  and pitch observer, truth model before the lag / sag composition fix): success 87.0 % at 60 deg/s,
   97.5 % at 30 deg/s (altitude error p95 5.01 -> 3.48 m).
 """
 from __future__ import annotations

@@ -19,13 +19,12 @@ Disturbance observer (moments)
     clamped to ``dob_max`` per axis.  It acts on the pitch axis, body y (``dob`` = (0, 1, 0)),
     where a CG behind the design point turns the lift into a destabilising moment (2 cm aft at
     the 10 deg cruise trim: about -1.5 N m/rad, more than the attitude loop's own k_R = 1.3 N m/rad).
-    About the thrust axis x the moment comes from the rotors' drag torque, whose reaction to
-    rotor acceleration the estimate does not hold: with x included, a cruise with a 40 ms motor lag
-    and a 0.08 ohm battery went into a roll limit cycle in still air (duties between 0 and 1); with
-    y and z and a 50 ms low-pass, into a smaller pitch one (0.17 m of altitude); 150 ms is free of
-    it (test).  With z included, 200 back-transitions gave 96.5 % success against 97.0 % with y
-    alone.  It assumes noise-free rate gyros (the rates are differenced).  The integral stays for
-    what is left.
+    On all three axes with a 50 ms low-pass it gives the same campaign figures (200 runs each:
+    success 99.5 / 99.0 / 99.0 %, altitude error p95 1.64 / 2.66 / 1.03 m against 1.50 / 2.88 /
+    1.04 m, transition / back-transition / cruise).  (A limit cycle seen with those settings came
+    from the truth model composing a battery sag on the commanded rather than the applied duty,
+    since fixed; the test that caught it stays.)  It assumes noise-free rate gyros (the rates are
+    differenced).  The integral stays for what is left.
 Longitudinal outer loop, scheduled over the trim curve
     At each pitch of a trim curve (:func:`design_schedule`: level flight, 3..90 deg), the
     toolbox's own linear model (:func:`tailsitter_opt.linearize`, longitudinal, rotor speeds
