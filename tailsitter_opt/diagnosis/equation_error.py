@@ -61,16 +61,9 @@ def residual_jacobian(data, model: Model, JG: np.ndarray) -> np.ndarray:
 
 
 def steady_effect_states(model: Model, u, p) -> np.ndarray:
-    """A full state vector whose effect states are each effect's steady values at duty ``u``."""
-    x = np.zeros(model.nx)
-    lay = model.layout
-    off = 0
-    for e in model.effects:
-        pe = {q.name: p[off + j] for j, q in enumerate(e.parameters)}
-        off += len(e.parameters)
-        if len(e.states):
-            x[lay.slice(e.name)] = e.steady_states(u, pe)
-    return x
+    """A full state vector whose effect states are each effect's steady values at duty ``u``
+    (:meth:`~tailsitter_opt.model.dynamics.Model.steady_effect_states` from zeros)."""
+    return model.steady_effect_states(u, p)
 
 
 def _fastest_rate(model: Model, data, nb: int) -> float:

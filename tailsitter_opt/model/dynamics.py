@@ -41,7 +41,7 @@ import casadi as ca
 import numpy as np
 
 import tailsitter_opt.model.attitude as att
-from tailsitter_opt.model.effects import Effect, EffectContext, EffectTerms
+from tailsitter_opt.model.effects import Effect, EffectContext, EffectTerms, split_parameters
 from tailsitter_opt.model.layout import StateLayout
 
 __all__ = ["Model", "as_model"]
@@ -330,10 +330,9 @@ class Model:
             thrust=T, torque=Q, motor_current=cur0, height=-pos[2])
 
         # --- the duty the ESCs apply: u, or the output of an effect that changes it (a lag, a delay)
-        duty, off = u, 0
-        for e in self.effects:
-            pe = {q_.name: p[off + j] for j, q_ in enumerate(e.parameters)}
-            off += len(e.parameters)
+        p_eff = split_parameters(self.effects, p)
+        duty = u
+        for e, pe in zip(self.effects, p_eff):
             d_e = e.applied_duty(eff_states[e.name], u, pe)
             if d_e is not None:
                 duty = d_e
@@ -345,10 +344,7 @@ class Model:
         dV = ca.SX.zeros(n)
         eff_xdot = []
         v_batt = veh.battery_voltage          # the battery's terminal voltage (an effect may change it)
-        off = 0
-        for e in self.effects:
-            pe = {q_.name: p[off + j] for j, q_ in enumerate(e.parameters)}
-            off += len(e.parameters)
+        for e, pe in zip(self.effects, p_eff):
             ctx.states = eff_states[e.name]
             t = e.terms(ctx, pe) or EffectTerms()
             F_eff[e.name] = ca.SX.zeros(3) if t.force_body is None else ca.vertcat(t.force_body)
@@ -483,6 +479,15 @@ class Model:
         if p.size != self.np:
             raise ValueError(f"p must have {self.np} entries ({self.param_names}), got {p.size}")
         return x, u, w, p
+
+    def steady_effect_states(self, u, p, x=None) -> np.ndarray:
+        """``x`` (default zeros) with each effect's own states at their steady values for duty ``u``
+        (:meth:`~tailsitter_opt.model.effects.Effect.steady_states`) and parameters ``p``."""
+        x = np.zeros(self.nx) if x is None else np.array(x, float)
+        for e, pe in zip(self.effects, split_parameters(self.effects, p)):
+            if len(e.states):
+                x[self.layout.slice(e.name)] = e.steady_states(u, pe)
+        return x
 
     def check_params(self, p=None) -> np.ndarray:
         """The effect parameters ``p`` as a float array, checked against the effects' declarations.

@@ -38,7 +38,7 @@ from typing import Any
 
 import casadi as ca
 
-__all__ = ["Parameter", "Effect", "EffectTerms", "EffectContext", "HForce", "hub_wrench"]
+__all__ = ["Parameter", "Effect", "EffectTerms", "EffectContext", "HForce", "hub_wrench", "split_parameters"]
 
 
 @dataclass(frozen=True)
@@ -250,6 +250,15 @@ class Effect:
     def __repr__(self):
         ps = ", ".join(f"{q.name}={q.value:g} {q.unit}" for q in self.parameters)
         return f"{type(self).__name__}({ps})"
+
+
+def split_parameters(effects, p) -> list:
+    """``p`` (the model's parameter vector, effects in order) as one ``{name: value}`` dict per effect."""
+    out, off = [], 0
+    for e in effects:
+        out.append({q.name: p[off + j] for j, q in enumerate(e.parameters)})
+        off += len(e.parameters)
+    return out
 
 
 def hub_wrench(ctx: EffectContext, hub_forces) -> EffectTerms:

@@ -523,14 +523,7 @@ def _steady_effect_start(truth, ctrl, x0, c0, r0, tracking, w_est, g, pv):
     r0 = np.asarray(r0, float)
     fun = ctrl.function_ref if tracking else ctrl.function
     u0 = np.asarray(fun(x0[:nb], c0, r0, w_est, g)[0], float).ravel()
-    x0 = np.array(x0, float)
-    lay, k = truth.layout, 0
-    for e in truth.effects:
-        pe = {q.name: float(pv[k + j]) for j, q in enumerate(e.parameters)}
-        k += len(e.parameters)
-        if len(e.states):
-            x0[lay.slice(e.name)] = e.steady_states(u0, pe)
-    return x0
+    return truth.steady_effect_states(u0, np.asarray(pv, float), x0)
 
 
 def _reference_commands(Rref):
