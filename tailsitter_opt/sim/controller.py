@@ -335,16 +335,23 @@ class Controller:
         *_, A, T_max = self._rotor_terms(x, c, w)
         return A, T_max
 
+    @property
+    def aero_function(self) -> ca.Function:
+        """The nominal model's airframe moment and force (body axes) at state ``x`` in air velocity
+        ``w``: ``(x, w) -> (m_aero [N m], f_aero [N])``, built once."""
+        if getattr(self, "_aero_fn", None) is None:
+            sx = self.model.sym
+            self._aero_fn = ca.Function("aero", [sx.x, sx.w], [self.model.expr("m_aero"), self.model.expr("f_aero")])
+        return self._aero_fn
+
     def _rotor_terms(self, x, c, w):
         """Nominal-model aero at ``x``, rotor thrust/torque functions, full-duty speeds and the
         allocation matrix (CasADi SX)."""
         mdl, veh = self.model, self.model.vehicle
         n = veh.n_rotors
-        sx = mdl.sym
-        m_aero_f = ca.Function("m_aero", [sx.x, sx.w], [mdl.expr("m_aero"), mdl.expr("f_aero")])
         outs = mdl.outputs(x, ca.DM.zeros(mdl.nu), w, ca.DM.zeros(mdl.np))
         v_ax = outs[mdl.output_names.index("axial_speed")]
-        M_a, f_a = m_aero_f(x, w)
+        M_a, f_a = self.aero_function(x, w)
         sig = self.layout.unpack(x)["rotor_speed"]
         sfull = self.state_layout.unpack(c)["sigma_full"]
         prop = mdl.propeller
@@ -496,22 +503,29 @@ class Controller:
     def duties(self, T_cmd, sig, v_ax, T_cur, TQf, s_nl):
         """Rotor thrusts -> speeds (Newton on the propeller model at the current inflow) -> duties
         (steady motor): ``(u, sigma_cmd list)``."""
-        veh = self.model.vehicle
-        Kv, Kt, Ra, b, Vb = (veh.back_emf_constant, veh.torque_constant, veh.resistance, veh.damping,
-                             veh.battery_voltage)
-        u, sig_cmd = [], []
-        for i in range(veh.n_rotors):
-            # start from the speed that constant coefficients would give (T ~ sigma^2), then Newton
-            si = ca.fmax(sig[i], 50.0)
-            si = ca.fmin(si * ca.sqrt(T_cmd[i] / ca.fmax(T_cur[i], 1e-3)), s_nl)
-            for _ in range(self.newton_iters):
-                Ti, _, dTi, _ = TQf(si, v_ax[i])
-                si = ca.fmin(ca.fmax(si - (Ti - T_cmd[i]) / ca.fmax(dTi, 1e-6), 20.0), s_nl)
-            _, Qi, _, _ = TQf(si, v_ax[i])
-            cur = (b * si + Qi) / Kt
-            u.append(ca.fmin(ca.fmax((Kv * si + Ra * cur) / Vb, 0.0), 1.0))
-            sig_cmd.append(si)
+        n = self.model.vehicle.n_rotors
+        sig_cmd = [self._speed_for_thrust(T_cmd[i], sig[i], v_ax[i], T_cur[i], TQf, 20.0, s_nl) for i in range(n)]
+        u = [ca.fmin(ca.fmax(self._steady_duty(sig_cmd[i], v_ax[i], TQf), 0.0), 1.0) for i in range(n)]
         return ca.vertcat(*u), sig_cmd
+
+    def _speed_for_thrust(self, T, sig, v, T_cur, TQf, s_lo, s_hi, guess_lo=0.0):
+        """The rotor speed [rad/s] giving thrust ``T`` at axial inflow ``v``: from the speed that
+        constant coefficients would give (``T ~ sigma^2``, from the measured ``sig`` and its thrust
+        ``T_cur``; clamped to ``[guess_lo, s_hi]``), ``newton_iters`` Newton steps on the propeller
+        model, each clamped to ``[s_lo, s_hi]``."""
+        si = ca.fmax(sig, 50.0)
+        si = ca.fmin(ca.fmax(si * ca.sqrt(ca.fmax(T, 0.0) / ca.fmax(T_cur, 1e-3)), guess_lo), s_hi)
+        for _ in range(self.newton_iters):
+            Ti, _, dTi, _ = TQf(si, v)
+            si = ca.fmin(ca.fmax(si - (Ti - T) / ca.fmax(dTi, 1e-6), s_lo), s_hi)
+        return si
+
+    def _steady_duty(self, s, v, TQf):
+        """The duty holding rotor speed ``s`` [rad/s] steady at inflow ``v`` (paper eqs. 14-15 with the
+        current settled): ``(K_v s + R_a (b s + Q(s, v)) / K_t) / V_b``."""
+        veh = self.model.vehicle
+        cur = (veh.damping * s + TQf(s, v)[1]) / veh.torque_constant
+        return (veh.back_emf_constant * s + veh.resistance * cur) / veh.battery_voltage
 
     # ------------------------------------------------------------------ numeric helpers
     def initial_state(self, x0) -> np.ndarray:

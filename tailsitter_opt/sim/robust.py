@@ -688,13 +688,12 @@ class RobustController(Controller):
         ths = ca.fmin(ca.fmax(th, grid[0]), grid[-1])
         return [ca.fmax(0.0, 1.0 - ca.fabs(ths - gj) / h) for gj in grid], ths
 
-    def _scheduled(self, th):
-        wts, ths = self._interp(th)
-        S = self.schedule
-        K = sum((wj * ca.DM(S.K[j]) for j, wj in enumerate(wts)), ca.SX.zeros(*S.K.shape[1:]))
-        V = sum(wj * float(S.airspeed[j]) for j, wj in enumerate(wts))
-        T = sum(wj * float(S.thrust_x[j]) for j, wj in enumerate(wts))
-        return K, V, T, ths
+    def _scheduled(self, th, table):
+        """A per-point table of the schedule (``table[j]`` a number or an array) interpolated at
+        scheduling pitch ``th`` [rad]."""
+        wts, _ = self._interp(th)
+        shape = np.shape(table[0])
+        return sum((wj * ca.DM(table[j]) for j, wj in enumerate(wts)), ca.SX.zeros(*(shape or (1, 1))))
 
     # ------------------------------------------------------------------ the law
     def _make(self, kind):
@@ -715,7 +714,9 @@ class RobustController(Controller):
             ref = self._command_reference(C, r, X["velocity"], w, (G["pitch_margin"], G["pitch_margin_high"]))
         else:
             ref = self._trajectory_reference(r, C)
-        _, V_trim, T_trim, ths = self._scheduled(ref["theta_s"])
+        S = self.schedule
+        _, ths = self._interp(ref["theta_s"])
+        V_trim, T_trim = self._scheduled(ths, S.airspeed), self._scheduled(ths, S.thrust_x)
         psi = ref["psi"]
         hd = ca.vertcat(ca.cos(psi), ca.sin(psi))
         vel = X["velocity"]
@@ -723,7 +724,7 @@ class RobustController(Controller):
         # faster than the reference's trim (a collective raised for moment room speeds it up)
         V_air_h = ca.fmax(0.0, ca.dot(hd, vel[:2] - w[:2]))
         th_k = ca.fmin(ref["theta_s"], self._trim_pitch(V_air_h))
-        K = self._scheduled(th_k)[0]
+        K = self._scheduled(th_k, S.K)
         # --- gust feed-forward (pitch): the probe's reading w minus its slow part w_s is the gust; the
         # vertical acceleration the nominal model gives it is cancelled by a pitch offset through the
         # scheduled climb-acceleration slope (Tikhonov: mu = GUST_SLOPE_FLOOR, so near hover, where a
@@ -733,8 +734,8 @@ class RobustController(Controller):
         started = C["started"] > 0.5
         w_s = ca.if_else(started, C["wind_slow"], w)
         a_lp = ca.exp(-self.dt / ca.fmax(G["gust_lp_s"], self.dt))
-        a_gust = (R @ (f_a - self._aero_force(x, w_s)))[2] / m
-        slope = self._scheduled_slope(th_k)
+        a_gust = (R @ (f_a - self.aero_function(x, w_s)[1]))[2] / m
+        slope = self._scheduled(th_k, S.climb_accel_per_pitch)
         beta = ca.fmin(1.0, ca.fmax(0.0, (ths - 15 * _DEG) / (30 * _DEG)))
         w_ff = G["gust_ff"] * (1.0 if ref_mode else 1.0 - beta)
         dth_g = w_ff * -a_gust * slope / (slope ** 2 + GUST_SLOPE_FLOOR ** 2)
@@ -817,18 +818,6 @@ class RobustController(Controller):
         upd = ca.fmin(ca.fmax(d_hat + a * (raw - d_hat), -lim), lim)
         return ca.if_else(started, upd, d_hat), om
 
-    def _scheduled_slope(self, th):
-        """:attr:`GainSchedule.climb_accel_per_pitch` interpolated at scheduling pitch ``th`` [rad]."""
-        wts, _ = self._interp(th)
-        return sum(wj * float(self.schedule.climb_accel_per_pitch[j]) for j, wj in enumerate(wts))
-
-    def _aero_force(self, x, w):
-        """Nominal-model aerodynamic force [N, body axes] at state ``x`` in air velocity ``w`` (NED [m/s])."""
-        if getattr(self, "_f_aero", None) is None:
-            sx = self.model.sym
-            self._f_aero = ca.Function("f_aero", [sx.x, sx.w], [self.model.expr("f_aero")])
-        return self._f_aero(x, w)
-
     def _rotor_terms(self, x, c, w):
         """The paper controller's rotor terms, with the allocation's torque/thrust ratio of a rotor whose
         thrust at its present speed is below 0.25 N (windmilling at high inflow) taken at its full-duty
@@ -859,23 +848,14 @@ class RobustController(Controller):
         floor up: a negative thrust is a windmilling speed) -> duties, plus rotor-speed feedback: ``u =
         u_ss(sigma_cmd) + G (u_ss(sigma_cmd) - u_ss(sigma))`` with ``u_ss`` the steady motor duty at a
         speed and the measured rotor speed ``sigma`` (the rotor's ~60 ms lag becomes ~15 ms for ``G`` = 3)."""
-        veh = self.model.vehicle
-        Kv, Kt, Ra, b, Vb = (veh.back_emf_constant, veh.torque_constant, veh.resistance, veh.damping,
-                             veh.battery_voltage)
         G = self.robust_gains.rotor_speed_gain
         s_min = self.robust_gains.rotor_speed_min_frac * s_nl
-
-        def u_ss(s, v):
-            return (Kv * s + Ra * (b * s + TQf(s, v)[1]) / Kt) / Vb
         u, sig_cmd = [], []
-        for i in range(veh.n_rotors):
-            si = ca.fmax(sig[i], 50.0)
-            si = ca.fmin(ca.fmax(si * ca.sqrt(ca.fmax(T_cmd[i], 0.0) / ca.fmax(T_cur[i], 1e-3)), s_min), s_nl)
-            for _ in range(self.newton_iters):
-                Ti, _, dTi, _ = TQf(si, v_ax[i])
-                si = ca.fmin(ca.fmax(si - (Ti - T_cmd[i]) / ca.fmax(dTi, 1e-6), s_min), s_nl)
+        for i in range(self.model.vehicle.n_rotors):
+            si = self._speed_for_thrust(T_cmd[i], sig[i], v_ax[i], T_cur[i], TQf, s_min, s_nl, guess_lo=s_min)
             sig_cmd.append(si)
-            u_i = u_ss(si, v_ax[i]) + G * (u_ss(si, v_ax[i]) - u_ss(ca.fmax(sig[i], 0.0), v_ax[i]))
+            u_cmd = self._steady_duty(si, v_ax[i], TQf)
+            u_i = u_cmd + G * (u_cmd - self._steady_duty(ca.fmax(sig[i], 0.0), v_ax[i], TQf))
             u.append(ca.fmin(ca.fmax(u_i, 0.0), 1.0))
         return ca.vertcat(*u), sig_cmd
 
