@@ -25,6 +25,7 @@ import math
 import numpy as np
 
 import tailsitter_opt.model.attitude as att
+from tailsitter_opt._backend import BoundedCache
 from tailsitter_opt.diagnosis.channels import REGIMES, channels_for
 from tailsitter_opt.diagnosis.equation_error import steady_effect_states
 from tailsitter_opt.diagnosis.locate import BINS
@@ -89,13 +90,22 @@ def separating_condition(r_a, r_b, s, data, cond, regimes) -> dict:
                        f"over {best[2]} samples): a flight with more of that condition would separate them")}
 
 
+_TRIMS = BoundedCache(4)
+
+
 def _nominal_trim(vehicle):
-    """Feasible points of the nominal trim curve: (pitch [deg], airspeed [m/s], states, duties)."""
-    from tailsitter_opt.analysis.trim import trim_curve
-    curve = trim_curve(vehicle, pitch_deg=np.arange(0.0, 90.0 + 1e-9, TRIM_PITCH_STEP_DEG))
-    pts = [q for q in curve.points if q.feasible]
-    return (np.array([q.pitch_deg for q in pts]), np.array([q.airspeed_mps for q in pts]),
-            np.array([q.state for q in pts]), np.array([q.input for q in pts]))
+    """Feasible points of the nominal trim curve: (pitch [deg], airspeed [m/s], states, duties);
+    solved once per vehicle and process (every rival of a diagnosis is compared on it), read only."""
+    def solve():
+        from tailsitter_opt.analysis.trim import trim_curve
+        curve = trim_curve(vehicle, pitch_deg=np.arange(0.0, 90.0 + 1e-9, TRIM_PITCH_STEP_DEG))
+        pts = [q for q in curve.points if q.feasible]
+        out = (np.array([q.pitch_deg for q in pts]), np.array([q.airspeed_mps for q in pts]),
+               np.array([q.state for q in pts]), np.array([q.input for q in pts]))
+        for a in out:
+            a.flags.writeable = False
+        return out
+    return _TRIMS.get_or_build(repr(vehicle), solve)
 
 
 def _predicted_channels(fit, Xb, U, data):

@@ -106,9 +106,13 @@ class CarriedEffect(Effect):
         from tailsitter_opt.model.effects_residual import ResidualTerms
         return RESIDUAL_KIND if isinstance(self.effect, ResidualTerms) else self.effect.name
 
+    def _sx_values(self) -> dict:
+        """The carried values as the symbolic parameters the wrapped effect expects."""
+        return {k: ca.SX(v) for k, v in self.values.items()}
+
     def terms(self, ctx, p):
         """The wrapped effect's terms at the carried values."""
-        return self.effect.terms(ctx, {k: ca.SX(v) for k, v in self.values.items()})
+        return self.effect.terms(ctx, self._sx_values())
 
     def steady_states(self, u, p):
         """The wrapped effect's steady states at the carried values."""
@@ -116,7 +120,7 @@ class CarriedEffect(Effect):
 
     def applied_duty(self, states, u, p):
         """The wrapped effect's applied duty at the carried values (None if it does not change it)."""
-        return self.effect.applied_duty(states, u, {k: ca.SX(v) for k, v in self.values.items()})
+        return self.effect.applied_duty(states, u, self._sx_values())
 
     def _key(self) -> str:
         try:
