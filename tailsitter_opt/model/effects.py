@@ -253,7 +253,20 @@ class Effect:
 
 
 def split_parameters(effects, p) -> list:
-    """``p`` (the model's parameter vector, effects in order) as one ``{name: value}`` dict per effect."""
+    """The model's parameter vector as one ``{name: value}`` dict per effect.
+
+    Parameters
+    ----------
+    effects : sequence of Effect
+        The model's effects, in its order.
+    p : array_like or SX
+        Parameter vector, the effects' parameters stacked in that order.
+
+    Returns
+    -------
+    list of dict
+        Per effect, its parameter names mapped to their entries of ``p``.
+    """
     out, off = [], 0
     for e in effects:
         out.append({q.name: p[off + j] for j, q in enumerate(e.parameters)})
