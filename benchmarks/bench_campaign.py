@@ -96,7 +96,7 @@ def baseline_child(a):
     """The loop a user would write (run in a fresh process by :func:`throughput`): prints JSON."""
     t0 = time.perf_counter()
     import tailsitter_opt as tso
-    from tailsitter_opt.campaign.montecarlo import CampaignSpec, _draw, _initial_truth_state, _with_shared_parts
+    from tailsitter_opt.campaign.montecarlo import CampaignSpec, _draw, _with_shared_parts, run_initial_state
     from tailsitter_opt.campaign.perturbations import DEFAULT
     from tailsitter_opt.sim.result import SimulationError
     from tailsitter_opt.sim.turbulence import Dryden
@@ -112,7 +112,7 @@ def baseline_child(a):
     for i in range(a.baseline_runs):
         from dataclasses import replace
         d = _draw(spec, i, veh.n_rotors)
-        sc = replace(spec.flight, initial_state=tuple(_initial_truth_state(spec.shipped, d)))
+        sc = replace(spec.flight, initial_state=tuple(run_initial_state(spec, d)))
         try:
             res = tso.simulate(veh, sc, effects=effects, p=d.p, wind=d.wind, seed=d.turb_seed,
                                turbulence=Dryden(a.turbulence, altitude=-sc.initial_position[2]),

@@ -168,3 +168,26 @@ def test_air_data_probe_is_bit_for_bit_scipy_lfilter():
     a = math.exp(-0.004 / 0.05)
     want = signal.lfilter([1.0 - a], [1.0, -a], W, axis=1, zi=a * W[:, :1])[0]
     assert np.array_equal(air_data(W, 0.004, 0.05), want)
+
+
+def test_cruise_runs_start_trimmed_in_the_moving_air(veh):
+    # a cruise run starts at its trim airspeed in the air it flies in: the trim velocity plus the
+    # horizontal air velocity at t = 0 (mean wind and the turbulence's first sample); the vertical
+    # velocity stays the trim's.  The campaign's batched rollout and a replay start alike.
+    from tailsitter_opt.campaign.scenarios import campaign_scenario
+    from tailsitter_opt.sim.turbulence import Dryden
+    r = montecarlo(veh, "cruise", runs=2, batch=2, turbulence="moderate", wind_max=5.0, perturb="none",
+                   controller="robust", seed=3, duration=0.5, jit=False, chunk_s=0.5)
+    trim_x = np.asarray(campaign_scenario(veh, "cruise").initial_state)
+    for i, row in enumerate(r.rows):
+        res = r.replay(veh, i)
+        v0 = res.x[0, [res.state_names.index(n) for n in ("v_n", "v_e", "v_d")]]
+        wind = np.array([row["wind_speed_mps"] * np.cos(np.radians(row["wind_dir_deg"])),
+                         row["wind_speed_mps"] * np.sin(np.radians(row["wind_dir_deg"])), 0.0])
+        gust0 = Dryden("moderate", altitude=10.0).sample(1, 0.001, seed=row["seed"], mean_wind=wind)[0]
+        want = trim_x[3:6] + np.r_[(wind + gust0)[:2], 0.0]
+        assert np.allclose(v0, want, atol=1e-9), (v0, want)
+        assert np.linalg.norm((wind + gust0)[:2]) > 0.1     # the test has air to start in
+        pd = res.x[:, res.state_names.index("p_d")]
+        assert row["altitude_error_max_m"] == pytest.approx(float(np.max(np.abs(pd - res.command[:, 3]))),
+                                                            rel=1e-9, abs=1e-12)

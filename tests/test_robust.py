@@ -1,6 +1,7 @@
 """The robust controller's pieces: the air-data probe, the outer loop designed with the attitude loop
 in its model, the thrust floor at high inflow, the deceleration-limited pitch-up."""
 import math
+from dataclasses import replace
 
 import numpy as np
 import pytest
@@ -140,10 +141,12 @@ def test_gust_feedforward_cancels_the_vertical_acceleration_of_an_updraft(rc, mo
     c[sl.slice("started")] = 1.0                       # slow part: still air
     up = np.array([0.0, 0.0, -0.5])
     r = np.array([math.radians(10.0), 0.0, 0.0, x[lay.index("p_d")]])
-    _, _, d = rc(x, c, r, w_est=up)
-    _, _, d0 = rc(x, c, r, w_est=np.zeros(3))
+    full = replace(rc.robust_gains, gust_ff=1.0)          # the full inverse (the default weighs it 0.75)
+    _, _, d = rc(x, c, r, w_est=up, gains=full)
+    _, _, d0 = rc(x, c, r, w_est=np.zeros(3), gains=full)
     assert d0["dtheta_gust"] == 0.0
     eps_ff = d["dtheta_gust"]
+    assert rc(x, c, r, w_est=up)[2]["dtheta_gust"] == pytest.approx(rc.robust_gains.gust_ff * eps_ff, rel=1e-9)
     u = np.asarray(tp.input, float)
     qs = lay.slice("quaternion")
 
@@ -154,8 +157,8 @@ def test_gust_feedforward_cancels_the_vertical_acceleration_of_an_updraft(rc, mo
     a0 = a_down(0.0, np.zeros(3))
     assert a_down(0.0, up) - a0 < -1.0                  # the updraft lifts: measured -1.48 m/s^2
     eps_true = brentq(lambda e: a_down(e, up) - a0, -0.2, 0.0)
-    # measured: -0.0326 rad commanded, -0.0366 rad exact (the slope is the trim's linear model, the
-    # Tikhonov floor takes 0.2 %); the commanded offset leaves 0.17 of the 1.48 m/s^2
+    # measured: -0.0322 rad commanded, -0.0366 rad exact (the slope is the trim's linear model, the
+    # Tikhonov floor of 6 m/s^2/rad takes 1.4 %); the commanded offset leaves 0.19 of the 1.48 m/s^2
     assert eps_ff < 0.0 and abs(eps_ff - eps_true) < 0.15 * abs(eps_true)
     assert abs(a_down(eps_ff, up) - a0) < 0.2 * abs(a_down(0.0, up) - a0)
     # switched off, nothing is fed forward

@@ -59,7 +59,7 @@ import tailsitter_opt.model.attitude as att
 from tailsitter_opt._backend import BoundedCache, to_jsonable
 from tailsitter_opt.campaign.engine import run_tasks
 from tailsitter_opt.campaign.perturbations import Perturbations, check_carried, parse_perturb, run_rng
-from tailsitter_opt.campaign.scenarios import CAMPAIGN_SCENARIOS, campaign_scenario
+from tailsitter_opt.campaign.scenarios import AIR_MASS_START, CAMPAIGN_SCENARIOS, campaign_scenario
 
 __all__ = ["montecarlo", "MonteCarloResult", "CampaignSpec", "run_batch", "FAILURE_REASONS", "TURBULENCE"]
 
@@ -184,6 +184,7 @@ class _Shipped:
     effect_slots: tuple    # (state slice, first parameter index, effect) per effect
     n_params: int
     battery_voltage: float
+    air_mass_start: bool = False   # add the run's mean wind to the initial velocity (trimmed in the air)
 
 
 _ROLLOUTS = BoundedCache(8)
@@ -228,7 +229,7 @@ def _ship(spec: CampaignSpec) -> _Shipped:
     return _Shipped(key, "ts_roll_ref" if tracking else "ts_roll", F_ser, spec.jit, R, pd_ref, x0, c0, u0, g, N, nch,
                     dt, n_sub, eng.n_rotors,
                     tuple(eng.truth.state_names), tuple(eng.ctrl.diag_names), lay.slice("quaternion"), tuple(slots),
-                    eng.truth.np, veh.battery_voltage)
+                    eng.truth.np, veh.battery_voltage, spec.scenario in AIR_MASS_START)
 
 
 def _rollout_fn(sh: _Shipped):
@@ -271,14 +272,27 @@ def _draw(spec: CampaignSpec, index: int, n_rotors: int) -> _RunDraw:
     return _RunDraw(index, values, spec.perturb.parameter_vector(values, n_rotors), wind, turb_seed)
 
 
-def _initial_truth_state(sh: _Shipped, d: _RunDraw) -> np.ndarray:
+def _initial_truth_state(sh: _Shipped, d: _RunDraw, w0) -> np.ndarray:
     """The shipped initial state with each effect's own states at their steady values (motor lag:
-    the applied duty equals the first commanded duty)."""
+    the applied duty equals the first commanded duty); a scenario of :data:`AIR_MASS_START` starts
+    with the horizontal part of the air velocity ``w0`` (NED [m/s], the run's wind at t = 0: mean wind
+    and the turbulence's first sample) added to its velocity: trimmed in the air it flies in, whose
+    horizontal gusts are slow (scale lengths of ~200 m at 10 m altitude, ~14 s at cruise speed),
+    while the vertical gust (scale length = altitude, well under a second) is left to the flight."""
     x0 = sh.x0.copy()
+    if sh.air_mass_start:
+        vel = [sh.names.index(n) for n in ("v_n", "v_e")]
+        x0[vel] += np.asarray(w0, float)[:2]
     for sl, k, e in sh.effect_slots:
         pe = {q.name: d.p[k + j] for j, q in enumerate(e.parameters)}
         x0[sl] = e.steady_states(sh.u0, pe)
     return x0
+
+
+def run_initial_state(spec: CampaignSpec, d: _RunDraw) -> np.ndarray:
+    """The truth model's initial state of one run (:func:`_initial_truth_state` with the run's wind
+    at t = 0), as :func:`run_batch` starts it: for a replay or a baseline flown outside the batch."""
+    return _initial_truth_state(spec.shipped, d, _batch_wind(spec, spec.shipped, [d], periods=1)[0, 0, :3])
 
 
 class _Tracker:
@@ -402,9 +416,10 @@ def _sample_metrics_base(n_rotors: int):
     return ca.Function("sample_metrics", [q, a, u, cur, vb], [ang, vb * ca.dot(u, cur)])
 
 
-def _batch_wind(spec: CampaignSpec, sh: _Shipped, draws) -> np.ndarray:
-    """Wind per physics step of every run, ``(nb, N, 3 n_sub)`` (a period's steps in a row)."""
-    N, n_sub = sh.N, sh.n_sub
+def _batch_wind(spec: CampaignSpec, sh: _Shipped, draws, periods: int | None = None) -> np.ndarray:
+    """Wind per physics step of every run, ``(nb, N, 3 n_sub)`` (a period's steps in a row; ``periods``:
+    the first ``N`` periods only, default all)."""
+    N, n_sub = (sh.N if periods is None else periods), sh.n_sub
     W = np.empty((len(draws), N, 3 * n_sub))
     turb = None
     if spec.turbulence != "none":
@@ -442,7 +457,8 @@ class _BatchRollout:
     def __init__(self, sh: _Shipped, Fm, draws, W, WE):
         nb, nch = len(draws), sh.nch
         self.sh, self.W, self.WE = sh, W, WE
-        self.x = np.ascontiguousarray(np.stack([_initial_truth_state(sh, d) for d in draws]))
+        self.x = np.ascontiguousarray(np.stack([_initial_truth_state(sh, d, W[j, 0, :3])
+                                                for j, d in enumerate(draws)]))
         self.c = np.ascontiguousarray(np.tile(sh.c0, (nb, 1)))
         self.r = np.empty((nb, nch, sh.R.shape[0]))
         self.w = np.empty((nb, nch, W.shape[2]))
@@ -656,8 +672,8 @@ class MonteCarloResult:
                                                     controller=s["controller"], seed=s["seed"],
                                                     duration=s["duration_s"], jit=s["jit"], chunk_s=s["chunk_s"])))
         d = _draw(spec, run, vehicle.n_rotors)
-        sc = replace(spec.flight, initial_state=tuple(_initial_truth_state(spec.shipped, d)))
-        turb = None if spec.turbulence == "none" else Dryden(spec.turbulence, altitude=-sc.initial_position[2])
+        turb = None if spec.turbulence == "none" else Dryden(spec.turbulence, altitude=-spec.flight.initial_position[2])
+        sc = replace(spec.flight, initial_state=tuple(run_initial_state(spec, d)))
         try:
             return simulate(vehicle, sc, effects=pert.effects(vehicle.n_rotors), p=d.p if pert.active else None,
                             wind=d.wind, turbulence=turb if turb is not None else "none", seed=d.turb_seed,

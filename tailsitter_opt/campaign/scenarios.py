@@ -3,7 +3,11 @@
 * ``hover``, ``fig11``, ``back_transition``: the simulator's built-in command scenarios
   (:mod:`tailsitter_opt.sim.scenarios`).
 * ``cruise``: level flight at the trim of pitch ``CRUISE_PITCH_DEG`` (10 deg, the Fig. 11 end
-  point), started exactly at the trim state, pitch and altitude set points held, 20 s.
+  point), started at the trim state in the moving air (a campaign run adds its mean wind to the
+  trim velocity, :data:`AIR_MASS_START`: a vehicle that has been cruising flies its trim airspeed,
+  not its trim ground speed), pitch and altitude set points held, 20 s.  (Started at the trim
+  ground speed, a run in a 5 m/s wind began with up to 5 m/s of airspeed error, a step gust at
+  t = 0 that no cruise meets.)
 * ``transition``: the optimised hover-to-cruise trajectory (``optimize_transition(vehicle,
   "hover", 10.0, **TRANSITION_OPTIONS)``: minimum time with the pitch rate bounded to 30 deg/s,
   duties kept in [0.1, 0.8] for control headroom, altitude band 0.5 m, roll and yaw within 0.5 deg,
@@ -34,10 +38,13 @@ import numpy as np
 
 from tailsitter_opt._backend import BoundedCache
 
-__all__ = ["CAMPAIGN_SCENARIOS", "campaign_scenario", "CRUISE_PITCH_DEG"]
+__all__ = ["CAMPAIGN_SCENARIOS", "campaign_scenario", "CRUISE_PITCH_DEG", "AIR_MASS_START"]
 
 CAMPAIGN_SCENARIOS = ("hover", "fig11", "transition", "back_transition", "cruise")
 CRUISE_PITCH_DEG = 10.0
+#: campaign scenarios whose runs start in the moving air: the run's mean wind is added to the initial
+#: velocity (the hover starts hold their position over the ground, as a hovering vehicle does)
+AIR_MASS_START = ("cruise",)
 TRANSITION_TAIL_S = 15.0
 #: the optimised transition a controller can follow: pitch rate bounded to half the 60 deg/s a min-time
 #: solution would use (moment margin, see the module docstring), PWM headroom kept for control

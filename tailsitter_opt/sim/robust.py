@@ -9,7 +9,7 @@ Attitude integral
     ``M = (paper's eq. 35) - k_I int(e_R) dt`` (body axes), so a constant unknown moment (a CG
     offset, a thrust imbalance) leaves no attitude error.  Gains per axis from a pole placement
     on ``I_jj s^3 + k_omega s^2 + k_R s + k_I`` = ``I_jj (s + a)(s^2 + 2 zeta wn s + wn^2)`` (default
-    ``wn`` = 6 rad/s, ``zeta`` = 0.9 as the paper's, ``a`` = 1.5 rad/s).  The integral is clamped to
+    ``wn`` = 7 rad/s, ``zeta`` = 0.9 as the paper's, ``a`` = 1.5 rad/s).  The integral is clamped to
     ``att_int_limit`` [rad s] and frozen while the mixer scales the moments down (anti-windup).
 Disturbance observer (moments)
     ``M = ... - dob * d_hat``: ``d_hat`` estimates the moment the nominal model does not explain (a
@@ -18,7 +18,7 @@ Disturbance observer (moments)
     speeds and the nominal aerodynamic moment, through a low-pass of ``dob_tau_s`` (0.15 s),
     clamped to ``dob_max`` per axis.  It acts on the pitch axis, body y (``dob`` = (0, 1, 0)),
     where a CG behind the design point turns the lift into a destabilising moment (2 cm aft at
-    the 10 deg cruise trim: about -1.5 N m/rad, more than the attitude loop's own k_R = 1.3 N m/rad).
+    the 10 deg cruise trim: about -1.5 N m/rad, comparable to the attitude loop's own k_R = 1.7 N m/rad).
     On all three axes with a 50 ms low-pass it gives the same campaign figures (200 runs each:
     success 99.5 / 99.0 / 99.0 %, altitude error p95 1.64 / 2.66 / 1.03 m against 1.50 / 2.88 /
     1.04 m, transition / back-transition / cruise).  (A limit cycle seen with those settings came
@@ -67,7 +67,7 @@ Gust feed-forward (pitch)
     The probe's reading ``w`` minus its slow part ``w_s`` (a low-pass of ``RobustGains.gust_lp_s``,
     3 s, a controller state started at the first reading) is the gust.  The vertical acceleration
     the nominal model gives it at the present state, ``a = [R (f_aero(x, w) - f_aero(x, w_s))]_d / m``,
-    is cancelled by a pitch offset ``-a s / (s^2 + GUST_SLOPE_FLOOR^2)``, with ``s`` the scheduled
+    is cancelled by a pitch offset ``-a s / (s^2 + mu^2)``, with ``s`` the scheduled
     climb-acceleration slope of the trim point (:attr:`GainSchedule.climb_accel_per_pitch`, from the
     same linear models as the gains), clamped to ``dtheta_max`` and passed through a critically
     damped filter (``gust_filter_wn``, 12 rad/s) whose rate feeds the rate set point.  The offset
@@ -77,7 +77,11 @@ Gust feed-forward (pitch)
     the collective gets no gust feed-forward (cancelling the gust's drag with the collective fought
     the air-relative speed loop: cruise altitude error p50 0.49 -> 0.80 m in a 40-run test).  Cruise,
     moderate turbulence, 40 runs, no perturbations: altitude error p50/p95 0.66/0.93 m without,
-    0.50/0.78 m with it.
+    0.50/0.78 m with it.  The default weight ``gust_ff`` is 0.75 and the Tikhonov floor
+    ``gust_slope_floor`` 6 m/s^2/rad: with the full weight and a floor of 2 the feed-forward
+    saturated at ``dtheta_max`` mid-transition (scheduled pitch 24..36 deg, where the slope is
+    small), pitched the vehicle 25-35 deg past its reference at the end of the pitch-over and sank it
+    by 1.5-3 m (200 transitions: altitude error p95 1.50 m with a floor of 2, 1.16 m with 6).
 Feed-forward
     Command mode: collective ``T_x = beta T_vert + (1 - beta) T_trim(theta_s) + d_T``: ``T_vert`` is the
     paper's vertical balance (eq. 41 without the PID, with the nominal aerodynamic force at the
@@ -299,15 +303,21 @@ class RobustGains:
         Time constant [s] of the disturbance observer's low-pass.
     dob_max : float
         Clamp of the observed moment per axis [N m].
+    gust_slope_floor : float
+        Tikhonov floor ``mu`` [m/s^2/rad] of the gust feed-forward's division by the scheduled
+        climb-acceleration slope ``s``: the offset is ``-a s / (s^2 + mu^2)``, nearly the exact inverse
+        where ``|s| >> mu`` (cruise: -51 m/s^2/rad at 9 deg), small where a pitch offset barely
+        changes the vertical acceleration (near hover, and mid-transition, 24..36 deg, where the thrust
+        tilt and the lift slope nearly cancel: -1.5..-5.6 m/s^2/rad on the default vehicle).
     """
-    wn_att: float = 6.0
+    wn_att: float = 7.0
     zeta_att: float = 0.9
     integral_pole: float = 1.5
     att_int_moment: float = 0.4
     rotor_speed_gain: float = 3.0
     weathervane: float = 0.0
     alt_int_limit: float = 4.0
-    dtheta_max: float = 0.3
+    dtheta_max: float = 0.4
     thrust_min_frac: float = 0.05
     Tx_max_frac: float = 0.95
     r31_min: float = 0.15
@@ -315,12 +325,13 @@ class RobustGains:
     pitch_margin: float = 0.08
     pitch_margin_high: float = 0.3
     rotor_speed_min_frac: float = 0.15
-    gust_ff: float = 1.0
+    gust_ff: float = 0.75
     gust_lp_s: float = 3.0
     gust_filter_wn: float = 12.0
     dob: tuple = (0.0, 1.0, 0.0)
     dob_tau_s: float = 0.15
     dob_max: float = 0.5
+    gust_slope_floor: float = 6.0
 
     def attitude_gains(self, inertia) -> tuple:
         """``(k_R, k_omega, k_I)`` per axis [N m/rad], [N m s/rad], [N m/(rad s)]."""
@@ -344,7 +355,8 @@ class RobustGains:
 
 
 _SCALARS = ("alt_int_limit", "dtheta_max", "thrust_min_frac", "Tx_max_frac", "r31_min", "pitch_margin",
-            "pitch_margin_high", "gust_ff", "gust_lp_s", "dob_tau_s", "dob_max")
+            "pitch_margin_high", "gust_ff", "gust_lp_s", "dob_tau_s", "dob_max",
+            "gust_slope_floor")
 #: the robust controller's gain vector as named blocks
 ROBUST_GAIN_LAYOUT = StateLayout((("k_R", ("k_R_x", "k_R_y", "k_R_z"), ("N m/rad",) * 3),
                                   ("k_omega", ("k_omega_x", "k_omega_y", "k_omega_z"), ("N m s/rad",) * 3),
@@ -353,11 +365,6 @@ ROBUST_GAIN_LAYOUT = StateLayout((("k_R", ("k_R_x", "k_R_y", "k_R_z"), ("N m/rad
                                   ("dob", ("dob_x", "dob_y", "dob_z"), ("-",) * 3),
                                   *((n, (n,), ("-",)) for n in _SCALARS)))
 
-
-#: Tikhonov floor [m/s^2/rad] of the gust feed-forward's division by the climb-acceleration slope: the
-#: pitch offset is ``-a slope / (slope^2 + floor^2)``, the exact inverse where the slope is large
-#: (-51 m/s^2/rad at 9 deg on the default vehicle), small near hover (-0.8 at 87 deg)
-GUST_SLOPE_FLOOR = 2.0
 
 #: time constant of the robust controller's air-data probe [s] (a pitot-static / flow-angle probe's
 #: pneumatic and filter lag)
@@ -727,7 +734,7 @@ class RobustController(Controller):
         K = self._scheduled(th_k, S.K)
         # --- gust feed-forward (pitch): the probe's reading w minus its slow part w_s is the gust; the
         # vertical acceleration the nominal model gives it is cancelled by a pitch offset through the
-        # scheduled climb-acceleration slope (Tikhonov: mu = GUST_SLOPE_FLOOR, so near hover, where a
+        # scheduled climb-acceleration slope (Tikhonov: mu = gust_slope_floor, so near hover, where a
         # pitch offset barely lifts, the offset stays small).  In command mode it is weighted by
         # (1 - beta): where beta > 0 the collective's vertical balance T_vert already cancels the
         # vertical part of the nominal aerodynamic force in the probe's air velocity.
@@ -738,7 +745,7 @@ class RobustController(Controller):
         slope = self._scheduled(th_k, S.climb_accel_per_pitch)
         beta = ca.fmin(1.0, ca.fmax(0.0, (ths - 15 * _DEG) / (30 * _DEG)))
         w_ff = G["gust_ff"] * (1.0 if ref_mode else 1.0 - beta)
-        dth_g = w_ff * -a_gust * slope / (slope ** 2 + GUST_SLOPE_FLOOR ** 2)
+        dth_g = w_ff * -a_gust * slope / (slope ** 2 + G["gust_slope_floor"] ** 2)
         dth_g = ca.fmin(ca.fmax(dth_g, -G["dtheta_max"]), G["dtheta_max"])
         gp = C["gust_pitch"]
         gp_next = ca.DM(self.gust_A) @ gp + ca.DM(self.gust_B) * dth_g
