@@ -9,7 +9,7 @@ Attitude integral
     ``M = (paper's eq. 35) - k_I int(e_R) dt`` (body axes), so a constant unknown moment (a CG
     offset, a thrust imbalance) leaves no attitude error.  Gains per axis from a pole placement
     on ``I_jj s^3 + k_omega s^2 + k_R s + k_I`` = ``I_jj (s + a)(s^2 + 2 zeta wn s + wn^2)`` (default
-    ``wn`` = 7 rad/s, ``zeta`` = 0.9 as the paper's, ``a`` = 1.5 rad/s).  The integral is clamped to
+    ``wn`` = 6 rad/s, ``zeta`` = 0.9 as the paper's, ``a`` = 1.5 rad/s).  The integral is clamped to
     ``att_int_limit`` [rad s] and frozen while the mixer scales the moments down (anti-windup).
 Disturbance observer (moments)
     ``M = ... - dob * d_hat``: ``d_hat`` estimates the moment the nominal model does not explain (a
@@ -18,7 +18,7 @@ Disturbance observer (moments)
     speeds and the nominal aerodynamic moment, through a low-pass of ``dob_tau_s`` (0.15 s),
     clamped to ``dob_max`` per axis.  It acts on the pitch axis, body y (``dob`` = (0, 1, 0)),
     where a CG behind the design point turns the lift into a destabilising moment (2 cm aft at
-    the 10 deg cruise trim: about -1.5 N m/rad, comparable to the attitude loop's own k_R = 1.7 N m/rad).
+    the 10 deg cruise trim: about -1.5 N m/rad, more than the attitude loop's own k_R = 1.3 N m/rad).
     On all three axes with a 50 ms low-pass it gives the same campaign figures (200 runs each:
     success 99.5 / 99.0 / 99.0 %, altitude error p95 1.64 / 2.66 / 1.03 m against 1.50 / 2.88 /
     1.04 m, transition / back-transition / cruise).  (A limit cycle seen with those settings came
@@ -310,7 +310,7 @@ class RobustGains:
         changes the vertical acceleration (near hover, and mid-transition, 24..36 deg, where the thrust
         tilt and the lift slope nearly cancel: -1.5..-5.6 m/s^2/rad on the default vehicle).
     """
-    wn_att: float = 7.0
+    wn_att: float = 6.0
     zeta_att: float = 0.9
     integral_pole: float = 1.5
     att_int_moment: float = 0.4
