@@ -3,11 +3,14 @@
 * ``hover``, ``fig11``, ``back_transition``: the simulator's built-in command scenarios
   (:mod:`tailsitter_opt.sim.scenarios`).
 * ``cruise``: level flight at the trim of pitch ``CRUISE_PITCH_DEG`` (10 deg, the Fig. 11 end
-  point), started at the trim state in the moving air (a campaign run adds its mean wind to the
-  trim velocity, :data:`AIR_MASS_START`: a vehicle that has been cruising flies its trim airspeed,
-  not its trim ground speed), pitch and altitude set points held, 20 s.  (Started at the trim
-  ground speed, a run in a 5 m/s wind began with up to 5 m/s of airspeed error, a step gust at
-  t = 0 that no cruise meets.)
+  point), started at the trim state in the moving air: a campaign run adds the horizontal air
+  velocity at t = 0 (its mean wind and the turbulence's first sample) to the trim velocity
+  (:data:`AIR_MASS_START`: a vehicle that has been cruising flies its trim airspeed, not its trim
+  ground speed; the vertical gust, with a scale length of the altitude, is left to the flight),
+  pitch and altitude set points held, 20 s.  Started at the trim ground speed, a run in a 5 m/s
+  wind began with up to 5 m/s of airspeed error plus the first gust, a step at t = 0 (robust
+  controller, moderate turbulence, seed 0, 200 runs: success 99.0 %, altitude error p95 1.03 m
+  from the trim ground speed; 99.5 %, 0.86 m trimmed in the air).
 * ``transition``: the optimised hover-to-cruise trajectory (``optimize_transition(vehicle,
   "hover", 10.0, **TRANSITION_OPTIONS)``: minimum time with the pitch rate bounded to 30 deg/s,
   duties kept in [0.1, 0.8] for control headroom, altitude band 0.5 m, roll and yaw within 0.5 deg,
