@@ -331,10 +331,12 @@ class Model:
 
         # --- the duty the ESCs apply: u, or the output of an effect that changes it (a lag, a delay)
         p_eff = split_parameters(self.effects, p)
-        duty = u
+        # (chained in the effects' order: each one's input is the previous one's output)
+        duty, duty_in = u, {}
         for e, pe in zip(self.effects, p_eff):
-            d_e = e.applied_duty(eff_states[e.name], u, pe)
+            d_e = e.applied_duty(eff_states[e.name], duty, pe)
             if d_e is not None:
+                duty_in[e.name] = duty
                 duty = d_e
         ctx.duty = duty
 
@@ -346,6 +348,7 @@ class Model:
         v_batt = veh.battery_voltage          # the battery's terminal voltage (an effect may change it)
         for e, pe in zip(self.effects, p_eff):
             ctx.states = eff_states[e.name]
+            ctx.duty_input = duty_in.get(e.name)
             t = e.terms(ctx, pe) or EffectTerms()
             F_eff[e.name] = ca.SX.zeros(3) if t.force_body is None else ca.vertcat(t.force_body)
             M_eff[e.name] = ca.SX.zeros(3) if t.moment_body is None else ca.vertcat(t.moment_body)

@@ -181,6 +181,12 @@ class EffectContext:
         The PWM duty the ESCs apply: ``u``, or the output of an effect that changes it (a lag or a
         delay of the duty, :meth:`Effect.applied_duty`).  An effect that depends on the duty the
         motor sees (the battery sag's current) reads it here, so that two such effects compose.
+    duty_input : SX (n,), optional
+        While an effect that changes the duty computes its terms: the duty at its input, ``u`` or the
+        applied duty of the earlier such effect (effects chain in the model's order, a transport
+        delay then an ESC lag: ``u -> delay -> lag -> motor``).  Such an effect drives its own states
+        by it and returns the motor-voltage change from it to its output, ``(out - in) V_b``; the
+        changes of a chain add up to ``(duty - u) V_b``.
     extra : dict
         Further named quantities.
     """
@@ -215,6 +221,7 @@ class EffectContext:
     height: Any                  # -p_down [m], height above the NED origin (ground at p_down = 0)
     states: Any = None
     duty: Any = None
+    duty_input: Any = None
     extra: dict = field(default_factory=dict)
 
 
@@ -239,8 +246,8 @@ class Effect:
     def applied_duty(self, states, u, p: dict):
         """The duty the ESCs apply when this effect changes it (SX (n,)), else None (the default).
 
-        ``states``: the effect's own states; ``u``: the duty the model is given (or the applied
-        duty of an earlier effect that changes it)."""
+        ``states``: the effect's own states; ``u``: the duty at its input, the one the model is given
+        or the applied duty of an earlier effect that changes it (see ``EffectContext.duty_input``)."""
         return None
 
     def parameter_names(self) -> list[str]:

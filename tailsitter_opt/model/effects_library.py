@@ -125,7 +125,7 @@ class MotorLag(Effect):
 
     def terms(self, ctx, p):
         d = ctx.states
-        u = ctx.u
+        u = ctx.u if ctx.duty_input is None else ctx.duty_input      # the duty at its input
         Vb = ctx.vehicle.battery_voltage
         return EffectTerms(motor_voltage=(d - u) * Vb, state_derivative=(u - d) / p["time_constant"])
 
@@ -312,7 +312,7 @@ class InputDelay(Effect):
 
     def terms(self, ctx, p):
         z = ctx.states
-        u = ctx.u
+        u = ctx.u if ctx.duty_input is None else ctx.duty_input      # the duty at its input
         Vb = ctx.vehicle.battery_voltage
         return EffectTerms(motor_voltage=2 * (z - u) * Vb, state_derivative=2 * (u - z) / p["delay"])
 
