@@ -184,7 +184,7 @@ class _Shipped:
     effect_slots: tuple    # (state slice, first parameter index, effect) per effect
     n_params: int
     battery_voltage: float
-    air_mass_start: bool = False   # add the run's mean wind to the initial velocity (trimmed in the air)
+    air_mass_start: bool = False   # start trimmed in the moving air (:func:`_initial_truth_state`)
 
 
 _ROLLOUTS = BoundedCache(8)
