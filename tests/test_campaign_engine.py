@@ -191,3 +191,22 @@ def test_cruise_runs_start_trimmed_in_the_moving_air(veh):
         pd = res.x[:, res.state_names.index("p_d")]
         assert row["altitude_error_max_m"] == pytest.approx(float(np.max(np.abs(pd - res.command[:, 3]))),
                                                             rel=1e-9, abs=1e-12)
+
+
+def test_the_rollout_key_covers_the_controllers_own_settings(monkeypatch, veh):
+    # the compiled rollout is found by the engine's key: a robust controller built with another
+    # compile-time gain (the command filter's natural frequency) must not find the default's library
+    from dataclasses import replace
+
+    import tailsitter_opt.sim.engine as eng_mod
+    import tailsitter_opt.sim.robust as rb
+    base = eng_mod.engine(veh, (), "quasi-static", 0.004, 4, 2.0, 4, "robust")
+    orig = rb.RobustController.__init__
+
+    def init(self, model, dt, schedule=None, gains=None, newton_iters=2):
+        orig(self, model, dt, schedule, replace(gains or rb.RobustGains(), filter_wn=1.0), newton_iters)
+    monkeypatch.setattr(rb.RobustController, "__init__", init)
+    monkeypatch.setattr(eng_mod, "_ENGINES", type(eng_mod._ENGINES)(16))
+    other = eng_mod.engine(veh, (), "quasi-static", 0.004, 4, 2.0, 4, "robust")
+    assert other.ctrl.robust_gains.filter_wn == 1.0 and base.ctrl.robust_gains.filter_wn == 2.0
+    assert base.key is not None and other.key != base.key

@@ -204,7 +204,10 @@ def engine(vehicle, effects, electrical, dt_ctrl, n_sub, filter_wn, newton_iters
             ctrl = RobustController(nominal, dt_ctrl, schedule=schedule, newton_iters=newton_iters)
         else:
             raise ValueError(f"controller must be 'paper' or 'robust', got {controller!r}")
-        return Engine(truth, ctrl, n_sub, dt_ctrl / n_sub, key=_engine_key(truth, nominal, key[2:]))
+        # the controller's own content key (its gains, schedule and settings) is part of the engine's:
+        # the compiled rollout is found by it, so a controller built otherwise gets its own library
+        return Engine(truth, ctrl, n_sub, dt_ctrl / n_sub,
+                      key=_engine_key(truth, nominal, key[2:] + (getattr(ctrl, "_cache_key", None),)))
     return _ENGINES.get_or_build(key, build)
 
 
