@@ -695,12 +695,13 @@ class RobustController(Controller):
         ths = ca.fmin(ca.fmax(th, grid[0]), grid[-1])
         return [ca.fmax(0.0, 1.0 - ca.fabs(ths - gj) / h) for gj in grid], ths
 
-    def _scheduled(self, th, table):
-        """A per-point table of the schedule (``table[j]`` a number or an array) interpolated at
-        scheduling pitch ``th`` [rad]."""
+    def _scheduled(self, th, *tables):
+        """Per-point tables of the schedule (``table[j]`` a number or an array) interpolated at
+        scheduling pitch ``th`` [rad], with one set of interpolation weights (a tuple for several)."""
         wts, _ = self._interp(th)
-        shape = np.shape(table[0])
-        return sum((wj * ca.DM(table[j]) for j, wj in enumerate(wts)), ca.SX.zeros(*(shape or (1, 1))))
+        out = tuple(sum((wj * ca.DM(t[j]) for j, wj in enumerate(wts)), ca.SX.zeros(*(np.shape(t[0]) or (1, 1))))
+                    for t in tables)
+        return out if len(out) > 1 else out[0]
 
     # ------------------------------------------------------------------ the law
     def _make(self, kind):
@@ -723,7 +724,7 @@ class RobustController(Controller):
             ref = self._trajectory_reference(r, C)
         S = self.schedule
         _, ths = self._interp(ref["theta_s"])
-        V_trim, T_trim = self._scheduled(ths, S.airspeed), self._scheduled(ths, S.thrust_x)
+        V_trim, T_trim = self._scheduled(ths, S.airspeed, S.thrust_x)
         psi = ref["psi"]
         hd = ca.vertcat(ca.cos(psi), ca.sin(psi))
         vel = X["velocity"]
@@ -731,7 +732,7 @@ class RobustController(Controller):
         # faster than the reference's trim (a collective raised for moment room speeds it up)
         V_air_h = ca.fmax(0.0, ca.dot(hd, vel[:2] - w[:2]))
         th_k = ca.fmin(ref["theta_s"], self._trim_pitch(V_air_h))
-        K = self._scheduled(th_k, S.K)
+        K, slope = self._scheduled(th_k, S.K, S.climb_accel_per_pitch)
         # --- gust feed-forward (pitch): the probe's reading w minus its slow part w_s is the gust; the
         # vertical acceleration the nominal model gives it is cancelled by a pitch offset through the
         # scheduled climb-acceleration slope (Tikhonov: mu = gust_slope_floor, so near hover, where a
@@ -742,7 +743,6 @@ class RobustController(Controller):
         w_s = ca.if_else(started, C["wind_slow"], w)
         a_lp = ca.exp(-self.dt / ca.fmax(G["gust_lp_s"], self.dt))
         a_gust = (R @ (f_a - self.aero_function(x, w_s)[1]))[2] / m
-        slope = self._scheduled(th_k, S.climb_accel_per_pitch)
         beta = ca.fmin(1.0, ca.fmax(0.0, (ths - 15 * _DEG) / (30 * _DEG)))
         w_ff = G["gust_ff"] * (1.0 if ref_mode else 1.0 - beta)
         dth_g = w_ff * -a_gust * slope / (slope ** 2 + G["gust_slope_floor"] ** 2)
