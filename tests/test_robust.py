@@ -191,3 +191,14 @@ def test_no_limit_cycle_with_a_slow_esc_and_a_weak_battery(veh):
     du = np.diff(res.u[-500:], axis=0)                      # the last 2 s
     # measured: largest duty step 9e-6, altitude error 0.004 m
     assert np.abs(du).max() < 1e-3 and res.metrics["altitude_error_max_m"] < 0.05
+
+
+def test_a_zero_gust_slope_floor_is_refused(veh):
+    """The scheduled climb slope vanishes at the hover end of the schedule (measured 8.5e-11 m/s^2/rad):
+    with a zero Tikhonov floor the gust feed-forward there is ``-a / s``, saturated by any gust (0/0 at
+    an exact zero), so the gain vector refuses it by name."""
+    from tailsitter_opt.sim.robust import RobustGains
+    assert abs(design_schedule(veh).climb_accel_per_pitch[-1]) < 1e-6
+    with pytest.raises(ValueError, match="gust_slope_floor"):
+        RobustGains(gust_slope_floor=0.0).vector(veh.inertia)
+    assert np.all(np.isfinite(RobustGains().vector(veh.inertia)))

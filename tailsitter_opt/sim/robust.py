@@ -351,6 +351,9 @@ class RobustGains:
             v = getattr(self, n)
             if not (math.isfinite(v) and v >= 0):
                 raise ValueError(f"RobustGains.{n} must be finite and >= 0, got {v}")
+        if not self.gust_slope_floor > 0:
+            # the scheduled climb slope vanishes at the hover end: a zero floor inverts ~1e-10 there
+            raise ValueError(f"RobustGains.gust_slope_floor must be > 0 m/s^2/rad, got {self.gust_slope_floor}")
         return ROBUST_GAIN_LAYOUT.pack(**vals)
 
 
