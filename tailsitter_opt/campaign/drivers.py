@@ -10,7 +10,7 @@ a scale, 0 otherwise),
   which side of nominal hurts, e.g. a negative value for ``cg_dx`` means a CG towards the tail);
 * ``rho_abs``: the same for ``|d|`` (a quantity that hurts on both sides);
 * ``mean_exceeding`` / ``mean_within``: the mean of ``d`` over the runs whose error exceeds
-  ``threshold_m`` and over the others;
+  ``threshold_m`` and over the others (None when there is no such run);
 * ``auc_failure``: the probability that a failed run has a larger ``|d|`` than a successful one
   (0.5: no information; None without both kinds of run).
 
@@ -97,8 +97,9 @@ class DriversResult:
         for r in self.rows[:top]:
             auc = "-" if r["auc_failure"] is None else f"{r['auc_failure']:.2f}"
             fmt = lambda v: "-" if v is None else f"{v:+.2f}"
+            mean = lambda v: "-" if v is None else f"{v:+.4g}"
             lines.append(f"  {r['quantity']:24s} rho {fmt(r['rho_signed'])} (|dev| {fmt(r['rho_abs'])}), mean dev "
-                         f"{r['mean_exceeding']:+.4g} above vs {r['mean_within']:+.4g} within, failure AUC {auc}")
+                         f"{mean(r['mean_exceeding'])} above vs {mean(r['mean_within'])} within, failure AUC {auc}")
         return "\n".join(lines)
 
     def plot(self, ax=None):
@@ -149,8 +150,8 @@ def perturbation_drivers(result, threshold_m: float = 1.0) -> DriversResult:
             auc = float(((af[:, None] > asu[None, :]).sum() + 0.5 * (af[:, None] == asu[None, :]).sum())
                         / (af.size * asu.size))
         out.append({"quantity": q, "nominal": nominal, "rho_signed": _spearman(d, err), "rho_abs": _spearman(a, err),
-                    "mean_exceeding": float(d[above].mean()) if above.any() else float("nan"),
-                    "mean_within": float(d[~above].mean()) if (~above).any() else float("nan"),
+                    "mean_exceeding": float(d[above].mean()) if above.any() else None,
+                    "mean_within": float(d[~above].mean()) if (~above).any() else None,
                     "auc_failure": auc})
     strength = lambda r: max(abs(r["rho_signed"] or 0.0), abs(r["rho_abs"] or 0.0))
     out.sort(key=strength, reverse=True)
