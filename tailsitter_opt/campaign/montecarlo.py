@@ -292,7 +292,9 @@ def _initial_truth_state(sh: _Shipped, d: _RunDraw, w0) -> np.ndarray:
 def run_initial_state(spec: CampaignSpec, d: _RunDraw) -> np.ndarray:
     """The truth model's initial state of one run (:func:`_initial_truth_state` with the run's wind
     at t = 0), as :func:`run_batch` starts it: for a replay or a baseline flown outside the batch."""
-    return _initial_truth_state(spec.shipped, d, _batch_wind(spec, spec.shipped, [d], periods=1)[0, 0, :3])
+    sh = spec.shipped
+    w0 = _batch_wind(spec, sh, [d], periods=1)[0, 0, :3] if sh.air_mass_start else np.zeros(3)
+    return _initial_truth_state(sh, d, w0)
 
 
 class _Tracker:
