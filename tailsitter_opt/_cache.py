@@ -377,9 +377,18 @@ def cached_pickle(name: str, key: str, build: Callable[[], object]) -> tuple[obj
 
 
 def prune(folder: Path, pattern: str, keep: int) -> None:
-    """Drop all but the ``keep`` most recently written artefacts matching ``pattern``."""
-    files = sorted(Path(folder).glob(pattern), key=lambda q: q.stat().st_mtime, reverse=True)
-    for f in files[keep:]:
+    """Drop all but the ``keep`` most recently written artefacts matching ``pattern``.
+
+    Safe beside other processes pruning the same folder: a file that vanishes between the listing
+    and its ``stat`` (another process dropped it) is skipped, not an error."""
+    dated = []
+    for f in Path(folder).glob(pattern):
+        try:
+            dated.append((f.stat().st_mtime, f))
+        except FileNotFoundError:
+            continue
+    dated.sort(key=lambda mf: mf[0], reverse=True)
+    for _, f in dated[keep:]:
         Artefact(f.parent, f.name).discard()
 
 

@@ -102,6 +102,23 @@ def test_damaged_record_or_file_is_not_verified(tmp_path):
     assert len(built) == 3
 
 
+def test_prune_skips_a_file_another_process_removed_meanwhile(tmp_path, monkeypatch):
+    # CI (pytest -n auto): two workers pruned one folder; a file listed by one was gone before its
+    # stat, and the model build failed with FileNotFoundError
+    for i in range(5):
+        f = tmp_path / f"m_{i}.casadi.json"
+        f.write_text(str(i))
+        os.utime(f, (1000 + i, 1000 + i))
+    listed = Path.glob
+
+    def glob_with_a_vanished_file(self, pattern):
+        return iter([*listed(self, pattern), self / "m_gone.casadi.json"])
+    monkeypatch.setattr(Path, "glob", glob_with_a_vanished_file)
+    _cache.prune(tmp_path, "m_*.casadi.json", keep=2)
+    monkeypatch.undo()
+    assert sorted(q.name for q in tmp_path.glob("m_*.casadi.json")) == ["m_3.casadi.json", "m_4.casadi.json"]
+
+
 def test_code_generation_from_two_threads_at_once_keeps_the_working_directory():
     """A campaign compiles from two threads in one process; the C source is generated into its own
     folder without changing the process's working directory (the two threads used to race on
