@@ -27,6 +27,21 @@ def test_each_run_of_a_batch_flies_its_own_perturbations(veh):
         assert row["altitude_error_max_m"] == pytest.approx(err, rel=1e-9, abs=1e-12), i
 
 
+def test_run_energy_is_the_truth_models_power_with_the_applied_duty_and_the_sagged_battery(veh):
+    # energy_Wh integrates the truth model's battery-side power (a drawn lag's applied duty, a drawn
+    # sag's terminal voltage); it was V_b sum u_i i_i with the commanded duty and the nominal V_b:
+    # 9.7 and 15.5 % high for these two runs (0.12 and 0.18 ohm drawn)
+    r = montecarlo(veh, "hover", runs=2, batch=2, turbulence="light", wind_max=2.0, perturb="lag=0.1,sag=0.3",
+                   controller="robust", seed=3, duration=1.0, jit=False, chunk_s=0.5)
+    for i, row in enumerate(r.rows):
+        res = r.replay(veh, i)
+        dt = res.t[1] - res.t[0]
+        e = float(np.sum(res.outputs["power"])) * dt / 3600.0
+        assert row["energy_Wh"] == pytest.approx(e, rel=1e-9), i
+        old = float(np.sum(veh.battery_voltage * np.sum(res.u * res.outputs["current"], axis=1))) * dt / 3600.0
+        assert old > 1.05 * e, (i, old, e)    # the sag is visible in the energy
+
+
 def test_saturation_streaks_match_the_sample_by_sample_count():
     from tailsitter_opt.campaign.montecarlo import _streaks
     rng = np.random.default_rng(0)

@@ -66,3 +66,38 @@ def test_a_transport_delay_and_an_esc_lag_chain_in_the_models_order(veh, order):
     Q = np.ravel(m.eval_outputs(x, u, np.zeros(3), p)["torque"])
     want = (Kt * (applied * Vb - Kv * sig) / Ra - b * sig - Q) / veh.rotor_inertia
     assert np.allclose(xd[lay.slice("rotor_speed")], want, rtol=1e-10, atol=1e-8)
+
+
+def test_power_and_the_effects_motor_current_come_from_the_applied_duty(veh):
+    """With a lag and a sag, the model's battery-side ``power`` output is ``sum d_i V i_i`` (applied
+    duty, sagged voltage) and ``ctx.motor_current`` is ``(d_i V_b - K_v sigma_i) / R_a``.  (Both used the
+    commanded duty ``u`` before: the power was ``V_b sum u_i i_i``.)"""
+    import casadi as ca
+    import numpy as np
+
+    from tailsitter_opt.model.effects import Effect, EffectTerms
+    from tailsitter_opt.model.effects_library import BatterySag, MotorLag
+
+    class CurrentProbe(Effect):          # reports sum(ctx.motor_current) as a body-x force [A -> N]
+        name = "current_probe"
+
+        def terms(self, ctx, p):
+            return EffectTerms(force_body=ca.vertcat(sum(ctx.motor_current), 0, 0))
+
+    m = tso.Model(veh, [MotorLag(), BatterySag(), CurrentProbe()])
+    lay = m.layout
+    x = m.make_state(euler_zxy_deg=(90.0, 0.0, 0.0), rotor_speed=700.0)
+    d = np.array([0.35, 0.6, 0.45, 0.5])
+    x[lay.slice("motor_lag")] = d
+    u = np.array([0.9, 0.1, 0.8, 0.2])
+    Rb = 0.08
+    p = [0.04, Rb, 0.0]
+    Kv, Ra, Vb = veh.back_emf_constant, veh.resistance, veh.battery_voltage
+    sig = x[lay.slice("rotor_speed")]
+    V = (Vb + Rb * Kv * np.dot(d, sig) / Ra) / (1 + Rb * np.sum(d ** 2) / Ra)
+    i = (d * V - Kv * sig) / Ra
+    out = m.eval_outputs(x, u, np.zeros(3), p)
+    assert np.allclose(np.ravel(out["current"]), i, rtol=1e-12)
+    assert float(np.ravel(out["power"])[0]) == pytest.approx(float(np.sum(d * V * i)), rel=1e-12)
+    bd = dict(zip(m.breakdown_names, m.breakdown(x, u, np.zeros(3), p)))
+    assert float(bd["force_current_probe"][0]) == pytest.approx(float(np.sum((d * Vb - Kv * sig) / Ra)), rel=1e-12)

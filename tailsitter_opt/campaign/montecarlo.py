@@ -43,7 +43,8 @@ band_m`` [m]).  Metrics of a run cover the flight up to its failure (or its end)
 ``altitude_error_max_m`` (max ``|p_d - p_d,ref|``),
 ``attitude_rms_deg`` (RMS rotation angle between the attitude and the controller's set point
 ``R_d``), ``saturated_s`` (total time saturated in that sense), ``energy_Wh`` (battery-side
-energy ``V_b sum u_i i_i`` with the nominal battery voltage).
+energy, the truth model's ``power`` output integrated: ``sum d_i V i_i`` with the applied duty ``d``
+after a drawn motor lag and the battery's terminal voltage ``V`` after a drawn sag).
 """
 from __future__ import annotations
 
@@ -183,7 +184,6 @@ class _Shipped:
     qs: slice
     effect_slots: tuple    # (state slice, first parameter index, effect) per effect
     n_params: int
-    battery_voltage: float
     air_mass_start: bool = False   # start trimmed in the moving air (:func:`_initial_truth_state`)
 
 
@@ -229,7 +229,7 @@ def _ship(spec: CampaignSpec) -> _Shipped:
     return _Shipped(key, "ts_roll_ref" if tracking else "ts_roll", F_ser, spec.jit, R, pd_ref, x0, c0, u0, g, N, nch,
                     dt, n_sub, eng.n_rotors,
                     tuple(eng.truth.state_names), tuple(eng.ctrl.diag_names), lay.slice("quaternion"), tuple(slots),
-                    eng.truth.np, veh.battery_voltage, spec.scenario in AIR_MASS_START)
+                    eng.truth.np, spec.scenario in AIR_MASS_START)
 
 
 def _rollout_fn(sh: _Shipped):
@@ -368,54 +368,50 @@ def _streaks(s: np.ndarray, start: float) -> np.ndarray:
     return np.where(last_off < 0, start + i + 1, i - last_off).astype(float)
 
 
-def _sample_metrics_fn(n_rotors: int, m: int, jit: bool = False):
-    """CasADi Function, mapped over ``m`` samples: ``(q, pitch_ref, roll_ref, yaw_ref, u, current,
-    V_b) -> (attitude error [deg], battery power [W])``.  Evaluated by CasADi (not numpy's SIMD
-    loops, whose last bits depend on memory alignment), so every process gets the same bits;
-    compiled with gcc (disk cache) if ``jit``.  One per thread (each has its own memory)."""
+def _sample_metrics_fn(m: int, jit: bool = False):
+    """CasADi Function, mapped over ``m`` samples: ``(q, pitch_ref, roll_ref, yaw_ref) -> attitude
+    error [deg]``.  Evaluated by CasADi (not numpy's SIMD loops, whose last bits depend on memory
+    alignment), so every process gets the same bits; compiled with gcc (disk cache) if ``jit``.  One
+    per thread (each has its own memory)."""
     import threading
 
     def build():
-        f = _MAPPED.get_or_build(("metrics_base", n_rotors, bool(jit)), lambda: _metrics_base(n_rotors, jit))
+        f = _MAPPED.get_or_build(("metrics_base", bool(jit)), lambda: _metrics_base(jit))
         return f.map(m)
-    return _MAPPED.get_or_build(("metrics", n_rotors, m, bool(jit), threading.get_ident()), build)
+    return _MAPPED.get_or_build(("metrics", m, bool(jit), threading.get_ident()), build)
 
 
-def _sample_metrics(SM, q, angles, u, cur, vb):
-    """``SM`` on ``(nb, m, .)`` arrays through a buffer: attitude error and power, ``(nb, m)`` each."""
+def _sample_metrics(SM, q, angles):
+    """``SM`` on ``(nb, m, .)`` arrays through a buffer: the attitude error, ``(nb, m)``."""
     nb, m = q.shape[:2]
-    ins = [np.ascontiguousarray(A.reshape(nb * m, -1)) for A in (q, angles, u, cur)] + [np.full(nb * m, float(vb))]
-    outs = [np.empty(nb * m), np.empty(nb * m)]
+    ins = [np.ascontiguousarray(A.reshape(nb * m, -1)) for A in (q, angles)]
+    out = np.empty(nb * m)
     buf, run = SM.buffer()
     for i, A in enumerate(ins):
         buf.set_arg(i, memoryview(A))
-    for i, A in enumerate(outs):
-        buf.set_res(i, memoryview(A))
+    buf.set_res(0, memoryview(out))
     run()
     if buf.ret() != 0:
         raise RuntimeError(f"campaign metrics failed (CasADi return code {buf.ret()})")
-    return outs[0].reshape(nb, m), outs[1].reshape(nb, m)
+    return out.reshape(nb, m)
 
 
-def _metrics_base(n_rotors: int, jit: bool):
-    f = _sample_metrics_base(n_rotors)
+def _metrics_base(jit: bool):
+    f = _sample_metrics_base()
     if jit:
         from tailsitter_opt._jit import compile_function
         f = compile_function(f)
     return f
 
 
-def _sample_metrics_base(n_rotors: int):
+def _sample_metrics_base():
     import casadi as ca
     q = ca.SX.sym("q", 4)
     a = ca.SX.sym("a", 3)
-    u = ca.SX.sym("u", n_rotors)
-    cur = ca.SX.sym("i", n_rotors)
-    vb = ca.SX.sym("vb")
     qd = att.zxy_to_quat(a[0], a[1], a[2])
     dq = att.quat_multiply(att.quat_conjugate(qd), q)
     ang = 2 * ca.atan2(ca.norm_2(dq[1:]), ca.fabs(dq[0])) * 180 / math.pi
-    return ca.Function("sample_metrics", [q, a, u, cur, vb], [ang, vb * ca.dot(u, cur)])
+    return ca.Function("sample_metrics", [q, a], [ang])
 
 
 def _batch_wind(spec: CampaignSpec, sh: _Shipped, draws, periods: int | None = None) -> np.ndarray:
@@ -506,11 +502,12 @@ def _track_chunk(tr: _Tracker, sh: _Shipped, k0, k1, Xs, Xlast, Y, names, limits
     idx = {n: i for i, n in enumerate(sh.diag_names)}
     nd = len(sh.diag_names)
     t = np.arange(k0, k1) * sh.dt
-    u, dg = Y[:, :, :nr], Y[:, :, nr:nr + nd]
-    cur = Y[:, :, nr + nd + 3:nr + nd + 3 + nr]          # outputs: airspeed, alpha, beta, currents, thrusts
+    dg = Y[:, :, nr:nr + nd]
+    # the truth model's battery-side power (outputs: airspeed, alpha, beta, currents, thrusts, battery
+    # voltage, power): the applied duty at the battery's terminal voltage, a lag and a sag included
+    power = Y[:, :, nr + nd + 4 + 2 * nr]
     angles = dg[:, :, [idx["pitch_ref"], idx["roll_ref"], idx["yaw_ref"]]]
-    aerr, power = _sample_metrics(_sample_metrics_fn(nr, nb * m, sh.jit), Xs[:, :, sh.qs], angles, u, cur,
-                                  sh.battery_voltage)
+    aerr = _sample_metrics(_sample_metrics_fn(nb * m, sh.jit), Xs[:, :, sh.qs], angles)
     # saturation, the same for both controllers: the mixer scales the attitude moments down or cuts
     # the collective (a collective raised to make room for the moments is not counted)
     sat = (dg[:, :, idx["moment_scale"]] < 1 - 1e-9) | (dg[:, :, idx["thrust_scale"]] < 1 - 1e-9)

@@ -314,7 +314,16 @@ class Model:
         J = [self.propeller.advance_ratio(sig[i], v_ax[i]) for i in range(n)]
         Vb, Kv, Kt, Ra, La, b = (veh.battery_voltage, veh.back_emf_constant, veh.torque_constant,
                                  veh.resistance, veh.inductance, veh.damping)
-        v_applied = [u[i] * Vb for i in range(n)]
+        # --- the duty the ESCs apply: u, or the output of an effect that changes it (a lag, a delay),
+        # chained in the effects' order (each one's input is the previous one's output)
+        p_eff = split_parameters(self.effects, p)
+        duty, duty_in = u, {}
+        for e, pe in zip(self.effects, p_eff):
+            d_e = e.applied_duty(eff_states[e.name], duty, pe)
+            if d_e is not None:
+                duty_in[e.name] = duty
+                duty = d_e
+        v_applied = [duty[i] * Vb for i in range(n)]      # the ESC's voltage at the nominal battery
         if cur_state is None:
             cur0 = [(v_applied[i] - Kv * sig[i]) / Ra for i in range(n)]
         else:
@@ -329,15 +338,6 @@ class Model:
             rotor_spins=spins, rotor_air_velocity=v_hub, rotor_axial_speed=v_ax, advance_ratio=J,
             thrust=T, torque=Q, motor_current=cur0, height=-pos[2])
 
-        # --- the duty the ESCs apply: u, or the output of an effect that changes it (a lag, a delay)
-        p_eff = split_parameters(self.effects, p)
-        # (chained in the effects' order: each one's input is the previous one's output)
-        duty, duty_in = u, {}
-        for e, pe in zip(self.effects, p_eff):
-            d_e = e.applied_duty(eff_states[e.name], duty, pe)
-            if d_e is not None:
-                duty_in[e.name] = duty
-                duty = d_e
         ctx.duty = duty
 
         # --- effects
@@ -407,7 +407,9 @@ class Model:
         self.breakdown_names = bnames
         self.breakdown = ca.Function("breakdown", args, bvals, argn, bnames)
 
-        power = sum((v_applied[i] * cur[i] for i in range(n)), 0)  # battery-side power [W]
+        # battery-side power [W]: each motor's voltage (the applied duty times the battery's terminal
+        # voltage, with any effect's change) times its current
+        power = sum(((v_applied[i] + dV[i]) * cur[i] for i in range(n)), 0)
         theta, phi, psi = att.dcm_to_zxy(R)
         onames = ["airspeed", "alpha", "beta", "air_velocity_body", "advance_ratio", "axial_speed",
                   "thrust", "torque", "current", "power", "aero_coefficients", "euler_zxy", "height",

@@ -6,14 +6,17 @@ contributes, through :class:`EffectTerms`, any of
 
 * ``force_body`` (3,) [N] and ``moment_body`` (3,) [N m] about the CG, body axes;
 * ``rotor_torque`` (n_rotors,) [N m]: extra load torque on each rotor (opposes its spin);
-* ``motor_voltage`` (n_rotors,) [V]: added to the voltage ``u V_b`` each ESC applies;
+* ``motor_voltage`` (n_rotors,) [V]: added to the voltage ``d V_b`` each ESC applies (``d`` the
+  applied duty, below);
 * ``state_derivative``: the derivative of the effect's own states, if it declares any
   (``states``); they are appended to the model's state vector and named
   ``"<effect>.<state>"``.
 
 An effect that changes the duty the ESCs apply (a lag, a delay) says so through
-:meth:`Effect.applied_duty`; the model puts that duty in ``ctx.duty`` for the effects that depend
-on what the motors see (the battery sag's current), so that the two compose.
+:meth:`Effect.applied_duty` (and returns no ``motor_voltage`` for it): the model builds each
+motor's voltage, its current before the effects (``ctx.motor_current``) and its battery-side
+power from that applied duty ``d``, and puts ``d`` in ``ctx.duty`` for the effects that depend on
+what the motors see (the battery sag's current), so that the two compose.
 
 Each effect's parameters are :class:`Parameter` objects (value, bounds, unit).  The model stacks
 them into its parameter vector ``p`` (names ``"<effect>.<parameter>"``), so trim, simulation and
@@ -107,7 +110,8 @@ class EffectTerms:
     rotor_torque : SX (n,), optional
         Extra load torque on each rotor [N m].
     motor_voltage : SX (n,), optional
-        Voltage added at each motor's terminals [V].
+        Voltage added at each motor's terminals [V], on top of ``d V_b`` (``d`` the applied duty,
+        :attr:`EffectContext.duty`).
     battery_voltage : SX, optional
         The battery's terminal voltage [V] when the effect changes it (an output of the model,
         logged by the simulator); default the vehicle file's.
@@ -172,7 +176,7 @@ class EffectContext:
     thrust, torque : list of SX
         T_i [N] and Q_i [N m].
     motor_current : list of SX
-        i_i [A] (before any motor_voltage term of effects).
+        i_i [A] at the applied duty (before any motor_voltage term of effects).
     height : SX
         -p_down [m], height above the NED origin (ground at p_down = 0).
     states : SX, optional
@@ -185,8 +189,7 @@ class EffectContext:
         While an effect that changes the duty computes its terms: the duty at its input, ``u`` or the
         applied duty of the earlier such effect (effects chain in the model's order, a transport
         delay then an ESC lag: ``u -> delay -> lag -> motor``).  Such an effect drives its own states
-        by it and returns the motor-voltage change from it to its output, ``(out - in) V_b``; the
-        changes of a chain add up to ``(duty - u) V_b``.
+        by it; the motor's voltage comes from the chain's output (``duty``), built by the model.
     extra : dict
         Further named quantities.
     """
@@ -217,7 +220,7 @@ class EffectContext:
     advance_ratio: list          # J_i
     thrust: list                 # T_i [N]
     torque: list                 # Q_i [N m]
-    motor_current: list          # i_i [A] (before any motor_voltage term of effects)
+    motor_current: list          # i_i [A] at the applied duty (before any motor_voltage term of effects)
     height: Any                  # -p_down [m], height above the NED origin (ground at p_down = 0)
     states: Any = None
     duty: Any = None

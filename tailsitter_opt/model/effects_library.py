@@ -111,7 +111,8 @@ class MotorLag(Effect):
     """First-order lag between the commanded PWM duty and the duty the ESC applies.
 
     Own states ``d_i`` (applied duty), ``d_i' = (u_i - d_i) / tau``; the motor sees the voltage
-    ``d_i V_b`` instead of ``u_i V_b`` (added as ``motor_voltage = (d_i - u_i) V_b``).  A pure
+    ``d_i V_b`` instead of ``u_i V_b`` (the model builds the motor voltage from the applied duty,
+    :meth:`applied_duty`).  A pure
     transport delay of ``tau`` looks, to first order, the same (Pade 1/1 is a lag plus a zero).
     """
     name = "motor_lag"
@@ -126,8 +127,7 @@ class MotorLag(Effect):
     def terms(self, ctx, p):
         d = ctx.states
         u = ctx.u if ctx.duty_input is None else ctx.duty_input      # the duty at its input
-        Vb = ctx.vehicle.battery_voltage
-        return EffectTerms(motor_voltage=(d - u) * Vb, state_derivative=(u - d) / p["time_constant"])
+        return EffectTerms(state_derivative=(u - d) / p["time_constant"])
 
     def applied_duty(self, states, u, p):
         return states
@@ -144,8 +144,8 @@ class BatterySag(Effect):
     ``V = (V_b + dV_0 + R_b K_v sum d_j sigma_j / R_a) / (1 + R_b sum d_j^2 / R_a)``.
     Each motor gets ``d_i (V - V_b)`` added to its voltage.  ``d`` is the duty the ESCs apply
     (:attr:`~tailsitter_opt.model.effects.EffectContext.duty`): the input ``u``, or the output of a
-    :class:`MotorLag` or :class:`InputDelay` in the same model, whose own voltage term
-    ``(d - u) V_b`` then makes the motor voltage exactly ``d V``.  (With the dynamic electrical model
+    :class:`MotorLag` or :class:`InputDelay` in the same model (the model gives the motor ``d V_b``,
+    and this adds ``d (V - V_b)``: exactly ``d V``).  (With the dynamic electrical model
     the quasi-static current is used for ``I_b``, an approximation.)
     """
     name = "battery_sag"
@@ -295,7 +295,7 @@ class InputDelay(Effect):
     sensor, link or ESC delay), as the Pade (1/1) approximant ``(1 - s tau/2) / (1 + s tau/2)``.
 
     Own states ``z_i`` with ``z_i' = 2 (u_i - z_i) / tau``; the applied duty is ``2 z_i - u_i``
-    (the motor gets ``motor_voltage = 2 (z_i - u_i) V_b``).  Known near-equivalence: below
+    (the model builds the motor voltage from it).  Known near-equivalence: below
     ``1 / tau`` a delay and the first-order lag of :class:`MotorLag` with time constant ``tau``
     have the same phase to first order, so a log of slow manoeuvres cannot tell them apart; fast
     duty steps (the all-pass zero) can.  Not in :data:`LIBRARY` (the diagnosis adds it to its
@@ -313,8 +313,7 @@ class InputDelay(Effect):
     def terms(self, ctx, p):
         z = ctx.states
         u = ctx.u if ctx.duty_input is None else ctx.duty_input      # the duty at its input
-        Vb = ctx.vehicle.battery_voltage
-        return EffectTerms(motor_voltage=2 * (z - u) * Vb, state_derivative=2 * (u - z) / p["delay"])
+        return EffectTerms(state_derivative=2 * (u - z) / p["delay"])
 
     def applied_duty(self, states, u, p):
         return 2 * states - u

@@ -31,7 +31,7 @@ def out_names(n_rotors: int) -> list:
     """Truth-model outputs returned per control period (after the duties and the diagnostics)."""
     r = range(1, int(n_rotors) + 1)
     return (["airspeed", "alpha", "beta"] + [f"current_{i}" for i in r] + [f"thrust_{i}" for i in r]
-            + ["battery_voltage"])
+            + ["battery_voltage", "power"])
 
 
 class Engine:
@@ -89,7 +89,8 @@ class Engine:
         g = ca.SX.sym("g", ctrl_fun.size1_in(4))
         u, cn, d = ctrl_fun(x[: ctrl.model.nx], c, r, we, g)
         o = dict(zip(truth.output_names, truth.outputs(x, u, W[:3], p)))
-        y_out = ca.vertcat(o["airspeed"], o["alpha"], o["beta"], o["current"], o["thrust"], o["battery_voltage"])
+        y_out = ca.vertcat(o["airspeed"], o["alpha"], o["beta"], o["current"], o["thrust"], o["battery_voltage"],
+                          o["power"])
         xk = x
         for j in range(n_sub):
             xk = step(xk, u, W[3 * j: 3 * j + 3], p)
@@ -171,7 +172,7 @@ class Engine:
         diag = {nm: Y[:, n + i] for i, nm in enumerate(names)}
         Yo = Y[:, n + nd:]
         out = {"airspeed": Yo[:, 0], "alpha": Yo[:, 1], "beta": Yo[:, 2], "current": Yo[:, 3:3 + n],
-               "thrust": Yo[:, 3 + n:3 + 2 * n], "battery_voltage": Yo[:, 3 + 2 * n]}
+               "thrust": Yo[:, 3 + n:3 + 2 * n], "battery_voltage": Yo[:, 3 + 2 * n], "power": Yo[:, 4 + 2 * n]}
         return u, diag, out
 
 
