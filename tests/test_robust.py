@@ -202,3 +202,42 @@ def test_a_zero_gust_slope_floor_is_refused(veh):
     with pytest.raises(ValueError, match="gust_slope_floor"):
         RobustGains(gust_slope_floor=0.0).vector(veh.inertia)
     assert np.all(np.isfinite(RobustGains().vector(veh.inertia)))
+
+
+def test_the_moment_about_the_thrust_axis_yields_before_the_collective_is_raised(rc, model):
+    """55 deg of pitch at 9 m/s in a 3 m/s crosswind (sideslip -18 deg), the vehicle 0.5 m above its set
+    point: cancelling the aerodynamic moment about body x (the thrust axis, which only the rotors'
+    reaction torques reach) needs the collective raised 3.3 times above the outer loop's demand.  With
+    the yield, that moment gives way instead (the body-y and body-z moments are kept) and the
+    collective stays at the demand; in cruise (10 deg) and without sideslip nothing changes."""
+    def command(pitch, speed, wind, y):
+        x = model.make_state(euler_zxy_deg=(pitch, 0.0, 0.0), velocity=(speed, 0.0, 0.0), position=(0, 0, -10),
+                             rotor_speed=450.0)
+        sl = rc.state_layout
+        c = rc.initial_state(x)
+        c[sl.slice("started")], c[sl.slice("wind_slow")] = 1.0, wind
+        r = np.array([math.radians(pitch), 0.0, 0.0, -9.5])
+        d = rc(x, c, r, w_est=np.asarray(wind, float), gains=replace(rc.robust_gains, axis_yield=y))[2]
+        return d, sum(d[f"thrust_cmd_{i}"] for i in range(1, 5))
+    d0, T0 = command(55.0, 9.0, (0.0, 3.0, 0.0), 0.0)
+    d1, T1 = command(55.0, 9.0, (0.0, 3.0, 0.0), rc.robust_gains.axis_yield)
+    # measured: 8.58 N (collective raised, thrust_scale 3.26) against 2.63 N for a demand of 2.62 N
+    assert d0["collective_floor"] == 1.0 and d0["moment_x_scale"] == 1.0 and T0 > 2.5 * d0["T_x"]
+    assert d1["collective_floor"] == 0.0 and T1 == pytest.approx(d1["T_x"], rel=0.02)
+    assert 1 - rc.robust_gains.axis_yield <= d1["moment_x_scale"] < 0.5          # measured 0.276
+    assert d1["M_cmd_x"] == pytest.approx(d1["moment_x_scale"] * d0["M_cmd_x"], rel=1e-9)
+    for a in "yz":
+        assert d1[f"M_cmd_{a}"] == pytest.approx(d0[f"M_cmd_{a}"], rel=1e-9)
+    # cruise keeps the full moment about its roll axis; without sideslip there is nothing to yield
+    c0, Tc0 = command(10.0, 14.0, (0.0, 3.0, 0.0), 0.0)
+    c1, Tc1 = command(10.0, 14.0, (0.0, 3.0, 0.0), rc.robust_gains.axis_yield)
+    assert c1["moment_x_scale"] == 1.0 and Tc1 == Tc0 and c1["collective_floor"] == 1.0
+    assert command(55.0, 9.0, (0.0, 0.0, 0.0), rc.robust_gains.axis_yield)[0]["moment_x_scale"] == 1.0
+
+
+def test_axis_yield_out_of_range_is_refused(veh):
+    from tailsitter_opt.sim.robust import RobustGains
+    with pytest.raises(ValueError, match="axis_yield must be in"):
+        RobustGains(axis_yield=1.5).vector(veh.inertia)
+    with pytest.raises(ValueError, match="axis_yield_pitch_full"):
+        RobustGains(axis_yield_pitch_start=0.5, axis_yield_pitch_full=0.4).vector(veh.inertia)
