@@ -105,8 +105,8 @@ Saturation by priority
     cancellation held the collective at 4-6 times the demand and climbed the vehicle 2 m; a
     sideways CG of 1.9 cm at 10-20 deg of pitch raised the collective so that the vehicle could not
     slow down.  (200 runs, moderate turbulence, wind <= 5 m/s, default perturbations, seed 0:
-    back-transition success 99.0 -> 99.5 %, altitude error p95 1.98 -> 0.92 m; with the yield at every
-    pitch the cruise's p95 rose 0.86 -> 1.02 m.)  ``saturated`` is set when the moments are
+    back-transition success 99.0 -> 100 %, altitude error p95 1.98 -> 0.89 m; seed 1: 98.5 -> 99.5 %,
+    1.62 -> 0.86 m; a first version yielding at every pitch raised the cruise's p95 0.86 -> 1.02 m.)  ``saturated`` is set when the moments are
     scaled down, a rotor is clipped, the collective demand exceeds ``Tx_max_frac`` of the full
     thrust or is scaled down.  Both integrators use conditional integration (frozen while the
     quantity they act through is saturated in their direction).  The lower thrust limit of a rotor
