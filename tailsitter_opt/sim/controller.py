@@ -488,7 +488,12 @@ class Controller:
         """Thrust allocation with saturation, attitude before thrust: ``(T_cmd, k, s, clipped)``,
         ``T = k T_mom + s T_thr`` clipped to ``[T_min, T_max]`` (see the module docstring)."""
         T_thr = _allocate(A, ca.vertcat(T_x, ca.DM.zeros(3)))
-        T_mom = _allocate(A, ca.vertcat(0, M))
+        return self.saturate(T_thr, _allocate(A, ca.vertcat(0, M)), T_min, T_max)
+
+    @staticmethod
+    def saturate(T_thr, T_mom, T_min, T_max):
+        """The mixer's saturation on allocated thrusts: ``T_thr`` (the collective's) and ``T_mom`` (the
+        moments'), each (n,) [N]: ``(T_cmd, k, s, clipped)`` as :meth:`mix`."""
         spread = ca.mmax(T_mom) - ca.mmin(T_mom)
         room = ca.mmin(T_max - T_min)
         k = ca.fmin(1.0, room / ca.fmax(spread, 1e-9))

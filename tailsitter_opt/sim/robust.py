@@ -106,9 +106,10 @@ Saturation by priority
     sideways CG of 1.9 cm at 10-20 deg of pitch raised the collective so that the vehicle could not
     slow down.  (200 runs, moderate turbulence, wind <= 5 m/s, default perturbations, seed 0:
     back-transition success 99.0 -> 100 %, altitude error p95 1.98 -> 0.89 m; seed 1: 98.5 -> 99.5 %,
-    1.62 -> 0.86 m; a first version yielding at every pitch raised the cruise's p95 0.86 -> 1.02 m.)  ``saturated`` is set when the moments are
-    scaled down, a rotor is clipped, the collective demand exceeds ``Tx_max_frac`` of the full
-    thrust or is scaled down.  Both integrators use conditional integration (frozen while the
+    1.62 -> 0.86 m; a first version yielding at every pitch raised the cruise's p95 0.86 -> 1.02 m.)
+    ``saturated`` is set when the moments are scaled down, a rotor is clipped, the collective demand
+    exceeds ``Tx_max_frac`` of the full thrust or is scaled down.  Both integrators use conditional
+    integration (frozen while the
     quantity they act through is saturated in their direction).  The lower thrust limit of a rotor
     is the smaller of ``thrust_min_frac`` of its full-duty thrust and its thrust at the lowest
     rotor speed (``rotor_speed_min_frac`` of the no-load speed) at its present inflow: negative at
@@ -824,8 +825,8 @@ class RobustController(Controller):
         M = M - G["dob"] * d_hat
         d_next, om_prev = self._disturbance_observer(X["omega"], C["omega_prev"], started, d_hat, A, T_cur, M_a, G)
         # --- mixer, priority attitude > collective; the moment about the thrust axis yields first
-        M, kx = self._thrust_axis_yield(A, T_x, M, T_min, ths, G)
-        T_cmd, k, s, clipped = self.mix(A, T_x, M, T_min, T_max)
+        T_thr, T_mom, M, kx = self._thrust_axis_yield(A, T_x, M, T_min, ths, G)
+        T_cmd, k, s, clipped = self.saturate(T_thr, T_mom, T_min, T_max)
         floor = s > 1 + 1e-9
         sat = ca.logic_or(ca.logic_or(k < 1 - 1e-9, s < 1 - 1e-9), ca.logic_or(clipped, Tx_raw > Tx_hi))
         # --- integrators, conditional integration
@@ -845,20 +846,26 @@ class RobustController(Controller):
                            ["x", "c", "r", "w_est", "g"], ["u", "c_next", "diag"])
 
     def _thrust_axis_yield(self, A, T_x, M, T_min, ths, G):
-        """``(M', k_x)``: the moment with its thrust-axis component scaled by ``k_x``, the largest value in
-        ``[1 - y, 1]`` (``y = axis_yield`` ramped in with the scheduling pitch ``ths``) for which the
-        collective ``T_x`` with the body-y and body-z moments and ``k_x M_x`` keeps every rotor at or above
-        its floor ``T_min`` (then the mixer needs not raise the collective for ``M_x``)."""
-        from tailsitter_opt.sim.controller import _allocate
-        T_base = _allocate(A, ca.vertcat(T_x, 0, M[1], M[2])) - T_min
-        T_mx = _allocate(A, ca.vertcat(0, M[0], 0, 0))
+        """``(T_thr, T_mom, M', k_x)``: the rotor thrusts of the collective ``T_x`` and of the moment ``M'``,
+        whose thrust-axis component is ``M`` 's scaled by ``k_x``, the largest value in ``[1 - y, 1]``
+        (``y = axis_yield`` ramped in with the scheduling pitch ``ths``) for which the collective with
+        the body-y and body-z moments and ``k_x M_x`` keeps every rotor at or above its floor ``T_min``
+        (then the mixer needs not raise the collective for ``M_x``).  One allocation (the columns of
+        ``A^-1``, or of the minimum-norm inverse for more than four rotors) serves all four parts."""
+        n = self.model.vehicle.n_rotors
+        E = ca.DM.eye(4)
+        Ainv = ca.solve(A, E) if n == 4 else A.T @ ca.solve(A @ A.T, E)
+        T_thr = Ainv[:, 0] * T_x
+        T_mx = Ainv[:, 1] * M[0]
+        T_yz = Ainv[:, 2] * M[1] + Ainv[:, 3] * M[2]
+        T_base = T_thr + T_yz - T_min
         kx = 1.0
-        for i in range(self.model.vehicle.n_rotors):
+        for i in range(n):
             kx = ca.fmin(kx, ca.if_else(T_mx[i] < -1e-9, ca.fmax(T_base[i], 0.0) / ca.fmax(-T_mx[i], 1e-9), 1.0))
         lo, hi = G["axis_yield_pitch_start"], G["axis_yield_pitch_full"]
         y = G["axis_yield"] * ca.fmin(1.0, ca.fmax(0.0, (ths - lo) / ca.fmax(hi - lo, 1e-6)))
         kx = ca.fmax(kx, 1.0 - y)
-        return ca.vertcat(kx * M[0], M[1], M[2]), kx
+        return T_thr, kx * T_mx + T_yz, ca.vertcat(kx * M[0], M[1], M[2]), kx
 
     def _disturbance_observer(self, om, om_prev, started, d_hat, A, T_cur, M_a, G):
         """Next estimate of the unmodelled moment [N m, body] and the rates to keep: the raw estimate
