@@ -12,7 +12,7 @@
   controller, moderate turbulence, seed 0, 200 runs: success 99.0 %, altitude error p95 1.03 m
   from the trim ground speed; 99.5 %, 0.86 m trimmed in the air).
 * ``transition``: the optimised hover-to-cruise trajectory (``optimize_transition(vehicle,
-  "hover", 10.0, **TRANSITION_OPTIONS)``: minimum time with the pitch rate bounded to 30 deg/s,
+  "hover", 10.0, **TRANSITION_OPTIONS)``: minimum time with the pitch rate bounded to 25 deg/s,
   duties kept in [0.1, 0.8] for control headroom, altitude band 0.5 m, roll and yaw within 0.5 deg,
   PWM-increment penalty 1e-2) flown as a reference (tracking mode, altitude mode), then 15 s of the
   cruise it ends in.  The transition is a longitudinal manoeuvre: with the optimiser's defaults (roll
@@ -31,7 +31,13 @@
   rotor can still be throttled down as well as up.  Measured (200 runs, seed 0, moderate
   turbulence, wind <= 5 m/s, default perturbations, robust controller before its gust feed-forward
   and pitch observer, truth model before the lag / sag composition fix): success 87.0 % at 60 deg/s,
-  97.5 % at 30 deg/s (altitude error p95 5.01 -> 3.48 m).
+  97.5 % at 30 deg/s (altitude error p95 5.01 -> 3.48 m).  The bound is now 25 deg/s (3.262 s, +20 %
+  on 30 deg/s; the largest pitch acceleration between the solution's nodes 10.2 -> 6.8 rad/s^2, the
+  lowest duty 0.285 -> 0.311).  Measured on the present controller (thrust-axis yield), 200 runs
+  each: seed 0 100 %, altitude error p95 0.97 -> 0.86 m; seed 1 99.5 %, 1.04 -> 0.85 m.  Its runs
+  above 1 m peaked 0.4-1.5 s after the reference's end, still pitched 33-49 deg with the reference
+  at 10 deg: the pitch-over had spent the moment margin of a heavier vehicle on a weaker battery
+  (mass and battery resistance lead the drivers).  At 20 deg/s (4.08 s): 99.5 % and 0.90 / 0.89 m.
 """
 from __future__ import annotations
 
@@ -49,9 +55,9 @@ CRUISE_PITCH_DEG = 10.0
 #: velocity (the hover starts hold their position over the ground, as a hovering vehicle does)
 AIR_MASS_START = ("cruise",)
 TRANSITION_TAIL_S = 15.0
-#: the optimised transition a controller can follow: pitch rate bounded to half the 60 deg/s a min-time
-#: solution would use (moment margin, see the module docstring), PWM headroom kept for control
-TRANSITION_OPTIONS = {"objective": "min-time", "pitch_rate_max_deg": 30.0, "pwm_bounds": (0.1, 0.8),
+#: the optimised transition a controller can follow: pitch rate bounded to 25 deg/s, well below the 60
+#: deg/s a min-time solution would use (moment margin, see the module docstring), PWM headroom kept
+TRANSITION_OPTIONS = {"objective": "min-time", "pitch_rate_max_deg": 25.0, "pwm_bounds": (0.1, 0.8),
                       "altitude_band": 0.5, "max_roll_yaw_deg": 0.5, "smoothing": 1e-2}
 _CACHE = BoundedCache(16)
 
