@@ -137,7 +137,7 @@ import numpy as np
 import tailsitter_opt.model.attitude as att
 from tailsitter_opt._backend import BoundedCache, to_jsonable
 from tailsitter_opt.model.layout import StateLayout
-from tailsitter_opt.sim.controller import Controller, ControllerGains, _filter_matrices, diag_names
+from tailsitter_opt.sim.controller import Controller, ControllerGains, _allocate, _filter_matrices, diag_names
 from tailsitter_opt.sim.reference import REFERENCE_BLOCKS
 
 __all__ = ["RobustController", "RobustGains", "GainSchedule", "design_schedule", "ScheduleWeights", "air_data",
@@ -853,8 +853,7 @@ class RobustController(Controller):
         (then the mixer needs not raise the collective for ``M_x``).  One allocation (the columns of
         ``A^-1``, or of the minimum-norm inverse for more than four rotors) serves all four parts."""
         n = self.model.vehicle.n_rotors
-        E = ca.DM.eye(4)
-        Ainv = ca.solve(A, E) if n == 4 else A.T @ ca.solve(A @ A.T, E)
+        Ainv = _allocate(A, ca.DM.eye(4))        # the allocation of each unit wrench, one solve
         T_thr = Ainv[:, 0] * T_x
         T_mx = Ainv[:, 1] * M[0]
         T_yz = Ainv[:, 2] * M[1] + Ainv[:, 3] * M[2]
