@@ -503,9 +503,10 @@ def _track_chunk(tr: _Tracker, sh: _Shipped, k0, k1, Xs, Xlast, Y, names, limits
     nd = len(sh.diag_names)
     t = np.arange(k0, k1) * sh.dt
     dg = Y[:, :, nr:nr + nd]
-    # the truth model's battery-side power (outputs: airspeed, alpha, beta, currents, thrusts, battery
-    # voltage, power): the applied duty at the battery's terminal voltage, a lag and a sag included
-    power = Y[:, :, nr + nd + 4 + 2 * nr]
+    # the truth model's battery-side power (the applied duty at the battery's terminal voltage, a lag
+    # and a sag included), found by name among the rollout's outputs
+    from tailsitter_opt.sim.engine import out_names
+    power = Y[:, :, nr + nd + out_names(nr).index("power")]
     angles = dg[:, :, [idx["pitch_ref"], idx["roll_ref"], idx["yaw_ref"]]]
     aerr = _sample_metrics(_sample_metrics_fn(nb * m, sh.jit), Xs[:, :, sh.qs], angles)
     # saturation, the same for both controllers: the mixer scales the attitude moments down or cuts

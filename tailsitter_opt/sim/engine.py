@@ -170,9 +170,10 @@ class Engine:
         nd = len(names)
         u = Y[:, :n]
         diag = {nm: Y[:, n + i] for i, nm in enumerate(names)}
-        Yo = Y[:, n + nd:]
-        out = {"airspeed": Yo[:, 0], "alpha": Yo[:, 1], "beta": Yo[:, 2], "current": Yo[:, 3:3 + n],
-               "thrust": Yo[:, 3 + n:3 + 2 * n], "battery_voltage": Yo[:, 3 + 2 * n], "power": Yo[:, 4 + 2 * n]}
+        cols = {nm: Y[:, n + nd + i] for i, nm in enumerate(self.out_names)}
+        out = {k: cols[k] for k in ("airspeed", "alpha", "beta", "battery_voltage", "power")}
+        for k in ("current", "thrust"):
+            out[k] = np.column_stack([cols[f"{k}_{i}"] for i in range(1, n + 1)])
         return u, diag, out
 
 
