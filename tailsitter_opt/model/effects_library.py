@@ -126,7 +126,7 @@ class MotorLag(Effect):
 
     def terms(self, ctx, p):
         d = ctx.states
-        u = ctx.u if ctx.duty_input is None else ctx.duty_input      # the duty at its input
+        u = ctx.duty_input          # the duty at its input (set by the model for a duty-changing effect)
         return EffectTerms(state_derivative=(u - d) / p["time_constant"])
 
     def applied_duty(self, states, u, p):
@@ -312,7 +312,7 @@ class InputDelay(Effect):
 
     def terms(self, ctx, p):
         z = ctx.states
-        u = ctx.u if ctx.duty_input is None else ctx.duty_input      # the duty at its input
+        u = ctx.duty_input          # the duty at its input (set by the model for a duty-changing effect)
         return EffectTerms(state_derivative=2 * (u - z) / p["delay"])
 
     def applied_duty(self, states, u, p):
