@@ -5,6 +5,9 @@ The compiled libraries live in ``jit/`` of the package's disk cache (``$TAILSITT
 SHA-256 recorded beside them and checked before every load, rebuilt when damaged, built under a
 file lock so concurrent runs compile once, loaded under a shared lock (so that the folder's size
 cap, :func:`tailsitter_opt._cache.evict_lru`, never removes a library while it is being loaded).
+A library is loaded only from a folder owned by the current user and writable by no one else, and
+only if the file itself is the user's and writable by no one else (see "What the cache trusts" in
+:mod:`tailsitter_opt._cache`).
 
 The flags are part of a library's key.  The simulator's rollouts are compiled with
 :data:`ROLLOUT_FLAGS` (``-O3``: 2 % less CPU than ``-O2`` on the closed-loop rollout, measured
@@ -104,6 +107,7 @@ def compile_function(fun, flags=DEFAULT_FLAGS, verbose=False, key: str | None = 
     cc = shutil.which("gcc") or shutil.which("cc")
     if cc is None:
         raise RuntimeError("no C compiler (gcc/cc) found for jit; use jit=False")
+    folder = cache_dir()     # the environment and the folder checked before any work
     if key is None:
         if callable(fun) and not isinstance(fun, ca.Function):
             fun = fun()
@@ -135,7 +139,7 @@ def compile_function(fun, flags=DEFAULT_FLAGS, verbose=False, key: str | None = 
         if r.returncode != 0:
             raise RuntimeError(f"jit: {cc} failed (exit {r.returncode}): {r.stderr[-2000:]}")
 
-    folder, art_name = cache_dir(), _artefact_name(name, key)
+    art_name = _artefact_name(name, key)
     for _ in range(3):
         with Artefact(folder, art_name).shared():   # not evicted while being loaded
             if Artefact(folder, art_name).verified():

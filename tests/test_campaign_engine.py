@@ -153,7 +153,7 @@ def test_gain_schedule_from_the_disk_cache_equals_a_fresh_design(tmp_path, monke
     first = E.robust_schedule(veh, 0.004)                       # designed, stored
     E._SCHEDULES.clear()
     again = E.robust_schedule(veh, 0.004)                       # loaded
-    assert len(list((tmp_path / "objects").glob("gain_schedule_*.pkl"))) == 1
+    assert len(list((tmp_path / "objects").glob("gain_schedule_*.data.json"))) == 1   # data, not a pickle
     for s in (first, again):
         assert s.key == fresh.key and np.array_equal(s.K, fresh.K)
         assert json.dumps(s.to_dict()) == json.dumps(fresh.to_dict())

@@ -43,10 +43,8 @@ def compile_policy() -> str:
     """
     if _policy is not None:
         return _policy
-    env = os.environ.get(POLICY_ENV, "auto").strip().lower() or "auto"
-    if env not in _POLICIES:
-        raise ValueError(f"{POLICY_ENV}={env!r}: expected one of {', '.join(_POLICIES)}")
-    return env
+    from tailsitter_opt._cache import compile_policy_from_env
+    return compile_policy_from_env()
 
 
 def set_compile_policy(policy: str | None) -> None:

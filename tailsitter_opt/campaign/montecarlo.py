@@ -730,17 +730,28 @@ def _flight(vehicle, scenario: str, duration):
     from dataclasses import replace
     from pathlib import Path
 
-    from tailsitter_opt._cache import cached_pickle, function_key, source_digest
+    from tailsitter_opt._cache import cached_data, function_key, source_digest
     from tailsitter_opt.sim.engine import truth_model
+    from tailsitter_opt.sim.scenarios import Scenario
+    from tailsitter_opt.sim.setpoints import CommandSet, Reference, Signal
     nominal, _ = truth_model(vehicle)
     if scenario in ("hover", "fig11", "back_transition") or getattr(nominal, "cache_key", None) is None:
         return campaign_scenario(vehicle, scenario, duration)
     pkg = Path(__file__).resolve().parent.parent
     key = function_key("campaign_scenario", scenario, nominal.cache_key,
                        source_digest(*(pkg / d for d in ("campaign", "transition", "sim", "analysis"))))
-    sc = _FLIGHTS.get_or_build(key, lambda: cached_pickle("campaign_scenario", key,
-                                                          lambda: campaign_scenario(vehicle, scenario))[0])
+    # stored as data, rebuilt only as these classes (no pickle): the scenario, its set points, reference
+    types = (Scenario, CommandSet, Reference, *_subclasses(Signal))
+    sc = _FLIGHTS.get_or_build(key, lambda: cached_data("campaign_scenario", key,
+                                                        lambda: campaign_scenario(vehicle, scenario), types=types)[0])
     return sc if duration is None else replace(sc, duration=float(duration))
+
+
+def _subclasses(cls) -> tuple:
+    out = [cls]
+    for c in cls.__subclasses__():
+        out.extend(_subclasses(c))
+    return tuple(out)
 
 
 _FLIGHTS = BoundedCache(8)

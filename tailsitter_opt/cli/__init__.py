@@ -166,6 +166,8 @@ def main(argv=None) -> int:
         return 0
     name = f"tailsitter-opt {args.command}"
     try:
+        from tailsitter_opt._cache import check_environment
+        check_environment()          # a bad cache or compiler variable is refused before any work
         return _run(args)
     except BrokenPipeError:  # output piped into e.g. `head`, which stopped reading
         _stdout_to_devnull()

@@ -210,9 +210,9 @@ GAIN_NAMES = GAIN_LAYOUT.labels
 def _filter_matrices(wn, dt):
     """Exact ZOH discretisation of x'' = wn^2 (r - x) - 2 wn x' (state [x, x']); kept in the disk cache
     (``expm`` needs scipy.linalg, 0.3 s to import, and its last bits come from LAPACK)."""
-    from tailsitter_opt._cache import cached_pickle, function_key
+    from tailsitter_opt._cache import cached_data, function_key
     key = function_key("filter_matrices", float(wn), float(dt), 1)
-    return cached_pickle("filter_matrices", key, lambda: _filter_matrices_expm(wn, dt))[0]
+    return cached_data("filter_matrices", key, lambda: _filter_matrices_expm(wn, dt))[0]
 
 
 def _filter_matrices_expm(wn, dt):

@@ -219,15 +219,16 @@ def robust_schedule(vehicle, dt_ctrl: float):
     simulator and the analysis layer; ~3 s to design, of which ~2 s import python-control)."""
     from pathlib import Path
 
-    from tailsitter_opt._cache import cached_pickle, function_key, source_digest
-    from tailsitter_opt.sim.robust import design_schedule
+    from tailsitter_opt._cache import cached_data, function_key, source_digest
+    from tailsitter_opt.sim.robust import GainSchedule, ScheduleWeights, design_schedule
     nominal, _ = truth_model(vehicle)
     if getattr(nominal, "cache_key", None) is None:
         return design_schedule(vehicle, dt=dt_ctrl)
     here = Path(__file__).resolve().parent
     key = function_key("schedule", nominal.cache_key, float(dt_ctrl), source_digest(here, here.parent / "analysis"))
-    return _SCHEDULES.get_or_build(key, lambda: cached_pickle("gain_schedule", key,
-                                                              lambda: design_schedule(vehicle, dt=dt_ctrl))[0])
+    return _SCHEDULES.get_or_build(key, lambda: cached_data("gain_schedule", key,
+                                                            lambda: design_schedule(vehicle, dt=dt_ctrl),
+                                                            types=(GainSchedule, ScheduleWeights))[0])
 
 
 _SCHEDULES = BoundedCache(8)
