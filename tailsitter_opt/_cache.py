@@ -663,15 +663,13 @@ def evict_lru(folder: Path, max_bytes: int, pattern: str = "*.so", keep=()) -> l
     Artefacts named in ``keep`` and those another process holds locked (being built or loaded) are
     not removed; one process evicts at a time (others wait their turn).  Returns the names removed.
     """
-    import fcntl
     folder = Path(folder)
     try:
-        fd = os.open(folder / ".evict.lock", os.O_RDWR | os.O_CREAT, _PRIVATE_FILE)
+        fd = _acquire(folder / ".evict.lock", False, "evicting")     # one evicting process at a time
     except OSError:
         return []
     removed = []
     try:
-        fcntl.flock(fd, fcntl.LOCK_EX)       # one evicting process at a time
         files = []
         for f in folder.glob(pattern):
             with contextlib.suppress(OSError):
@@ -687,7 +685,7 @@ def evict_lru(folder: Path, max_bytes: int, pattern: str = "*.so", keep=()) -> l
                 total -= size
                 removed.append(name)
     finally:
-        os.close(fd)
+        _release(fd, False)
     return removed
 
 

@@ -27,7 +27,7 @@ from pathlib import Path
 
 import casadi as ca
 
-from tailsitter_opt._cache import Artefact, cache_root, get_or_build
+from tailsitter_opt._cache import Artefact, CacheTrustError, cache_root, get_or_build
 
 __all__ = ["compile_function", "cache_dir", "is_compiled", "DEFAULT_FLAGS", "ROLLOUT_FLAGS"]
 
@@ -68,6 +68,8 @@ def is_compiled(name: str, key: str, flags=DEFAULT_FLAGS) -> bool:
     intact (size and SHA-256 checked); builds nothing."""
     try:
         return Artefact(cache_dir(), _artefact_name(name, _keyed(key, flags))).verified()
+    except CacheTrustError:
+        raise
     except ValueError:
         return False
 

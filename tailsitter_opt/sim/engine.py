@@ -142,13 +142,15 @@ class Engine:
     def rollout_serialized(self, n: int, tracking: bool = False) -> tuple:
         """``(key, text)``: the uncompiled rollout serialized, from the disk cache when there (nothing
         is built then), and the key its compiled library is found by (None: no content key)."""
-        from tailsitter_opt._cache import cache_root, get_or_build
+        from tailsitter_opt._cache import CacheTrustError, cache_root, get_or_build
         name = "ts_roll_ref" if tracking else "ts_roll"
         k = self._roll_key(n, tracking)
         if k is None:
             return None, self.rollout(n, False, tracking).serialize()
         try:
             folder = cache_root("functions")
+        except CacheTrustError:
+            raise
         except ValueError:
             return k, self.rollout(n, False, tracking).serialize()
 
