@@ -11,7 +11,7 @@ from __future__ import annotations
 
 import importlib
 
-__version__ = "0.1.0"
+__version__ = "0.2.0"
 
 # Every public name is imported on first use: `import tailsitter_opt` loads neither numpy nor
 # CasADi, and a command imports only what it uses.
