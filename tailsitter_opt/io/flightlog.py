@@ -86,7 +86,7 @@ REQUIRED = required_columns(4)
 
 
 def rotor_count(names) -> int:
-    """Number of rotors of a log with columns ``names``: the consecutive ``pwm_1 .. pwm_n``."""
+    """Number of rotors of a log with columns ``names``: the consecutive ``pwm_1`` to ``pwm_n``."""
     names = set(names)
     n = 0
     while f"pwm_{n + 1}" in names:

@@ -372,6 +372,11 @@ def build_flying_wing_table(airfoil_path=None, span_m=0.90, chord_m=0.26, static
        sin^2 a_w)/d)) with a_w = 28 deg, d from a 7 deg width, removes the correction beyond stall.
        The section force is tilted back by delta (force perpendicular to the local, downwashed
        flow), which is the **induced drag** C_Di = C_L delta ~ C_L^2/(pi e AR) in attached flow.
+
+       Step 2b, **spanwise spread of the local angle of attack**: the section polars are convolved with
+       a Gaussian of s.d. ``spanwise_smoothing_deg`` (3 deg) before use -- a strip-theory
+       stand-in for the non-uniform downwash and progressive (tip-first) stall of a low-AR wing,
+       which rounds the sharp 2D stall of the low-Re data (Re 5e4..3.3e5 here).
     3. **Post-stall, finite AR (Viterna & Corrigan 1982**, *Fixed pitch rotor performance of
        large HAWTs*, DOE/NASA workshop, Cleveland): C_D,max = 1.11 + 0.018 AR.  (a) From the
        finite-wing stall point (first C_L maximum above 3 deg, per Re) to ~55 deg the
@@ -382,10 +387,6 @@ def build_flying_wing_table(airfoil_path=None, span_m=0.90, chord_m=0.26, static
        W + (1-W) C_D,max / C_N,2D(90 deg), so that the flat-plate value at 90 deg (and, mirrored,
        in reversed flow) becomes C_D,max (1.17 for AR 3.5 instead of the 2D 1.8); the chordwise
        force is kept.
-    2b. **Spanwise spread of the local angle of attack**: the section polars are convolved with
-       a Gaussian of s.d. ``spanwise_smoothing_deg`` (3 deg) before use -- a strip-theory
-       stand-in for the non-uniform downwash and progressive (tip-first) stall of a low-AR wing,
-       which rounds the sharp 2D stall of the low-Re data (Re 5e4..3.3e5 here).
     4. **Centre of pressure**: symmetric section, so the aerodynamic centre is at the quarter
        chord in attached flow (the file's Cm25 is zero); for a flat plate the centre of
        pressure moves to mid chord at 90 deg (Hoerner & Borst, *Fluid-Dynamic Lift* 1975,
