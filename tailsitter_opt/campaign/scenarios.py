@@ -1,43 +1,26 @@
 """The flights a campaign can fly: ``hover``, ``fig11``, ``transition``, ``back_transition``, ``cruise``.
 
+:func:`campaign_scenario` returns the :class:`~tailsitter_opt.sim.scenarios.Scenario` of a name
+(cached per vehicle); :func:`tailsitter_opt.montecarlo` and :func:`tailsitter_opt.sweep` fly them.
+
 * ``hover``, ``fig11``, ``back_transition``: the simulator's built-in command scenarios
   (:mod:`tailsitter_opt.sim.scenarios`).
-* ``cruise``: level flight at the trim of pitch ``CRUISE_PITCH_DEG`` (10 deg, the Fig. 11 end
-  point), started at the trim state in the moving air: a campaign run adds the horizontal air
-  velocity at t = 0 (its mean wind and the turbulence's first sample) to the trim velocity
-  (:data:`AIR_MASS_START`: a vehicle that has been cruising flies its trim airspeed, not its trim
-  ground speed; the vertical gust, with a scale length of the altitude, is left to the flight),
-  pitch and altitude set points held, 20 s.  Started at the trim ground speed, a run in a 5 m/s
-  wind began with up to 5 m/s of airspeed error plus the first gust, a step at t = 0 (robust
-  controller, moderate turbulence, seed 0, 200 runs: success 99.0 %, altitude error p95 1.03 m
-  from the trim ground speed; 99.5 %, 0.86 m trimmed in the air).
-* ``transition``: the optimised hover-to-cruise trajectory (``optimize_transition(vehicle,
-  "hover", 10.0, **TRANSITION_OPTIONS)``: minimum time with the pitch rate bounded to 25 deg/s,
-  duties kept in [0.1, 0.8] for control headroom, altitude band 0.5 m, roll and yaw within 0.5 deg,
-  PWM-increment penalty 1e-2) flown as a reference (tracking mode, altitude mode), then 15 s of the
-  cruise it ends in.  The transition is a longitudinal manoeuvre: with the optimiser's defaults (roll
-  and yaw free within 5 deg, penalty 1e-3) the min-time solution used the lateral motion as a free
-  resource, +-6 deg of roll and yaw with body-x and body-z accelerations up to 31 and 26 rad/s^2 and
-  the collective switching between 7 and 31 N, more than the rotors' torque authority about the
-  thrust axis gives a vehicle carrying a CG offset; bounding them costs 2.4 % of the time (1.506 ->
-  1.543 s) and leaves roll/yaw accelerations of 2.5 rad/s^2.
-
-  Robustness margin (this campaign scenario only; :func:`~tailsitter_opt.transition.optimize_transition`'s
-  defaults are unchanged): a minimum-time trajectory rides its bounds, so at the vehicle's full
-  pitch rate it spends the whole moment authority on the manoeuvre and leaves none for a gust or a
-  CG offset.  With the bound at 60 deg/s the solution (1.543 s) needs pitch accelerations up to
-  31.2 rad/s^2 (0.78 N m) and holds a duty on its 0.1 floor; at 30 deg/s (2.720 s, +76 % of the
-  time) the peak is 21.0 rad/s^2 (0.53 N m, a third less) and no duty falls below 0.285, so every
-  rotor can still be throttled down as well as up.  Measured (200 runs, seed 0, moderate
-  turbulence, wind <= 5 m/s, default perturbations, robust controller before its gust feed-forward
-  and pitch observer, truth model before the lag / sag composition fix): success 87.0 % at 60 deg/s,
-  97.5 % at 30 deg/s (altitude error p95 5.01 -> 3.48 m).  The bound is now 25 deg/s (3.262 s, +20 %
-  on 30 deg/s; the largest pitch acceleration between the solution's nodes 10.2 -> 6.8 rad/s^2, the
-  lowest duty 0.285 -> 0.311).  Measured on the present controller (thrust-axis yield), 200 runs
-  each: seed 0 100 %, altitude error p95 0.97 -> 0.86 m; seed 1 99.5 %, 1.04 -> 0.85 m.  Its runs
-  above 1 m peaked 0.4-1.5 s after the reference's end, still pitched 33-49 deg with the reference
-  at 10 deg: the pitch-over had spent the moment margin of a heavier vehicle on a weaker battery
-  (mass and battery resistance lead the drivers).  At 20 deg/s (4.08 s): 99.5 % and 0.90 / 0.89 m.
+* ``cruise``: level flight at the trim of pitch :data:`CRUISE_PITCH_DEG` (10 deg, the end point of
+  the paper's Fig. 11), pitch and altitude set points held for 20 s.  A cruise run starts trimmed
+  in the moving air (:data:`AIR_MASS_START`): the horizontal air velocity at t = 0 (the run's mean
+  wind and the turbulence's first sample) is added to the trim velocity, as for a vehicle that has
+  been cruising and flies its trim airspeed, not its trim ground speed.
+* ``transition``: the optimised hover-to-cruise trajectory,
+  ``optimize_transition(vehicle, "hover", 10.0, **TRANSITION_OPTIONS)``, flown as a reference
+  (tracking mode, altitude hold), then :data:`TRANSITION_TAIL_S` seconds of the cruise it ends in.
+  :data:`TRANSITION_OPTIONS` make it a reference a controller can follow with margin to spare:
+  minimum time with the pitch rate bounded to 25 deg/s, the duties kept in [0.1, 0.8], an altitude
+  band of 0.5 m, roll and yaw within 0.5 deg (a longitudinal manoeuvre: left free, the optimiser
+  uses the lateral motion beyond the rotors' torque authority about the thrust axis) and a
+  PWM-increment penalty of 1e-2.  A minimum-time trajectory rides its bounds, so at the vehicle's
+  full pitch rate it would spend the whole moment authority on the manoeuvre and leave none for a
+  gust or a CG offset; :func:`~tailsitter_opt.transition.optimize_transition`'s own defaults are
+  unchanged.  How these choices were measured is in ``CHANGELOG.md``.
 """
 from __future__ import annotations
 

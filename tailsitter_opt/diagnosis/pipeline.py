@@ -5,129 +5,51 @@ explains it, and how far the gap shrinks once that effect is added.
 >>> res = tso.diagnose("flight.csv", tso.load_vehicle())      # doctest: +SKIP
 >>> print(res.summary())                                        # doctest: +SKIP
 
-Method
-------
-Equation error (where the gap lies, and the fits)
-    The measured derivatives of velocity (NED), body rates and rotor speeds are taken with a
-    *modulating function*: a Hann window ``h`` of width ``window_s`` (default 0.15 s, a low-pass
-    with its first zero near 1 / (0.5 window) ~ 13 Hz): ``D_k = -sum_j h'(tau_j) x_{k+j} dt``.
-    The model's derivatives ``f(x_j, u_j, w_j, p)`` (the model's own CasADi function, one call per
-    sample) are smoothed by the same window, ``P_k = sum_j h(tau_j) f_j dt``.  By integration by
-    parts ``D_k = P_k`` exactly for a perfect model and noise-free data (up to quadrature error),
-    so no numerical differentiation of noisy data and no phase lag between the two.  The inputs
-    are taken as held over each sample interval (zero-order hold): sample ``k`` uses the mean of
-    ``u_{k-1}`` and ``u_k``, which is the trapezoid rule for the piecewise-constant input.
-    The residuals are expressed as physical forces and moments:
+:func:`diagnose` takes a log (a path, a :class:`~tailsitter_opt.io.flightlog.FlightLog` or a PX4
+ULog file), a vehicle, candidate effects (names of :mod:`tailsitter_opt.model.effects_library` or
+:class:`~tailsitter_opt.model.effects.Effect` objects) and a frozen
+:class:`~tailsitter_opt.diagnosis.settings.DiagnosisSettings`, and returns a
+:class:`~tailsitter_opt.diagnosis.result.DiagnosisResult` (``summary()``, ``plot()``,
+``report(directory)``).  The stages, each returning a small frozen dataclass: residuals
+(:mod:`~tailsitter_opt.diagnosis.equation_error`), floors (:mod:`~tailsitter_opt.diagnosis.floors`),
+location (:mod:`~tailsitter_opt.diagnosis.locate`), fits and ranking
+(:mod:`~tailsitter_opt.diagnosis.fit`), rollouts (:mod:`~tailsitter_opt.diagnosis.rollouts`) and
+the verdict (:mod:`~tailsitter_opt.diagnosis.verdict`).  The documentation's diagnosis page
+describes each step in full.
 
-    * ``F_x, F_y, F_z`` [N]: ``m R_k^T (D_v - P_v)``, body axes;
-    * ``M_x, M_y, M_z`` [N m]: ``I (D_omega - P_omega)``, body axes;
-    * ``Q_1..Q_n`` [N m]: ``I_r (D_sigma - P_sigma)``, the unexplained torque on each of the
-      vehicle's ``n`` rotors (:func:`~tailsitter_opt.diagnosis.channels.channels_for`).
-
-Noise level and the "no significant gap" test
-    The white-noise level of each logged state is estimated from its fourth difference (robust:
-    median absolute deviation; a fourth difference removes any cubic trend).  A fresh draw of
-    that noise is added to the logged states and pushed through the residual computation
-    (``n_noise_draws`` times): the spread gives each channel's noise floor ``s_c`` [N or N m]
-    and, from its autocorrelation, the effective number of independent samples ``n_eff``.
-    A channel has a *significant gap* when ``F_c = mean(r_c^2) / s_c^2`` exceeds 1 by more than
-    ``z_threshold`` standard errors (``sqrt(2 / n_eff)``, one-sided; default 4, i.e. p < 3e-5
-    per channel, Bonferroni-safe over the channels) AND by more than ``min_excess`` (default
-    0.15: the gap's mean square at least 15 % of the noise's, so that quadrature error and
-    slightly coloured noise do not count).  The test runs on all data and again on each regime
-    (hover, transition, cruise) and near the ground (CG below ``near_ground_m``), each subset
-    with its own noise floor from the same draws (noise propagates differently in each regime).
-    Assumption: the logged states' noise is white; an estimator's low-frequency error would be
-    seen as gap.
-
-Resolution floor (clean logs)
-    The noise floor alone is ~0 for simulator logs and tiny for very clean ones, and the method
-    has its own error: quadrature of the window integrals and dynamics within a sample interval
-    (e.g. a rotor spinning up during one 8 ms hold).  That error is *measured*: the nominal model
-    is re-integrated (its own RK4 step) from the logged states over short overlapping segments
-    (``4 K + 1`` samples, restarted from the log so the copy stays on the flown trajectory) under
-    the logged held inputs and winds; that synthetic copy is exactly consistent with the nominal
-    model, and its residual after the same filtering is the method's resolution ``s_res``
-    (:func:`~tailsitter_opt.diagnosis.floors.resolution_floor`).  The floor of every test, score and normalisation is
-    ``s^2 = s_noise^2 + s_res^2`` (per channel, and per subset for the subset tests): a gap is
-    significant only above both.  For noisy logs ``s_res`` is negligible.
-
-Input timing
-    The equation error assumes each logged input is held until the next row.  When the log's
-    sidecar gives a control rate faster than the log's sample rate, the controller changed the
-    inputs between rows, unlogged: the equation error is biased (mostly in ``Q_1..Q_n``) and a
-    gap may be spurious.  The diagnosis then warns (``UserWarning`` and a note), records it in
-    ``gap["input_hold"]`` and marks a significant verdict as unreliable.
-
-Candidates, fits and scores
-    The held-out split is by operating condition (:mod:`.split`, ``heldout_by``): by default each
-    regime (hover, transition, cruise) with enough data is left out in turn and predicted by the
-    fit on the others (leave one regime out; each fold one Gauss-Newton step from the pooled fit
-    on all regimes, whose parameters are reported); ``blocks``: one ``segment_s`` block in three of
-    each regime; ``time``: the last third of each piece.  For each
-    candidate effect a model ``Model(vehicle, effects=[candidate])`` is built and its parameters
-    fitted on the training rows: bounded nonlinear least squares on the floor-normalised
-    residuals (scipy's trust-region-reflective solver) with the exact Jacobian from CasADi.
-    Effect states (e.g. a motor lag) are propagated along the log with the model's own RK4 step,
-    with enough sub-steps per log interval to be stable at the stiffest rate the parameter bounds
-    allow (``h |lambda| <= 2``; a 4 Hz log and a 10 ms lag need 13 instead of 2), and start at
-    their steady values at the start of each piece.
-    The parameter covariance is the heteroscedasticity and autocorrelation consistent
-    (Newey-West) sandwich, so the intervals (95 %, +-1.96 sd) account for the correlation the
-    window filter puts between neighbouring samples.  A parameter is flagged *not identifiable*
-    when its interval is wider than half its bound range, or the scaled Jacobian is rank
-    deficient.  Noise in the logged states biases the fit (errors in variables); this is
-    estimated by SIMEX with one extra noise level (a fresh noise draw, one Gauss-Newton step;
-    Cook & Stefanski 1994): the reported ``value`` is the bias-corrected estimate, ``fitted`` the
-    least-squares one (used for re-simulation), and the bias is added to the interval's spread.
-    Candidates are scored on the held-out rows (each predicted by a fit that did not train on
-    it), in the *gap region* (the significant channels,
-    on all data or, if the gap is local, in the subset where it is largest), and ranked by the
-    normalised residual mean square there: ``share = 1 - RMSE_with / RMSE_without`` (the issue's
-    measure) and the noise-corrected ``excess_explained = 1 - (MS_with - 1) / (MS_without - 1)``
-    (capped at 1), MS the mean square of the floor-normalised residual.  A candidate *explains* the gap when
-    the gap is significant and ``excess_explained >= explain_threshold`` (0.5).  When no single
-    candidate does, pairs of the best ``n_pair_candidates`` are fitted jointly.  Each entry has an
-    ``assessment``: ``explains``, ``explains part``, ``no improvement``, ``worsens the fit`` (held-out
-    RMSE up by more than 1 % and MS up by more than ``min_excess`` floors) or, when there is no
-    significant gap, ``no significant gap to explain``.  When most candidates worsen the fit, a
-    note says the gap may be an artefact of the data rather than a missing effect.
-
-What the fit leaves behind, several effects, characterisation, ambiguity
-    Every fit is judged per channel and regime on the held-out rows, each channel against its own
-    floor (:mod:`.scoring`): which cells stay significant, which become newly significant, and the
-    per-channel excess explained (their mean is the channel score: no channel swamps another).
-    Parameters have plausible ranges (:class:`~tailsitter_opt.model.effects.Parameter`); a fit
-    outside them is reported as implausible and never explains.  Forward selection
-    (:mod:`.selection`) adds effects while cells remain and an addition helps where it acts.  What
-    is still left is characterised by sparse regression on a dictionary of physical regressors
-    (:mod:`.characterise`) into an Effect the user can add and fly; explanations that fit equally
-    well are named with the flight condition that would separate them (:mod:`.ambiguity`).  The
-    verdict (:mod:`.verdict`) is ``no_gap``, ``explained``, ``ambiguous``, ``partly_explained`` or
-    ``unexplained``; it never says "explained" while a significant cell remains.
-
+Method in brief
+---------------
+Equation error
+    Measured derivatives are taken with a modulating function, a Hann window ``h`` of width
+    ``window_s``: ``D_k = -sum_j h'(tau_j) x_(k+j) dt``, against the model's derivatives smoothed by
+    the same window, ``P_k = sum_j h(tau_j) f(x_j, u_j, w_j, p) dt``.  By integration by parts
+    ``D_k = P_k`` for a perfect model and noise-free data, so the noisy data are never
+    differentiated.  The residuals are physical forces and moments: ``F = m R^T (D_v - P_v)``,
+    ``M = I (D_omega - P_omega)`` and one torque per rotor ``Q_i = I_r (D_sigma - P_sigma)``.
+Significance
+    Each channel's floor ``s^2 = s_noise^2 + s_res^2`` combines the logged states' white noise
+    (from their fourth differences, pushed through the same computation) and the method's own
+    resolution (the residual of a copy of the log re-integrated with the nominal model).  A
+    channel has a significant gap when ``F_c = mean(r_c^2) / s_c^2`` exceeds 1 by more than
+    ``z_threshold`` standard errors ``sqrt(2 / n_eff)`` and by more than ``min_excess``, on all
+    data and per regime (hover, transition, cruise, near the ground).
+Fits and scores
+    Each candidate's parameters are fitted by bounded nonlinear least squares on the
+    floor-normalised residuals with CasADi's exact Jacobian, with Newey-West (HAC) intervals and a
+    SIMEX correction of the errors-in-variables bias (Cook and Stefanski 1994).  Candidates are
+    scored on held-out data (by default leave one regime out) by the excess explained,
+    ``1 - (MS_with - 1) / (MS_without - 1)``; what no candidate explains is characterised by sparse
+    regression on physical regressors, and equally good explanations are separated by the trim
+    condition where they differ most.  The verdict is ``no_gap``, ``explained``, ``ambiguous``,
+    ``partly_explained`` or ``unexplained``; it never says "explained" while a significant cell
+    remains.
 Rollouts
-    From logged states, the model is rolled out open loop under the logged inputs and winds
-    for each horizon (0.1, 0.5, 1 s) from start points every ``rollout_stride_s`` in the
-    held-out blocks; errors in position [m], velocity [m/s], attitude [rad] (angle of the
-    error rotation), rates [rad/s] and rotor speeds [rad/s].  A tail-sitter is open-loop
-    unstable, so long-horizon errors grow even for a perfect model with noisy initial states;
-    they are reported before and after, not used for ranking.
+    Open-loop rollouts from logged states (0.1, 0.5, 1 s) are reported before and after the fit,
+    not used for ranking (a tail-sitter is open-loop unstable).
 
-Stages
-    :func:`diagnose` runs residuals (:mod:`.equation_error`) -> floors (:mod:`.floors`) ->
-    locate (:mod:`.locate`) -> rank (:mod:`.fit`) -> rollouts (:mod:`.rollouts`) -> result
-    (:mod:`.result`); each stage returns a small frozen dataclass.
-
-Speed
-    The linear algebra of the diagnosis is on small matrices (a few parameters, tens of thousands
-    of rows): it runs with one BLAS thread (``threadpoolctl``); a threaded OpenBLAS spent more time
-    synchronising than computing (the 60 s, 100 Hz benchmark log: 21.0 s CPU with 2 threads, 13.5 s
-    with one, measured in the same minute).
-
-Wind
-    Wind columns ``wind_n/e/d`` are used when the log has them (the simulator writes the true
-    wind); otherwise still air is assumed and the report says so.
+Wind columns ``wind_n/e/d`` are used when the log has them; otherwise still air is assumed and
+the report says so.  The linear algebra runs with one BLAS thread (``threadpoolctl``): its
+matrices are small, and a threaded BLAS spent more time synchronising than computing.
 """
 from __future__ import annotations
 

@@ -1,17 +1,18 @@
 """The tail-sitter model, written once as CasADi expressions (paper eqs. 1-31).
 
-:class:`Model` builds, from a :class:`~tailsitter_opt.vehicle.Vehicle` and a list of effects,
+:class:`Model` builds, from a :class:`~tailsitter_opt.model.vehicle.Vehicle` and a list of effects,
 the symbolic continuous dynamics ``xdot = f(x, u, w, p)`` and everything derived from it: a
 fixed-step discrete step, the breakdown of forces and moments by source, and the outputs
 (airspeed, angle of attack, sideslip, advance ratios, thrusts, currents, power).  Trim,
 linearisation, optimal control, simulation and diagnosis all call these functions; none keeps
 physics of its own.
 
-State ``x`` (SI units; its layout is :attr:`Model.layout`, a
-:class:`~tailsitter_opt.model.layout.StateLayout`, the only place that knows where each quantity sits)
-    position NED (3) [m], velocity NED (3) [m/s], unit quaternion body-to-earth, scalar first (4),
-    body rates (3) [rad/s], rotor speeds (n, one per rotor of the vehicle file) [rad/s]; with
-    ``electrical="dynamic"`` also the n motor currents [A]; then the states of any effects.
+State ``x``
+    SI units; its layout is :attr:`Model.layout`, a :class:`~tailsitter_opt.model.layout.StateLayout`,
+    the only place that knows where each quantity sits: position NED (3) [m], velocity NED (3)
+    [m/s], unit quaternion body-to-earth, scalar first (4), body rates (3) [rad/s], rotor speeds
+    (n, one per rotor of the vehicle file) [rad/s]; with ``electrical="dynamic"`` also the n motor
+    currents [A]; then the states of any effects.
 Input ``u``
     n PWM duties [-], physically in [0, 1] (``Model.u_lower``/``u_upper``); the model itself is
     defined for any value.

@@ -2,7 +2,7 @@
 
 The controller is control law, not plant physics: where it needs the vehicle (the aerodynamic
 moment it cancels, the rotor thrust and torque it inverts) it calls the NOMINAL
-:class:`~tailsitter_opt.dynamics.Model`'s own expressions and propeller functions.  It is
+:class:`~tailsitter_opt.model.dynamics.Model`'s own expressions and propeller functions.  It is
 compiled into one :class:`casadi.Function` (:attr:`Controller.function`) so that the simulator can
 fuse it with the plant's fixed-step integrator and roll whole flights out with ``mapaccum``.
 
@@ -51,8 +51,8 @@ Mixer (thrust allocation and motor inversion)
 
 Reference-tracking variant (:attr:`Controller.function_ref`, built on first use)
     Same attitude law, rotor models and mixer, but the reference comes from a sampled reference
-    trajectory (:class:`~tailsitter_opt.commands.Reference`, layout
-    :data:`~tailsitter_opt.commands.REFERENCE_LAYOUT`, 18 entries): ``R_ref`` (unit quaternion),
+    trajectory (:class:`~tailsitter_opt.sim.reference.Reference`, layout
+    :data:`~tailsitter_opt.sim.reference.REFERENCE_LAYOUT`, 18 entries): ``R_ref`` (unit quaternion),
     ``omega_d``, ``omegadot_d`` are used directly in eqs. 33-35 (no command filter), and the
     collective is the feed-forward plus a correction in the form of eq. 41::
 

@@ -1,128 +1,86 @@
-"""A robust flight controller beside the paper's: gain-scheduled outer loops, integral action.
+"""The robust flight controller: the paper's attitude core with integral action, a disturbance
+observer, gain-scheduled outer loops and air data.
 
-``simulate(..., controller="robust")`` flies :class:`RobustController`.  It keeps the paper's
-SO(3) attitude core (eqs. 33-35 with the nominal model's aerodynamic moment cancelled), its
-command filter, rotor-model mixer and motor inversion (:mod:`tailsitter_opt.sim.controller`), and
-changes what feeds them:
+``simulate(vehicle, scenario, controller="robust")`` (and ``montecarlo(..., controller="robust")``)
+flies :class:`RobustController`; the paper's controller (:mod:`tailsitter_opt.sim.controller`)
+stays the default.  The gains are a frozen :class:`RobustGains`, the outer-loop schedule a
+:class:`GainSchedule` designed by :func:`design_schedule` on the toolbox's own linear models, and
+the air data an :class:`AirData` (:func:`parse_air_data` accepts ``"probe"``, ``"noisy probe"``
+and ``"mean wind"``)::
+
+    import tailsitter_opt as tso
+    from tailsitter_opt.sim.robust import design_schedule
+
+    print(design_schedule(tso.load_vehicle()).summary())      # the schedule and its margins
+    res = tso.simulate(tso.load_vehicle(), "back_transition", controller="robust", turbulence="moderate")
+
+What it adds to the paper's controller (the SO(3) attitude law of eqs. 33-35, after Lee, Leok and
+McClamroch 2010, with the nominal model's aerodynamic moment cancelled; its command filter,
+mixer and motor inversion), each block a CasADi expression in one compiled Function:
 
 Attitude integral
-    ``M = (paper's eq. 35) - k_I int(e_R) dt`` (body axes), so a constant unknown moment (a CG
-    offset, a thrust imbalance) leaves no attitude error.  Gains per axis from a pole placement
-    on ``I_jj s^3 + k_omega s^2 + k_R s + k_I`` = ``I_jj (s + a)(s^2 + 2 zeta wn s + wn^2)`` (default
-    ``wn`` = 6 rad/s, ``zeta`` = 0.9 as the paper's, ``a`` = 1.5 rad/s).  The integral is clamped to
-    ``att_int_limit`` [rad s] and frozen while the mixer scales the moments down (anti-windup).
-Disturbance observer (moments)
-    ``M = ... - dob * d_hat``: ``d_hat`` estimates the moment the nominal model does not explain (a
-    CG offset's lever arm on thrust and lift, a thrust imbalance) from the body rates, ``I (omega_k -
-    omega_(k-1)) / dt + omega x I omega`` minus the moments of the thrusts at the measured rotor
-    speeds and the nominal aerodynamic moment, through a low-pass of ``dob_tau_s`` (0.15 s),
-    clamped to ``dob_max`` per axis.  It acts on the pitch axis, body y (``dob`` = (0, 1, 0)),
-    where a CG behind the design point turns the lift into a destabilising moment (2 cm aft at
-    the 10 deg cruise trim: about -1.5 N m/rad, more than the attitude loop's own k_R = 1.3 N m/rad).
-    On all three axes with a 50 ms low-pass it gives the same campaign figures (200 runs each:
-    success 99.5 / 99.0 / 99.0 %, altitude error p95 1.64 / 2.66 / 1.03 m against 1.50 / 2.88 /
-    1.04 m, transition / back-transition / cruise).  (A limit cycle seen with those settings came
-    from the truth model composing a battery sag on the commanded rather than the applied duty,
-    since fixed; the test that caught it stays.)  It assumes noise-free rate gyros (the rates are
-    differenced).  The integral stays for what is left.
+    ``M = M_35 - k_I int(e_R) dt`` (body axes), so that a constant unknown moment (a CG offset, a
+    thrust imbalance) leaves no attitude error.  Per axis the gains place the roots of
+    ``I_jj s^3 + k_omega s^2 + k_R s + k_I = I_jj (s + a)(s^2 + 2 zeta wn s + wn^2)``
+    (``wn`` 6 rad/s, ``zeta`` 0.9, ``a`` 1.5 rad/s).  The integral is clamped to ``att_int_limit``
+    and frozen while the mixer scales the moments down (anti-windup).
+Disturbance observer (pitch axis)
+    ``d_hat`` is the moment the nominal model does not explain: ``I (omega_k - omega_(k-1)) / dt +
+    omega x I omega`` minus the moments of the thrusts at the measured rotor speeds and the nominal
+    aerodynamic moment, low-passed (``dob_tau_s``, 0.15 s) and clamped (``dob_max``); ``M -= dob
+    d_hat`` with ``dob = (0, 1, 0)``.  On the pitch axis a CG behind the design point turns the
+    lift into a destabilising moment.  The rates are differenced: it assumes noise-free gyros.
 Longitudinal outer loop, scheduled over the trim curve
-    At each pitch of a trim curve (:func:`design_schedule`: level flight, 3..90 deg), the
-    toolbox's own linear model (:func:`tailsitter_opt.linearize`, longitudinal, rotor speeds
-    residualised) gives the velocity dynamics; the pitch is driven by the attitude loop (its PID,
-    the nominal aerodynamic moment cancelled).  The state ``z`` (:data:`OUTER_STATES`: the
-    altitude-error integral [m s], the altitude error ``e_h = p_d - p_d,ref`` [m], the along-heading
-    velocity error [m/s], the vertical velocity error [m/s], the pitch error from the reference
-    attitude [rad], the pitch-rate error [rad/s] and the attitude loop's pitch integral [rad s]) is
-    driven by ``(d_theta, d_T)`` (a pitch offset of the set point [rad] and a collective-thrust
-    offset [N], entering along the trim's body x axis).  An LQR on that model gives ``K`` (2 x 7)
-    per trim point, interpolated linearly in the scheduling pitch at run time: ``(d_theta, d_T) =
-    -K z``.  Because the attitude dynamics are in the design model, the altitude weight can be
-    high (``ScheduleWeights.alt`` = 0.1 m) without the outer loop outrunning the attitude loop; the
-    feedback of the pitch error lets the pitch give way to a gust's moment (the airframe
-    weathercocks, the angle of attack and the lift change less).  In hover this is altitude
-    through thrust and velocity through tilt; in forward flight altitude goes through pitch and
-    thrust, and the blend through the transition is the schedule's.  The gain margin, phase
-    margin and closed-loop poles of each scheduled point, and of the attitude loop with the rotor
-    lag and the sampling delay, are in :attr:`GainSchedule.margins`.
-Deceleration-limited pitch-up (command mode)
-    The pitch command is held to at most the level-flight trim pitch of the present air-relative
-    speed along the heading plus ``RobustGains.pitch_margin`` (0.08 rad): a back-transition pitches
-    up as fast as the vehicle slows down, so the wing's lift does not exceed the weight and the
-    vehicle does not balloon (the trim curve read backwards, airspeed decreasing with pitch).
-Heading in forward flight (optional, ``RobustGains.weathervane``, off by default)
-    Below 50 deg of scheduling pitch and above 4 m/s of air-relative speed (full effect below 30
-    deg and above 8 m/s) the heading set point turns into the air-relative velocity ``v - w_est``
-    (no sideslip from the mean wind, the vehicle crabs).
+    At every scheduled pitch (level flight, 3..90 deg) :func:`tailsitter_opt.linearize`
+    (longitudinal, rotor speeds residualised) with the attitude loop closed gives a model of
+    ``z`` (:data:`OUTER_STATES`: altitude-error integral, altitude error, along-heading and
+    vertical velocity errors, pitch and pitch-rate errors, the attitude loop's pitch integral)
+    driven by a pitch offset ``d_theta`` and a collective offset ``d_T``.  An LQR
+    (:class:`ScheduleWeights`) gives ``(d_theta, d_T) = -K(theta_s) z``, ``K`` interpolated
+    linearly in the scheduling pitch ``theta_s``.  With the attitude dynamics in the design model
+    the altitude weight can be high without the outer loop outrunning the attitude loop.  The
+    margins of every point (outer loops, and the attitude loop with the rotor lag and a
+    1.5-period sampling delay) are in :attr:`GainSchedule.margins`.
+Feed-forward and deceleration limit
+    Command mode: ``T_x = beta T_vert + (1 - beta) T_trim(theta_s) + d_T`` with ``T_vert`` the
+    paper's vertical balance (eq. 41 without its PID), ``T_trim`` the trim curve's collective and
+    ``beta = clip((theta_s - 15 deg) / 30 deg, 0, 1)`` (``T_vert`` divides by the sine of the
+    pitch).  The pitch command is held to at most the trim pitch of the present air-relative speed
+    plus ``pitch_margin``, so that a back-transition pitches up as it slows instead of ballooning.
+    Tracking mode: ``T_x = a_x T_ref + d_T`` and ``R_d = R_ref Ry(d_theta)``.
 Air data
-    The robust controller flies with an air-data probe: ``w_est`` (the air velocity it assumes) is
-    the wind at the start of each control period, mean wind AND turbulence, through a first-order
-    lag of :data:`AIR_DATA_LAG_S` (50 ms, :func:`air_data`; the simulator and the campaigns compute
-    it from the simulated wind).  It enters the nominal aerodynamic moment and force the
-    controller cancels, the rotors' inflow in the thrust inversion, and the velocity error, which
-    uses the air-relative velocity ``v - lambda w_est`` blended with ``lambda = clip(V_trim / 4 m/s,
-    0, 1)``: ground velocity in hover (the vehicle holds its horizontal velocity at zero against
-    the wind), airspeed in forward flight (a gust along the flight path does not become a lift
-    change of the square of the airspeed).  The paper's controller keeps the mean wind only.
+    ``w_est``, the air velocity the controller assumes, comes from a probe: the simulated wind,
+    mean wind *and* turbulence, at the start of each control period, through a first-order lag of
+    :data:`AIR_DATA_LAG_S` (:func:`air_data`); :class:`AirData` adds white noise and a per-run
+    bias (:data:`NOISY_PROBE`) or keeps the mean wind only.  So the robust controller knows the
+    turbulence (lagged); the paper's controller knows the mean wind only.  ``w_est`` enters the
+    cancelled aerodynamic moment and force, the rotors' inflow and the velocity error, which uses
+    ``v - lambda w_est`` with ``lambda = clip(V_trim / 4 m/s, 0, 1)``: ground velocity in hover,
+    air-relative velocity in forward flight.
 Gust feed-forward (pitch)
-    The probe's reading ``w`` minus its slow part ``w_s`` (a low-pass of ``RobustGains.gust_lp_s``,
-    3 s, a controller state started at the first reading) is the gust.  The vertical acceleration
-    the nominal model gives it at the present state, ``a = [R (f_aero(x, w) - f_aero(x, w_s))]_d / m``,
-    is cancelled by a pitch offset ``-a s / (s^2 + mu^2)``, with ``s`` the scheduled
-    climb-acceleration slope of the trim point (:attr:`GainSchedule.climb_accel_per_pitch`, from the
-    same linear models as the gains), clamped to ``dtheta_max`` and passed through a critically
-    damped filter (``gust_filter_wn``, 12 rad/s) whose rate feeds the rate set point.  The offset
-    rotates the reference attitude before the outer loop's errors are formed, so the LQR does not
-    fight it.  In command mode it is weighted by ``1 - beta`` (where ``beta > 0`` the vertical
-    balance ``T_vert`` below already cancels the vertical aerodynamic force in the probe's air);
-    the collective gets no gust feed-forward (cancelling the gust's drag with the collective fought
-    the air-relative speed loop: cruise altitude error p50 0.49 -> 0.80 m in a 40-run test).  Cruise,
-    moderate turbulence, 40 runs, no perturbations: altitude error p50/p95 0.66/0.93 m without,
-    0.50/0.78 m with it.  The default weight ``gust_ff`` is 0.75 and the Tikhonov floor
-    ``gust_slope_floor`` 6 m/s^2/rad: with the full weight and a floor of 2 the feed-forward
-    saturated at ``dtheta_max`` mid-transition (scheduled pitch 24..36 deg, where the slope is
-    small), pitched the vehicle 25-35 deg past its reference at the end of the pitch-over and sank it
-    by 1.5-3 m (200 transitions: altitude error p95 1.50 m with a floor of 2, 1.16 m with 6).
-Feed-forward
-    Command mode: collective ``T_x = beta T_vert + (1 - beta) T_trim(theta_s) + d_T``: ``T_vert`` is the
-    paper's vertical balance (eq. 41 without the PID, with the nominal aerodynamic force at the
-    current state), ``T_trim`` the trim curve's collective, ``beta = clip((theta_s - 15 deg) /
-    30 deg, 0, 1)`` (``T_vert`` divides by ``sin(pitch)`` and is ill-conditioned at low pitch).
-    The pitch set point becomes ``theta_cmd + d_theta`` (``|d_theta| <= dtheta_max``).  Tracking
-    mode: ``T_x = a_x T_ref + d_T`` (the reference's own thrust feed-forward).
+    The gust is the probe's reading minus its low-pass (``gust_lp_s``); the vertical acceleration
+    the nominal model gives it, ``a = [R (f_a(x, w) - f_a(x, w_s))]_d / m``, is cancelled by a pitch
+    offset ``-gust_ff a s / (s^2 + mu^2)``, ``s`` the scheduled climb-acceleration slope
+    (:attr:`GainSchedule.climb_accel_per_pitch`) and ``mu`` the Tikhonov floor
+    ``gust_slope_floor``, clamped and passed through a critically damped filter
+    (``gust_filter_wn``) whose rate feeds the rate set point.  It rotates the reference before the
+    outer loop's errors are formed.
 Saturation by priority
-    Attitude moments first, then the collective (the mixer of the paper's controller); the
-    collective is raised above the outer loop's demand when the attitude moments need the room
-    (``collective_floor`` in the diagnostics; this is the priority, not flagged as saturation),
-    reduced when the rotors are at full thrust.  Except the moment about the thrust axis (body x):
-    only the rotors' reaction torques make it, so a demand of a few tenths of N m needs a collective
-    several times the outer loop's, and the raised thrust climbs and speeds the vehicle up.  Before
-    the collective is raised for it, up to ``axis_yield`` (0.9) of it gives way (scale ``k_x``,
-    ``moment_x_scale`` in the diagnostics; the attitude integral about body x is frozen meanwhile),
-    ramped in between scheduling pitches of 12 and 22 deg: cruise at 10 deg keeps the full moment
-    about its roll axis, while from the back-transition's pitch-up on body x is more and more the
-    yaw axis.  Measured in back-transitions: a sideslip of 15-22 deg in a 3.8 m/s crosswind at 9 m/s
-    and 45-70 deg of pitch gave an aerodynamic moment of 0.2-0.44 N m about body x, whose
-    cancellation held the collective at 4-6 times the demand and climbed the vehicle 2 m; a
-    sideways CG of 1.9 cm at 10-20 deg of pitch raised the collective so that the vehicle could not
-    slow down.  (200 runs, moderate turbulence, wind <= 5 m/s, default perturbations, seed 0:
-    back-transition success 99.0 -> 100 %, altitude error p95 1.98 -> 0.89 m; seed 1: 98.5 -> 99.5 %,
-    1.62 -> 0.86 m; a first version yielding at every pitch raised the cruise's p95 0.86 -> 1.02 m.)
-    ``saturated`` is set when the moments are scaled down, a rotor is clipped, the collective demand
-    exceeds ``Tx_max_frac`` of the full thrust or is scaled down.  Both integrators use conditional
-    integration (frozen while the
-    quantity they act through is saturated in their direction).  The lower thrust limit of a rotor
-    is the smaller of ``thrust_min_frac`` of its full-duty thrust and its thrust at the lowest
-    rotor speed (``rotor_speed_min_frac`` of the no-load speed) at its present inflow: negative at
-    cruise inflow (a windmilling propeller), which the level-flight trim of a vehicle with a CG
-    offset of 2 cm needs for its moments at the small cruise collective.
+    Attitude moments first, then the collective (the paper's mixer); the collective is raised above
+    the outer loop's demand when the moments need room (``collective_floor`` in the diagnostics).
+    The moment about the thrust axis, which only the rotors' reaction torques make, yields first
+    (up to ``axis_yield``, ramped in between 12 and 22 deg of scheduling pitch; ``moment_x_scale``),
+    since raising the collective for it climbs and speeds up the vehicle.  A rotor's lower thrust
+    limit is the smaller of ``thrust_min_frac`` of its full thrust and its thrust at the lowest
+    rotor speed at the present inflow, negative at cruise inflow (a windmilling propeller).
+    Integrators are frozen while what they act through is saturated in their direction.
+Heading (optional, ``weathervane``)
+    In forward flight the heading set point turns into the air-relative velocity.
 
-Scheduling variable: the filtered pitch command (command mode) or the reference attitude's pitch
-(tracking mode), clamped to the schedule's range, for the feed-forward and the speed reference;
-the gains are read at the smaller of it and the trim pitch of the present air-relative speed (a
-vehicle flying faster than the reference's trim gets the gains of its flight condition).
-Tracking mode: the reference gives ``R_ref``,
-``omega_d``, ``omegadot_d``, the thrust feed-forward and the velocity reference; the pitch offset
-rotates it about body y (``R_d = R_ref Ry(d_theta)``).
+The scheduling pitch is the filtered pitch command (command mode) or the reference's pitch
+(tracking mode); the gains are read at the smaller of it and the trim pitch of the present
+air-relative speed.  The measured campaign figures of this controller are in the documentation
+(Closed loop and campaigns) and their history in ``CHANGELOG.md``.
 """
 from __future__ import annotations
 

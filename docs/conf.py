@@ -1,0 +1,90 @@
+"""Sphinx configuration of the tailsitter_opt documentation.
+
+Build: ``python -m sphinx -W --keep-going -b html docs docs/_build/html``. The notebooks are rendered
+with the outputs committed in ``notebooks/`` (``python scripts/execute_notebooks.py`` refreshes them);
+the build never executes them.
+"""
+from __future__ import annotations
+
+import os
+import sys
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(ROOT))
+os.environ.setdefault("MPLBACKEND", "Agg")
+
+import tailsitter_opt  # noqa: E402
+
+project = "tailsitter_opt"
+author = "the tailsitter_opt developers"
+copyright = "2026, the tailsitter_opt developers"
+release = tailsitter_opt.__version__
+version = release
+
+extensions = [
+    "sphinx.ext.autodoc",
+    "sphinx.ext.autosummary",
+    "sphinx.ext.mathjax",
+    "sphinx.ext.viewcode",
+    "numpydoc",
+    "myst_nb",
+]
+
+source_suffix = {".rst": "restructuredtext", ".md": "myst-nb", ".ipynb": "myst-nb"}
+exclude_patterns = ["_build", "**.ipynb_checkpoints", "Thumbs.db", ".DS_Store"]
+templates_path = ["_templates"]
+
+# API reference: one page per module, from the docstrings (numpydoc).
+autosummary_generate = True
+autosummary_imported_members = False
+autodoc_default_options = {"undoc-members": False, "show-inheritance": False}
+autodoc_typehints = "none"
+autodoc_member_order = "bysource"
+numpydoc_show_class_members = False
+numpydoc_class_members_toctree = False
+numpydoc_xref_param_type = False
+numpydoc_validation_checks: set[str] = set()
+
+# The docstrings write absolute values as plain text (|alpha|, |lambda|); to reStructuredText
+# these are substitutions, so each one is defined as its own text.
+_PLAIN_BARS = ["alpha", "lambda", "u", "y", "v_ki w_ik"]
+rst_prolog = "\n".join(f".. |{name}| replace:: \\|{name}\\|" for name in _PLAIN_BARS) + "\n"
+
+# Notebooks: rendered with their committed outputs, never executed by the build.
+nb_execution_mode = "off"
+nb_merge_streams = True
+myst_enable_extensions = ["dollarmath", "amsmath", "colon_fence", "deflist"]
+myst_heading_anchors = 3
+
+html_theme = "pydata_sphinx_theme"
+html_title = f"tailsitter_opt {release}"
+html_static_path = ["_static"]
+html_theme_options = {
+    "navigation_with_keys": False,
+    "show_toc_level": 2,
+}
+html_show_sourcelink = False
+
+
+def _write_toplevel_page() -> None:
+    """``api/toplevel.rst``: the names of ``tailsitter_opt.__all__``, each linked to where it is documented."""
+    rows = []
+    for name in tailsitter_opt.__all__:
+        obj = getattr(tailsitter_opt, name)
+        if isinstance(obj, type(tailsitter_opt)):
+            target, role = obj.__name__, "mod"
+        else:
+            target, role = f"{obj.__module__}.{obj.__qualname__}", "obj"
+        summary = (obj.__doc__ or "").strip().split("\n\n")[0].replace("\n", " ")
+        rows.append(f"   * - :py:{role}:`tso.{name} <{target}>`\n     - {summary}")
+    text = ("Top level\n=========\n\n``import tailsitter_opt as tso`` gives these names (each imported on first use,\n"
+            "so that ``import tailsitter_opt`` loads neither numpy nor CasADi).\n\n"
+            ".. list-table::\n   :header-rows: 1\n   :widths: 30 70\n\n   * - name\n     - what it is\n"
+            + "\n".join(rows) + "\n")
+    page = Path(__file__).with_name("api") / "toplevel.rst"
+    if not page.is_file() or page.read_text() != text:
+        page.write_text(text)
+
+
+_write_toplevel_page()

@@ -1,0 +1,30 @@
+"""Every Python block of README.md runs as written, from an empty folder, twice in a row."""
+import os
+import re
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+ROOT = Path(__file__).resolve().parents[1]
+BLOCKS = re.findall(r"^```python\n(.*?)^```", (ROOT / "README.md").read_text(), flags=re.S | re.M)
+
+
+def test_readme_has_python_blocks():
+    assert BLOCKS, "README.md has no ```python block"
+
+
+@pytest.mark.parametrize("code", BLOCKS, ids=[f"block{i}" for i in range(len(BLOCKS))])
+def test_readme_block_runs_twice(code, tmp_path):
+    env = dict(os.environ, MPLBACKEND="Agg", PYTHONPATH=os.pathsep.join(
+        p for p in (str(ROOT), os.environ.get("PYTHONPATH")) if p))
+    for attempt in (1, 2):                      # a second run in the same folder: nothing may be left in the way
+        folder = tmp_path / "run"
+        folder.mkdir(exist_ok=True)
+        if attempt == 1:
+            assert not any(folder.iterdir())
+        proc = subprocess.run([sys.executable, "-c", code], cwd=folder, env=env, capture_output=True,
+                              text=True, timeout=300)
+        assert proc.returncode == 0, f"run {attempt} failed:\n{proc.stderr[-3000:]}"
+        assert proc.stdout.strip(), f"run {attempt} printed nothing"
