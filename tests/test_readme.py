@@ -28,3 +28,14 @@ def test_readme_block_runs_twice(code, tmp_path):
                               text=True, timeout=300)
         assert proc.returncode == 0, f"run {attempt} failed:\n{proc.stderr[-3000:]}"
         assert proc.stdout.strip(), f"run {attempt} printed nothing"
+
+
+def test_readme_setup_commands_are_what_ci_runs():
+    """The README's install and test commands are the ones .ci/run runs (comments aside)."""
+    first_bash = re.search(r"^```bash\n(.*?)^```", (ROOT / "README.md").read_text(), flags=re.S | re.M).group(1)
+    readme = [line.split("#")[0].strip() for line in first_bash.splitlines() if line.strip()]
+    ci = {line.split("#")[0].strip() for line in (ROOT / ".ci" / "run").read_text().splitlines()}
+    assert len(readme) == 3, readme
+    install, _main_job, tests = readme
+    assert install in ci, f"README install command {install!r} is not in .ci/run"
+    assert tests in ci, f"README test command {tests!r} is not in .ci/run"

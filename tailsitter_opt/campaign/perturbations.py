@@ -8,17 +8,17 @@ or worker it lands in.
 
 Distributions (``--perturb default``; a SPEC changes the half-widths, see :func:`parse_perturb`):
 
-==============  ==========================================  ===========================  ==================
-quantity        distribution                                default                      allowed
-==============  ==========================================  ===========================  ==================
-CG offset       uniform on each body axis, ``[-c, c]``       ``c`` = 0.02 m               c <= 0.05 m
-mass            scale uniform ``[1 - m, 1 + m]``             ``m`` = 0.10                 m <= 0.30
-motor thrust    per motor, scale uniform ``[1 - k, 1 + k]``  ``k`` = 0.05                 k <= 0.30
-motor lag       time constant uniform ``[10 ms, L]``         ``L`` = 0.040 s              0.01 <= L <= 0.3 s
-battery sag     internal resistance uniform ``[0, R]``       ``R`` = 0.08 ohm             R <= 0.5 ohm
-wind            direction uniform in the horizontal plane,   ``W`` = the campaign's       W <= 20 m/s
-                speed uniform ``[0, W]``                     ``wind_max``
-==============  ==========================================  ===========================  ==================
+============  ===========================================  ======================  ==================
+quantity      distribution                                 default                 allowed
+============  ===========================================  ======================  ==================
+CG offset     uniform on each body axis, ``[-c, c]``       ``c`` = 0.02 m          c <= 0.05 m
+mass          scale uniform ``[1 - m, 1 + m]``             ``m`` = 0.10            m <= 0.30
+motor thrust  per motor, scale uniform ``[1 - k, 1 + k]``  ``k`` = 0.05            k <= 0.30
+motor lag     time constant uniform ``[10 ms, L]``         ``L`` = 0.040 s         0.01 <= L <= 0.3 s
+battery sag   internal resistance uniform ``[0, R]``       ``R`` = 0.08 ohm        R <= 0.5 ohm
+wind          direction uniform in the horizontal plane,   ``W`` = the campaign's  W <= 20 m/s
+              speed uniform ``[0, W]``                     ``wind_max``
+============  ===========================================  ======================  ==================
 
 The allowed ranges are those the effects' parameters accept (``Parameter`` bounds of
 :mod:`tailsitter_opt.model.effects_library`; mass: a model-validity limit of this module); a
