@@ -33,11 +33,11 @@ extensions = [
 
 source_suffix = {".rst": "restructuredtext", ".md": "myst-nb", ".ipynb": "myst-nb"}
 exclude_patterns = ["_build", "**.ipynb_checkpoints", "Thumbs.db", ".DS_Store"]
-templates_path = ["_templates"]
 
-# API reference: one page per module, from the docstrings (numpydoc).
-autosummary_generate = True
-autosummary_imported_members = False
+# API reference: one page per module, from the docstrings (numpydoc); the pages are written by
+# _write_api_pages below (autosummary's own recursion would take a module for the function of the
+# same name that its package re-exports, e.g. tailsitter_opt.campaign.montecarlo).
+autosummary_generate = False
 autodoc_default_options = {"undoc-members": False, "show-inheritance": False}
 autodoc_typehints = "none"
 autodoc_member_order = "bysource"
@@ -87,4 +87,53 @@ def _write_toplevel_page() -> None:
         page.write_text(text)
 
 
+API_PACKAGES = ["campaign", "diagnosis", "transition", "sim", "analysis", "plots", "io", "model"]
+
+
+def _public_members(module) -> tuple[list[str], list[str]]:
+    """The classes and functions ``module`` defines (its ``__all__`` when it has one)."""
+    import inspect
+
+    names = getattr(module, "__all__", None) or [n for n in vars(module) if not n.startswith("_")]
+    classes, functions = [], []
+    for name in names:
+        obj = getattr(module, name, None)
+        if getattr(obj, "__module__", None) != module.__name__:
+            continue
+        if inspect.isclass(obj):
+            classes.append(name)
+        elif inspect.isfunction(obj):
+            functions.append(name)
+    return classes, functions
+
+
+def _write_api_pages() -> None:
+    """``api/generated/<module>.rst`` for every public module of the subpackages in API_PACKAGES."""
+    import importlib
+    import pkgutil
+
+    out = Path(__file__).with_name("api") / "generated"
+    out.mkdir(exist_ok=True)
+    pages = {}
+    for pkg_name in API_PACKAGES:
+        full = f"tailsitter_opt.{pkg_name}"
+        pkg = importlib.import_module(full)
+        mods = [f"{full}.{m.name}" for m in pkgutil.iter_modules(pkg.__path__) if not m.name.startswith("_")]
+        pages[full] = (f"{full}\n{'=' * len(full)}\n\n.. automodule:: {full}\n\n.. rubric:: Modules\n\n"
+                       ".. toctree::\n   :maxdepth: 1\n\n" + "".join(f"   {m}\n" for m in mods))
+        for mod_name in mods:
+            mod = importlib.import_module(mod_name)
+            classes, functions = _public_members(mod)
+            text = f"{mod_name}\n{'=' * len(mod_name)}\n\n.. automodule:: {mod_name}\n   :members:\n"
+            if classes or functions:
+                text += ("\n.. rubric:: Contents\n\n.. autosummary::\n   :nosignatures:\n\n"
+                         + "".join(f"   {n}\n" for n in classes + functions))
+            pages[mod_name] = text
+    for name, text in pages.items():
+        page = out / f"{name}.rst"
+        if not page.is_file() or page.read_text() != text:
+            page.write_text(text)
+
+
 _write_toplevel_page()
+_write_api_pages()
