@@ -135,5 +135,36 @@ def _write_api_pages() -> None:
             page.write_text(text)
 
 
+def _write_cli_reference() -> None:
+    """``guide/cli_reference.rst``: the ``--help`` of ``tailsitter-opt`` and of each of its commands."""
+    import argparse
+
+    from tailsitter_opt.cli import build_parser
+
+    os.environ["COLUMNS"] = "100"  # argparse wraps to the terminal width: fixed, so the page is reproducible
+    parser = build_parser()
+    sub = next(a for a in parser._actions if isinstance(a, argparse._SubParsersAction))
+
+    def block(text):
+        return "::\n\n" + "".join(f"   {line}\n" if line else "\n" for line in text.splitlines()) + "\n"
+
+    text = ("CLI reference\n=============\n\nThe ``--help`` of ``tailsitter-opt`` and of each command, as the "
+            "installed version prints it.\n\n``tailsitter-opt``\n-------------------\n\n" + block(parser.format_help()))
+    def commands(prefix, action):
+        for name, cmd in action.choices.items():
+            yield f"{prefix} {name}", cmd
+            for a in cmd._actions:
+                if isinstance(a, argparse._SubParsersAction):
+                    yield from commands(f"{prefix} {name}", a)
+
+    for name, cmd in commands("tailsitter-opt", sub):
+        title = f"``{name}``"
+        text += f"{title}\n{'-' * len(title)}\n\n" + block(cmd.format_help())
+    page = Path(__file__).parent / "guide" / "cli_reference.rst"
+    if not page.is_file() or page.read_text() != text:
+        page.write_text(text)
+
+
 _write_toplevel_page()
 _write_api_pages()
+_write_cli_reference()
