@@ -39,3 +39,9 @@ def test_readme_setup_commands_are_what_ci_runs():
     install, _main_job, tests = readme
     assert install in ci, f"README install command {install!r} is not in .ci/run"
     assert tests in ci, f"README test command {tests!r} is not in .ci/run"
+
+
+def test_readme_cites_no_path_outside_the_repository():
+    """A person who clones the repository has no ../shared folder: the README cites none."""
+    text = (ROOT / "README.md").read_text()
+    assert "../" not in text, "README.md refers to a path outside the repository"
