@@ -65,6 +65,8 @@ html_theme_options = {
     "show_toc_level": 2,
 }
 html_show_sourcelink = False
+# the guide's pages are each a top-level section: no empty section navigation beside them
+html_sidebars = {"index": [], "getting_started": [], "gallery": [], "changelog": [], "guide/*": []}
 
 
 def _write_toplevel_page() -> None:
@@ -168,3 +170,47 @@ def _write_cli_reference() -> None:
 _write_toplevel_page()
 _write_api_pages()
 _write_cli_reference()
+
+
+def _canonical_name(target: str) -> str | None:
+    """Where the object ``target`` names is documented: ``tailsitter_opt.trim`` ->
+    ``tailsitter_opt.analysis.trim.trim`` (the top level and the subpackages re-export names)."""
+    import importlib
+    import types
+
+    parts = target.split(".")
+    for i in range(len(parts), 0, -1):
+        try:
+            obj = importlib.import_module(".".join(parts[:i]))
+        except ImportError:
+            continue
+        try:
+            for attr in parts[i:]:
+                obj = getattr(obj, attr)
+        except AttributeError:
+            return None
+        break
+    else:
+        return None
+    if isinstance(obj, types.ModuleType):
+        name = obj.__name__
+    elif hasattr(obj, "__module__") and hasattr(obj, "__qualname__"):
+        name = f"{obj.__module__}.{obj.__qualname__}"
+    else:
+        return None
+    return name if name != target else None
+
+
+def _resolve_reexported(app, env, node, contnode):
+    target = node.get("reftarget", "")
+    if node.get("refdomain") != "py" or not target.startswith("tailsitter_opt."):
+        return None
+    canonical = _canonical_name(target)
+    if canonical is None:
+        return None
+    return env.domains["py"].resolve_xref(env, node["refdoc"], app.builder, node["reftype"], canonical,
+                                          node, contnode)
+
+
+def setup(app):
+    app.connect("missing-reference", _resolve_reexported)
