@@ -1,5 +1,14 @@
-"""``tailsitter-opt propeller build``: a C_T(J, rpm), C_Q(J, rpm) table from blade geometry (BEM)."""
+"""``tailsitter-opt propeller build``: a C_T(J, rpm), C_Q(J, rpm) table from blade geometry (BEM).
+
+``build --compare`` takes the project's table CSV or an APC performance file (``PER3_*.dat``).
+"""
 from __future__ import annotations
+
+#: most rotor speeds ``propeller build --rpm`` takes without ``--allow-large`` (about 0.1 s each),
+#: and with it (about 3 h)
+MAX_RPM_POINTS = 1000
+MAX_RPM_POINTS_LARGE = 100_000
+RPM_MAX = 60000.0
 
 
 def register_cli(sub):
@@ -11,16 +20,20 @@ def register_cli(sub):
     b.add_argument("--airfoil", metavar="POLAR", help="360-degree section polar (alpha, cl, cd); "
                                                        "default data/airfoils/clarky_tudelft_360.csv")
     b.add_argument("--rpm", default="1000:10000:1000", help="rotor speeds [rev/min] 'start:stop:step' or 'a,b,c'")
-    b.add_argument("--compare", metavar="TABLE", help="reference propeller table CSV: report ct_rel_rms, cp_rel_rms")
+    b.add_argument("--compare", metavar="TABLE", help="reference propeller table CSV or APC performance file "
+                                                       "(PER3_*.dat): report ct_rel_rms, cp_rel_rms")
     b.add_argument("--out", required=True, metavar="CSV", help="write the table here")
     b.add_argument("--plot", metavar="PNG", help="save C_T and C_P against J")
     b.add_argument("--force", action="store_true", help="overwrite existing --out/--plot files")
     b.add_argument("--json", action="store_true", help="print one JSON object")
     b.add_argument("--no-progress", action="store_true", help="no progress bar")
+    b.add_argument("--allow-large", action="store_true",
+                   help=f"build more than {MAX_RPM_POINTS} rotor speeds")
     b.set_defaults(func=run_build)
     u = s.add_parser("import-uiuc", help="UIUC propeller database files (J CT CP per rpm) -> propeller table CSV")
     u.add_argument("files", nargs="+", metavar="FILE", help="UIUC .txt files or a folder of them")
-    u.add_argument("--diameter", type=float, metavar="M", help="diameter [m] (default: from the file names)")
+    u.add_argument("--diameter", metavar="M", help="diameter [m] of files whose names carry none (a name's "
+                                                     "'_<D>x<P>_' diameter must agree within 1 %%)")
     u.add_argument("--out", required=True, metavar="CSV")
     u.add_argument("--force", action="store_true")
     u.add_argument("--json", action="store_true")
@@ -35,9 +48,16 @@ def run_build(args) -> int:
     from tailsitter_opt.cli import UsageError, emit_json, parse_range
     from tailsitter_opt.cli._common import IMAGE_SUFFIXES, OutputPlan
     from tailsitter_opt.io.propeller_tables import propeller_table_csv
-    rpm = parse_range(args.rpm, "rpm")
-    if not (np.all(np.isfinite(rpm)) and np.all(rpm > 0) and np.all(rpm <= 60000)):
-        raise UsageError(f"--rpm: rotor speeds must lie in (0, 60000] rev/min, got {args.rpm!r}")
+    bad = UsageError(f"--rpm: rotor speeds must lie in (0, {RPM_MAX:g}] rev/min, got {args.rpm!r}")
+    ends = args.rpm.split(":")[:2] if ":" in args.rpm else []
+    try:   # the ends of a range first, before its size
+        if any(not 0 < float(e) <= RPM_MAX for e in ends):
+            raise bad
+    except ValueError:
+        pass                      # parse_range names the malformed text
+    rpm = parse_range(args.rpm, "rpm", max_points=MAX_RPM_POINTS_LARGE if args.allow_large else MAX_RPM_POINTS)
+    if not (np.all(np.isfinite(rpm)) and np.all(rpm > 0) and np.all(rpm <= RPM_MAX)):
+        raise bad
     plan = OutputPlan(force=args.force)
     plan.input("GEOMETRY", args.geometry)
     plan.input("--airfoil", args.airfoil)
@@ -45,7 +65,7 @@ def run_build(args) -> int:
     plan.file("--out", args.out, suffixes=(".csv",))
     plan.file("--plot", args.plot, suffixes=IMAGE_SUFFIXES)
     with plan:
-        res = build_propeller(args.geometry, args.airfoil, rpm, compare=args.compare,
+        res = build_propeller(args.geometry, args.airfoil, rpm, compare=_reference(args.compare),
                               progress=not (args.no_progress or args.json))
         hdr = [f"{res.blade.name}: BEM table (tailsitter_opt.model.bem) from {args.geometry}",
                f"  (blade source: {res.blade.source}); polar {res.polar}. Built by 'tailsitter-opt propeller build'."]
@@ -63,10 +83,24 @@ def run_build(args) -> int:
     return 0
 
 
+def _reference(path):
+    """The ``--compare`` table: an APC performance file (``PROP RPM =`` blocks) is read by
+    :func:`~tailsitter_opt.io.propeller_tables.read_apc_per3`, anything else as the project's CSV."""
+    from tailsitter_opt.io.propeller_tables import is_apc_per3, read_apc_per3
+    if path is None or not is_apc_per3(path):
+        return path
+    return read_apc_per3(path).table()
+
+
 def run_import(args) -> int:
-    from tailsitter_opt.cli import emit_json
+    from tailsitter_opt.cli import UsageError, emit_json
     from tailsitter_opt.cli._common import OutputPlan
-    from tailsitter_opt.io.propeller_tables import propeller_table_csv, read_uiuc_tables
+    from tailsitter_opt.io.propeller_tables import check_diameter_m, propeller_table_csv, read_uiuc_tables
+    if args.diameter is not None:
+        try:
+            args.diameter = check_diameter_m(args.diameter, "--diameter")
+        except ValueError as e:
+            raise UsageError(str(e)) from None
     plan = OutputPlan(force=args.force)
     for f in args.files:
         plan.input("FILE", f)

@@ -34,7 +34,10 @@ given at one Reynolds number only, QPROP's profile-drag scaling c_d (Re / Re_ref
 weight in |alpha| centred on 16 deg, width 1.5 deg); off by default (f = 0: the polar is used as given).
 
 Geometry (:class:`BladeGeometry`) comes from an APC ``*-PERF.PE0`` file (station radius, chord,
-LE-TE twist) or a radius / chord / twist table.
+LE-TE twist) or a radius / chord / twist table.  A blade is refused (ValueError naming it) with a
+non-integer blade count, a zero chord at any station but the tip, or twist whose largest magnitude
+is at most pi/2 "degrees": no thrust-producing propeller has all its blade angles under 1.6 deg,
+so such a column is read as radians given in the degree column, not as a blade.
 """
 from __future__ import annotations
 
@@ -231,12 +234,22 @@ class BladeGeometry:
             raise ValueError(f"blade {self.name!r}: station radii must increase strictly")
         if np.any(c < 0):
             raise ValueError(f"blade {self.name!r}: negative chord")
+        if np.any(c[:-1] == 0):
+            i = int(np.nonzero(c[:-1] == 0)[0][0])
+            raise ValueError(f"blade {self.name!r}: chord is zero at station {i + 1} (r = {r[i]:.4g} m); "
+                             f"only the tip station may have zero chord")
+        amax = float(np.max(np.abs(t)))
+        if 0 < amax <= math.pi / 2:
+            raise ValueError(f"blade {self.name!r}: twist: the largest blade angle is {amax:.3g} deg, which "
+                             f"reads as radians ({math.degrees(amax):.1f} deg); the twist column is in "
+                             f"degrees (a propeller's blade angles are tens of degrees near the root)")
         if not (self.radius_m > 0 and 0 <= self.hub_radius_m < self.radius_m):
             raise ValueError(f"blade {self.name!r}: need 0 <= hub radius < tip radius "
                              f"(got {self.hub_radius_m}, {self.radius_m})")
         if r[-1] > self.radius_m * (1 + 1e-6) or r[0] < self.hub_radius_m * (1 - 1e-6):
             raise ValueError(f"blade {self.name!r}: stations must lie between hub and tip radius")
-        if int(self.n_blades) != self.n_blades or self.n_blades < 1:
+        if not isinstance(self.n_blades, (int, float, np.integer, np.floating)) or \
+                not math.isfinite(self.n_blades) or int(self.n_blades) != self.n_blades or self.n_blades < 1:
             raise ValueError(f"blade {self.name!r}: n_blades must be a positive integer, got {self.n_blades}")
         if np.any(np.abs(t) >= 90):
             raise ValueError(f"blade {self.name!r}: twist must be within (-90, 90) deg")
@@ -281,6 +294,8 @@ class BladeGeometry:
         for key, val in (("RADIUS", R), ("HUBTRA", hub), ("BLADES", nb)):
             if val is None:
                 raise ValueError(f"{path}: missing '{key}:' line")
+        if nb != int(nb) or nb < 1:
+            raise ValueError(f"{path}: BLADES: {nb:g} is not a whole number of blades")
         arr = np.array(rows)
         title = text[0].split()[0] if text and text[0].split() else path.stem
         return cls(name=f"APC {title}", radius_m=R * INCH_M, hub_radius_m=min(hub, arr[0, 0]) * INCH_M,
@@ -337,7 +352,10 @@ class BladeGeometry:
         else:
             raise ValueError(f"{path}: need columns r_m, chord_m, twist_deg or r_R, c_R, twist_deg (have {header})")
         hub = hub_radius_m if hub_radius_m is not None else kv.get("hub_radius_m", float(r[0]))
-        nb = n_blades if n_blades is not None else int(kv.get("n_blades", 2))
+        nb = n_blades if n_blades is not None else kv.get("n_blades", 2)
+        if not (math.isfinite(nb) and nb == int(nb) and nb >= 1):
+            raise ValueError(f"{path}: n_blades {nb:g} is not a whole number of blades")
+        nb = int(nb)
         return cls(name=name or path.stem, radius_m=float(R), hub_radius_m=float(hub), n_blades=nb,
                    r_m=r, chord_m=c, twist_deg=arr[:, cols["twist_deg"]], source=str(path))
 
