@@ -44,7 +44,8 @@ from tailsitter_opt.diagnosis.bench_data import BenchPoints, BenchSettings, benc
 from tailsitter_opt.io.bench_log import BenchLog
 from tailsitter_opt.model.dynamics import Model
 
-__all__ = ["BENCH_CANDIDATES", "BENCH_PARAMETERS", "BenchDiagnosis", "BenchSettings", "diagnose_bench"]
+__all__ = ["BENCH_CANDIDATES", "BENCH_PARAMETERS", "BenchDiagnosis", "BenchSettings", "diagnose_bench",
+           "check_bench_magnitudes"]
 
 
 @dataclass(frozen=True)
@@ -87,6 +88,47 @@ BENCH_CANDIDATES = {
     "bearing_friction": ["Q_f"],
     "esc_losses": ["eta", "P_0"],
 }
+#: measured / predicted ratios of a wrong unit, per channel: (ratio, the unit it suggests)
+UNIT_RATIOS = {
+    "thrust": ((1 / 9.80665e-3, "gram-force (g)"), (1 / 9.80665, "kilogram-force (kgf)"), (1000.0, "millinewtons"),
+               (1 / 4.4482216152605, "pound-force (lbf)"), (1 / 0.27801385, "ounce-force (ozf)")),
+    "torque": ((1000.0, "N mm"), (1 / 7.0615518e-3, "ounce-force inches (oz-in)"),
+               (1 / 0.1129848290276167, "pound-force inches (in-lbf)"), (1 / 0.0980665, "kgf cm"),
+               (1 / 9.80665e-5, "gf cm")),
+    "current": ((1000.0, "milliamperes (mA)"),),
+}
+
+#: a measured channel more than this factor above or below the vehicle's model is refused
+MAGNITUDE_FACTOR = 3.0
+
+
+def check_bench_magnitudes(vehicle, prop, pts: BenchPoints, current_kind: str, src: str) -> None:
+    """Refuse a bench log whose thrust, torque or current is off the vehicle's model by more than
+    :data:`MAGNITUDE_FACTOR` (least-squares ratio of measured to predicted), naming the unit that
+    ratio suggests (:data:`UNIT_RATIOS`: 101.97 is gram-force).  The candidates' plausible ranges
+    are within 15 % of the model, so such a log can only give an "unexplained gap"."""
+    neutral = {k: v.neutral for k, v in _bench_parameters(vehicle).items()}
+    T, Q, cur, _ = bench_prediction(vehicle, prop, pts.airspeed, pts.sigma, pts.voltage, neutral, current_kind)
+    unit = {"thrust": "N", "torque": "N m", "current": "A"}
+    for ch, meas, pred in (("thrust", pts.thrust, T), ("torque", pts.torque, Q), ("current", pts.current, cur)):
+        if meas is None:
+            continue
+        meas, pred = np.asarray(meas, float), np.asarray(pred, float)
+        den = float(np.dot(pred, pred))
+        if not den > 0 or not float(np.sqrt(np.mean(meas ** 2))) > 0:
+            continue
+        k = float(np.dot(meas, pred)) / den
+        if 1 / MAGNITUDE_FACTOR <= k <= MAGNITUDE_FACTOR:
+            continue
+        hint = next((f"; it looks like {u} (x {r:.5g}): convert to {unit[ch]} or name the unit in the "
+                     f"column (e.g. '{ch} [g]', see tailsitter_opt.io.bench_log)"
+                     for r, u in UNIT_RATIOS[ch] if abs(k / r - 1) < 0.1), "")
+        fallback = f"; check its unit ({unit[ch]}) and that the bench is this vehicle"
+        raise ValueError(f"{src}: column '{ch}' is {k:.4g} x the model of the vehicle {vehicle.name!r} "
+                         f"({float(np.max(np.abs(meas))):.4g} measured at most, {float(np.max(np.abs(pred))):.4g} "
+                         f"{unit[ch]} predicted){hint or fallback}")
+
+
 #: the parameter names, in the order of the bench model's parameter vector
 BENCH_PARAMETERS = ("k_T", "k_Q", "k_V", "dR", "k_E", "Q_f", "eta", "P_0")
 
@@ -399,6 +441,7 @@ def diagnose_bench(bench: BenchLog, vehicle=None, candidates=None, heldout_every
         raise ValueError(f"unknown bench candidate(s) {unknown}; known: {list(BENCH_CANDIDATES)}")
     prop = Model(vehicle).propeller
     pts = prepare_bench(bench, prop, st)
+    check_bench_magnitudes(vehicle, prop, pts, bench.current_kind, (bench.meta or {}).get("source", "bench log"))
     folds, split = bench_split(pts, st)
     bm = _BenchModel(vehicle, prop, pts, bench.current_kind)
     clusters = _clusters(pts, st)

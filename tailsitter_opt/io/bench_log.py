@@ -191,6 +191,11 @@ def _check_columns(cols, src):
         bad = np.flatnonzero(~np.isfinite(v))
         if bad.size:
             raise ValueError(f"{src}: column '{k}' has NaN/inf at row {bad[0]}")
+    neg = np.flatnonzero(cols["airspeed"] < 0)
+    if neg.size:
+        raise ValueError(f"{src}: column 'airspeed' is negative ({cols['airspeed'][neg[0]]:.4g} m/s) at row "
+                         f"{neg[0]}: the tunnel speed into the propeller's front is >= 0 (set a sensor's "
+                         f"offset at standstill to 0)")
     if "pwm" in cols and (cols["pwm"].min() < 0 or cols["pwm"].max() > 1):
         raise ValueError(f"{src}: column 'pwm' outside [0, 1]: duties are fractions")
 
@@ -213,7 +218,7 @@ def read_bench_log(path_or_columns, current_kind: str | None = None) -> BenchLog
     ------
     ValueError
         Naming the file and the column: a missing column, an unknown unit, unequal lengths,
-        NaN/inf, a duty outside [0, 1].
+        NaN/inf, a negative tunnel speed (with its row), a duty outside [0, 1].
     """
     raw, src, declared, meta = _read_source(path_or_columns, current_kind)
     cols = _normalise_columns(raw, src)

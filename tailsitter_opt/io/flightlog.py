@@ -551,6 +551,17 @@ def motor_speed_limit(vehicle) -> float:
     return 1.5 * float(vehicle.battery_voltage) / float(vehicle.back_emf_constant)
 
 
+def _check_vehicle_name(meta: dict, vehicle, side) -> None:
+    """Warn (one line) when the sidecar's ``vehicle`` names another vehicle than ``vehicle``."""
+    v = meta.get("vehicle")
+    logged = v.get("name") if isinstance(v, dict) else v if isinstance(v, str) else None
+    mine = getattr(vehicle, "name", None)
+    if isinstance(logged, str) and isinstance(mine, str) and logged.strip() != mine.strip():
+        warnings.warn(f"{side}: the log's sidecar names the vehicle {logged!r}, but it is read for the vehicle "
+                      f"{mine!r}; a diagnosis against another vehicle reports the difference between the two "
+                      f"as a gap", UserWarning, stacklevel=3)
+
+
 def read_log(path, vehicle=None) -> FlightLog:
     """Read and validate a flight log CSV and its JSON sidecar (if present).
 
@@ -584,7 +595,8 @@ def read_log(path, vehicle=None) -> FlightLog:
     Warns
     -----
     UserWarning
-        Gaps in time (kept, reported in ``FlightLog.gaps``).
+        Gaps in time (kept, reported in ``FlightLog.gaps``); a sidecar whose ``vehicle`` names
+        another vehicle than ``vehicle`` (both named).
     """
     path = Path(path)
     meta = _read_sidecar(path)
@@ -593,6 +605,8 @@ def read_log(path, vehicle=None) -> FlightLog:
         raise ValueError(f"{path.with_suffix('.json')}: the sidecar's 'unavailable' must be a list of column names")
     cols = read_csv_columns(path, "flight log", required=lambda names: _missing(names, unavailable))
     check_sidecar(meta, list(cols), str(path.with_suffix(".json")))
+    if vehicle is not None:
+        _check_vehicle_name(meta, vehicle, path.with_suffix(".json"))
     t = cols.pop("t")
     gaps = validate(t, cols, source=str(path), unavailable=tuple(unavailable), reader=True,
                     rotor_limit=None if vehicle is None else motor_speed_limit(vehicle))

@@ -13,6 +13,16 @@ when the log moves enough to tell:
   likely mistake: -1 a flipped axis (e.g. the down axis), 1000 millimetres, 100 centimetres,
   3.28 feet.
 
+* **the down position against the altitude command** (the simulator logs ``altitude_cmd``, positive
+  down like ``p_d``): a sign flip of ``p_d`` alone in level flight changes no kinematic identity
+  (the position is constant, its change zero), but it puts p_d at minus the command; refused when
+  the median of |p_d + altitude_cmd| is under a fifth of that of |p_d - altitude_cmd| and the latter
+  exceeds 1 m (a vehicle tracking its command within a metre is never flagged).
+
+The position check runs over windows of 1 s and, for a slow climb that moves less than 0.2 m in
+1 s, of 10 s (applies from 0.5 m rms change per window).  A log of level flight with neither motion
+nor an altitude command cannot show a flipped ``p_d`` and is accepted.
+
 A disagreement a usual mistake explains is refused (``ValueError`` naming it); one that none
 explains is kept with a warning.  Thresholds: a check applies when the motion's rms over the
 windows exceeds 0.05 rad/s (rates) or 0.2 m (position change per window); it fails when the rms
@@ -107,8 +117,8 @@ def _check_rates(t, cols, dt, source):
                   UserWarning, stacklevel=5)
 
 
-def _position_pairs(t, p, v, dt):
-    m = max(1, int(round(0.5 / dt)))
+def _position_pairs(t, p, v, dt, half=0.5):
+    m = max(1, int(round(half / dt)))
     dp, iv = [], []
     for a, b in _pieces(t):
         if b - a > 2 * m + 1:
@@ -134,22 +144,42 @@ def _position_hint(pc, vc, k):
 
 def _check_positions(t, cols, dt, source):
     for pc, vc in _AXES:
-        dp, iv = _position_pairs(t, np.asarray(cols[pc], float), np.asarray(cols[vc], float), dt)
-        if dp is None:
-            return
-        s = max(_rms(dp), _rms(iv))
-        e = _rms(dp - iv)
-        if s < 0.2 or not _bad(e, s, 0.1):
-            continue
-        k = float(np.dot(dp, iv) / np.dot(iv, iv)) if np.dot(iv, iv) > 0 else float("inf")
-        fits = np.isfinite(k) and _rms(dp - k * iv) < 0.3 * _rms(dp)
-        hint = _position_hint(pc, vc, k) if fits else None
-        msg = (f"{source}: position and velocity are not one motion on '{pc}' (its change over 1 s differs "
-               f"from the integral of '{vc}' by rms {e:.3g} m, of rms {s:.3g} m)")
-        if hint:
-            raise ValueError(f"{msg}: {hint}")
-        warnings.warn(f"{msg} and no usual mistake explains it (an estimator's position and velocity need not "
-                      f"agree exactly); check their units (m, m/s) and signs (NED)", UserWarning, stacklevel=5)
+        p, v = np.asarray(cols[pc], float), np.asarray(cols[vc], float)
+        # 1 s windows, then 10 s windows: a slow climb or descent moves less than 0.2 m in 1 s
+        for half, motion in ((0.5, 0.2), (5.0, 0.5)):
+            dp, iv = _position_pairs(t, p, v, dt, half)
+            if dp is None:
+                break
+            s = max(_rms(dp), _rms(iv))
+            e = _rms(dp - iv)
+            if s < motion or not _bad(e, s, 0.1):
+                continue
+            k = float(np.dot(dp, iv) / np.dot(iv, iv)) if np.dot(iv, iv) > 0 else float("inf")
+            fits = np.isfinite(k) and _rms(dp - k * iv) < 0.3 * _rms(dp)
+            hint = _position_hint(pc, vc, k) if fits else None
+            msg = (f"{source}: position and velocity are not one motion on '{pc}' (its change over "
+                   f"{2 * half:g} s differs from the integral of '{vc}' by rms {e:.3g} m, of rms {s:.3g} m)")
+            if hint:
+                raise ValueError(f"{msg}: {hint}")
+            warnings.warn(f"{msg} and no usual mistake explains it (an estimator's position and velocity need not "
+                          f"agree exactly); check their units (m, m/s) and signs (NED)", UserWarning, stacklevel=5)
+            break
+
+
+def _check_altitude_command(cols, source):
+    """``p_d`` against the logged altitude command (positive down, as p_d): a flipped sign puts
+    p_d at minus the command, which no kinematic identity shows in level flight."""
+    if "altitude_cmd" not in cols:
+        return
+    p, c = np.asarray(cols["p_d"], float), np.asarray(cols["altitude_cmd"], float)
+    ok = np.isfinite(c)
+    if ok.sum() < 10:
+        return
+    same, flipped = float(np.median(np.abs(p[ok] - c[ok]))), float(np.median(np.abs(p[ok] + c[ok])))
+    if same > 1.0 and flipped < 0.2 * same:
+        raise ValueError(f"{source}: column 'p_d' looks flipped: it lies at minus 'altitude_cmd' (median "
+                         f"|p_d + altitude_cmd| {flipped:.3g} m, |p_d - altitude_cmd| {same:.3g} m); both are "
+                         f"positive down (NED), so a vehicle above its origin has p_d < 0")
 
 
 def check_kinematics(t, columns, source: str = "flight log") -> None:
@@ -179,3 +209,4 @@ def check_kinematics(t, columns, source: str = "flight log") -> None:
     dt = float(np.median(np.diff(t)))
     _check_rates(t, columns, dt, source)
     _check_positions(t, columns, dt, source)
+    _check_altitude_command(columns, source)
