@@ -31,6 +31,18 @@ additive force, moment or rotor torque of :class:`ResidualTerms`.  Forward stepw
 on the training rows picks at most ``max_terms`` terms, each kept only if the held-out mean square
 of the channel drops by ``min_step_gain`` of its excess; the chosen terms are then fitted like a
 candidate (jointly with any selected effects), with intervals and a held-out score.
+
+Plausibility (:func:`vehicle_scales`, :func:`term_bound`).  A term is reported only if its
+coefficient ``c`` is physically possible for the vehicle: at a plausible excursion ``x0`` of its
+regressor (airspeed 30 m/s, body rate 2 rad/s, angle 1 rad, rotor speed the motors' no-load speed
+``V_b / K_v``), ``|c| x0`` may not exceed the channel's authority (force: all rotors' static thrust
+at that speed plus the weight; moment: that thrust on the largest rotor arm plus all rotors'
+torque; rotor torque: one rotor's torque at that speed, times 3).  A term whose regressor is too
+small in the log for even that largest coefficient to produce a tenth of the channel's floor is not
+tried (it could fit the residual only with an absurd coefficient, e.g. a rate that is zero to
+rounding in a longitudinal flight); and a chosen term must not explain more than 3 times the rms
+of the residual it was fitted to (it would be cancelling another term, not explaining the gap).
+A term that fails is named with its coefficient and the bound, and nothing is characterised.
 """
 from __future__ import annotations
 
@@ -41,7 +53,16 @@ from tailsitter_opt.diagnosis.equation_error import Evaluator, residual_jacobian
 from tailsitter_opt.model.dynamics import Model
 from tailsitter_opt.model.effects_residual import DICTIONARY, ResidualTerms, terms_for
 
-__all__ = ["DICTIONARY", "ResidualTerms", "terms_for", "characterise_channel"]
+__all__ = ["DICTIONARY", "ResidualTerms", "terms_for", "characterise_channel", "vehicle_scales", "term_bound"]
+
+#: plausible regressor excursions (see the module docstring)
+AIRSPEED_SCALE = 30.0     # m/s
+RATE_SCALE = 2.0          # rad/s
+ANGLE_SCALE = 1.0         # rad
+#: a chosen term may explain at most this multiple of the rms of the residual it is fitted to
+EXPLAINED_FACTOR = 3.0
+#: a term is tried only if at its bound it could give this fraction of the channel's floor
+MIN_FLOOR_FRACTION = 0.1
 # DICTIONARY, ResidualTerms and terms_for live in tailsitter_opt.model.effects_residual (a vehicle file
 # can carry a characterised residual); they are re-exported here.
 
@@ -56,6 +77,49 @@ def residual_name(vehicle, channel) -> str:
     return name
 
 
+def vehicle_scales(vehicle) -> dict:
+    """The vehicle's scales for the plausibility check: ``sigma_max`` [rad/s] (no-load speed
+    V_b / K_v), per-rotor static thrust ``T_max`` [N] and torque ``Q_max`` [N m] there, the largest
+    rotor arm ``arm`` [m], and the channel authorities ``F`` [N], ``M`` [N m], ``Q`` [N m]."""
+    sig = float(vehicle.battery_voltage) / float(vehicle.back_emf_constant)
+    prop = Model(vehicle).propeller
+    T, Q = (abs(float(np.asarray(v))) for v in prop.thrust_torque(sig, 0.0, vehicle.air_density))
+    n = int(vehicle.n_rotors)
+    arm = max(float(np.linalg.norm(r.position)) for r in vehicle.rotors)
+    F = n * T + float(vehicle.mass) * 9.80665
+    return {"sigma_max": sig, "T_max": T, "Q_max": Q, "arm": arm, "n": n, "F": F, "M": n * T * arm + n * Q,
+            "Q": 3 * Q}
+
+
+def term_bound(channel: str, term: str, scales: dict) -> float:
+    """Largest plausible ``|c|`` of ``term`` in ``channel`` (units of the coefficient)."""
+    V, w, a, sg = AIRSPEED_SCALE, RATE_SCALE, ANGLE_SCALE, scales["sigma_max"]
+    q = 0.5 * 1.225 * V ** 2
+    x0 = {"const": 1.0, "qbar": q, "qbar_alpha": q * a, "qbar_beta": q * a, "sigma2_sum": scales["n"] * sg ** 2,
+          "sigma2": sg ** 2, "vax_sigma": V * sg}.get(term)
+    if x0 is None:
+        x0 = V * w if term.startswith("V_omega_") else w
+    auth = scales["Q"] if channel.startswith("Q_") else scales["F"] if channel.startswith("F_") else scales["M"]
+    return auth / x0
+
+
+def _implausible(channel, names, coef, Phi_chosen, y, scales):
+    """A message naming the first implausible chosen term, or None."""
+    unit = "N" if channel.startswith("F_") else "N m"
+    ry = float(np.sqrt(np.mean(y ** 2)))
+    for k, (nm, c) in enumerate(zip(names, coef)):
+        b = term_bound(channel, nm, scales)
+        if not abs(c) <= b:
+            return (f"{channel}: the best dictionary term {nm} has coefficient {c:.4g}, beyond the vehicle's "
+                    f"plausible |c| <= {b:.3g} (its authority at a plausible excursion of the regressor): "
+                    f"not reported")
+        part = float(np.sqrt(np.mean((c * Phi_chosen[:, k]) ** 2)))
+        if part > EXPLAINED_FACTOR * ry:
+            return (f"{channel}: the best dictionary term {nm} (coefficient {c:.4g}) would explain "
+                    f"{part:.3g} {unit} rms of a residual of {ry:.3g} {unit} rms: not reported")
+    return None
+
+
 def _design(vehicle, data, channel, terms):
     """Regressors of ``terms`` in ``channel`` units (M, n_terms): minus the residual's Jacobian."""
     eff = ResidualTerms(channel, terms, name=residual_name(vehicle, channel))
@@ -67,11 +131,13 @@ def _design(vehicle, data, channel, terms):
     return -Jr[:, j, :]
 
 
-def _stepwise(Phi, y, s, data, st, base=None):
+def _stepwise(Phi, y, s, data, st, base=None, caps=None):
     """Forward stepwise least squares: (chosen column indices, coefficients, held-out MS path).
 
     ``base`` (M, k): regressors always in the fit (the linearised parameters of effects already
-    selected, so that they can re-adjust while a dictionary term is added)."""
+    selected, so that they can re-adjust while a dictionary term is added).  ``caps`` (n_terms,):
+    the terms' plausible |coefficient| bounds; a term that could not give ``MIN_FLOOR_FRACTION``
+    of the floor ``s`` at its bound is not tried."""
     tr, te = data.train, data.test
     B = np.zeros((Phi.shape[0], 0)) if base is None else base
 
@@ -91,7 +157,9 @@ def _stepwise(Phi, y, s, data, st, base=None):
     coef0, A0 = solve([])
     ms_te = heldout_ms(A0, coef0)
     chosen, path, best_coef = [], [], np.zeros(0)
-    usable = [k for k in range(Phi.shape[1]) if np.linalg.norm(Phi[tr, k]) > 0]
+    rms = np.sqrt(np.mean(Phi[tr] ** 2, axis=0))
+    cap = np.full(Phi.shape[1], np.inf) if caps is None else np.asarray(caps, float)
+    usable = [k for k in range(Phi.shape[1]) if rms[k] > 0 and cap[k] * rms[k] >= MIN_FLOOR_FRACTION * s]
     while len(chosen) < st.max_terms:
         trial = None
         for k in usable:
@@ -124,15 +192,21 @@ def characterise_channel(channel, y, vehicle, data, fl, st, base=None):
     """Sparse regression of the residual ``y`` (M,) of ``channel`` on its dictionary terms
     (with the always-in regressors ``base``, see :func:`_stepwise`).
 
-    Returns ``None`` (nothing held-out validated) or ``(ResidualTerms effect with the OLS values
+    Returns ``None`` (nothing held-out validated), ``(None, message)`` (the chosen terms fail the
+    plausibility check of the module docstring) or ``(ResidualTerms effect with the OLS values
     and bounds, the stepwise held-out MS path)``."""
     terms = terms_for(channel)
     Phi = _design(vehicle, data, channel, terms)
     j = channels_for(data.n_rotors).index(channel)
-    chosen, coef, path = _stepwise(Phi, y, fl.s[j], data, st, base)
+    scales = vehicle_scales(vehicle)
+    caps = [term_bound(channel, t, scales) for t in terms]
+    chosen, coef, path = _stepwise(Phi, y, fl.s[j], data, st, base, caps)
     if not chosen:
         return None
     names = [terms[k] for k in chosen]
+    why = _implausible(channel, names, coef, Phi[:, chosen], y, scales)
+    if why is not None:
+        return None, why
     bounds = [max(20 * abs(c), 1e-9) for c in coef]
     return ResidualTerms(channel, names, coef, bounds, name=residual_name(vehicle, channel)), path
 
@@ -197,6 +271,9 @@ def characterise_remaining(selection, remaining, r0, vehicle, data, fl, st, make
                             f"held-out data (the gap there is not a simple function of the flight condition)"})
             continue
         eff, path = got
+        if eff is None:
+            entries.append({"channel": ch, "terms": [], "implausible": True, "reading": path})
+            continue
         f = fit_effects(base_effects + [eff], vehicle, data, fl.s, st,
                         x0=np.r_[base_p, [q.value for q in eff.parameters]],
                         noise=(fl.sx, np.random.default_rng(st.seed + 3)))
