@@ -118,3 +118,17 @@ def test_bench_negative_tunnel_speed_is_refused_with_its_row(veh):
     V[37] = -4.0
     with pytest.raises(ValueError, match=r"column 'airspeed' is negative \(-4 m/s\) at row 37"):
         read_bench_log(_bench(veh, airspeed=V), current_kind="motor")
+
+
+def test_bench_unit_and_sign_errors_are_one_line_usage_errors_in_the_cli(veh, tmp_path, capsys):
+    from tailsitter_opt.cli import main
+    for name, cols, needle in (
+            ("grams.csv", _bench(veh, thrust_factor=1 / 9.80665e-3), "looks like gram-force"),
+            ("negative.csv", _bench(veh, airspeed=np.repeat([0.0, -4.0, 8.0, 12.0], 25)),
+             "column 'airspeed' is negative (-4 m/s) at row 25")):
+        p = tmp_path / name
+        names = list(cols)
+        np.savetxt(p, np.column_stack([cols[n] for n in names]), delimiter=",", header=",".join(names), comments="")
+        rc = main(["diagnose", str(p), "--bench", "--current-kind", "motor", "--json"])
+        err = capsys.readouterr().err.strip().splitlines()
+        assert rc == 2 and len(err) == 1 and needle in err[0], err
