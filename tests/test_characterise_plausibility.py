@@ -32,11 +32,11 @@ def setup():
     r0 = residual_channels(data, base, ev0.G(base.p0)[0])
     fl = compute_floors(data, ev0, r0, st)
     _split(data, base, st)
-    return veh, data, fl, st, r0
+    return veh, data, fl, st, r0, res
 
 
 def test_a_term_of_a_rounding_sized_regressor_is_not_reported(setup):
-    veh, data, fl, st, r0 = setup
+    veh, data, fl, st, r0, _ = setup
     j = channels_for(data.n_rotors).index("M_y")
     terms = ch.terms_for("M_y")
     Phi = ch._design(veh, data, "M_y", terms)
@@ -53,7 +53,7 @@ def test_a_term_of_a_rounding_sized_regressor_is_not_reported(setup):
 
 
 def test_implausible_coefficient_is_named_not_reported(setup):
-    veh, data, fl, st, r0 = setup
+    veh, data, fl, st, r0, _ = setup
     sc = ch.vehicle_scales(veh)
     # the vehicle's scales: thrust at the no-load speed, its arm, and the authorities built on them
     assert sc["M"] == pytest.approx(sc["n"] * sc["T_max"] * sc["arm"] + sc["n"] * sc["Q_max"])
@@ -67,3 +67,24 @@ def test_implausible_coefficient_is_named_not_reported(setup):
     assert ch._implausible("M_y", ["omega_x"], [0.5 * b], Phi * 1e-3, y, sc) is None
     # a term that would explain far more than the residual it is fitted to is refused too
     assert "would explain" in ch._implausible("M_y", ["const"], [10.0], Phi, y, sc)
+
+
+def test_ulog_import_names_the_whole_rpm_resolution_of_esc_telemetry(setup, tmp_path):
+    """Why a nominal flight's ULog shows a gap: not the import (its states agree with the
+    simulator's to float32, tests/test_ulog_import.py) but ESC telemetry in whole rpm; the import
+    report says so."""
+    import sys
+    from pathlib import Path
+
+    pytest.importorskip("pyulog")
+    sys.path.insert(0, str(Path(__file__).parent))
+    from ulog_writer import write_px4_flight
+
+    from tailsitter_opt.io.ulog import import_ulog
+    from tailsitter_opt.model.layout import StateLayout
+    veh, *_, res = setup
+    p = write_px4_flight(tmp_path / "f.ulg", res.t, res.x, res.u, veh.battery_voltage,
+                         StateLayout.for_rotors(veh.n_rotors))
+    rep = import_ulog(p).to_dict()["report"]
+    note = next(s["note"] for s in rep["signals"] if s["signal"] == "rotor_speed")
+    assert "whole rpm" in note and "0.105 rad/s" in note

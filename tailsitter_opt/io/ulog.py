@@ -475,6 +475,15 @@ def _esc_index(es, motor):
     return motor
 
 
+def _rpm_note(rpm) -> str:
+    """The rotor-speed conversion, and the telemetry's resolution when it is whole rpm."""
+    note = "|rpm| * 2 pi / 60"
+    if np.all(rpm == np.round(rpm)):
+        note += ("; whole rpm: a resolution of 2 pi / 60 = 0.105 rad/s, whose steps a noise-free log's "
+                 "diagnosis can see above its floor (rotor torque and pitch-moment channels)")
+    return note
+
+
 def _rotor_speed(r: _Reader, motor_map):
     """Rotor speeds from ``esc_status`` rpm, or an *unavailable* signal (never filled in)."""
     cols = tuple(f"sigma_{i + 1}" for i in range(len(motor_map)))
@@ -490,7 +499,7 @@ def _rotor_speed(r: _Reader, motor_map):
         return Signal("rotor_speed", cols, es.name, fields, _times(es), None, status="unavailable", required=False,
                       note="esc_status reports 0 rpm throughout (ESCs without telemetry): not measured")
     return _signal("rotor_speed", cols, es, fields, _times(es), np.abs(rpm) * 2 * math.pi / 60,
-                   note="|rpm| * 2 pi / 60")
+                   note=_rpm_note(rpm))
 
 
 def _commands(r: _Reader, motor_map, opts: ULogOptions):
