@@ -13,7 +13,7 @@ from tailsitter_opt.diagnosis.equation_error import Evaluator, residual_channels
 from tailsitter_opt.diagnosis.floors import compute_floors
 from tailsitter_opt.diagnosis.pipeline import _prepare, _split
 from tailsitter_opt.diagnosis.settings import DiagnosisSettings
-from tailsitter_opt.flightlog import FlightLog
+from tailsitter_opt.io.flightlog import FlightLog
 
 
 @pytest.fixture(scope="module")
