@@ -207,3 +207,21 @@ def test_build_compare_takes_an_apc_performance_file(tmp_path, capsys):
     cmp = json.loads(out.out)
     assert cmp["n_points"] == 5 and cmp["rpm_range"] == [3000.0, 6000.0]
     assert np.isfinite(cmp["ct_rel_rms"]) and np.isfinite(cmp["cp_rel_rms"])
+
+
+def test_apc_per3_with_columns_after_the_eight_reads_the_eight(tmp_path):
+    wide = []
+    for line in PER3.splitlines():
+        parts = line.split()
+        if parts[:2] == ["V", "J"]:
+            line += "      PWR         Torque      Thrust"
+        elif parts and parts[0][0].isdigit() and len(parts) == 8:
+            line += "       7.456       0.0237      2.224"
+        wide.append(line)
+    p = tmp_path / "PER3_wide.dat"
+    p.write_text("\n".join(wide) + "\n")
+    a = pt.read_apc_per3(p)
+    assert a.J.size == 5 and a.thrust_N[2] == pytest.approx(2.0 * 4.4482216152605)
+    (tmp_path / "PER3_short.dat").write_text("\n".join(wide).replace("       7.456       0.0237      2.224", "", 1))
+    with pytest.raises(ValueError, match=r"PER3_short\.dat:11: expected 11 values"):
+        pt.read_apc_per3(tmp_path / "PER3_short.dat")

@@ -328,17 +328,17 @@ def _apc_rpm(path, lineno, text):
 
 def _apc_rows(path, text):
     """([rpm, V, J, Pe, Ct, Cp, PWR, Torque, Thrust] rows, their line numbers) of an APC file."""
-    rows, rpm, in_block, lines = [], None, False, []
+    rows, rpm, width, lines = [], None, 0, []
     for lineno, raw in enumerate(text, 1):
         mm = _APC_RPM.search(raw)
         if mm:
-            rpm, in_block = _apc_rpm(path, lineno, mm.group(1)), False
+            rpm, width = _apc_rpm(path, lineno, mm.group(1)), 0
             continue
         parts = raw.split()
-        if [q.upper() for q in parts] == _APC_COLUMNS:
+        if [q.upper() for q in parts[:8]] == _APC_COLUMNS:
             if rpm is None:
                 raise ValueError(f"{path}:{lineno}: column header before any 'PROP RPM =' line")
-            in_block = True
+            width = len(parts)        # 8 (as in ../shared/data/apc), or more columns after them
             continue
         try:
             vals = [float(q) for q in parts]
@@ -346,13 +346,14 @@ def _apc_rows(path, text):
             continue                                  # definitions, unit lines
         if not vals:
             continue
-        if not in_block:
+        if not width:
             raise ValueError(f"{path}:{lineno}: data row outside a 'PROP RPM =' block with its column header")
-        if len(vals) != 8:
-            raise ValueError(f"{path}:{lineno}: expected 8 values (V J Pe Ct Cp PWR Torque Thrust), got {len(vals)}")
-        if not all(math.isfinite(v) for v in vals):
+        if len(vals) != width:
+            raise ValueError(f"{path}:{lineno}: expected {width} values (V J Pe Ct Cp PWR Torque Thrust"
+                             f"{' ...' if width > 8 else ''}), got {len(vals)}")
+        if not all(math.isfinite(v) for v in vals[:8]):
             raise ValueError(f"{path}:{lineno}: non-finite value")
-        rows.append([rpm] + vals)
+        rows.append([rpm] + vals[:8])
         lines.append(lineno)
     if not rows:
         raise ValueError(f"{path}: no 'PROP RPM =' data blocks (APC PER3 format)")
@@ -365,7 +366,9 @@ def read_apc_per3(path, diameter_m: float | None = None) -> APCPerformance:
     Format (APC's, as in ``../shared/data/apc/`` and its README): a title line whose first word is
     ``DxP`` in inches (``9.5x4.5``, ``10x4.5MR``), definition lines, then one block per rotor speed
     headed ``PROP RPM = 1000`` with the column names ``V J Pe Ct Cp PWR Torque Thrust`` and units
-    ``(mph) (Adv Ratio) (Hp) (In-Lbf) (Lbf)``; data rows have those 8 numbers.  Converted to SI
+    ``(mph) (Adv Ratio) (Hp) (In-Lbf) (Lbf)``; data rows have those 8 numbers (a header with
+    further columns after these 8 is accepted, its rows must then have as many numbers; only the
+    first 8 are read).  Converted to SI
     (1 mph = 0.44704 m/s, 1 hp = 745.7 W, 1 in-lbf = 0.11298 N m, 1 lbf = 4.44822 N); J, Pe,
     Ct = T/(rho n^2 D^4) and Cp = P/(rho n^3 D^5) as printed.  ``diameter_m`` overrides the title's
     diameter only if it agrees with it within 1 %.  A data row before any ``PROP RPM`` line, a row of
