@@ -135,6 +135,9 @@ def test_build_refuses_a_huge_rpm_range_before_building_it(tmp_path, capsys):
         assert rc == 2 and "--rpm" in err
     rc, err = _cli(capsys, "propeller", "build", p, "--rpm=1000:1e9:1", "--allow-large", "--out", tmp_path / "o.csv")
     assert rc == 2 and "(0, 60000] rev/min" in err
+    rc, err = _cli(capsys, "propeller", "build", p, "--rpm=1000:50000:0.01", "--allow-large",
+                   "--out", tmp_path / "o.csv")
+    assert rc == 2 and "the limit even with --allow-large" in err
     # no range was materialised (1e9 float64 would be 8 GB; allow 200 MB of other growth)
     assert resource.getrusage(resource.RUSAGE_SELF).ru_maxrss - before < 200_000
 

@@ -55,7 +55,16 @@ def run_build(args) -> int:
             raise bad
     except ValueError:
         pass                      # parse_range names the malformed text
-    rpm = parse_range(args.rpm, "rpm", max_points=MAX_RPM_POINTS_LARGE if args.allow_large else MAX_RPM_POINTS)
+    if args.allow_large:
+        try:
+            rpm = parse_range(args.rpm, "rpm", max_points=MAX_RPM_POINTS_LARGE)
+        except UsageError as e:
+            if "--allow-large" not in str(e):
+                raise
+            raise UsageError(f"--rpm: {args.rpm!r} has more than {MAX_RPM_POINTS_LARGE} rotor speeds, the limit "
+                             f"even with --allow-large") from None
+    else:
+        rpm = parse_range(args.rpm, "rpm", max_points=MAX_RPM_POINTS)
     if not (np.all(np.isfinite(rpm)) and np.all(rpm > 0) and np.all(rpm <= RPM_MAX)):
         raise bad
     plan = OutputPlan(force=args.force)
