@@ -148,7 +148,17 @@ class CampaignSpec:
                             "controller": self.controller, "seed": self.seed, "band_m": self.band_m,
                             "saturation_s": self.saturation_s, "duration_s": self.duration, "jit": self.jit,
                             "chunk_s": self.chunk_s, "physics_rate": self.physics_rate,
-                            "control_rate": self.control_rate, "air_data": self.air_data_description()})
+                            "control_rate": self.control_rate, "air_data": self.air_data_description(),
+                            "air_data_model": self.air_data_model()})
+
+    def air_data_model(self) -> dict | None:
+        """The robust controller's AirData as its fields (what a replay rebuilds it from); None for the paper's."""
+        if self.controller != "robust":
+            return None
+        from dataclasses import asdict
+
+        from tailsitter_opt.sim.robust import parse_air_data
+        return asdict(parse_air_data(self.air_data))
 
     def air_data_description(self) -> str:
         """What the controller's air data is: ``"mean wind only"`` or ``"probe: lag, noise, bias"``."""
@@ -604,8 +614,11 @@ class MonteCarloResult:
 
     def to_dict(self) -> dict:
         """The JSON summary: ``runs``, ``success_rate``, ``altitude_error_m {p50, p95, max}``,
-        ``attitude_rms_deg {p50, p95}``, ``failures`` by reason, ``wall_s``, ``sim_s_per_wall_s``,
-        ``scheduler``, ``workers`` (and ``settings``)."""
+        ``attitude_rms_deg {p50, p95}``, ``ci95`` (95 % intervals: ``success_rate`` Wilson,
+        ``altitude_error_p95_m`` and ``attitude_rms_p95_deg`` percentile bootstrap, ``methods``:
+        :func:`~tailsitter_opt.campaign.stats.campaign_ci95`), ``failures`` by reason, ``wall_s``,
+        ``sim_s_per_wall_s``, ``scheduler``, ``workers`` (and ``settings``)."""
+        from tailsitter_opt.campaign.stats import campaign_ci95
         n = len(self.rows)
         alt, attd = self.column("altitude_error_max_m"), self.column("attitude_rms_deg")
         reasons = [r["failure_reason"] for r in self.rows if not r["success"]]
@@ -615,20 +628,27 @@ class MonteCarloResult:
                             "altitude_error_m": {"p50": pct(alt, 50), "p95": pct(alt, 95),
                                                  "max": float(alt.max()) if n else float("nan")},
                             "attitude_rms_deg": {"p50": pct(attd, 50), "p95": pct(attd, 95)},
+                            "ci95": campaign_ci95(self.column("success") if n else [], {
+                                "altitude_error_p95_m": alt, "attitude_rms_p95_deg": attd}),
                             "failures": {k: reasons.count(k) for k in FAILURE_REASONS},
                             "wall_s": self.wall_s, "sim_s_per_wall_s": sim_s / self.wall_s if self.wall_s > 0 else None,
                             "scheduler": self.scheduler, "workers": self.workers, "settings": self.settings})
 
     def summary(self) -> str:
         """A few lines: success rate, error percentiles, failures, throughput."""
+        from tailsitter_opt.campaign.stats import format_interval
         d = self.to_dict()
         s = self.settings
+        ci = {k: [float("nan") if v is None else v for v in iv] for k, iv in d["ci95"].items() if k != "methods"}
         fails = ", ".join(f"{k} {v}" for k, v in d["failures"].items() if v) or "none"
         return (f"Monte Carlo {s['scenario']} ({s['controller']} controller, {s['turbulence']} turbulence, wind <= "
-                f"{s['wind_max_mps']} m/s): {d['runs']} runs, success {100 * d['success_rate']:.1f} %\n"
+                f"{s['wind_max_mps']} m/s): {d['runs']} runs, success {100 * d['success_rate']:.1f} % "
+                f"({format_interval(*ci['success_rate'], 100)} %, Wilson)\n"
                 f"altitude error max per run: p50 {d['altitude_error_m']['p50']:.3f} m, p95 "
-                f"{d['altitude_error_m']['p95']:.3f} m, max {d['altitude_error_m']['max']:.3f} m; attitude RMS p50 "
-                f"{d['attitude_rms_deg']['p50']:.2f} deg, p95 {d['attitude_rms_deg']['p95']:.2f} deg\n"
+                f"{d['altitude_error_m']['p95']:.3f} m ({format_interval(*ci['altitude_error_p95_m'], fmt='.3f')} m, "
+                f"bootstrap), max {d['altitude_error_m']['max']:.3f} m; attitude RMS p50 "
+                f"{d['attitude_rms_deg']['p50']:.2f} deg, p95 {d['attitude_rms_deg']['p95']:.2f} deg "
+                f"({format_interval(*ci['attitude_rms_p95_deg'], fmt='.2f')} deg)\n"
                 f"failures: {fails}\n"
                 f"{self.wall_s:.1f} s wall, {d['sim_s_per_wall_s']:.0f} simulated s per wall s "
                 f"({self.scheduler}, {self.workers} worker(s))")
@@ -653,33 +673,13 @@ class MonteCarloResult:
         return max(self.rows, key=lambda r: (not r["success"], r["altitude_error_max_m"]))
 
     def replay(self, vehicle, run: int):
-        """Fly run ``run`` again with :func:`~tailsitter_opt.sim.simulator.simulate` (same draws, wind,
-        turbulence seed, initial state and controller) and return its SimResult (up to the
-        divergence for a run that diverged).  The campaign's shared parts are built once per process
-        and campaign (replaying many runs does the set-up once)."""
-        import json
-        from dataclasses import replace
-
-        from tailsitter_opt.sim.result import SimulationError
-        from tailsitter_opt.sim.simulator import simulate
-        from tailsitter_opt.sim.turbulence import Dryden
-        s = self.settings
-        pert = Perturbations(**{k: s["perturb"][k] for k in ("cg", "mass", "thrust", "lag", "sag")})
-        spec = _REPLAY_SPECS.get_or_build(
-            (repr(vehicle), json.dumps(s, sort_keys=True)),
-            lambda: _with_shared_parts(CampaignSpec(vehicle=vehicle, scenario=s["scenario"], turbulence=s["turbulence"],
-                                                    wind_max=s["wind_max_mps"], perturb=pert,
-                                                    controller=s["controller"], seed=s["seed"],
-                                                    duration=s["duration_s"], jit=s["jit"], chunk_s=s["chunk_s"])))
-        d = _draw(spec, run, vehicle.n_rotors)
-        turb = None if spec.turbulence == "none" else Dryden(spec.turbulence, altitude=-spec.flight.initial_position[2])
-        sc = replace(spec.flight, initial_state=tuple(run_initial_state(spec, d)))
-        try:
-            return simulate(vehicle, sc, effects=pert.effects(vehicle.n_rotors), p=d.p if pert.active else None,
-                            wind=d.wind, turbulence=turb if turb is not None else "none", seed=d.turb_seed,
-                            controller=spec.controller, schedule=spec.schedule, jit=spec.jit)
-        except SimulationError as e:
-            return e.result
+        """Fly run ``run`` again with :func:`~tailsitter_opt.sim.simulator.simulate` and return its
+        SimResult (up to the divergence for a run that diverged): every setting of the campaign (air
+        data and its noise draws, controller, turbulence, wind, perturbations, scenario, duration,
+        rates), the table's flight bit for bit (:func:`~tailsitter_opt.campaign.replay.replay_run`).
+        The campaign's shared parts are built once per process and campaign."""
+        from tailsitter_opt.campaign.replay import replay_run
+        return replay_run(vehicle, self.settings, run)
 
     def replay_worst(self, vehicle):
         """:meth:`replay` of :meth:`worst_run`."""
@@ -687,7 +687,9 @@ class MonteCarloResult:
 
     def success_grid(self, bins=(0.0, 1.0, 2.0, 3.0, 4.0, 5.0)) -> dict:
         """Success rate per mean-wind bin [m/s] for this campaign's turbulence: ``{"turbulence",
-        "wind_bins_mps", "runs", "success_rate"}``."""
+        "wind_bins_mps", "runs", "success_rate", "success_ci95"}`` (``success_ci95``: the Wilson 95 %
+        interval ``[low, high]`` per bin, :func:`~tailsitter_opt.campaign.stats.wilson_interval`)."""
+        from tailsitter_opt.campaign.stats import wilson_interval
         ws = self.column("wind_speed_mps")
         ok = self.column("success")
         edges = np.append(np.asarray(bins, float), np.inf)
@@ -696,8 +698,10 @@ class MonteCarloResult:
             sel = (ws >= a) & (ws < b)
             runs.append(int(sel.sum()))
             rate.append(float(ok[sel].mean()) if sel.any() else float("nan"))
+        ci = [list(wilson_interval(int(np.count_nonzero(ok[(ws >= a) & (ws < b)])), k))
+              for a, b, k in zip(edges[:-1], edges[1:], runs)]
         return to_jsonable({"turbulence": self.settings["turbulence"], "wind_bins_mps": list(bins), "runs": runs,
-                            "success_rate": rate})
+                            "success_rate": rate, "success_ci95": ci})
 
     def plot(self, ax=None):
         """Histogram of the per-run altitude error (:func:`tailsitter_opt.plots.campaign.plot_montecarlo`)."""
@@ -755,7 +759,6 @@ def _subclasses(cls) -> tuple:
 
 
 _FLIGHTS = BoundedCache(8)
-_REPLAY_SPECS = BoundedCache(4)
 
 
 def _batches(runs, batch):

@@ -20,7 +20,10 @@ Jobs and their metrics
     ``energy_J``, ``altitude_change_m``.
 ``montecarlo``
     A Monte Carlo campaign per point (keywords of :func:`montecarlo`, run in the task's
-    process): ``success_rate``, ``altitude_error_p95_m``, ``attitude_rms_p95_deg``.
+    process): ``success_rate`` with its Wilson 95 % interval ``success_ci95_low`` / ``_high``,
+    ``altitude_error_p95_m`` with its percentile-bootstrap 95 % interval
+    ``altitude_error_p95_ci95_low_m`` / ``_high_m`` (:mod:`tailsitter_opt.campaign.stats`),
+    ``attitude_rms_p95_deg``.
 """
 from __future__ import annotations
 
@@ -121,7 +124,11 @@ def _job_transition(veh, _kw) -> dict:
 def _job_montecarlo(veh, kw) -> dict:
     from tailsitter_opt.campaign.montecarlo import montecarlo
     d = montecarlo(veh, **{**kw, "workers": 1, "scheduler": None, "progress": False}).to_dict()
-    return {"success_rate": d["success_rate"], "altitude_error_p95_m": d["altitude_error_m"]["p95"],
+    ci = {k: [float("nan") if v is None else v for v in iv] for k, iv in d["ci95"].items() if k != "methods"}
+    return {"success_rate": d["success_rate"], "success_ci95_low": ci["success_rate"][0],
+            "success_ci95_high": ci["success_rate"][1], "altitude_error_p95_m": d["altitude_error_m"]["p95"],
+            "altitude_error_p95_ci95_low_m": ci["altitude_error_p95_m"][0],
+            "altitude_error_p95_ci95_high_m": ci["altitude_error_p95_m"][1],
             "attitude_rms_p95_deg": d["attitude_rms_deg"]["p95"]}
 
 

@@ -250,7 +250,28 @@ def _wind_series(scenario, N, n_sub, dt_c, seed, wind_known, probe=False):
     return Wp, west
 
 
-def _prepare(vehicle, scenario, st: SimSettings, effects, p, gains, seed, schedule=None) -> _Setup:
+def _checked_wind_estimate(w, N: int) -> np.ndarray:
+    """``simulate``'s ``wind_estimate`` as the (3, N) series the rollout takes (a bad one: ValueError naming it)."""
+    a = np.asarray(w, float)
+    if a.shape != (N, 3):
+        raise ValueError(f"wind_estimate must have shape (N, 3) = ({N}, 3) for this flight's {N} control periods, "
+                         f"got {a.shape}")
+    if not np.all(np.isfinite(a)):
+        raise ValueError("wind_estimate has a non-finite value")
+    return np.ascontiguousarray(a.T)
+
+
+def _checked_controller_state(c, nc: int) -> np.ndarray:
+    """``simulate``'s ``controller_state`` as a float vector of the controller's ``nc`` states."""
+    a = np.asarray(c, float).ravel()
+    if a.size != nc or not np.all(np.isfinite(a)):
+        raise ValueError(f"controller_state must be {nc} finite numbers (the controller's states), got "
+                         f"{a.size}" + ("" if a.size != nc else " with a non-finite one"))
+    return a.copy()
+
+
+def _prepare(vehicle, scenario, st: SimSettings, effects, p, gains, seed, schedule=None,
+             wind_estimate=None, controller_state=None) -> _Setup:
     dt_c = st.dt_control
     gains = gains or ControllerGains()
     t_build = time.perf_counter()
@@ -265,7 +286,11 @@ def _prepare(vehicle, scenario, st: SimSettings, effects, p, gains, seed, schedu
         raise ValueError(f"duration {scenario.duration} s is shorter than two control periods")
     t = np.arange(N) * dt_c
     Wp, west = _wind_series(scenario, N, st.n_sub, dt_c, seed, st.wind_known, st.controller == "robust")
+    if wind_estimate is not None:
+        west = _checked_wind_estimate(wind_estimate, N)
     x0, c0 = _initial_states(scenario, truth, ctrl)
+    if controller_state is not None:
+        c0 = _checked_controller_state(controller_state, c0.size)
     Rref = None
     if scenario.reference is not None:
         Rref = scenario.reference.sample(t)
@@ -375,7 +400,8 @@ def simulate(vehicle=None, scenario="fig11", *, effects=(), p=None, wind=None, t
              log_rate=None, log_path=None, overwrite=False, jit="auto", chunk_s=5.0,
              electrical="quasi-static", wind_known=True, live_plot=False, progress=False,
              limits=None, reference: Reference | None = None, controller: str = "paper",
-             settings: SimSettings | None = None, schedule=None) -> SimResult:
+             settings: SimSettings | None = None, schedule=None, wind_estimate=None,
+             controller_state=None) -> SimResult:
     """Fly ``scenario`` with the controller in the loop.
 
     Parameters
@@ -443,6 +469,14 @@ def simulate(vehicle=None, scenario="fig11", *, effects=(), p=None, wind=None, t
         those keyword arguments.
     schedule : GainSchedule, optional
         The robust controller's gain schedule (default: designed on the vehicle's trim curve).
+    wind_estimate : array_like, shape (N, 3), optional
+        The air velocity NED [m/s] the controller assumes in each of the flight's ``N`` control
+        periods, in place of the one made from the scenario's wind (``wind_known``, the robust
+        controller's probe): a campaign run's noisy air data replayed, or a logged estimate.
+    controller_state : array_like, optional
+        The controller's state at t = 0 (its command filter, its full-duty rotor speeds), in place of
+        the one matched to the initial vehicle state (``Controller.initial_state``): a campaign run
+        replayed starts its controller as the campaign did.
 
     Returns
     -------
@@ -463,7 +497,7 @@ def simulate(vehicle=None, scenario="fig11", *, effects=(), p=None, wind=None, t
                                  jit=jit, chunk_s=chunk_s, electrical=electrical, wind_known=wind_known,
                                  limits=limits, controller=controller)
     _check_log_path(log_path, overwrite)
-    su = _prepare(vehicle, scenario, st, effects, p, gains, seed, schedule)
+    su = _prepare(vehicle, scenario, st, effects, p, gains, seed, schedule, wind_estimate, controller_state)
     if getattr(scenario.commands, "live", False) or live_plot:
         fl = _python_loop(su, st, st.jit, live_plot, scenario.commands)
     else:
