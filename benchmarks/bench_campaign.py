@@ -7,8 +7,11 @@ Prints one JSON object:
   ``--turbulence`` Dryden turbulence, mean wind up to ``--wind-max`` m/s of random direction and
   the default perturbations (CG +-2 cm per axis, mass +-10 %, thrust +-5 % per motor, motor lag
   10-40 ms, battery 0-0.08 ohm): the campaign's JSON summary (success rate, altitude error
-  p50/p95/max, attitude RMS p50/p95, failures by reason, wall time, throughput).  Targets of the
-  robust controller: success >= 99 %, altitude error p95 < 1 m.
+  p50/p95/max, attitude RMS p50/p95, their 95 % intervals ``ci95``: Wilson for the success rate,
+  percentile bootstrap for the p95s (:mod:`tailsitter_opt.campaign.stats`), failures by reason,
+  wall time, throughput).  Targets of the robust controller: the Wilson lower bound of success
+  >= 99 % (which takes about 1000 runs: ``--runs 1000``; 200 successes of 200 reach down to
+  98.1 %), altitude error p95 < 1 m.  Each campaign's wall time is in its summary (``wall_s``).
   The robust controller flies with each ``--air-data`` (``probe``: the noise-free air-data probe,
   the default; ``noisy probe``: :data:`~tailsitter_opt.sim.robust.NOISY_PROBE`; ``mean wind``: no
   turbulence in the air data); keys ``scenario/robust`` for the probe, ``scenario/robust/<air
@@ -34,6 +37,8 @@ Prints one JSON object:
   campaign's table (same physics: equal to rounding).
 
 The load average (``os.getloadavg``) is printed before and after each timed part.
+
+``--runs`` is the number of runs per scenario and controller (default 200; 1000 for the targets).
 
 Usage: ``python benchmarks/bench_campaign.py [--runs 200] [--turbulence moderate] [--tp-runs 128]
 [--baseline-runs 32] [--air-data 'probe,noisy probe,mean wind'] [--skip-campaigns] [--skip-throughput]
@@ -194,7 +199,7 @@ def envelope(a, veh):
             r = montecarlo(veh, sc, runs=a.runs, turbulence=a.turbulence, wind_max=a.wind_max, perturb=f"cg={c}",
                            controller="robust", seed=0, workers=1, jit=True)
             d = r.to_dict()
-            out[f"{sc}/cg={c}"] = {k: d[k] for k in ("success_rate", "altitude_error_m", "failures")}
+            out[f"{sc}/cg={c}"] = {k: d[k] for k in ("success_rate", "altitude_error_m", "ci95", "failures")}
             print(json.dumps({f"{sc}/cg={c}": out[f"{sc}/cg={c}"]}), flush=True, file=sys.stderr)
     return out
 
@@ -209,7 +214,8 @@ def _flown(a):
 
 def main():
     ap = argparse.ArgumentParser()
-    ap.add_argument("--runs", type=int, default=200)
+    ap.add_argument("--runs", type=int, default=200,
+                    help="runs per scenario and controller (default 200; 1000 to show a 99 %% Wilson lower bound)")
     ap.add_argument("--turbulence", default="moderate")
     ap.add_argument("--wind-max", type=float, default=5.0)
     ap.add_argument("--scenarios", default="transition,back_transition,cruise")
@@ -227,6 +233,8 @@ def main():
                          "other perturbations at their defaults (e.g. 0,0.005,0.01,0.015,0.02)")
     ap.add_argument("--baseline-child", action="store_true", help=argparse.SUPPRESS)
     a = ap.parse_args()
+    if a.runs < 1:
+        ap.error(f"--runs must be >= 1, got {a.runs}")
     if a.baseline_child:
         return baseline_child(a)
     veh = tso.load_vehicle()
@@ -248,8 +256,9 @@ def main():
                                     "top": dr["rows"][:6]}
                 key = f"{sc}/{ctrl}" if ad == "probe" or ctrl == "paper" else f"{sc}/{ctrl}/{ad}"
                 out["campaigns"][key] = d
-                print(json.dumps({key: {k: d[k] for k in ("success_rate", "altitude_error_m", "failures", "authority")
-                                        if k in d}}), flush=True, file=sys.stderr)
+                print(json.dumps({key: {k: d[k] for k in ("success_rate", "altitude_error_m", "ci95", "failures",
+                                                          "wall_s", "authority") if k in d}}),
+                      flush=True, file=sys.stderr)
     if a.envelope:
         out["cg_envelope"] = envelope(a, veh)
     if not a.skip_throughput:

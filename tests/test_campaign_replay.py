@@ -46,3 +46,37 @@ def test_replay_of_settings_without_the_air_data_model_uses_the_named_air_data(v
     assert d["ci95"]["success_rate"] == list(wilson_interval(sum(row["success"] for row in r.rows), 1))
     assert "95 % CI" in r.summary() and "Wilson" in r.summary()
     assert len(r.success_grid()["success_ci95"]) == len(r.success_grid()["runs"])
+
+
+def test_cli_montecarlo_reports_the_intervals_and_the_worst_runs_replay(tmp_path, capsys):
+    import json
+
+    from tailsitter_opt import cli
+    from tailsitter_opt.campaign.stats import wilson_interval
+    rep = tmp_path / "report"
+    assert cli.main(["montecarlo", "--scenario", "hover", "--runs", "2", "--duration", "0.5", "--turbulence", "light",
+                     "--jit", "no", "--air-data", "noisy-probe", "--report", str(rep), "--json"]) == 0
+    js = json.loads(capsys.readouterr().out.strip().splitlines()[-1])
+    ok = round(js["success_rate"] * js["runs"])
+    assert js["ci95"]["success_rate"] == list(wilson_interval(ok, 2))
+    lo, hi = js["ci95"]["altitude_error_p95_m"]
+    assert lo <= js["altitude_error_m"]["p95"] <= hi
+    summary = json.loads((rep / "summary.json").read_text())
+    assert summary["ci95"] == js["ci95"] and (rep / "worst_run.png").stat().st_size > 0
+    assert "success_ci95" in json.loads((rep / "success_by_wind.json").read_text())
+
+
+def test_simulate_refuses_a_wind_estimate_or_controller_state_of_the_wrong_size(veh):
+    import tailsitter_opt as tso
+    with pytest.raises(ValueError, match=r"wind_estimate must have shape \(N, 3\) = \(25, 3\)"):
+        tso.simulate(veh, "hover", duration=0.1, jit=False, wind_estimate=np.zeros((24, 3)))
+    with pytest.raises(ValueError, match="wind_estimate has a non-finite value"):
+        tso.simulate(veh, "hover", duration=0.1, jit=False, wind_estimate=np.full((25, 3), np.nan))
+    with pytest.raises(ValueError, match="controller_state must be"):
+        tso.simulate(veh, "hover", duration=0.1, jit=False, controller_state=[0.0, 1.0])
+    # given, they are what the controller flies with: a still-air estimate equals the default in still air
+    a = tso.simulate(veh, "hover", duration=0.1, jit=False)
+    b = tso.simulate(veh, "hover", duration=0.1, jit=False, wind_estimate=np.zeros((25, 3)))
+    assert np.array_equal(a.x, b.x)
+    c = tso.simulate(veh, "hover", duration=0.1, jit=False, wind_estimate=np.tile([0.0, 8.0, 0.0], (25, 1)))
+    assert not np.array_equal(a.x, c.x)

@@ -71,7 +71,9 @@ class AuthorityResult:
 
     def bins(self, n: int = 5, column: str = "margin", absolute: bool = False) -> list:
         """The runs in ``n`` quantile bins of ``column`` (default the margin [rad/s^2]; ``absolute``: of its
-        magnitude, e.g. ``"cg_dx"``): ``<column>_lo``, ``<column>_hi``, ``runs``, ``failed``, ``failure_rate``."""
+        magnitude, e.g. ``"cg_dx"``): ``<column>_lo``, ``<column>_hi``, ``runs``, ``failed``, ``failure_rate``
+        and ``failure_rate_ci95`` (its Wilson 95 % interval, :func:`~tailsitter_opt.campaign.stats.wilson_interval`)."""
+        from tailsitter_opt.campaign.stats import wilson_interval
         m, ok = self.column(column).astype(float), self.column("success").astype(bool)
         if absolute:
             m = np.abs(m)
@@ -82,7 +84,8 @@ class AuthorityResult:
                 continue
             f = int((~ok[part]).sum())
             out.append({f"{column}_lo": float(m[part].min()), f"{column}_hi": float(m[part].max()),
-                        "runs": int(part.size), "failed": f, "failure_rate": f / part.size})
+                        "runs": int(part.size), "failed": f, "failure_rate": f / part.size,
+                        "failure_rate_ci95": list(wilson_interval(f, int(part.size)))})
         return out
 
     def auc(self) -> float | None:
@@ -113,10 +116,11 @@ class AuthorityResult:
                  f"pitch {', '.join(f'{c:g}' for c in s['conditions_pitch_deg'])} deg): {len(self.rows)} runs, "
                  f"AUC of the margin as failure predictor "
                  f"{'n/a (no failure or no success)' if auc is None else f'{auc:.2f}'}",
-                 "  margin [rad/s^2]      runs  failed  rate"]
+                 "  margin [rad/s^2]      runs  failed  rate     (95 % Wilson interval)"]
         for b in self.bins():
             lines.append(f"  {b['margin_lo']:7.2f} - {b['margin_hi']:7.2f}   {b['runs']:5d}  {b['failed']:6d}  "
-                         f"{100 * b['failure_rate']:5.1f} %")
+                         f"{100 * b['failure_rate']:5.1f} %  ({100 * b['failure_rate_ci95'][0]:.1f}-"
+                         f"{100 * b['failure_rate_ci95'][1]:.1f} %)")
         return "\n".join(lines)
 
     def plot(self, ax=None):
