@@ -15,7 +15,8 @@ def register_cli(subparsers):
         "montecarlo", help="Monte Carlo campaign: perturbed, gusty flights of one scenario (Dask)",
         description="Fly RUNS perturbed runs of a scenario (CG offset, mass, motor thrust, motor lag, battery "
                     "sag drawn per run; the controller keeps the nominal model), in Dryden turbulence and a mean "
-                    "wind of random direction; print the success rate and error percentiles.")
+                    "wind of random direction; print the success rate and error percentiles with their 95 %% intervals "
+                    "(Wilson for the success rate, percentile bootstrap for the p95s).")
     ap.add_argument("--scenario", choices=SCENARIOS, default="transition", help="flight (default transition)")
     ap.add_argument("--runs", type=int, default=100, help="number of runs (default 100)")
     ap.add_argument("--turbulence", choices=("none", "light", "moderate", "severe"), default="moderate",
