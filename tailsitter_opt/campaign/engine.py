@@ -13,9 +13,77 @@ core busy while another thread does its Python-side work).
 """
 from __future__ import annotations
 
+import os
+import socket
+import struct
 import sys
 
-__all__ = ["run_tasks"]
+from tailsitter_opt import _interrupt
+
+__all__ = ["run_tasks", "check_scheduler", "cpu_count", "SCHEDULER_TIMEOUT_S"]
+
+#: seconds to wait for a scheduler address to accept a connection and greet (before Dask's Client)
+SCHEDULER_TIMEOUT_S = 3.0
+
+
+def cpu_count() -> int:
+    """CPUs this process may run on (its affinity, else ``os.cpu_count()``)."""
+    try:
+        return len(os.sched_getaffinity(0))
+    except (AttributeError, OSError):
+        return os.cpu_count() or 1
+
+
+def _parse_address(address: str):
+    """``tcp://HOST:PORT`` or ``HOST:PORT`` -> (scheme, host, port); ValueError otherwise."""
+    text = str(address).strip()
+    scheme, sep, rest = text.partition("://")
+    if not sep:
+        scheme, rest = "tcp", text
+    bad = ValueError(f"scheduler {address!r}: expected an address tcp://HOST:PORT (or tls://HOST:PORT)")
+    if scheme not in ("tcp", "tls") or not rest:
+        raise bad
+    host, colon, port = rest.rpartition(":")
+    host = host.strip("[]")
+    if not colon or not host or not port.isdigit() or not 0 < int(port) < 65536:
+        raise bad
+    return scheme, host, int(port)
+
+
+def check_scheduler(address: str, timeout: float = SCHEDULER_TIMEOUT_S) -> None:
+    """Refuse, within ``timeout`` seconds, a scheduler address that is malformed, that nothing
+    listens on, or where the server is not a Dask scheduler (ValueError naming the address).
+
+    A plain TCP connection is opened first; a Dask scheduler then sends its handshake at once:
+    an 8-byte little-endian frame length of a small message.  Anything else (silence, another
+    protocol) is refused before Dask's Client would try to read it."""
+    scheme, host, port = _parse_address(address)
+    try:
+        conn = socket.create_connection((host, port), timeout=timeout)
+    except socket.gaierror as e:
+        raise ValueError(f"scheduler {address!r}: unknown host {host!r} ({e.strerror or e})") from None
+    except TimeoutError:
+        raise ValueError(f"scheduler {address!r}: no answer within {timeout:g} s") from None
+    except OSError as e:
+        raise ValueError(f"scheduler {address!r}: cannot connect ({e.strerror or e})") from None
+    with conn:
+        if scheme == "tls":
+            return                  # the greeting is encrypted: the connection is all we check
+        head = b""
+        try:
+            while len(head) < 8:
+                chunk = conn.recv(8 - len(head))
+                if not chunk:
+                    break
+                head += chunk
+        except TimeoutError:
+            pass
+        except OSError as e:
+            raise ValueError(f"scheduler {address!r}: the connection failed ({e.strerror or e})") from None
+    n = struct.unpack("<Q", head)[0] if len(head) == 8 else 0
+    if not 0 < n < 2 ** 20:
+        raise ValueError(f"scheduler {address!r}: the server there is not a Dask scheduler (it sent "
+                         f"{'nothing' if not head else 'no Dask greeting'} within {timeout:g} s)")
 
 
 def _bar(progress, total, desc, unit):
@@ -26,20 +94,29 @@ def _bar(progress, total, desc, unit):
 
 
 def _in_process(fn, shared, items, kw, bar, weight, threads):
+    """The items here, one after the other or on ``threads`` threads.  Ctrl-C stops it: no item
+    starts after it, the queued ones are cancelled, and the running ones are not waited for (a
+    task that checks :func:`tailsitter_opt._interrupt.check` stops at its next check)."""
     if threads <= 1 or len(items) <= 1:
         out = []
         for it in items:
+            _interrupt.check()   # a task that swallowed Ctrl-C (a solver's failed status): no next task
             out.append(fn(shared, it, **kw))
             if bar is not None:
                 bar.update(weight(it))
+        _interrupt.check()
         return out
     from concurrent.futures import ThreadPoolExecutor, as_completed
-    with ThreadPoolExecutor(max_workers=threads) as ex:
+    ex = ThreadPoolExecutor(max_workers=threads)
+    try:
         futs = {ex.submit(fn, shared, it, **kw): it for it in items}
         for f in as_completed(futs):
+            _interrupt.check()
             if bar is not None:
                 bar.update(weight(futs[f]))
         return [f.result() for f in futs]      # submission (item) order
+    finally:
+        ex.shutdown(wait=not _interrupt.requested(), cancel_futures=True)
 
 
 def _connect(workers, scheduler, warm):
@@ -61,10 +138,20 @@ def _connect(workers, scheduler, warm):
     return cluster, client
 
 
-def _close(cluster, client):
-    client.close()
-    if cluster is not None:
-        cluster.close()
+def _close(cluster, client, futures=()):
+    """Cancel what is left, close the client and the cluster (Ctrl-C does not cut this short)."""
+    with _interrupt.shielded():
+        try:
+            if futures:
+                client.cancel(list(futures))
+        except Exception:  # noqa: BLE001 - closing anyway
+            pass
+        timeout = 2 if _interrupt.requested() else None
+        try:
+            client.close(timeout=timeout) if timeout else client.close()
+        finally:
+            if cluster is not None:
+                cluster.close(timeout=timeout) if timeout else cluster.close()
 
 
 def _on_dask(fn, shared, items, kw, bar, weight, workers, scheduler, make_shared=None, warm=None):
@@ -74,9 +161,18 @@ def _on_dask(fn, shared, items, kw, bar, weight, workers, scheduler, make_shared
         try:
             if make_shared is not None:
                 shared = make_shared()
-        finally:
-            cluster, client = starting.result()
+        except BaseException:
+            with _interrupt.shielded():       # the cluster being started is closed, not left behind
+                try:
+                    cluster, client = starting.result()
+                except Exception:  # noqa: BLE001 - the set-up's own error is the one to report
+                    pass
+                else:
+                    _close(cluster, client)
+            raise
+        cluster, client = starting.result()
     from dask.distributed import as_completed
+    futs = []
     try:
         sh = client.scatter(shared, broadcast=True)        # shipped once to every worker
         futs = [client.submit(fn, sh, it, pure=False, **kw) for it in items]
@@ -86,7 +182,7 @@ def _on_dask(fn, shared, items, kw, bar, weight, workers, scheduler, make_shared
                 bar.update(weight(item_of[f.key]))
         return [f.result() for f in futs]
     finally:
-        _close(cluster, client)
+        _close(cluster, client, futs)
 
 
 def run_tasks(fn, shared, items, *, workers: int = 1, scheduler: str | None = None, progress: bool = False,
@@ -129,6 +225,11 @@ def run_tasks(fn, shared, items, *, workers: int = 1, scheduler: str | None = No
         ``"in-process"``, ``"LocalCluster"`` or the scheduler address.
     """
     items = list(items)
+    if scheduler is not None:
+        check_scheduler(scheduler)
+    elif workers > 1 and workers > cpu_count():
+        raise ValueError(f"workers={workers}: more than the {cpu_count()} CPU(s) this process may use; give at "
+                         f"most {cpu_count()} (or a scheduler address for a larger cluster)")
     bar = None
     try:
         if scheduler is None and workers == 1:

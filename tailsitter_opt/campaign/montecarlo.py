@@ -57,6 +57,7 @@ from pathlib import Path
 import numpy as np
 
 import tailsitter_opt.model.attitude as att
+from tailsitter_opt import _interrupt
 from tailsitter_opt._backend import BoundedCache, to_jsonable
 from tailsitter_opt.campaign.engine import run_tasks
 from tailsitter_opt.campaign.perturbations import Perturbations, check_carried, parse_perturb, run_rng
@@ -66,6 +67,12 @@ __all__ = ["montecarlo", "MonteCarloResult", "CampaignSpec", "run_batch", "FAILU
 
 FAILURE_REASONS = ("ground contact", "divergence", "saturation", "band exceeded")
 TURBULENCE = ("none", "light", "moderate", "severe")
+
+
+#: the shortest campaign flight [s] (25 control periods at 250 Hz)
+MIN_DURATION_S = 0.1
+#: the most runs one campaign holds (its per-run table is kept in memory, about 3 kB a run)
+MAX_RUNS = 100_000
 
 
 @dataclass(frozen=True)
@@ -138,8 +145,9 @@ class CampaignSpec:
             raise ValueError(f"controller must be 'paper' or 'robust', got {self.controller!r}")
         if not self.band_m > 0 or not self.saturation_s > 0:
             raise ValueError(f"band_m and saturation_s must be positive, got {self.band_m}, {self.saturation_s}")
-        if self.duration is not None and not (math.isfinite(self.duration) and self.duration > 0):
-            raise ValueError(f"duration must be positive, got {self.duration}")
+        if self.duration is not None and not (math.isfinite(self.duration) and self.duration >= MIN_DURATION_S):
+            raise ValueError(f"duration must be a finite number of seconds >= {MIN_DURATION_S} (the shortest flight "
+                             f"a campaign scores), got {self.duration}")
 
     def settings(self) -> dict:
         """The campaign's settings as a JSON-safe dict."""
@@ -544,6 +552,7 @@ def run_batch(spec: CampaignSpec, indices, threads: int = 1) -> list:
     names = list(sh.names)
     rolled = 0.0
     for k0 in range(0, N, nch):
+        _interrupt.check()                  # Ctrl-C (in process): this batch stops between chunks
         k1 = min(N, k0 + nch)
         Xs, Xlast, Y = roll.chunk(k0, k1)
         _track_chunk(tr, sh, k0, k1, Xs, Xlast, Y, names, LIMITS)
@@ -763,10 +772,15 @@ def _execute(spec, batches, workers, scheduler, progress):
     """The batches on the task engine; the shared parts are built while a cluster starts.  In
     process: two threads, each batch's rollout on one (the GIL is released in it, so one thread's
     Python-side work overlaps the other's rollout)."""
+    def shared():
+        s = _with_shared_parts(spec)
+        if scheduler is None and workers == 1:
+            _rollout_fn(s.shipped)    # compiled here, not on a pool thread: Ctrl-C stops gcc at once
+        return s
     parts, name = run_tasks(run_batch, None, batches, workers=workers, scheduler=scheduler, progress=progress,
                             desc=f"montecarlo {spec.scenario}", unit="run", weight=len,
                             local_kw={"threads": 1}, worker_kw={"threads": 1}, local_threads=2,
-                            make_shared=lambda: _with_shared_parts(spec), warm=_warm_worker)
+                            make_shared=shared, warm=_warm_worker)
     return [row for part in parts for row in part], name
 
 
@@ -838,6 +852,9 @@ def montecarlo(vehicle=None, scenario: str = "transition", *, runs: int = 100, t
     for name, v in (("runs", runs), ("workers", workers), ("batch", batch)):
         if not (isinstance(v, (int, np.integer)) and v >= 1):
             raise ValueError(f"{name} must be a positive integer, got {v!r}")
+    if runs > MAX_RUNS:
+        raise ValueError(f"runs = {runs} exceeds the limit of {MAX_RUNS} runs per campaign (the per-run table is held "
+                         f"in memory); split it into campaigns of other seeds")
     spec = CampaignSpec(vehicle=_resolve_vehicle(vehicle), scenario=scenario, turbulence=turbulence,
                         wind_max=float(wind_max), perturb=parse_perturb(perturb), controller=controller,
                         seed=int(seed), band_m=float(band_m), saturation_s=float(saturation_s), duration=duration,

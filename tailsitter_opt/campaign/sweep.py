@@ -34,6 +34,7 @@ from pathlib import Path
 import numpy as np
 import tomllib
 
+from tailsitter_opt import _interrupt
 from tailsitter_opt._backend import to_jsonable
 from tailsitter_opt.campaign.engine import run_tasks
 
@@ -110,6 +111,7 @@ def _job_transition(veh, _kw) -> dict:
     try:
         tr = optimize_transition(veh, "hover", CRUISE_PITCH_DEG, **TRANSITION_OPTIONS)
     except (TransitionError, ValueError) as e:
+        _interrupt.check()                  # Ctrl-C inside IPOPT ends it with a failed status: stop
         return {"status": f"failed: {str(e).splitlines()[0][:80]}", "duration_s": float("nan"),
                 "energy_J": float("nan"), "altitude_change_m": float("nan")}
     d = tr.to_dict()

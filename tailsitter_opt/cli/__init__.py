@@ -11,8 +11,10 @@ interrupted.  Output files are planned and written through :mod:`tailsitter_opt.
 from __future__ import annotations
 
 import argparse
+import contextlib
 import importlib
 import json
+import os
 import sys
 
 # subcommand module -> provides register_cli(subparsers)
@@ -157,7 +159,6 @@ def _run(args) -> int:
 
 def main(argv=None) -> int:
     """Run the command line; returns the exit code (0 ok, 1 solver failure, 2 bad input, 130 interrupted)."""
-    import os
     _quiet_environment()
     ap = build_parser()
     args = ap.parse_args(argv)
@@ -165,15 +166,50 @@ def main(argv=None) -> int:
         ap.print_help()
         return 0
     name = f"tailsitter-opt {args.command}"
+    from tailsitter_opt import _interrupt
+    restore = _interrupt.install()
     try:
-        return _run(args)
+        code = _main(args, name)
+    finally:
+        restore()
+    if code == 130 and argv is None:
+        # the program itself (not a call from Python): a task thread still finishing its step, or
+        # a Dask thread, must not hold the exit; the outputs' temporaries are already removed
+        for stream in (sys.stdout, sys.stderr):
+            with contextlib.suppress(Exception):
+                stream.flush()
+        os._exit(130)
+    return code
+
+
+def _interrupted(name) -> int:
+    """Ctrl-C: no more repeated SIGINTs, every output's temporaries removed, one line, 130."""
+    from tailsitter_opt import _interrupt
+    from tailsitter_opt.cli._common import discard_all
+    while True:
+        try:
+            _interrupt.acknowledge()
+            discard_all()
+            print(f"{name}: interrupted", file=sys.stderr)
+            return 130
+        except KeyboardInterrupt:  # a SIGINT repeated before it was acknowledged
+            continue
+
+
+def _main(args, name) -> int:
+    from tailsitter_opt import _interrupt
+    try:
+        code = _run(args)
+        _interrupt.check()      # a solver swallowed Ctrl-C and the command returned anyway
+        return code
     except BrokenPipeError:  # output piped into e.g. `head`, which stopped reading
         _stdout_to_devnull()
         return 0
     except KeyboardInterrupt:
-        print(f"{name}: interrupted", file=sys.stderr)
-        return 130
+        return _interrupted(name)
     except Exception as e:
+        if _interrupt.requested():  # a solver turned Ctrl-C into a failure (e.g. IPOPT's status)
+            return _interrupted(name)
         if os.environ.get("TAILSITTER_OPT_TRACEBACK"):
             raise
         if isinstance(e, OSError) and getattr(e, "filename", None) is None and e.errno is not None:

@@ -6,7 +6,9 @@ Output files (:class:`OutputPlan`)
 
     * two outputs that are the same file, counting the sidecars writers add (a flight log
       ``X.csv`` writes ``X.json`` beside it, so ``--out run.json`` would overwrite its own log);
-    * an output that is one of the command's inputs (even with ``--force``);
+    * an output that is one of the command's inputs, even with ``--force``: every file the
+      command reads is declared (the vehicle file, the default one included, and every table it
+      names: :meth:`OutputPlan.vehicle`; logs and their sidecars; polars, geometry, commands);
     * an existing file, unless ``--force``;
     * a folder where a file is expected, or a file where a folder is expected (``--force`` never
       removes a folder);
@@ -33,7 +35,7 @@ from pathlib import Path
 
 from tailsitter_opt._cache import _tmp_name
 
-__all__ = ["OutputPlan", "check_work", "LIMITS", "IMAGE_SUFFIXES", "add_allow_large"]
+__all__ = ["OutputPlan", "check_work", "check_workers", "LIMITS", "IMAGE_SUFFIXES", "add_allow_large", "discard_all"]
 
 #: file suffixes matplotlib can write
 IMAGE_SUFFIXES = (".png", ".pdf", ".svg", ".jpg", ".jpeg", ".eps", ".ps", ".tif", ".tiff", ".webp")
@@ -69,6 +71,20 @@ def check_work(flag: str, amount: float, limit_name: str, allow_large: bool = Fa
     if amount > limit and not allow_large:
         raise _usage(f"{flag}: {amount:.3g} {unit} exceeds the limit of {limit:.3g} {unit}; "
                      f"pass --allow-large to run it anyway")
+
+
+def check_workers(workers: int, scheduler) -> None:
+    """``--workers`` at most the CPUs this process may use (a local cluster of more only queues),
+    and a ``--scheduler`` address that a Dask scheduler answers on, checked within seconds."""
+    from tailsitter_opt.campaign.engine import check_scheduler, cpu_count
+    if scheduler is not None:
+        try:
+            check_scheduler(scheduler)
+        except ValueError as e:
+            raise _usage(f"--scheduler: {e}") from None
+    elif workers > cpu_count():
+        raise _usage(f"--workers {workers}: more than the {cpu_count()} CPU(s) this process may use; give at most "
+                     f"{cpu_count()} (or --scheduler ADDRESS for a larger cluster)")
 
 
 @dataclass
@@ -110,9 +126,23 @@ class OutputPlan:
 
     # ------------------------------------------------------------ declaring
     def input(self, flag: str, path) -> None:
-        """An input the command reads (no output may be this file)."""
-        if path is not None:
+        """An input the command reads (no output may be this file, even with ``--force``).
+        ``flag`` names it in the error (``"--vehicle"``, ``"LOG's sidecar"``)."""
+        if path is not None and str(path) != "":
             self._inputs.append((flag, Path(path)))
+
+    def vehicle(self, flag: str, path):
+        """The vehicle the command reads (``path``; ``None``: the built-in default), loaded, with
+        every file it was read from as an input: the vehicle file and the tables it names
+        (:func:`~tailsitter_opt.model.vehicle.vehicle_files`).  Returns the :class:`Vehicle`."""
+        from tailsitter_opt.model.vehicle import load_vehicle, vehicle_files
+        veh = load_vehicle(path)
+        for what, p in vehicle_files(veh).items():
+            if what == "vehicle file":
+                self.input(flag if path is not None else f"(the default vehicle; {flag} not given)", p)
+            else:
+                self.input(f"{what} of the vehicle" + (f" ({flag})" if path is not None else " (the default)"), p)
+        return veh
 
     def file(self, flag: str, path, sidecars=(), suffixes=None) -> Path | None:
         """An output file (``None`` path: not requested).  ``sidecars``: suffixes of the files the
@@ -164,7 +194,8 @@ class OutputPlan:
                     raise _usage(f"{flag} and {flag2}: {desc} and {desc2} are the same file; give different names")
             for iflag, ip in self._inputs:
                 if _same(p, ip):
-                    raise _usage(f"{flag}: {desc} is the input {iflag}; it would be overwritten")
+                    raise _usage(f"{flag}: {desc} is an input of the command, {iflag}; an input is never "
+                                 f"overwritten (not even with --force): give another name")
             seen.append((flag, desc, p))
         for flag, desc, p in self._paths():
             if p.is_dir():
@@ -224,6 +255,7 @@ class OutputPlan:
         a temporary folder beside it)."""
         if not self._checked:
             self.check()
+        _LIVE.append(self)  # until committed or discarded (Ctrl-C: the command line discards it)
         o = self._get(flag)
         self._make_parents(o.target.parent)
         if o.kind == "file":
@@ -236,7 +268,12 @@ class OutputPlan:
         return o.tmp_dir
 
     def commit(self) -> None:
-        """Move every written temporary onto its target (``os.replace``)."""
+        """Move every written temporary onto its target (``os.replace``; Ctrl-C waits for it)."""
+        from tailsitter_opt._interrupt import shielded
+        with shielded():
+            self._commit()
+
+    def _commit(self) -> None:
         for o in self._outs:
             if o.kind == "file" and o.tmp is not None:
                 for s in o.sidecars:
@@ -253,9 +290,15 @@ class OutputPlan:
                         os.replace(f, dest)
                 _rmtree_quiet(o.tmp_dir)
         self._made_dirs = []
+        _forget(self)
 
     def discard(self) -> None:
         """Remove every temporary (and the folders the plan created, if still empty)."""
+        from tailsitter_opt._interrupt import shielded
+        with shielded():
+            self._discard()
+
+    def _discard(self) -> None:
         for o in self._outs:
             if o.tmp is not None:
                 for q in (o.tmp, *(o.tmp.with_suffix(s) for s in o.sidecars)):
@@ -267,6 +310,7 @@ class OutputPlan:
             with contextlib.suppress(OSError):
                 d.rmdir()
         self._made_dirs = []
+        _forget(self)
 
     def __enter__(self) -> OutputPlan:
         if not self._checked:
@@ -283,6 +327,20 @@ class OutputPlan:
         else:
             self.discard()
         return False
+
+
+#: plans holding temporaries (not yet committed or discarded)
+_LIVE: list = []
+
+
+def _forget(plan) -> None:
+    _LIVE[:] = [q for q in _LIVE if q is not plan]
+
+
+def discard_all() -> None:
+    """Discard every plan still holding temporaries (the command line, on Ctrl-C)."""
+    for plan in list(_LIVE):
+        plan.discard()
 
 
 def _first_existing(p: Path) -> Path:

@@ -92,7 +92,7 @@ def _report_plan(args) -> OutputPlan:
     plan = OutputPlan(force=args.force)
     plan.input("LOG", args.log)
     plan.input("LOG's sidecar", Path(args.log).with_suffix(".json"))
-    plan.input("--vehicle", args.vehicle)
+    plan.vehicle("--vehicle", args.vehicle)
     plan.folder("--report", args.report,
                 files=("bench_diagnosis.json",) if args.bench else ("report.md", "diagnosis.json"))
     plan.file("--write-fitted", args.write_fitted, suffixes=(".toml",))

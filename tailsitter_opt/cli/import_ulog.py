@@ -48,14 +48,13 @@ def run(args) -> int:
     from tailsitter_opt.cli import emit_json
     from tailsitter_opt.io.flightlog import write_log
     from tailsitter_opt.io.ulog import import_ulog
-    from tailsitter_opt.model.vehicle import load_vehicle
     plan = OutputPlan(force=args.force)
     plan.input("LOG", args.log)
+    veh = plan.vehicle("--vehicle", args.vehicle)
     plan.file("--out", args.out, sidecars=(".json",), suffixes=(".csv",))
     plan.check()
     mm = _ints(args.motor_map, "--motor-map") if args.motor_map else None
     pr = _range(args.pwm_range, "--pwm-range") if args.pwm_range else None
-    veh = load_vehicle(args.vehicle) if mm is None else None
     res = import_ulog(args.log, rate=args.rate, frame=args.frame, motor_map=mm, pwm_range=pr,
                       t_start=args.t_start, t_end=args.t_end, vehicle=veh, airframe=args.airframe)
     with plan:

@@ -3,7 +3,7 @@ from __future__ import annotations
 
 import math
 
-from tailsitter_opt.cli._common import OutputPlan, add_allow_large, check_work
+from tailsitter_opt.cli._common import OutputPlan, add_allow_large, check_work, check_workers
 
 #: campaign scenarios (kept here so that registering the command imports no capability)
 SCENARIOS = ("hover", "fig11", "transition", "back_transition", "cruise")
@@ -63,8 +63,14 @@ def _check_args(args):
         raise UsageError(f"--wind-max must lie in [0, 20] m/s, got {args.wind_max}")
     if not (math.isfinite(args.band) and args.band > 0):
         raise UsageError(f"--band must be a positive number of metres, got {args.band}")
-    if args.duration is not None and not (math.isfinite(args.duration) and args.duration > 0):
-        raise UsageError(f"--duration must be a positive number of seconds, got {args.duration}")
+    from tailsitter_opt.campaign.montecarlo import MAX_RUNS, MIN_DURATION_S
+    if args.runs > MAX_RUNS:
+        raise UsageError(f"--runs {args.runs}: more than the limit of {MAX_RUNS} runs per campaign (the per-run "
+                         f"table is held in memory); split it into campaigns of other --seed values")
+    if args.duration is not None and not (math.isfinite(args.duration) and args.duration >= MIN_DURATION_S):
+        raise UsageError(f"--duration {args.duration}: must be a finite number of seconds >= {MIN_DURATION_S} "
+                         f"(the shortest flight a campaign scores)")
+    check_workers(args.workers, args.scheduler)
     from tailsitter_opt.campaign.perturbations import parse_perturb
     try:
         perturb = parse_perturb(args.perturb)
@@ -77,7 +83,7 @@ def _check_args(args):
 
 def _plan(args) -> OutputPlan:
     plan = OutputPlan(force=args.force)
-    plan.input("--vehicle", args.vehicle)
+    plan.vehicle("--vehicle", args.vehicle)
     plan.file("--out", args.out, suffixes=(".csv",))
     plan.folder("--report", args.report, files=REPORT_FILES)
     return plan.check()

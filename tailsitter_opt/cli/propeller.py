@@ -40,7 +40,11 @@ def run_build(args) -> int:
         raise UsageError(f"--rpm: rotor speeds must lie in (0, 60000] rev/min, got {args.rpm!r}")
     plan = OutputPlan(force=args.force)
     plan.input("GEOMETRY", args.geometry)
-    plan.input("--airfoil", args.airfoil)
+    if args.airfoil is None:
+        from tailsitter_opt._paths import data_dir
+        plan.input("--airfoil (the default polar)", data_dir() / "airfoils" / "clarky_tudelft_360.csv")
+    else:
+        plan.input("--airfoil", args.airfoil)
     plan.input("--compare", args.compare)
     plan.file("--out", args.out, suffixes=(".csv",))
     plan.file("--plot", args.plot, suffixes=IMAGE_SUFFIXES)

@@ -179,7 +179,7 @@ def _run_cli(args) -> int:
         raise UsageError(f"--duration must be positive, got {args.duration}")
     _check_sim_work(args, sc)
     plan = OutputPlan(force=args.force)
-    plan.input("--vehicle", args.vehicle)
+    plan.vehicle("--vehicle", args.vehicle)
     plan.input("--commands", args.commands)
     plan.file("--out", args.out, sidecars=(".json",))
     plan.file("--plot", args.plot, suffixes=IMAGE_SUFFIXES)
@@ -197,6 +197,8 @@ def _run_cli(args) -> int:
             if args.plot:
                 res.plot(path=plan.tmp("--plot"))
     except SimulationError as e:
+        from tailsitter_opt._interrupt import check
+        check()
         print(f"tailsitter-opt simulate: error: {e}", file=sys.stderr)
         return 1
     if args.physics_rate < 1000 or args.control_rate < 250:  # the defaults are known to be fine

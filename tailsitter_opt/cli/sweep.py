@@ -1,7 +1,7 @@
 """``tailsitter-opt sweep``: a design sweep over vehicle-file parameters, in process or on Dask."""
 from __future__ import annotations
 
-from tailsitter_opt.cli._common import IMAGE_SUFFIXES, OutputPlan, add_allow_large, check_work
+from tailsitter_opt.cli._common import IMAGE_SUFFIXES, OutputPlan, add_allow_large, check_work, check_workers
 
 
 def register_cli(subparsers):
@@ -56,19 +56,22 @@ def _run_cli(args) -> int:
     n = math.prod(len(v) for v in params.values())
     if args.workers < 1 or args.runs < 1:
         raise UsageError(f"--workers and --runs must be >= 1, got {args.workers}, {args.runs}")
+    from tailsitter_opt.campaign.montecarlo import MAX_RUNS
+    if args.runs > MAX_RUNS:
+        raise UsageError(f"--runs {args.runs}: more than the limit of {MAX_RUNS} runs per campaign")
+    check_workers(args.workers, args.scheduler)
     per = {"trim_curve": 18, "transition": 5e4, "montecarlo": args.runs * 3e4}[args.job]
     check_work("--param", n * per * (1 if args.job != "trim_curve" else 0), "sim_steps", args.allow_large)
     check_work("--param", n * 18 if args.job == "trim_curve" else 0, "trim_points", args.allow_large)
     plan = OutputPlan(force=args.force)
-    plan.input("--vehicle", args.vehicle)
+    veh = plan.vehicle("--vehicle", args.vehicle)
     plan.file("--out", args.out, suffixes=(".csv",))
     plan.file("--plot", args.plot, suffixes=IMAGE_SUFFIXES)
     plan.check()
     from tailsitter_opt.campaign.sweep import sweep
-    from tailsitter_opt.model.vehicle import load_vehicle
     kw = {} if args.job != "montecarlo" else dict(scenario=args.scenario, runs=args.runs, controller=args.controller,
                                                    turbulence=args.turbulence)
-    res = sweep(load_vehicle(args.vehicle), params, job=args.job, workers=args.workers, scheduler=args.scheduler,
+    res = sweep(veh, params, job=args.job, workers=args.workers, scheduler=args.scheduler,
                 progress=not args.json, **kw)
     with plan:
         if args.out:

@@ -52,7 +52,7 @@ def _check_args(args):
 
 def _plan(args) -> OutputPlan:
     plan = OutputPlan(force=args.force)
-    plan.input("--vehicle", args.vehicle)
+    plan.vehicle("--vehicle", args.vehicle)
     plan.file("--log", args.log, sidecars=(".json",))
     plan.file("--plot", args.plot, suffixes=IMAGE_SUFFIXES)
     return plan.check()
@@ -67,6 +67,8 @@ def _optimise(args, veh):
                                  duration=args.duration, altitude_band=args.altitude_band,
                                  pitch_rate_max_deg=args.pitch_rate_max, allow_large=bool(args.allow_large))
     except TransitionError as e:
+        from tailsitter_opt._interrupt import check
+        check()  # Ctrl-C inside IPOPT ends the solve with a failed status: an interrupt, not a failure
         return None, {"status": e.status, "success": False, "iterations": e.iterations,
                       "constraint_violation": e.constraint_violation, "error": str(e)}
     return tr, tr.to_dict()
@@ -79,6 +81,8 @@ def _closed_loop(args, veh, tr, out):
         cl = tr.closed_loop(veh, mode=args.track)
         step = step_command_transition(veh, args.to_pitch, back=args.back, model=tr.model)
     except Exception as e:  # noqa: BLE001 - the optimisation result is still reported
+        from tailsitter_opt._interrupt import check
+        check()
         out["closed_loop"] = {"error": f"{type(e).__name__}: {e}"}
         return None
     out["closed_loop"] = {k: v for k, v in cl.items() if k != "sim"}

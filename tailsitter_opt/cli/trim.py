@@ -114,14 +114,12 @@ def run(args) -> int:
         if not (math.isfinite(val) and abs(val) <= lim):
             raise UsageError(f"--{flag}: must lie in [-{lim}, {lim}], got {val}")
     plan = OutputPlan(force=args.force)
-    plan.input("--vehicle", args.vehicle)
+    veh = plan.vehicle("--vehicle", args.vehicle)
     out = plan.file("--out", args.out)
     plot = plan.file("--plot", args.plot, suffixes=IMAGE_SUFFIXES)
     plan.check()
-    from tailsitter_opt.model.vehicle import load_vehicle
     trim_curve = globals().get("trim_curve") or __getattr__("trim_curve")
     use_compiled_solvers()
-    veh = load_vehicle(args.vehicle)
     sweep = {"pitch_deg": values} if kind == "pitch" else {"airspeed_mps": values}
     curve = trim_curve(veh, **sweep, flight_path_deg=args.climb, turn_rate_dps=args.turn_rate,
                        sideslip_deg=args.sideslip, wind=wind,

@@ -27,7 +27,7 @@ import numpy as np
 
 from tailsitter_opt._paths import data_dir
 
-__all__ = ["Vehicle", "Rotor", "load_vehicle", "default_vehicle_path", "SCHEMA"]
+__all__ = ["Vehicle", "Rotor", "load_vehicle", "default_vehicle_path", "vehicle_files", "SCHEMA"]
 
 # section -> field -> (kind, unit, constraint)
 # kind: "float", "vec3", "mat3", "str", "spin"; constraint: "pos", "nonneg", None
@@ -223,6 +223,28 @@ class Vehicle:
 def default_vehicle_path() -> Path:
     """Path of the built-in default vehicle file (the paper's vehicle)."""
     return data_dir() / "vehicles" / "zhang2017.toml"
+
+
+def vehicle_files(vehicle: Vehicle) -> dict:
+    """The files a vehicle was read from: ``{what: Path}``, with ``what`` the vehicle file
+    (``"vehicle file"``, when it came from one) and each table field naming a file
+    (``"propeller.table"``, ``"airframe.aero_table"``: a built-in name is its file in ``data/``).
+
+    Lets a caller that writes files refuse to overwrite one of them.  Effects carried in
+    ``[[effect]]`` tables take no file.
+    """
+    out = {}
+    if vehicle.path is not None:
+        out["vehicle file"] = Path(vehicle.path)
+    for (sec, key), folder in _TABLE_FIELDS.items():
+        value = getattr(vehicle, _FIELD_MAP[(sec, key)])
+        p = Path(value)
+        if not p.is_absolute() and "/" not in value and "\\" not in value:
+            name = value[:-4] if value.endswith(".csv") else value
+            builtin = data_dir() / folder / f"{name}.csv"
+            p = builtin if builtin.is_file() else p
+        out[f"{sec}.{key}"] = p
+    return out
 
 
 def _err(field_name, reason):
