@@ -131,6 +131,21 @@ def _quiet_environment() -> None:
         os.environ.setdefault(var, "1")
 
 
+def _stdout_open() -> bool:
+    """False when the program was started with its standard output closed (``>&-``)."""
+    if sys.stdout is None:
+        return False
+    try:
+        fd = sys.stdout.fileno()
+    except (OSError, ValueError, AttributeError):
+        return True                 # not a file (a test's capture): printing works
+    try:
+        os.fstat(fd)
+    except OSError:
+        return False
+    return True
+
+
 def _stdout_to_devnull() -> None:
     import os
     try:
@@ -166,6 +181,11 @@ def main(argv=None) -> int:
         ap.print_help()
         return 0
     name = f"tailsitter-opt {args.command}"
+    if not _stdout_open():
+        if sys.stderr is not None:
+            print(f"{name}: error: standard output is closed: every command prints its result there; "
+                  f"redirect it (e.g. > /dev/null) instead of closing it", file=sys.stderr)
+        return 2
     from tailsitter_opt import _interrupt
     restore = _interrupt.install()
     try:

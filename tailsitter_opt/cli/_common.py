@@ -125,11 +125,12 @@ class OutputPlan:
     _checked: bool = False
 
     # ------------------------------------------------------------ declaring
-    def input(self, flag: str, path) -> None:
+    def input(self, flag: str, path, what: str | None = None) -> None:
         """An input the command reads (no output may be this file, even with ``--force``).
-        ``flag`` names it in the error (``"--vehicle"``, ``"LOG's sidecar"``)."""
+        ``flag`` names it in the error (``"--vehicle"``, ``"LOG's sidecar"``), or ``what`` does
+        (``"the propeller.table of the default vehicle"``)."""
         if path is not None and str(path) != "":
-            self._inputs.append((flag, Path(path)))
+            self._inputs.append((what or f"the input {flag}", Path(path)))
 
     def vehicle(self, flag: str, path):
         """The vehicle the command reads (``path``; ``None``: the built-in default), loaded, with
@@ -139,9 +140,10 @@ class OutputPlan:
         veh = load_vehicle(path)
         for what, p in vehicle_files(veh).items():
             if what == "vehicle file":
-                self.input(flag if path is not None else f"(the default vehicle; {flag} not given)", p)
+                self.input(flag, p, None if path is not None else f"the default vehicle file ({flag} not given)")
             else:
-                self.input(f"{what} of the vehicle" + (f" ({flag})" if path is not None else " (the default)"), p)
+                self.input(flag, p, f"the {what} of the vehicle {flag}" if path is not None else
+                           f"the {what} of the default vehicle ({flag} not given)")
         return veh
 
     def file(self, flag: str, path, sidecars=(), suffixes=None) -> Path | None:
@@ -194,7 +196,7 @@ class OutputPlan:
                     raise _usage(f"{flag} and {flag2}: {desc} and {desc2} are the same file; give different names")
             for iflag, ip in self._inputs:
                 if _same(p, ip):
-                    raise _usage(f"{flag}: {desc} is an input of the command, {iflag}; an input is never "
+                    raise _usage(f"{flag}: {desc} is {iflag}, which the command reads; an input is never "
                                  f"overwritten (not even with --force): give another name")
             seen.append((flag, desc, p))
         for flag, desc, p in self._paths():

@@ -18,12 +18,30 @@ def register_cli(sub):
     p.set_defaults(func=lambda args: p.print_help() or 0)
 
 
+def _airfoil_inputs(plan, geometry) -> None:
+    """The section file the geometry names (``wing.airfoil``, beside the geometry file), an input."""
+    from tailsitter_opt.model.geometry import load_geometry
+    try:
+        geom = load_geometry(geometry)
+    except (OSError, ValueError):
+        return                      # reported by the build itself, with its field
+    spec = geom.wing.airfoil
+    if geom.wing.airfoil_coordinates is None and spec:
+        from tailsitter_opt._paths import data_dir
+        name = spec.split(":", 1)[-1]
+        packaged = data_dir() / "airfoils" / f"sheldahl_{name.lower().replace('_', '')}.csv"   # "sheldahl:NAME"
+        for p in {geom.resolve(spec), geom.resolve(name), geom.resolve(f"{name}.dat"), packaged}:
+            if p.is_file():
+                plan.input("GEOMETRY", p, f"the wing.airfoil file of GEOMETRY {geometry}")
+
+
 def run_build(args) -> int:
     from tailsitter_opt.analysis.builds import build_airframe
     from tailsitter_opt.cli import UsageError, emit_json
     from tailsitter_opt.cli._common import IMAGE_SUFFIXES, OutputPlan
     plan = OutputPlan(force=args.force)
     plan.input("GEOMETRY", args.geometry)
+    _airfoil_inputs(plan, args.geometry)
     plan.input("--compare", args.compare)
     plan.file("--out", args.out, suffixes=(".csv",))
     plan.file("--plot", args.plot, suffixes=IMAGE_SUFFIXES)

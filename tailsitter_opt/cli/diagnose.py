@@ -1,6 +1,7 @@
 """``tailsitter-opt diagnose``: command-line front end (arguments, output, exit codes)."""
 from __future__ import annotations
 
+import math
 from pathlib import Path
 
 from tailsitter_opt.cli._common import OutputPlan
@@ -43,9 +44,14 @@ def register_cli(sub):
 def _names_arg(text, known, flag, known_label):
     """A comma-separated list of effect names from the command line (None if not given)."""
     from tailsitter_opt.cli import UsageError
-    if not text:
+    if text is None:
         return None
     names = [c.strip() for c in text.split(",") if c.strip()]
+    if not names:
+        raise UsageError(f"{flag}: no effect named in {text!r}; give one or more names, or leave {flag} out for all")
+    dup = sorted({c for c in names if names.count(c) > 1})
+    if dup:
+        raise UsageError(f"{flag}: {dup} named twice")
     bad = [c for c in names if c not in known]
     if bad:
         raise UsageError(f"{flag}: unknown effect(s) {bad}; {known_label} {list(known)}")
@@ -62,6 +68,8 @@ def run(args) -> int:
     if not args.bench and args.heldout_by == "airspeed":
         raise UsageError("--heldout-by airspeed is for bench runs (--bench); a flight log splits by regime, time "
                          "or blocks")
+    if args.heldout_level is not None and not (math.isfinite(args.heldout_level) and args.heldout_level >= 0):
+        raise UsageError(f"--heldout-level: must be a finite tunnel speed >= 0 m/s, got {args.heldout_level}")
     plan = _report_plan(args)
     if args.bench:
         return _run_bench(args, plan)

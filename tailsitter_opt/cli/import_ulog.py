@@ -1,7 +1,12 @@
 """``tailsitter-opt import-ulog``: convert a PX4 ULog to the flight-log format and say what was found."""
 from __future__ import annotations
 
+import math
+
 from tailsitter_opt.cli._common import OutputPlan
+
+#: the fastest row rate [Hz] import-ulog accepts (PX4's fastest logged topics are a few kHz)
+MAX_RATE_HZ = 10_000.0
 
 
 def register_cli(sub):
@@ -35,6 +40,34 @@ def _ints(text, flag):
         raise UsageError(f"{flag}: expected comma-separated integers, got {text!r}") from None
 
 
+def _motor_map(text, veh):
+    """``--motor-map``: one PX4 motor index per rotor of the vehicle, each index once."""
+    from tailsitter_opt.cli import UsageError
+    if text is None:
+        return None
+    mm = _ints(text, "--motor-map")
+    if len(mm) != veh.n_rotors:
+        raise UsageError(f"--motor-map {text}: names {len(mm)} rotor(s), the vehicle ({veh.name}) has {veh.n_rotors}: "
+                         f"give the PX4 motor index of each of its rotors, once")
+    dup = sorted({m for m in mm if mm.count(m) > 1})
+    if dup or min(mm) < 0:
+        raise UsageError(f"--motor-map {text}: " + (f"PX4 motor(s) {dup} named twice" if dup else
+                                                    "PX4 motor indices are >= 0") +
+                         "; give each rotor its own PX4 motor")
+    return mm
+
+
+def _check_times(args):
+    from tailsitter_opt.cli import UsageError
+    for flag, v in (("--t-start", args.t_start), ("--t-end", args.t_end)):
+        if v is not None and not math.isfinite(v):
+            raise UsageError(f"{flag}: must be a finite time [s], got {v}")
+    if args.t_start is not None and args.t_end is not None and not args.t_end > args.t_start:
+        raise UsageError(f"--t-start {args.t_start} and --t-end {args.t_end}: the window ends before it starts")
+    if args.rate is not None and not (math.isfinite(args.rate) and 0 < args.rate <= MAX_RATE_HZ):
+        raise UsageError(f"--rate {args.rate}: must lie in (0, {MAX_RATE_HZ:g}] Hz (PX4 logs no topic faster)")
+
+
 def _range(text, flag):
     from tailsitter_opt.cli import UsageError
     try:
@@ -53,7 +86,8 @@ def run(args) -> int:
     veh = plan.vehicle("--vehicle", args.vehicle)
     plan.file("--out", args.out, sidecars=(".json",), suffixes=(".csv",))
     plan.check()
-    mm = _ints(args.motor_map, "--motor-map") if args.motor_map else None
+    mm = _motor_map(args.motor_map, veh)
+    _check_times(args)
     pr = _range(args.pwm_range, "--pwm-range") if args.pwm_range else None
     res = import_ulog(args.log, rate=args.rate, frame=args.frame, motor_map=mm, pwm_range=pr,
                       t_start=args.t_start, t_end=args.t_end, vehicle=veh, airframe=args.airframe)

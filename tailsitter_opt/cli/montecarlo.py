@@ -7,6 +7,8 @@ from tailsitter_opt.cli._common import OutputPlan, add_allow_large, check_work, 
 
 #: campaign scenarios (kept here so that registering the command imports no capability)
 SCENARIOS = ("hover", "fig11", "transition", "back_transition", "cruise")
+#: the robust controller's air data, as the API spells it (tailsitter_opt.sim.robust.parse_air_data)
+AIR_DATA = ("probe", "noisy probe", "mean wind")
 REPORT_FILES = ("summary.json", "success_by_wind.json", "altitude_error_hist.png", "worst_run.png", "runs.csv")
 
 
@@ -26,9 +28,10 @@ def register_cli(subparsers):
                          "motor lag 10-40 ms, battery 0-0.08 ohm) or SPEC "
                          "'cg=0.01,mass=0.05,thrust=0.02,lag=0.03,sag=0.05'")
     ap.add_argument("--controller", choices=("paper", "robust"), default="robust", help="controller (default robust)")
-    ap.add_argument("--air-data", choices=("probe", "noisy-probe", "mean-wind"), default="probe",
-                    help="robust controller's air data: the noise-free probe (default), the noisy probe "
-                         "(tailsitter_opt.sim.robust.NOISY_PROBE) or the mean wind only")
+    ap.add_argument("--air-data", type=_air_data_name, choices=AIR_DATA, default="probe", metavar="AIR_DATA",
+                    help="robust controller's air data, spelled as in the API (quote the two-word names): 'probe' "
+                         "(the noise-free probe, default), 'noisy probe' (tailsitter_opt.sim.robust.NOISY_PROBE) or "
+                         "'mean wind' (the mean wind only); noisy-probe and mean-wind are read as the same")
     ap.add_argument("--seed", type=int, default=0, help="campaign seed (run i is seeded by (seed, i))")
     ap.add_argument("--scheduler", default=None, metavar="ADDRESS", help="existing Dask scheduler, e.g. tcp://host:8786")
     ap.add_argument("--workers", type=int, default=1, help="1: in process; K: a local Dask cluster of K workers")
@@ -48,6 +51,11 @@ def register_cli(subparsers):
     ap.add_argument("--json", action="store_true", help="print the summary as one JSON object")
     add_allow_large(ap)
     ap.set_defaults(func=_run_cli)
+
+
+def _air_data_name(text: str) -> str:
+    """``--air-data``: the API's spelling; the hyphenated one (``noisy-probe``) is read as the same."""
+    return " ".join(text.replace("-", " ").split())
 
 
 def _check_args(args):
@@ -118,7 +126,7 @@ def _run_cli(args) -> int:
     res = montecarlo(veh, args.scenario, runs=args.runs, turbulence=args.turbulence, wind_max=args.wind_max,
                      perturb=perturb, controller=args.controller, seed=args.seed, workers=args.workers,
                      scheduler=args.scheduler, batch=args.batch, band_m=args.band, duration=args.duration,
-                     jit=args.jit == "yes", progress=not args.json, air_data=args.air_data.replace("-", " "))
+                     jit=args.jit == "yes", progress=not args.json, air_data=args.air_data)
     with plan:
         if args.out:
             res.write_csv(plan.tmp("--out"), overwrite=True)

@@ -42,7 +42,8 @@ def run_build(args) -> int:
     plan.input("GEOMETRY", args.geometry)
     if args.airfoil is None:
         from tailsitter_opt._paths import data_dir
-        plan.input("--airfoil (the default polar)", data_dir() / "airfoils" / "clarky_tudelft_360.csv")
+        plan.input("--airfoil", data_dir() / "airfoils" / "clarky_tudelft_360.csv",
+                   "the default --airfoil polar (--airfoil not given)")
     else:
         plan.input("--airfoil", args.airfoil)
     plan.input("--compare", args.compare)

@@ -106,7 +106,7 @@ def _wind_from_args(text):
         return None
     try:
         wind = [float(v) for v in text.split(",")]
-        if len(wind) != 3:
+        if len(wind) != 3 or not all(map(math.isfinite, wind)):
             raise ValueError
     except ValueError:
         raise UsageError(f"--wind: expected 'n,e,d' in m/s, got {text!r}") from None
@@ -175,8 +175,8 @@ def _run_cli(args) -> int:
     wind = _wind_from_args(args.wind)
     if args.turbulence is not None and args.turbulence not in ("light", "moderate", "severe", "none"):
         raise UsageError(f"--turbulence: expected light, moderate, severe or none, got {args.turbulence!r}")
-    if args.duration is not None and not args.duration > 0:
-        raise UsageError(f"--duration must be positive, got {args.duration}")
+    if args.duration is not None and not (math.isfinite(args.duration) and args.duration > 0):
+        raise UsageError(f"--duration must be a finite positive number of seconds, got {args.duration}")
     _check_sim_work(args, sc)
     plan = OutputPlan(force=args.force)
     plan.vehicle("--vehicle", args.vehicle)

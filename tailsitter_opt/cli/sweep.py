@@ -39,6 +39,8 @@ def _parse_params(items):
         name, eq, vals = it.partition("=")
         if not eq or not name:
             raise UsageError(f"--param: expected NAME=V1,V2,..., got {it!r}")
+        if name in out:
+            raise UsageError(f"--param {name}: given twice; give all its values once (--param {name}=V1,V2,...)")
         try:
             out[name] = [float(v) for v in vals.split(",") if v.strip()]
         except ValueError:

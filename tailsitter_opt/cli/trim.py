@@ -59,7 +59,7 @@ def conditions(args):
         if not np.all((vals >= 0) & (vals <= 60)):
             raise UsageError(f"--airspeed: values must lie in [0, 60] m/s, got {airspeed!r}")
         return "airspeed", vals
-    vals = parse_range(args.pitch or args.default_pitch, "pitch", max_points=limit)
+    vals = parse_range(args.default_pitch if args.pitch is None else args.pitch, "pitch", max_points=limit)
     if not np.all((vals >= -30) & (vals <= 150)):
         raise UsageError(f"--pitch: values must lie in [-30, 150] deg, got {args.pitch!r}")
     return "pitch", vals

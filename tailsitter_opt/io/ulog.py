@@ -254,6 +254,9 @@ def _options(rate, frame, motor_map, pwm_range, t_start, t_end, vehicle, airfram
             raise ValueError(f"motor_map needs distinct non-negative PX4 motor indices, got {list(motor_map)}")
         if vehicle is not None and len(motor_map) != vehicle.n_rotors:
             raise ValueError(f"motor_map has {len(motor_map)} entries, the vehicle {vehicle.n_rotors} rotors")
+    for name, v in (("t_start", t_start), ("t_end", t_end)):
+        if v is not None and not (isinstance(v, (int, float)) and math.isfinite(v)):
+            raise ValueError(f"{name} must be a finite time [s], got {v!r}")
     if pwm_range is not None:
         lo, hi = (float(v) for v in pwm_range)
         if not (math.isfinite(lo) and math.isfinite(hi) and hi > lo):
@@ -571,6 +574,10 @@ def _airspeed(r: _Reader):
 
 
 # ============================================================================ stage 3: rows
+#: the most rows an import makes (rate x window); each row holds about 40 numbers
+MAX_ROWS = 5_000_000
+
+
 @dataclass(frozen=True)
 class _Grid:
     t: np.ndarray
@@ -612,6 +619,11 @@ def _grid(signals, opts: ULogOptions, path: Path) -> _Grid:
                       ": their rows in between are interpolated, not measured, so their noise is correlated "
                       "from row to row (the diagnosis' noise floor assumes independent rows); "
                       "prefer rate <= the slowest state topic's", stacklevel=4)
+    n_rows = (t1 - t0) * rate
+    if n_rows > MAX_ROWS:       # refused before the grid (and every resampled column) is built
+        raise ValueError(f"{path}: rate {rate:g} Hz over the {t1 - t0:.4g} s window gives {n_rows:.3g} rows, more "
+                         f"than the limit of {MAX_ROWS:.3g} rows (MAX_ROWS); lower the rate or shorten the window "
+                         f"(t_start, t_end)")
     t = np.arange(t0, t1, 1.0 / rate)
     keep = np.ones(t.size, bool)
     for s in req:               # rows inside a required topic's gap would be made up: dropped (a gap in the log)
