@@ -210,10 +210,19 @@ def _interrupted(name) -> int:
         try:
             _interrupt.acknowledge()
             discard_all()
+            _close_progress_bars()
             print(f"{name}: interrupted", file=sys.stderr)
             return 130
         except KeyboardInterrupt:  # a SIGINT repeated before it was acknowledged
             continue
+
+
+def _close_progress_bars() -> None:
+    """Close the progress bars an interrupt left open (else they redraw after the last line)."""
+    tqdm = sys.modules.get("tqdm")
+    for bar in list(getattr(getattr(tqdm, "tqdm", None), "_instances", ()) or ()):
+        with contextlib.suppress(Exception):
+            bar.close()
 
 
 def _main(args, name) -> int:

@@ -612,6 +612,11 @@ def _grid(signals, opts: ULogOptions, path: Path) -> _Grid:
         rate = min(v for v in state_rates.values() if v > 0)
     if not t1 > t0 + 1.0 / rate:
         raise ValueError(f"{path}: the required topics overlap for no time ({t0:.2f}..{t1:.2f} s)")
+    n_rows = (t1 - t0) * rate
+    if n_rows > MAX_ROWS:       # refused before the grid (and every resampled column) is built
+        raise ValueError(f"{path}: rate {rate:g} Hz over the {t1 - t0:.4g} s window gives {n_rows:.3g} rows, more "
+                         f"than the limit of {MAX_ROWS:.3g} rows (MAX_ROWS); lower the rate or shorten the window "
+                         f"(t_start, t_end)")
     slow = {k: v for k, v in state_rates.items() if v < rate / 1.05}
     if slow:
         warnings.warn(f"{path}: rate {rate:g} Hz is faster than topic(s) " +
@@ -619,11 +624,6 @@ def _grid(signals, opts: ULogOptions, path: Path) -> _Grid:
                       ": their rows in between are interpolated, not measured, so their noise is correlated "
                       "from row to row (the diagnosis' noise floor assumes independent rows); "
                       "prefer rate <= the slowest state topic's", stacklevel=4)
-    n_rows = (t1 - t0) * rate
-    if n_rows > MAX_ROWS:       # refused before the grid (and every resampled column) is built
-        raise ValueError(f"{path}: rate {rate:g} Hz over the {t1 - t0:.4g} s window gives {n_rows:.3g} rows, more "
-                         f"than the limit of {MAX_ROWS:.3g} rows (MAX_ROWS); lower the rate or shorten the window "
-                         f"(t_start, t_end)")
     t = np.arange(t0, t1, 1.0 / rate)
     keep = np.ones(t.size, bool)
     for s in req:               # rows inside a required topic's gap would be made up: dropped (a gap in the log)
