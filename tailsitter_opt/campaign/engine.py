@@ -13,6 +13,7 @@ core busy while another thread does its Python-side work).
 """
 from __future__ import annotations
 
+import contextlib
 import os
 import socket
 import struct
@@ -127,14 +128,18 @@ def _connect(workers, scheduler, warm):
     if scheduler is None:
         # Dask's default MALLOC_TRIM_THRESHOLD_ for worker processes disables glibc's adaptive mmap
         # threshold: every large array of a batch is then mmapped and page-faulted anew (measured:
-        # 150 000 page faults, +0.2 s of system time per 32 runs); the statistical profiler is off
+        # 150 000 page faults, +0.2 s of system time per 32 runs); the statistical profiler is off.
+        # Logs below CRITICAL are silenced: a task's error reaches the caller through its future, and a
+        # worker cut off by Ctrl-C must not print the scheduler's loss as a traceback
         env = dict(dask.config.get("distributed.nanny.pre-spawn-environ"), MALLOC_TRIM_THRESHOLD_=None)
         with dask.config.set({"distributed.nanny.pre-spawn-environ": env, "distributed.worker.profile.enabled": False}):
             cluster = LocalCluster(n_workers=workers, threads_per_worker=1, processes=True,
-                                   dashboard_address=None, silence_logs=40)
+                                   dashboard_address=None, silence_logs=50)
     client = Client(cluster if cluster is not None else scheduler)
     if warm is not None:
         client.run(warm)
+    if cluster is not None:     # the local worker processes, ended at once on Ctrl-C (see _close)
+        cluster._tso_worker_pids = tuple(client.run(os.getpid).values())
     return cluster, client
 
 
@@ -146,12 +151,27 @@ def _close(cluster, client, futures=()):
                 client.cancel(list(futures))
         except Exception:  # noqa: BLE001 - closing anyway
             pass
-        timeout = 2 if _interrupt.requested() else None
-        try:
-            client.close(timeout=timeout) if timeout else client.close()
-        finally:
-            if cluster is not None:
-                cluster.close(timeout=timeout) if timeout else cluster.close()
+        if not _interrupt.requested():
+            try:
+                client.close()
+            finally:
+                if cluster is not None:
+                    cluster.close()
+            return
+        # Ctrl-C: a worker inside a rollout would not answer a graceful close for seconds; the
+        # local cluster's worker processes (this process started them) are ended instead
+        if cluster is not None:
+            import signal
+            for nanny in getattr(cluster, "workers", {}).values():
+                with contextlib.suppress(Exception):
+                    nanny.auto_restart = False
+            for pid in getattr(cluster, "_tso_worker_pids", ()):
+                with contextlib.suppress(OSError):
+                    os.kill(pid, signal.SIGKILL)
+        for closing in (client, cluster):
+            if closing is not None:
+                with contextlib.suppress(Exception):
+                    closing.close(timeout=2)
 
 
 def _on_dask(fn, shared, items, kw, bar, weight, workers, scheduler, make_shared=None, warm=None):
@@ -201,7 +221,9 @@ def run_tasks(fn, shared, items, *, workers: int = 1, scheduler: str | None = No
     workers : int
         1: in this process (no Dask); K > 1: a ``LocalCluster`` of K single-threaded workers.
     scheduler : str, optional
-        Address of an existing Dask scheduler (``tcp://HOST:8786``); overrides ``workers``.
+        Address of an existing Dask scheduler (``tcp://HOST:8786``); overrides ``workers``.  Probed
+        first (:func:`check_scheduler`): a malformed address, a closed port or a server that is not
+        a Dask scheduler raises ValueError within :data:`SCHEDULER_TIMEOUT_S` seconds.
     progress : bool
         Show a progress bar on stderr.
     desc, unit : str
@@ -217,6 +239,10 @@ def run_tasks(fn, shared, items, *, workers: int = 1, scheduler: str | None = No
     warm : callable, optional
         Run once on every worker as soon as the cluster is up (module-level, no arguments).
 
+    Ctrl-C (``KeyboardInterrupt``) stops it: in process no further item starts (the queued ones
+    are cancelled, running ones are not waited for); on Dask the futures are cancelled and the
+    client and a local cluster closed.
+
     Returns
     -------
     results : list
@@ -226,10 +252,7 @@ def run_tasks(fn, shared, items, *, workers: int = 1, scheduler: str | None = No
     """
     items = list(items)
     if scheduler is not None:
-        check_scheduler(scheduler)
-    elif workers > 1 and workers > cpu_count():
-        raise ValueError(f"workers={workers}: more than the {cpu_count()} CPU(s) this process may use; give at "
-                         f"most {cpu_count()} (or a scheduler address for a larger cluster)")
+        check_scheduler(scheduler)     # within seconds, before Dask's Client (which would wait or misread)
     bar = None
     try:
         if scheduler is None and workers == 1:

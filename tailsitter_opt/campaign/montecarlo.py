@@ -845,7 +845,8 @@ def montecarlo(vehicle=None, scenario: str = "transition", *, runs: int = 100, t
     ------
     ValueError
         An unknown scenario, turbulence or controller, a perturbation or wind outside its
-        documented range, or a non-positive count.
+        documented range, a non-positive count, more than :data:`MAX_RUNS` runs, a duration
+        under :data:`MIN_DURATION_S`, or a scheduler address that answers as no Dask scheduler.
     """
     from tailsitter_opt.sim.simulator import _resolve_vehicle
     wall0 = time.perf_counter()

@@ -6,7 +6,9 @@ Each capability registers its own subcommand: the module named in ``COMMANDS`` p
 Errors are one line on stderr, never a traceback (``TAILSITTER_OPT_TRACEBACK=1`` shows it):
 exit code 2 for bad input (argparse errors, :class:`UsageError`, and the ``ValueError``,
 ``TypeError`` and ``OSError`` a capability raises), 1 for a solver that failed, 130 when
-interrupted.  Output files are planned and written through :mod:`tailsitter_opt.cli._common`.
+interrupted (Ctrl-C stops any command within about a second, IPOPT included, and leaves no
+output file: :mod:`tailsitter_opt._interrupt`).  A closed standard output is refused up front.
+Output files are planned and written through :mod:`tailsitter_opt.cli._common`.
 """
 from __future__ import annotations
 
@@ -192,9 +194,9 @@ def main(argv=None) -> int:
         code = _main(args, name)
     finally:
         restore()
-    if code == 130 and argv is None:
-        # the program itself (not a call from Python): a task thread still finishing its step, or
-        # a Dask thread, must not hold the exit; the outputs' temporaries are already removed
+    if code == 130 and argv is None and _busy_threads():
+        # the program itself (not a call from Python): a task thread still finishing its step
+        # must not hold the exit; the outputs' temporaries are already removed
         for stream in (sys.stdout, sys.stderr):
             with contextlib.suppress(Exception):
                 stream.flush()
@@ -215,6 +217,12 @@ def _interrupted(name) -> int:
             return 130
         except KeyboardInterrupt:  # a SIGINT repeated before it was acknowledged
             continue
+
+
+def _busy_threads() -> bool:
+    """True if a thread the exit would wait for (not a daemon) is still alive."""
+    import threading
+    return any(t.is_alive() and not t.daemon for t in threading.enumerate() if t is not threading.main_thread())
 
 
 def _close_progress_bars() -> None:

@@ -21,9 +21,19 @@ Output files (:class:`OutputPlan`)
     with ``os.replace`` only when the whole command has succeeded, so an interrupted or failed run
     never leaves half a file and never replaces a good one.
 
-Work bounds (:func:`check_work`)
+Work bounds (:func:`check_work`, :func:`check_workers`)
     Each command estimates its work and memory from its arguments up front and refuses beyond
-    :data:`LIMITS` unless ``--allow-large`` is given.
+    :data:`LIMITS` unless ``--allow-large`` is given.  Hard bounds, whatever ``--allow-large``:
+    ``montecarlo``/``sweep --runs`` at most ``campaign.montecarlo.MAX_RUNS`` (100 000), a campaign
+    ``--duration`` at least ``MIN_DURATION_S`` (0.1 s), ``--workers`` at most the CPUs the process
+    may use, a ``--scheduler`` address probed with a plain TCP connection (3 s timeout) before
+    Dask's Client, ``import-ulog --rate`` at most 10 kHz and at most ``io.ulog.MAX_ROWS`` rows.
+
+Ctrl-C
+    The command line's SIGINT handler (:mod:`tailsitter_opt._interrupt`) makes every command stop
+    within about a second, also inside IPOPT (which catches SIGINT itself): exit 130, one line
+    on stderr, and every plan's temporaries removed (:func:`discard_all`); committing and
+    discarding outputs is never cut short.
 """
 from __future__ import annotations
 
