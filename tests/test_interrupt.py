@@ -32,13 +32,30 @@ def _cpu_s(pid: int) -> float:
     return (int(fields[11]) + int(fields[12])) / os.sysconf("SC_CLK_TCK")
 
 
-def interrupt(argv, tmp_path, *, working_cpu_s=3.0, marker=None, start_timeout=240.0):
-    """Run ``tailsitter-opt argv``, SIGINT it once it works; -> (exit code, seconds to exit, stderr)."""
+#: the command line, with a line on stderr when an IPOPT solve of a transition starts (so that the
+#: interrupt is sent while IPOPT runs, the case where CasADi swallows it)
+IN_IPOPT = "IPOPT-SOLVE-STARTS"
+_PROGRAM = f"""
+import sys
+from tailsitter_opt.transition import problem
+_solve = problem.TransitionNLP.solve
+def solve(self, z0):
+    print("{IN_IPOPT}", file=sys.stderr, flush=True)
+    return _solve(self, z0)
+problem.TransitionNLP.solve = solve
+from tailsitter_opt.cli import main
+sys.exit(main())
+"""
+
+
+def interrupt(argv, tmp_path, *, working_cpu_s=3.0, marker=None, settle=0.5, start_timeout=240.0):
+    """Run ``tailsitter-opt argv``, SIGINT it once it works (its CPU time past ``working_cpu_s``,
+    or ``marker`` on its stderr, then ``settle`` seconds); -> (exit code, seconds to exit, stderr)."""
     err_path = tmp_path / "stderr.txt"
     env = dict(os.environ, PYTHONPATH=str(ROOT), TAILSITTER_OPT_COMPILE=os.environ.get("TAILSITTER_OPT_COMPILE",
                                                                                         "never"))
     with err_path.open("w") as err:
-        p = subprocess.Popen([sys.executable, "-m", "tailsitter_opt", *map(str, argv)], cwd=tmp_path,
+        p = subprocess.Popen([sys.executable, "-c", _PROGRAM, *map(str, argv)], cwd=tmp_path,
                              stdout=subprocess.DEVNULL, stderr=err, env=env)
     try:
         t_start = time.monotonic()
@@ -50,7 +67,7 @@ def interrupt(argv, tmp_path, *, working_cpu_s=3.0, marker=None, start_timeout=2
                 break
             assert time.monotonic() - t_start < start_timeout, "never started working"
             time.sleep(0.1)
-        time.sleep(0.5)
+        time.sleep(settle)
         p.send_signal(signal.SIGINT)
         t0 = time.monotonic()
         try:
@@ -70,6 +87,7 @@ def check(code, dt, err, tmp_path, command):
     lines = [ln for ln in err.replace("\r", "\n").splitlines() if ln.strip()]
     assert lines[-1] == f"tailsitter-opt {command}: interrupted"
     assert sum("interrupted" in ln for ln in lines) == 1 and "Traceback" not in err and "error:" not in err
+    assert "NonIpopt_Exception_Thrown" not in err and "User_Requested_Stop" not in err
     left = sorted(p.name for p in tmp_path.rglob("*") if p.name not in ("stderr.txt", "log.csv", "log.json"))
     assert left == [], f"left behind: {left}"
 
@@ -81,11 +99,13 @@ def test_trim_sweep_stops(tmp_path):
 
 
 def test_transition_stops(tmp_path):
-    code, dt, err = interrupt(["transition", "--log", "tr.csv", "--plot", "tr.png"], tmp_path, working_cpu_s=6.0)
+    code, dt, err = interrupt(["transition", "--log", "tr.csv", "--plot", "tr.png"], tmp_path, marker=IN_IPOPT,
+                              settle=0.2)
     check(code, dt, err, tmp_path, "transition")
 
 
 def test_simulate_stops(tmp_path):
+    """(A guard: simulate stopped on Ctrl-C before this change too.)"""
     code, dt, err = interrupt(["simulate", "--duration", "300", "--jit", "no", "--out", "sim.csv"], tmp_path,
                               working_cpu_s=3.0)
     check(code, dt, err, tmp_path, "simulate")
@@ -99,7 +119,7 @@ def test_montecarlo_in_process_stops(tmp_path):
 
 def test_sweep_of_transitions_stops(tmp_path):
     code, dt, err = interrupt(["sweep", "--job", "transition", "--param", "body.mass=1.3,1.4,1.5,1.6,1.7",
-                               "--out", "sw.csv"], tmp_path, working_cpu_s=3.0)
+                               "--out", "sw.csv"], tmp_path, marker=IN_IPOPT, settle=0.2)
     check(code, dt, err, tmp_path, "sweep")
 
 
@@ -111,6 +131,7 @@ def flight_log(tmp_path):
 
 
 def test_diagnose_stops(tmp_path, flight_log):
+    """(A guard: diagnose stopped on Ctrl-C before this change too.)"""
     code, dt, err = interrupt(["diagnose", flight_log, "--report", "rep", "--write-fitted", "fit.toml"], tmp_path,
                               working_cpu_s=3.0)
     check(code, dt, err, tmp_path, "diagnose")

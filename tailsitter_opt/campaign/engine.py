@@ -115,9 +115,12 @@ def _in_process(fn, shared, items, kw, bar, weight, threads):
             _interrupt.check()
             if bar is not None:
                 bar.update(weight(futs[f]))
-        return [f.result() for f in futs]      # submission (item) order
-    finally:
-        ex.shutdown(wait=not _interrupt.requested(), cancel_futures=True)
+        out = [f.result() for f in futs]      # submission (item) order
+    except BaseException:
+        ex.shutdown(wait=False, cancel_futures=True)   # Ctrl-C or a failed item: nothing more starts
+        raise
+    ex.shutdown()
+    return out
 
 
 def _connect(workers, scheduler, warm):
