@@ -10,7 +10,7 @@ PKG = Path(__file__).resolve().parents[1] / "tailsitter_opt"
 
 #: lowest first; a module may import its own layer or lower ones
 LAYERS = [
-    {"_backend", "_jit", "_paths", "_cache"},
+    {"_backend", "_jit", "_paths", "_cache", "_interrupt"},
     {"model"},
     {"io"},
     {"plots"},
