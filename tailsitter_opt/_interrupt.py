@@ -102,4 +102,8 @@ def install():
         acknowledge()
         with contextlib.suppress(ValueError, TypeError):
             signal.signal(signal.SIGINT, previous)
+        rep = _state["repeater"]
+        if rep is not None:
+            rep.join(2 * REPEAT_S)
+        reset()
     return restore

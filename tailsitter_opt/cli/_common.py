@@ -280,8 +280,13 @@ class OutputPlan:
         return o.tmp_dir
 
     def commit(self) -> None:
-        """Move every written temporary onto its target (``os.replace``; Ctrl-C waits for it)."""
-        from tailsitter_opt._interrupt import shielded
+        """Move every written temporary onto its target (``os.replace``; Ctrl-C waits for it).
+        After a Ctrl-C nothing is moved (a solver that swallowed it may have left a wrong point):
+        the temporaries are removed and ``KeyboardInterrupt`` raised."""
+        from tailsitter_opt._interrupt import requested, shielded
+        if requested():
+            self.discard()
+            raise KeyboardInterrupt
         with shielded():
             self._commit()
 
