@@ -1,8 +1,8 @@
 """Ctrl-C: every command family stops within seconds of SIGINT, exits 130 with one line on stderr
 (no traceback), and leaves no output file, not even a temporary one.
 
-Each test starts the command in a subprocess, waits until it is working (its CPU time has grown
-past the imports, or its progress bar has appeared), sends SIGINT and measures the time to exit.
+Each test starts the command in a subprocess, waits until it is working (its progress bar has
+appeared, or a transition's IPOPT solve has started), sends SIGINT and measures the time to exit.
 IPOPT (through CasADi) catches SIGINT itself and ends the solve with a failed status: the trim,
 transition and sweep cases check that this still stops the command instead of going on."""
 from __future__ import annotations
@@ -107,7 +107,7 @@ def test_transition_stops(tmp_path):
 def test_simulate_stops(tmp_path):
     """(A guard: simulate stopped on Ctrl-C before this change too.)"""
     code, dt, err = interrupt(["simulate", "--duration", "300", "--jit", "no", "--out", "sim.csv"], tmp_path,
-                              working_cpu_s=3.0)
+                              marker="chunk")
     check(code, dt, err, tmp_path, "simulate")
 
 
@@ -133,5 +133,5 @@ def flight_log(tmp_path):
 def test_diagnose_stops(tmp_path, flight_log):
     """(A guard: diagnose stopped on Ctrl-C before this change too.)"""
     code, dt, err = interrupt(["diagnose", flight_log, "--report", "rep", "--write-fitted", "fit.toml"], tmp_path,
-                              working_cpu_s=3.0)
+                              marker="candidates:", settle=0.3)
     check(code, dt, err, tmp_path, "diagnose")
