@@ -710,17 +710,18 @@ def import_ulog(path, rate: float | None = None, frame: str = "multicopter", mot
     path : str or Path
         A ``.ulg`` file.
     rate : float, optional
-        Row rate [Hz]; default: the slowest state topic's.
+        Row rate [Hz]; default: the slowest state topic's.  A rate that gives more than
+        :data:`MAX_ROWS` rows over the window is refused (ValueError) before any row is built.
     frame : {"multicopter", "fixed_wing"}
         The log's body frame (see the module docstring).
     motor_map : sequence of int, optional
-        PX4 motor index of rotors 1..n.
+        PX4 motor index of rotors 1..n (with ``vehicle``: one per rotor of the vehicle).
     pwm_range : (float, float), optional
         PWM [us] mapped to duty 0..1 (``actuator_outputs`` only); default: the log's parameters.
     t_start, t_end : float, optional
-        Time window [s] in log time.
+        Time window [s] in log time (finite).
     vehicle : Vehicle, optional
-        Gives the rotor count when ``motor_map`` is not given.
+        Gives the rotor count when ``motor_map`` is not given (and checks its length when it is).
     airframe : {None, "tailsitter"}
         ``"tailsitter"``: import a log of another airframe anyway (stated).
 
