@@ -6,13 +6,17 @@ Each capability registers its own subcommand: the module named in ``COMMANDS`` p
 Errors are one line on stderr, never a traceback (``TAILSITTER_OPT_TRACEBACK=1`` shows it):
 exit code 2 for bad input (argparse errors, :class:`UsageError`, and the ``ValueError``,
 ``TypeError`` and ``OSError`` a capability raises), 1 for a solver that failed, 130 when
-interrupted.  Output files are planned and written through :mod:`tailsitter_opt.cli._common`.
+interrupted (Ctrl-C stops any command within about a second, IPOPT included, and leaves no
+output file: :mod:`tailsitter_opt._interrupt`).  A closed standard output is refused up front.
+Output files are planned and written through :mod:`tailsitter_opt.cli._common`.
 """
 from __future__ import annotations
 
 import argparse
+import contextlib
 import importlib
 import json
+import os
 import sys
 
 # subcommand module -> provides register_cli(subparsers)
@@ -129,6 +133,21 @@ def _quiet_environment() -> None:
         os.environ.setdefault(var, "1")
 
 
+def _stdout_open() -> bool:
+    """False when the program was started with its standard output closed (``>&-``)."""
+    if sys.stdout is None:
+        return False
+    try:
+        fd = sys.stdout.fileno()
+    except (OSError, ValueError, AttributeError):
+        return True                 # not a file (a test's capture): printing works
+    try:
+        os.fstat(fd)
+    except OSError:
+        return False
+    return True
+
+
 def _stdout_to_devnull() -> None:
     import os
     try:
@@ -157,7 +176,6 @@ def _run(args) -> int:
 
 def main(argv=None) -> int:
     """Run the command line; returns the exit code (0 ok, 1 solver failure, 2 bad input, 130 interrupted)."""
-    import os
     _quiet_environment()
     ap = build_parser()
     args = ap.parse_args(argv)
@@ -165,17 +183,72 @@ def main(argv=None) -> int:
         ap.print_help()
         return 0
     name = f"tailsitter-opt {args.command}"
+    if not _stdout_open():
+        if sys.stderr is not None:
+            print(f"{name}: error: standard output is closed: every command prints its result there; "
+                  f"redirect it (e.g. > /dev/null) instead of closing it", file=sys.stderr)
+        return 2
+    from tailsitter_opt import _interrupt
+    restore = _interrupt.install()
+    try:
+        code = _main(args, name)
+    finally:
+        restore()
+    if code == 130 and argv is None and _busy_threads():
+        # the program itself (not a call from Python): a task thread still finishing its step
+        # must not hold the exit; the outputs' temporaries are already removed
+        for stream in (sys.stdout, sys.stderr):
+            with contextlib.suppress(Exception):
+                stream.flush()
+        os._exit(130)
+    return code
+
+
+def _interrupted(name) -> int:
+    """Ctrl-C: no more repeated SIGINTs, every output's temporaries removed, one line, 130."""
+    from tailsitter_opt import _interrupt
+    from tailsitter_opt.cli._common import discard_all
+    while True:
+        try:
+            _interrupt.acknowledge()
+            discard_all()
+            _close_progress_bars()
+            print(f"{name}: interrupted", file=sys.stderr)
+            return 130
+        except KeyboardInterrupt:  # a SIGINT repeated before it was acknowledged
+            continue
+
+
+def _busy_threads() -> bool:
+    """True if a thread the exit would wait for (not a daemon) is still alive."""
+    import threading
+    return any(t.is_alive() and not t.daemon for t in threading.enumerate() if t is not threading.main_thread())
+
+
+def _close_progress_bars() -> None:
+    """Close the progress bars an interrupt left open (else they redraw after the last line)."""
+    tqdm = sys.modules.get("tqdm")
+    for bar in list(getattr(getattr(tqdm, "tqdm", None), "_instances", ()) or ()):
+        with contextlib.suppress(Exception):
+            bar.close()
+
+
+def _main(args, name) -> int:
+    from tailsitter_opt import _interrupt
     try:
         from tailsitter_opt._cache import check_environment
-        check_environment()          # a bad cache or compiler variable is refused before any work
-        return _run(args)
+        check_environment()     # a bad cache or compiler variable is refused before any work
+        code = _run(args)
+        _interrupt.check()      # a solver swallowed Ctrl-C and the command returned anyway
+        return code
     except BrokenPipeError:  # output piped into e.g. `head`, which stopped reading
         _stdout_to_devnull()
         return 0
     except KeyboardInterrupt:
-        print(f"{name}: interrupted", file=sys.stderr)
-        return 130
+        return _interrupted(name)
     except Exception as e:
+        if _interrupt.requested():  # a solver turned Ctrl-C into a failure (e.g. IPOPT's status)
+            return _interrupted(name)
         if os.environ.get("TAILSITTER_OPT_TRACEBACK"):
             raise
         if isinstance(e, OSError) and getattr(e, "filename", None) is None and e.errno is not None:

@@ -3,10 +3,12 @@ from __future__ import annotations
 
 import math
 
-from tailsitter_opt.cli._common import OutputPlan, add_allow_large, check_work
+from tailsitter_opt.cli._common import OutputPlan, add_allow_large, check_work, check_workers
 
 #: campaign scenarios (kept here so that registering the command imports no capability)
 SCENARIOS = ("hover", "fig11", "transition", "back_transition", "cruise")
+#: the robust controller's air data, as the API spells it (tailsitter_opt.sim.robust.parse_air_data)
+AIR_DATA = ("probe", "noisy probe", "mean wind")
 REPORT_FILES = ("summary.json", "success_by_wind.json", "altitude_error_hist.png", "worst_run.png", "runs.csv")
 
 
@@ -27,9 +29,10 @@ def register_cli(subparsers):
                          "motor lag 10-40 ms, battery 0-0.08 ohm) or SPEC "
                          "'cg=0.01,mass=0.05,thrust=0.02,lag=0.03,sag=0.05'")
     ap.add_argument("--controller", choices=("paper", "robust"), default="robust", help="controller (default robust)")
-    ap.add_argument("--air-data", choices=("probe", "noisy-probe", "mean-wind"), default="probe",
-                    help="robust controller's air data: the noise-free probe (default), the noisy probe "
-                         "(tailsitter_opt.sim.robust.NOISY_PROBE) or the mean wind only")
+    ap.add_argument("--air-data", type=_air_data_name, choices=AIR_DATA, default="probe", metavar="AIR_DATA",
+                    help="robust controller's air data, spelled as in the API (quote the two-word names): 'probe' "
+                         "(the noise-free probe, default), 'noisy probe' (tailsitter_opt.sim.robust.NOISY_PROBE) or "
+                         "'mean wind' (the mean wind only); noisy-probe and mean-wind are read as the same")
     ap.add_argument("--seed", type=int, default=0, help="campaign seed (run i is seeded by (seed, i))")
     ap.add_argument("--scheduler", default=None, metavar="ADDRESS", help="existing Dask scheduler, e.g. tcp://host:8786")
     ap.add_argument("--workers", type=int, default=1, help="1: in process; K: a local Dask cluster of K workers")
@@ -51,6 +54,11 @@ def register_cli(subparsers):
     ap.set_defaults(func=_run_cli)
 
 
+def _air_data_name(text: str) -> str:
+    """``--air-data``: the API's spelling; the hyphenated one (``noisy-probe``) is read as the same."""
+    return " ".join(text.replace("-", " ").split())
+
+
 def _check_args(args):
     from tailsitter_opt.cli import UsageError
     if args.runs < 1:
@@ -64,8 +72,14 @@ def _check_args(args):
         raise UsageError(f"--wind-max must lie in [0, 20] m/s, got {args.wind_max}")
     if not (math.isfinite(args.band) and args.band > 0):
         raise UsageError(f"--band must be a positive number of metres, got {args.band}")
-    if args.duration is not None and not (math.isfinite(args.duration) and args.duration > 0):
-        raise UsageError(f"--duration must be a positive number of seconds, got {args.duration}")
+    from tailsitter_opt.campaign.montecarlo import MAX_RUNS, MIN_DURATION_S
+    if args.runs > MAX_RUNS:
+        raise UsageError(f"--runs {args.runs}: more than the limit of {MAX_RUNS} runs per campaign (the per-run "
+                         f"table is held in memory); split it into campaigns of other --seed values")
+    if args.duration is not None and not (math.isfinite(args.duration) and args.duration >= MIN_DURATION_S):
+        raise UsageError(f"--duration {args.duration}: must be a finite number of seconds >= {MIN_DURATION_S} "
+                         f"(the shortest flight a campaign scores)")
+    check_workers(args.workers, args.scheduler)
     from tailsitter_opt.campaign.perturbations import parse_perturb
     try:
         perturb = parse_perturb(args.perturb)
@@ -78,7 +92,7 @@ def _check_args(args):
 
 def _plan(args) -> OutputPlan:
     plan = OutputPlan(force=args.force)
-    plan.input("--vehicle", args.vehicle)
+    plan.vehicle("--vehicle", args.vehicle)
     plan.file("--out", args.out, suffixes=(".csv",))
     plan.folder("--report", args.report, files=REPORT_FILES)
     return plan.check()
@@ -113,7 +127,7 @@ def _run_cli(args) -> int:
     res = montecarlo(veh, args.scenario, runs=args.runs, turbulence=args.turbulence, wind_max=args.wind_max,
                      perturb=perturb, controller=args.controller, seed=args.seed, workers=args.workers,
                      scheduler=args.scheduler, batch=args.batch, band_m=args.band, duration=args.duration,
-                     jit=args.jit == "yes", progress=not args.json, air_data=args.air_data.replace("-", " "))
+                     jit=args.jit == "yes", progress=not args.json, air_data=args.air_data)
     with plan:
         if args.out:
             res.write_csv(plan.tmp("--out"), overwrite=True)

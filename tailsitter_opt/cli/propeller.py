@@ -69,7 +69,12 @@ def run_build(args) -> int:
         raise bad
     plan = OutputPlan(force=args.force)
     plan.input("GEOMETRY", args.geometry)
-    plan.input("--airfoil", args.airfoil)
+    if args.airfoil is None:
+        from tailsitter_opt._paths import data_dir
+        plan.input("--airfoil", data_dir() / "airfoils" / "clarky_tudelft_360.csv",
+                   "the default --airfoil polar (--airfoil not given)")
+    else:
+        plan.input("--airfoil", args.airfoil)
     plan.input("--compare", args.compare)
     plan.file("--out", args.out, suffixes=(".csv",))
     plan.file("--plot", args.plot, suffixes=IMAGE_SUFFIXES)

@@ -106,7 +106,7 @@ def _wind_from_args(text):
         return None
     try:
         wind = [float(v) for v in text.split(",")]
-        if len(wind) != 3:
+        if len(wind) != 3 or not all(map(math.isfinite, wind)):
             raise ValueError
     except ValueError:
         raise UsageError(f"--wind: expected 'n,e,d' in m/s, got {text!r}") from None
@@ -175,11 +175,11 @@ def _run_cli(args) -> int:
     wind = _wind_from_args(args.wind)
     if args.turbulence is not None and args.turbulence not in ("light", "moderate", "severe", "none"):
         raise UsageError(f"--turbulence: expected light, moderate, severe or none, got {args.turbulence!r}")
-    if args.duration is not None and not args.duration > 0:
-        raise UsageError(f"--duration must be positive, got {args.duration}")
+    if args.duration is not None and not (math.isfinite(args.duration) and args.duration > 0):
+        raise UsageError(f"--duration must be a finite positive number of seconds, got {args.duration}")
     _check_sim_work(args, sc)
     plan = OutputPlan(force=args.force)
-    plan.input("--vehicle", args.vehicle)
+    plan.vehicle("--vehicle", args.vehicle)
     plan.input("--commands", args.commands)
     plan.file("--out", args.out, sidecars=(".json",))
     plan.file("--plot", args.plot, suffixes=IMAGE_SUFFIXES)
@@ -197,6 +197,8 @@ def _run_cli(args) -> int:
             if args.plot:
                 res.plot(path=plan.tmp("--plot"))
     except SimulationError as e:
+        from tailsitter_opt._interrupt import check
+        check()
         print(f"tailsitter-opt simulate: error: {e}", file=sys.stderr)
         return 1
     if args.physics_rate < 1000 or args.control_rate < 250:  # the defaults are known to be fine

@@ -254,6 +254,9 @@ def _options(rate, frame, motor_map, pwm_range, t_start, t_end, vehicle, airfram
             raise ValueError(f"motor_map needs distinct non-negative PX4 motor indices, got {list(motor_map)}")
         if vehicle is not None and len(motor_map) != vehicle.n_rotors:
             raise ValueError(f"motor_map has {len(motor_map)} entries, the vehicle {vehicle.n_rotors} rotors")
+    for name, v in (("t_start", t_start), ("t_end", t_end)):
+        if v is not None and not (isinstance(v, (int, float)) and math.isfinite(v)):
+            raise ValueError(f"{name} must be a finite time [s], got {v!r}")
     if pwm_range is not None:
         lo, hi = (float(v) for v in pwm_range)
         if not (math.isfinite(lo) and math.isfinite(hi) and hi > lo):
@@ -580,6 +583,10 @@ def _airspeed(r: _Reader):
 
 
 # ============================================================================ stage 3: rows
+#: the most rows an import makes (rate x window); each row holds about 40 numbers
+MAX_ROWS = 5_000_000
+
+
 @dataclass(frozen=True)
 class _Grid:
     t: np.ndarray
@@ -614,6 +621,11 @@ def _grid(signals, opts: ULogOptions, path: Path) -> _Grid:
         rate = min(v for v in state_rates.values() if v > 0)
     if not t1 > t0 + 1.0 / rate:
         raise ValueError(f"{path}: the required topics overlap for no time ({t0:.2f}..{t1:.2f} s)")
+    n_rows = (t1 - t0) * rate
+    if n_rows > MAX_ROWS:       # refused before the grid (and every resampled column) is built
+        raise ValueError(f"{path}: rate {rate:g} Hz over the {t1 - t0:.4g} s window gives {n_rows:.3g} rows, more "
+                         f"than the limit of {MAX_ROWS:.3g} rows (MAX_ROWS); lower the rate or shorten the window "
+                         f"(t_start, t_end)")
     slow = {k: v for k, v in state_rates.items() if v < rate / 1.05}
     if slow:
         warnings.warn(f"{path}: rate {rate:g} Hz is faster than topic(s) " +
@@ -707,17 +719,18 @@ def import_ulog(path, rate: float | None = None, frame: str = "multicopter", mot
     path : str or Path
         A ``.ulg`` file.
     rate : float, optional
-        Row rate [Hz]; default: the slowest state topic's.
+        Row rate [Hz]; default: the slowest state topic's.  A rate that gives more than
+        :data:`MAX_ROWS` rows over the window is refused (ValueError) before any row is built.
     frame : {"multicopter", "fixed_wing"}
         The log's body frame (see the module docstring).
     motor_map : sequence of int, optional
-        PX4 motor index of rotors 1..n.
+        PX4 motor index of rotors 1..n (with ``vehicle``: one per rotor of the vehicle).
     pwm_range : (float, float), optional
         PWM [us] mapped to duty 0..1 (``actuator_outputs`` only); default: the log's parameters.
     t_start, t_end : float, optional
-        Time window [s] in log time.
+        Time window [s] in log time (finite).
     vehicle : Vehicle, optional
-        Gives the rotor count when ``motor_map`` is not given.
+        Gives the rotor count when ``motor_map`` is not given (and checks its length when it is).
     airframe : {None, "tailsitter"}
         ``"tailsitter"``: import a log of another airframe anyway (stated).
 
