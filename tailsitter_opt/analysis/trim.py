@@ -45,6 +45,30 @@ Two solvers on one system
     with an isolated root inside the bounds the two give the same point (tested to 1e-9);
     ``TrimPoint.solver`` says which one produced a point.
 
+Hover: the pitch of zero airspeed
+    For a pitch condition the speed is a degenerate root at the pitch ``theta_0`` the vehicle
+    holds at zero airspeed (90 deg for a symmetric vehicle): the horizontal force grows with the
+    square of the speed, so its row of the Jacobian vanishes there and the speed varies as the
+    square root of ``theta_0 - theta`` (LICQ fails; IPOPT ended in ``Error_In_Step_Computation``
+    for a six-rotor vehicle with parallel rotor axes).  The roll and the yaw are not the
+    degenerate unknowns: the roll is fixed by the lateral force and the yaw by the sideslip
+    equation, also in hover.  So a cold pitch condition starts from the *zero-airspeed trim* at
+    its other conditions, the airspeed kind at ``V = 0`` with the pitch as the unknown, which is
+    regular (:meth:`TrimSolver.zero_airspeed`), and walks in pitch from ``theta_0``, the speed
+    started off zero on its side.  A pitch-condition solution slower than ``FOLD_SPEED`` is
+    compared with the zero-airspeed trim; when the requested pitch lies within ``FOLD_PITCH_TOL``
+    (1e-9 deg) of ``theta_0`` the zero-airspeed trim is the answer (speed exactly 0).  The result
+    is then the same from any start point and on any machine (tested for the shipped vehicles and
+    a six-rotor variant at 90, 89.9 and 89 deg, to 1e-6).
+Allocation of more than four rotors
+    The objective (battery power / 100 W) chooses among the solutions; at the six-rotor trims
+    tested its Hessian, with the multipliers, is positive definite on the null space of the
+    constraint Jacobian, so the allocation is an isolated, unique minimum (second-order
+    sufficient condition), found in 5-7 IPOPT iterations without restoration.
+Fewer than four rotors
+    ``7 + n`` conditions for ``3 + 2 n`` unknowns: no steady condition exists in general; the
+    point is infeasible with that count as its reason and IPOPT is not run.
+
 Infeasibility
     A point is flagged ``feasible=False`` with its ``reason`` when IPOPT does not converge (its
     return status is quoted), when a duty ends within ``saturation_tol`` of 0 or 1 (the motor
@@ -77,6 +101,11 @@ _V_MAX, _PHI_MAX, _SIGMA_SCALE, _PITCH_LIM, _MODES = V_MAX, PHI_MAX, SIGMA_SCALE
 _model_of = as_model
 
 _SOLVER_CACHE = BoundedCache(8)
+
+#: [m/s] a pitch-condition solution slower than this is checked against the zero-airspeed trim
+FOLD_SPEED = 0.05
+#: [deg] a requested pitch this close to the pitch of zero airspeed is that trim (speed 0)
+FOLD_PITCH_TOL = 1e-9
 
 
 # ---------------------------------------------------------------------------------------------
@@ -409,14 +438,15 @@ def _inside(inner, z) -> bool:
     return bool((zk - lb).min() > 0.0 and (ub - zk).min() > 0.0)
 
 
-def _make_point(prob: TrimProblem, settings: TrimSettings, P, oc: _Outcome, dt: float, newton=None) -> TrimPoint:
+def _make_point(prob: TrimProblem, settings: TrimSettings, P, oc: _Outcome, dt: float, newton=None,
+                reason: str | None = None) -> TrimPoint:
     """Classify a solver's answer and fill a :class:`TrimPoint` from the model's outputs (those
-    of a Newton call when given, else evaluated here)."""
+    of a Newton call when given, else evaluated here); ``reason`` marks it infeasible."""
     m, mode = prob.model, prob.mode
     n = prob.unknowns.n_rotors
     z = oc.z
     res = prob.residual(z, P) if newton is None else newton.residual
-    reasons = _reasons(prob, settings, oc, res)
+    reasons = [reason] if reason else _reasons(prob, settings, oc, res)
     feasible = not reasons
     pitch = float(P[0]) if mode == "pitch" else (math.degrees(z[0]) if feasible else float("nan"))
     common = dict(pitch_deg=pitch, flight_path_deg=float(P[1]), turn_rate_dps=float(P[2]),
@@ -559,6 +589,8 @@ class TrimSolver:
         from its own estimate).
         """
         t0 = time.perf_counter()
+        if self.underactuated:
+            return self._underactuated_point(P, mode), (np.asarray(z0, float), None, None)
         prob = self.problem(mode)
         zs, status, it, ok = prob.solve_ipopt(P, z0)
         pt = _make_point(prob, self.settings, P, _Outcome(zs, status, it, ok, "ipopt"), time.perf_counter() - t0)
@@ -594,17 +626,77 @@ class TrimSolver:
         return None if pt is None else (pt, (pt.last_iterate, None, None))
 
     def solve_from_hover(self, P, steps: int = 6, refine: bool = True, mode: str = "pitch"):
-        """Cold solve: continuation in all parameters from hover (pitch 90 deg, still air) to ``P``.
+        """Cold solve: continuation from hover to ``P``.
 
-        Newton first (if the system is square), then IPOPT as in version 0.1.
+        Newton first (if the system is square: continuation in all parameters from pitch 90 deg
+        in still air), then IPOPT: for a pitch condition a continuation in pitch from the
+        zero-airspeed trim at the other conditions of ``P`` (see :meth:`zero_airspeed`).  A
+        pitch condition at the pitch of zero airspeed is that point (see the module docstring).
         """
         t0 = time.perf_counter()
+        if self.underactuated:
+            return self._underactuated_point(P, mode), (self.hover_guess(), None, None)
         if mode == "pitch":
             r = self._newton_from_hover(P, steps)
             if r is not None:
-                return _with_time(r[0], time.perf_counter() - t0), r[1]
+                pt = self.at_zero_airspeed_pitch(P, r[0])
+                return _with_time(pt, time.perf_counter() - t0), (pt.last_iterate, None, None)
         pt, warm = self._ipopt_from_hover(P, steps, refine, mode)
         return _with_time(pt, time.perf_counter() - t0), warm
+
+    # -- the zero-airspeed point of a pitch condition
+    def zero_airspeed(self, P, z0=None):
+        """The trim at zero airspeed under the other conditions of the pitch condition ``P``
+        (turn rate, sideslip, wind, effect parameters) -> TrimPoint of the airspeed kind, or None.
+
+        Its system (the airspeed kind at ``V = 0``, the pitch unknown) is regular: the pitch tilts
+        the thrust, so the horizontal force equation depends on it; the roll is fixed by the
+        lateral force and the yaw by the sideslip equation.  Newton first if the system is
+        square, else IPOPT with the power objective.
+        """
+        Pa = np.asarray(P, float).copy()
+        Pa[0] = 0.0
+        zg = self.hover_guess() if z0 is None else np.asarray(z0, float)
+        zg = np.r_[math.pi / 2, zg[1:]]
+        r = self.solve_newton(Pa, zg, "airspeed")
+        if r is not None:
+            return r[0]
+        pt, _ = self.solve(Pa, zg, mode="airspeed")
+        return pt if pt.feasible else None
+
+    def at_zero_airspeed_pitch(self, P, pt: TrimPoint) -> TrimPoint:
+        """``pt``, a solution of the pitch condition ``P``, or the zero-airspeed trim if that is
+        the same condition.
+
+        Where the speed of a pitch-condition solution is below ``FOLD_SPEED`` the zero-airspeed
+        trim is solved (:meth:`zero_airspeed`); when its pitch lies within ``FOLD_PITCH_TOL`` of
+        the requested one, it is the answer (the speed is exactly 0).  See the module docstring.
+        """
+        if not (pt.feasible and math.isnan(pt.airspeed_cmd_mps) and pt.airspeed_mps < FOLD_SPEED):
+            return pt
+        t0 = time.perf_counter()
+        a = self.zero_airspeed(P, pt.last_iterate)
+        if a is None or abs(a.pitch_deg - float(P[0])) > FOLD_PITCH_TOL:
+            return pt
+        return self._from_zero_airspeed(P, a, pt.solve_s + time.perf_counter() - t0)
+
+    def _from_zero_airspeed(self, P, a: TrimPoint, dt: float) -> TrimPoint:
+        prob = self.problem("pitch")
+        z = np.r_[0.0, a.last_iterate[1:]]
+        oc = _Outcome(z, a.status, a.iterations, True, a.solver)
+        return _make_point(prob, self.settings, np.asarray(P, float), oc, dt)
+
+    @property
+    def underactuated(self) -> bool:
+        """Whether the trim has more conditions than unknowns (fewer than four rotors)."""
+        return self.ng > self.nz
+
+    def _underactuated_point(self, P, mode):
+        n = self.model.layout.n_rotors
+        reason = (f"a vehicle with {n} rotors cannot trim: {self.ng} conditions (forces, moments, "
+                  f"rotor speeds, sideslip) for {self.nz} unknowns; at least 4 rotors are needed")
+        oc = _Outcome(self.hover_guess(), "Not_Enough_Degrees_Of_Freedom", 0, False, "ipopt")
+        return _make_point(self.problem(mode), self.settings, np.asarray(P, float), oc, 0.0, reason=reason)
 
     def _hover_params(self, P):
         P_h = np.asarray(P, float).copy()
@@ -630,21 +722,48 @@ class TrimSolver:
 
     def _ipopt_from_hover(self, P, steps, refine, mode):
         P = np.asarray(P, float)
+        if mode == "pitch":
+            t0 = time.perf_counter()
+            a = self.zero_airspeed(P)
+            if a is not None:
+                return self._ipopt_pitch_from(P, a, steps, refine, t0)
         P_h = self._hover_params(P)
         warm = (self.hover_guess(), None, None)
         if mode == "airspeed":  # the free unknown is the pitch: start at hover's
             P_h[0] = 0.0
             warm = (np.r_[math.pi / 2, warm[0][1:]], None, None)
+        else:  # no zero-airspeed trim: start off zero speed (where the speed is degenerate)
+            warm = (np.r_[math.copysign(0.5, 90.0 - P[0]), warm[0][1:]], None, None)
         pt = None
         if np.allclose(P[0:7], P_h[0:7]):
             steps = 1
         for k in range(steps + 1):
             pt, w = self.solve(P_h + (P - P_h) * (k / steps), warm[0], mode=mode)
-            if pt.feasible or k == 0:
+            if pt.feasible:
                 warm = w
         if not pt.feasible and refine and steps > 1:
             pt, warm = self._ipopt_from_hover(P, steps * 4, False, mode)  # refine the homotopy once
         return pt, warm
+
+    def _ipopt_pitch_from(self, P, a: TrimPoint, steps, refine, t0):
+        """IPOPT continuation in pitch from the zero-airspeed trim ``a`` to the pitch of ``P``."""
+        th0, th = a.pitch_deg, float(P[0])
+        if abs(th - th0) <= FOLD_PITCH_TOL:
+            pt = self._from_zero_airspeed(P, a, time.perf_counter() - t0)
+            return pt, (pt.last_iterate, None, None)
+        # the speed grows as the square root of the pitch difference: start off zero, on its side
+        z = np.r_[math.copysign(0.5, th0 - th), a.last_iterate[1:]]
+        pt = None
+        for k in range(1, steps + 1):
+            Pk = P.copy()
+            Pk[0] = th0 + (th - th0) * (k / steps)
+            pt, w = self.solve(Pk, z, mode="pitch")
+            if pt.feasible:
+                z = w[0]
+        if not pt.feasible and refine and steps > 1:
+            return self._ipopt_pitch_from(P, a, steps * 4, False, t0)
+        pt = self.at_zero_airspeed_pitch(P, pt)
+        return pt, (pt.last_iterate, None, None)
 
 
 def _checked_params(model, p) -> np.ndarray:
@@ -717,6 +836,7 @@ def _point_on_walk(s: TrimSolver, P, walk: _Walk, prev_ok: bool, mode: str):
         return _airspeed_cold(s, P)
     pt, converged = s.newton_attempt(P, walk.predict(P), mode)
     if pt is not None:
+        pt = s.at_zero_airspeed_pitch(P, pt)
         return pt, (pt.last_iterate, None, None)
     if prev_ok and not converged:  # a convergence failure: finer steps
         r = _newton_substeps(s, walk.P[-1], P, walk.z[-1], mode)
@@ -725,7 +845,8 @@ def _point_on_walk(s: TrimSolver, P, walk: _Walk, prev_ok: bool, mode: str):
     pt, w = s.solve(P, walk.z[-1], mode=mode)
     if not pt.feasible and prev_ok and not converged:
         pt, w = _ipopt_substeps(s, walk.P[-1], P, walk.z[-1], pt, w, mode)
-    return _with_time(pt, time.perf_counter() - t0), w
+    pt = s.at_zero_airspeed_pitch(P, pt)
+    return _with_time(pt, time.perf_counter() - t0), (pt.last_iterate, None, None)
 
 
 def _newton_substeps(s, P0, P, z0, mode, k_max=4):
@@ -858,11 +979,9 @@ def trim(vehicle, pitch_deg: float | None = None, *, airspeed_mps: float | None 
         elif mode == "pitch" and not math.isnan(initial.airspeed_cmd_mps):
             z0 = np.r_[initial.airspeed_mps, z0[1:]]
         r = s.solve_newton(P, z0, mode)
-        if r is not None:
-            return r[0]
-        pt, _ = s.solve(P, z0, mode=mode)
+        pt = r[0] if r is not None else s.solve(P, z0, mode=mode)[0]
         if pt.feasible:
-            return pt
+            return s.at_zero_airspeed_pitch(P, pt)
     if mode == "airspeed":
         return _airspeed_cold(s, P)[0]
     return s.solve_from_hover(P)[0]
