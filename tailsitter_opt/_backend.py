@@ -2,8 +2,9 @@
 
 Model code is written once and runs on floats, numpy arrays and CasADi symbols: it asks
 :func:`is_casadi` (or takes the namespace :func:`ops`) instead of branching on types itself.
-Every result's ``to_dict()`` goes through :func:`to_jsonable`, and every in-process cache is a
-:class:`BoundedCache` (least recently used entry evicted first).
+Every result's ``to_dict()`` goes through :func:`to_jsonable`, every in-process cache is a
+:class:`BoundedCache` (least recently used entry evicted first), and every capability's options
+are resolved by :func:`with_overrides` (a frozen settings object plus keyword overrides).
 """
 from __future__ import annotations
 
@@ -16,7 +17,7 @@ from types import SimpleNamespace
 import casadi as ca
 import numpy as np
 
-__all__ = ["is_casadi", "ops", "to_jsonable", "BoundedCache", "ReportView"]
+__all__ = ["is_casadi", "ops", "to_jsonable", "BoundedCache", "ReportView", "with_overrides"]
 
 _CA_TYPES = (ca.SX, ca.MX, ca.DM)
 
@@ -118,6 +119,31 @@ class BoundedCache:
     def clear(self) -> None:
         """Drop every entry."""
         self._d.clear()
+
+
+def with_overrides(cls, settings, overrides: dict, owner: str):
+    """The options of a capability: ``settings`` (an instance of the frozen dataclass ``cls``, or
+    None for its defaults) with the keyword ``overrides`` replacing its fields.
+
+    A keyword given together with ``settings`` wins over the field
+    (``dataclasses.replace(settings, **overrides)``, which re-runs the checks of ``cls``).
+
+    Raises
+    ------
+    TypeError
+        ``settings`` of another type, or an override that is not a field of ``cls`` (named, with
+        the list of the valid ones).
+    """
+    if settings is None:
+        settings = cls()
+    elif not isinstance(settings, cls):
+        raise TypeError(f"{owner}(): settings must be a {cls.__name__}, got {type(settings).__name__}")
+    names = [f.name for f in dataclasses.fields(cls)]
+    unknown = [k for k in overrides if k not in names]
+    if unknown:
+        raise TypeError(f"{owner}() got an unexpected keyword argument {unknown[0]!r}; its options are the "
+                        f"fields of {cls.__name__}: {', '.join(names)}")
+    return dataclasses.replace(settings, **overrides) if overrides else settings
 
 
 class ReportView:

@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 
 import tailsitter_opt as tso
-from tailsitter_opt.transition import TransitionError, optimize_transition, step_command_transition
+from tailsitter_opt.transition import MultipleShooting, TransitionError, optimize_transition, step_command_transition
 from tailsitter_opt.transition import check as tr_mod
 
 # a transition the simulator's altitude-hold controller can follow: pitch rate and PWM headroom
@@ -21,7 +21,7 @@ def gentle_col(veh, model):
 
 @pytest.fixture(scope="module")
 def gentle_ms(veh, model):
-    return optimize_transition(veh, "hover", 12.0, method="shooting", N=N_TEST, substeps=2, model=model, **GENTLE)
+    return optimize_transition(veh, "hover", 12.0, method=MultipleShooting(substeps=2), N=N_TEST, model=model, **GENTLE)
 
 
 def test_constraints_hold_on_the_solution(gentle_col, model):

@@ -89,16 +89,11 @@ from pathlib import Path
 
 import numpy as np
 
-from tailsitter_opt._backend import BoundedCache, to_jsonable
+from tailsitter_opt._backend import BoundedCache, to_jsonable, with_overrides
 from tailsitter_opt.analysis.trim_system import MODES, PHI_MAX, PITCH_LIM, SIGMA_SCALE, V_MAX, TrimProblem
 from tailsitter_opt.model.dynamics import as_model
 
 __all__ = ["trim", "trim_curve", "TrimPoint", "TrimCurve", "TrimSolver", "TrimSettings", "get_solver"]
-
-_V_MAX, _PHI_MAX, _SIGMA_SCALE, _PITCH_LIM, _MODES = V_MAX, PHI_MAX, SIGMA_SCALE, PITCH_LIM, MODES
-
-#: kept for the deprecated spelling; use :func:`tailsitter_opt.model.dynamics.as_model`
-_model_of = as_model
 
 _SOLVER_CACHE = BoundedCache(8)
 
@@ -113,16 +108,19 @@ FOLD_PITCH_TOL = 1e-9
 # ---------------------------------------------------------------------------------------------
 @dataclass(frozen=True)
 class TrimSettings:
-    """Options of the trim solvers.
+    """Options of the trim solvers (:func:`trim`, :func:`trim_curve`, :class:`TrimSolver`).
+
+    Each of them takes ``settings=`` and keyword overrides that are fields of this class
+    (``trim(model, 30.0, newton=False)``); a keyword given with ``settings`` wins over its field.
 
     Parameters
     ----------
     residual_tol : float
         Largest residual force [N] / moment [N m] accepted as a trim.
     saturation_tol : float
-        A duty within this of 0 or 1 counts as saturated [-].
-    ipopt_options : tuple of (str, value)
-        Extra IPOPT options (``(("print_level", 5),)`` to see its log).
+        A duty within this of 0 or 1 counts as saturated [-], in [0, 1).
+    ipopt_options : dict or tuple of (str, value)
+        Extra IPOPT options (``{"print_level": 5}`` to see its log); held as a sorted tuple.
     newton : bool
         Solve by Newton continuation first (IPOPT for the rest); False: IPOPT only.
     compiled : bool or None
@@ -135,6 +133,24 @@ class TrimSettings:
     ipopt_options: tuple = ()
     newton: bool = True
     compiled: bool | None = None
+
+    def __post_init__(self):
+        if not (isinstance(self.residual_tol, (int, float)) and 0 < self.residual_tol < math.inf):
+            raise ValueError(f"residual_tol must be a positive number [N, N m], got {self.residual_tol!r}")
+        if not (isinstance(self.saturation_tol, (int, float)) and 0 <= self.saturation_tol < 1):
+            raise ValueError(f"saturation_tol must lie in [0, 1), got {self.saturation_tol!r}")
+        opts = self.ipopt_options or ()
+        opts = opts.items() if isinstance(opts, dict) else opts
+        try:
+            opts = tuple(sorted((str(k), v) for k, v in opts))
+        except (TypeError, ValueError):
+            raise ValueError(f"ipopt_options must be a dict of IPOPT options, got {self.ipopt_options!r}") from None
+        object.__setattr__(self, "ipopt_options", opts)
+        object.__setattr__(self, "residual_tol", float(self.residual_tol))
+        object.__setattr__(self, "saturation_tol", float(self.saturation_tol))
+        object.__setattr__(self, "newton", bool(self.newton))
+        if self.compiled is not None:
+            object.__setattr__(self, "compiled", bool(self.compiled))
 
 
 # ---------------------------------------------------------------------------------------------
@@ -407,12 +423,12 @@ def _reasons(prob: TrimProblem, settings: TrimSettings, oc: _Outcome, res: float
         reasons += [f"motor {i + 1} saturated at PWM {u[i]:.3f}" for i in sat]
     elif sat:
         reasons.append("at the last iterate " + ", ".join(f"motor {i + 1} at its PWM limit {u[i]:.3f}" for i in sat))
-    if prob.mode == "pitch" and abs(z[0]) >= _V_MAX - 1e-3:
-        reasons.append(f"airspeed at the search limit {_V_MAX:g} m/s")
+    if prob.mode == "pitch" and abs(z[0]) >= V_MAX - 1e-3:
+        reasons.append(f"airspeed at the search limit {V_MAX:g} m/s")
     if prob.mode == "airspeed" and not (prob.lbz[0] + 1e-6 < z[0] < prob.ubz[0] - 1e-6):
         reasons.append(f"pitch at the search limit {math.degrees(z[0]):.1f} deg")
-    if abs(z[1]) >= _PHI_MAX - 1e-4:
-        reasons.append(f"roll at the search limit {math.degrees(_PHI_MAX):g} deg")
+    if abs(z[1]) >= PHI_MAX - 1e-4:
+        reasons.append(f"roll at the search limit {math.degrees(PHI_MAX):g} deg")
     if oc.converged and not res <= settings.residual_tol:
         reasons.append(f"residual {res:.3g} exceeds tolerance {settings.residual_tol:g}")
     return reasons
@@ -442,8 +458,8 @@ def _make_point(prob: TrimProblem, settings: TrimSettings, P, oc: _Outcome, dt: 
                 reason: str | None = None) -> TrimPoint:
     """Classify a solver's answer and fill a :class:`TrimPoint` from the model's outputs (those
     of a Newton call when given, else evaluated here); ``reason`` marks it infeasible."""
-    m, mode = prob.model, prob.mode
-    n = prob.unknowns.n_rotors
+    m, mode, unk = prob.model, prob.mode, prob.unknowns
+    n = unk.n_rotors
     z = oc.z
     res = prob.residual(z, P) if newton is None else newton.residual
     reasons = [reason] if reason else _reasons(prob, settings, oc, res)
@@ -460,7 +476,7 @@ def _make_point(prob: TrimProblem, settings: TrimSettings, P, oc: _Outcome, dt: 
                          yaw_deg=np.nan, thrust_N=nan_n, rpm=nan_n, pwm=nan_n, advance_ratio=nan_n,
                          current_A=nan_n, thrust_total_N=np.nan, power_W=np.nan,
                          state=np.full(m.nx, np.nan), input=nan_n, **common)
-    u = z[prob.unknowns.duty].copy()
+    u = z[unk.duty].copy()
     if newton is not None:
         x, out = newton.x, newton.outputs
     else:
@@ -492,45 +508,32 @@ class TrimSolver:
     ----------
     model : Model
         The model to trim (its ``layout`` says where each state sits).
-    residual_tol : float
-        Largest residual force [N] / moment [N m] accepted as a trim.
-    saturation_tol : float
-        A duty within this of 0 or 1 counts as saturated [-].
-    ipopt_options : dict, optional
-        Extra IPOPT options (``{"print_level": 5}`` to see its log).
-    newton : bool
-        Newton continuation first (default); False: IPOPT only, as in version 0.1.
-    compiled : bool or None
-        See :class:`TrimSettings`.
+    settings : TrimSettings, optional
+        The options (default ``TrimSettings()``).
+    **options
+        Fields of :class:`TrimSettings` that override those of ``settings``.
 
     Notes
     -----
     The solvers of a pitch condition are built at construction, those of an airspeed condition
-    on first use.  :meth:`solve` (IPOPT) and :meth:`solve_from_hover` keep their 0.1 meaning.
+    on first use.
     """
 
-    def __init__(self, model, residual_tol: float = 1e-6, saturation_tol: float = 1e-3,
-                 ipopt_options: dict | None = None, newton: bool = True, compiled: bool | None = None):
+    def __init__(self, model, settings: TrimSettings | None = None, **options):
         t0 = time.perf_counter()
         self.model = model
-        self.settings = TrimSettings(float(residual_tol), float(saturation_tol),
-                                     tuple(sorted((ipopt_options or {}).items())), bool(newton),
-                                     None if compiled is None else bool(compiled))
-        self.residual_tol = self.settings.residual_tol
-        self.saturation_tol = self.settings.saturation_tol
+        self.settings = with_overrides(TrimSettings, settings, options, "TrimSolver")
         self._problems, self._inner = {}, {}
         prob = self.problem("pitch")
         unk = prob.unknowns
         self.n_extra, self.nz, self.npar = unk.n_extra, unk.nz, 7 + model.np
         self.ng = prob.ng
-        self.solver, self.state_of, self.g_of = prob.ipopt, prob.state_of, prob.g_of
-        self.lbz, self.ubz = prob.lbz, prob.ubz
         self.build_s = time.perf_counter() - t0
 
     def problem(self, mode: str = "pitch") -> TrimProblem:
         """The solvers of a ``"pitch"`` or ``"airspeed"`` condition (built or loaded on first use)."""
-        if mode not in _MODES:
-            raise ValueError(f"mode must be one of {_MODES}, got {mode!r}")
+        if mode not in MODES:
+            raise ValueError(f"mode must be one of {MODES}, got {mode!r}")
         if mode not in self._problems:
             prob = TrimProblem(self.model, mode, self.settings.ipopt_options, compiled=self.settings.compiled)
             self._inner[mode] = _inner_bounds(prob, self.settings)
@@ -561,7 +564,7 @@ class TrimSolver:
         _, Q = m.propeller.thrust_torque(sig, 0.0, veh.air_density)
         i = (float(Q) + veh.damping * sig) / veh.torque_constant
         u = (veh.resistance * i + veh.back_emf_constant * sig) / veh.battery_voltage
-        return np.r_[0.0, 0.0, 0.0, np.full(n, min(max(u, 0.05), 0.95)), np.full(n, sig / _SIGMA_SCALE),
+        return np.r_[0.0, 0.0, 0.0, np.full(n, min(max(u, 0.05), 0.95)), np.full(n, sig / SIGMA_SCALE),
                      np.zeros(self.n_extra)]
 
     def params(self, pitch_deg, flight_path_deg=0.0, turn_rate_dps=0.0, sideslip_deg=0.0, wind=None, p=None,
@@ -571,8 +574,8 @@ class TrimSolver:
         if w.size != 3 or not np.isfinite(w).all():
             raise ValueError(f"wind must be a finite NED 3-vector [m/s], got {wind!r}")
         pm = _checked_params(self.model, p)
-        first = ("pitch_deg", pitch_deg, _PITCH_LIM) if airspeed_mps is None else \
-            ("airspeed_mps", airspeed_mps, (0.0, _V_MAX))
+        first = ("pitch_deg", pitch_deg, PITCH_LIM) if airspeed_mps is None else \
+            ("airspeed_mps", airspeed_mps, (0.0, V_MAX))
         for name, val, lim in (first, ("flight_path_deg", flight_path_deg, (-89.0, 89.0)),
                                ("turn_rate_dps", turn_rate_dps, (-360.0, 360.0)),
                                ("sideslip_deg", sideslip_deg, (-80.0, 80.0))):
@@ -581,13 +584,10 @@ class TrimSolver:
         return np.concatenate(([float(first[1]), float(flight_path_deg), float(turn_rate_dps), float(sideslip_deg)],
                                w, pm))
 
-    # -- IPOPT (the 0.1 interface)
-    def solve(self, P, z0, lam_g0=None, lam_x0=None, mode: str = "pitch"):
-        """IPOPT at parameters ``P`` from iterate ``z0`` -> (TrimPoint, warm-start tuple).
-
-        ``lam_g0``, ``lam_x0`` are accepted for compatibility (IPOPT starts its multipliers
-        from its own estimate).
-        """
+    # -- IPOPT
+    def solve(self, P, z0, mode: str = "pitch"):
+        """IPOPT at parameters ``P`` from iterate ``z0`` -> (TrimPoint, warm-start tuple ``(z, None,
+        None)``; IPOPT starts its multipliers from its own estimate)."""
         t0 = time.perf_counter()
         if self.underactuated:
             return self._underactuated_point(P, mode), (np.asarray(z0, float), None, None)
@@ -772,29 +772,32 @@ def _checked_params(model, p) -> np.ndarray:
     return np.asarray(model.check_params(p), float)
 
 
-def _solver_key(model, kw):
-    return (id(model), tuple(sorted((k, repr(v)) for k, v in kw.items())))
+def _solver_key(model, settings: TrimSettings):
+    return (id(model), repr(settings))
 
 
-def get_solver(vehicle, **kw) -> TrimSolver:
+def get_solver(vehicle, settings: TrimSettings | None = None, **options) -> TrimSolver:
     """The (cached) :class:`TrimSolver` of a vehicle or model.
 
     Parameters
     ----------
     vehicle : Vehicle or Model
         See :func:`trim`.
-    **kw
-        Options of :class:`TrimSolver` (``residual_tol``, ``saturation_tol``, ``newton``, ...).
+    settings : TrimSettings, optional
+        The options (default ``TrimSettings()``).
+    **options
+        Fields of :class:`TrimSettings` that override those of ``settings``.
 
     Returns
     -------
     TrimSolver
     """
+    st = with_overrides(TrimSettings, settings, options, "get_solver")
     model = as_model(vehicle)
-    key = _solver_key(model, kw)
-    s = _SOLVER_CACHE.get_or_build(key, lambda: TrimSolver(model, **kw))
+    key = _solver_key(model, st)
+    s = _SOLVER_CACHE.get_or_build(key, lambda: TrimSolver(model, st))
     if s.model is not model:  # an id reused by another model after eviction
-        s = TrimSolver(model, **kw)
+        s = TrimSolver(model, st)
         _SOLVER_CACHE.clear()
         _SOLVER_CACHE.get_or_build(key, lambda: s)
     return s
@@ -828,7 +831,7 @@ class _Walk:
 
 
 def _point_on_walk(s: TrimSolver, P, walk: _Walk, prev_ok: bool, mode: str):
-    """One point of a curve: Newton from the prediction, then IPOPT as in version 0.1."""
+    """One point of a curve: Newton from the prediction, then IPOPT."""
     t0 = time.perf_counter()
     if not walk.z:
         if mode == "pitch":
@@ -862,7 +865,7 @@ def _newton_substeps(s, P0, P, z0, mode, k_max=4):
 
 
 def _ipopt_substeps(s, P0, P, z0, pt, w, mode, k_max=4):
-    """One finer IPOPT continuation from the last feasible point (as version 0.1)."""
+    """One finer IPOPT continuation from the last feasible point."""
     wk = (z0, None, None)
     pk, wkk = pt, w
     for k in range(1, k_max + 1):
@@ -925,8 +928,7 @@ def _condition_kind(pitch_deg, airspeed_mps):
 
 def trim(vehicle, pitch_deg: float | None = None, *, airspeed_mps: float | None = None,
          flight_path_deg: float = 0.0, turn_rate_dps: float = 0.0, sideslip_deg: float = 0.0, wind=None,
-         p=None, initial=None, residual_tol: float = 1e-6, saturation_tol: float = 1e-3,
-         newton: bool = True) -> TrimPoint:
+         p=None, initial=None, settings: TrimSettings | None = None, **options) -> TrimPoint:
     """Solve one steady flight condition, at a given pitch or at a given airspeed.
 
     Parameters
@@ -952,12 +954,12 @@ def trim(vehicle, pitch_deg: float | None = None, *, airspeed_mps: float | None 
         its :class:`~tailsitter_opt.Parameter` bounds.
     initial : TrimPoint, optional
         Warm start from this point (else a continuation from hover).
-    residual_tol : float
-        Largest residual force [N] / moment [N m] accepted.
-    saturation_tol : float
-        Duty margin to 0 and 1 below which a motor counts as saturated [-].
-    newton : bool
-        Newton on the square trim system first (default); False: IPOPT only.
+    settings : TrimSettings, optional
+        Solver options (default ``TrimSettings()``: residual tolerance 1e-6, saturation margin
+        1e-3, Newton first).
+    **options
+        Fields of :class:`TrimSettings` (``residual_tol``, ``saturation_tol``, ``ipopt_options``,
+        ``newton``, ``compiled``); each overrides the field of ``settings``.
 
     Returns
     -------
@@ -968,9 +970,12 @@ def trim(vehicle, pitch_deg: float | None = None, *, airspeed_mps: float | None 
     ------
     ValueError
         A condition or parameter out of range, naming it.
+    TypeError
+        A keyword that is not a field of :class:`TrimSettings` (the valid ones are listed).
     """
+    st = with_overrides(TrimSettings, settings, options, "trim")
     mode = _condition_kind(pitch_deg, airspeed_mps)
-    s = get_solver(vehicle, residual_tol=residual_tol, saturation_tol=saturation_tol, newton=newton)
+    s = get_solver(vehicle, st)
     P = s.params(pitch_deg, flight_path_deg, turn_rate_dps, sideslip_deg, wind, p, airspeed_mps=airspeed_mps)
     if initial is not None and np.isfinite(initial.last_iterate).all():
         z0 = np.asarray(initial.last_iterate, float)
@@ -989,7 +994,7 @@ def trim(vehicle, pitch_deg: float | None = None, *, airspeed_mps: float | None 
 
 def trim_curve(vehicle, pitch_deg=None, *, airspeed_mps=None, flight_path_deg: float = 0.0,
                turn_rate_dps: float = 0.0, sideslip_deg: float = 0.0, wind=None, p=None, progress: bool = False,
-               residual_tol: float = 1e-6, saturation_tol: float = 1e-3, newton: bool = True) -> TrimCurve:
+               settings: TrimSettings | None = None, **options) -> TrimCurve:
     """Trim along a sweep of pitch (the paper's Fig. 12) or of airspeed, by continuation.
 
     The points are solved from hover outward (highest pitch, or lowest airspeed, first), each
@@ -1006,7 +1011,7 @@ def trim_curve(vehicle, pitch_deg=None, *, airspeed_mps=None, flight_path_deg: f
         Pitches [deg]; default 0..90 in steps of 1 (unless ``airspeed_mps`` is given).
     airspeed_mps : array_like, optional
         Airspeeds [m/s] instead of pitches.
-    flight_path_deg, turn_rate_dps, sideslip_deg, wind, p, residual_tol, saturation_tol, newton
+    flight_path_deg, turn_rate_dps, sideslip_deg, wind, p, settings, **options
         As for :func:`trim`.
     progress : bool
         Show a progress bar on stderr.
@@ -1016,6 +1021,7 @@ def trim_curve(vehicle, pitch_deg=None, *, airspeed_mps=None, flight_path_deg: f
     TrimCurve
         The points in the order of the requested conditions.
     """
+    st = with_overrides(TrimSettings, settings, options, "trim_curve")
     if pitch_deg is None and airspeed_mps is None:
         pitch_deg = np.arange(0.0, 91.0)
     mode = _condition_kind(pitch_deg, airspeed_mps)
@@ -1025,9 +1031,8 @@ def trim_curve(vehicle, pitch_deg=None, *, airspeed_mps=None, flight_path_deg: f
         raise ValueError(f"{name} must be a non-empty 1-D array, got shape {values.shape}")
     t_b = time.perf_counter()
     model = as_model(vehicle)
-    kw = dict(residual_tol=residual_tol, saturation_tol=saturation_tol, newton=newton)
-    known = _solver_key(model, kw) in _SOLVER_CACHE
-    s = get_solver(model, **kw)
+    known = _solver_key(model, st) in _SOLVER_CACHE
+    s = get_solver(model, st)
     known = known and mode in s._problems
     s.problem(mode)
     build_s = 0.0 if known else time.perf_counter() - t_b

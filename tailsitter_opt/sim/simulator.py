@@ -60,7 +60,7 @@ from pathlib import Path
 import numpy as np
 
 import tailsitter_opt.model.attitude as att
-from tailsitter_opt._backend import to_jsonable
+from tailsitter_opt._backend import to_jsonable, with_overrides
 from tailsitter_opt.sim.controller import ControllerGains
 from tailsitter_opt.sim.engine import LIMITS, Engine, check_states, engine, out_names
 from tailsitter_opt.sim.reference import REFERENCE_BLOCKS, Reference
@@ -88,6 +88,9 @@ def _engine(vehicle, effects, electrical, dt_ctrl, n_sub, filter_wn, newton_iter
 class SimSettings:
     """How a flight is simulated (not what is flown: that is the :class:`Scenario`).
 
+    :func:`simulate` takes ``settings=`` and keyword overrides that are fields of this class
+    (``simulate(veh, "hover", jit=False)``); a keyword given with ``settings`` wins over its field.
+
     Parameters
     ----------
     physics_rate : float
@@ -95,20 +98,27 @@ class SimSettings:
     control_rate : float
         Controller rate [Hz].
     log_rate : float or None
-        Flight-log sample rate [Hz], a divisor of the control rate (default: the control rate).
+        Flight-log sample rate [Hz]; ``control_rate / log_rate`` must be an integer.  Default: the
+        control rate, so that each logged PWM duty holds over its whole log interval (what the
+        sim-to-real diagnosis assumes of a log).
     jit : bool or "auto"
-        Compile the rollout with gcc ("auto": when the compiled rollout is already in the disk
-        cache, or gcc is found and the flight is over 60 s).
+        Compile the rollout to C (gcc, cached on disk; the first compile takes ~10-20 s).  "auto":
+        the compiled rollout when it is already in the disk cache (found by content, nothing is
+        built), else compile when gcc is found and the flight is longer than 60 s simulated.
     chunk_s : float
         Rollout chunk [s]; the divergence check runs after each.
     electrical : {"quasi-static", "dynamic"}
         The truth model's electrical model.
     wind_known : bool
-        The controller's aerodynamic terms use the scenario's mean wind (air data) if True.
+        If True (default) the controller's aerodynamic terms (the ``-M_a`` of eq. 35 and the
+        ``r3^T f_a`` of eq. 41) use the scenario's mean wind, as a vehicle with air data (the
+        paper's carries a pitot tube) or a wind estimator would; turbulence stays unknown to it.
+        If False the controller assumes still air: it then takes ground speed for airspeed, and
+        in a 3 m/s tailwind the Fig. 11 flight climbs 23 m with the collective at its floor.
     limits : dict or None
         Divergence limits (keys of :data:`LIMITS`; missing keys keep the defaults).
     controller : {"paper", "robust"}
-        The controller flown.
+        The controller flown (``"paper"``: eqs. 32-41, the Fig. 11 results).
     """
     physics_rate: float = 1000.0
     control_rate: float = 250.0
@@ -371,11 +381,9 @@ def _write_log(res: SimResult, log_path, dec, overwrite, tracking) -> SimResult:
 
 # ============================================================================ simulate
 def simulate(vehicle=None, scenario="fig11", *, effects=(), p=None, wind=None, turbulence=None, seed=0,
-             duration=None, gains: ControllerGains | None = None, physics_rate=1000.0, control_rate=250.0,
-             log_rate=None, log_path=None, overwrite=False, jit="auto", chunk_s=5.0,
-             electrical="quasi-static", wind_known=True, live_plot=False, progress=False,
-             limits=None, reference: Reference | None = None, controller: str = "paper",
-             settings: SimSettings | None = None, schedule=None) -> SimResult:
+             duration=None, gains: ControllerGains | None = None, log_path=None, overwrite=False,
+             live_plot=False, progress=False, reference: Reference | None = None, schedule=None,
+             settings: SimSettings | None = None, **options) -> SimResult:
     """Fly ``scenario`` with the controller in the loop.
 
     Parameters
@@ -402,47 +410,26 @@ def simulate(vehicle=None, scenario="fig11", *, effects=(), p=None, wind=None, t
     gains : ControllerGains, optional
         Gains of the paper controller (ignored by ``controller="robust"``, whose gains come from
         its schedule).
-    physics_rate, control_rate : float
-        Fixed-step RK4 rate and controller rate [Hz]; ``physics_rate / control_rate`` must be an
-        integer.
-    log_rate : float, optional
-        Flight-log sample rate [Hz]; ``control_rate / log_rate`` must be an integer.  Default: the
-        control rate, so that each logged PWM duty holds over its whole log interval (what the
-        sim-to-real diagnosis assumes of a log).
     log_path : path, optional
         Write the flight log (CSV + JSON sidecar) there; refuses to overwrite unless ``overwrite``.
     overwrite : bool
         Replace an existing log.
-    jit : bool or "auto"
-        Compile the rollout to C (gcc, cached on disk; the first compile takes ~10-20 s).  "auto":
-        the compiled rollout when it is already in the disk cache (found by content, nothing is
-        built), else compile when gcc is found and the flight is longer than 60 s simulated.
-    chunk_s : float
-        Rollout chunk [s] (the divergence check runs after each).
-    electrical : str
-        The truth model's electrical model ("quasi-static" or "dynamic").
-    wind_known : bool
-        If True (default) the controller's aerodynamic terms (the ``-M_a`` of eq. 35 and the
-        ``r3^T f_a`` of eq. 41) use the scenario's mean wind, as a vehicle with air data (the
-        paper's carries a pitot tube) or a wind estimator would; turbulence stays unknown to it.
-        If False the controller assumes still air: it then takes ground speed for airspeed, and
-        in a 3 m/s tailwind the Fig. 11 flight climbs 23 m with the collective at its floor.
     live_plot : bool
         Draw a live matplotlib plot (Python-loop path).
     progress : bool
         Show a progress bar on stderr.
-    limits : dict, optional
-        Divergence limits (keys of :data:`LIMITS`).
     reference : Reference, optional
         Track this reference trajectory (overrides ``scenario.reference``; see the module
         docstring); the scenario's commands are then ignored.
-    controller : {"paper", "robust"}
-        The controller flown (``"paper"``: eqs. 32-41, the Fig. 11 results).
-    settings : SimSettings, optional
-        All of ``physics_rate`` .. ``limits`` and ``controller`` at once; when given it replaces
-        those keyword arguments.
     schedule : GainSchedule, optional
         The robust controller's gain schedule (default: designed on the vehicle's trim curve).
+    settings : SimSettings, optional
+        How the flight is simulated (default ``SimSettings()``: 1000 Hz physics, 250 Hz control,
+        the paper controller).
+    **options
+        Fields of :class:`SimSettings` (``physics_rate``, ``control_rate``, ``log_rate``, ``jit``,
+        ``chunk_s``, ``electrical``, ``wind_known``, ``limits``, ``controller``); each overrides
+        the field of ``settings``.
 
     Returns
     -------
@@ -455,13 +442,13 @@ def simulate(vehicle=None, scenario="fig11", *, effects=(), p=None, wind=None, t
         On divergence (time and state named; ``err.result`` holds the flight up to then).
     ValueError
         A bad rate, duration, parameter vector or initial state (the message names it).
+    TypeError
+        A keyword that is not a field of :class:`SimSettings` (the valid ones are listed).
     """
     wall0 = time.perf_counter()
+    st = with_overrides(SimSettings, settings, options, "simulate")
     vehicle = _resolve_vehicle(vehicle)
     scenario = _resolve_scenario(scenario, duration, reference, wind, turbulence)
-    st = settings or SimSettings(physics_rate=physics_rate, control_rate=control_rate, log_rate=log_rate,
-                                 jit=jit, chunk_s=chunk_s, electrical=electrical, wind_known=wind_known,
-                                 limits=limits, controller=controller)
     _check_log_path(log_path, overwrite)
     su = _prepare(vehicle, scenario, st, effects, p, gains, seed, schedule)
     if getattr(scenario.commands, "live", False) or live_plot:

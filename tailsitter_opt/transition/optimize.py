@@ -50,7 +50,6 @@ unconverged trajectory is attached as ``err.trajectory``.
 """
 from __future__ import annotations
 
-import dataclasses
 import time
 import warnings
 from dataclasses import dataclass
@@ -58,6 +57,7 @@ from dataclasses import dataclass
 import casadi as ca
 import numpy as np
 
+from tailsitter_opt._backend import with_overrides
 from tailsitter_opt.transition.check import verify_solution
 from tailsitter_opt.transition.guess import initial_duration, interpolate_guess, quasi_steady_guess
 from tailsitter_opt.transition.problem import get_nlp
@@ -67,9 +67,6 @@ from tailsitter_opt.transition.transcription import Collocation, MultipleShootin
 
 __all__ = ["optimize_transition", "estimate_work", "WorkEstimate", "OBJECTIVES", "Trajectory", "TransitionError",
            "TransitionSettings", "Collocation", "MultipleShooting"]
-
-_SETTING_NAMES = tuple(f.name for f in dataclasses.fields(TransitionSettings))
-
 
 # =============================================================================================
 # Stages
@@ -123,23 +120,6 @@ def estimate_work(model, N: int, method) -> WorkEstimate:
     nz = 1 + na * (N + 1) + nc * N + nu * N
     ng = (na + nc) * N + 9 + model.layout.n_rotors
     return WorkEstimate(int(nz), int(ng), 40e6 + 4e3 * nz, 3e-4 * nz, MAX_NLP_VARIABLES)
-
-
-def _settings(settings, legacy: dict) -> TransitionSettings:
-    given = {k: v for k, v in legacy.items() if v is not None}
-    base = settings if settings is not None else TransitionSettings()
-    if not isinstance(base, TransitionSettings):
-        raise TypeError(f"settings must be a TransitionSettings, got {type(base).__name__}")
-    return dataclasses.replace(base, **given) if given else base
-
-
-def _method(method, degree, substeps):
-    if isinstance(method, str):
-        if isinstance(degree, bool) or not (int(degree) == degree and 1 <= int(degree) <= 9):
-            raise ValueError(f"degree must be in 1..9, got {degree}")
-        if substeps is not None and not (int(substeps) == substeps and int(substeps) >= 1):
-            raise ValueError(f"substeps must be >= 1 or None, got {substeps}")
-    return as_method(method, degree=degree, substeps=substeps)
 
 
 def _hessian(settings, method, spec) -> str:
@@ -287,13 +267,16 @@ def _model_for(vehicle, model, effects):
 # Public entry point
 # =============================================================================================
 def optimize_transition(vehicle, start="hover", end=12.0, objective="min-time", *, method="collocation",
-                        settings: TransitionSettings | None = None, N=None, degree=2, substeps=None, duration=None,
-                        altitude_band=(1.0, 1.0), pitch_rate_max_deg=None, alpha_bounds_deg=None, wind=None,
-                        smoothing=1e-3, pwm_bounds=(0.0, 1.0), max_roll_yaw_deg=5.0, start_altitude=10.0,
-                        refine=None, N_coarse=None, initial_guess=None, hessian=None, max_iter=None, tol=None,
-                        ipopt_options=None, effects=(), model=None, on_failure=None, defect_tol=None,
-                        verbose=None, jit=None, allow_large=None) -> Trajectory:
+                        duration=None, altitude_band=(1.0, 1.0), pitch_rate_max_deg=None,
+                        alpha_bounds_deg=None, wind=None, smoothing=1e-3, pwm_bounds=(0.0, 1.0),
+                        max_roll_yaw_deg=5.0, start_altitude=10.0, initial_guess=None, effects=(), model=None,
+                        settings: TransitionSettings | None = None, **options) -> Trajectory:
     """Optimise a transition between two trim points (or states) on the full model.
+
+    The arguments describe the problem (end points, objective, bounds, wind) and the
+    transcription (``method``); how it is solved is a :class:`TransitionSettings`, given as
+    ``settings=`` and/or as keyword overrides of its fields (``N=40, tol=1e-8``); a keyword given
+    with ``settings`` wins over its field.
 
     Parameters
     ----------
@@ -308,15 +291,8 @@ def optimize_transition(vehicle, start="hover", end=12.0, objective="min-time", 
         A dict ``{"time": w_T [1/s], "energy": w_E [1/J], "altitude": w_H [1/(m^2 s)]}`` is the
         weighted mix.
     method : Collocation, MultipleShooting, "collocation" or "shooting"
-        The transcription; the strings take ``degree`` / ``substeps``.
-    settings : TransitionSettings, optional
-        Solver options; the keyword arguments below that are given override its fields.
-    N : int
-        Number of control intervals (PWM constant on each), default 100.
-    degree : int
-        Collocation degree for ``method="collocation"`` (Legendre points), default 2.
-    substeps : int or None
-        RK4 steps per interval for ``method="shooting"``; None: 1 for ``N >= 40``, else 2.
+        The transcription: an object carries its options (``Collocation(degree=3)``,
+        ``MultipleShooting(substeps=2)``); a string is the one of default options.
     duration : None, float or (float, float)
         Duration [s]: free in (0.2, 30) s (None), fixed (a finite float) or bounded (tuple; the
         maximum may be inf).
@@ -338,47 +314,19 @@ def optimize_transition(vehicle, start="hover", end=12.0, objective="min-time", 
         leaves the lateral motion free.
     start_altitude : float
         Start height [m] for trim-point starts.
-    refine : bool
-        Solve a coarse collocated grid first (``N_coarse``, default ``min(12, N // 2)``) and
-        warm-start from it (default True).
-    N_coarse : int, optional
-        Intervals of the coarse grid.
     initial_guess : Trajectory, optional
         Warm start from a previous result (interpolated to this grid); skips the coarse stage.
-    hessian : {"exact", "first-order", "gauss-newton", "limited-memory"}, optional
-        Hessian of the Lagrangian.  Default: the method's (``"exact"`` for collocation;
-        ``"first-order"`` for shooting with ``N >= 40`` and no pitch-rate or alpha bound, else
-        exact).  ``"first-order"``: exact for the objective, end
-        conditions and path constraints, and for the interval constraints the Hessian of the
-        integrator's first-order term (see :class:`MultipleShooting`; for collocation the same as
-        exact); ``"gauss-newton"``: without the interval constraints' second derivatives (slow to
-        converge here, kept for study); ``"limited-memory"``: IPOPT's L-BFGS.
-    max_iter : int
-        IPOPT iteration limit (default 1000).
-    tol : float
-        IPOPT tolerance (default 1e-6).
-    ipopt_options : dict, optional
-        Extra IPOPT options (e.g. ``{"print_level": 5}``).
     effects : sequence of Effect
         Effects added to the model built from ``vehicle`` (ignored with ``model``).
     model : Model, optional
         A model to reuse.
-    on_failure : {"raise", "return"}
-        Raise :class:`TransitionError` (default) or return the unconverged trajectory with a warning.
-    defect_tol : float
-        Tolerance of the independent dynamics check (default 1e-2): the largest difference between
-        a node and the fine RK4 integration (20 steps) of ``model.f`` from the previous node,
-        relative to 1 m, 1 m/s, 0.1 (quaternion), 1 rad/s and 100 rad/s.
-    verbose : bool
-        Print the IPOPT log.
-    jit : bool
-        Compile the final grid's per-interval Jacobian and Hessian with gcc (cached on disk; a
-        cold compile takes ~100 s for shooting, ~13 s for collocation at N = 100).
-    allow_large : bool
-        Solve an NLP beyond the documented limit of
-        :data:`~tailsitter_opt.transition.spec.MAX_NLP_VARIABLES` = 130,000 variables (about
-        N = 2100 with collocation of degree 2, N = 5600 with shooting; ~0.6 GB, of the order of a
-        minute); without it such a request is refused at once (:func:`estimate_work`).
+    settings : TransitionSettings, optional
+        How it is solved (default ``TransitionSettings()``: N = 100 intervals, a coarse stage
+        first, IPOPT tolerance 1e-6, raise on failure).
+    **options
+        Fields of :class:`TransitionSettings` (``N``, ``refine``, ``N_coarse``, ``hessian``,
+        ``max_iter``, ``tol``, ``ipopt_options``, ``on_failure``, ``defect_tol``, ``verbose``,
+        ``jit``, ``allow_large``); each overrides the field of ``settings``.
 
     Returns
     -------
@@ -391,12 +339,11 @@ def optimize_transition(vehicle, start="hover", end=12.0, objective="min-time", 
         IPOPT did not converge or the solution failed the independent constraint check.
     ValueError
         Bad input (names the argument), or an NLP beyond the size limit.
+    TypeError
+        A keyword that is not a field of :class:`TransitionSettings` (the valid ones are listed).
     """
-    legacy = dict(N=N, refine=refine, N_coarse=N_coarse, hessian=hessian, max_iter=max_iter, tol=tol,
-                  ipopt_options=ipopt_options, on_failure=on_failure, defect_tol=defect_tol, verbose=verbose,
-                  jit=jit, allow_large=allow_large)
-    settings = _settings(settings, legacy)
-    method = _method(method, degree, substeps)
+    settings = with_overrides(TransitionSettings, settings, options, "optimize_transition")
+    method = as_method(method)
     model = _model_for(vehicle, model, effects)
     spec = make_spec(model, start, end, objective, duration=duration, altitude_band=altitude_band,
                      pitch_rate_max_deg=pitch_rate_max_deg, alpha_bounds_deg=alpha_bounds_deg, wind=wind,

@@ -347,31 +347,49 @@ def make_spec(model, start, end, objective, *, duration=None, altitude_band=(1.0
 class TransitionSettings:
     """How the transition is solved (the problem itself is a :class:`TransitionSpec`).
 
+    :func:`~tailsitter_opt.transition.optimize_transition` takes ``settings=`` and keyword
+    overrides that are fields of this class (``optimize_transition(veh, N=40)``); a keyword given
+    with ``settings`` wins over its field.
+
     Parameters
     ----------
     N : int
-        Number of control intervals.
+        Number of control intervals (PWM constant on each), at least 4.
     refine : bool
-        Solve a coarse grid first and warm-start the final one from it.
+        Solve a coarse collocated grid first (``N_coarse``) and warm-start the final one from it.
     N_coarse : int or None
         Intervals of the coarse grid (default ``min(12, N // 2)``, at least 4).
     hessian : {"exact", "first-order", "gauss-newton", "limited-memory"} or None
-        Hessian of the Lagrangian given to IPOPT (None: the method's default; see
-        :func:`~tailsitter_opt.transition.optimize_transition`).
+        Hessian of the Lagrangian.  None: the method's (``"exact"`` for collocation;
+        ``"first-order"`` for shooting with ``N >= 40`` and no pitch-rate or alpha bound, else
+        exact).  ``"first-order"``: exact for the objective, end conditions and path
+        constraints, and for the interval constraints the Hessian of the integrator's first-order
+        term (see :class:`~tailsitter_opt.transition.MultipleShooting`; for collocation the same
+        as exact); ``"gauss-newton"``: without the interval constraints' second derivatives (slow
+        to converge here, kept for study); ``"limited-memory"``: IPOPT's L-BFGS.
     max_iter : int
+        IPOPT iteration limit.
     tol : float
-        IPOPT iteration limit and tolerance.
+        IPOPT tolerance.
     ipopt_options : dict or None
-        Extra IPOPT options.
+        Extra IPOPT options (e.g. ``{"print_level": 5}``).
     on_failure : {"raise", "return"}
+        Raise :class:`~tailsitter_opt.transition.TransitionError` or return the unconverged
+        trajectory with a warning.
     defect_tol : float
-        Tolerance of the independent dynamics check.
+        Tolerance of the independent dynamics check: the largest difference between a node and
+        the fine RK4 integration (20 steps) of ``model.f`` from the previous node, relative to
+        1 m, 1 m/s, 0.1 (quaternion), 1 rad/s and 100 rad/s.
     verbose : bool
         Print the IPOPT log.
     jit : bool
-        Compile the final grid's per-interval derivatives with gcc.
+        Compile the final grid's per-interval Jacobian and Hessian with gcc (cached on disk; a
+        cold compile takes ~100 s for shooting, ~13 s for collocation at N = 100).
     allow_large : bool
-        Solve beyond the documented NLP size limit (:data:`MAX_NLP_VARIABLES`).
+        Solve an NLP beyond the documented limit of :data:`MAX_NLP_VARIABLES` = 130,000
+        variables (about N = 2100 with collocation of degree 2, N = 5600 with shooting; ~0.6 GB,
+        of the order of a minute); without it such a request is refused at once
+        (:func:`~tailsitter_opt.transition.estimate_work`).
     """
 
     N: int = 100
