@@ -12,13 +12,15 @@ Parameters ``P`` (changing them needs no rebuild; angles held in degrees)
     hover) for a *pitch* condition, or airspeed ``V`` [m/s] for an *airspeed* condition; then
     air-path angle ``gamma`` [deg] (climb positive; equal to the flight-path angle in still air),
     turn rate ``Omega`` [deg/s] (about earth down, positive = right turn), sideslip ``beta``
-    [deg], wind NED (3) [m/s], the model's effect parameters.
+    [deg], wind NED (3) [m/s], the model's effect parameters; packed and unpacked by name
+    through :class:`~tailsitter_opt.analysis.trim_system.ParamLayout` (``TrimSolver.param_layout``).
 Unknowns ``z``
     the free one of speed ``V`` [m/s] along the air-path direction ``d = (cos gamma, 0, -sin
     gamma)`` (north; a negative ``V`` is tail-first flight, which lets IPOPT work with an
     interior point at hover) or pitch ``theta`` [rad]; roll ``phi`` and yaw ``psi`` [rad] (ZXY);
     one PWM duty per rotor in [0, 1]; one rotor speed per rotor [rad/s] (scaled by 1/1000); and
-    any further model states (dynamic currents, effect states), which must then be steady too.
+    any further model states (dynamic currents, effect states), which must then be steady too;
+    placed by :class:`~tailsitter_opt.analysis.trim_system.Unknowns` (``TrimSolver.unknowns``).
 State built from them (through ``model.layout``)
     position 0, velocity ``V d + wind``, attitude ``Rz(psi) Rx(phi) Ry(theta)``, body rates
     ``R^T (0, 0, Omega)`` (a steady turn), the rotor speeds, the further states.
@@ -90,7 +92,16 @@ from pathlib import Path
 import numpy as np
 
 from tailsitter_opt._backend import BoundedCache, to_jsonable, with_overrides
-from tailsitter_opt.analysis.trim_system import MODES, PHI_MAX, PITCH_LIM, SIGMA_SCALE, V_MAX, TrimProblem
+from tailsitter_opt.analysis.trim_system import (
+    MODES,
+    PHI_MAX,
+    PITCH_LIM,
+    SIGMA_SCALE,
+    V_MAX,
+    ParamLayout,
+    TrimProblem,
+    Unknowns,
+)
 from tailsitter_opt.model.dynamics import as_model
 
 __all__ = ["trim", "trim_curve", "TrimPoint", "TrimCurve", "TrimSolver", "TrimSettings", "get_solver"]
@@ -423,11 +434,12 @@ def _reasons(prob: TrimProblem, settings: TrimSettings, oc: _Outcome, res: float
         reasons += [f"motor {i + 1} saturated at PWM {u[i]:.3f}" for i in sat]
     elif sat:
         reasons.append("at the last iterate " + ", ".join(f"motor {i + 1} at its PWM limit {u[i]:.3f}" for i in sat))
-    if prob.mode == "pitch" and abs(z[0]) >= V_MAX - 1e-3:
+    first = unk.first
+    if prob.mode == "pitch" and abs(z[first]) >= V_MAX - 1e-3:
         reasons.append(f"airspeed at the search limit {V_MAX:g} m/s")
-    if prob.mode == "airspeed" and not (prob.lbz[0] + 1e-6 < z[0] < prob.ubz[0] - 1e-6):
-        reasons.append(f"pitch at the search limit {math.degrees(z[0]):.1f} deg")
-    if abs(z[1]) >= PHI_MAX - 1e-4:
+    if prob.mode == "airspeed" and not (prob.lbz[first] + 1e-6 < z[first] < prob.ubz[first] - 1e-6):
+        reasons.append(f"pitch at the search limit {math.degrees(z[first]):.1f} deg")
+    if abs(z[unk.roll]) >= PHI_MAX - 1e-4:
         reasons.append(f"roll at the search limit {math.degrees(PHI_MAX):g} deg")
     if oc.converged and not res <= settings.residual_tol:
         reasons.append(f"residual {res:.3g} exceeds tolerance {settings.residual_tol:g}")
@@ -441,8 +453,8 @@ def _inner_bounds(prob: TrimProblem, settings: TrimSettings):
     unk = prob.unknowns
     k = unk.sigma.stop
     margin = np.zeros(k)
-    margin[0] = 1e-3 if prob.mode == "pitch" else 1e-6
-    margin[1] = 1e-4
+    margin[unk.first] = 1e-3 if prob.mode == "pitch" else 1e-6
+    margin[unk.roll] = 1e-4
     margin[unk.duty] = settings.saturation_tol
     return prob.lbz[:k] + margin, prob.ubz[:k] - margin
 
@@ -461,15 +473,16 @@ def _make_point(prob: TrimProblem, settings: TrimSettings, P, oc: _Outcome, dt: 
     m, mode, unk = prob.model, prob.mode, prob.unknowns
     n = unk.n_rotors
     z = oc.z
+    c = prob.param_layout.unpack(P)
     res = prob.residual(z, P) if newton is None else newton.residual
     reasons = [reason] if reason else _reasons(prob, settings, oc, res)
     feasible = not reasons
-    pitch = float(P[0]) if mode == "pitch" else (math.degrees(z[0]) if feasible else float("nan"))
-    common = dict(pitch_deg=pitch, flight_path_deg=float(P[1]), turn_rate_dps=float(P[2]),
-                  sideslip_cmd_deg=float(P[3]), wind_ned=np.array(P[4:7]), feasible=feasible,
+    pitch = c["condition"] if mode == "pitch" else (math.degrees(z[unk.first]) if feasible else float("nan"))
+    common = dict(pitch_deg=pitch, flight_path_deg=c["flight_path_deg"], turn_rate_dps=c["turn_rate_dps"],
+                  sideslip_cmd_deg=c["sideslip_deg"], wind_ned=c["wind"], feasible=feasible,
                   reason="; ".join(reasons), status=oc.status, residual_norm=res if oc.converged else float("nan"),
-                  params=np.array(P[7:]), iterations=oc.iterations, solve_s=dt, last_iterate=z.copy(),
-                  solver=oc.solver, airspeed_cmd_mps=float(P[0]) if mode == "airspeed" else float("nan"))
+                  params=c["effect"], iterations=oc.iterations, solve_s=dt, last_iterate=z.copy(),
+                  solver=oc.solver, airspeed_cmd_mps=c["condition"] if mode == "airspeed" else float("nan"))
     if not feasible:
         nan_n = np.full(n, np.nan)
         return TrimPoint(airspeed_mps=np.nan, aoa_deg=np.nan, sideslip_deg=np.nan, roll_deg=np.nan,
@@ -481,13 +494,13 @@ def _make_point(prob: TrimProblem, settings: TrimSettings, P, oc: _Outcome, dt: 
         x, out = newton.x, newton.outputs
     else:
         x = np.asarray(prob.state_of(z, P)).ravel()
-        out = m.eval_outputs(x, u, P[4:7], P[7:])
-    V = float(z[0]) if mode == "pitch" else float(P[0])
+        out = m.eval_outputs(x, u, c["wind"], c["effect"])
+    V = float(z[unk.first]) if mode == "pitch" else c["condition"]
     still = abs(V) < 1e-3
     sig = x[m.layout.rotor_speed]
     return TrimPoint(airspeed_mps=abs(V), aoa_deg=np.nan if still else math.degrees(out["alpha"]),
                      sideslip_deg=np.nan if still else math.degrees(out["beta"]),
-                     roll_deg=math.degrees(z[1]), yaw_deg=math.degrees(z[2]),
+                     roll_deg=math.degrees(z[unk.roll]), yaw_deg=math.degrees(z[unk.yaw]),
                      thrust_N=out["thrust"], rpm=sig * 60.0 / (2 * math.pi), pwm=u,
                      advance_ratio=out["advance_ratio"], current_A=out["current"],
                      thrust_total_N=float(np.sum(out["thrust"])), power_W=out["power"],
@@ -524,9 +537,12 @@ class TrimSolver:
         self.model = model
         self.settings = with_overrides(TrimSettings, settings, options, "TrimSolver")
         self._problems, self._inner = {}, {}
+        self._zero_airspeed_problem = None
         prob = self.problem("pitch")
         unk = prob.unknowns
-        self.n_extra, self.nz, self.npar = unk.n_extra, unk.nz, 7 + model.np
+        self.unknowns: Unknowns = unk
+        self.param_layout: ParamLayout = prob.param_layout
+        self.n_extra, self.nz, self.npar = unk.n_extra, unk.nz, prob.param_layout.size
         self.ng = prob.ng
         self.build_s = time.perf_counter() - t0
 
@@ -581,8 +597,7 @@ class TrimSolver:
                                ("sideslip_deg", sideslip_deg, (-80.0, 80.0))):
             if not (np.isfinite(val) and lim[0] <= val <= lim[1]):
                 raise ValueError(f"{name} must lie in [{lim[0]}, {lim[1]}], got {val!r}")
-        return np.concatenate(([float(first[1]), float(flight_path_deg), float(turn_rate_dps), float(sideslip_deg)],
-                               w, pm))
+        return self.param_layout.pack(first[1], flight_path_deg, turn_rate_dps, sideslip_deg, w, pm)
 
     # -- IPOPT
     def solve(self, P, z0, mode: str = "pitch"):
@@ -607,9 +622,10 @@ class TrimSolver:
         prob = self.problem(mode)
         if not self.settings.newton:
             return None, False
-        if mode == "pitch" and abs(z0[0]) < 0.1 and P[0] != 90.0:
+        th = self.param_layout.unpack(P)["condition"]
+        if mode == "pitch" and abs(z0[self.unknowns.first]) < 0.1 and th != 90.0:
             # the forces grow with V^2: at V = 0 their derivative in V vanishes, so start off it
-            z0 = np.r_[math.copysign(0.5, 90.0 - P[0]), z0[1:]]
+            z0 = self.unknowns.with_first(z0, math.copysign(0.5, 90.0 - th))
         r = prob.solve_newton(P, z0)
         if r is None:
             return None, False
@@ -654,15 +670,34 @@ class TrimSolver:
         lateral force and the yaw by the sideslip equation.  Newton first if the system is
         square, else IPOPT with the power objective.
         """
-        Pa = np.asarray(P, float).copy()
-        Pa[0] = 0.0
-        zg = self.hover_guess() if z0 is None else np.asarray(z0, float)
-        zg = np.r_[math.pi / 2, zg[1:]]
-        r = self.solve_newton(Pa, zg, "airspeed")
-        if r is not None:
-            return r[0]
-        pt, _ = self.solve(Pa, zg, mode="airspeed")
+        t0 = time.perf_counter()
+        if self.underactuated:
+            return None
+        prob, inner = self._zero_airspeed_solvers()
+        Pa = self.param_layout.replace(P, condition=0.0)
+        zg = self.unknowns.with_first(self.hover_guess() if z0 is None else z0, math.pi / 2)
+        r = prob.solve_newton(Pa, zg) if self.settings.newton else None
+        if r is not None and _inside(inner, r.z):
+            oc = _Outcome(r.z, "Solve_Succeeded", r.iterations, True, "newton")
+            pt = _make_point(prob, self.settings, Pa, oc, time.perf_counter() - t0, newton=r)
+            if pt.feasible:
+                return pt
+        zs, status, it, ok = prob.solve_ipopt(Pa, zg)
+        pt = _make_point(prob, self.settings, Pa, _Outcome(zs, status, it, ok, "ipopt"), time.perf_counter() - t0)
         return pt if pt.feasible else None
+
+    def _zero_airspeed_solvers(self):
+        """The airspeed-kind solvers and their inner bounds for :meth:`zero_airspeed`: those of
+        :meth:`problem` when built, else ones that use a cached library or the interpreter (a
+        pitch sweep does not compile the airspeed kind)."""
+        if "airspeed" in self._problems:
+            return self._problems["airspeed"], self._inner["airspeed"]
+        if self._zero_airspeed_problem is None:
+            policy = "auto" if self.settings.compiled is None else None
+            prob = TrimProblem(self.model, "airspeed", self.settings.ipopt_options, compiled=self.settings.compiled,
+                               policy=policy)
+            self._zero_airspeed_problem = (prob, _inner_bounds(prob, self.settings))
+        return self._zero_airspeed_problem
 
     def at_zero_airspeed_pitch(self, P, pt: TrimPoint) -> TrimPoint:
         """``pt``, a solution of the pitch condition ``P``, or the zero-airspeed trim if that is
@@ -676,13 +711,13 @@ class TrimSolver:
             return pt
         t0 = time.perf_counter()
         a = self.zero_airspeed(P, pt.last_iterate)
-        if a is None or abs(a.pitch_deg - float(P[0])) > FOLD_PITCH_TOL:
+        if a is None or abs(a.pitch_deg - self.param_layout.unpack(P)["condition"]) > FOLD_PITCH_TOL:
             return pt
         return self._from_zero_airspeed(P, a, pt.solve_s + time.perf_counter() - t0)
 
     def _from_zero_airspeed(self, P, a: TrimPoint, dt: float) -> TrimPoint:
         prob = self.problem("pitch")
-        z = np.r_[0.0, a.last_iterate[1:]]
+        z = self.unknowns.with_first(a.last_iterate, 0.0)
         oc = _Outcome(z, a.status, a.iterations, True, a.solver)
         return _make_point(prob, self.settings, np.asarray(P, float), oc, dt)
 
@@ -699,9 +734,9 @@ class TrimSolver:
         return _make_point(self.problem(mode), self.settings, np.asarray(P, float), oc, 0.0, reason=reason)
 
     def _hover_params(self, P):
-        P_h = np.asarray(P, float).copy()
-        P_h[0:7] = [90.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0]
-        return P_h
+        """``P`` with the flight condition of hover in still air (the effect parameters kept)."""
+        return self.param_layout.replace(P, condition=90.0, flight_path_deg=0.0, turn_rate_dps=0.0,
+                                         sideslip_deg=0.0, wind=np.zeros(3))
 
     def _newton_from_hover(self, P, steps):
         P = np.asarray(P, float)
@@ -727,15 +762,16 @@ class TrimSolver:
             a = self.zero_airspeed(P)
             if a is not None:
                 return self._ipopt_pitch_from(P, a, steps, refine, t0)
+        lay, unk = self.param_layout, self.unknowns
         P_h = self._hover_params(P)
-        warm = (self.hover_guess(), None, None)
         if mode == "airspeed":  # the free unknown is the pitch: start at hover's
-            P_h[0] = 0.0
-            warm = (np.r_[math.pi / 2, warm[0][1:]], None, None)
+            P_h = lay.replace(P_h, condition=0.0)
+            warm = (unk.with_first(self.hover_guess(), math.pi / 2), None, None)
         else:  # no zero-airspeed trim: start off zero speed (where the speed is degenerate)
-            warm = (np.r_[math.copysign(0.5, 90.0 - P[0]), warm[0][1:]], None, None)
+            th = lay.unpack(P)["condition"]
+            warm = (unk.with_first(self.hover_guess(), math.copysign(0.5, 90.0 - th)), None, None)
         pt = None
-        if np.allclose(P[0:7], P_h[0:7]):
+        if np.allclose(P[lay.flight], P_h[lay.flight]):
             steps = 1
         for k in range(steps + 1):
             pt, w = self.solve(P_h + (P - P_h) * (k / steps), warm[0], mode=mode)
@@ -747,16 +783,16 @@ class TrimSolver:
 
     def _ipopt_pitch_from(self, P, a: TrimPoint, steps, refine, t0):
         """IPOPT continuation in pitch from the zero-airspeed trim ``a`` to the pitch of ``P``."""
-        th0, th = a.pitch_deg, float(P[0])
+        lay = self.param_layout
+        th0, th = a.pitch_deg, lay.unpack(P)["condition"]
         if abs(th - th0) <= FOLD_PITCH_TOL:
             pt = self._from_zero_airspeed(P, a, time.perf_counter() - t0)
             return pt, (pt.last_iterate, None, None)
         # the speed grows as the square root of the pitch difference: start off zero, on its side
-        z = np.r_[math.copysign(0.5, th0 - th), a.last_iterate[1:]]
+        z = self.unknowns.with_first(a.last_iterate, math.copysign(0.5, th0 - th))
         pt = None
         for k in range(1, steps + 1):
-            Pk = P.copy()
-            Pk[0] = th0 + (th - th0) * (k / steps)
+            Pk = lay.replace(P, condition=th0 + (th - th0) * (k / steps))
             pt, w = self.solve(Pk, z, mode="pitch")
             if pt.feasible:
                 z = w[0]
@@ -821,10 +857,11 @@ class _Walk:
             return self.z[-1]
         P0, P1 = self.P
         dP = P1 - P0
-        d0 = float(dP[0])
-        if d0 == 0.0 or abs(dP).max() > abs(d0):   # the sweeps vary the first parameter
+        c = ParamLayout.condition       # the sweeps vary the condition entry
+        d0 = float(dP[c])
+        if d0 == 0.0 or abs(dP).max() > abs(d0):
             return self.z[-1]
-        s = (float(P[0]) - float(P1[0])) / d0
+        s = (float(P[c]) - float(P1[c])) / d0
         if abs(s) > 3 or abs(P1 + s * dP - P).max() > 1e-9:
             return self.z[-1]  # not on the line of the last two conditions, or too far
         return self.z[1] + s * (self.z[1] - self.z[0])
@@ -881,20 +918,21 @@ def _ipopt_substeps(s, P0, P, z0, pt, w, mode, k_max=4):
 def _airspeed_cold(s: TrimSolver, P):
     """A cold airspeed condition: bracket the airspeed on a coarse pitch curve, then solve."""
     t0 = time.perf_counter()
-    Pp = np.asarray(P, float).copy()
+    lay = s.param_layout
+    V = lay.unpack(P)["condition"]
     coarse = []
     walk = _Walk()
     ok = False
     for th in np.arange(90.0, -0.1, -5.0):
-        Pp[0] = th
-        pt, w = _point_on_walk(s, Pp.copy(), walk, ok, "pitch")
+        Pp = lay.replace(P, condition=th)
+        pt, w = _point_on_walk(s, Pp, walk, ok, "pitch")
         ok = pt.feasible
         if ok:
-            walk.push(w[0], Pp.copy())
+            walk.push(w[0], Pp)
             coarse.append(pt)
-            if pt.airspeed_mps >= P[0]:
+            if pt.airspeed_mps >= V:
                 break
-    z0 = _airspeed_guess(coarse, P[0], s.hover_guess())
+    z0 = _airspeed_guess(coarse, V, s.hover_guess())
     r = s.solve_newton(P, z0, "airspeed")
     if r is not None:
         return _with_time(r[0], time.perf_counter() - t0), r[1]
@@ -904,8 +942,9 @@ def _airspeed_cold(s: TrimSolver, P):
 
 def _airspeed_guess(coarse, V, hover_z):
     """An airspeed-condition iterate interpolated between the coarse pitch trims around ``V``."""
+    unk = Unknowns
     if not coarse:
-        return np.r_[math.pi / 2, hover_z[1:]]
+        return np.r_[math.pi / 2, hover_z[unk.first + 1:]]
     Vs = np.array([p.airspeed_mps for p in coarse])
     k = int(np.searchsorted(Vs, V))
     a, b = coarse[max(k - 1, 0)], coarse[min(k, len(coarse) - 1)]
@@ -914,7 +953,7 @@ def _airspeed_guess(coarse, V, hover_z):
     za, zb = a.last_iterate, b.last_iterate
     z = za + t * (zb - za)
     th = a.pitch_deg + t * (b.pitch_deg - a.pitch_deg)
-    return np.r_[math.radians(th), z[1:]]
+    return np.r_[math.radians(th), z[unk.first + 1:]]
 
 
 # ---------------------------------------------------------------------------------------------
@@ -980,9 +1019,9 @@ def trim(vehicle, pitch_deg: float | None = None, *, airspeed_mps: float | None 
     if initial is not None and np.isfinite(initial.last_iterate).all():
         z0 = np.asarray(initial.last_iterate, float)
         if mode == "airspeed" and math.isnan(initial.airspeed_cmd_mps):
-            z0 = np.r_[math.radians(initial.pitch_deg), z0[1:]]
+            z0 = s.unknowns.with_first(z0, math.radians(initial.pitch_deg))
         elif mode == "pitch" and not math.isnan(initial.airspeed_cmd_mps):
-            z0 = np.r_[initial.airspeed_mps, z0[1:]]
+            z0 = s.unknowns.with_first(z0, initial.airspeed_mps)
         r = s.solve_newton(P, z0, mode)
         pt = r[0] if r is not None else s.solve(P, z0, mode=mode)[0]
         if pt.feasible:

@@ -24,6 +24,7 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 from pathlib import Path
+from typing import ClassVar
 
 import casadi as ca
 import numpy as np
@@ -31,7 +32,7 @@ import numpy as np
 import tailsitter_opt.model.attitude as att
 from tailsitter_opt.analysis.compiled import Evaluator, library_for, library_key
 
-__all__ = ["V_MAX", "PHI_MAX", "SIGMA_SCALE", "PITCH_LIM", "MODES", "Unknowns", "TrimSystem",
+__all__ = ["V_MAX", "PHI_MAX", "SIGMA_SCALE", "PITCH_LIM", "MODES", "Unknowns", "ParamLayout", "TrimSystem",
            "build_system", "TrimProblem", "NewtonResult"]
 
 V_MAX = 60.0                 # [m/s] search limit of the speed
@@ -48,10 +49,17 @@ _POST = ("thrust", "current", "power", "alpha", "beta", "advance_ratio")
 
 @dataclass(frozen=True)
 class Unknowns:
-    """Where each unknown sits in ``z``: the free speed or pitch, roll, yaw, duties, rotor
-    speeds / 1000, further states."""
+    """Where each unknown sits in ``z``: the free speed or pitch (``first``), ``roll``, ``yaw``,
+    duties, rotor speeds / 1000, further states."""
     n_rotors: int
     n_extra: int
+    first: ClassVar[int] = 0     # the free speed [m/s] (pitch kind) or pitch [rad] (airspeed kind)
+    roll: ClassVar[int] = 1      # [rad], ZXY
+    yaw: ClassVar[int] = 2       # [rad], ZXY
+
+    def with_first(self, z, value) -> np.ndarray:
+        """A copy of ``z`` with the free speed or pitch set to ``value``."""
+        return np.r_[float(value), np.asarray(z, float)[self.first + 1:]]
 
     @property
     def nz(self) -> int:
@@ -71,6 +79,62 @@ class Unknowns:
 
 
 @dataclass(frozen=True)
+class ParamLayout:
+    """Where each entry of the trim parameter vector ``P`` sits (the pattern of
+    :class:`~tailsitter_opt.model.layout.StateLayout`); works on numpy arrays and CasADi symbols.
+
+    Entries: ``condition`` (the quantity the condition fixes: pitch [deg] for the pitch kind,
+    airspeed [m/s] for the airspeed kind), ``flight_path`` [deg], ``turn_rate`` [deg/s],
+    ``sideslip`` [deg], ``wind`` NED (3) [m/s], ``effect`` (the model's effect parameters).
+
+    >>> lay = ParamLayout(n_effect=1)
+    >>> P = lay.pack(30.0, turn_rate_dps=10.0, effect=[0.3])
+    >>> lay.unpack(P)["turn_rate_dps"], P.size
+    (10.0, 8)
+    """
+    n_effect: int
+    condition: ClassVar[int] = 0
+    flight_path: ClassVar[int] = 1
+    turn_rate: ClassVar[int] = 2
+    sideslip: ClassVar[int] = 3
+    wind: ClassVar[slice] = slice(4, 7)
+    flight: ClassVar[slice] = slice(0, 7)     # the flight condition: all but the effect parameters
+
+    @property
+    def effect(self) -> slice:
+        return slice(7, 7 + self.n_effect)
+
+    @property
+    def size(self) -> int:
+        return 7 + self.n_effect
+
+    def pack(self, condition, flight_path_deg=0.0, turn_rate_dps=0.0, sideslip_deg=0.0, wind=(0.0, 0.0, 0.0),
+             effect=()) -> np.ndarray:
+        """The vector ``P`` of a condition (numbers)."""
+        e = np.asarray(effect, float).reshape(-1)
+        if e.size != self.n_effect:
+            raise ValueError(f"effect parameters: expected {self.n_effect}, got {e.size}")
+        return np.concatenate(([float(condition), float(flight_path_deg), float(turn_rate_dps),
+                                float(sideslip_deg)], np.asarray(wind, float).reshape(3), e))
+
+    def unpack(self, P) -> dict:
+        """``P`` -> its named entries (numpy entries as floats and arrays; CasADi entries as
+        expressions)."""
+        sym = isinstance(P, (ca.SX, ca.MX, ca.DM))
+        get = (lambda i: P[i]) if sym else (lambda i: float(P[i]))
+        return {"condition": get(self.condition), "flight_path_deg": get(self.flight_path),
+                "turn_rate_dps": get(self.turn_rate), "sideslip_deg": get(self.sideslip),
+                "wind": P[self.wind] if sym else np.array(P[self.wind], float),
+                "effect": P[self.effect] if sym else np.array(P[self.effect], float)}
+
+    def replace(self, P, **values) -> np.ndarray:
+        """A copy of ``P`` with named entries (as :meth:`pack` names them) replaced."""
+        d = {**self.unpack(np.asarray(P, float)), **values}
+        return self.pack(d["condition"], d["flight_path_deg"], d["turn_rate_dps"], d["sideslip_deg"], d["wind"],
+                         d["effect"])
+
+
+@dataclass(frozen=True)
 class TrimSystem:
     """The symbolic trim system of one condition kind."""
     mode: str
@@ -81,6 +145,7 @@ class TrimSystem:
     power: ca.SX
     post: tuple
     unknowns: Unknowns
+    params: ParamLayout
 
     @property
     def square(self) -> bool:
@@ -101,8 +166,8 @@ def build_system(model, mode: str) -> TrimSystem:
     model : Model
         The model (its layout places the state entries).
     mode : {"pitch", "airspeed"}
-        Which quantity ``P[0]`` fixes; the other one is the unknown ``z[0]`` (speed [m/s] or
-        pitch [rad]).
+        Which quantity ``P``'s ``condition`` entry fixes (:class:`ParamLayout`); the other one
+        is the unknown ``first`` of ``z`` (speed [m/s] or pitch [rad]).
 
     Returns
     -------
@@ -113,14 +178,16 @@ def build_system(model, mode: str) -> TrimSystem:
     lay, veh = model.layout, model.vehicle
     extra_ix = _extra_indices(lay)
     unk = Unknowns(lay.n_rotors, len(extra_ix))
+    play = ParamLayout(model.np)
     z = ca.SX.sym("z", unk.nz)
-    P = ca.SX.sym("P", 7 + model.np)
+    P = ca.SX.sym("P", play.size)
+    c = play.unpack(P)
     deg = math.pi / 180.0  # the parameters hold angles in degrees (exact round trip)
-    V, theta = (z[0], P[0] * deg) if mode == "pitch" else (P[0], z[0])
-    gam, Om, beta = P[1] * deg, P[2] * deg, P[3] * deg
-    w, pm = P[4:7], P[7:]
+    V, theta = (z[unk.first], c["condition"] * deg) if mode == "pitch" else (c["condition"], z[unk.first])
+    gam, Om, beta = c["flight_path_deg"] * deg, c["turn_rate_dps"] * deg, c["sideslip_deg"] * deg
+    w, pm = c["wind"], c["effect"]
     d = ca.vertcat(ca.cos(gam), 0, -ca.sin(gam))
-    q = att.zxy_to_quat(theta, z[1], z[2])
+    q = att.zxy_to_quat(theta, z[unk.roll], z[unk.yaw])
     R = att.quat_to_dcm(q)
     om_e = ca.vertcat(0, 0, Om)
     x = ca.SX.zeros(lay.nx)
@@ -140,7 +207,7 @@ def build_system(model, mode: str) -> TrimSystem:
     outs = model.outputs(x, u, w, pm)
     on = model.output_names
     post = tuple(outs[on.index(k)] for k in _POST)
-    return TrimSystem(mode, z, P, x, g, outs[on.index("power")], post, unk)
+    return TrimSystem(mode, z, P, x, g, outs[on.index("power")], post, unk, play)
 
 
 # ---------------------------------------------------------------------------------------------
@@ -212,17 +279,21 @@ class TrimProblem:
     compiled : bool or None
         True: use the compiled library, building it if missing; False: CasADi's interpreter;
         None: as :func:`~tailsitter_opt.analysis.compiled.compile_policy` says.
+    policy : {"auto", "always", "never"}, optional
+        A compile policy that overrides both (``"auto"``: a cached library or the interpreter).
     """
 
-    def __init__(self, model, mode: str, ipopt_options=(), compiled: bool | None = None):
+    def __init__(self, model, mode: str, ipopt_options=(), compiled: bool | None = None, policy: str | None = None):
         self.model, self.mode = model, mode
         n = model.layout.n_rotors
         ne = len(_extra_indices(model.layout))
         self.unknowns = Unknowns(n, ne)
+        self.param_layout = ParamLayout(model.np)
         self.square = 7 + n == 3 + 2 * n
         self.compiled = False
         opts = _ipopt_options(ipopt_options)
-        policy = None if compiled is None else ("always" if compiled else "never")
+        if policy is None:
+            policy = None if compiled is None else ("always" if compiled else "never")
         lib = library_for(f"trim_{mode}", lambda: _key_parts(model, mode), lambda: self._build_parts(opts),
                           what=f"{mode} trim solver", policy=policy)
         if lib is not None:

@@ -9,6 +9,7 @@ import numpy as np
 from tailsitter_opt.diagnosis.channels import REGIMES, channel_units, channels_for
 from tailsitter_opt.diagnosis.floors import gap_stats
 from tailsitter_opt.diagnosis.rollouts import rollout_errors
+from tailsitter_opt.diagnosis.stages import GapAfter
 
 __all__ = ["gap_after"]
 
@@ -28,10 +29,12 @@ def _by_regime(fwin, r0, s, data, regimes, chans):
     return per_reg
 
 
-def gap_after(top, fwin, explained, base, r0, fl, gapf, data, st, rollouts=True):
-    """The ``gap_after`` dict of the best fit ``fwin`` (ranking row ``top``); rollout timing [s] or None."""
+def gap_after(ev, top, fwin, explained, rollouts=True) -> GapAfter:
+    """The gap after the best fit ``fwin`` (ranking row ``top``) against the evidence ``ev``
+    (:class:`~tailsitter_opt.diagnosis.stages.Evidence`), with the rollouts if ``rollouts``."""
     if fwin is None:
-        return {}, None
+        return GapAfter({})
+    base, r0, fl, gapf, data, st = ev.base, ev.r0, ev.floors, ev.gap, ev.data, ev.settings
     s = fl.s
     te = data.test
     chans = channels_for(data.n_rotors)
@@ -46,11 +49,11 @@ def gap_after(top, fwin, explained, base, r0, fl, gapf, data, st, rollouts=True)
     _, _, siga = gap_stats(fwin.r, s, fl.neff, np.arange(r0.shape[0]), st)
     out["significant_channels_after"] = [c for c, g in zip(chans, siga) if g]
     if not rollouts:
-        return out, None
+        return GapAfter(out)
     t1 = time.perf_counter()
     out["rollout_before"] = rollout_errors(base, base.p0, data, st)
     z_of = None
     if fwin.evaluator.nz:
         _, z_of = fwin.evaluator.G(fwin.p)
     out["rollout_after"] = rollout_errors(fwin.model, fwin.p, data, st, z_of=z_of)
-    return out, time.perf_counter() - t1
+    return GapAfter(out, time.perf_counter() - t1)

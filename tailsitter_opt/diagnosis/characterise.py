@@ -171,14 +171,16 @@ def reading(channel: str, term: str, value: float, vehicle) -> str:
     return f"{channel} ~ {value:.4g}: a constant load torque on rotor {channel[2:]}"
 
 
-def characterise_remaining(selection, remaining, r0, vehicle, data, fl, st, make_entry) -> tuple:
+def characterise_remaining(ev, selection, remaining) -> tuple:
     """Characterise each channel of ``remaining`` (cells left significant after the ``selection``,
-    or the nominal gap's when nothing was selected; at most 3 channels).
+    or the nominal gap's when nothing was selected; at most 3 channels), on the evidence ``ev``
+    (:class:`~tailsitter_opt.diagnosis.stages.Evidence`).
 
     Returns ``(entries, effects)``: per channel a dict with the terms (coefficient, 95 % interval,
     unit, reading), the held-out score of the selected effects plus the characterised term (a
     ranking entry) and what remains; and the :class:`ResidualTerms` effects with the fitted values."""
-    from tailsitter_opt.diagnosis.fit import fit_effects
+    from tailsitter_opt.diagnosis.fit import fit_effects, ranking_entry
+    r0, vehicle, data, fl, st = ev.r0, ev.vehicle, ev.data, ev.floors, ev.settings
     base_fit = selection.fit if selection is not None else None
     base_effects = list(base_fit.effects) if base_fit is not None else []
     base_p = base_fit.p if base_fit is not None else np.zeros(0)
@@ -200,7 +202,7 @@ def characterise_remaining(selection, remaining, r0, vehicle, data, fl, st, make
         f = fit_effects(base_effects + [eff], vehicle, data, fl.s, st,
                         x0=np.r_[base_p, [q.value for q in eff.parameters]],
                         noise=(fl.sx, np.random.default_rng(st.seed + 3)))
-        e = make_entry(f)
+        e = ranking_entry(f, ev)
         pars = [q for q in e["parameters"] if q["name"].startswith(eff.name + ".")]
         fitted = ResidualTerms(ch, eff.terms_, [q["value"] for q in pars], [q.upper for q in eff.parameters],
                                name=eff.name)

@@ -273,13 +273,16 @@ def _parameter_rows(fit: Fit) -> list:
     return params
 
 
-def ranking_entry(fit: Fit, base_ms_test, base_r, data, s, st, region, significant=True, scorer=None) -> dict:
-    """The ranking row of one fit: held-out share and excess explained in the gap region,
-    per-channel held-out mean-square ratios, parameters with intervals and plausibility, what
-    the fit leaves behind (with a :class:`~tailsitter_opt.diagnosis.scoring.Scorer`), assessment.
+def ranking_entry(fit: Fit, ev) -> dict:
+    """The ranking row of one fit against the evidence ``ev``
+    (:class:`~tailsitter_opt.diagnosis.stages.Evidence`): held-out share and excess explained in
+    the gap region, per-channel held-out mean-square ratios, parameters with intervals and
+    plausibility, what the fit leaves behind (the evidence's scorer), assessment.
 
     A fit *explains* when the gap is significant, its excess explained reaches
     ``explain_threshold``, every parameter is plausible and no channel becomes newly significant."""
+    data, s, st, scorer, base_r = ev.data, ev.floors.s, ev.settings, ev.scorer, ev.r0
+    region, significant, base_ms_test = ev.gap.region, ev.gap.significant, ev.gap.base_ms_test
     te = data.test
     rh = fit.r_heldout            # held-out rows: each predicted by a fit that did not train on it
     ms_w = region_ms(rh, s, region)

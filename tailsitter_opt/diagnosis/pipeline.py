@@ -143,7 +143,6 @@ from tailsitter_opt.diagnosis.channels import CHANNELS, REGIMES
 from tailsitter_opt.diagnosis.characterise import characterise_remaining
 from tailsitter_opt.diagnosis.data import LogData, as_log, as_vehicle, input_hold
 from tailsitter_opt.diagnosis.equation_error import Evaluator, residual_channels
-from tailsitter_opt.diagnosis.fit import ranking_entry
 from tailsitter_opt.diagnosis.floors import compute_floors
 from tailsitter_opt.diagnosis.gap import conditions, find_gap
 from tailsitter_opt.diagnosis.rank import rank_candidates
@@ -151,6 +150,7 @@ from tailsitter_opt.diagnosis.result import DiagnosisResult
 from tailsitter_opt.diagnosis.scoring import Scorer
 from tailsitter_opt.diagnosis.settings import DiagnosisSettings
 from tailsitter_opt.diagnosis.split import split_labels
+from tailsitter_opt.diagnosis.stages import Ambiguity, Evidence
 from tailsitter_opt.diagnosis.verdict import decide
 from tailsitter_opt.model.dynamics import Model
 from tailsitter_opt.model.effects import Effect
@@ -226,13 +226,12 @@ def _prepare(log, vehicle, candidates, st) -> _Prepared:
     return _Prepared(vehicle, cands, base, data, hold, tuple(notes))
 
 
-def _ambiguity(rk, fl, gapf, data, st):
+def _ambiguity(ev: Evidence, rk) -> Ambiguity:
     """Rivals of the selected explanation and, for each, the conditions that would separate them:
-    on the logged regimes and bins, and on the trim curve (:mod:`.ambiguity`).  Returns
-    ``(rivals, separation of the first rival (logged, with ``trim_curve``), separations of each)``."""
-    sel = rk.selection
+    on the logged regimes and bins, and on the trim curve (``trim_curve``) (:mod:`.ambiguity`)."""
+    sel, fl, gapf, data, st = rk.selection, ev.floors, ev.gap, ev.data, ev.settings
     if not (st.ambiguity and sel.entry is not None and not sel.entry["remaining"]):
-        return [], None, []
+        return Ambiguity()
     n_region = float(np.mean(fl.neff)) * gapf.region[0].size / max(data.centres.size, 1)
     rv = rivals(sel.entry, rk.entries, n_region)
     seps = []
@@ -241,10 +240,9 @@ def _ambiguity(rk, fl, gapf, data, st):
         if other is None:
             seps.append(None)
             continue
-        sep = separating_condition(sel.fit.r, other.r, fl.s, data, gapf.cond, gapf.regimes) or {}
-        sep["trim_curve"] = trim_separation(sel.fit, other, fl.s, data, fl, st)
-        seps.append(sep)
-    return rv, (seps[0] if seps else None), seps
+        logged = separating_condition(sel.fit.r, other.r, fl.s, data, gapf.cond, gapf.regimes) or {}
+        seps.append({**logged, "trim_curve": trim_separation(sel.fit, other, fl.s, data, fl, st)})
+    return Ambiguity(tuple(rv), tuple(seps))
 
 
 def _uninformed_notes(fit) -> list:
@@ -315,38 +313,37 @@ def _diagnose(log, vehicle, candidates, st, rollouts, progress) -> DiagnosisResu
     fl = compute_floors(data, ev0, r0, st)
     cond, regimes, split = _split(data, base, st)
     gapf = find_gap(data, base, r0, fl, st, pre.hold, cond, regimes)
-    gapf.gap["log_import"] = (data.log.meta or {}).get("import")     # a PX4 import's per-signal table
     scorer = Scorer(data, fl, r0, gapf.subsets, gapf.sig, gapf.region, st)
+    ev = Evidence(pre.vehicle, data, base, r0, fl, gapf, st, scorer, pre.hold)
     timing = {"prepare_s": time.perf_counter() - T0}
     # rank and select -> characterise -> ambiguity -> verdict
-    rk = rank_candidates(pre.cands, pre.vehicle, data, r0, fl, gapf, st, scorer, progress=progress)
+    rk = rank_candidates(pre.cands, ev, progress=progress)
     timing["fits_s"] = time.perf_counter() - T0 - timing["prepare_s"]
-
-    def make_entry(f):
-        return ranking_entry(f, gapf.base_ms_test, r0, data, fl.s, st, gapf.region, gapf.significant, scorer)
-
     sel = rk.selection
     char, char_eff = ((), ())
     left = sel.entry["remaining"] if sel.entry is not None else scorer.remaining(r0)
     if st.characterise and gapf.significant and left:
-        char, char_eff = characterise_remaining(sel, left, r0, pre.vehicle, data, fl, st, make_entry)
-    rv, sep, seps = _ambiguity(rk, fl, gapf, data, st)
-    vd = decide(rk.entries, sel, gapf.significant, gapf.where["headline"], st, pre.hold, rv, sep, char)
+        char, char_eff = characterise_remaining(ev, sel, left)
+    amb = _ambiguity(ev, rk)
+    vd = decide(ev, rk, amb, char)
     notes += list(vd.notes) + _uninformed_notes(sel.fit)
     timing["open_world_s"] = time.perf_counter() - T0 - timing["prepare_s"] - timing["fits_s"]
     # rollouts and the gap after the selected effects (or the best candidate)
     top = sel.entry or (rk.entries[0] if rk.entries else None)
     fwin = sel.fit or (rk.fits.get(tuple(top["effects"])) if top else None)
-    after, t_roll = gap_after(top, fwin, vd.explained, base, r0, fl, gapf, data, st, rollouts)
+    after = gap_after(ev, top, fwin, vd.explained, rollouts)
+    # the result's dicts, each built once (the stages' own are not changed)
+    gap = {**gapf.gap, "log_import": (data.log.meta or {}).get("import")}   # a PX4 import's per-signal table
     where = gapf.where
-    if t_roll is not None:
-        where["rollout"] = after["rollout_before"]
-        timing["rollouts_s"] = t_roll
+    if after.rollout_s is not None:
+        where = {**where, "rollout": after.report["rollout_before"]}
+        timing["rollouts_s"] = after.rollout_s
     timing["total_s"] = time.perf_counter() - T0
     extra = {"residual": r0, "noise": fl.s, "centres": data.centres, "t": data.t, "regimes": gapf.regimes,
              "test": data.test, "residual_after": fwin.r if fwin is not None else None}
-    open_world = {"verdict_kind": vd.kind, "selection": sel, "rivals": rv, "separation": sep, "separations": seps,
-                  "characterised": char, "characterised_effects": char_eff, "split": split}
-    return DiagnosisResult(gap=gapf.gap, where=where, ranking=rk.entries, gap_after=after, verdict=vd.text,
+    open_world = {"verdict_kind": vd.kind, "selection": sel, "rivals": list(amb.rivals), "separation": amb.separation,
+                  "separations": list(amb.separations), "characterised": char, "characterised_effects": char_eff,
+                  "split": split}
+    return DiagnosisResult(gap=gap, where=where, ranking=rk.entries, gap_after=after.report, verdict=vd.text,
                            explained=vd.explained, winner=vd.winner, settings=dict(st.__dict__), timing=timing,
                            notes=notes, fits=rk.fits, extra=extra, open_world=open_world)

@@ -22,9 +22,12 @@ class Ranking:
     selection: Selection
 
 
-def rank_candidates(cands, vehicle, data, r0, fl, gapf, st, scorer, progress=False) -> Ranking:
-    """Fit every candidate, rank on held-out data, select several effects where one is not enough."""
-    s, region, significant = fl.s, gapf.region, gapf.significant
+def rank_candidates(cands, ev, progress=False) -> Ranking:
+    """Fit every candidate, rank on held-out data, select several effects where one is not enough.
+
+    ``ev`` is the :class:`~tailsitter_opt.diagnosis.stages.Evidence` of the gap search."""
+    vehicle, data, fl, st = ev.vehicle, ev.data, ev.floors, ev.settings
+    s, region, significant = fl.s, ev.gap.region, ev.gap.significant
     fits = {}
     it = cands
     if progress:
@@ -42,7 +45,7 @@ def rank_candidates(cands, vehicle, data, r0, fl, gapf, st, scorer, progress=Fal
     singles = sorted(fits.values(), key=lambda f: region_ms(f.r_heldout, s, region))
 
     def entry(f):
-        return ranking_entry(f, gapf.base_ms_test, r0, data, s, st, region, significant, scorer=scorer)
+        return ranking_entry(f, ev)
 
     ranking = [entry(f) for f in singles]
     sel = Selection([], None, None, [])

@@ -51,8 +51,15 @@ def _cells(rem, k=3) -> str:
     return ", ".join(f"{c['channel']} in {c['regime']} ({c['ratio_to_floor']:.3g} x floor)" for c in rem[:k])
 
 
-def decide(ranking, selection, significant, head, st, hold, rivals=(), separation=None, characterised=()) -> Verdict:
-    """The verdict from the forward ``selection``, its remaining cells, rivals and characterisation."""
+def decide(ev, ranking, ambiguity, characterised=()) -> Verdict:
+    """The verdict on the evidence ``ev`` (:class:`~tailsitter_opt.diagnosis.stages.Evidence`)
+    from the ``ranking`` (:class:`~tailsitter_opt.diagnosis.rank.Ranking`: its forward selection
+    and remaining cells), the ``ambiguity`` (:class:`~tailsitter_opt.diagnosis.stages.Ambiguity`)
+    and the characterised terms."""
+    selection, st, hold = ranking.selection, ev.settings, ev.hold
+    significant, head = ev.gap.significant, ev.gap.where["headline"]
+    rivals, separation = ambiguity.rivals, ambiguity.separation
+    ranking = ranking.entries
     notes = []
     chosen = list(selection.effects) if selection is not None else []
     entry = selection.entry if selection is not None else None
