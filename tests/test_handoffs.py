@@ -31,7 +31,6 @@ def test_the_trim_parameter_vector_goes_through_its_layout(veh):
     assert tp.params.tolist() == [0.3]
 
 
-@pytest.mark.slow
 def test_the_diagnosis_stages_hand_over_frozen_records_and_leave_them_unchanged(veh, monkeypatch):
     """The gap search's record is not mutated by the pipeline (it used to get ``log_import`` and
     ``rollout`` written into its dicts); the result carries both."""
