@@ -13,7 +13,7 @@ import pytest
 
 import tailsitter_opt as tso
 from tailsitter_opt.analysis.trim import get_solver
-from tailsitter_opt.analysis.trim_system import _P_REF, build_system
+from tailsitter_opt.analysis.trim_system import build_system
 
 VEHICLES = Path(__file__).resolve().parents[1] / "data" / "vehicles"
 FLYABLE = ["zhang2017", "zhang2017_reflexed"]          # the third shipped file is a bench-only twin rotor
@@ -55,10 +55,11 @@ def test_hover_trim_is_the_same_from_any_start_point(name):
 
 def _regularity(model, mode, z, P):
     """(smallest singular value of the constraint Jacobian, smallest eigenvalue of the Lagrangian's
-    Hessian on its null space) at the solution ``z`` of the trim NLP of ``mode``."""
+    Hessian on its null space) at the solution ``z`` of the trim NLP of ``mode`` (objective: the
+    battery power [W], which the solver scales by a constant)."""
     sysm = build_system(model, mode)
     lam = ca.SX.sym("lam", sysm.g.numel())
-    f = sysm.power / _P_REF
+    f = sysm.power
     F = ca.Function("F", [sysm.z, sysm.P, lam], [ca.jacobian(sysm.g, sysm.z), ca.gradient(f, sysm.z),
                                                  ca.hessian(f + ca.dot(lam, sysm.g), sysm.z)[0]])
     J, grad, _ = (np.array(a) for a in F(z, P, np.zeros(sysm.g.numel())))
@@ -81,13 +82,13 @@ def test_six_rotor_hover_problems_are_regular():
     Pa = s.params(0.0, airspeed_mps=0.0)
     za = np.r_[np.pi / 2, hover.last_iterate[1:]]
     sv, eig = _regularity(m, "airspeed", za, Pa)
-    assert sv > 1e-2 and eig > 0.1
+    assert sv > 1e-2 and eig > 1.0
     # the pitch kind at exactly 90 deg is the degenerate one (the force row vanishes at zero speed)
     assert _regularity(m, "pitch", hover.last_iterate, s.params(90.0))[0] < 1e-12
     near = tso.trim(m, 89.9)
     assert near.iterations <= 20
     sv, eig = _regularity(m, "pitch", near.last_iterate, s.params(89.9))
-    assert sv > 1e-2 and eig > 0.1
+    assert sv > 1e-2 and eig > 1.0
 
 
 def test_a_two_rotor_vehicle_is_refused_with_its_reason():
