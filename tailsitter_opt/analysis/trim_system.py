@@ -294,6 +294,8 @@ class TrimProblem:
         opts = _ipopt_options(ipopt_options)
         if policy is None:
             policy = None if compiled is None else ("always" if compiled else "never")
+        if 7 + n > 3 + 2 * n:   # fewer than 4 rotors: nothing to solve (TrimSolver says so), compile nothing
+            policy = "never"
         lib = library_for(f"trim_{mode}", lambda: _key_parts(model, mode), lambda: self._build_parts(opts),
                           what=f"{mode} trim solver", policy=policy)
         if lib is not None:
