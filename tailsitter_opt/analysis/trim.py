@@ -12,13 +12,15 @@ Parameters ``P`` (changing them needs no rebuild; angles held in degrees)
     hover) for a *pitch* condition, or airspeed ``V`` [m/s] for an *airspeed* condition; then
     air-path angle ``gamma`` [deg] (climb positive; equal to the flight-path angle in still air),
     turn rate ``Omega`` [deg/s] (about earth down, positive = right turn), sideslip ``beta``
-    [deg], wind NED (3) [m/s], the model's effect parameters.
+    [deg], wind NED (3) [m/s], the model's effect parameters; packed and unpacked by name
+    through :class:`~tailsitter_opt.analysis.trim_system.ParamLayout` (``TrimSolver.param_layout``).
 Unknowns ``z``
     the free one of speed ``V`` [m/s] along the air-path direction ``d = (cos gamma, 0, -sin
     gamma)`` (north; a negative ``V`` is tail-first flight, which lets IPOPT work with an
     interior point at hover) or pitch ``theta`` [rad]; roll ``phi`` and yaw ``psi`` [rad] (ZXY);
     one PWM duty per rotor in [0, 1]; one rotor speed per rotor [rad/s] (scaled by 1/1000); and
-    any further model states (dynamic currents, effect states), which must then be steady too.
+    any further model states (dynamic currents, effect states), which must then be steady too;
+    placed by :class:`~tailsitter_opt.analysis.trim_system.Unknowns` (``TrimSolver.unknowns``).
 State built from them (through ``model.layout``)
     position 0, velocity ``V d + wind``, attitude ``Rz(psi) Rx(phi) Ry(theta)``, body rates
     ``R^T (0, 0, Omega)`` (a steady turn), the rotor speeds, the further states.
@@ -45,6 +47,30 @@ Two solvers on one system
     with an isolated root inside the bounds the two give the same point (tested to 1e-9);
     ``TrimPoint.solver`` says which one produced a point.
 
+Hover: the pitch of zero airspeed
+    For a pitch condition the speed is a degenerate root at the pitch ``theta_0`` the vehicle
+    holds at zero airspeed (90 deg for a symmetric vehicle): the horizontal force grows with the
+    square of the speed, so its row of the Jacobian vanishes there and the speed varies as the
+    square root of ``theta_0 - theta`` (LICQ fails; IPOPT ended in ``Error_In_Step_Computation``
+    for a six-rotor vehicle with parallel rotor axes).  The roll and the yaw are not the
+    degenerate unknowns: the roll is fixed by the lateral force and the yaw by the sideslip
+    equation, also in hover.  So a cold pitch condition starts from the *zero-airspeed trim* at
+    its other conditions, the airspeed kind at ``V = 0`` with the pitch as the unknown, which is
+    regular (:meth:`TrimSolver.zero_airspeed`), and walks in pitch from ``theta_0``, the speed
+    started off zero on its side.  A pitch-condition solution slower than ``FOLD_SPEED`` is
+    compared with the zero-airspeed trim; when the requested pitch lies within ``FOLD_PITCH_TOL``
+    (1e-9 deg) of ``theta_0`` the zero-airspeed trim is the answer (speed exactly 0).  The result
+    is then the same from any start point and on any machine (tested for the shipped vehicles and
+    a six-rotor variant at 90, 89.9 and 89 deg, to 1e-6).
+Allocation of more than four rotors
+    The objective (battery power / 100 W) chooses among the solutions; at the six-rotor trims
+    tested its Hessian, with the multipliers, is positive definite on the null space of the
+    constraint Jacobian, so the allocation is an isolated, unique minimum (second-order
+    sufficient condition), found in 5-7 IPOPT iterations without restoration.
+Fewer than four rotors
+    ``7 + n`` conditions for ``3 + 2 n`` unknowns: no steady condition exists in general; the
+    point is infeasible with that count as its reason and IPOPT is not run.
+
 Infeasibility
     A point is flagged ``feasible=False`` with its ``reason`` when IPOPT does not converge (its
     return status is quoted), when a duty ends within ``saturation_tol`` of 0 or 1 (the motor
@@ -65,18 +91,27 @@ from pathlib import Path
 
 import numpy as np
 
-from tailsitter_opt._backend import BoundedCache, to_jsonable
-from tailsitter_opt.analysis.trim_system import MODES, PHI_MAX, PITCH_LIM, SIGMA_SCALE, V_MAX, TrimProblem
+from tailsitter_opt._backend import BoundedCache, to_jsonable, with_overrides
+from tailsitter_opt.analysis.trim_system import (
+    MODES,
+    PHI_MAX,
+    PITCH_LIM,
+    SIGMA_SCALE,
+    V_MAX,
+    ParamLayout,
+    TrimProblem,
+    Unknowns,
+)
 from tailsitter_opt.model.dynamics import as_model
 
 __all__ = ["trim", "trim_curve", "TrimPoint", "TrimCurve", "TrimSolver", "TrimSettings", "get_solver"]
 
-_V_MAX, _PHI_MAX, _SIGMA_SCALE, _PITCH_LIM, _MODES = V_MAX, PHI_MAX, SIGMA_SCALE, PITCH_LIM, MODES
-
-#: kept for the deprecated spelling; use :func:`tailsitter_opt.model.dynamics.as_model`
-_model_of = as_model
-
 _SOLVER_CACHE = BoundedCache(8)
+
+#: [m/s] a pitch-condition solution slower than this is checked against the zero-airspeed trim
+FOLD_SPEED = 0.05
+#: [deg] a requested pitch this close to the pitch of zero airspeed is that trim (speed 0)
+FOLD_PITCH_TOL = 1e-9
 
 
 # ---------------------------------------------------------------------------------------------
@@ -84,16 +119,19 @@ _SOLVER_CACHE = BoundedCache(8)
 # ---------------------------------------------------------------------------------------------
 @dataclass(frozen=True)
 class TrimSettings:
-    """Options of the trim solvers.
+    """Options of the trim solvers (:func:`trim`, :func:`trim_curve`, :class:`TrimSolver`).
+
+    Each of them takes ``settings=`` and keyword overrides that are fields of this class
+    (``trim(model, 30.0, newton=False)``); a keyword given with ``settings`` wins over its field.
 
     Parameters
     ----------
     residual_tol : float
         Largest residual force [N] / moment [N m] accepted as a trim.
     saturation_tol : float
-        A duty within this of 0 or 1 counts as saturated [-].
-    ipopt_options : tuple of (str, value)
-        Extra IPOPT options (``(("print_level", 5),)`` to see its log).
+        A duty within this of 0 or 1 counts as saturated [-], in [0, 1).
+    ipopt_options : dict or tuple of (str, value)
+        Extra IPOPT options (``{"print_level": 5}`` to see its log); held as a sorted tuple.
     newton : bool
         Solve by Newton continuation first (IPOPT for the rest); False: IPOPT only.
     compiled : bool or None
@@ -106,6 +144,24 @@ class TrimSettings:
     ipopt_options: tuple = ()
     newton: bool = True
     compiled: bool | None = None
+
+    def __post_init__(self):
+        if not (isinstance(self.residual_tol, (int, float)) and 0 < self.residual_tol < math.inf):
+            raise ValueError(f"residual_tol must be a positive number [N, N m], got {self.residual_tol!r}")
+        if not (isinstance(self.saturation_tol, (int, float)) and 0 <= self.saturation_tol < 1):
+            raise ValueError(f"saturation_tol must lie in [0, 1), got {self.saturation_tol!r}")
+        opts = self.ipopt_options or ()
+        opts = opts.items() if isinstance(opts, dict) else opts
+        try:
+            opts = tuple(sorted((str(k), v) for k, v in opts))
+        except (TypeError, ValueError):
+            raise ValueError(f"ipopt_options must be a dict of IPOPT options, got {self.ipopt_options!r}") from None
+        object.__setattr__(self, "ipopt_options", opts)
+        object.__setattr__(self, "residual_tol", float(self.residual_tol))
+        object.__setattr__(self, "saturation_tol", float(self.saturation_tol))
+        object.__setattr__(self, "newton", bool(self.newton))
+        if self.compiled is not None:
+            object.__setattr__(self, "compiled", bool(self.compiled))
 
 
 # ---------------------------------------------------------------------------------------------
@@ -378,12 +434,13 @@ def _reasons(prob: TrimProblem, settings: TrimSettings, oc: _Outcome, res: float
         reasons += [f"motor {i + 1} saturated at PWM {u[i]:.3f}" for i in sat]
     elif sat:
         reasons.append("at the last iterate " + ", ".join(f"motor {i + 1} at its PWM limit {u[i]:.3f}" for i in sat))
-    if prob.mode == "pitch" and abs(z[0]) >= _V_MAX - 1e-3:
-        reasons.append(f"airspeed at the search limit {_V_MAX:g} m/s")
-    if prob.mode == "airspeed" and not (prob.lbz[0] + 1e-6 < z[0] < prob.ubz[0] - 1e-6):
-        reasons.append(f"pitch at the search limit {math.degrees(z[0]):.1f} deg")
-    if abs(z[1]) >= _PHI_MAX - 1e-4:
-        reasons.append(f"roll at the search limit {math.degrees(_PHI_MAX):g} deg")
+    first = unk.first
+    if prob.mode == "pitch" and abs(z[first]) >= V_MAX - 1e-3:
+        reasons.append(f"airspeed at the search limit {V_MAX:g} m/s")
+    if prob.mode == "airspeed" and not (prob.lbz[first] + 1e-6 < z[first] < prob.ubz[first] - 1e-6):
+        reasons.append(f"pitch at the search limit {math.degrees(z[first]):.1f} deg")
+    if abs(z[unk.roll]) >= PHI_MAX - 1e-4:
+        reasons.append(f"roll at the search limit {math.degrees(PHI_MAX):g} deg")
     if oc.converged and not res <= settings.residual_tol:
         reasons.append(f"residual {res:.3g} exceeds tolerance {settings.residual_tol:g}")
     return reasons
@@ -396,8 +453,8 @@ def _inner_bounds(prob: TrimProblem, settings: TrimSettings):
     unk = prob.unknowns
     k = unk.sigma.stop
     margin = np.zeros(k)
-    margin[0] = 1e-3 if prob.mode == "pitch" else 1e-6
-    margin[1] = 1e-4
+    margin[unk.first] = 1e-3 if prob.mode == "pitch" else 1e-6
+    margin[unk.roll] = 1e-4
     margin[unk.duty] = settings.saturation_tol
     return prob.lbz[:k] + margin, prob.ubz[:k] - margin
 
@@ -409,39 +466,41 @@ def _inside(inner, z) -> bool:
     return bool((zk - lb).min() > 0.0 and (ub - zk).min() > 0.0)
 
 
-def _make_point(prob: TrimProblem, settings: TrimSettings, P, oc: _Outcome, dt: float, newton=None) -> TrimPoint:
+def _make_point(prob: TrimProblem, settings: TrimSettings, P, oc: _Outcome, dt: float, newton=None,
+                reason: str | None = None) -> TrimPoint:
     """Classify a solver's answer and fill a :class:`TrimPoint` from the model's outputs (those
-    of a Newton call when given, else evaluated here)."""
-    m, mode = prob.model, prob.mode
-    n = prob.unknowns.n_rotors
+    of a Newton call when given, else evaluated here); ``reason`` marks it infeasible."""
+    m, mode, unk = prob.model, prob.mode, prob.unknowns
+    n = unk.n_rotors
     z = oc.z
+    c = prob.param_layout.unpack(P)
     res = prob.residual(z, P) if newton is None else newton.residual
-    reasons = _reasons(prob, settings, oc, res)
+    reasons = [reason] if reason else _reasons(prob, settings, oc, res)
     feasible = not reasons
-    pitch = float(P[0]) if mode == "pitch" else (math.degrees(z[0]) if feasible else float("nan"))
-    common = dict(pitch_deg=pitch, flight_path_deg=float(P[1]), turn_rate_dps=float(P[2]),
-                  sideslip_cmd_deg=float(P[3]), wind_ned=np.array(P[4:7]), feasible=feasible,
+    pitch = c["condition"] if mode == "pitch" else (math.degrees(z[unk.first]) if feasible else float("nan"))
+    common = dict(pitch_deg=pitch, flight_path_deg=c["flight_path_deg"], turn_rate_dps=c["turn_rate_dps"],
+                  sideslip_cmd_deg=c["sideslip_deg"], wind_ned=c["wind"], feasible=feasible,
                   reason="; ".join(reasons), status=oc.status, residual_norm=res if oc.converged else float("nan"),
-                  params=np.array(P[7:]), iterations=oc.iterations, solve_s=dt, last_iterate=z.copy(),
-                  solver=oc.solver, airspeed_cmd_mps=float(P[0]) if mode == "airspeed" else float("nan"))
+                  params=c["effect"], iterations=oc.iterations, solve_s=dt, last_iterate=z.copy(),
+                  solver=oc.solver, airspeed_cmd_mps=c["condition"] if mode == "airspeed" else float("nan"))
     if not feasible:
         nan_n = np.full(n, np.nan)
         return TrimPoint(airspeed_mps=np.nan, aoa_deg=np.nan, sideslip_deg=np.nan, roll_deg=np.nan,
                          yaw_deg=np.nan, thrust_N=nan_n, rpm=nan_n, pwm=nan_n, advance_ratio=nan_n,
                          current_A=nan_n, thrust_total_N=np.nan, power_W=np.nan,
                          state=np.full(m.nx, np.nan), input=nan_n, **common)
-    u = z[prob.unknowns.duty].copy()
+    u = z[unk.duty].copy()
     if newton is not None:
         x, out = newton.x, newton.outputs
     else:
         x = np.asarray(prob.state_of(z, P)).ravel()
-        out = m.eval_outputs(x, u, P[4:7], P[7:])
-    V = float(z[0]) if mode == "pitch" else float(P[0])
+        out = m.eval_outputs(x, u, c["wind"], c["effect"])
+    V = float(z[unk.first]) if mode == "pitch" else c["condition"]
     still = abs(V) < 1e-3
     sig = x[m.layout.rotor_speed]
     return TrimPoint(airspeed_mps=abs(V), aoa_deg=np.nan if still else math.degrees(out["alpha"]),
                      sideslip_deg=np.nan if still else math.degrees(out["beta"]),
-                     roll_deg=math.degrees(z[1]), yaw_deg=math.degrees(z[2]),
+                     roll_deg=math.degrees(z[unk.roll]), yaw_deg=math.degrees(z[unk.yaw]),
                      thrust_N=out["thrust"], rpm=sig * 60.0 / (2 * math.pi), pwm=u,
                      advance_ratio=out["advance_ratio"], current_A=out["current"],
                      thrust_total_N=float(np.sum(out["thrust"])), power_W=out["power"],
@@ -462,45 +521,35 @@ class TrimSolver:
     ----------
     model : Model
         The model to trim (its ``layout`` says where each state sits).
-    residual_tol : float
-        Largest residual force [N] / moment [N m] accepted as a trim.
-    saturation_tol : float
-        A duty within this of 0 or 1 counts as saturated [-].
-    ipopt_options : dict, optional
-        Extra IPOPT options (``{"print_level": 5}`` to see its log).
-    newton : bool
-        Newton continuation first (default); False: IPOPT only, as in version 0.1.
-    compiled : bool or None
-        See :class:`TrimSettings`.
+    settings : TrimSettings, optional
+        The options (default ``TrimSettings()``).
+    **options
+        Fields of :class:`TrimSettings` that override those of ``settings``.
 
     Notes
     -----
     The solvers of a pitch condition are built at construction, those of an airspeed condition
-    on first use.  :meth:`solve` (IPOPT) and :meth:`solve_from_hover` keep their 0.1 meaning.
+    on first use.
     """
 
-    def __init__(self, model, residual_tol: float = 1e-6, saturation_tol: float = 1e-3,
-                 ipopt_options: dict | None = None, newton: bool = True, compiled: bool | None = None):
+    def __init__(self, model, settings: TrimSettings | None = None, **options):
         t0 = time.perf_counter()
         self.model = model
-        self.settings = TrimSettings(float(residual_tol), float(saturation_tol),
-                                     tuple(sorted((ipopt_options or {}).items())), bool(newton),
-                                     None if compiled is None else bool(compiled))
-        self.residual_tol = self.settings.residual_tol
-        self.saturation_tol = self.settings.saturation_tol
+        self.settings = with_overrides(TrimSettings, settings, options, "TrimSolver")
         self._problems, self._inner = {}, {}
+        self._zero_airspeed_problem = None
         prob = self.problem("pitch")
         unk = prob.unknowns
-        self.n_extra, self.nz, self.npar = unk.n_extra, unk.nz, 7 + model.np
+        self.unknowns: Unknowns = unk
+        self.param_layout: ParamLayout = prob.param_layout
+        self.n_extra, self.nz, self.npar = unk.n_extra, unk.nz, prob.param_layout.size
         self.ng = prob.ng
-        self.solver, self.state_of, self.g_of = prob.ipopt, prob.state_of, prob.g_of
-        self.lbz, self.ubz = prob.lbz, prob.ubz
         self.build_s = time.perf_counter() - t0
 
     def problem(self, mode: str = "pitch") -> TrimProblem:
         """The solvers of a ``"pitch"`` or ``"airspeed"`` condition (built or loaded on first use)."""
-        if mode not in _MODES:
-            raise ValueError(f"mode must be one of {_MODES}, got {mode!r}")
+        if mode not in MODES:
+            raise ValueError(f"mode must be one of {MODES}, got {mode!r}")
         if mode not in self._problems:
             prob = TrimProblem(self.model, mode, self.settings.ipopt_options, compiled=self.settings.compiled)
             self._inner[mode] = _inner_bounds(prob, self.settings)
@@ -531,7 +580,7 @@ class TrimSolver:
         _, Q = m.propeller.thrust_torque(sig, 0.0, veh.air_density)
         i = (float(Q) + veh.damping * sig) / veh.torque_constant
         u = (veh.resistance * i + veh.back_emf_constant * sig) / veh.battery_voltage
-        return np.r_[0.0, 0.0, 0.0, np.full(n, min(max(u, 0.05), 0.95)), np.full(n, sig / _SIGMA_SCALE),
+        return np.r_[0.0, 0.0, 0.0, np.full(n, min(max(u, 0.05), 0.95)), np.full(n, sig / SIGMA_SCALE),
                      np.zeros(self.n_extra)]
 
     def params(self, pitch_deg, flight_path_deg=0.0, turn_rate_dps=0.0, sideslip_deg=0.0, wind=None, p=None,
@@ -541,24 +590,22 @@ class TrimSolver:
         if w.size != 3 or not np.isfinite(w).all():
             raise ValueError(f"wind must be a finite NED 3-vector [m/s], got {wind!r}")
         pm = _checked_params(self.model, p)
-        first = ("pitch_deg", pitch_deg, _PITCH_LIM) if airspeed_mps is None else \
-            ("airspeed_mps", airspeed_mps, (0.0, _V_MAX))
+        first = ("pitch_deg", pitch_deg, PITCH_LIM) if airspeed_mps is None else \
+            ("airspeed_mps", airspeed_mps, (0.0, V_MAX))
         for name, val, lim in (first, ("flight_path_deg", flight_path_deg, (-89.0, 89.0)),
                                ("turn_rate_dps", turn_rate_dps, (-360.0, 360.0)),
                                ("sideslip_deg", sideslip_deg, (-80.0, 80.0))):
             if not (np.isfinite(val) and lim[0] <= val <= lim[1]):
                 raise ValueError(f"{name} must lie in [{lim[0]}, {lim[1]}], got {val!r}")
-        return np.concatenate(([float(first[1]), float(flight_path_deg), float(turn_rate_dps), float(sideslip_deg)],
-                               w, pm))
+        return self.param_layout.pack(first[1], flight_path_deg, turn_rate_dps, sideslip_deg, w, pm)
 
-    # -- IPOPT (the 0.1 interface)
-    def solve(self, P, z0, lam_g0=None, lam_x0=None, mode: str = "pitch"):
-        """IPOPT at parameters ``P`` from iterate ``z0`` -> (TrimPoint, warm-start tuple).
-
-        ``lam_g0``, ``lam_x0`` are accepted for compatibility (IPOPT starts its multipliers
-        from its own estimate).
-        """
+    # -- IPOPT
+    def solve(self, P, z0, mode: str = "pitch"):
+        """IPOPT at parameters ``P`` from iterate ``z0`` -> (TrimPoint, warm-start tuple ``(z, None,
+        None)``; IPOPT starts its multipliers from its own estimate)."""
         t0 = time.perf_counter()
+        if self.underactuated:
+            return self._underactuated_point(P, mode), (np.asarray(z0, float), None, None)
         prob = self.problem(mode)
         zs, status, it, ok = prob.solve_ipopt(P, z0)
         pt = _make_point(prob, self.settings, P, _Outcome(zs, status, it, ok, "ipopt"), time.perf_counter() - t0)
@@ -575,9 +622,10 @@ class TrimSolver:
         prob = self.problem(mode)
         if not self.settings.newton:
             return None, False
-        if mode == "pitch" and abs(z0[0]) < 0.1 and P[0] != 90.0:
+        th = self.param_layout.unpack(P)["condition"]
+        if mode == "pitch" and abs(z0[self.unknowns.first]) < 0.1 and th != 90.0:
             # the forces grow with V^2: at V = 0 their derivative in V vanishes, so start off it
-            z0 = np.r_[math.copysign(0.5, 90.0 - P[0]), z0[1:]]
+            z0 = self.unknowns.with_first(z0, math.copysign(0.5, 90.0 - th))
         r = prob.solve_newton(P, z0)
         if r is None:
             return None, False
@@ -594,22 +642,101 @@ class TrimSolver:
         return None if pt is None else (pt, (pt.last_iterate, None, None))
 
     def solve_from_hover(self, P, steps: int = 6, refine: bool = True, mode: str = "pitch"):
-        """Cold solve: continuation in all parameters from hover (pitch 90 deg, still air) to ``P``.
+        """Cold solve: continuation from hover to ``P``.
 
-        Newton first (if the system is square), then IPOPT as in version 0.1.
+        Newton first (if the system is square: continuation in all parameters from pitch 90 deg
+        in still air), then IPOPT: for a pitch condition a continuation in pitch from the
+        zero-airspeed trim at the other conditions of ``P`` (see :meth:`zero_airspeed`).  A
+        pitch condition at the pitch of zero airspeed is that point (see the module docstring).
         """
         t0 = time.perf_counter()
+        if self.underactuated:
+            return self._underactuated_point(P, mode), (self.hover_guess(), None, None)
         if mode == "pitch":
             r = self._newton_from_hover(P, steps)
             if r is not None:
-                return _with_time(r[0], time.perf_counter() - t0), r[1]
+                pt = self.at_zero_airspeed_pitch(P, r[0])
+                return _with_time(pt, time.perf_counter() - t0), (pt.last_iterate, None, None)
         pt, warm = self._ipopt_from_hover(P, steps, refine, mode)
         return _with_time(pt, time.perf_counter() - t0), warm
 
+    # -- the zero-airspeed point of a pitch condition
+    def zero_airspeed(self, P, z0=None):
+        """The trim at zero airspeed under the other conditions of the pitch condition ``P``
+        (turn rate, sideslip, wind, effect parameters) -> TrimPoint of the airspeed kind, or None.
+
+        Its system (the airspeed kind at ``V = 0``, the pitch unknown) is regular: the pitch tilts
+        the thrust, so the horizontal force equation depends on it; the roll is fixed by the
+        lateral force and the yaw by the sideslip equation.  Newton first if the system is
+        square, else IPOPT with the power objective.
+        """
+        t0 = time.perf_counter()
+        if self.underactuated:
+            return None
+        prob, inner = self._zero_airspeed_solvers()
+        Pa = self.param_layout.replace(P, condition=0.0)
+        zg = self.unknowns.with_first(self.hover_guess() if z0 is None else z0, math.pi / 2)
+        r = prob.solve_newton(Pa, zg) if self.settings.newton else None
+        if r is not None and _inside(inner, r.z):
+            oc = _Outcome(r.z, "Solve_Succeeded", r.iterations, True, "newton")
+            pt = _make_point(prob, self.settings, Pa, oc, time.perf_counter() - t0, newton=r)
+            if pt.feasible:
+                return pt
+        zs, status, it, ok = prob.solve_ipopt(Pa, zg)
+        pt = _make_point(prob, self.settings, Pa, _Outcome(zs, status, it, ok, "ipopt"), time.perf_counter() - t0)
+        return pt if pt.feasible else None
+
+    def _zero_airspeed_solvers(self):
+        """The airspeed-kind solvers and their inner bounds for :meth:`zero_airspeed`: those of
+        :meth:`problem` when built, else ones that use a cached library or the interpreter (a
+        pitch sweep does not compile the airspeed kind)."""
+        if "airspeed" in self._problems:
+            return self._problems["airspeed"], self._inner["airspeed"]
+        if self._zero_airspeed_problem is None:
+            policy = "auto" if self.settings.compiled is None else None
+            prob = TrimProblem(self.model, "airspeed", self.settings.ipopt_options, compiled=self.settings.compiled,
+                               policy=policy)
+            self._zero_airspeed_problem = (prob, _inner_bounds(prob, self.settings))
+        return self._zero_airspeed_problem
+
+    def at_zero_airspeed_pitch(self, P, pt: TrimPoint) -> TrimPoint:
+        """``pt``, a solution of the pitch condition ``P``, or the zero-airspeed trim if that is
+        the same condition.
+
+        Where the speed of a pitch-condition solution is below ``FOLD_SPEED`` the zero-airspeed
+        trim is solved (:meth:`zero_airspeed`); when its pitch lies within ``FOLD_PITCH_TOL`` of
+        the requested one, it is the answer (the speed is exactly 0).  See the module docstring.
+        """
+        if not (pt.feasible and math.isnan(pt.airspeed_cmd_mps) and pt.airspeed_mps < FOLD_SPEED):
+            return pt
+        t0 = time.perf_counter()
+        a = self.zero_airspeed(P, pt.last_iterate)
+        if a is None or abs(a.pitch_deg - self.param_layout.unpack(P)["condition"]) > FOLD_PITCH_TOL:
+            return pt
+        return self._from_zero_airspeed(P, a, pt.solve_s + time.perf_counter() - t0)
+
+    def _from_zero_airspeed(self, P, a: TrimPoint, dt: float) -> TrimPoint:
+        prob = self.problem("pitch")
+        z = self.unknowns.with_first(a.last_iterate, 0.0)
+        oc = _Outcome(z, a.status, a.iterations, True, a.solver)
+        return _make_point(prob, self.settings, np.asarray(P, float), oc, dt)
+
+    @property
+    def underactuated(self) -> bool:
+        """Whether the trim has more conditions than unknowns (fewer than four rotors)."""
+        return self.ng > self.nz
+
+    def _underactuated_point(self, P, mode):
+        n = self.model.layout.n_rotors
+        reason = (f"a vehicle with {n} rotors cannot trim: {self.ng} conditions (forces, moments, "
+                  f"rotor speeds, sideslip) for {self.nz} unknowns; at least 4 rotors are needed")
+        oc = _Outcome(self.hover_guess(), "Not_Enough_Degrees_Of_Freedom", 0, False, "ipopt")
+        return _make_point(self.problem(mode), self.settings, np.asarray(P, float), oc, 0.0, reason=reason)
+
     def _hover_params(self, P):
-        P_h = np.asarray(P, float).copy()
-        P_h[0:7] = [90.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0]
-        return P_h
+        """``P`` with the flight condition of hover in still air (the effect parameters kept)."""
+        return self.param_layout.replace(P, condition=90.0, flight_path_deg=0.0, turn_rate_dps=0.0,
+                                         sideslip_deg=0.0, wind=np.zeros(3))
 
     def _newton_from_hover(self, P, steps):
         P = np.asarray(P, float)
@@ -630,21 +757,49 @@ class TrimSolver:
 
     def _ipopt_from_hover(self, P, steps, refine, mode):
         P = np.asarray(P, float)
+        if mode == "pitch":
+            t0 = time.perf_counter()
+            a = self.zero_airspeed(P)
+            if a is not None:
+                return self._ipopt_pitch_from(P, a, steps, refine, t0)
+        lay, unk = self.param_layout, self.unknowns
         P_h = self._hover_params(P)
-        warm = (self.hover_guess(), None, None)
         if mode == "airspeed":  # the free unknown is the pitch: start at hover's
-            P_h[0] = 0.0
-            warm = (np.r_[math.pi / 2, warm[0][1:]], None, None)
+            P_h = lay.replace(P_h, condition=0.0)
+            warm = (unk.with_first(self.hover_guess(), math.pi / 2), None, None)
+        else:  # no zero-airspeed trim: start off zero speed (where the speed is degenerate)
+            th = lay.unpack(P)["condition"]
+            warm = (unk.with_first(self.hover_guess(), math.copysign(0.5, 90.0 - th)), None, None)
         pt = None
-        if np.allclose(P[0:7], P_h[0:7]):
+        if np.allclose(P[lay.flight], P_h[lay.flight]):
             steps = 1
         for k in range(steps + 1):
             pt, w = self.solve(P_h + (P - P_h) * (k / steps), warm[0], mode=mode)
-            if pt.feasible or k == 0:
+            if pt.feasible:
                 warm = w
         if not pt.feasible and refine and steps > 1:
             pt, warm = self._ipopt_from_hover(P, steps * 4, False, mode)  # refine the homotopy once
         return pt, warm
+
+    def _ipopt_pitch_from(self, P, a: TrimPoint, steps, refine, t0):
+        """IPOPT continuation in pitch from the zero-airspeed trim ``a`` to the pitch of ``P``."""
+        lay = self.param_layout
+        th0, th = a.pitch_deg, lay.unpack(P)["condition"]
+        if abs(th - th0) <= FOLD_PITCH_TOL:
+            pt = self._from_zero_airspeed(P, a, time.perf_counter() - t0)
+            return pt, (pt.last_iterate, None, None)
+        # the speed grows as the square root of the pitch difference: start off zero, on its side
+        z = self.unknowns.with_first(a.last_iterate, math.copysign(0.5, th0 - th))
+        pt = None
+        for k in range(1, steps + 1):
+            Pk = lay.replace(P, condition=th0 + (th - th0) * (k / steps))
+            pt, w = self.solve(Pk, z, mode="pitch")
+            if pt.feasible:
+                z = w[0]
+        if not pt.feasible and refine and steps > 1:
+            return self._ipopt_pitch_from(P, a, steps * 4, False, t0)
+        pt = self.at_zero_airspeed_pitch(P, pt)
+        return pt, (pt.last_iterate, None, None)
 
 
 def _checked_params(model, p) -> np.ndarray:
@@ -653,29 +808,32 @@ def _checked_params(model, p) -> np.ndarray:
     return np.asarray(model.check_params(p), float)
 
 
-def _solver_key(model, kw):
-    return (id(model), tuple(sorted((k, repr(v)) for k, v in kw.items())))
+def _solver_key(model, settings: TrimSettings):
+    return (id(model), repr(settings))
 
 
-def get_solver(vehicle, **kw) -> TrimSolver:
+def get_solver(vehicle, settings: TrimSettings | None = None, **options) -> TrimSolver:
     """The (cached) :class:`TrimSolver` of a vehicle or model.
 
     Parameters
     ----------
     vehicle : Vehicle or Model
         See :func:`trim`.
-    **kw
-        Options of :class:`TrimSolver` (``residual_tol``, ``saturation_tol``, ``newton``, ...).
+    settings : TrimSettings, optional
+        The options (default ``TrimSettings()``).
+    **options
+        Fields of :class:`TrimSettings` that override those of ``settings``.
 
     Returns
     -------
     TrimSolver
     """
+    st = with_overrides(TrimSettings, settings, options, "get_solver")
     model = as_model(vehicle)
-    key = _solver_key(model, kw)
-    s = _SOLVER_CACHE.get_or_build(key, lambda: TrimSolver(model, **kw))
+    key = _solver_key(model, st)
+    s = _SOLVER_CACHE.get_or_build(key, lambda: TrimSolver(model, st))
     if s.model is not model:  # an id reused by another model after eviction
-        s = TrimSolver(model, **kw)
+        s = TrimSolver(model, st)
         _SOLVER_CACHE.clear()
         _SOLVER_CACHE.get_or_build(key, lambda: s)
     return s
@@ -699,17 +857,18 @@ class _Walk:
             return self.z[-1]
         P0, P1 = self.P
         dP = P1 - P0
-        d0 = float(dP[0])
-        if d0 == 0.0 or abs(dP).max() > abs(d0):   # the sweeps vary the first parameter
+        c = ParamLayout.condition       # the sweeps vary the condition entry
+        d0 = float(dP[c])
+        if d0 == 0.0 or abs(dP).max() > abs(d0):
             return self.z[-1]
-        s = (float(P[0]) - float(P1[0])) / d0
+        s = (float(P[c]) - float(P1[c])) / d0
         if abs(s) > 3 or abs(P1 + s * dP - P).max() > 1e-9:
             return self.z[-1]  # not on the line of the last two conditions, or too far
         return self.z[1] + s * (self.z[1] - self.z[0])
 
 
 def _point_on_walk(s: TrimSolver, P, walk: _Walk, prev_ok: bool, mode: str):
-    """One point of a curve: Newton from the prediction, then IPOPT as in version 0.1."""
+    """One point of a curve: Newton from the prediction, then IPOPT."""
     t0 = time.perf_counter()
     if not walk.z:
         if mode == "pitch":
@@ -717,6 +876,7 @@ def _point_on_walk(s: TrimSolver, P, walk: _Walk, prev_ok: bool, mode: str):
         return _airspeed_cold(s, P)
     pt, converged = s.newton_attempt(P, walk.predict(P), mode)
     if pt is not None:
+        pt = s.at_zero_airspeed_pitch(P, pt)
         return pt, (pt.last_iterate, None, None)
     if prev_ok and not converged:  # a convergence failure: finer steps
         r = _newton_substeps(s, walk.P[-1], P, walk.z[-1], mode)
@@ -725,7 +885,8 @@ def _point_on_walk(s: TrimSolver, P, walk: _Walk, prev_ok: bool, mode: str):
     pt, w = s.solve(P, walk.z[-1], mode=mode)
     if not pt.feasible and prev_ok and not converged:
         pt, w = _ipopt_substeps(s, walk.P[-1], P, walk.z[-1], pt, w, mode)
-    return _with_time(pt, time.perf_counter() - t0), w
+    pt = s.at_zero_airspeed_pitch(P, pt)
+    return _with_time(pt, time.perf_counter() - t0), (pt.last_iterate, None, None)
 
 
 def _newton_substeps(s, P0, P, z0, mode, k_max=4):
@@ -741,7 +902,7 @@ def _newton_substeps(s, P0, P, z0, mode, k_max=4):
 
 
 def _ipopt_substeps(s, P0, P, z0, pt, w, mode, k_max=4):
-    """One finer IPOPT continuation from the last feasible point (as version 0.1)."""
+    """One finer IPOPT continuation from the last feasible point."""
     wk = (z0, None, None)
     pk, wkk = pt, w
     for k in range(1, k_max + 1):
@@ -757,20 +918,21 @@ def _ipopt_substeps(s, P0, P, z0, pt, w, mode, k_max=4):
 def _airspeed_cold(s: TrimSolver, P):
     """A cold airspeed condition: bracket the airspeed on a coarse pitch curve, then solve."""
     t0 = time.perf_counter()
-    Pp = np.asarray(P, float).copy()
+    lay = s.param_layout
+    V = lay.unpack(P)["condition"]
     coarse = []
     walk = _Walk()
     ok = False
     for th in np.arange(90.0, -0.1, -5.0):
-        Pp[0] = th
-        pt, w = _point_on_walk(s, Pp.copy(), walk, ok, "pitch")
+        Pp = lay.replace(P, condition=th)
+        pt, w = _point_on_walk(s, Pp, walk, ok, "pitch")
         ok = pt.feasible
         if ok:
-            walk.push(w[0], Pp.copy())
+            walk.push(w[0], Pp)
             coarse.append(pt)
-            if pt.airspeed_mps >= P[0]:
+            if pt.airspeed_mps >= V:
                 break
-    z0 = _airspeed_guess(coarse, P[0], s.hover_guess())
+    z0 = _airspeed_guess(coarse, V, s.hover_guess())
     r = s.solve_newton(P, z0, "airspeed")
     if r is not None:
         return _with_time(r[0], time.perf_counter() - t0), r[1]
@@ -780,8 +942,9 @@ def _airspeed_cold(s: TrimSolver, P):
 
 def _airspeed_guess(coarse, V, hover_z):
     """An airspeed-condition iterate interpolated between the coarse pitch trims around ``V``."""
+    unk = Unknowns
     if not coarse:
-        return np.r_[math.pi / 2, hover_z[1:]]
+        return np.r_[math.pi / 2, hover_z[unk.first + 1:]]
     Vs = np.array([p.airspeed_mps for p in coarse])
     k = int(np.searchsorted(Vs, V))
     a, b = coarse[max(k - 1, 0)], coarse[min(k, len(coarse) - 1)]
@@ -790,7 +953,7 @@ def _airspeed_guess(coarse, V, hover_z):
     za, zb = a.last_iterate, b.last_iterate
     z = za + t * (zb - za)
     th = a.pitch_deg + t * (b.pitch_deg - a.pitch_deg)
-    return np.r_[math.radians(th), z[1:]]
+    return np.r_[math.radians(th), z[unk.first + 1:]]
 
 
 # ---------------------------------------------------------------------------------------------
@@ -804,8 +967,7 @@ def _condition_kind(pitch_deg, airspeed_mps):
 
 def trim(vehicle, pitch_deg: float | None = None, *, airspeed_mps: float | None = None,
          flight_path_deg: float = 0.0, turn_rate_dps: float = 0.0, sideslip_deg: float = 0.0, wind=None,
-         p=None, initial=None, residual_tol: float = 1e-6, saturation_tol: float = 1e-3,
-         newton: bool = True) -> TrimPoint:
+         p=None, initial=None, settings: TrimSettings | None = None, **options) -> TrimPoint:
     """Solve one steady flight condition, at a given pitch or at a given airspeed.
 
     Parameters
@@ -831,12 +993,12 @@ def trim(vehicle, pitch_deg: float | None = None, *, airspeed_mps: float | None 
         its :class:`~tailsitter_opt.Parameter` bounds.
     initial : TrimPoint, optional
         Warm start from this point (else a continuation from hover).
-    residual_tol : float
-        Largest residual force [N] / moment [N m] accepted.
-    saturation_tol : float
-        Duty margin to 0 and 1 below which a motor counts as saturated [-].
-    newton : bool
-        Newton on the square trim system first (default); False: IPOPT only.
+    settings : TrimSettings, optional
+        Solver options (default ``TrimSettings()``: residual tolerance 1e-6, saturation margin
+        1e-3, Newton first).
+    **options
+        Fields of :class:`TrimSettings` (``residual_tol``, ``saturation_tol``, ``ipopt_options``,
+        ``newton``, ``compiled``); each overrides the field of ``settings``.
 
     Returns
     -------
@@ -847,22 +1009,23 @@ def trim(vehicle, pitch_deg: float | None = None, *, airspeed_mps: float | None 
     ------
     ValueError
         A condition or parameter out of range, naming it.
+    TypeError
+        A keyword that is not a field of :class:`TrimSettings` (the valid ones are listed).
     """
+    st = with_overrides(TrimSettings, settings, options, "trim")
     mode = _condition_kind(pitch_deg, airspeed_mps)
-    s = get_solver(vehicle, residual_tol=residual_tol, saturation_tol=saturation_tol, newton=newton)
+    s = get_solver(vehicle, st)
     P = s.params(pitch_deg, flight_path_deg, turn_rate_dps, sideslip_deg, wind, p, airspeed_mps=airspeed_mps)
     if initial is not None and np.isfinite(initial.last_iterate).all():
         z0 = np.asarray(initial.last_iterate, float)
         if mode == "airspeed" and math.isnan(initial.airspeed_cmd_mps):
-            z0 = np.r_[math.radians(initial.pitch_deg), z0[1:]]
+            z0 = s.unknowns.with_first(z0, math.radians(initial.pitch_deg))
         elif mode == "pitch" and not math.isnan(initial.airspeed_cmd_mps):
-            z0 = np.r_[initial.airspeed_mps, z0[1:]]
+            z0 = s.unknowns.with_first(z0, initial.airspeed_mps)
         r = s.solve_newton(P, z0, mode)
-        if r is not None:
-            return r[0]
-        pt, _ = s.solve(P, z0, mode=mode)
+        pt = r[0] if r is not None else s.solve(P, z0, mode=mode)[0]
         if pt.feasible:
-            return pt
+            return s.at_zero_airspeed_pitch(P, pt)
     if mode == "airspeed":
         return _airspeed_cold(s, P)[0]
     return s.solve_from_hover(P)[0]
@@ -870,7 +1033,7 @@ def trim(vehicle, pitch_deg: float | None = None, *, airspeed_mps: float | None 
 
 def trim_curve(vehicle, pitch_deg=None, *, airspeed_mps=None, flight_path_deg: float = 0.0,
                turn_rate_dps: float = 0.0, sideslip_deg: float = 0.0, wind=None, p=None, progress: bool = False,
-               residual_tol: float = 1e-6, saturation_tol: float = 1e-3, newton: bool = True) -> TrimCurve:
+               settings: TrimSettings | None = None, **options) -> TrimCurve:
     """Trim along a sweep of pitch (the paper's Fig. 12) or of airspeed, by continuation.
 
     The points are solved from hover outward (highest pitch, or lowest airspeed, first), each
@@ -887,7 +1050,7 @@ def trim_curve(vehicle, pitch_deg=None, *, airspeed_mps=None, flight_path_deg: f
         Pitches [deg]; default 0..90 in steps of 1 (unless ``airspeed_mps`` is given).
     airspeed_mps : array_like, optional
         Airspeeds [m/s] instead of pitches.
-    flight_path_deg, turn_rate_dps, sideslip_deg, wind, p, residual_tol, saturation_tol, newton
+    flight_path_deg, turn_rate_dps, sideslip_deg, wind, p, settings, **options
         As for :func:`trim`.
     progress : bool
         Show a progress bar on stderr.
@@ -897,6 +1060,7 @@ def trim_curve(vehicle, pitch_deg=None, *, airspeed_mps=None, flight_path_deg: f
     TrimCurve
         The points in the order of the requested conditions.
     """
+    st = with_overrides(TrimSettings, settings, options, "trim_curve")
     if pitch_deg is None and airspeed_mps is None:
         pitch_deg = np.arange(0.0, 91.0)
     mode = _condition_kind(pitch_deg, airspeed_mps)
@@ -906,9 +1070,8 @@ def trim_curve(vehicle, pitch_deg=None, *, airspeed_mps=None, flight_path_deg: f
         raise ValueError(f"{name} must be a non-empty 1-D array, got shape {values.shape}")
     t_b = time.perf_counter()
     model = as_model(vehicle)
-    kw = dict(residual_tol=residual_tol, saturation_tol=saturation_tol, newton=newton)
-    known = _solver_key(model, kw) in _SOLVER_CACHE
-    s = get_solver(model, **kw)
+    known = _solver_key(model, st) in _SOLVER_CACHE
+    s = get_solver(model, st)
     known = known and mode in s._problems
     s.problem(mode)
     build_s = 0.0 if known else time.perf_counter() - t_b
