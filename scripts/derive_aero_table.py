@@ -6,7 +6,7 @@ airfoil sections through 180-degree angle of attack for use in aerodynamic analy
 axis wind turbines", Sandia National Laboratories, SAND80-2114 -- NACA 0015 section data as
 distributed with Sandia's CACTUS code (BSD-3-Clause), read from ../shared/data/airfoil/.
 The finite-wing, post-stall, centre-of-pressure, sideslip, sweep and fin corrections are those of
-tailsitter_opt.aero.build_flying_wing_table (documented and cited there and in data/aero/README.md).
+tailsitter_opt.model.aero.build_flying_wing_table (documented and cited there and in data/aero/README.md).
 
 Writes data/aero/flying_wing_naca0015.csv (long format, SI units, degrees).  Refuses to overwrite
 a differing existing file unless --force is given.

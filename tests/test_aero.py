@@ -1,4 +1,4 @@
-"""Tests of tailsitter_opt.aero: default table physics, fit quality and smoothness, CSV checks."""
+"""Tests of tailsitter_opt.model.aero: default table physics, fit quality and smoothness, CSV checks."""
 import math
 
 import casadi as ca

@@ -21,7 +21,7 @@ LAYERS = [
     {"cli"},
 ]
 RANK = {name: i for i, group in enumerate(LAYERS) for name in group}
-SHIMS = {"_shim", "__init__", "__main__"}
+SHIMS = {"__init__", "__main__"}
 
 
 def _modules():
@@ -29,7 +29,7 @@ def _modules():
         rel = f.relative_to(PKG)
         top = rel.parts[0].removesuffix(".py")
         if len(rel.parts) == 1 and (top in SHIMS or top not in RANK):
-            continue  # the public API, the entry point and the deprecation shims sit above the layers
+            continue  # the public API and the entry point sit above the layers
         yield f, top
 
 

@@ -1,4 +1,4 @@
-"""Tests for tailsitter_opt.propulsion and scripts/derive_propeller_table.py."""
+"""Tests for tailsitter_opt.model.propulsion and scripts/derive_propeller_table.py."""
 from __future__ import annotations
 
 import math

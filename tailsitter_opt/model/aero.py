@@ -505,7 +505,7 @@ def build_flying_wing_table(airfoil_path=None, span_m=0.90, chord_m=0.26, static
 
     meta = {
         "source": section_source,
-        "builder": "tailsitter_opt.aero.build_flying_wing_table",
+        "builder": "tailsitter_opt.model.aero.build_flying_wing_table",
         "corrections": [
             "cross-flow principle: section sees V cos(beta), Re = V cos(beta) c/nu (log-Re interp.)",
             "Helmbold/lifting-line slope a3D = a2D/(1+a2D/(pi e AR)) via induced angle; induced drag",

@@ -154,7 +154,7 @@ class Model:
     vehicle : Vehicle
         Parameters (see :func:`tailsitter_opt.load_vehicle`).
     effects : sequence of Effect
-        Extra physics through the extension point (:mod:`tailsitter_opt.effects`), their
+        Extra physics through the extension point (:mod:`tailsitter_opt.model.effects`), their
         parameters in ``p``.  The model also includes the effects the vehicle file carries
         (:attr:`Vehicle.effects`, ``[[effect]]`` tables), first, with their parameters fixed at the
         file's values (constants, not in ``p``).  Default: none besides those, i.e. for a vehicle

@@ -51,8 +51,8 @@ Mixer (thrust allocation and motor inversion)
 
 Reference-tracking variant (:attr:`Controller.function_ref`, built on first use)
     Same attitude law, rotor models and mixer, but the reference comes from a sampled reference
-    trajectory (:class:`~tailsitter_opt.commands.Reference`, layout
-    :data:`~tailsitter_opt.commands.REFERENCE_LAYOUT`, 18 entries): ``R_ref`` (unit quaternion),
+    trajectory (:class:`~tailsitter_opt.sim.setpoints.Reference`, layout
+    :data:`~tailsitter_opt.sim.setpoints.REFERENCE_LAYOUT`, 18 entries): ``R_ref`` (unit quaternion),
     ``omega_d``, ``omegadot_d`` are used directly in eqs. 33-35 (no command filter), and the
     collective is the feed-forward plus a correction in the form of eq. 41::
 
@@ -248,7 +248,7 @@ class Controller:
         the gain vector; ``u`` the PWM duties (4), ``diag`` the entries of :data:`DIAG_NAMES`.
     function_ref : casadi.Function
         The reference-tracking variant (same signature, ``r`` of size :attr:`nref`: one sample
-        of a :class:`~tailsitter_opt.commands.Reference`); built on first access.
+        of a :class:`~tailsitter_opt.sim.setpoints.Reference`); built on first access.
     """
 
     nr = 4

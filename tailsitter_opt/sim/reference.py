@@ -51,7 +51,7 @@ class Reference:
     velocity : (n, 3) [m/s]  NED.
     mode : "altitude" or "position"
         "altitude": the collective corrects ``p_d - p_d,ref`` and ``v_d - v_d,ref`` (PID);
-        "position": in addition a horizontal PD tilts R_d (see :mod:`tailsitter_opt.controller`).
+        "position": in addition a horizontal PD tilts R_d (see :mod:`tailsitter_opt.sim.controller`).
 
     Raises
     ------

@@ -81,7 +81,7 @@ class Scenario:
                 raise ValueError(f"Scenario.{name} must be 3 finite numbers, got {getattr(self, name)}")
         if self.reference is not None:
             if not isinstance(self.reference, Reference):
-                raise ValueError(f"Scenario.reference must be a tailsitter_opt.commands.Reference, "
+                raise ValueError(f"Scenario.reference must be a tailsitter_opt.sim.setpoints.Reference, "
                                  f"got {type(self.reference).__name__}")
             if getattr(self.commands, "live", False):
                 raise ValueError("Scenario.reference cannot be combined with live commands (joystick)")

@@ -1,12 +1,12 @@
-"""The module paths of version 0.1 keep working for one release, with a DeprecationWarning."""
+"""The public names of ``tailsitter_opt.__all__`` resolve; the module paths of version 0.1 are gone."""
 from __future__ import annotations
 
 import importlib
-import subprocess
-import sys
+from pathlib import Path
 
 import pytest
 
+#: the package-root modules of version 0.1 (each was a deprecation alias of the module on the right)
 OLD_TO_NEW = {
     "attitude": "model.attitude", "vehicle": "model.vehicle", "dynamics": "model.dynamics",
     "propulsion": "model.propulsion", "aero": "model.aero", "effects": "model.effects",
@@ -14,32 +14,32 @@ OLD_TO_NEW = {
     "commands": "sim.setpoints", "controller": "sim.controller", "turbulence": "sim.turbulence",
     "simulation": "sim.simulator", "flightlog": "io.flightlog", "report": "diagnosis.report",
     "selftest": "diagnosis.validation", "plots_trim": "plots.trim", "plots_sim": "plots.sim",
-    "plots_transition": "plots.transition",
+    "plots_transition": "plots.transition", "importers": "io.ulog", "_shim": "",
 }
 
 
 @pytest.mark.parametrize("old", sorted(OLD_TO_NEW))
-def test_old_module_path_warns_and_is_the_new_module(old):
-    code = (f"import warnings, importlib\nwarnings.simplefilter('error', DeprecationWarning)\n"
-            f"try:\n    importlib.import_module('tailsitter_opt.{old}')\nexcept DeprecationWarning as e:\n"
-            f"    print('warned:', e)\n")
-    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True).stdout
-    assert "warned:" in out and f"tailsitter_opt.{OLD_TO_NEW[old]}" in out
-    with pytest.warns(DeprecationWarning):
-        sys.modules.pop(f"tailsitter_opt.{old}", None)
-        mod = importlib.import_module(f"tailsitter_opt.{old}")
-    assert mod is importlib.import_module(f"tailsitter_opt.{OLD_TO_NEW[old]}")
+def test_old_module_path_is_gone(old):
+    # a file check: an editable install of another checkout may still serve the old path from there
+    import tailsitter_opt as tso
+    pkg = Path(tso.__file__).parent
+    assert not (pkg / f"{old}.py").exists() and not (pkg / old).is_dir()
 
 
-def test_old_importers_path_keeps_its_names():
-    with pytest.warns(DeprecationWarning):
-        sys.modules.pop("tailsitter_opt.importers", None)
-        imp = importlib.import_module("tailsitter_opt.importers")
-    from tailsitter_opt.diagnosis.bench import diagnose_bench
-    from tailsitter_opt.io.bench_log import read_bench_log
-    from tailsitter_opt.io.ulog import read_ulog
-    assert imp.diagnose_bench is diagnose_bench and imp.read_bench_log is read_bench_log
-    assert imp.read_ulog is read_ulog
+@pytest.mark.parametrize("new", sorted({v for v in OLD_TO_NEW.values() if v}))
+def test_new_module_path_imports(new):
+    assert importlib.import_module(f"tailsitter_opt.{new}").__name__ == f"tailsitter_opt.{new}"
+
+
+def test_every_public_name_resolves():
+    import tailsitter_opt as tso
+    missing = [n for n in tso.__all__ if getattr(tso, n, None) is None]
+    assert not missing
+    assert tso.attitude is importlib.import_module("tailsitter_opt.model.attitude")
+    assert tso.effects is importlib.import_module("tailsitter_opt.model.effects")
+    ns: dict = {}
+    exec("from tailsitter_opt import *", ns)
+    assert set(tso.__all__) <= set(ns)
 
 
 def test_public_api_names_of_version_0_1_resolve():
@@ -51,3 +51,4 @@ def test_public_api_names_of_version_0_1_resolve():
                 "diagnose", "DiagnosisResult", "DiagnosisSettings", "read_log", "write_log"]
     missing = [n for n in names_01 if getattr(tso, n, None) is None]
     assert not missing
+    assert set(names_01) <= set(tso.__all__)

@@ -1,4 +1,0 @@
-"""Deprecated module path: use ``tailsitter_opt.model.vehicle`` (kept for one release)."""
-from tailsitter_opt._shim import alias
-
-alias(__name__, "tailsitter_opt.model.vehicle")
