@@ -159,18 +159,18 @@ def test_gain_schedule_from_the_disk_cache_equals_a_fresh_design(tmp_path, monke
         assert json.dumps(s.to_dict()) == json.dumps(fresh.to_dict())
 
 
-def test_turbulence_filter_is_bit_for_bit_scipy_lfilter():
-    from scipy import signal
-
-    from tailsitter_opt.sim.turbulence import Dryden, lfilter
-    rng = np.random.default_rng(3)
-    for level, dt in (("light", 0.001), ("severe", 0.004)):
-        for num, den, burn in Dryden(level, altitude=12.0).filter_coefficients(dt):
-            x = rng.standard_normal(burn + 1000 + int(rng.integers(0, 40000)))
-            assert np.array_equal(lfilter(num, den, x), signal.lfilter(np.asarray(num), np.asarray(den), x))
-    num, den = (0.2, 0.5, 0.1), (2.0, -0.4, 0.1)          # not normalised, short input
-    x = rng.standard_normal(7)
-    assert np.array_equal(lfilter(num, den, x), signal.lfilter(num, den, x))
+def test_turbulence_series_are_those_of_the_compiled_filter():
+    # the values the compiled recursion of 0.1 (bit for bit scipy.signal.lfilter) gave, which the
+    # library call must keep (12 digits; the coefficients' last bits come from LAPACK)
+    from tailsitter_opt.sim.turbulence import Dryden
+    w = Dryden("light", altitude=12.0).sample(4, 0.001, seed=7, mean_wind=(3.0, 4.0, 0.0))
+    assert w[[0, 3]] == pytest.approx(np.array([[2.15443071892472, 0.1685079000891242, 0.16537116208228625],
+                                                [2.083450854665611, 0.13069688949712943, 0.07828776376174784]]),
+                                      rel=1e-9)
+    w = Dryden("severe", altitude=50.0).sample(40000, 0.004, seed=11)
+    assert w[[0, 39999]] == pytest.approx(np.array([[-7.13120237465351, 9.11447078587855, -0.9870623806033565],
+                                                    [0.07422006344385462, 0.6895863210265117, -0.01426298565641287]]),
+                                          rel=1e-9)
 
 
 def test_air_data_probe_is_bit_for_bit_scipy_lfilter():

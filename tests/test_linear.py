@@ -228,3 +228,22 @@ def test_turn_linearisation_matches_python_control_in_the_turning_frame(model, p
     G0, H0 = attitude_error_maps(model, straight.state)
     A0 = np.asarray(tso.linearize(model, straight).A)
     assert np.max(np.abs(A0 - H0 @ np.asarray(lin0.A) @ G0)) < 1e-4 * np.abs(A0).max()
+
+
+@pytest.mark.parametrize("wind_inputs", [False, True])
+def test_residualisation_is_python_controls_matchdc_reduction(model, tp12, wind_inputs):
+    # the hand-written residualisation equals control.model_reduction(..., method="matchdc") with the
+    # rotor speeds eliminated from the states and the outputs (same order of the remaining states)
+    full = tso.linearize(model, tp12, statespace=False, wind_inputs=wind_inputs)
+    red = tso.linearize(model, tp12, motor_states=False, statespace=False, wind_inputs=wind_inputs)
+    sigma = [k for k, s in enumerate(full.states) if s.startswith("sigma_")]
+    assert len(sigma) == 4
+    ref = control.model_reduction(full.to_statespace(), elim_states=sigma, elim_outputs=sigma,
+                                  method="matchdc", warn_unstable=False)
+    assert red.states == [s for k, s in enumerate(full.states) if k not in sigma]
+    assert red.outputs == [s for k, s in enumerate(full.outputs) if k not in sigma]
+    assert red.inputs == full.inputs
+    for name in "ABCD":
+        got, want = getattr(red, name), np.asarray(getattr(ref, name))
+        assert got.shape == want.shape
+        assert np.allclose(got, want, rtol=1e-9, atol=1e-9 * np.abs(want).max()), name

@@ -241,3 +241,19 @@ def test_axis_yield_out_of_range_is_refused(veh):
         RobustGains(axis_yield=1.5).vector(veh.inertia)
     with pytest.raises(ValueError, match="axis_yield_pitch_full"):
         RobustGains(axis_yield_pitch_start=0.5, axis_yield_pitch_full=0.4).vector(veh.inertia)
+
+
+def test_schedule_gains_are_those_of_the_riccati_solution(veh):
+    # the LQR gains that scipy's solve_continuous_are with K = R^-1 B^T P gave before control.lqr
+    # was used (10 digits; the hover gains decouple: the pitch row does not see the altitude)
+    s = design_schedule(veh)
+    cruise = s.K[list(s.pitch_deg).index(9.0)]
+    want = np.array([[-0.04739886922750812, -1.9201195194418572, 0.1305832442122273, -0.5840356401900734,
+                      4.594461856338993, 0.2845890746045727, -0.9598375295722986],
+                     [-0.23875325985110332, -9.667006455153745, 1.1465207444494254, -2.973045253592082,
+                      15.384078842139315, 0.5927315894344487, -1.984470262613996]])
+    assert cruise == pytest.approx(want, rel=1e-8)
+    hover = np.zeros((2, 7))
+    hover[0, [2, 4, 5, 6]] = -0.099864970559681132, 0.27226432819122842, 0.092457836139051161, -0.62131379067517645
+    hover[1, [0, 1, 3]] = -0.75, -30.344029362483401, -13.430248517136087
+    assert s.K[-1] == pytest.approx(hover, rel=1e-8, abs=1e-8)

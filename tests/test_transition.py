@@ -340,3 +340,23 @@ def test_to_log_refuses_a_json_name(gentle_col, tmp_path):
     with pytest.raises(ValueError, match="sidecar"):
         gentle_col.to_log(tmp_path / "t.json")
     assert not (tmp_path / "t.json").exists()
+
+
+@pytest.mark.parametrize("degree", range(1, 10))
+def test_collocation_interval_is_exact_on_its_own_polynomials(degree):
+    """A state that is a polynomial of the collocation degree in time has zero defects and its
+    exact end value; a wrong derivative or continuity weight breaks this."""
+    import casadi as ca
+
+    from tailsitter_opt.transition.transcription import Collocation
+
+    method = Collocation(degree)
+    q = np.polynomial.Polynomial(np.linspace(0.7, -1.3, degree + 1))  # q(s), degree `degree`
+    dq = q.deriv()
+    f_aug = lambda x, u, T, s, p: dq(s) * ca.SX.ones(1)
+    N, k = 4, 1  # interval k of 4: s in [1/4, 1/2]
+    F = method.interval(f_aug, 1, 1, N, 1.0)
+    s_in = (k + method.tau) / N
+    defects, z_end = F(q(k / N), q(s_in), 0.0, 1.0, k / N, 0.0)
+    assert np.abs(np.array(defects)).max() < 1e-8  # conditioning of degree 9: ~1e-10
+    assert abs(float(z_end) - q((k + 1) / N)) < 1e-8

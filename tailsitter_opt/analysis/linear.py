@@ -427,7 +427,13 @@ def _subset(model, tp, lin: _Lin, settings: LinearSettings) -> _Lin:
 
 
 def _residualise_rotors(lin: _Lin) -> _Lin:
-    """Rotor speeds at their quasi-static value (singular perturbation, see the module docstring)."""
+    """Rotor speeds at their quasi-static value (singular perturbation, see the module docstring).
+
+    The same reduction as ``control.model_reduction(sys, elim_states=sigma, elim_outputs=sigma,
+    method="matchdc")`` (tests/test_linear.py checks it), written here because this path runs
+    without python-control: importing it (and the matplotlib it imports) costs 1.65 s of CPU, and
+    ``tailsitter-opt linearize --no-motor-states --json`` takes 0.5 s of CPU without it (measured,
+    medians of 5 runs, warm cache); the campaign's authority margins reduce the same way."""
     r = [k for k, s in enumerate(lin.states) if s.startswith("sigma_")]
     o = [k for k in range(len(lin.states)) if k not in r]
     A22inv = np.linalg.inv(lin.A[np.ix_(r, r)])

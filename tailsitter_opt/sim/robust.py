@@ -428,9 +428,9 @@ def air_data(W, dt: float, tau: float = AIR_DATA_LAG_S) -> np.ndarray:
         raise ValueError(f"air_data: need dt > 0 and tau >= 0, got dt={dt}, tau={tau}")
     if tau == 0 or W.shape[1] < 2:
         return W.copy()
-    from tailsitter_opt.sim.turbulence import lfilter  # scipy.signal.lfilter's bits, without its import
+    from scipy import signal
     a = math.exp(-dt / tau)
-    return np.stack([lfilter([1.0 - a], [1.0, -a], w, zi=[a * w[0]]) for w in W])
+    return signal.lfilter([1.0 - a], [1.0, -a], W, axis=1, zi=a * W[:, :1])[0]
 
 
 @dataclass(frozen=True)
@@ -609,12 +609,13 @@ def _outer_model(sys, theta, mass, a_x, inertia_yy, gains: RobustGains):
 
 
 def _lqr(A, B, w: ScheduleWeights):
-    from scipy.linalg import solve_continuous_are
+    import control
     Q = np.diag([1 / w.alt_int ** 2, 1 / w.alt ** 2, 1 / w.speed ** 2, 1 / w.climb ** 2, 1 / w.pitch ** 2,
                  1 / w.rate ** 2, 1 / w.att_int ** 2])
     R = np.diag([1 / w.dtheta ** 2, 1 / w.dthrust ** 2])
-    P = solve_continuous_are(A, B, Q, R)
-    return np.linalg.solve(R, B.T @ P)
+    # method="scipy": the same Riccati solver whether or not slycot is installed
+    K, _, _ = control.lqr(A, B, Q, R, method="scipy")
+    return K
 
 
 def _loop_margins(sys) -> dict:

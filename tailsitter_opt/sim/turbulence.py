@@ -24,11 +24,8 @@ reproducible from ``seed`` (one ``numpy`` SeedSequence child per component, so a
 shorter series is a prefix of a longer one).
 
 Speed: the filter coefficients are kept in the disk cache (keyed by the filter parameters and
-the step; their last bits come from LAPACK, so every process on a machine then shares them), and
-the filters run as a compiled recursion doing exactly the operations of ``scipy.signal.lfilter``
-(direct form II transposed, same order: the same bits, tested), so that sampling needs neither
-``scipy.signal`` (about 0.7 s to import) nor ``scipy.linalg``; without a C compiler
-``lfilter`` itself is used.
+the step; their last bits come from LAPACK, so every process on a machine then shares them); the
+filters run through ``scipy.signal.lfilter``.
 """
 from __future__ import annotations
 
@@ -38,7 +35,7 @@ import numpy as np
 
 from tailsitter_opt._backend import BoundedCache
 
-__all__ = ["Dryden", "INTENSITY_KT", "lfilter"]
+__all__ = ["Dryden", "INTENSITY_KT"]
 
 FT = 0.3048           # [m]
 KT = 0.514444         # [m/s]
@@ -145,12 +142,13 @@ class Dryden:
         those of :meth:`filter_coefficients` at this ``dt`` (computed here if omitted)."""
         if n < 1 or not dt > 0:
             raise ValueError(f"need n >= 1 and dt > 0, got n={n}, dt={dt}")
+        from scipy import signal
         rngs = [np.random.default_rng(ss) for ss in np.random.SeedSequence(seed).spawn(3)]
         coefficients = self.filter_coefficients(dt) if coefficients is None else coefficients
         comps = []
         for (num, den, burn), rng in zip(coefficients, rngs):
             noise = rng.standard_normal(n + burn) / np.sqrt(dt)
-            comps.append(lfilter(num, den, noise)[burn:])
+            comps.append(signal.lfilter(np.asarray(num, float), np.asarray(den, float), noise)[burn:])
         u, v, w = comps
         mw = np.asarray(mean_wind, float)
         hdg = np.arctan2(mw[1], mw[0]) if np.hypot(mw[0], mw[1]) > 1e-9 else 0.0
@@ -162,73 +160,4 @@ class Dryden:
 _FILTER_VERSION = 1
 
 
-_COEFFS, _IIR = BoundedCache(16), BoundedCache(8)
-_BLOCK = 16384
-_UNROLL = 256
-
-
-def lfilter(num, den, x, zi=None) -> np.ndarray:
-    """``scipy.signal.lfilter(num, den, x)`` (with ``zi``: its output ``y`` alone) for a 1-D ``x``: the
-    same operations in the same order (coefficients zero-padded to one length and divided by
-    ``den[0]``, then per sample ``y = z_0 + b_0 x``, ``z_k = z_{k+1} + x b_{k+1} - y a_{k+1}``, ``z_last
-    = x b_last - y a_last``, the delays ``z`` starting at ``zi`` or 0), run by a compiled recursion
-    (gcc, disk cache) so the result is bit for bit lfilter's; ``lfilter`` itself without a C
-    compiler."""
-    import shutil
-    b = np.asarray(num, float).ravel()
-    a = np.asarray(den, float).ravel()
-    x = np.ascontiguousarray(x, float)
-    n = max(len(a), len(b))
-    if shutil.which("gcc") is None and shutil.which("cc") is None or n < 2 or a[0] == 0 or x.ndim != 1:
-        from scipy import signal
-        return signal.lfilter(b, a, x) if zi is None else signal.lfilter(b, a, x, zi=np.asarray(zi, float))[0]
-    b = np.pad(b, (0, n - len(b)))
-    a = np.pad(a, (0, n - len(a)))
-    if a[0] != 1.0:
-        b, a = b / a[0], a / a[0]
-    F = _IIR.get_or_build(n - 1, lambda: _iir_block(n - 1))
-    nblk = -(-len(x) // _BLOCK)
-    xin = np.zeros(nblk * _BLOCK)
-    xin[:len(x)] = x
-    z = np.zeros(n - 1) if zi is None else np.array(np.asarray(zi, float).ravel(), float)
-    if z.shape != (n - 1,):
-        raise ValueError(f"lfilter: zi must have {n - 1} entries, got {np.size(zi)}")
-    zs = np.empty((_BLOCK // _UNROLL, n - 1))
-    y = np.empty(nblk * _BLOCK)
-    buf, run = F.buffer()
-    buf.set_arg(0, memoryview(z))
-    buf.set_arg(2, memoryview(b))
-    buf.set_arg(3, memoryview(a))
-    buf.set_res(0, memoryview(zs))
-    for k in range(nblk):
-        xk = xin[k * _BLOCK:(k + 1) * _BLOCK]
-        yk = y[k * _BLOCK:(k + 1) * _BLOCK]
-        buf.set_arg(1, memoryview(xk))
-        buf.set_res(1, memoryview(yk))
-        run()
-        z[...] = zs[-1]
-    return y[:len(x)]
-
-
-def _iir_block(order: int):
-    """The compiled recursion over ``_BLOCK`` samples: ``(z (order), x (1, B), b, a) -> (z after each
-    sub-block (order, B / _UNROLL), y (1, B))`` (sub-blocks of ``_UNROLL`` samples written out)."""
-    import casadi as ca
-
-    from tailsitter_opt._jit import compile_function
-    z0, xs = ca.SX.sym("z", order), ca.SX.sym("x", 1, _UNROLL)
-    b, a = ca.SX.sym("b", order + 1), ca.SX.sym("a", order + 1)
-    z, ys = [z0[k] for k in range(order)], []
-    for i in range(_UNROLL):
-        x = xs[0, i]
-        y = z[0] + b[0] * x
-        z = [z[k + 1] + x * b[k + 1] - y * a[k + 1] for k in range(order - 1)] + [x * b[order] - y * a[order]]
-        ys.append(y)
-    step = ca.Function("iir_step", [z0, xs, b, a], [ca.vertcat(*z), ca.horzcat(*ys)])
-    nsub = _BLOCK // _UNROLL
-    acc = step.mapaccum("iir_acc", nsub, 1)
-    Z, X = ca.MX.sym("z", order), ca.MX.sym("x", 1, _BLOCK)
-    B, A = ca.MX.sym("b", order + 1), ca.MX.sym("a", order + 1)
-    zs, ys = acc(Z, X, ca.repmat(B, 1, nsub), ca.repmat(A, 1, nsub))
-    F = ca.Function("iir", [Z, X, B, A], [zs, ys])
-    return compile_function(F, key=f"iir-{order}-{_BLOCK}-{_UNROLL}-v1", name="iir")
+_COEFFS = BoundedCache(16)

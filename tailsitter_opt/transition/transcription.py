@@ -18,23 +18,6 @@ __all__ = ["Collocation", "MultipleShooting", "as_method", "METHODS"]
 METHODS = ("collocation", "shooting")
 
 
-def _lagrange_coefficients(tau):
-    """Derivative matrix C[j, r] = dL_j/dtau(tau_r) and continuity weights D[j] = L_j(1)."""
-    d = len(tau) - 1
-    C = np.zeros((d + 1, d + 1))
-    D = np.zeros(d + 1)
-    for j in range(d + 1):
-        coeff = np.poly1d([1.0])
-        for r in range(d + 1):
-            if r != j:
-                coeff *= np.poly1d([1.0, -tau[r]]) / (tau[j] - tau[r])
-        D[j] = coeff(1.0)
-        dp = np.polyder(coeff)
-        for r in range(d + 1):
-            C[j, r] = dp(tau[r])
-    return C, D
-
-
 @dataclass(frozen=True)
 class Collocation:
     """Direct collocation on Legendre points.
@@ -86,13 +69,15 @@ class Collocation:
         """``(zk, zc, uk, T, sk, p) -> (defects, z_end)`` of one interval of a grid of ``N``."""
         d, h = self.degree, 1.0 / N
         tau = [0.0] + list(self.tau)
-        C, D = _lagrange_coefficients(tau)
+        # Lagrange basis L_r on [0, tau_1..tau_d]: C[r, j-1] = L_r'(tau_j), D[r] = L_r(1)
+        C, D, _ = (np.array(m) for m in ca.collocation_coeff(list(self.tau)))
+        D = D.ravel()
         zk, uk, T, sk, pk = ca.SX.sym("zk", na), ca.SX.sym("uk", nu), ca.SX.sym("T"), ca.SX.sym("sk"), ca.SX.sym("p")
         zc = ca.SX.sym("zc", na, d)
         xc = [zk * Sx] + [zc[:, j] * Sx for j in range(d)]
         defects = []
         for j in range(1, d + 1):
-            xp = sum((C[r, j] * xc[r] for r in range(d + 1)), ca.SX.zeros(na))
+            xp = sum((C[r, j - 1] * xc[r] for r in range(d + 1)), ca.SX.zeros(na))
             defects.append((h * f_aug(xc[j], uk, T, sk + h * tau[j], pk) - xp) / Sx)
         xend = sum((D[r] * xc[r] for r in range(d + 1)), ca.SX.zeros(na))
         return ca.Function("interval", [zk, ca.reshape(zc, -1, 1), uk, T, sk, pk], [ca.vertcat(*defects), xend / Sx])
