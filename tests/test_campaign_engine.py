@@ -215,13 +215,34 @@ def test_the_rollout_key_covers_the_controllers_own_settings(monkeypatch, veh):
 
     import tailsitter_opt.sim.engine as eng_mod
     import tailsitter_opt.sim.robust as rb
-    base = eng_mod.engine(veh, (), "quasi-static", 0.004, 4, 2.0, 4, "robust")
+    base = eng_mod.engine(veh, (), electrical="quasi-static", dt_ctrl=0.004, n_sub=4, filter_wn=2.0,
+                          newton_iters=4, controller="robust")
     orig = rb.RobustController.__init__
 
     def init(self, model, dt, schedule=None, gains=None, newton_iters=2):
         orig(self, model, dt, schedule, replace(gains or rb.RobustGains(), filter_wn=1.0), newton_iters)
     monkeypatch.setattr(rb.RobustController, "__init__", init)
     monkeypatch.setattr(eng_mod, "_ENGINES", type(eng_mod._ENGINES)(16))
-    other = eng_mod.engine(veh, (), "quasi-static", 0.004, 4, 2.0, 4, "robust")
+    other = eng_mod.engine(veh, (), electrical="quasi-static", dt_ctrl=0.004, n_sub=4, filter_wn=2.0,
+                          newton_iters=4, controller="robust")
     assert other.ctrl.robust_gains.filter_wn == 1.0 and base.ctrl.robust_gains.filter_wn == 2.0
     assert base.key is not None and other.key != base.key
+
+
+def test_period_outputs_are_stacked_and_split_by_one_layout(veh):
+    # the period Function's y rows and Engine.split_outputs come from Engine.y_layout: row k of y is the
+    # layout's entry k, whatever the order of the blocks
+    import tailsitter_opt.sim.engine as eng_mod
+    with pytest.raises(TypeError):
+        eng_mod.engine(veh, (), "quasi-static", 0.004, 4, 2.0)     # the rates are keyword-only
+    eng = eng_mod.engine(veh, (), electrical="quasi-static", dt_ctrl=0.004, n_sub=4, filter_wn=2.0)
+    lay = eng.y_layout
+    assert eng.period.size1_out(2) == lay.nx == eng.ny
+    assert lay.labels[lay.slice("diag")] == eng.ctrl.diag_names
+    assert [lab for n in eng.output_layout.names for lab in lay.labels[lay.slice(n)]] == eng.out_names
+    Y = np.tile(np.arange(lay.nx, dtype=float), (3, 1))           # each row holds its own index
+    u, diag, out = eng.split_outputs(Y)
+    assert np.array_equal(u[0], [lay.index(f"u_{i}") for i in range(1, eng.n_rotors + 1)])
+    assert diag["T_x"][0] == lay.index("T_x") and out["power"][0] == lay.index("power")
+    assert np.array_equal(out["thrust"][0], [lay.index(f"thrust_{i}") for i in range(1, eng.n_rotors + 1)])
+    assert out["airspeed"].shape == (3,) and out["current"].shape == (3, eng.n_rotors)

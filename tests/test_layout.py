@@ -78,3 +78,32 @@ def test_a_six_rotor_vehicle_hovers_where_six_thrusts_carry_the_weight(veh):
 def test_doctests(module):
     res = doctest.testmod(importlib.import_module(module), optionflags=doctest.ELLIPSIS)
     assert res.attempted > 0 and res.failed == 0
+
+
+def test_stack_assembles_every_block_by_name_numeric_and_casadi():
+    import casadi as ca
+    lay = StateLayout((("a", ("a1", "a2"), ("-",) * 2), ("b", ("b",), ("-",)), ("c", ("c1", "c2", "c3"), ("-",) * 3)))
+    x = lay.stack(c=[7.0, 8.0, 9.0], a=np.array([1.0, 2.0]), b=3.0)      # any keyword order
+    assert x.dtype == float and np.array_equal(x, [1.0, 2.0, 3.0, 7.0, 8.0, 9.0])
+    s = ca.SX.sym("s", 2)
+    y = lay.stack({"a": s, "b": 3.0}, c=[s[1], 0.5, s[0] * 2])
+    assert isinstance(y, ca.SX) and y.shape == (6, 1)
+    f = ca.Function("f", [s], [y])
+    assert np.array_equal(np.asarray(f([1.0, 2.0])).ravel(), [1.0, 2.0, 3.0, 2.0, 0.5, 2.0])
+    assert np.array_equal(np.asarray(lay.unpack(f([1.0, 2.0]).full().ravel())["c"]), [2.0, 0.5, 2.0])
+    with pytest.raises(KeyError, match=r"missing \['b'\]"):
+        lay.stack(a=s, c=[1, 2, 3])
+    with pytest.raises(KeyError, match=r"unknown \['d'\]"):
+        lay.stack(a=s, b=1.0, c=[1, 2, 3], d=0.0)
+    with pytest.raises(ValueError, match="block 'c' needs 3 entries, got 2"):
+        lay.stack(a=s, b=1.0, c=s)
+
+
+def test_controller_hand_offs_are_their_layouts(model):
+    from tailsitter_opt.sim.controller import Controller
+    from tailsitter_opt.sim.robust import OUTER_LAYOUT, OUTER_STATES, RobustController
+    assert OUTER_LAYOUT.labels == list(OUTER_STATES)
+    for ctrl in (Controller(model, 0.004), RobustController(model, 0.004)):
+        assert ctrl.function.size1_out(1) == ctrl.state_layout.nx == ctrl.nc
+        assert ctrl.function.size1_out(2) == ctrl.diag_layout.nx == len(ctrl.diag_names)
+        assert ctrl.diag_names == ctrl.diag_layout.labels

@@ -202,7 +202,8 @@ def _ship(spec: CampaignSpec) -> _Shipped:
     n_sub = int(round(spec.physics_rate / spec.control_rate))
     dt = 1.0 / spec.control_rate
     effects = spec.perturb.effects(veh.n_rotors)
-    eng = engine(veh, effects, "quasi-static", dt, n_sub, 2.0, 4, spec.controller, spec.schedule)
+    eng = engine(veh, effects, electrical="quasi-static", dt_ctrl=dt, n_sub=n_sub, filter_wn=2.0,
+                 newton_iters=4, controller=spec.controller, schedule=spec.schedule)
     N = int(round(sc.duration * spec.control_rate))
     t = np.arange(N) * dt
     tracking = sc.reference is not None
@@ -500,13 +501,13 @@ def _track_chunk(tr: _Tracker, sh: _Shipped, k0, k1, Xs, Xlast, Y, names, limits
     """Per-run checks and metrics of one chunk (``Xs``, ``Y``: ``(nb, m, .)``)."""
     nb, m, nr = Xs.shape[0], k1 - k0, sh.n_rotors
     idx = {n: i for i, n in enumerate(sh.diag_names)}
-    nd = len(sh.diag_names)
     t = np.arange(k0, k1) * sh.dt
-    dg = Y[:, :, nr:nr + nd]
-    # the truth model's battery-side power (the applied duty at the battery's terminal voltage, a lag
-    # and a sag included), found by name among the rollout's outputs
-    from tailsitter_opt.sim.engine import out_names
-    power = Y[:, :, nr + nd + out_names(nr).index("power")]
+    # the rows of y by name (the layout the engine stacks them with); power: the truth model's
+    # battery-side power (the applied duty at the battery's terminal voltage, a lag and a sag included)
+    from tailsitter_opt.sim.engine import period_output_layout
+    ylay = period_output_layout(nr, sh.diag_names)
+    dg = Y[:, :, ylay.slice("diag")]
+    power = Y[:, :, ylay.index("power")]
     angles = dg[:, :, [idx["pitch_ref"], idx["roll_ref"], idx["yaw_ref"]]]
     aerr = _sample_metrics(_sample_metrics_fn(nb * m, sh.jit), Xs[:, :, sh.qs], angles)
     # saturation, the same for both controllers: the mixer scales the attitude moments down or cuts

@@ -18,6 +18,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass, field
 
+import casadi as ca
 import numpy as np
 
 __all__ = ["StateLayout", "BLOCKS"]
@@ -175,3 +176,54 @@ class StateLayout:
                 raise ValueError(f"state block {name!r} needs {s.stop - s.start} entries, got {arr.size}")
             x[s] = arr
         return x
+
+    def stack(self, values: dict | None = None, **blocks):
+        """Assemble the vector from every block, in layout order.
+
+        The hand-off of a flat vector (a state, the controller's state and diagnostics, a rollout's
+        outputs): the writer names every block, the reader unpacks by name, so neither depends on
+        an order written twice.
+
+        Parameters
+        ----------
+        values, **blocks
+            One value per block, by name: an array or CasADi column of the block's size, a number or
+            CasADi scalar for a one-entry block, or a sequence of entries (numbers or CasADi scalars).
+
+        Returns
+        -------
+        ndarray or casadi.SX / MX / DM
+            ``ca.vertcat`` of the blocks when any value is a CasADi object, else a float array.
+
+        Raises
+        ------
+        KeyError
+            A block missing or unknown (naming it).
+        ValueError
+            A block of the wrong size (naming it).
+        """
+        vals = dict(values or {}, **blocks)
+        unknown = [k for k in vals if k not in self._slices]
+        missing = [k for k in self._slices if k not in vals]
+        if unknown or missing:
+            raise KeyError(f"stack needs every block once: unknown {unknown}, missing {missing}; "
+                           f"blocks: {list(self._slices)}")
+        parts, symbolic = [], False
+        for name, s in self._slices.items():
+            v = vals[name]
+            items = list(v) if isinstance(v, (list, tuple)) else [v]
+            n = 0
+            for e in items:
+                if isinstance(e, (ca.SX, ca.MX, ca.DM)):
+                    symbolic = True
+                    if e.shape[1] != 1:
+                        raise ValueError(f"block {name!r}: a CasADi value must be a column, got shape {e.shape}")
+                    n += e.shape[0]
+                else:
+                    n += np.size(e)
+            if n != s.stop - s.start:
+                raise ValueError(f"block {name!r} needs {s.stop - s.start} entries, got {n}")
+            parts.extend(items)
+        if symbolic:
+            return ca.vertcat(*parts)
+        return np.concatenate([np.asarray(e, dtype=float).ravel() for e in parts]) if parts else np.zeros(0)

@@ -91,7 +91,7 @@ from tailsitter_opt.model.layout import StateLayout
 from tailsitter_opt.sim.reference import REFERENCE_BLOCKS
 
 __all__ = ["ControllerGains", "Controller", "CONTROLLER_STATE_NAMES", "DIAG_NAMES", "controller_state_layout",
-           "diag_names", "GAIN_LAYOUT"]
+           "diag_layout", "diag_names", "GAIN_LAYOUT"]
 
 
 def controller_state_layout(n_rotors: int) -> StateLayout:
@@ -104,12 +104,27 @@ def controller_state_layout(n_rotors: int) -> StateLayout:
                         ("sigma_full", tuple(f"sigma_full_{i}" for i in range(1, n + 1)), ("rad/s",) * n)))
 
 
+def diag_layout(n_rotors: int) -> StateLayout:
+    """Named blocks of the controller's diagnostic output ``diag``: ``attitude_ref`` (the attitude set
+    point's ZXY pitch, roll, yaw [rad]), ``T_x`` (collective [N]), ``M_cmd`` (commanded moment, body
+    [N m]), ``thrust_cmd`` and ``sigma_cmd`` (per rotor [N], [rad/s]), ``saturated`` (0/1),
+    ``moment_scale`` and ``thrust_scale`` (the mixer's scale factors [-]), ``e_R`` (attitude error [rad])."""
+    n = int(n_rotors)
+    r = range(1, n + 1)
+    return StateLayout((("attitude_ref", ("pitch_ref", "roll_ref", "yaw_ref"), ("rad",) * 3),
+                        ("T_x", ("T_x",), ("N",)),
+                        ("M_cmd", ("M_cmd_x", "M_cmd_y", "M_cmd_z"), ("N m",) * 3),
+                        ("thrust_cmd", tuple(f"thrust_cmd_{i}" for i in r), ("N",) * n),
+                        ("sigma_cmd", tuple(f"sigma_cmd_{i}" for i in r), ("rad/s",) * n),
+                        ("saturated", ("saturated",), ("-",)),
+                        ("moment_scale", ("moment_scale",), ("-",)),
+                        ("thrust_scale", ("thrust_scale",), ("-",)),
+                        ("e_R", ("e_R_x", "e_R_y", "e_R_z"), ("rad",) * 3)))
+
+
 def diag_names(n_rotors: int) -> list:
     """Names of the controller's diagnostic outputs for a vehicle with ``n_rotors`` rotors."""
-    r = range(1, int(n_rotors) + 1)
-    return (["pitch_ref", "roll_ref", "yaw_ref", "T_x", "M_cmd_x", "M_cmd_y", "M_cmd_z"]
-            + [f"thrust_cmd_{i}" for i in r] + [f"sigma_cmd_{i}" for i in r]
-            + ["saturated", "moment_scale", "thrust_scale", "e_R_x", "e_R_y", "e_R_z"])
+    return diag_layout(n_rotors).labels
 
 
 #: controller state and diagnostics of the four-rotor default vehicle (see the functions above)
@@ -287,7 +302,9 @@ class Controller:
         #: named blocks of the controller state (see :func:`controller_state_layout`)
         self.state_layout = controller_state_layout(self.model.vehicle.n_rotors)
         self.nc = self.state_layout.nx
-        self.diag_names = diag_names(self.model.vehicle.n_rotors)
+        #: named blocks of the diagnostics (see :func:`diag_layout`)
+        self.diag_layout = diag_layout(self.model.vehicle.n_rotors)
+        self.diag_names = self.diag_layout.labels
 
     @property
     def function_ref(self) -> ca.Function:
@@ -479,8 +496,9 @@ class Controller:
 
         # --- thrust -> rotor speed (Newton on the propeller model) -> duty (steady motor)
         u, sig_cmd = self.duties(T_cmd, sig, v_ax, T_cur, TQf, s_nl)
-        c_next = ca.vertcat(a_next, ad_next, ia_next, *s_full)
-        diag = ca.vertcat(a, T_x, M, T_cmd, *sig_cmd, sat, k, s, e_R)
+        c_next = self.state_layout.stack(filter_angle=a_next, filter_rate=ad_next, alt_int=ia_next, sigma_full=s_full)
+        diag = self.diag_layout.stack(attitude_ref=a, T_x=T_x, M_cmd=M, thrust_cmd=T_cmd, sigma_cmd=sig_cmd,
+                                      saturated=sat, moment_scale=k, thrust_scale=s, e_R=e_R)
         return ca.Function("ctrl_ref" if ref_mode else "ctrl", [x, c, r, w, g], [u, c_next, diag],
                            ["x", "c", "r", "w_est", "g"], ["u", "c_next", "diag"])
 

@@ -17,9 +17,11 @@ import numpy as np
 
 from tailsitter_opt._backend import BoundedCache
 from tailsitter_opt._jit import ROLLOUT_FLAGS, compile_function, is_compiled
+from tailsitter_opt.model.layout import StateLayout
 from tailsitter_opt.sim.controller import Controller, ControllerGains
 
-__all__ = ["Engine", "engine", "truth_model", "robust_schedule", "out_names", "check_states", "LIMITS"]
+__all__ = ["Engine", "engine", "truth_model", "robust_schedule", "out_names", "output_layout", "period_output_layout",
+           "PER_ROTOR_OUTPUTS", "check_states", "LIMITS"]
 
 #: divergence limits: speed [m/s], body rate [rad/s], rotor speed [rad/s], position [m], quaternion
 #: norm error [-], ground (``p_d`` above it is ground contact [m]; None disables the check)
@@ -27,11 +29,37 @@ LIMITS = {"speed": 100.0, "rate": 50.0, "rotor_speed": 3000.0, "position": 1.0e4
           "ground": 0.0}
 
 
+#: per-rotor truth-model outputs (one entry per rotor) among :func:`output_layout`'s blocks
+PER_ROTOR_OUTPUTS = ("current", "thrust")
+
+
+def output_layout(n_rotors: int) -> StateLayout:
+    """Named blocks of the truth-model outputs returned per control period (after the duties and the
+    diagnostics): each a :meth:`Model.outputs <tailsitter_opt.model.dynamics.Model.outputs>` entry of
+    the same name; :data:`PER_ROTOR_OUTPUTS` have one entry per rotor."""
+    n = int(n_rotors)
+
+    def block(name, unit):
+        if name in PER_ROTOR_OUTPUTS:
+            return name, tuple(f"{name}_{i}" for i in range(1, n + 1)), (unit,) * n
+        return name, (name,), (unit,)
+    return StateLayout(tuple(block(*b) for b in (("airspeed", "m/s"), ("alpha", "rad"), ("beta", "rad"),
+                                                 ("current", "A"), ("thrust", "N"), ("battery_voltage", "V"),
+                                                 ("power", "W"))))
+
+
 def out_names(n_rotors: int) -> list:
     """Truth-model outputs returned per control period (after the duties and the diagnostics)."""
-    r = range(1, int(n_rotors) + 1)
-    return (["airspeed", "alpha", "beta"] + [f"current_{i}" for i in r] + [f"thrust_{i}" for i in r]
-            + ["battery_voltage", "power"])
+    return output_layout(n_rotors).labels
+
+
+def period_output_layout(n_rotors: int, diag_names) -> StateLayout:
+    """The rows ``y`` of a period (and of a rollout): ``duty`` (one per rotor), ``diag`` (the
+    controller's diagnostics ``diag_names``), then the blocks of :func:`output_layout`."""
+    n = int(n_rotors)
+    return StateLayout((("duty", tuple(f"u_{i}" for i in range(1, n + 1)), ("-",) * n),
+                        ("diag", tuple(diag_names), ("-",) * len(diag_names)))
+                       + output_layout(n).blocks)
 
 
 class Engine:
@@ -57,10 +85,14 @@ class Engine:
         self.truth, self.ctrl, self.n_sub, self.dt_phys = truth, ctrl, n_sub, dt_phys
         self.key = key
         self.n_rotors = truth.layout.n_rotors
-        self.out_names = out_names(self.n_rotors)
+        #: the truth-model outputs after the duties and diagnostics (:func:`output_layout`)
+        self.output_layout = output_layout(self.n_rotors)
+        self.out_names = self.output_layout.labels
+        #: the rows of ``y`` (:func:`period_output_layout`): what :meth:`_period` stacks, :meth:`split_outputs` reads
+        self.y_layout = period_output_layout(self.n_rotors, ctrl.diag_names)
         self._period_plain = None
         self._period_ref = None
-        self.ny = self.n_rotors + len(ctrl.diag_names) + len(self.out_names)
+        self.ny = self.y_layout.nx
         self._roll = BoundedCache(16)
 
     @property
@@ -89,12 +121,11 @@ class Engine:
         g = ca.SX.sym("g", ctrl_fun.size1_in(4))
         u, cn, d = ctrl_fun(x[: ctrl.model.nx], c, r, we, g)
         o = dict(zip(truth.output_names, truth.outputs(x, u, W[:3], p)))
-        y_out = ca.vertcat(o["airspeed"], o["alpha"], o["beta"], o["current"], o["thrust"], o["battery_voltage"],
-                          o["power"])
+        y = self.y_layout.stack({k: o[k] for k in self.output_layout.names}, duty=u, diag=d)
         xk = x
         for j in range(n_sub):
             xk = step(xk, u, W[3 * j: 3 * j + 3], p)
-        args = ([x, c, r, W, we, p, g], [xk, cn, ca.vertcat(u, d, y_out)],
+        args = ([x, c, r, W, we, p, g], [xk, cn, y],
                 ["x", "c", "r", "W", "w_est", "p", "g"], ["x_next", "c_next", "y"])
         try:   # common-subexpression elimination (~10 % fewer instructions)
             return ca.Function(name, *args, {"cse": True})
@@ -164,16 +195,13 @@ class Engine:
         return self._roll.get_or_build(("period", bool(jit), bool(tracking)), build)
 
     def split_outputs(self, Y) -> tuple:
-        """``(u, diag dict, outputs dict)`` from the ``y`` rows ``(N, ny)`` of a rollout."""
-        n = self.n_rotors
-        names = self.ctrl.diag_names
-        nd = len(names)
-        u = Y[:, :n]
-        diag = {nm: Y[:, n + i] for i, nm in enumerate(names)}
-        cols = {nm: Y[:, n + nd + i] for i, nm in enumerate(self.out_names)}
-        out = {k: cols[k] for k in ("airspeed", "alpha", "beta", "battery_voltage", "power")}
-        for k in ("current", "thrust"):
-            out[k] = np.column_stack([cols[f"{k}_{i}"] for i in range(1, n + 1)])
+        """``(u, diag dict, outputs dict)`` from the ``y`` rows ``(N, ny)`` of a rollout (through
+        :attr:`y_layout`, the layout :meth:`_period` stacks them with)."""
+        blocks = self.y_layout.unpack(Y)
+        u, dg = blocks.pop("duty"), blocks.pop("diag")
+        diag = {nm: dg[:, i] for i, nm in enumerate(self.ctrl.diag_names)}
+        out = {k: v[:, 0] for k, v in blocks.items() if k not in PER_ROTOR_OUTPUTS}
+        out.update({k: np.array(blocks[k]) for k in PER_ROTOR_OUTPUTS})
         return u, diag, out
 
 
@@ -188,9 +216,29 @@ def truth_model(vehicle, effects=(), electrical="quasi-static"):
     return _MODELS.get_or_build(key, lambda: Model(vehicle, effects, electrical=electrical)), key
 
 
-def engine(vehicle, effects, electrical, dt_ctrl, n_sub, filter_wn, newton_iters=4, controller="paper",
+def engine(vehicle, effects=(), *, electrical, dt_ctrl, n_sub, filter_wn, newton_iters=4, controller="paper",
            schedule=None) -> Engine:
-    """The (cached) :class:`Engine` for a vehicle, truth effects, rates and controller kind."""
+    """The (cached) :class:`Engine` for a vehicle, truth effects, rates and controller kind.
+
+    Parameters
+    ----------
+    vehicle : Vehicle
+    effects : sequence of Effect
+        The truth model's effects.
+    electrical : {"quasi-static", "dynamic"}
+        The truth model's electrical model.
+    dt_ctrl : float
+        Control period [s].
+    n_sub : int
+        Physics steps per control period.
+    filter_wn : float
+        Natural frequency of the paper controller's command filter [rad/s].
+    newton_iters : int
+        Newton iterations of the controller's thrust -> rotor-speed inversion.
+    controller : {"paper", "robust"}
+    schedule : GainSchedule, optional
+        The robust controller's schedule (default: :func:`robust_schedule`).
+    """
     truth, tkey = truth_model(vehicle, tuple(effects), electrical)
     nominal, nkey = truth_model(vehicle)
     if controller == "robust" and schedule is None:

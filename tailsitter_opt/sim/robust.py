@@ -137,7 +137,7 @@ import numpy as np
 import tailsitter_opt.model.attitude as att
 from tailsitter_opt._backend import BoundedCache, to_jsonable
 from tailsitter_opt.model.layout import StateLayout
-from tailsitter_opt.sim.controller import Controller, ControllerGains, _allocate, _filter_matrices, diag_names
+from tailsitter_opt.sim.controller import Controller, ControllerGains, _allocate, _filter_matrices, diag_layout
 from tailsitter_opt.sim.reference import REFERENCE_BLOCKS
 
 __all__ = ["RobustController", "RobustGains", "GainSchedule", "design_schedule", "ScheduleWeights", "air_data",
@@ -581,7 +581,10 @@ def _design(vehicle, grid, weights, gains, dt) -> GainSchedule:
 
 
 #: the outer loop's state, in the order of the columns of :attr:`GainSchedule.K`
-OUTER_STATES = ("int e_h", "e_h", "e_V", "e_vd", "e_theta", "e_q", "int e_theta")
+OUTER_LAYOUT = StateLayout((("alt_int", ("int e_h",), ("m s",)), ("e_h", ("e_h",), ("m",)), ("e_V", ("e_V",), ("m/s",)),
+                            ("e_vd", ("e_vd",), ("m/s",)), ("e_theta", ("e_theta",), ("rad",)),
+                            ("e_q", ("e_q",), ("rad/s",)), ("att_int_y", ("int e_theta",), ("rad s",))))
+OUTER_STATES = tuple(OUTER_LAYOUT.labels)
 
 
 def _outer_model(sys, theta, mass, a_x, inertia_yy, gains: RobustGains):
@@ -675,8 +678,25 @@ def robust_state_layout(n_rotors: int) -> StateLayout:
                                        ("N m",) * 3)))
 
 
-EXTRA_DIAG = ["dtheta_cmd", "dthrust_cmd", "collective_floor", "sched_pitch", "att_int_y", "dpsi_cmd",
-              "dtheta_gust", "moment_dist_x", "moment_dist_y", "moment_dist_z", "moment_x_scale"]
+#: the robust controller's diagnostics after the paper controller's (:func:`robust_diag_layout`)
+_EXTRA_DIAG_BLOCKS = (("dtheta_cmd", ("dtheta_cmd",), ("rad",)), ("dthrust_cmd", ("dthrust_cmd",), ("N",)),
+                      ("collective_floor", ("collective_floor",), ("-",)), ("sched_pitch", ("sched_pitch",), ("rad",)),
+                      ("att_int_y", ("att_int_y",), ("rad s",)), ("dpsi_cmd", ("dpsi_cmd",), ("rad",)),
+                      ("dtheta_gust", ("dtheta_gust",), ("rad",)),
+                      ("moment_dist", ("moment_dist_x", "moment_dist_y", "moment_dist_z"), ("N m",) * 3),
+                      ("moment_x_scale", ("moment_x_scale",), ("-",)))
+EXTRA_DIAG = [lab for _name, labels, _units in _EXTRA_DIAG_BLOCKS for lab in labels]
+
+
+def robust_diag_layout(n_rotors: int) -> StateLayout:
+    """Diagnostics: the paper controller's (:func:`~tailsitter_opt.sim.controller.diag_layout`), then
+    ``dtheta_cmd`` and ``dthrust_cmd`` (the outer loop's pitch [rad] and collective [N] offsets),
+    ``collective_floor`` (1 where the mixer raised the collective for moment room), ``sched_pitch``
+    (scheduling pitch [rad]), ``att_int_y`` (pitch-error integral [rad s]), ``dpsi_cmd`` (weathervane
+    heading offset [rad]), ``dtheta_gust`` (gust feed-forward pitch offset [rad]), ``moment_dist``
+    (the disturbance observer's estimate, body [N m]) and ``moment_x_scale`` (the thrust-axis yield
+    ``k_x`` [-])."""
+    return StateLayout(diag_layout(n_rotors).blocks + _EXTRA_DIAG_BLOCKS)
 
 
 class RobustController(Controller):
@@ -706,7 +726,8 @@ class RobustController(Controller):
     def _setup_layouts(self):
         self.state_layout = robust_state_layout(self.model.vehicle.n_rotors)
         self.nc = self.state_layout.nx
-        self.diag_names = diag_names(self.model.vehicle.n_rotors) + EXTRA_DIAG
+        self.diag_layout = robust_diag_layout(self.model.vehicle.n_rotors)
+        self.diag_names = self.diag_layout.labels
 
     @property
     def gain_vector(self) -> np.ndarray:
@@ -796,7 +817,8 @@ class RobustController(Controller):
         # outer loop's offset)
         e_th = (0.5 * att.vee(R_ref.T @ R - R.T @ R_ref))[1]
         e_q = (X["omega"] - R.T @ R_ref @ om_ref)[1]
-        z = ca.vertcat(ia, e_h, e_V, e_vd, e_th, e_q, C["att_int"][1])
+        z = OUTER_LAYOUT.stack(alt_int=ia, e_h=e_h, e_V=e_V, e_vd=e_vd, e_theta=e_th, e_q=e_q,
+                               att_int_y=C["att_int"][1])
         du = -K @ z
         dth_max = G["dtheta_max"]
         dth = ca.fmin(ca.fmax(du[0], -dth_max), dth_max)
@@ -839,10 +861,14 @@ class RobustController(Controller):
         ai_next = ca.if_else(k < 1 - 1e-9, ai, ai_new)
         u, sig_cmd = self.duties(T_cmd, X["rotor_speed"], v_ax, T_cur, TQf, s_nl)
         a_diag = ca.vertcat(*att.dcm_to_zxy(Rd))
-        c_next = ca.vertcat(ref["a_next"], ref["ad_next"], ia_next, *s_full, ai_next, 1.0,
-                            a_lp * w_s + (1 - a_lp) * w, gp_next, om_prev, d_next)
-        diag = ca.vertcat(a_diag, T_x, M, T_cmd, *sig_cmd, sat, k, s, e_R, dth, du[1], floor, ths, ai[1], dpsi,
-                          dth_g, d_hat, kx)
+        c_next = self.state_layout.stack(filter_angle=ref["a_next"], filter_rate=ref["ad_next"], alt_int=ia_next,
+                                         sigma_full=s_full, att_int=ai_next, started=1.0,
+                                         wind_slow=a_lp * w_s + (1 - a_lp) * w, gust_pitch=gp_next,
+                                         omega_prev=om_prev, moment_dist=d_next)
+        diag = self.diag_layout.stack(attitude_ref=a_diag, T_x=T_x, M_cmd=M, thrust_cmd=T_cmd, sigma_cmd=sig_cmd,
+                                      saturated=sat, moment_scale=k, thrust_scale=s, e_R=e_R, dtheta_cmd=dth,
+                                      dthrust_cmd=du[1], collective_floor=floor, sched_pitch=ths, att_int_y=ai[1],
+                                      dpsi_cmd=dpsi, dtheta_gust=dth_g, moment_dist=d_hat, moment_x_scale=kx)
         return ca.Function("rctrl_ref" if ref_mode else "rctrl", [x, c, r, w, g], [u, c_next, diag],
                            ["x", "c", "r", "w_est", "g"], ["u", "c_next", "diag"])
 

@@ -81,7 +81,8 @@ _Engine = Engine
 
 
 def _engine(vehicle, effects, electrical, dt_ctrl, n_sub, filter_wn, newton_iters=4, controller="paper"):
-    return engine(vehicle, effects, electrical, dt_ctrl, n_sub, filter_wn, newton_iters, controller)
+    return engine(vehicle, effects, electrical=electrical, dt_ctrl=dt_ctrl, n_sub=n_sub, filter_wn=filter_wn,
+                  newton_iters=newton_iters, controller=controller)
 
 
 @dataclass(frozen=True)
@@ -254,8 +255,8 @@ def _prepare(vehicle, scenario, st: SimSettings, effects, p, gains, seed, schedu
     dt_c = st.dt_control
     gains = gains or ControllerGains()
     t_build = time.perf_counter()
-    eng = engine(vehicle, tuple(effects), st.electrical, dt_c, st.n_sub, gains.filter_wn, 4, st.controller,
-                 schedule)
+    eng = engine(vehicle, tuple(effects), electrical=st.electrical, dt_ctrl=dt_c, n_sub=st.n_sub,
+                 filter_wn=gains.filter_wn, newton_iters=4, controller=st.controller, schedule=schedule)
     build_s = time.perf_counter() - t_build
     truth, ctrl = eng.truth, eng.ctrl
     g = gains.vector(vehicle.inertia) if st.controller == "paper" else ctrl.gain_vector
@@ -649,7 +650,8 @@ def simulate_batch(vehicle=None, scenario="hover", *, n_runs=100, seeds=None, tu
     st = SimSettings(physics_rate=physics_rate, control_rate=control_rate)
     n_sub, dt_c = st.n_sub, st.dt_control
     gains = gains or ControllerGains()
-    eng = engine(vehicle, tuple(effects), "quasi-static", dt_c, n_sub, gains.filter_wn)
+    eng = engine(vehicle, tuple(effects), electrical="quasi-static", dt_ctrl=dt_c, n_sub=n_sub,
+                 filter_wn=gains.filter_wn)
     truth, ctrl = eng.truth, eng.ctrl
     N = int(round(sc.duration * control_rate))
     t = np.arange(N) * dt_c
