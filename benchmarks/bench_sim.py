@@ -29,6 +29,7 @@ from scipy.integrate import solve_ivp
 import tailsitter_opt as tso
 from tailsitter_opt.sim import simulator as S
 from tailsitter_opt.sim.controller import ControllerGains
+from tailsitter_opt.sim.engine import engine
 
 
 def main():
@@ -46,7 +47,7 @@ def main():
     S.simulate(veh, "fig11", duration=50.0, jit=True)
     warm = time.perf_counter() - t0
     best, best_roll, res = np.inf, np.inf, None
-    eng = S._engine(veh, (), "quasi-static", 1 / 250, 4, ControllerGains().filter_wn)
+    eng = engine(veh, (), electrical="quasi-static", dt_ctrl=1 / 250, n_sub=4, filter_wn=ControllerGains().filter_wn)
     for _ in range(a.repeat):
         t0 = time.perf_counter()
         res = S.simulate(veh, "fig11", duration=50.0, jit=True)

@@ -35,7 +35,7 @@ from pathlib import Path
 
 __all__ = ["ENV_VAR", "cache_root", "atomic_path", "atomic_write_bytes", "Artefact", "get_or_build",
            "cached_function", "cached_functions", "cached_build", "cached_pickle", "function_key", "content_digest",
-           "prune",
+           "prune", "temp_sibling",
            "evict_lru", "jit_max_bytes", "source_digest", "JIT_MAX_ENV", "JIT_MAX_MB"]
 
 #: environment variable naming the cache folder
@@ -71,9 +71,15 @@ def cache_root(sub: str | None = None) -> Path:
     return p
 
 
-def _tmp_name(target: Path) -> Path:
+def temp_sibling(target: Path) -> Path:
     """A fresh hidden name in ``target``'s folder with ``target``'s suffix (so writers that infer
-    the format from the suffix, e.g. ``savefig``, behave as for the target)."""
+    the format from the suffix, e.g. ``savefig``, behave as for the target).
+
+    Parameters
+    ----------
+    target : Path
+        The file the temporary one will replace.
+    """
     return target.with_name(f".{target.stem}.{secrets.token_hex(4)}.part{target.suffix}")
 
 
@@ -90,7 +96,7 @@ def atomic_path(target: str | Path) -> Iterator[Path]:
     'done'
     """
     target = Path(target)
-    tmp = _tmp_name(target)
+    tmp = temp_sibling(target)
     try:
         yield tmp
         os.replace(tmp, target)
@@ -217,7 +223,7 @@ def get_or_build(folder: Path, name: str, build: Callable[[Path], None]) -> Path
         if art.verified():  # another process built it while we waited
             return art.path
         art.discard()
-        tmp = _tmp_name(art.path)
+        tmp = temp_sibling(art.path)
         try:
             build(tmp)
             if not tmp.is_file():

@@ -1,10 +1,13 @@
-"""The package's layers: no module imports a module of a higher layer, no import cycles between
-packages, no literal state slices outside the state layout, no ``matplotlib.use`` in library code."""
+"""The package's layers: no module imports a module of a higher layer, no import cycle between modules,
+no private name used outside its module, no literal state slices outside the state layout, no
+``matplotlib.use`` in library code."""
 from __future__ import annotations
 
 import ast
 import re
 from pathlib import Path
+
+import pytest
 
 PKG = Path(__file__).resolve().parents[1] / "tailsitter_opt"
 
@@ -98,3 +101,121 @@ def test_no_literal_state_slices_outside_the_layout():
             if _SLICE.search(code):
                 bad.append(f"{f.relative_to(PKG)}:{i}: {code.strip()}")
     assert not bad, "\n".join(bad)
+
+
+def _module_name(f: Path) -> str:
+    parts = list(f.relative_to(PKG.parent).with_suffix("").parts)
+    return ".".join(parts[:-1] if parts[-1] == "__init__" else parts)
+
+
+def _is_module(dotted: str) -> bool:
+    p = PKG.parent.joinpath(*dotted.split("."))
+    return p.with_suffix(".py").is_file() or (p / "__init__.py").is_file()
+
+
+def _strongly_connected(nodes, edges) -> list:
+    """Tarjan's strongly connected components (iterative) with more than one module."""
+    index, low, on_stack, stack, out, counter = {}, {}, set(), [], [], 0
+    for root in nodes:
+        if root in index:
+            continue
+        work = [(root, iter(sorted(edges.get(root, ()))))]
+        index[root] = low[root] = counter
+        counter += 1
+        stack.append(root)
+        on_stack.add(root)
+        while work:
+            v, it = work[-1]
+            w = next(it, None)
+            if w is not None:
+                if w not in index:
+                    index[w] = low[w] = counter
+                    counter += 1
+                    stack.append(w)
+                    on_stack.add(w)
+                    work.append((w, iter(sorted(edges.get(w, ())))))
+                elif w in on_stack:
+                    low[v] = min(low[v], index[w])
+                continue
+            work.pop()
+            if work:
+                low[work[-1][0]] = min(low[work[-1][0]], low[v])
+            if low[v] == index[v]:
+                comp = []
+                while True:
+                    w = stack.pop()
+                    on_stack.discard(w)
+                    comp.append(w)
+                    if w == v:
+                        break
+                if len(comp) > 1:
+                    out.append(sorted(comp))
+    return out
+
+
+def test_no_import_cycle_between_modules():
+    # every import statement counts, those inside functions too (grimp reads them all)
+    grimp = pytest.importorskip("grimp", reason="grimp comes with import-linter (pip install -e '.[dev]')")
+    g = grimp.build_graph("tailsitter_opt")
+    edges = {m: set(g.find_modules_directly_imported_by(m)) for m in g.modules}
+    cycles = _strongly_connected(sorted(g.modules), edges)
+    lines = []
+    for comp in cycles:
+        for a in comp:
+            for b in sorted(edges[a] & set(comp)):
+                for d in g.get_import_details(importer=a, imported=b):
+                    lines.append(f"  {a}:{d['line_number']} imports {b}")
+    assert not cycles, f"import cycles {cycles}:\n" + "\n".join(lines)
+
+
+def test_the_cycle_finder_finds_a_cycle():
+    assert _strongly_connected(["a", "b", "c", "d"], {"a": {"b"}, "b": {"c"}, "c": {"a"}, "d": {"a"}}) == [
+        ["a", "b", "c"]]
+    assert _strongly_connected(["a", "b"], {"a": {"b"}}) == []
+
+
+def _private_imports(f: Path, src: str | None = None) -> list:
+    """``from <tailsitter_opt module> import _name`` (a private name of another module) and
+    ``<module alias>._name`` in file ``f`` (its text ``src`` if given)."""
+    me = _module_name(f)
+    pkg = me if f.name == "__init__.py" else me.rsplit(".", 1)[0]
+    tree = ast.parse(f.read_text() if src is None else src)
+    aliases, bad = {}, []
+    private = lambda n: n.startswith("_") and not n.startswith("__")
+    for node in ast.walk(tree):
+        if isinstance(node, ast.ImportFrom):
+            if node.level:
+                base = pkg.split(".")
+                src = ".".join(base[:len(base) - (node.level - 1)] + ([node.module] if node.module else []))
+            else:
+                src = node.module or ""
+            if not src.startswith("tailsitter_opt"):
+                continue
+            for a in node.names:
+                if _is_module(f"{src}.{a.name}"):           # a (possibly private) module: allowed
+                    aliases[a.asname or a.name] = f"{src}.{a.name}"
+                elif private(a.name):
+                    bad.append(f"{f.relative_to(PKG.parent)}:{node.lineno} imports {a.name} from {src}")
+        elif isinstance(node, ast.Import):
+            for a in node.names:
+                if a.name.startswith("tailsitter_opt") and a.asname:
+                    aliases[a.asname] = a.name
+    for node in ast.walk(tree):
+        if (isinstance(node, ast.Attribute) and isinstance(node.value, ast.Name) and node.value.id in aliases
+                and private(node.attr) and aliases[node.value.id] != me):
+            bad.append(f"{f.relative_to(PKG.parent)}:{node.lineno} uses {node.value.id}.{node.attr}")
+    return bad
+
+
+def test_no_private_name_is_imported_across_modules():
+    bad = [b for f in sorted(PKG.rglob("*.py")) for b in _private_imports(f)]
+    assert not bad, "private names used outside their module (make them public or move them):\n" + "\n".join(bad)
+
+
+def test_the_private_import_scan_sees_both_forms():
+    src = ("from tailsitter_opt.sim.controller import allocate, _hidden\nfrom . import engine as E\n"
+           "from tailsitter_opt import _cache\nimport tailsitter_opt.sim.robust as rb\n"
+           "x = E._private + rb.OUTER_LAYOUT + _cache.cache_root\n")
+    got = _private_imports(PKG / "sim" / "probe.py", src)     # a module of sim/ with this text
+    assert [b.split(" ", 1)[1] for b in got] == ["imports _hidden from tailsitter_opt.sim.controller",
+                                                 "uses E._private"]

@@ -74,7 +74,7 @@ def test_a_six_rotor_vehicle_hovers_where_six_thrusts_carry_the_weight(veh):
 
 
 @pytest.mark.parametrize("module", ["tailsitter_opt.model.layout", "tailsitter_opt.model.attitude",
-                                    "tailsitter_opt._backend", "tailsitter_opt"])
+                                    "tailsitter_opt._backend", "tailsitter_opt.model.file_fields", "tailsitter_opt"])
 def test_doctests(module):
     res = doctest.testmod(importlib.import_module(module), optionflags=doctest.ELLIPSIS)
     assert res.attempted > 0 and res.failed == 0

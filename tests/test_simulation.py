@@ -9,6 +9,7 @@ import pytest
 
 import tailsitter_opt as tso
 from tailsitter_opt.sim import simulator as S
+from tailsitter_opt.sim.engine import check_states
 from tailsitter_opt.sim.setpoints import CommandSet, JoystickCommand, Ramp, Reference, Schedule, Sine, Step, Table
 from tailsitter_opt.sim.turbulence import Dryden
 
@@ -71,16 +72,16 @@ def test_divergence_raises_with_time_and_state(veh):
     X = np.zeros((5, 17))
     X[:, 6] = 1.0
     X[3, 4] = np.nan
-    i, msg, name, *_ = S._check_states(X, np.arange(5) * 0.1, tso.Model(veh).state_names)
+    i, msg, name, *_ = check_states(X, np.arange(5) * 0.1, tso.Model(veh).state_names)
     assert i == 3 and name == "v_e" and "not finite" in msg
     X[3, 4] = 0.0
     X[2, 6] = 1.01
-    assert S._check_states(X, np.arange(5) * 0.1, tso.Model(veh).state_names)[2] == "q_w..q_z"
+    assert check_states(X, np.arange(5) * 0.1, tso.Model(veh).state_names)[2] == "q_w..q_z"
     X[2, 6] = 1.0
     X[4, 2] = 0.05  # p_d > 0: under the ground
-    i, msg, name, *_ = S._check_states(X, np.arange(5) * 0.1, tso.Model(veh).state_names)
+    i, msg, name, *_ = check_states(X, np.arange(5) * 0.1, tso.Model(veh).state_names)
     assert i == 4 and name == "p_d" and "ground" in msg
-    assert S._check_states(X, np.arange(5) * 0.1, tso.Model(veh).state_names, dict(S.LIMITS, ground=None)) is None
+    assert check_states(X, np.arange(5) * 0.1, tso.Model(veh).state_names, dict(S.LIMITS, ground=None)) is None
 
 
 def test_flight_into_the_ground_is_an_error(veh):

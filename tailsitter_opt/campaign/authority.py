@@ -199,8 +199,8 @@ def authority_margins(result, vehicle=None, conditions=None) -> AuthorityResult:
     ValueError
         A campaign without perturbations (nothing to compare) or a pitch out of the trim's range.
     """
-    from tailsitter_opt.sim.simulator import _resolve_vehicle
-    veh = _resolve_vehicle(vehicle)
+    from tailsitter_opt.model.vehicle import as_vehicle
+    veh = as_vehicle(vehicle)
     s = result.settings
     conds = tuple(float(c) for c in (conditions if conditions is not None else SCENARIO_CONDITIONS[s["scenario"]]))
     pert, model = _truth(veh, s)

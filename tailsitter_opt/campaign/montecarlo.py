@@ -196,7 +196,7 @@ def _ship(spec: CampaignSpec) -> _Shipped:
 
     from tailsitter_opt.sim.engine import engine
     from tailsitter_opt.sim.reference import REFERENCE_BLOCKS
-    from tailsitter_opt.sim.simulator import _initial_states
+    from tailsitter_opt.sim.simulator import initial_states
     veh = spec.vehicle
     sc = spec.flight if spec.flight is not None else campaign_scenario(veh, spec.scenario, spec.duration)
     n_sub = int(round(spec.physics_rate / spec.control_rate))
@@ -213,7 +213,7 @@ def _ship(spec: CampaignSpec) -> _Shipped:
     else:
         R = sc.commands.sample(t).T
         pd_ref = R[3]
-    x0, c0 = _initial_states(sc, eng.truth, eng.ctrl)
+    x0, c0 = initial_states(sc, eng.truth, eng.ctrl)
     g = eng.ctrl.gain_vector
     cf = eng.ctrl.function_ref if tracking else eng.ctrl.function
     u0 = np.asarray(cf(x0[: eng.ctrl.model.nx], c0, R[:, 0], np.asarray(sc.wind, float), g)[0]).ravel()
@@ -834,12 +834,12 @@ def montecarlo(vehicle=None, scenario: str = "transition", *, runs: int = 100, t
         An unknown scenario, turbulence or controller, a perturbation or wind outside its
         documented range, or a non-positive count.
     """
-    from tailsitter_opt.sim.simulator import _resolve_vehicle
+    from tailsitter_opt.model.vehicle import as_vehicle
     wall0 = time.perf_counter()
     for name, v in (("runs", runs), ("workers", workers), ("batch", batch)):
         if not (isinstance(v, (int, np.integer)) and v >= 1):
             raise ValueError(f"{name} must be a positive integer, got {v!r}")
-    spec = CampaignSpec(vehicle=_resolve_vehicle(vehicle), scenario=scenario, turbulence=turbulence,
+    spec = CampaignSpec(vehicle=as_vehicle(vehicle), scenario=scenario, turbulence=turbulence,
                         wind_max=float(wind_max), perturb=parse_perturb(perturb), controller=controller,
                         seed=int(seed), band_m=float(band_m), saturation_s=float(saturation_s), duration=duration,
                         jit=bool(jit), chunk_s=float(chunk_s), air_data=_air_data(air_data))

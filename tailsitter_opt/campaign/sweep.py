@@ -246,7 +246,7 @@ def sweep(vehicle=None, parameters: dict | None = None, *, job: str = "trim_curv
     ValueError
         An unknown job, an empty grid or a field the vehicle file does not have.
     """
-    from tailsitter_opt.sim.simulator import _resolve_vehicle
+    from tailsitter_opt.model.vehicle import as_vehicle
     wall0 = time.perf_counter()
     if job not in JOBS:
         raise ValueError(f"job must be one of {list(JOBS)}, got {job!r}")
@@ -254,7 +254,7 @@ def sweep(vehicle=None, parameters: dict | None = None, *, job: str = "trim_curv
         raise ValueError("sweep: give at least one parameter with a list of values")
     if job != "montecarlo" and job_kw:
         raise ValueError(f"sweep job {job!r} takes no options, got {sorted(job_kw)}")
-    veh = _resolve_vehicle(vehicle)
+    veh = as_vehicle(vehicle)
     names = list(parameters)
     values = {n: list(np.atleast_1d(np.asarray(v, float)).tolist()) for n, v in parameters.items()}
     for n in names:

@@ -31,7 +31,7 @@ import os
 from dataclasses import dataclass, field
 from pathlib import Path
 
-from tailsitter_opt._cache import _tmp_name
+from tailsitter_opt._cache import temp_sibling
 
 __all__ = ["OutputPlan", "check_work", "LIMITS", "IMAGE_SUFFIXES", "add_allow_large"]
 
@@ -228,10 +228,10 @@ class OutputPlan:
         self._make_parents(o.target.parent)
         if o.kind == "file":
             if o.tmp is None:
-                o.tmp = _tmp_name(o.target)
+                o.tmp = temp_sibling(o.target)
             return o.tmp
         if o.tmp_dir is None:
-            o.tmp_dir = _tmp_name(o.target)
+            o.tmp_dir = temp_sibling(o.target)
             o.tmp_dir.mkdir()
         return o.tmp_dir
 

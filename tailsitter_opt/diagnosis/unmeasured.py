@@ -118,10 +118,9 @@ def _with_effect_states(model, states, Ue, W, P, r, dt):
     the logged commands, from their steady values at each piece's first row), the rotor speeds
     at their per-row steady values meanwhile.  Exact for states driven by the duty alone (motor
     lag, input delay); an approximation for states that depend on the rotor speed."""
-    from tailsitter_opt.diagnosis.equation_error import steady_effect_states
     nb, N = model.layout.rotor_speed.stop, len(Ue)
     X = np.array(states, float)
-    z0 = np.array([steady_effect_states(model, Ue[k], model.p0)[nb:] for k in range(N)])
+    z0 = np.array([model.steady_effect_states(Ue[k], model.p0)[nb:] for k in range(N)])
     X[:, nb:] = z0
     X[:, model.layout.rotor_speed] = _steady(model, X, Ue, W, P)[0]
     step = model.step_function(dt, substeps=2)

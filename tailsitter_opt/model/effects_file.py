@@ -36,7 +36,7 @@ import math
 import casadi as ca
 
 from tailsitter_opt.model.effects import Effect
-from tailsitter_opt.model.vehicle import _err, _param_table, _show
+from tailsitter_opt.model.file_fields import field_error, param_table, show_value
 
 __all__ = ["CarriedEffect", "KINDS", "RESIDUAL_KIND", "make_effect", "parse_effects", "effect_entry"]
 
@@ -142,15 +142,15 @@ class CarriedEffect(Effect):
 
 def _value(fq, raw, unit, allowed=("value", "unit", "source")):
     """A parameter table's value (a finite number) after the vehicle file's table check."""
-    v = _param_table(fq, raw, unit, allowed)
+    v = param_table(fq, raw, unit, allowed)
     if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(float(v)):
-        raise _err(fq, f"must be a finite number, got {_show(v)}")
+        raise field_error(fq, f"must be a finite number, got {show_value(v)}")
     return float(v)
 
 
 def _check_bounds(fq, q, v, owner):
     if not q.lower <= v <= q.upper:
-        raise _err(fq, f"value {v:g} lies outside the hard bounds [{q.lower:g}, {q.upper:g}] {q.unit} "
+        raise field_error(fq, f"value {v:g} lies outside the hard bounds [{q.lower:g}, {q.upper:g}] {q.unit} "
                        f"of {owner}.{q.name}")
 
 
@@ -159,10 +159,10 @@ def _library_entry(fq, body, n_rotors, sources):
     known = {q.name: q for q in eff.parameters}
     for k in body:
         if k not in _RESERVED and k not in known:
-            raise _err(f"{fq}.{k}", f"unknown parameter of {body['kind']}; it has {', '.join(known)}")
+            raise field_error(f"{fq}.{k}", f"unknown parameter of {body['kind']}; it has {', '.join(known)}")
     for k in ("channel", "name"):
         if k in body:
-            raise _err(f"{fq}.{k}", f"only a '{RESIDUAL_KIND}' effect takes '{k}'")
+            raise field_error(f"{fq}.{k}", f"only a '{RESIDUAL_KIND}' effect takes '{k}'")
     new = []
     for q in eff.parameters:
         if q.name not in body:
@@ -180,28 +180,28 @@ def _library_entry(fq, body, n_rotors, sources):
 def _residual_entry(fq, body, n_rotors, sources):
     from tailsitter_opt.model.effects_residual import DICTIONARY, ResidualTerms, channel_unit, check_channel, terms_for
     if "channel" not in body:
-        raise _err(f"{fq}.channel", f"missing (a '{RESIDUAL_KIND}' effect names the channel it acts in)")
+        raise field_error(f"{fq}.channel", f"missing (a '{RESIDUAL_KIND}' effect names the channel it acts in)")
     try:
         ch = check_channel(body["channel"], n_rotors)
     except ValueError as e:
-        raise _err(f"{fq}.channel", str(e)) from None
+        raise field_error(f"{fq}.channel", str(e)) from None
     name = body.get("name")
     if name is not None and (not isinstance(name, str) or not name.isidentifier()):
-        raise _err(f"{fq}.name", f"must be an identifier, got {_show(name)}")
+        raise field_error(f"{fq}.name", f"must be an identifier, got {show_value(name)}")
     terms = [k for k in body if k not in _RESERVED]
     if not terms:
-        raise _err(fq, f"a '{RESIDUAL_KIND}' effect needs at least one term ({', '.join(terms_for(ch))})")
+        raise field_error(fq, f"a '{RESIDUAL_KIND}' effect needs at least one term ({', '.join(terms_for(ch))})")
     vals, bounds = [], []
     for t in terms:
         if t not in terms_for(ch):
-            raise _err(f"{fq}.{t}", f"unknown term for channel {ch}; it takes {', '.join(terms_for(ch))}")
+            raise field_error(f"{fq}.{t}", f"unknown term for channel {ch}; it takes {', '.join(terms_for(ch))}")
         unit = f"{channel_unit(ch)} / {DICTIONARY[t][0]}"
         v = _value(f"{fq}.{t}", body[t], unit, ("value", "unit", "source", "bound"))
         b = body[t].get("bound", 1e6)
         if isinstance(b, bool) or not isinstance(b, (int, float)) or not (math.isfinite(b) and b > 0):
-            raise _err(f"{fq}.{t}.bound", f"must be a positive finite number, got {_show(b)}")
+            raise field_error(f"{fq}.{t}.bound", f"must be a positive finite number, got {show_value(b)}")
         if abs(v) > b:
-            raise _err(f"{fq}.{t}", f"value {v:g} lies outside the hard bounds [{-b:g}, {b:g}] {unit}")
+            raise field_error(f"{fq}.{t}", f"value {v:g} lies outside the hard bounds [{-b:g}, {b:g}] {unit}")
         vals.append(v)
         bounds.append(float(b))
         sources[t] = body[t].get("source", "")
@@ -216,23 +216,23 @@ def parse_effects(raw, n_rotors: int, sources: dict) -> tuple:
     if raw is None:
         return ()
     if not isinstance(raw, list):
-        raise _err("effect", "must be an array of tables ([[effect]])")
+        raise field_error("effect", "must be an array of tables ([[effect]])")
     out, names = [], {}
     for i, body in enumerate(raw):
         fq = f"effect[{i}]"
         if not isinstance(body, dict):
-            raise _err(fq, f"must be a table, got {type(body).__name__}")
+            raise field_error(fq, f"must be a table, got {type(body).__name__}")
         kind = body.get("kind")
         if not isinstance(kind, str):
-            raise _err(f"{fq}.kind", f"missing or not a string (known: {', '.join(sorted(_kinds()))}, "
-                                     f"{RESIDUAL_KIND}), got {_show(kind)}")
+            raise field_error(f"{fq}.kind", f"missing or not a string (known: {', '.join(sorted(_kinds()))}, "
+                                     f"{RESIDUAL_KIND}), got {show_value(kind)}")
         if kind != RESIDUAL_KIND and kind not in _kinds():
-            raise _err(f"{fq}.kind", f"unknown effect kind {kind!r}; known: {', '.join(sorted(_kinds()))}, "
+            raise field_error(f"{fq}.kind", f"unknown effect kind {kind!r}; known: {', '.join(sorted(_kinds()))}, "
                                      f"{RESIDUAL_KIND}")
         src = {}
         eff = (_residual_entry if kind == RESIDUAL_KIND else _library_entry)(fq, body, n_rotors, src)
         if eff.name in names:
-            raise _err(fq, f"a second effect named '{eff.name}' (also effect[{names[eff.name]}]); "
+            raise field_error(fq, f"a second effect named '{eff.name}' (also effect[{names[eff.name]}]); "
                            f"an effect can be carried once")
         names[eff.name] = i
         sources.update({f"{fq}.{k}": v for k, v in src.items()})

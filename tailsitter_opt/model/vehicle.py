@@ -26,8 +26,9 @@ from pathlib import Path
 import numpy as np
 
 from tailsitter_opt._paths import data_dir
+from tailsitter_opt.model.file_fields import field_error, param_table, show_value
 
-__all__ = ["Vehicle", "Rotor", "load_vehicle", "default_vehicle_path", "SCHEMA"]
+__all__ = ["Vehicle", "Rotor", "load_vehicle", "as_vehicle", "default_vehicle_path", "SCHEMA"]
 
 # section -> field -> (kind, unit, constraint)
 # kind: "float", "vec3", "mat3", "str", "spin"; constraint: "pos", "nonneg", None
@@ -220,56 +221,41 @@ class Vehicle:
         return self.replace(effects=tuple(self.effects) + tuple(new))
 
 
+def as_vehicle(vehicle) -> Vehicle:
+    """The vehicle of a capability's ``vehicle`` argument.
+
+    Parameters
+    ----------
+    vehicle : Vehicle, str, Path or None
+        A vehicle (returned unchanged), a vehicle file, or None (the built-in default vehicle).
+
+    Raises
+    ------
+    TypeError
+        Anything else.
+    """
+    if vehicle is None or isinstance(vehicle, (str, Path)):
+        return load_vehicle(vehicle)
+    if not isinstance(vehicle, Vehicle):
+        raise TypeError(f"vehicle must be a Vehicle, a path or None, got {type(vehicle).__name__}")
+    return vehicle
+
+
 def default_vehicle_path() -> Path:
     """Path of the built-in default vehicle file (the paper's vehicle)."""
     return data_dir() / "vehicles" / "zhang2017.toml"
 
 
-def _err(field_name, reason):
-    name = str(field_name)
-    if not name.isprintable() or len(name) > 80:  # a key from the file: keep the message on one line
-        name = _show(name)[1:-1]
-    return ValueError(f"vehicle field '{name}': {' '.join(str(reason).split())}")
-
-
-def _show(v) -> str:
-    """A value from the file for a message: its repr, cut at 60 characters."""
-    r = repr(v)
-    return r if len(r) <= 60 else r[:57] + "..."
-
-
-def _param_table(fq, raw, unit, allowed=("value", "unit", "source")):
-    """The raw value of one ``{ value, unit, source }`` table after checking its keys, unit and source.
-
-    The one check of a parameter table: the vehicle's own fields and the ``[[effect]]`` tables
-    (:mod:`tailsitter_opt.model.effects_file`) both use it.
-    """
-    if not isinstance(raw, dict):
-        raise _err(fq, f"must be a table {{ value = ..., unit = \"{unit}\", source = \"...\" }}, "
-                       f"got {type(raw).__name__} {_show(raw)}")
-    extra = set(raw) - set(allowed)
-    if extra:
-        raise _err(fq, f"unknown key(s) {sorted(extra)}; allowed: {', '.join(allowed)}")
-    for k in ("value", "unit"):
-        if k not in raw:
-            raise _err(fq, f"missing '{k}'")
-    if raw["unit"] != unit:
-        raise _err(fq, f"unit must be '{unit}', got {_show(raw['unit'])}")
-    if "source" in raw and not isinstance(raw["source"], str):
-        raise _err(fq, f"source must be a string, got {_show(raw['source'])}")
-    return raw["value"]
-
-
 def _parse_param(fq, raw, kind, unit, constraint):
     """One ``{ value, unit, source }`` table, checked: the value of the kind and constraint asked."""
-    v = _param_table(fq, raw, unit)
+    v = param_table(fq, raw, unit)
     if kind == "str":
         if not isinstance(v, str) or not v:
-            raise _err(fq, f"must be a non-empty string, got {_show(v)}")
+            raise field_error(fq, f"must be a non-empty string, got {show_value(v)}")
         return v
     if kind == "spin":
         if isinstance(v, bool) or v not in (1, -1):
-            raise _err(fq, f"must be +1 or -1, got {_show(v)}")
+            raise field_error(fq, f"must be +1 or -1, got {show_value(v)}")
         return int(v)
     if kind == "float":
         return _parse_float(fq, v, constraint)
@@ -278,16 +264,16 @@ def _parse_param(fq, raw, kind, unit, constraint):
 
 def _parse_float(fq, v, constraint) -> float:
     if isinstance(v, bool) or not isinstance(v, (int, float)):
-        raise _err(fq, f"must be a number, got {type(v).__name__} {_show(v)}")
+        raise field_error(fq, f"must be a number, got {type(v).__name__} {show_value(v)}")
     v = float(v)
     if not math.isfinite(v):
-        raise _err(fq, f"must be finite, got {v}")
+        raise field_error(fq, f"must be finite, got {v}")
     if constraint == "pos" and not v > 0:
-        raise _err(fq, f"must be positive, got {v}")
+        raise field_error(fq, f"must be positive, got {v}")
     if constraint == "nonneg" and v < 0:
-        raise _err(fq, f"must be non-negative, got {v}")
+        raise field_error(fq, f"must be non-negative, got {v}")
     if constraint == "tilt" and abs(v) >= 45:
-        raise _err(fq, f"must lie in (-45, 45) deg, got {v}")
+        raise field_error(fq, f"must lie in (-45, 45) deg, got {v}")
     return v
 
 
@@ -295,20 +281,20 @@ def _parse_array(fq, v, shape, constraint) -> np.ndarray:
     try:
         arr = np.array(v, dtype=float)
     except (TypeError, ValueError):
-        raise _err(fq, f"must be numeric with shape {shape}, got {_show(v)}") from None
+        raise field_error(fq, f"must be numeric with shape {shape}, got {show_value(v)}") from None
     if arr.shape != shape:
-        raise _err(fq, f"must have shape {shape}, got {arr.shape}")
+        raise field_error(fq, f"must have shape {shape}, got {arr.shape}")
     if not np.all(np.isfinite(arr)):
-        raise _err(fq, "contains NaN or infinite entries")
+        raise field_error(fq, "contains NaN or infinite entries")
     if constraint == "spd":
         if not np.allclose(arr, arr.T, atol=1e-12):
-            raise _err(fq, "must be symmetric")
+            raise field_error(fq, "must be symmetric")
         ev = np.linalg.eigvalsh(arr)
         if ev.min() <= 0:
-            raise _err(fq, f"must be positive definite, eigenvalues {ev.tolist()}")
+            raise field_error(fq, f"must be positive definite, eigenvalues {ev.tolist()}")
         d = np.sort(ev)
         if d[2] > d[0] + d[1] + 1e-12:
-            raise _err(fq, f"principal moments {d.tolist()} violate the triangle inequality of a real body")
+            raise field_error(fq, f"principal moments {d.tolist()} violate the triangle inequality of a real body")
     return arr
 
 
@@ -318,30 +304,30 @@ def _validate_numbers(v: Vehicle):
                  "battery_voltage", "reference_area", "mean_chord", "span"):
         x = getattr(v, name)
         if not isinstance(x, (int, float)) or not math.isfinite(x):
-            raise _err(name, f"must be a finite number, got {x!r}")
+            raise field_error(name, f"must be a finite number, got {x!r}")
         if name not in ("air_density", "damping") and x <= 0:
-            raise _err(name, f"must be positive, got {x}")
+            raise field_error(name, f"must be positive, got {x}")
         if x < 0:
-            raise _err(name, f"must be non-negative, got {x}")
+            raise field_error(name, f"must be non-negative, got {x}")
     I = np.asarray(v.inertia, dtype=float)
     if I.shape != (3, 3) or not np.all(np.isfinite(I)) or np.linalg.eigvalsh(0.5 * (I + I.T)).min() <= 0:
-        raise _err("inertia", "must be a finite 3x3 symmetric positive definite matrix")
+        raise field_error("inertia", "must be a finite 3x3 symmetric positive definite matrix")
     _check_effects(v.effects)
 
 
 def _check_effects(effects) -> None:
     if not isinstance(effects, tuple):
-        raise _err("effect", f"must be a tuple of CarriedEffect, got {type(effects).__name__}")
+        raise field_error("effect", f"must be a tuple of CarriedEffect, got {type(effects).__name__}")
     if not effects:
         return
     from tailsitter_opt.model.effects_file import CarriedEffect
     names = []
     for i, e in enumerate(effects):
         if not isinstance(e, CarriedEffect):
-            raise _err(f"effect[{i}]", f"must be a CarriedEffect (tailsitter_opt.model.effects_file), "
+            raise field_error(f"effect[{i}]", f"must be a CarriedEffect (tailsitter_opt.model.effects_file), "
                                        f"got {type(e).__name__}")
         if e.name in names:
-            raise _err(f"effect[{i}]", f"a second effect named '{e.name}'; an effect can be carried once")
+            raise field_error(f"effect[{i}]", f"a second effect named '{e.name}'; an effect can be carried once")
         names.append(e.name)
 
 
@@ -368,12 +354,12 @@ MIN_ROTOR_SEPARATION = 1e-3
 def _check_meta(doc: dict) -> dict:
     meta = doc.get("meta", {})
     if not isinstance(meta, dict):
-        raise _err("meta", "must be a table")
+        raise field_error("meta", "must be a table")
     for k in meta:
         if k not in META_KEYS:
-            raise _err(f"meta.{k}", f"unknown field; allowed: {sorted(META_KEYS)}")
+            raise field_error(f"meta.{k}", f"unknown field; allowed: {sorted(META_KEYS)}")
         if not isinstance(meta[k], str):
-            raise _err(f"meta.{k}", f"must be a string, got {type(meta[k]).__name__}")
+            raise field_error(f"meta.{k}", f"must be a string, got {type(meta[k]).__name__}")
     return meta
 
 
@@ -390,11 +376,11 @@ def _resolve_table(fq: str, value: str, folder: str, base: Path | None) -> str:
             p = (base if base is not None else Path.cwd()) / p
         is_file = p.is_file()
     except (OSError, ValueError, RuntimeError):  # embedded NUL, unknown ~user, name too long
-        raise _err(fq, f"{_show(value)} is not a usable file name") from None
+        raise field_error(fq, f"{show_value(value)} is not a usable file name") from None
     if not is_file:
         known = sorted(q.stem for q in builtin.glob("*.csv"))
         where = "a folder" if p.is_dir() else "no such file"
-        raise _err(fq, f"{value!r} is neither a built-in table ({', '.join(known)}) nor a file: {p} is {where}")
+        raise field_error(fq, f"{value!r} is neither a built-in table ({', '.join(known)}) nor a file: {p} is {where}")
     return str(p.resolve())
 
 
@@ -403,7 +389,7 @@ def _check_rotor_positions(rotors) -> None:
         for j in range(i):
             d = float(np.linalg.norm(a.position - rotors[j].position))
             if d < MIN_ROTOR_SEPARATION:
-                raise _err(f"rotor[{i}].position", f"is {d:.3g} m from rotor[{j}]: two rotors cannot be at the "
+                raise field_error(f"rotor[{i}].position", f"is {d:.3g} m from rotor[{j}]: two rotors cannot be at the "
                                                    f"same point (minimum separation {MIN_ROTOR_SEPARATION} m)")
 
 
@@ -412,17 +398,17 @@ def _parse_sections(doc: dict, base: Path | None, sources: dict) -> dict:
     kw = {}
     for sec, fields in SCHEMA.items():
         if sec not in doc:
-            raise _err(sec, "missing section")
+            raise field_error(sec, "missing section")
         body = doc[sec]
         if not isinstance(body, dict):
-            raise _err(sec, "must be a table")
+            raise field_error(sec, "must be a table")
         for k in body:
             if k not in fields:
-                raise _err(f"{sec}.{k}", f"unknown field; allowed: {sorted(fields)}")
+                raise field_error(f"{sec}.{k}", f"unknown field; allowed: {sorted(fields)}")
         for k, (kind, unit, cons) in fields.items():
             fq = f"{sec}.{k}"
             if k not in body:
-                raise _err(fq, "missing")
+                raise field_error(fq, "missing")
             val = _parse_param(fq, body[k], kind, unit, cons)
             if (sec, k) in _TABLE_FIELDS:
                 val = _resolve_table(fq, val, _TABLE_FIELDS[(sec, k)], base)
@@ -435,26 +421,26 @@ def _parse_rotors(rotors_raw, sources: dict) -> tuple[Rotor, ...]:
     """The ``[[rotor]]`` tables -> rotors (each checked; none at the same point; spins balanced)."""
     n_raw = len(rotors_raw) if isinstance(rotors_raw, list) else 0
     if n_raw < 1:
-        raise _err("rotor", f"need one [[rotor]] table per rotor, got {n_raw}")
+        raise field_error("rotor", f"need one [[rotor]] table per rotor, got {n_raw}")
     rotors = []
     for i, r in enumerate(rotors_raw):
         if not isinstance(r, dict):
-            raise _err(f"rotor[{i}]", f"must be a table, got {type(r).__name__}")
+            raise field_error(f"rotor[{i}]", f"must be a table, got {type(r).__name__}")
         for k in r:
             if k not in ROTOR_SCHEMA:
-                raise _err(f"rotor[{i}].{k}", f"unknown field; allowed: {sorted(ROTOR_SCHEMA)}")
+                raise field_error(f"rotor[{i}].{k}", f"unknown field; allowed: {sorted(ROTOR_SCHEMA)}")
         vals = {}
         for k, (kind, unit, cons) in ROTOR_SCHEMA.items():
             fq = f"rotor[{i}].{k}"
             if k not in r:
-                raise _err(fq, "missing")
+                raise field_error(fq, "missing")
             vals[k] = _parse_param(fq, r[k], kind, unit, cons)
             sources[fq] = r[k].get("source", "")
         rotors.append(Rotor(position=vals["position"], spin=vals["spin"], tilt_deg=vals["tilt_deg"],
                             R_m=_motor_frame(vals["position"], vals["tilt_deg"])))
     _check_rotor_positions(rotors)
     if sum(r.spin for r in rotors) != 0:
-        raise _err("rotor.spin", "two rotors must spin each way (spins must sum to zero)")
+        raise field_error("rotor.spin", "two rotors must spin each way (spins must sum to zero)")
     return tuple(rotors)
 
 
@@ -465,11 +451,11 @@ def vehicle_from_dict(doc: dict, path: str | None = None) -> Vehicle:
     folder of ``path`` (the vehicle file), else the working folder.
     """
     if not isinstance(doc, dict):
-        raise _err("(file)", "must be a TOML document")
+        raise field_error("(file)", "must be a TOML document")
     allowed = set(SCHEMA) | {"meta", "rotor", "effect"}
     unknown = set(doc) - allowed
     if unknown:
-        raise _err(sorted(unknown)[0], f"unknown section; allowed: {sorted(allowed)}")
+        raise field_error(sorted(unknown)[0], f"unknown section; allowed: {sorted(allowed)}")
     meta = _check_meta(doc)
     base = Path(path).resolve().parent if path is not None else None
     sources = {}

@@ -91,7 +91,8 @@ from tailsitter_opt.model.layout import StateLayout
 from tailsitter_opt.sim.reference import REFERENCE_BLOCKS
 
 __all__ = ["ControllerGains", "Controller", "CONTROLLER_STATE_NAMES", "DIAG_NAMES", "controller_state_layout",
-           "diag_layout", "diag_names", "GAIN_LAYOUT"]
+           "diag_layout", "diag_names", "GAIN_LAYOUT", "allocate",
+           "filter_matrices"]
 
 
 def controller_state_layout(n_rotors: int) -> StateLayout:
@@ -222,9 +223,18 @@ GAIN_LAYOUT = StateLayout((("k_R", ("k_R_x", "k_R_y", "k_R_z"), ("N m/rad",) * 3
 GAIN_NAMES = GAIN_LAYOUT.labels
 
 
-def _filter_matrices(wn, dt):
-    """Exact ZOH discretisation of x'' = wn^2 (r - x) - 2 wn x' (state [x, x']); kept in the disk cache
-    (``expm`` needs scipy.linalg, 0.3 s to import, and its last bits come from LAPACK)."""
+def filter_matrices(wn, dt):
+    """``(A_d, B_d)``: the exact zero-order-hold discretisation of the command filter ``x'' = wn^2 (r - x)
+    - 2 wn x'`` (state ``[x, x']``); kept in the disk cache (``expm`` needs scipy.linalg, 0.3 s to
+    import, and its last bits come from LAPACK).
+
+    Parameters
+    ----------
+    wn : float
+        Natural frequency [rad/s].
+    dt : float
+        Step [s].
+    """
     from tailsitter_opt._cache import cached_pickle, function_key
     key = function_key("filter_matrices", float(wn), float(dt), 1)
     return cached_pickle("filter_matrices", key, lambda: _filter_matrices_expm(wn, dt))[0]
@@ -281,7 +291,7 @@ class Controller:
         self.dt = float(dt)
         self.gains = (gains or ControllerGains()).resolved(model.vehicle.inertia)
         self.newton_iters = int(newton_iters)
-        self.filter_A, self.filter_B = _filter_matrices(self.gains.filter_wn, self.dt)
+        self.filter_A, self.filter_B = filter_matrices(self.gains.filter_wn, self.dt)
         self._function_ref = None
         self._build_or_load()
 
@@ -505,8 +515,8 @@ class Controller:
     def mix(self, A, T_x, M, T_min, T_max):
         """Thrust allocation with saturation, attitude before thrust: ``(T_cmd, k, s, clipped)``,
         ``T = k T_mom + s T_thr`` clipped to ``[T_min, T_max]`` (see the module docstring)."""
-        T_thr = _allocate(A, ca.vertcat(T_x, ca.DM.zeros(3)))
-        return self.saturate(T_thr, _allocate(A, ca.vertcat(0, M)), T_min, T_max)
+        T_thr = allocate(A, ca.vertcat(T_x, ca.DM.zeros(3)))
+        return self.saturate(T_thr, allocate(A, ca.vertcat(0, M)), T_min, T_max)
 
     @staticmethod
     def saturate(T_thr, T_mom, T_min, T_max):
@@ -597,9 +607,17 @@ class Controller:
         return x[rs].copy()
 
 
-def _allocate(A, wrench):
+def allocate(A, wrench):
     """Rotor thrusts realising ``wrench = [T_x, M]`` with allocation matrix ``A`` (4 x n): the exact
-    solution for four rotors, the minimum-norm one ``A^T (A A^T)^-1 wrench`` for more."""
+    solution for four rotors, the minimum-norm one ``A^T (A A^T)^-1 wrench`` for more.
+
+    Parameters
+    ----------
+    A : casadi.SX
+        Allocation matrix: collective and body moments (rows) per unit rotor thrust (columns).
+    wrench : casadi.SX
+        ``[T_x, M_x, M_y, M_z]`` (4 x k: k wrenches at once).
+    """
     if A.shape[1] == A.shape[0]:
         return ca.solve(A, wrench)
     return A.T @ ca.solve(A @ A.T, wrench)

@@ -137,7 +137,7 @@ import numpy as np
 import tailsitter_opt.model.attitude as att
 from tailsitter_opt._backend import BoundedCache, to_jsonable
 from tailsitter_opt.model.layout import StateLayout
-from tailsitter_opt.sim.controller import Controller, ControllerGains, _allocate, _filter_matrices, diag_layout
+from tailsitter_opt.sim.controller import Controller, ControllerGains, allocate, diag_layout, filter_matrices
 from tailsitter_opt.sim.reference import REFERENCE_BLOCKS
 
 __all__ = ["RobustController", "RobustGains", "GainSchedule", "design_schedule", "ScheduleWeights", "air_data",
@@ -720,7 +720,7 @@ class RobustController(Controller):
                  newton_iters: int = 2):
         self.robust_gains = gains or RobustGains()
         self.schedule = schedule or design_schedule(model.vehicle, gains=self.robust_gains, dt=dt)
-        self.gust_A, self.gust_B = _filter_matrices(self.robust_gains.gust_filter_wn, dt)
+        self.gust_A, self.gust_B = filter_matrices(self.robust_gains.gust_filter_wn, dt)
         super().__init__(model, dt, ControllerGains(filter_wn=self.robust_gains.filter_wn), newton_iters)
 
     def _setup_layouts(self):
@@ -880,7 +880,7 @@ class RobustController(Controller):
         (then the mixer needs not raise the collective for ``M_x``).  One allocation (the columns of
         ``A^-1``, or of the minimum-norm inverse for more than four rotors) serves all four parts."""
         n = self.model.vehicle.n_rotors
-        Ainv = _allocate(A, ca.DM.eye(4))        # the allocation of each unit wrench, one solve
+        Ainv = allocate(A, ca.DM.eye(4))        # the allocation of each unit wrench, one solve
         T_thr = Ainv[:, 0] * T_x
         T_mx = Ainv[:, 1] * M[0]
         T_yz = Ainv[:, 2] * M[1] + Ainv[:, 3] * M[2]

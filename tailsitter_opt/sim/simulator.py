@@ -61,6 +61,7 @@ import numpy as np
 
 import tailsitter_opt.model.attitude as att
 from tailsitter_opt._backend import to_jsonable
+from tailsitter_opt.model.vehicle import as_vehicle
 from tailsitter_opt.sim.controller import ControllerGains
 from tailsitter_opt.sim.engine import LIMITS, Engine, check_states, engine, out_names
 from tailsitter_opt.sim.reference import REFERENCE_BLOCKS, Reference
@@ -75,14 +76,6 @@ __all__ = ["Scenario", "SimResult", "SimulationError", "simulate", "simulate_bat
 OUT_NAMES = out_names(4)
 #: controller kinds ``simulate(controller=...)`` accepts
 CONTROLLERS = ("paper", "robust")
-# former private names, kept for scripts that used them
-_check_states = check_states
-_Engine = Engine
-
-
-def _engine(vehicle, effects, electrical, dt_ctrl, n_sub, filter_wn, newton_iters=4, controller="paper"):
-    return engine(vehicle, effects, electrical=electrical, dt_ctrl=dt_ctrl, n_sub=n_sub, filter_wn=filter_wn,
-                  newton_iters=newton_iters, controller=controller)
 
 
 @dataclass(frozen=True)
@@ -199,15 +192,6 @@ class _Flight:
     err: tuple | None
 
 
-def _resolve_vehicle(vehicle):
-    from tailsitter_opt.model.vehicle import Vehicle, load_vehicle
-    if vehicle is None or isinstance(vehicle, (str, Path)):
-        return load_vehicle(vehicle)
-    if not isinstance(vehicle, Vehicle):
-        raise TypeError(f"vehicle must be a Vehicle, a path or None, got {type(vehicle).__name__}")
-    return vehicle
-
-
 def _resolve_scenario(scenario, duration=None, reference=None, wind=None, turbulence=None) -> Scenario:
     """The scenario with the call's overrides applied."""
     if isinstance(scenario, str):
@@ -266,7 +250,7 @@ def _prepare(vehicle, scenario, st: SimSettings, effects, p, gains, seed, schedu
         raise ValueError(f"duration {scenario.duration} s is shorter than two control periods")
     t = np.arange(N) * dt_c
     Wp, west = _wind_series(scenario, N, st.n_sub, dt_c, seed, st.wind_known, st.controller == "robust")
-    x0, c0 = _initial_states(scenario, truth, ctrl)
+    x0, c0 = initial_states(scenario, truth, ctrl)
     Rref = None
     if scenario.reference is not None:
         Rref = scenario.reference.sample(t)
@@ -458,7 +442,7 @@ def simulate(vehicle=None, scenario="fig11", *, effects=(), p=None, wind=None, t
         A bad rate, duration, parameter vector or initial state (the message names it).
     """
     wall0 = time.perf_counter()
-    vehicle = _resolve_vehicle(vehicle)
+    vehicle = as_vehicle(vehicle)
     scenario = _resolve_scenario(scenario, duration, reference, wind, turbulence)
     st = settings or SimSettings(physics_rate=physics_rate, control_rate=control_rate, log_rate=log_rate,
                                  jit=jit, chunk_s=chunk_s, electrical=electrical, wind_known=wind_known,
@@ -481,8 +465,19 @@ def simulate(vehicle=None, scenario="fig11", *, effects=(), p=None, wind=None, t
     return res
 
 
-def _initial_states(scenario, truth, ctrl):
-    """``(x0, c0)``: the truth state at t = 0 and the matching controller state."""
+def initial_states(scenario, truth, ctrl):
+    """``(x0, c0)``: the truth state at t = 0 and the matching controller state.
+
+    Parameters
+    ----------
+    scenario : Scenario
+        Its ``initial_state`` (a full truth state, or the nominal model's blocks), else a steady
+        hover at its initial position and attitude.
+    truth : Model
+        The plant.
+    ctrl : Controller
+        The controller (on the nominal model).
+    """
     nb = ctrl.model.nx
     if scenario.initial_state is not None:
         xs = np.asarray(scenario.initial_state, float)
@@ -637,7 +632,7 @@ def simulate_batch(vehicle=None, scenario="hover", *, n_runs=100, seeds=None, tu
         ``throughput`` (simulated seconds per wall-clock second, all runs together).
     """
     wall0 = time.perf_counter()
-    vehicle = _resolve_vehicle(vehicle)
+    vehicle = as_vehicle(vehicle)
     sc = get_scenario(scenario) if isinstance(scenario, str) else scenario
     if duration is not None:
         sc = replace(sc, duration=float(duration))
@@ -662,7 +657,7 @@ def simulate_batch(vehicle=None, scenario="hover", *, n_runs=100, seeds=None, tu
         R = sc.commands.sample(t).T
         pd_ref = R[3]
     Ws = [_wind_series(replace(sc, turbulence=turb), N, n_sub, dt_c, s, True)[0] for s in seeds]
-    x0, c0 = _initial_states(sc, truth, ctrl)
+    x0, c0 = initial_states(sc, truth, ctrl)
     pv = truth.check_params(p)
     F = eng.rollout(N, jit, sc.reference is not None).map(n_runs, "thread", n_threads)
     wall1 = time.perf_counter()
