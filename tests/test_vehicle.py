@@ -69,3 +69,13 @@ def test_replace_validates():
     assert v.replace(mass=2.0).mass == 2.0
     with pytest.raises(ValueError, match="mass"):
         v.replace(mass=-1.0)
+
+
+def test_as_vehicle_is_the_one_resolution_of_a_vehicle_argument():
+    from tailsitter_opt.diagnosis.data import as_vehicle as diagnosis_as_vehicle
+    from tailsitter_opt.model.vehicle import as_vehicle, default_vehicle_path
+    veh = as_vehicle(None)
+    assert as_vehicle(veh) is veh and as_vehicle(str(default_vehicle_path())).name == veh.name
+    assert diagnosis_as_vehicle is as_vehicle
+    with pytest.raises(TypeError, match="vehicle must be a Vehicle, a path or None, got int"):
+        as_vehicle(3)

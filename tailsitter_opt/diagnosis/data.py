@@ -14,6 +14,7 @@ import tailsitter_opt.model.attitude as att
 from tailsitter_opt.diagnosis.unmeasured import channel_mask, estimate_rotor_speeds
 from tailsitter_opt.io.flightlog import FlightLog
 from tailsitter_opt.model.dynamics import Model
+from tailsitter_opt.model.vehicle import as_vehicle  # noqa: F401  (re-exported: the one resolution of a vehicle)
 
 __all__ = ["LogData", "DataView", "derivative_rows", "as_log", "as_vehicle", "input_hold"]
 
@@ -194,16 +195,6 @@ def as_log(log, vehicle=None) -> FlightLog:
             return read_ulog(p, vehicle=vehicle)
         return read_log(p, vehicle=vehicle)
     raise TypeError(f"log must be a FlightLog or a path, got {type(log).__name__}")
-
-
-def as_vehicle(vehicle):
-    """A Vehicle from a Vehicle, a path, or None (the built-in vehicle)."""
-    from tailsitter_opt.model.vehicle import Vehicle, load_vehicle
-    if vehicle is None:
-        return load_vehicle()
-    if isinstance(vehicle, Vehicle):
-        return vehicle
-    return load_vehicle(vehicle)
 
 
 def input_hold(log: FlightLog, dt: float):
