@@ -14,7 +14,11 @@ import importlib
 __version__ = "0.1.0"
 
 # Every public name is imported on first use: `import tailsitter_opt` loads neither numpy nor
-# CasADi, and a command imports only what it uses.
+# CasADi, and a command imports only what it uses.  Inside the package, imports sit at the top of
+# their module; the few kept inside functions (heavy or optional dependencies: matplotlib,
+# python-control, scipy, dask, tqdm, pyulog, pygame, aerosandbox; the CLI's capabilities) are
+# listed, with their measured cost, in LAZY_IMPORTS of tests/test_architecture.py, which refuses
+# any other.
 _LAZY = {
     "Model": "model.dynamics", "Vehicle": "model.vehicle", "load_vehicle": "model.vehicle",
     "Effect": "model.effects", "EffectTerms": "model.effects", "HForce": "model.effects",

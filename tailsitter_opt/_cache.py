@@ -26,10 +26,13 @@ line for every output file as well.
 from __future__ import annotations
 
 import contextlib
+import dataclasses
 import hashlib
 import json
 import os
+import pickle
 import secrets
+import sys
 from collections.abc import Callable, Iterator
 from pathlib import Path
 
@@ -246,9 +249,7 @@ def content_digest(o) -> str:
 
 
 def _feed(h, o) -> None:
-    import dataclasses
-
-    import numpy as np
+    import numpy as np  # on use: cli/_common imports this module for every command (LAZY_IMPORTS)
     if isinstance(o, dict):
         h.update(b"{")
         for k in sorted(o, key=repr):
@@ -278,9 +279,7 @@ def _feed(h, o) -> None:
 def function_key(*parts) -> str:
     """A short hex key for a cached Function: the package and CasADi versions plus ``parts``
     (e.g. the vehicle file's content, the effects' reprs, the settings)."""
-    import sys
-
-    import casadi as ca
+    import casadi as ca  # on use (LAZY_IMPORTS)
     version = getattr(sys.modules.get("tailsitter_opt"), "__version__", "unknown")
     return content_digest([version, ca.__version__, *parts])[:24]
 
@@ -358,7 +357,6 @@ def cached_pickle(name: str, key: str, build: Callable[[], object]) -> tuple[obj
     """A picklable object stored under ``name``/``key`` in the cache's ``objects/`` folder, or
     ``build()`` stored there first.  Returns ``(object, loaded)``; the same fallbacks as
     :func:`cached_functions` (no usable default folder: just ``build()``)."""
-    import pickle
     try:
         folder = cache_root("objects")
     except ValueError:
@@ -407,7 +405,7 @@ def cached_functions(name: str, key: str, build: Callable[[], dict]) -> tuple[di
     replaced.  Without ``TAILSITTER_OPT_CACHE`` set, an unusable default folder means no cache
     (``build()`` alone); an explicitly given unusable folder is an error naming the variable.
     """
-    import casadi as ca
+    import casadi as ca  # on use (LAZY_IMPORTS)
     try:
         folder = cache_root("functions")
     except ValueError:
@@ -448,7 +446,7 @@ def cached_build(obj, name: str, key: str | None, build: Callable[[], None]) -> 
     Only a build that sets nothing but Functions is stored (anything else would be missing when
     loaded); ``key`` None: just ``build()``.
     """
-    import casadi as ca
+    import casadi as ca  # on use (LAZY_IMPORTS)
     if key is None:
         build()
         return False

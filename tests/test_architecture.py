@@ -5,6 +5,8 @@ from __future__ import annotations
 
 import ast
 import re
+import subprocess
+import sys
 from pathlib import Path
 
 import pytest
@@ -219,3 +221,77 @@ def test_the_private_import_scan_sees_both_forms():
     got = _private_imports(PKG / "sim" / "probe.py", src)     # a module of sim/ with this text
     assert [b.split(" ", 1)[1] for b in got] == ["imports _hidden from tailsitter_opt.sim.controller",
                                                  "uses E._private"]
+
+
+# ------------------------------------------------------------------ imports inside functions
+#: The only imports kept inside functions, each for start-up time (CPU seconds to import after numpy
+#: and CasADi, measured on the 2-core development machine) or because the dependency is optional.
+#: Everything else is imported at the top of its module.  ``where``: a path prefix inside the package
+#: ("" = anywhere).
+LAZY_IMPORTS = {
+    ("", "matplotlib"): "pyplot 0.50 s; only plots and --plot draw (plots compute nothing)",
+    ("", "control"): "1.67 s (it imports matplotlib and scipy.signal); linearize(statespace=False), "
+                     "the linearize command and the robust controller's flights run without it",
+    ("", "scipy"): "scipy.signal 1.07 s, scipy.stats 1.04 s, scipy.linalg 0.27 s, scipy.io 0.21 s; a "
+                   "simulate() and every command's start-up load no scipy",
+    ("", "dask"): "dask 0.16 s + distributed 0.48 s; only a campaign on worker processes needs them",
+    ("", "tqdm"): "0.05 s (tqdm.auto 0.08 s); only progress bars",
+    ("", "pyulog"): "optional dependency (extra 'ulog')",
+    ("", "pygame"): "optional dependency (extra 'joystick')",
+    ("", "aerosandbox"): "optional dependency (extra 'geometry')",
+    ("", "fcntl"): "POSIX only",
+    ("_cache.py", "numpy"): "cli/_common imports _cache for every command: --help takes 0.095 s without "
+                            "numpy and CasADi, 0.21 s with them",
+    ("_cache.py", "casadi"): "as numpy",
+    ("cli/", "tailsitter_opt"): "a command imports its capability when it runs: the parser of every "
+                                "command is built without numpy (--help 0.095 s)",
+    ("cli/", "numpy"): "as the capabilities",
+    ("cli/", "casadi"): "as the capabilities",
+}
+
+
+def _function_level_imports():
+    for f in sorted(PKG.rglob("*.py")):
+        rel = f.relative_to(PKG).as_posix()
+        tree = ast.parse(f.read_text())
+        stack = [(n, False) for n in ast.iter_child_nodes(tree)]
+        while stack:
+            node, in_function = stack.pop()
+            if isinstance(node, (ast.Import, ast.ImportFrom)) and in_function:
+                if isinstance(node, ast.Import):
+                    targets = [a.name for a in node.names]
+                elif node.level:
+                    targets = ["tailsitter_opt"]             # a relative import is one of the package's
+                else:
+                    targets = [node.module or ""]
+                for t in targets:
+                    yield rel, node.lineno, t
+            inner = in_function or isinstance(node, (ast.FunctionDef, ast.AsyncFunctionDef, ast.Lambda))
+            stack.extend((ch, inner) for ch in ast.iter_child_nodes(node))
+
+
+def test_imports_inside_functions_are_only_the_listed_lazy_ones():
+    bad = []
+    for rel, line, target in _function_level_imports():
+        top = target.split(".")[0]
+        top = "dask" if top == "distributed" else top
+        if not any(rel.startswith(where) and top == what for where, what in LAZY_IMPORTS):
+            bad.append(f"tailsitter_opt/{rel}:{line} imports {target} inside a function")
+    assert not bad, ("import these at the top of the module, or add them to LAZY_IMPORTS with the "
+                     "measured reason:\n" + "\n".join(sorted(bad)))
+
+
+def test_the_lazy_imports_are_all_still_used():
+    used = {(where, what) for rel, _, target in _function_level_imports()
+            for where, what in LAZY_IMPORTS
+            if rel.startswith(where) and what == ("dask" if target.split(".")[0] == "distributed"
+                                                  else target.split(".")[0])}
+    assert set(LAZY_IMPORTS) == used
+
+
+def test_the_command_line_starts_without_numpy():
+    out = subprocess.run([sys.executable, "-X", "importtime", "-m", "tailsitter_opt", "--help"],
+                         capture_output=True, text=True, check=True)
+    loaded = {ln.rsplit("|", 1)[-1].strip() for ln in out.stderr.splitlines() if ln.startswith("import time:")}
+    assert "tailsitter_opt.cli" in loaded
+    assert not loaded & {"numpy", "casadi", "scipy", "matplotlib", "control"}, sorted(loaded)

@@ -15,10 +15,12 @@ from pathlib import Path
 import numpy as np
 
 from tailsitter_opt._backend import to_jsonable
+from tailsitter_opt._paths import data_dir
 from tailsitter_opt.model import aero, bem
 from tailsitter_opt.model.airframe_build import AirframeSettings, build_airframe_table, compare_tables
 from tailsitter_opt.model.geometry import load_geometry
 from tailsitter_opt.model.propulsion import PropellerModel, PropellerTable, load_propeller_table
+from tailsitter_opt.plots.builds import plot_airframe_build, plot_propeller_build
 
 __all__ = ["AirframeBuild", "PropellerBuild", "build_airframe", "build_propeller", "load_blade"]
 
@@ -104,7 +106,6 @@ class AirframeBuild:
         return "\n".join(lines)
 
     def plot(self, ax=None):
-        from tailsitter_opt.plots.builds import plot_airframe_build
         return plot_airframe_build(self, ax=ax)
 
 
@@ -221,7 +222,6 @@ class PropellerBuild:
         return "\n".join(lines)
 
     def plot(self, ax=None):
-        from tailsitter_opt.plots.builds import plot_propeller_build
         return plot_propeller_build(self, ax=ax)
 
 
@@ -253,7 +253,6 @@ def build_propeller(blade, polar=None, rpm=None, *, compare=None, dJ: float = 0.
     -------
     PropellerBuild
     """
-    from tailsitter_opt._paths import data_dir
     t0 = time.perf_counter()
     bl = blade if isinstance(blade, bem.BladeGeometry) else load_blade(blade)
     if polar is None:

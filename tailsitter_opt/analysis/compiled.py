@@ -24,6 +24,8 @@ from pathlib import Path
 import casadi as ca
 import numpy as np
 
+from tailsitter_opt._cache import Artefact, cache_root, function_key, get_or_build
+
 __all__ = ["compiled_library", "cached_library", "library_for", "library_key", "Evaluator",
            "compile_policy", "set_compile_policy", "POLICY_ENV"]
 
@@ -59,7 +61,6 @@ def set_compile_policy(policy: str | None) -> None:
 
 def cached_library(name: str, key: str) -> Path | None:
     """The verified library ``name_key.so`` if it is in the disk cache, else None (no build)."""
-    from tailsitter_opt._cache import Artefact, cache_root
     art = Artefact(cache_root("jit"), f"{name}_{key}.so")
     return art.path if art.verified() else None
 
@@ -86,7 +87,6 @@ def library_for(name: str, key_parts: Callable[[], tuple], build: Callable[[], t
 
 def library_key(*parts) -> str:
     """A short key of a library: the package and CasADi versions and ``parts``."""
-    from tailsitter_opt._cache import function_key
     return function_key(*parts)
 
 
@@ -119,7 +119,6 @@ def compiled_library(name: str, key: str, build: Callable[[], tuple], what: str 
     cc = shutil.which("gcc") or shutil.which("cc")
     if cc is None:
         return None
-    from tailsitter_opt._cache import cache_root, get_or_build
 
     def _build(tmp: Path) -> None:
         fns, solver = build()

@@ -61,6 +61,7 @@ from tailsitter_opt._backend import BoundedCache, to_jsonable
 from tailsitter_opt.analysis.compiled import Evaluator, library_for
 from tailsitter_opt.analysis.trim import TrimCurve, TrimPoint
 from tailsitter_opt.model.dynamics import as_model
+from tailsitter_opt.plots.trim import plot_modes
 
 __all__ = ["linearize", "as_iosystem", "modal_analysis", "ModalAnalysis", "LinearSettings", "LinearModel",
            "attitude_error_maps", "error_state_names", "eigenvalues_along_curve"]
@@ -726,7 +727,6 @@ class ModalAnalysis:
 
     def plot(self, ax=None):
         """Eigenvalues in the complex plane (see :func:`tailsitter_opt.plots.trim.plot_modes`)."""
-        from tailsitter_opt.plots.trim import plot_modes
         return plot_modes(self, ax=ax)
 
 

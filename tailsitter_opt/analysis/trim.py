@@ -68,6 +68,7 @@ import numpy as np
 from tailsitter_opt._backend import BoundedCache, to_jsonable
 from tailsitter_opt.analysis.trim_system import MODES, PHI_MAX, PITCH_LIM, SIGMA_SCALE, V_MAX, TrimProblem
 from tailsitter_opt.model.dynamics import as_model
+from tailsitter_opt.plots.trim import plot_trim_curve, plot_trim_point
 
 __all__ = ["trim", "trim_curve", "TrimPoint", "TrimCurve", "TrimSolver", "TrimSettings", "get_solver"]
 
@@ -225,7 +226,6 @@ class TrimPoint:
 
     def plot(self, ax=None):
         """Per-rotor thrust and duty (see :func:`tailsitter_opt.plots.trim.plot_trim_point`)."""
-        from tailsitter_opt.plots.trim import plot_trim_point
         return plot_trim_point(self, ax=ax)
 
 
@@ -350,7 +350,6 @@ class TrimCurve:
     def plot(self, ax=None, **kw):
         """Fig. 12: speed and total thrust against pitch (see
         :func:`tailsitter_opt.plots.trim.plot_trim_curve`)."""
-        from tailsitter_opt.plots.trim import plot_trim_curve
         return plot_trim_curve(self, ax=ax, **kw)
 
 

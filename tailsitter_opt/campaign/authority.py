@@ -33,7 +33,14 @@ from dataclasses import dataclass, replace
 
 import numpy as np
 
+import tailsitter_opt.model.attitude as att
 from tailsitter_opt._backend import to_jsonable
+from tailsitter_opt.analysis.linear import linearize
+from tailsitter_opt.analysis.trim import trim
+from tailsitter_opt.campaign.perturbations import Perturbations
+from tailsitter_opt.model.dynamics import Model
+from tailsitter_opt.model.vehicle import as_vehicle
+from tailsitter_opt.plots.campaign import plot_authority
 
 __all__ = ["authority_margins", "AuthorityResult", "SCENARIO_CONDITIONS"]
 
@@ -121,7 +128,6 @@ class AuthorityResult:
 
     def plot(self, ax=None):
         """Margin of each run, failed runs in red (:func:`tailsitter_opt.plots.campaign.plot_authority`)."""
-        from tailsitter_opt.plots.campaign import plot_authority
         return plot_authority(self, ax=ax)
 
 
@@ -152,9 +158,6 @@ def _reach(u, du):
 
 def _condition(model, pitch, p):
     """Headroom and used fraction per axis at the trim of pitch ``pitch`` [deg], or None if infeasible."""
-    import tailsitter_opt.model.attitude as att
-    from tailsitter_opt.analysis.linear import linearize
-    from tailsitter_opt.analysis.trim import trim
     tp = trim(model, pitch, p=p)
     if not tp.feasible:
         return None
@@ -169,8 +172,6 @@ def _condition(model, pitch, p):
 
 def _truth(vehicle, settings):
     """The campaign's perturbations without the motor lag, and the truth model they make."""
-    from tailsitter_opt.campaign.perturbations import Perturbations
-    from tailsitter_opt.model.dynamics import Model
     d = settings["perturb"]
     pert = replace(Perturbations(**{k: d[k] for k in ("cg", "mass", "thrust", "lag", "sag")}), lag=0.0)
     return pert, Model(vehicle, pert.effects(vehicle.n_rotors))
@@ -199,7 +200,6 @@ def authority_margins(result, vehicle=None, conditions=None) -> AuthorityResult:
     ValueError
         A campaign without perturbations (nothing to compare) or a pitch out of the trim's range.
     """
-    from tailsitter_opt.model.vehicle import as_vehicle
     veh = as_vehicle(vehicle)
     s = result.settings
     conds = tuple(float(c) for c in (conditions if conditions is not None else SCENARIO_CONDITIONS[s["scenario"]]))

@@ -28,6 +28,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from tailsitter_opt._backend import to_jsonable
+from tailsitter_opt.plots.campaign import plot_drivers
 
 __all__ = ["perturbation_drivers", "DriversResult"]
 
@@ -104,7 +105,6 @@ class DriversResult:
 
     def plot(self, ax=None):
         """Rank correlations per quantity (:func:`tailsitter_opt.plots.campaign.plot_drivers`)."""
-        from tailsitter_opt.plots.campaign import plot_drivers
         return plot_drivers(self, ax=ax)
 
 

@@ -14,6 +14,7 @@ core busy while another thread does its Python-side work).
 from __future__ import annotations
 
 import sys
+from concurrent.futures import ThreadPoolExecutor, as_completed
 
 __all__ = ["run_tasks"]
 
@@ -33,7 +34,6 @@ def _in_process(fn, shared, items, kw, bar, weight, threads):
             if bar is not None:
                 bar.update(weight(it))
         return out
-    from concurrent.futures import ThreadPoolExecutor, as_completed
     with ThreadPoolExecutor(max_workers=threads) as ex:
         futs = {ex.submit(fn, shared, it, **kw): it for it in items}
         for f in as_completed(futs):
@@ -68,7 +68,6 @@ def _close(cluster, client):
 
 
 def _on_dask(fn, shared, items, kw, bar, weight, workers, scheduler, make_shared=None, warm=None):
-    from concurrent.futures import ThreadPoolExecutor
     with ThreadPoolExecutor(max_workers=1) as ex:
         starting = ex.submit(_connect, workers, scheduler, warm)    # meanwhile: the set-up here
         try:

@@ -49,18 +49,32 @@ after a drawn motor lag and the battery's terminal voltage ``V`` after a drawn s
 from __future__ import annotations
 
 import csv
+import hashlib
+import json
 import math
+import threading
 import time
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 
+import casadi as ca
 import numpy as np
 
 import tailsitter_opt.model.attitude as att
 from tailsitter_opt._backend import BoundedCache, to_jsonable
+from tailsitter_opt._cache import cached_pickle, function_key, source_digest
+from tailsitter_opt._jit import ROLLOUT_FLAGS, compile_function
 from tailsitter_opt.campaign.engine import run_tasks
 from tailsitter_opt.campaign.perturbations import Perturbations, check_carried, parse_perturb, run_rng
 from tailsitter_opt.campaign.scenarios import AIR_MASS_START, CAMPAIGN_SCENARIOS, campaign_scenario
+from tailsitter_opt.model.vehicle import as_vehicle
+from tailsitter_opt.plots.campaign import plot_montecarlo
+from tailsitter_opt.sim.engine import LIMITS, check_states, engine, period_output_layout, robust_schedule, truth_model
+from tailsitter_opt.sim.reference import REFERENCE_BLOCKS
+from tailsitter_opt.sim.result import SimulationError
+from tailsitter_opt.sim.robust import parse_air_data
+from tailsitter_opt.sim.simulator import initial_states, simulate
+from tailsitter_opt.sim.turbulence import Dryden
 
 __all__ = ["montecarlo", "MonteCarloResult", "CampaignSpec", "run_batch", "FAILURE_REASONS", "TURBULENCE"]
 
@@ -154,7 +168,6 @@ class CampaignSpec:
         """What the controller's air data is: ``"mean wind only"`` or ``"probe: lag, noise, bias"``."""
         if self.controller != "robust":
             return "mean wind only"
-        from tailsitter_opt.sim.robust import parse_air_data
         return parse_air_data(self.air_data).describe()
 
 
@@ -192,11 +205,6 @@ _MAPPED = BoundedCache(32)
 
 
 def _ship(spec: CampaignSpec) -> _Shipped:
-    import hashlib
-
-    from tailsitter_opt.sim.engine import engine
-    from tailsitter_opt.sim.reference import REFERENCE_BLOCKS
-    from tailsitter_opt.sim.simulator import initial_states
     veh = spec.vehicle
     sc = spec.flight if spec.flight is not None else campaign_scenario(veh, spec.scenario, spec.duration)
     n_sub = int(round(spec.physics_rate / spec.control_rate))
@@ -235,12 +243,9 @@ def _ship(spec: CampaignSpec) -> _Shipped:
 
 def _rollout_fn(sh: _Shipped):
     """The shipped rollout, deserialized (and compiled with gcc, through the disk cache) once per process."""
-    import casadi as ca
-
     def build():
         if not sh.jit:
             return ca.Function.deserialize(sh.F_ser)
-        from tailsitter_opt._jit import ROLLOUT_FLAGS, compile_function
         # found by its content key: loaded from the disk cache without deserializing anything
         return compile_function(lambda: ca.Function.deserialize(sh.F_ser), flags=ROLLOUT_FLAGS, key=sh.key,
                                 name=sh.name, verbose=True)
@@ -319,7 +324,6 @@ class _Tracker:
     def update(self, j, t, X, Xnext, pd_ref, att_err, sat, power, names, limits):
         """Samples ``t`` (m,) of run ``j``: states at the period starts ``X`` (m, nx), the state after
         the last period ``Xnext``; altitude reference, attitude error [deg], saturated flag, power [W]."""
-        from tailsitter_opt.sim.engine import check_states
         if self.reason[j] is not None:
             return
         m = len(t)
@@ -374,8 +378,6 @@ def _sample_metrics_fn(m: int, jit: bool = False):
     error [deg]``.  Evaluated by CasADi (not numpy's SIMD loops, whose last bits depend on memory
     alignment), so every process gets the same bits; compiled with gcc (disk cache) if ``jit``.  One
     per thread (each has its own memory)."""
-    import threading
-
     def build():
         f = _MAPPED.get_or_build(("metrics_base", bool(jit)), lambda: _metrics_base(jit))
         return f.map(m)
@@ -400,13 +402,11 @@ def _sample_metrics(SM, q, angles):
 def _metrics_base(jit: bool):
     f = _sample_metrics_base()
     if jit:
-        from tailsitter_opt._jit import compile_function
         f = compile_function(f)
     return f
 
 
 def _sample_metrics_base():
-    import casadi as ca
     q = ca.SX.sym("q", 4)
     a = ca.SX.sym("a", 3)
     qd = att.zxy_to_quat(a[0], a[1], a[2])
@@ -422,7 +422,6 @@ def _batch_wind(spec: CampaignSpec, sh: _Shipped, draws, periods: int | None = N
     W = np.empty((len(draws), N, 3 * n_sub))
     turb = None
     if spec.turbulence != "none":
-        from tailsitter_opt.sim.turbulence import Dryden
         turb = Dryden(spec.turbulence)
     for j, d in enumerate(draws):
         Wd = np.tile(d.wind, (N * n_sub, 1))
@@ -438,7 +437,6 @@ def _batch_west(spec: CampaignSpec, sh: _Shipped, draws, W) -> np.ndarray:
     probe (mean wind and turbulence at the period starts, lagged: :func:`~tailsitter_opt.sim.robust.air_data`),
     the paper's the mean wind."""
     if spec.controller == "robust":
-        from tailsitter_opt.sim.robust import parse_air_data
         ad = parse_air_data(spec.air_data)
         # the probe's noise has its own stream per run (seed, run, 1): the run's draws are unchanged
         return np.ascontiguousarray(np.stack([
@@ -504,7 +502,6 @@ def _track_chunk(tr: _Tracker, sh: _Shipped, k0, k1, Xs, Xlast, Y, names, limits
     t = np.arange(k0, k1) * sh.dt
     # the rows of y by name (the layout the engine stacks them with); power: the truth model's
     # battery-side power (the applied duty at the battery's terminal voltage, a lag and a sag included)
-    from tailsitter_opt.sim.engine import period_output_layout
     ylay = period_output_layout(nr, sh.diag_names)
     dg = Y[:, :, ylay.slice("diag")]
     power = Y[:, :, ylay.index("power")]
@@ -534,7 +531,6 @@ def run_batch(spec: CampaignSpec, indices, threads: int = 1) -> list:
     list of dict
         One row per run (see :class:`MonteCarloResult`).
     """
-    from tailsitter_opt.sim.engine import LIMITS
     sh = spec.shipped if spec.shipped is not None else _ship(spec)
     nb, nch, N, dt = len(indices), sh.nch, sh.N, sh.dt
     draws = [_draw(spec, i, spec.vehicle.n_rotors) for i in indices]
@@ -658,12 +654,6 @@ class MonteCarloResult:
         turbulence seed, initial state and controller) and return its SimResult (up to the
         divergence for a run that diverged).  The campaign's shared parts are built once per process
         and campaign (replaying many runs does the set-up once)."""
-        import json
-        from dataclasses import replace
-
-        from tailsitter_opt.sim.result import SimulationError
-        from tailsitter_opt.sim.simulator import simulate
-        from tailsitter_opt.sim.turbulence import Dryden
         s = self.settings
         pert = Perturbations(**{k: s["perturb"][k] for k in ("cg", "mass", "thrust", "lag", "sag")})
         spec = _REPLAY_SPECS.get_or_build(
@@ -702,17 +692,12 @@ class MonteCarloResult:
 
     def plot(self, ax=None):
         """Histogram of the per-run altitude error (:func:`tailsitter_opt.plots.campaign.plot_montecarlo`)."""
-        from tailsitter_opt.plots.campaign import plot_montecarlo
         return plot_montecarlo(self, ax=ax)
 
 
 # ============================================================================ driver
 def _with_shared_parts(spec: CampaignSpec) -> CampaignSpec:
     """The spec with the parts every worker must share bit for bit, computed here once."""
-    from dataclasses import replace
-
-    from tailsitter_opt.sim.engine import robust_schedule
-    from tailsitter_opt.sim.turbulence import Dryden
     flight = _flight(spec.vehicle, spec.scenario, spec.duration)
     dt = 1.0 / spec.control_rate
     schedule = robust_schedule(spec.vehicle, dt) if spec.controller == "robust" else None
@@ -728,11 +713,6 @@ def _flight(vehicle, scenario: str, duration):
     """The campaign scenario (:func:`campaign_scenario`), through the disk cache: the optimised
     transition takes ~4 s of IPOPT per process otherwise.  Keyed by the nominal model's content key
     and the source of every layer that shapes it (campaign, transition, simulator, analysis)."""
-    from dataclasses import replace
-    from pathlib import Path
-
-    from tailsitter_opt._cache import cached_pickle, function_key, source_digest
-    from tailsitter_opt.sim.engine import truth_model
     nominal, _ = truth_model(vehicle)
     if scenario in ("hover", "fig11", "back_transition") or getattr(nominal, "cache_key", None) is None:
         return campaign_scenario(vehicle, scenario, duration)
@@ -753,11 +733,8 @@ def _batches(runs, batch):
 
 
 def _warm_worker():
-    """Run on each Dask worker while the campaign is set up: the imports a batch needs."""
-    import casadi  # noqa: F401
-
-    import tailsitter_opt.sim.engine  # noqa: F401
-    import tailsitter_opt.sim.turbulence  # noqa: F401
+    """Run on each Dask worker while the campaign is set up: unpickling it imports this module, and
+    with it what a batch needs (CasADi, the engine, the turbulence)."""
 
 
 def _execute(spec, batches, workers, scheduler, progress):
@@ -772,7 +749,6 @@ def _execute(spec, batches, workers, scheduler, progress):
 
 
 def _air_data(spec):
-    from tailsitter_opt.sim.robust import parse_air_data
     return parse_air_data(spec)
 
 
@@ -834,7 +810,6 @@ def montecarlo(vehicle=None, scenario: str = "transition", *, runs: int = 100, t
         An unknown scenario, turbulence or controller, a perturbation or wind outside its
         documented range, or a non-positive count.
     """
-    from tailsitter_opt.model.vehicle import as_vehicle
     wall0 = time.perf_counter()
     for name, v in (("runs", runs), ("workers", workers), ("batch", batch)):
         if not (isinstance(v, (int, np.integer)) and v >= 1):

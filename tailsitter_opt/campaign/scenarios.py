@@ -41,11 +41,18 @@
 """
 from __future__ import annotations
 
+import math
 from dataclasses import replace
 
 import numpy as np
 
 from tailsitter_opt._backend import BoundedCache
+from tailsitter_opt.analysis.trim import trim
+from tailsitter_opt.model.layout import StateLayout
+from tailsitter_opt.sim.reference import Reference
+from tailsitter_opt.sim.scenarios import Scenario, get_scenario
+from tailsitter_opt.sim.setpoints import CommandSet
+from tailsitter_opt.transition import optimize_transition
 
 __all__ = ["CAMPAIGN_SCENARIOS", "campaign_scenario", "CRUISE_PITCH_DEG", "AIR_MASS_START"]
 
@@ -86,7 +93,6 @@ def campaign_scenario(vehicle, name: str, duration: float | None = None):
 
 
 def _build(vehicle, name):
-    from tailsitter_opt.sim.scenarios import get_scenario
     if name in ("hover", "fig11", "back_transition"):
         return get_scenario(name)
     if name == "cruise":
@@ -95,11 +101,6 @@ def _build(vehicle, name):
 
 
 def _cruise(vehicle):
-    import math
-
-    from tailsitter_opt.analysis.trim import trim
-    from tailsitter_opt.sim.scenarios import Scenario
-    from tailsitter_opt.sim.setpoints import CommandSet
     tp = trim(vehicle, CRUISE_PITCH_DEG)
     if not tp.feasible:
         raise ValueError(f"cruise scenario: trim at pitch {CRUISE_PITCH_DEG} deg infeasible ({tp.reason})")
@@ -114,9 +115,6 @@ def _cruise(vehicle):
 
 
 def _transition(vehicle):
-    from tailsitter_opt.sim.reference import Reference
-    from tailsitter_opt.sim.scenarios import Scenario
-    from tailsitter_opt.transition import optimize_transition
     traj = optimize_transition(vehicle, "hover", CRUISE_PITCH_DEG, **TRANSITION_OPTIONS)
     ref = Reference.from_trajectory(traj, dt=0.004, mode="altitude")
     lay = vehicle_layout(vehicle)
@@ -133,5 +131,4 @@ def _transition(vehicle):
 
 def vehicle_layout(vehicle):
     """The state layout of the vehicle's nominal model."""
-    from tailsitter_opt.model.layout import StateLayout
     return StateLayout.for_rotors(vehicle.n_rotors)

@@ -35,7 +35,13 @@ import numpy as np
 import tomllib
 
 from tailsitter_opt._backend import to_jsonable
+from tailsitter_opt.analysis.trim import trim_curve
 from tailsitter_opt.campaign.engine import run_tasks
+from tailsitter_opt.campaign.montecarlo import montecarlo
+from tailsitter_opt.campaign.scenarios import CRUISE_PITCH_DEG, TRANSITION_OPTIONS
+from tailsitter_opt.model.vehicle import as_vehicle, default_vehicle_path, vehicle_from_dict
+from tailsitter_opt.plots.campaign import plot_sweep
+from tailsitter_opt.transition import TransitionError, optimize_transition
 
 __all__ = ["sweep", "SweepResult", "vehicle_with", "JOBS"]
 
@@ -59,7 +65,6 @@ def vehicle_with(vehicle, changes: dict):
     Vehicle
         Validated like a vehicle file (a bad value raises ValueError naming the field).
     """
-    from tailsitter_opt.model.vehicle import default_vehicle_path, vehicle_from_dict
     path = Path(vehicle.path) if vehicle.path else default_vehicle_path()
     with path.open("rb") as fh:
         doc = tomllib.load(fh)
@@ -88,7 +93,6 @@ def vehicle_with(vehicle, changes: dict):
 
 # ============================================================================ jobs (module level: picklable)
 def _job_trim_curve(veh, _kw) -> dict:
-    from tailsitter_opt.analysis.trim import trim_curve
     curve = trim_curve(veh, np.arange(5.0, 90.1, 5.0))
     pts = [tp for tp in curve if tp.feasible]
     out = {"feasible_points": len(pts), "hover_pwm": float("nan"), "cruise_airspeed_mps": float("nan"),
@@ -105,8 +109,6 @@ def _job_trim_curve(veh, _kw) -> dict:
 
 
 def _job_transition(veh, _kw) -> dict:
-    from tailsitter_opt.campaign.scenarios import CRUISE_PITCH_DEG, TRANSITION_OPTIONS
-    from tailsitter_opt.transition import TransitionError, optimize_transition
     try:
         tr = optimize_transition(veh, "hover", CRUISE_PITCH_DEG, **TRANSITION_OPTIONS)
     except (TransitionError, ValueError) as e:
@@ -119,7 +121,6 @@ def _job_transition(veh, _kw) -> dict:
 
 
 def _job_montecarlo(veh, kw) -> dict:
-    from tailsitter_opt.campaign.montecarlo import montecarlo
     d = montecarlo(veh, **{**kw, "workers": 1, "scheduler": None, "progress": False}).to_dict()
     return {"success_rate": d["success_rate"], "altitude_error_p95_m": d["altitude_error_m"]["p95"],
             "attitude_rms_p95_deg": d["attitude_rms_deg"]["p95"]}
@@ -211,7 +212,6 @@ class SweepResult:
 
     def plot(self, ax=None):
         """The default metric over the grid (:func:`tailsitter_opt.plots.campaign.plot_sweep`)."""
-        from tailsitter_opt.plots.campaign import plot_sweep
         return plot_sweep(self, ax=ax)
 
 
@@ -246,7 +246,6 @@ def sweep(vehicle=None, parameters: dict | None = None, *, job: str = "trim_curv
     ValueError
         An unknown job, an empty grid or a field the vehicle file does not have.
     """
-    from tailsitter_opt.model.vehicle import as_vehicle
     wall0 = time.perf_counter()
     if job not in JOBS:
         raise ValueError(f"job must be one of {list(JOBS)}, got {job!r}")

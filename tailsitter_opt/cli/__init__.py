@@ -13,6 +13,8 @@ from __future__ import annotations
 import argparse
 import importlib
 import json
+import math
+import os
 import sys
 
 # subcommand module -> provides register_cli(subparsers)
@@ -89,8 +91,6 @@ def parse_range(text: str, name: str = "range", max_points: float | None = None)
 
     With ``max_points``, a range of more points is refused (before it is built) with a
     :class:`UsageError` that names ``--allow-large``."""
-    import math
-
     import numpy as np
     bad = UsageError(f"--{name}: expected 'start:stop:step', 'a,b,c' or a number, got {text!r}")
     try:
@@ -119,7 +119,6 @@ def parse_range(text: str, name: str = "range", max_points: float | None = None)
 
 def _quiet_environment() -> None:
     """Environment for a command-line run: figures go to files, no pygame banner, no audio."""
-    import os
     os.environ.setdefault("MPLBACKEND", "Agg")  # no window, whatever the display
     os.environ.setdefault("PYGAME_HIDE_SUPPORT_PROMPT", "1")
     os.environ.setdefault("SDL_AUDIODRIVER", "dummy")  # the joystick needs no sound device
@@ -130,7 +129,6 @@ def _quiet_environment() -> None:
 
 
 def _stdout_to_devnull() -> None:
-    import os
     try:
         os.dup2(os.open(os.devnull, os.O_WRONLY), sys.stdout.fileno())
     except (OSError, ValueError, AttributeError):
@@ -157,7 +155,6 @@ def _run(args) -> int:
 
 def main(argv=None) -> int:
     """Run the command line; returns the exit code (0 ok, 1 solver failure, 2 bad input, 130 interrupted)."""
-    import os
     _quiet_environment()
     ap = build_parser()
     args = ap.parse_args(argv)

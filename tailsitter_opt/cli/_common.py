@@ -28,6 +28,7 @@ from __future__ import annotations
 import contextlib
 import math
 import os
+import shutil
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -293,5 +294,4 @@ def _first_existing(p: Path) -> Path:
 
 
 def _rmtree_quiet(d: Path) -> None:
-    import shutil
     shutil.rmtree(d, ignore_errors=True)

@@ -1,6 +1,7 @@
 """``tailsitter-opt diagnose``: command-line front end (arguments, output, exit codes)."""
 from __future__ import annotations
 
+import json as _json
 from pathlib import Path
 
 from tailsitter_opt.cli._common import OutputPlan
@@ -101,8 +102,6 @@ def _report_plan(args) -> OutputPlan:
 
 def _run_bench(args, plan) -> int:
     """``diagnose --bench``: a propulsion bench log against the propeller and motor model."""
-    import json as _json
-
     from tailsitter_opt.cli import emit_json
     from tailsitter_opt.diagnosis.bench import BENCH_CANDIDATES, diagnose_bench
     from tailsitter_opt.io.bench_log import read_bench_log

@@ -1,7 +1,9 @@
 """``tailsitter-opt montecarlo``: a Monte Carlo robustness campaign, in process or on Dask."""
 from __future__ import annotations
 
+import json
 import math
+from pathlib import Path
 
 from tailsitter_opt.cli._common import OutputPlan, add_allow_large, check_work
 
@@ -85,8 +87,6 @@ def _plan(args) -> OutputPlan:
 
 def _report(res, folder, vehicle):
     """The report folder: summary, success over wind (this turbulence), histogram, worst run."""
-    import json
-
     import matplotlib.pyplot as plt
 
     from tailsitter_opt._backend import to_jsonable
@@ -117,7 +117,6 @@ def _run_cli(args) -> int:
         if args.out:
             res.write_csv(plan.tmp("--out"), overwrite=True)
         if args.report:
-            from pathlib import Path
             _report(res, Path(plan.tmp("--report")), veh)
     d = res.to_dict()
     d.update(out=args.out, report=args.report)

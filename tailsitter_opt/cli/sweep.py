@@ -1,6 +1,8 @@
 """``tailsitter-opt sweep``: a design sweep over vehicle-file parameters, in process or on Dask."""
 from __future__ import annotations
 
+import math
+
 from tailsitter_opt.cli._common import IMAGE_SUFFIXES, OutputPlan, add_allow_large, check_work
 
 
@@ -49,8 +51,6 @@ def _parse_params(items):
 
 
 def _run_cli(args) -> int:
-    import math
-
     from tailsitter_opt.cli import UsageError, emit_json
     params = _parse_params(args.param)
     n = math.prod(len(v) for v in params.values())

@@ -6,6 +6,7 @@ Imports only what the command uses: the trim capability when it runs, matplotlib
 from __future__ import annotations
 
 import math
+import os
 import sys
 
 from tailsitter_opt.cli._common import IMAGE_SUFFIXES, LIMITS, OutputPlan, add_allow_large
@@ -68,8 +69,6 @@ def conditions(args):
 def use_compiled_solvers() -> None:
     """Command-line runs compile the solvers on first use (cached), unless the environment says
     otherwise (``TAILSITTER_OPT_COMPILE``)."""
-    import os
-
     from tailsitter_opt.analysis.compiled import POLICY_ENV, set_compile_policy
     if POLICY_ENV not in os.environ:
         set_compile_policy("always")

@@ -26,6 +26,7 @@ import numpy as np
 
 import tailsitter_opt.model.attitude as att
 from tailsitter_opt._backend import BoundedCache
+from tailsitter_opt.analysis.trim import trim_curve
 from tailsitter_opt.diagnosis.channels import REGIMES, channels_for
 from tailsitter_opt.diagnosis.equation_error import steady_effect_states
 from tailsitter_opt.diagnosis.locate import BINS
@@ -97,7 +98,6 @@ def _nominal_trim(vehicle):
     """Feasible points of the nominal trim curve: (pitch [deg], airspeed [m/s], states, duties);
     solved once per vehicle and process (every rival of a diagnosis is compared on it), read only."""
     def solve():
-        from tailsitter_opt.analysis.trim import trim_curve
         curve = trim_curve(vehicle, pitch_deg=np.arange(0.0, 90.0 + 1e-9, TRIM_PITCH_STEP_DEG))
         pts = [q for q in curve.points if q.feasible]
         out = (np.array([q.pitch_deg for q in pts]), np.array([q.airspeed_mps for q in pts]),

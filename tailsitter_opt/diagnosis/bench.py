@@ -43,6 +43,8 @@ from tailsitter_opt._backend import ReportView
 from tailsitter_opt.diagnosis.bench_data import BenchPoints, BenchSettings, bench_split, prepare_bench
 from tailsitter_opt.io.bench_log import BenchLog
 from tailsitter_opt.model.dynamics import Model
+from tailsitter_opt.model.vehicle import load_vehicle
+from tailsitter_opt.plots.diagnosis import plot_bench
 
 __all__ = ["BENCH_CANDIDATES", "BENCH_PARAMETERS", "BenchDiagnosis", "BenchSettings", "diagnose_bench"]
 
@@ -139,7 +141,6 @@ class BenchDiagnosis(ReportView):
 
     def plot(self, ax=None):
         """Held-out share of each bench candidate; returns the Axes."""
-        from tailsitter_opt.plots.diagnosis import plot_bench
         return plot_bench(self, ax=ax)
 
 
@@ -386,7 +387,6 @@ def diagnose_bench(bench: BenchLog, vehicle=None, candidates=None, heldout_every
     -------
     BenchDiagnosis
     """
-    from tailsitter_opt.model.vehicle import load_vehicle
     st = replace(settings or BenchSettings(), n_blocks=n_blocks, heldout_every=heldout_every)
     bad = [k for k in kw if not hasattr(st, k)]
     if bad:

@@ -38,6 +38,7 @@ import numpy as np
 
 from tailsitter_opt.diagnosis.channels import channels_for
 from tailsitter_opt.diagnosis.equation_error import Evaluator, residual_jacobian
+from tailsitter_opt.diagnosis.fit import fit_effects
 from tailsitter_opt.model.dynamics import Model
 from tailsitter_opt.model.effects_residual import DICTIONARY, ResidualTerms, terms_for
 
@@ -178,7 +179,6 @@ def characterise_remaining(selection, remaining, r0, vehicle, data, fl, st, make
     Returns ``(entries, effects)``: per channel a dict with the terms (coefficient, 95 % interval,
     unit, reading), the held-out score of the selected effects plus the characterised term (a
     ranking entry) and what remains; and the :class:`ResidualTerms` effects with the fitted values."""
-    from tailsitter_opt.diagnosis.fit import fit_effects
     base_fit = selection.fit if selection is not None else None
     base_effects = list(base_fit.effects) if base_fit is not None else []
     base_p = base_fit.p if base_fit is not None else np.zeros(0)

@@ -7,12 +7,15 @@ whatever the number of rotors.
 """
 from __future__ import annotations
 
+from pathlib import Path
+
 import numpy as np
 from scipy import sparse
 
 import tailsitter_opt.model.attitude as att
 from tailsitter_opt.diagnosis.unmeasured import channel_mask, estimate_rotor_speeds
-from tailsitter_opt.io.flightlog import FlightLog
+from tailsitter_opt.io.flightlog import FlightLog, read_log
+from tailsitter_opt.io.ulog import read_ulog
 from tailsitter_opt.model.dynamics import Model
 from tailsitter_opt.model.vehicle import as_vehicle  # noqa: F401  (re-exported: the one resolution of a vehicle)
 
@@ -183,15 +186,11 @@ class DataView:
 def as_log(log, vehicle=None) -> FlightLog:
     """A FlightLog from a FlightLog or a path (``.ulg`` through the PX4 import, with the vehicle's
     rotor count, else the CSV format)."""
-    from pathlib import Path
-
-    from tailsitter_opt.io.flightlog import read_log
     if isinstance(log, FlightLog):
         return log
     if isinstance(log, (str, Path)):
         p = Path(log)
         if p.suffix.lower() == ".ulg":
-            from tailsitter_opt.io.ulog import read_ulog
             return read_ulog(p, vehicle=vehicle)
         return read_log(p, vehicle=vehicle)
     raise TypeError(f"log must be a FlightLog or a path, got {type(log).__name__}")

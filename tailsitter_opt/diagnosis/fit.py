@@ -19,6 +19,7 @@ from scipy.optimize import least_squares
 from tailsitter_opt.diagnosis.channels import channels_for
 from tailsitter_opt.diagnosis.data import DataView
 from tailsitter_opt.diagnosis.equation_error import Evaluator, residual_channels, residual_jacobian
+from tailsitter_opt.diagnosis.split import FOLD_INFORMED
 from tailsitter_opt.model.dynamics import Model
 
 __all__ = ["Fit", "fit_effects", "ranking_entry", "assessment", "region_ms", "NO_CHANGE"]
@@ -149,7 +150,6 @@ def _fold_residuals(obj, data, model, p, r, Jr, s, span, lo, hi):
     inform keep their pooled values), the held-out rows' residual there (the model evaluated at
     the fold's parameters, or the linear prediction when the change is below ``LINEAR_FOLD``
     floors); returns the cross-validated residual (M, channels) and the per-fold summaries."""
-    from tailsitter_opt.diagnosis.split import FOLD_INFORMED
     r_cv = r.copy()
     Js = Jr / s[None, :, None] * span[None, None, :]
     info_all = np.einsum("kcp,kcp->p", Js[data.train], Js[data.train])

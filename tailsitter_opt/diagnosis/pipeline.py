@@ -136,6 +136,7 @@ import warnings
 from dataclasses import dataclass
 
 import numpy as np
+from threadpoolctl import threadpool_limits
 
 from tailsitter_opt.diagnosis.after import gap_after
 from tailsitter_opt.diagnosis.ambiguity import rivals, separating_condition, trim_separation
@@ -154,6 +155,7 @@ from tailsitter_opt.diagnosis.split import split_labels
 from tailsitter_opt.diagnosis.verdict import decide
 from tailsitter_opt.model.dynamics import Model
 from tailsitter_opt.model.effects import Effect
+from tailsitter_opt.model.effects_library import InputDelay, library
 
 __all__ = ["diagnose", "DiagnosisResult", "DiagnosisSettings", "CHANNELS", "REGIMES"]
 
@@ -170,7 +172,6 @@ class _Prepared:
 
 
 def _candidates(candidates, vehicle) -> list:
-    from tailsitter_opt.model.effects_library import InputDelay, library
     if candidates is None:
         return library(vehicle=vehicle) + [InputDelay(n_rotors=vehicle.n_rotors)]
     cands = []
@@ -299,7 +300,6 @@ def diagnose(log, vehicle=None, candidates=None, *, settings: DiagnosisSettings 
     DiagnosisResult
     """
     st = (settings or DiagnosisSettings()).replace(**kw)
-    from threadpoolctl import threadpool_limits
     with threadpool_limits(limits=1, user_api="blas"):     # small matrices: threaded BLAS only spins
         return _diagnose(log, vehicle, candidates, st, rollouts, progress)
 

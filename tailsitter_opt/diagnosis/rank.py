@@ -2,6 +2,7 @@
 region, then the forward selection of several at once (:mod:`tailsitter_opt.diagnosis.selection`)."""
 from __future__ import annotations
 
+import sys
 import warnings
 from dataclasses import dataclass
 
@@ -28,7 +29,6 @@ def rank_candidates(cands, vehicle, data, r0, fl, gapf, st, scorer, progress=Fal
     fits = {}
     it = cands
     if progress:
-        import sys
 
         from tqdm import tqdm
         it = tqdm(cands, desc="candidates", file=sys.stderr)

@@ -15,6 +15,7 @@ import numpy as np
 
 from tailsitter_opt._backend import to_jsonable
 from tailsitter_opt.diagnosis.channels import REGIMES
+from tailsitter_opt.io.ulog import signal_table_markdown
 
 __all__ = ["write_report"]
 
@@ -307,7 +308,6 @@ def _markdown(result) -> list:
     L += _md_findings(result) + _md_gap(result) + _md_where(result) + _md_ranking(result) + _md_after(result)
     imp = result.gap.get("log_import")
     if imp:
-        from tailsitter_opt.io.ulog import signal_table_markdown
         L += ["", f"## The log: PX4 ULog import ({imp.get('rate_hz', float('nan')):.4g} Hz rows)", ""]
         L += signal_table_markdown(imp)
     L += ["", f"Timing: {result.timing.get('total_s', float('nan')):.1f} s.", ""]

@@ -5,6 +5,8 @@ import json
 from dataclasses import dataclass, field
 
 from tailsitter_opt._backend import to_jsonable
+from tailsitter_opt.diagnosis.report import write_report
+from tailsitter_opt.plots.diagnosis import plot_diagnosis
 
 __all__ = ["DiagnosisResult"]
 
@@ -202,10 +204,8 @@ class DiagnosisResult:
 
     def plot(self, ax=None):
         """Gap by channel before and after the best fit (floor-normalised mean square); returns the Axes."""
-        from tailsitter_opt.plots.diagnosis import plot_diagnosis
         return plot_diagnosis(self, ax=ax)
 
     def report(self, directory, force: bool = False):
         """Write ``report.md``, ``diagnosis.json`` and PNG plots into ``directory``."""
-        from tailsitter_opt.diagnosis.report import write_report
         return write_report(self, directory, force=force)

@@ -40,9 +40,15 @@ from dataclasses import dataclass
 import casadi as ca
 import numpy as np
 
+import tailsitter_opt.model.attitude as att
 from tailsitter_opt._backend import ReportView
+from tailsitter_opt.diagnosis.pipeline import diagnose
 from tailsitter_opt.io.flightlog import FlightLog
 from tailsitter_opt.model.effects import Effect, EffectTerms, Parameter
+from tailsitter_opt.model.effects_library import LIBRARY, InputDelay, library
+from tailsitter_opt.model.vehicle import load_vehicle
+from tailsitter_opt.plots.diagnosis import plot_validation
+from tailsitter_opt.sim.simulator import Scenario, simulate
 
 __all__ = ["SENSOR_NOISE", "TRUTH", "OUTSIDE", "PAIRS", "PitchDamping", "RollMomentBias", "InflowTorque",
            "ValidationResult", "manoeuvres", "fly", "add_sensor_noise",
@@ -84,7 +90,6 @@ class PitchDamping(Effect):
 
 def manoeuvres():
     """The check's flights: list of (Scenario, wind NED [m/s], turbulence)."""
-    from tailsitter_opt.sim.simulator import Scenario
     hover = Scenario.from_segments("hover_wind", [
         {"t": 0.0, "pitch_deg": 90, "altitude": -10.0},
         {"t": 2.0, "roll_deg": 8}, {"t": 3.5, "roll_deg": -8}, {"t": 5.0, "roll_deg": 0, "pitch_deg": 80},
@@ -108,7 +113,6 @@ def manoeuvres():
 def fly(vehicle, effects=(), p=None, seed=0, rate=100.0):
     """Fly :func:`manoeuvres` on ``Model(vehicle, effects)`` (parameters ``p``) and join the logs
     (true states), separated by gaps in time.  Returns ``(t, columns)``."""
-    from tailsitter_opt.sim.simulator import simulate
     ts, cols = [], {}
     t_off = 0.0
     for i, (sc, wind, turb) in enumerate(manoeuvres()):
@@ -125,7 +129,6 @@ def fly(vehicle, effects=(), p=None, seed=0, rate=100.0):
 
 def add_sensor_noise(t, columns, rng, noise=None):
     """A noisy copy of the log columns (see :data:`SENSOR_NOISE`)."""
-    import tailsitter_opt.model.attitude as att
     nz = dict(SENSOR_NOISE, **(noise or {}))
     c = {k: np.array(v, float) for k, v in columns.items()}
     N = t.size
@@ -192,7 +195,6 @@ SMALL = 0.5
 
 def _truth_effect(name, vehicle, scale: float = 1.0):
     """A library effect and its truth parameters (``scale`` of the way from neutral to TRUTH)."""
-    from tailsitter_opt.model.effects_library import library
     e = library([name], vehicle=vehicle)[0]
     vals = TRUTH[name]
     neutral = getattr(e, "neutral", {})
@@ -208,7 +210,6 @@ def _truth_effect(name, vehicle, scale: float = 1.0):
 
 def _truth(name, vehicle):
     """(kind, effects, parameters, truth dict, library names of the truth) of a case name."""
-    from tailsitter_opt.model.effects_library import InputDelay
     if name == "none":
         return "none", (), None, {}, []
     if name == "outside" or name.startswith("outside:"):
@@ -281,8 +282,6 @@ def run_case(name, vehicle=None, seed=1, candidates=None, settings=None):
     ``"none"``, ``"outside"`` / ``"outside:<name>"`` (:data:`OUTSIDE`), ``"pair:<a>+<b>"`` or
     ``"delay"``.  Returns a dict: truth, verdict, verdict kind, ranking, and the case's scores
     (``top1`` and parameter recovery; ``pass``; ``both_found``)."""
-    from tailsitter_opt.diagnosis.pipeline import diagnose
-    from tailsitter_opt.model.vehicle import load_vehicle
     vehicle = vehicle or load_vehicle()
     rng = np.random.default_rng(seed)
     t0 = time.perf_counter()
@@ -326,7 +325,6 @@ class ValidationResult(ReportView):
 
     def plot(self, ax=None):
         """Held-out gap shrink of each case; returns the Axes."""
-        from tailsitter_opt.plots.diagnosis import plot_validation
         return plot_validation(self, ax=ax)
 
 
@@ -380,7 +378,6 @@ def run_selftest(effects=None, vehicle=None, seed=1, progress=False, extra_cases
         as one of two explanations the log cannot tell apart), ``cases``, ``no_effect``,
         ``outside_library`` (the pitch-damping case, as in 0.1).
     """
-    from tailsitter_opt.model.effects_library import LIBRARY
     names = list(LIBRARY) if effects is None else list(effects)
     t0 = time.perf_counter()
     todo = _todo(names, extra_cases, magnitudes)

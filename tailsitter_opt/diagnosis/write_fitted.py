@@ -38,10 +38,14 @@ try:
     import tomllib
 except ModuleNotFoundError:  # pragma: no cover - Python < 3.11
     import tomli as tomllib
+import numpy as np
+
+from tailsitter_opt.model.effects_file import effect_entry, make_effect
+from tailsitter_opt.model.effects_residual import ResidualTerms
+from tailsitter_opt.model.vehicle import default_vehicle_path, vehicle_from_dict
 
 
 def _val(v) -> str:
-    import numpy as np
     if isinstance(v, (bool, np.bool_)):
         return "true" if v else "false"
     if isinstance(v, (int, np.integer)):
@@ -79,7 +83,6 @@ def dump_vehicle_toml(doc: dict, header=()) -> str:
 
 
 def _load_doc(vehicle_path):
-    from tailsitter_opt.model.vehicle import default_vehicle_path
     p = Path(vehicle_path) if vehicle_path is not None else default_vehicle_path()
     with p.open("rb") as fh:
         doc = tomllib.load(fh)
@@ -111,7 +114,6 @@ def _why_not(q) -> str | None:
 
 
 def _finish(doc, src_path, out, header, force):
-    from tailsitter_opt.model.vehicle import vehicle_from_dict
     out = Path(out)
     if out.exists() and not force:
         raise FileExistsError(f"{out} exists; pass force=True (CLI: --force) to overwrite")
@@ -127,7 +129,6 @@ def _finish(doc, src_path, out, header, force):
 
 def _add_effect(doc, effect, values: dict, sources: dict, header: list) -> bool:
     """Append ``effect`` with ``values`` (parameter -> value) as an ``[[effect]]`` table."""
-    from tailsitter_opt.model.effects_file import effect_entry
     pars = []
     for q in effect.parameters:
         v = float(values.get(q.name, q.value))
@@ -159,8 +160,6 @@ def _bench_rows(entry):
 
 def _bench_effects(doc, rows, n_rotors, tag, header):
     """k_T, k_Q -> rotor_scale; Q_f -> constant load torques (residual on every Q_i)."""
-    from tailsitter_opt.model.effects_file import make_effect
-    from tailsitter_opt.model.effects_residual import ResidualTerms
     scale = {k: rows[k] for k in ("k_T", "k_Q") if k in rows}
     if scale:
         eff = make_effect("rotor_scale", n_rotors)

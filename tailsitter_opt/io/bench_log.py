@@ -36,6 +36,9 @@ from pathlib import Path
 
 import numpy as np
 
+from tailsitter_opt.io.flightlog import read_csv_columns
+from tailsitter_opt.io.mat import read_mat_struct
+
 __all__ = ["BenchLog", "read_bench_log", "CURRENT_KINDS", "UNIT_FACTORS"]
 
 #: what a bench log's current is: the DC supply current into the ESC, or the motor winding current
@@ -163,10 +166,8 @@ def _read_source(path_or_columns, current_kind):
         return {k: np.asarray(v, float) for k, v in path_or_columns.items()}, "bench log", current_kind, {}
     path = Path(path_or_columns)
     if path.suffix.lower() == ".mat":
-        from tailsitter_opt.io.mat import read_mat_struct
         cols, scalars = read_mat_struct(path)
         return cols, str(path), current_kind, {"scalars": scalars}
-    from tailsitter_opt.io.flightlog import read_csv_columns
     cols = read_csv_columns(path, "bench log")
     declared = current_kind or _comment_kind(path)
     return cols, str(path), declared, {}

@@ -45,6 +45,7 @@ twice its size in memory (``benchmarks/bench_read_log.py``).
 """
 from __future__ import annotations
 
+import importlib
 import json
 import warnings
 from dataclasses import dataclass, field
@@ -263,7 +264,7 @@ class FlightLog:
 
     def plot(self, ax=None, columns=None):
         """Draw the log (see :func:`tailsitter_opt.plots.flightlog.plot_flightlog`)."""
-        import importlib  # plots sit above io in the layers: resolved at call time only
+        # plots sit above io in the layers: resolved at call time only
         return importlib.import_module("tailsitter_opt.plots.flightlog").plot_flightlog(self, ax=ax, columns=columns)
 
 

@@ -29,6 +29,7 @@ PX4 ULog (optional extra ``ulog``: ``pip install tailsitter_opt[ulog]``, i.e. py
 from __future__ import annotations
 
 import contextlib
+import importlib
 import io
 import math
 import warnings
@@ -213,7 +214,7 @@ class ImportReport:
 
     def plot(self, ax=None):
         """Bar chart of the signals' rates (see :func:`tailsitter_opt.plots.flightlog.plot_import_report`)."""
-        import importlib  # plots sit above io in the layers: resolved at call time only
+        # plots sit above io in the layers: resolved at call time only
         return importlib.import_module("tailsitter_opt.plots.flightlog").plot_import_report(self, ax=ax)
 
 

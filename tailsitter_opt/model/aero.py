@@ -41,6 +41,7 @@ from pathlib import Path
 import numpy as np
 
 from tailsitter_opt._backend import ops, to_jsonable
+from tailsitter_opt._paths import data_dir
 from tailsitter_opt.model.table_csv import read_commented_csv
 
 COEFFS = ("CL", "CD", "CY", "Cl", "Cm", "Cn")
@@ -712,7 +713,6 @@ def fit_aero_table(table: AeroTable, n_alpha_harmonics: int = 8, n_beta_terms: i
 @functools.cache
 def load_default_fit() -> AeroFit:
     """Fit of ``data/aero/flying_wing_naca0015.csv`` (cached in-process)."""
-    from tailsitter_opt._paths import data_dir
     return fit_aero_table(AeroTable.from_csv(data_dir() / "aero" / DEFAULT_TABLE_NAME))
 
 
@@ -733,7 +733,6 @@ def load_fit(name_or_path: str = DEFAULT_TABLE_NAME) -> AeroFit:
     This is how a vehicle file's ``airframe.aero_table`` reaches the model: a user with real
     wind-tunnel data in the grid form of :class:`AeroTable` points that field at their CSV.
     """
-    from tailsitter_opt._paths import data_dir
     p = Path(name_or_path)
     if not p.is_file():
         base = data_dir() / "aero"

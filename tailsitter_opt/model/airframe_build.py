@@ -50,6 +50,7 @@ from pathlib import Path
 
 import numpy as np
 
+from tailsitter_opt._paths import data_dir
 from tailsitter_opt.model import aero
 from tailsitter_opt.model.geometry import AirframeGeometry
 
@@ -141,7 +142,6 @@ def read_section_csv(path):
 
 
 def _sheldahl_file(name: str, geom: AirframeGeometry) -> Path:
-    from tailsitter_opt._paths import data_dir
     packaged = data_dir() / "airfoils" / f"sheldahl_{name.lower().replace('_', '')}.csv"
     if packaged.is_file():
         return packaged

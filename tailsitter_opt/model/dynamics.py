@@ -35,14 +35,24 @@ Regularisation at zero airspeed
 """
 from __future__ import annotations
 
+import dataclasses
+import hashlib
+import inspect
 from dataclasses import dataclass
+from pathlib import Path
 
 import casadi as ca
 import numpy as np
 
+import tailsitter_opt.model.aero as aero
 import tailsitter_opt.model.attitude as att
+from tailsitter_opt._backend import BoundedCache
+from tailsitter_opt._cache import cached_functions, function_key
+from tailsitter_opt._paths import data_dir
 from tailsitter_opt.model.effects import Effect, EffectContext, EffectTerms, split_parameters
 from tailsitter_opt.model.layout import StateLayout
+from tailsitter_opt.model.propulsion import PropellerModel, load_propeller_table
+from tailsitter_opt.model.vehicle import Vehicle
 
 __all__ = ["Model", "as_model"]
 
@@ -58,10 +68,6 @@ BASE_STATES = [
 
 def _table_digest(name: str, folder: str) -> str:
     """SHA-256 of the table file a vehicle field names (a path, or a name in ``data/<folder>/``)."""
-    import hashlib
-    from pathlib import Path
-
-    from tailsitter_opt._paths import data_dir
     p = Path(name)
     for q in (p, data_dir() / folder / p.name, data_dir() / folder / f"{name}.csv"):
         try:
@@ -78,8 +84,6 @@ _SOURCE_DIGEST = []
 def _source_digest() -> str:
     """SHA-256 of the model's source (this package and the numpy/CasADi dispatch), once per process."""
     if not _SOURCE_DIGEST:
-        import hashlib
-        from pathlib import Path
         h = hashlib.sha256()
         here = Path(__file__).resolve().parent
         for f in sorted(here.glob("*.py")) + [here.parent / "_backend.py"]:
@@ -95,10 +99,6 @@ _NOT_PHYSICS = ("sources", "index")
 def _model_key(model) -> str | None:
     """The disk-cache key of a model's Functions, or None if it cannot be made safely (an effect
     defined outside this package whose source is not available)."""
-    import dataclasses
-    import inspect
-
-    from tailsitter_opt._cache import function_key
     veh = model.vehicle
     content = {f.name: getattr(veh, f.name) for f in dataclasses.fields(veh)
                if f.name not in ("path", "sources", "effects")}          # the effects are in model.effects
@@ -118,7 +118,6 @@ def _model_key(model) -> str | None:
 
 
 def _rotor_models(vehicle):
-    from tailsitter_opt.model.propulsion import PropellerModel, load_propeller_table
     try:
         table = load_propeller_table(vehicle.propeller_table)
     except (ValueError, OSError) as e:
@@ -130,7 +129,6 @@ def _rotor_models(vehicle):
 
 
 def _aero_model(vehicle):
-    import tailsitter_opt.model.aero as aero
     try:
         return aero.load_fit(vehicle.aero_table)
     except (ValueError, OSError) as e:
@@ -234,7 +232,6 @@ class Model:
         """``f``, ``breakdown`` and ``outputs``: loaded from the disk cache (serialized, keyed on the
         vehicle's content and tables, the effects, the electrical model, the model's source and the
         CasADi version), else built (and stored).  Returns True when loaded."""
-        from tailsitter_opt._cache import cached_functions
         key = _model_key(self)
         #: content key of the model's Functions (None: not cacheable), for caches built on them
         self.cache_key = key
@@ -611,11 +608,9 @@ def as_model(vehicle_or_model) -> Model:
     global _AS_MODEL_CACHE
     if isinstance(vehicle_or_model, Model):
         return vehicle_or_model
-    from tailsitter_opt.model.vehicle import Vehicle
     if not isinstance(vehicle_or_model, Vehicle):
         raise TypeError(f"vehicle must be a Vehicle or a Model, got {type(vehicle_or_model).__name__}")
     if _AS_MODEL_CACHE is None:
-        from tailsitter_opt._backend import BoundedCache
         _AS_MODEL_CACHE = BoundedCache(8)
     # keyed on the object's identity; the entry keeps the vehicle alive, so the id is not reused
     veh, model = _AS_MODEL_CACHE.get_or_build(id(vehicle_or_model),

@@ -36,6 +36,8 @@ import math
 import casadi as ca
 
 from tailsitter_opt.model.effects import Effect
+from tailsitter_opt.model.effects_library import LIBRARY, InputDelay
+from tailsitter_opt.model.effects_residual import DICTIONARY, ResidualTerms, channel_unit, check_channel, terms_for
 from tailsitter_opt.model.file_fields import field_error, param_table, show_value
 
 __all__ = ["CarriedEffect", "KINDS", "RESIDUAL_KIND", "make_effect", "parse_effects", "effect_entry"]
@@ -47,7 +49,6 @@ _RESERVED = ("kind", "channel", "name")
 
 
 def _library_kinds() -> dict:
-    from tailsitter_opt.model.effects_library import LIBRARY, InputDelay
     return {**LIBRARY, "input_delay": InputDelay}
 
 
@@ -103,7 +104,6 @@ class CarriedEffect(Effect):
     @property
     def kind(self) -> str:
         """The ``kind`` of its ``[[effect]]`` table."""
-        from tailsitter_opt.model.effects_residual import ResidualTerms
         return RESIDUAL_KIND if isinstance(self.effect, ResidualTerms) else self.effect.name
 
     def _sx_values(self) -> dict:
@@ -178,7 +178,6 @@ def _library_entry(fq, body, n_rotors, sources):
 
 
 def _residual_entry(fq, body, n_rotors, sources):
-    from tailsitter_opt.model.effects_residual import DICTIONARY, ResidualTerms, channel_unit, check_channel, terms_for
     if "channel" not in body:
         raise field_error(f"{fq}.channel", f"missing (a '{RESIDUAL_KIND}' effect names the channel it acts in)")
     try:
@@ -244,7 +243,6 @@ def effect_entry(effect: Effect, sources=None) -> dict:
     """The ``[[effect]]`` table (a dict, as TOML parses it) of a library effect or a
     :class:`~tailsitter_opt.model.effects_residual.ResidualTerms`, with ``sources`` (parameter
     name -> source string) per value.  Raises ValueError for an effect a file cannot hold."""
-    from tailsitter_opt.model.effects_residual import ResidualTerms
     if isinstance(effect, CarriedEffect):
         sources = {**effect.sources, **(sources or {})}
         effect = effect.effect

@@ -26,6 +26,7 @@ from pathlib import Path
 import numpy as np
 
 from tailsitter_opt._paths import data_dir
+from tailsitter_opt.model.effects_file import CarriedEffect, effect_entry, parse_effects
 from tailsitter_opt.model.file_fields import field_error, param_table, show_value
 
 __all__ = ["Vehicle", "Rotor", "load_vehicle", "as_vehicle", "default_vehicle_path", "SCHEMA"]
@@ -213,7 +214,6 @@ class Vehicle:
         -------
         Vehicle
         """
-        from tailsitter_opt.model.effects_file import CarriedEffect, effect_entry
         new = []
         for e in effects:
             effect_entry(e)                     # a kind a file can hold, else ValueError
@@ -320,7 +320,6 @@ def _check_effects(effects) -> None:
         raise field_error("effect", f"must be a tuple of CarriedEffect, got {type(effects).__name__}")
     if not effects:
         return
-    from tailsitter_opt.model.effects_file import CarriedEffect
     names = []
     for i, e in enumerate(effects):
         if not isinstance(e, CarriedEffect):
@@ -463,7 +462,6 @@ def vehicle_from_dict(doc: dict, path: str | None = None) -> Vehicle:
     rotors = _parse_rotors(doc.get("rotor"), sources)
     effects = ()
     if "effect" in doc:
-        from tailsitter_opt.model.effects_file import parse_effects
         effects = parse_effects(doc["effect"], len(rotors), sources)
     v = Vehicle(name=meta.get("name", "unnamed"), description=meta.get("description", ""),
                 rotors=rotors, effects=effects, sources=sources, path=path, **kw)

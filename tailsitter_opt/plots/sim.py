@@ -7,7 +7,11 @@ the four motor PWM duties.
 """
 from __future__ import annotations
 
+from pathlib import Path
+
 import numpy as np
+
+import tailsitter_opt.model.attitude as att
 
 __all__ = ["plot_fig11", "plot_flight_axes", "LivePlot"]
 
@@ -16,7 +20,6 @@ def _series(obj):
     """(t, euler (N,3) rad, command (N,4) or None, p_d, pwm (N,4)) from a SimResult or FlightLog."""
     if hasattr(obj, "state_names"):  # SimResult
         return obj.t, obj.euler, obj.command, obj["p_d"], obj.u
-    import tailsitter_opt.model.attitude as att
     t = obj.t
     if all(c in obj for c in ("pitch", "roll", "yaw")):
         e = obj.stack(["pitch", "roll", "yaw"])
@@ -38,8 +41,6 @@ def plot_fig11(flight, path=None, title=None, overwrite=True, dpi=120):
         Write a PNG there (refuses an existing file unless ``overwrite``).
     Returns the matplotlib Figure.
     """
-    from pathlib import Path
-
     import matplotlib.pyplot as plt
     t, e, cmd, pd, pwm = _series(flight)
     fig, axs = plt.subplots(5, 1, figsize=(7, 10), sharex=True)

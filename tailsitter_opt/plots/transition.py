@@ -1,6 +1,8 @@
 """Figures of an optimised transition: side view, attitude, airspeed and PWM over time."""
 from __future__ import annotations
 
+from pathlib import Path
+
 import numpy as np
 
 __all__ = ["plot_transition", "plot_comparison", "plot_trajectory"]
@@ -24,8 +26,6 @@ def plot_transition(traj, path=None, closed_loop=None, title=None, overwrite=Tru
     -------
     matplotlib.figure.Figure
     """
-    from pathlib import Path
-
     import matplotlib.pyplot as plt
     if path is not None and Path(path).exists() and not overwrite:
         raise FileExistsError(f"{path} exists; pass overwrite=True (CLI: --force)")

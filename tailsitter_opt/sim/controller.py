@@ -82,11 +82,13 @@ needs no recompilation.
 from __future__ import annotations
 
 from dataclasses import asdict, dataclass
+from pathlib import Path
 
 import casadi as ca
 import numpy as np
 
 import tailsitter_opt.model.attitude as att
+from tailsitter_opt._cache import cached_build, cached_function, cached_pickle, function_key, source_digest
 from tailsitter_opt.model.layout import StateLayout
 from tailsitter_opt.sim.reference import REFERENCE_BLOCKS
 
@@ -235,7 +237,6 @@ def filter_matrices(wn, dt):
     dt : float
         Step [s].
     """
-    from tailsitter_opt._cache import cached_pickle, function_key
     key = function_key("filter_matrices", float(wn), float(dt), 1)
     return cached_pickle("filter_matrices", key, lambda: _filter_matrices_expm(wn, dt))[0]
 
@@ -299,9 +300,6 @@ class Controller:
         """``_build()``, or the Functions it makes from the disk cache: keyed by the nominal model's
         content key, every setting of this controller (its attributes so far: gains, rates,
         schedule, ...) and the simulator's source."""
-        from pathlib import Path
-
-        from tailsitter_opt._cache import cached_build, function_key, source_digest
         mk = getattr(self.model, "cache_key", None)
         settings = {k: v for k, v in vars(self).items() if k not in ("model", "layout", "_function_ref")}
         self._cache_key = None if mk is None else function_key(
@@ -322,7 +320,6 @@ class Controller:
             if self._cache_key is None:
                 self._function_ref = self._make("reference")
             else:
-                from tailsitter_opt._cache import cached_function
                 self._function_ref = cached_function(f"ctrl_{type(self).__name__}_ref", self._cache_key,
                                                      lambda: self._make("reference"))
         return self._function_ref

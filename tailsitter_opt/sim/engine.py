@@ -12,13 +12,18 @@ the symbolic build is done once per process, vehicle, effects and rates.
 """
 from __future__ import annotations
 
+from pathlib import Path
+
 import casadi as ca
 import numpy as np
 
 from tailsitter_opt._backend import BoundedCache
+from tailsitter_opt._cache import cache_root, cached_pickle, function_key, get_or_build, source_digest
 from tailsitter_opt._jit import ROLLOUT_FLAGS, compile_function, is_compiled
+from tailsitter_opt.model.dynamics import Model
 from tailsitter_opt.model.layout import StateLayout
 from tailsitter_opt.sim.controller import Controller, ControllerGains
+from tailsitter_opt.sim.robust import RobustController, design_schedule
 
 __all__ = ["Engine", "engine", "truth_model", "robust_schedule", "out_names", "output_layout", "period_output_layout",
            "PER_ROTOR_OUTPUTS", "check_states", "LIMITS"]
@@ -173,7 +178,6 @@ class Engine:
     def rollout_serialized(self, n: int, tracking: bool = False) -> tuple:
         """``(key, text)``: the uncompiled rollout serialized, from the disk cache when there (nothing
         is built then), and the key its compiled library is found by (None: no content key)."""
-        from tailsitter_opt._cache import cache_root, get_or_build
         name = "ts_roll_ref" if tracking else "ts_roll"
         k = self._roll_key(n, tracking)
         if k is None:
@@ -211,7 +215,6 @@ _ENGINES = BoundedCache(16)
 
 def truth_model(vehicle, effects=(), electrical="quasi-static"):
     """``Model(vehicle, effects, electrical)``, built once per process (cached)."""
-    from tailsitter_opt.model.dynamics import Model
     key = (repr(vehicle), tuple(repr(e) for e in effects), tuple(type(e).__name__ for e in effects), electrical)
     return _MODELS.get_or_build(key, lambda: Model(vehicle, effects, electrical=electrical)), key
 
@@ -250,7 +253,6 @@ def engine(vehicle, effects=(), *, electrical, dt_ctrl, n_sub, filter_wn, newton
         if controller == "paper":
             ctrl = Controller(nominal, dt_ctrl, ControllerGains(filter_wn=filter_wn), newton_iters=newton_iters)
         elif controller == "robust":
-            from tailsitter_opt.sim.robust import RobustController
             ctrl = RobustController(nominal, dt_ctrl, schedule=schedule, newton_iters=newton_iters)
         else:
             raise ValueError(f"controller must be 'paper' or 'robust', got {controller!r}")
@@ -265,10 +267,6 @@ def robust_schedule(vehicle, dt_ctrl: float):
     """The robust controller's default gain schedule, ``design_schedule(vehicle, dt=dt_ctrl)``, through
     the disk cache (keyed by the nominal model's content key, the period and the source of the
     simulator and the analysis layer; ~3 s to design, of which ~2 s import python-control)."""
-    from pathlib import Path
-
-    from tailsitter_opt._cache import cached_pickle, function_key, source_digest
-    from tailsitter_opt.sim.robust import design_schedule
     nominal, _ = truth_model(vehicle)
     if getattr(nominal, "cache_key", None) is None:
         return design_schedule(vehicle, dt=dt_ctrl)
@@ -282,15 +280,11 @@ _SCHEDULES = BoundedCache(8)
 
 
 def _sim_source_digest() -> str:
-    from pathlib import Path
-
-    from tailsitter_opt._cache import source_digest
     return source_digest(Path(__file__).resolve().parent)
 
 
 def _engine_key(truth, nominal, settings) -> str | None:
     """Content key of an engine's Functions (None when a model has no cache key)."""
-    from tailsitter_opt._cache import function_key
     tk, nk = getattr(truth, "cache_key", None), getattr(nominal, "cache_key", None)
     if tk is None or nk is None:
         return None

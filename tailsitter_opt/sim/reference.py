@@ -11,6 +11,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from tailsitter_opt.model.attitude import dcm_to_quat
 from tailsitter_opt.model.layout import StateLayout
 
 __all__ = ["Reference", "REFERENCE_LAYOUT", "REFERENCE_MODES", "REFERENCE_BLOCKS"]
@@ -126,7 +127,6 @@ class Reference:
         if "quaternion" in ff:
             q = ff["quaternion"]
         else:
-            from tailsitter_opt.model.attitude import dcm_to_quat
             q = dcm_to_quat(np.asarray(ff["R_d"], float))
         return cls(t=t, quaternion=q, omega_d=ff["omega_d"], omegadot_d=ff["omegadot_d"], thrust=ff["thrust"],
                    position=ff["position"], velocity=ff["velocity"], mode=mode)

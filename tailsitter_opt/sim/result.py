@@ -8,6 +8,7 @@ import numpy as np
 import tailsitter_opt.model.attitude as att
 from tailsitter_opt._backend import to_jsonable
 from tailsitter_opt.model.layout import BLOCKS, StateLayout
+from tailsitter_opt.plots.sim import plot_fig11, plot_flight_axes
 from tailsitter_opt.sim.reference import REFERENCE_BLOCKS, REFERENCE_LAYOUT
 
 __all__ = ["SimResult", "SimulationError", "flight_metrics", "tracking_metrics", "attitude_error_deg"]
@@ -183,7 +184,6 @@ class SimResult:
         """Draw the flight (:func:`tailsitter_opt.plots.sim.plot_fig11`): with ``ax`` the pitch and
         altitude on that Axes (returned), else the Fig. 11 layout (a Figure, written to ``path``
         if given)."""
-        from tailsitter_opt.plots.sim import plot_fig11, plot_flight_axes
         if ax is not None:
             return plot_flight_axes(self, ax)
         return plot_fig11(self, path=path, **kw)

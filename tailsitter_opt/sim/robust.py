@@ -136,8 +136,18 @@ import numpy as np
 
 import tailsitter_opt.model.attitude as att
 from tailsitter_opt._backend import BoundedCache, to_jsonable
+from tailsitter_opt.analysis.linear import linearize
+from tailsitter_opt.analysis.trim import trim_curve
 from tailsitter_opt.model.layout import StateLayout
-from tailsitter_opt.sim.controller import Controller, ControllerGains, allocate, diag_layout, filter_matrices
+from tailsitter_opt.plots.sim import plot_schedule
+from tailsitter_opt.sim.controller import (
+    Controller,
+    ControllerGains,
+    allocate,
+    controller_state_layout,
+    diag_layout,
+    filter_matrices,
+)
 from tailsitter_opt.sim.reference import REFERENCE_BLOCKS
 
 __all__ = ["RobustController", "RobustGains", "GainSchedule", "design_schedule", "ScheduleWeights", "air_data",
@@ -258,7 +268,6 @@ class GainSchedule:
 
     def plot(self, ax=None):
         """Gains against the scheduling pitch (:func:`tailsitter_opt.plots.sim.plot_schedule`)."""
-        from tailsitter_opt.plots.sim import plot_schedule
         return plot_schedule(self, ax=ax)
 
 
@@ -556,8 +565,6 @@ def design_schedule(vehicle, pitch_deg=None, weights: ScheduleWeights | None = N
 
 
 def _design(vehicle, grid, weights, gains, dt) -> GainSchedule:
-    from tailsitter_opt.analysis.linear import linearize
-    from tailsitter_opt.analysis.trim import trim_curve
     curve = trim_curve(vehicle, grid)
     bad = [tp.pitch_deg for tp in curve if not tp.feasible]
     if bad:
@@ -666,7 +673,6 @@ def robust_state_layout(n_rotors: int) -> StateLayout:
     low-pass, NED [m/s]), ``gust_pitch`` (the gust feed-forward's filtered pitch offset [rad] and its
     rate [rad/s]), ``omega_prev`` (the body rates of the previous period [rad/s]) and
     ``moment_dist`` (the disturbance observer's estimate of the unmodelled moment, body [N m])."""
-    from tailsitter_opt.sim.controller import controller_state_layout
     base = controller_state_layout(n_rotors)
     return StateLayout(base.blocks + (("att_int", ("att_int_x", "att_int_y", "att_int_z"), ("rad s",) * 3),
                                       ("started", ("started",), ("-",)),

@@ -61,11 +61,14 @@ import numpy as np
 
 import tailsitter_opt.model.attitude as att
 from tailsitter_opt._backend import to_jsonable
+from tailsitter_opt.io.flightlog import write_log
 from tailsitter_opt.model.vehicle import as_vehicle
+from tailsitter_opt.plots.sim import LivePlot
 from tailsitter_opt.sim.controller import ControllerGains
 from tailsitter_opt.sim.engine import LIMITS, Engine, check_states, engine, out_names
 from tailsitter_opt.sim.reference import REFERENCE_BLOCKS, Reference
 from tailsitter_opt.sim.result import SimResult, SimulationError, flight_metrics, rigid, tracking_metrics
+from tailsitter_opt.sim.robust import air_data
 from tailsitter_opt.sim.scenarios import SCENARIOS, Scenario, get_scenario
 from tailsitter_opt.sim.turbulence import Dryden
 
@@ -229,7 +232,6 @@ def _wind_series(scenario, N, n_sub, dt_c, seed, wind_known, probe=False):
         W = W + scenario.turbulence.sample(n_phys, dt_c / n_sub, seed=seed, mean_wind=Wm)
     Wp = W.reshape(N, 3 * n_sub).T
     if probe and wind_known:
-        from tailsitter_opt.sim.robust import air_data
         return Wp, air_data(Wp[:3], dt_c)
     west = np.tile(Wm if wind_known else np.zeros(3), (N, 1)).T
     return Wp, west
@@ -311,7 +313,6 @@ def _python_loop(su: _Setup, st: SimSettings, jit, live_plot, commands) -> _Flig
     P = eng.period_fn(use_jit, su.tracking)
     scope = None
     if live_plot:
-        from tailsitter_opt.plots.sim import LivePlot
         scope = LivePlot(duration=N * st.dt_control, n_rotors=eng.n_rotors)
     live = getattr(commands, "live", False)
     xk, ck = su.x0, su.c0
@@ -342,7 +343,6 @@ def _truncate(su, X, Y, Rcmd, n_ok, use_jit, err) -> _Flight:
 
 
 def _write_log(res: SimResult, log_path, dec, overwrite, tracking) -> SimResult:
-    from tailsitter_opt.io.flightlog import write_log
     tl, cols = res.log_columns(dec)
     write_log(log_path, tl, cols, {"vehicle": res.settings["vehicle"], "settings": res.settings,
                                    "metrics": to_jsonable(res.metrics),

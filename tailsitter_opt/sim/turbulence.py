@@ -34,6 +34,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from tailsitter_opt._backend import BoundedCache
+from tailsitter_opt._cache import cached_pickle, function_key
 
 __all__ = ["Dryden", "INTENSITY_KT"]
 
@@ -118,7 +119,6 @@ class Dryden:
         [s] (``burn``: samples run in before the first one).  :meth:`sample` accepts them back, so
         that many series share coefficients computed once (their last bits come from LAPACK and may
         differ between processes with different BLAS threading); kept in the disk cache."""
-        from tailsitter_opt._cache import cached_pickle, function_key
         key = function_key("dryden", self.parameters(), float(dt), _FILTER_VERSION)
         return _COEFFS.get_or_build(key, lambda: cached_pickle("dryden_filters", key,
                                                                lambda: self._coefficients(dt))[0])

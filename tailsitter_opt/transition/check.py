@@ -14,7 +14,11 @@ from dataclasses import dataclass
 import casadi as ca
 import numpy as np
 
+import tailsitter_opt.analysis.trim as trimming
 import tailsitter_opt.model.attitude as att
+import tailsitter_opt.sim.simulator as sim
+from tailsitter_opt.model.dynamics import Model
+from tailsitter_opt.sim.setpoints import CommandSet, Reference, Step
 
 __all__ = ["closed_loop_check", "step_command_transition", "fine_defects", "verify_solution", "Verification"]
 
@@ -138,7 +142,6 @@ def _check_closed_loop_args(mode, rotor_compensation, rotor_lead_s, dt):
 
 
 def _reference(traj, mode, dt, rotor_compensation, rotor_lead_s):
-    from tailsitter_opt.sim.setpoints import Reference
     tr = np.union1d(traj.t, np.arange(0.0, traj.duration_s, dt))
     ff = traj.feedforward(tr, rotor_steady=rotor_compensation == "steady")
     thrust, omd = ff["thrust"], ff["omegadot_d"]
@@ -234,7 +237,6 @@ def closed_loop_check(traj, vehicle=None, mode: str = "altitude", dt: float = 0.
         [deg], ``time_to_cruise_s`` [s], ``pwm_min``, ``pwm_max``, ``pwm_saturated_fraction``
         [-], ``mode``, ``rotor_compensation``, ``rotor_lead_s`` [s] and ``sim`` (the SimResult).
     """
-    import tailsitter_opt.sim.simulator as sim
     _check_closed_loop_args(mode, rotor_compensation, rotor_lead_s, dt)
     vehicle = vehicle if vehicle is not None else traj.model.vehicle
     ref = _reference(traj, mode, dt, rotor_compensation, rotor_lead_s)
@@ -290,10 +292,6 @@ def step_command_transition(vehicle, to_pitch_deg: float = 12.0, back: bool = Fa
         ``altitude_rise_m``, ``max_altitude_deviation_m`` [m], ``target_pitch_deg`` [deg],
         ``target_airspeed_mps`` [m/s], ``sim`` (the SimResult).
     """
-    import tailsitter_opt.analysis.trim as trimming
-    import tailsitter_opt.sim.simulator as sim
-    from tailsitter_opt.model.dynamics import Model
-    from tailsitter_opt.sim.setpoints import CommandSet, Step
     model = model if model is not None else Model(vehicle)
     tp = trimming.trim(model, float(to_pitch_deg))
     if not tp.feasible:

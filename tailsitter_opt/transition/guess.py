@@ -9,6 +9,7 @@ import math
 
 import numpy as np
 
+import tailsitter_opt.analysis.trim as trimming
 import tailsitter_opt.model.attitude as att
 
 __all__ = ["quasi_steady_guess", "interpolate_guess", "trim_table", "initial_duration"]
@@ -29,7 +30,6 @@ def _trim_row(tp, layout):
 
 def trim_table(model, pitch_lo_deg, pitch_hi_deg, n=7):
     """Trim curve between two pitches: pitch [rad] (n,), airspeed [m/s] (n,), pwm (n, nr), rotor speed (n, nr)."""
-    import tailsitter_opt.analysis.trim as trimming
     curve = trimming.trim_curve(model, pitch_deg=np.linspace(pitch_lo_deg, pitch_hi_deg, n))
     rows = sorted((_trim_row(tp, model.layout) for tp in curve.points if tp.feasible), key=lambda r: r[0])
     if len(rows) < 2:

@@ -58,6 +58,7 @@ from dataclasses import dataclass
 import casadi as ca
 import numpy as np
 
+from tailsitter_opt.model.dynamics import Model
 from tailsitter_opt.transition.check import verify_solution
 from tailsitter_opt.transition.guess import initial_duration, interpolate_guess, quasi_steady_guess
 from tailsitter_opt.transition.problem import get_nlp
@@ -279,7 +280,6 @@ def _report_failure(traj, st, on_failure):
 def _model_for(vehicle, model, effects):
     if model is not None:
         return model
-    from tailsitter_opt.model.dynamics import Model
     return Model(vehicle, effects=effects)
 
 

@@ -12,6 +12,7 @@ from dataclasses import dataclass, field
 import casadi as ca
 import numpy as np
 
+import tailsitter_opt.analysis.trim as trimming
 import tailsitter_opt.model.attitude as att
 
 __all__ = ["OBJECTIVES", "Endpoint", "Wind", "TransitionSpec", "TransitionSettings", "make_spec",
@@ -63,7 +64,6 @@ class Endpoint:
 
 
 def _trim(model, pitch_deg):
-    import tailsitter_opt.analysis.trim as trimming
     return trimming.trim(model, float(pitch_deg))
 
 

@@ -23,6 +23,8 @@ from dataclasses import dataclass
 import casadi as ca
 import numpy as np
 
+from tailsitter_opt._jit import compile_function
+
 __all__ = ["StageBlock", "GlobalBlock", "StructuredNLP", "build_structured_nlp", "HESSIANS"]
 
 HESSIANS = ("exact", "first-order", "gauss-newton", "limited-memory")
@@ -117,7 +119,6 @@ def _stage_functions(stage, hessian, jit):
         gh = stage.g if hessian == "exact" or stage.g_curvature is None else stage.g_curvature
         H = ca.Function("H_k", [stage.w, stage.q, lam], [ca.hessian(ca.dot(lam, gh), stage.w)[0]])
     if jit:     # gcc -O1, cached on disk (cold: ~100 s for a shooting H_k + J_k)
-        from tailsitter_opt._jit import compile_function
         J = compile_function(J, flags=("-O1",))
         H = compile_function(H, flags=("-O1",)) if H is not None else None
     return _StageFunctions(G, J, H)

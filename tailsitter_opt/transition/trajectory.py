@@ -9,7 +9,10 @@ import numpy as np
 
 import tailsitter_opt.model.attitude as att
 from tailsitter_opt._backend import BoundedCache, to_jsonable
+from tailsitter_opt.io.flightlog import write_log
 from tailsitter_opt.model.layout import StateLayout
+from tailsitter_opt.plots.transition import plot_trajectory
+from tailsitter_opt.transition.check import closed_loop_check
 
 __all__ = ["Trajectory", "TransitionError"]
 
@@ -190,7 +193,6 @@ class Trajectory:
         -------
         matplotlib Axes or Figure
         """
-        from tailsitter_opt.plots.transition import plot_trajectory
         return plot_trajectory(self, ax=ax)
 
     # ------------------------------------------------------------------ sampling
@@ -271,7 +273,6 @@ class Trajectory:
         Path
             The CSV file.
         """
-        from tailsitter_opt.io.flightlog import write_log
         if Path(path).suffix.lower() == ".json":
             raise ValueError(f"path: {path} would be overwritten by its own JSON sidecar; give the log a .csv name")
         t, X, U = self._samples(dt)
@@ -300,7 +301,6 @@ class Trajectory:
     def closed_loop(self, vehicle=None, mode: str = "altitude", dt: float = 0.002, tail_s: float = 1.0,
                     rotor_compensation: str = "steady", **kwargs) -> dict:
         """Fly this trajectory in the closed-loop simulator; see :func:`tailsitter_opt.transition.closed_loop_check`."""
-        from tailsitter_opt.transition.check import closed_loop_check
         return closed_loop_check(self, vehicle=vehicle, mode=mode, dt=dt, tail_s=tail_s,
                                  rotor_compensation=rotor_compensation, **kwargs)
 
