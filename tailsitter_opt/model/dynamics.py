@@ -1,6 +1,6 @@
 """The tail-sitter model, written once as CasADi expressions (paper eqs. 1-31).
 
-:class:`Model` builds, from a :class:`~tailsitter_opt.vehicle.Vehicle` and a list of effects,
+:class:`Model` builds, from a :class:`~tailsitter_opt.model.vehicle.Vehicle` and a list of effects,
 the symbolic continuous dynamics ``xdot = f(x, u, w, p)`` and everything derived from it: a
 fixed-step discrete step, the breakdown of forces and moments by source, and the outputs
 (airspeed, angle of attack, sideslip, advance ratios, thrusts, currents, power).  Trim,

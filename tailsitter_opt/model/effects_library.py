@@ -1,6 +1,6 @@
 """Candidate unmodelled effects for the sim-to-real diagnosis.
 
-Every candidate is an :class:`~tailsitter_opt.effects.Effect` (the model's extension point), with
+Every candidate is an :class:`~tailsitter_opt.model.effects.Effect` (the model's extension point), with
 named, bounded parameters.  The parameter ``value`` of a freshly made candidate is its starting
 guess for fitting; the *neutral* value (where the effect adds nothing) is given by
 :attr:`neutral` for each candidate.  :func:`library` returns one fresh instance of each.
@@ -8,7 +8,7 @@ guess for fitting; the *neutral* value (where the effect adds nothing) is given 
 ============================  ==========================================================================
 name                          physics
 ============================  ==========================================================================
-``h_force``                   rotor H-force, paper eq. 19 (:class:`tailsitter_opt.effects.HForce`)
+``h_force``                   rotor H-force, paper eq. 19 (:class:`tailsitter_opt.model.effects.HForce`)
 ``slipstream``                propeller slipstream over the wing: extra normal force and drag
 ``rotor_drag``                parasitic drag of rotor disks and motor nacelles, quadratic in hub airspeed
 ``motor_lag``                 first-order lag between commanded and applied PWM duty (ESC, filters)

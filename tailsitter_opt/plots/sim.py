@@ -1,7 +1,7 @@
 """Plots of simulated (or logged) flights: the layout of the paper's Fig. 11, and a live plot.
 
-:func:`plot_fig11` takes a :class:`~tailsitter_opt.simulation.SimResult` or a
-:class:`~tailsitter_opt.flightlog.FlightLog` (a user's own data plots the same way) and draws
+:func:`plot_fig11` takes a :class:`~tailsitter_opt.sim.result.SimResult` or a
+:class:`~tailsitter_opt.io.flightlog.FlightLog` (a user's own data plots the same way) and draws
 pitch, roll and yaw against their set points, the altitude (NED z) against its set point, and
 the four motor PWM duties.
 """

@@ -2,7 +2,7 @@
 
 The controller is control law, not plant physics: where it needs the vehicle (the aerodynamic
 moment it cancels, the rotor thrust and torque it inverts) it calls the NOMINAL
-:class:`~tailsitter_opt.dynamics.Model`'s own expressions and propeller functions.  It is
+:class:`~tailsitter_opt.model.dynamics.Model`'s own expressions and propeller functions.  It is
 compiled into one :class:`casadi.Function` (:attr:`Controller.function`) so that the simulator can
 fuse it with the plant's fixed-step integrator and roll whole flights out with ``mapaccum``.
 
