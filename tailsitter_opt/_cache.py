@@ -67,6 +67,7 @@ line for every output file as well.
 from __future__ import annotations
 
 import contextlib
+import dataclasses
 import hashlib
 import json
 import os
@@ -80,7 +81,7 @@ from pathlib import Path
 __all__ = ["ENV_VAR", "cache_root", "atomic_path", "atomic_write_bytes", "Artefact", "get_or_build",
            "cached_function", "cached_functions", "cached_build", "cached_data", "encode_data", "decode_data",
            "function_key", "content_digest",
-           "prune", "check_environment", "CacheTrustError", "CacheLockTimeout",
+           "prune", "temp_sibling", "check_environment", "CacheTrustError", "CacheLockTimeout",
            "evict_lru", "jit_max_bytes", "lock_timeout", "source_digest", "JIT_MAX_ENV", "JIT_MAX_MB",
            "LOCK_TIMEOUT_ENV", "LOCK_TIMEOUT_S", "LOCK_NOTICE_S", "COMPILE_ENV", "COMPILE_POLICIES"]
 
@@ -276,9 +277,15 @@ def _usable_root(sub: str) -> Path | None:
         return None
 
 
-def _tmp_name(target: Path) -> Path:
+def temp_sibling(target: Path) -> Path:
     """A fresh hidden name in ``target``'s folder with ``target``'s suffix (so writers that infer
-    the format from the suffix, e.g. ``savefig``, behave as for the target)."""
+    the format from the suffix, e.g. ``savefig``, behave as for the target).
+
+    Parameters
+    ----------
+    target : Path
+        The file the temporary one will replace.
+    """
     return target.with_name(f".{target.stem}.{secrets.token_hex(4)}.part{target.suffix}")
 
 
@@ -295,7 +302,7 @@ def atomic_path(target: str | Path) -> Iterator[Path]:
     'done'
     """
     target = Path(target)
-    tmp = _tmp_name(target)
+    tmp = temp_sibling(target)
     try:
         yield tmp
         os.replace(tmp, target)
@@ -584,7 +591,7 @@ def get_or_build(folder: Path, name: str, build: Callable[[Path], None]) -> Path
         if art.verified():  # another process built it while we waited
             return art.path
         art.discard()
-        tmp = _tmp_name(art.path)
+        tmp = temp_sibling(art.path)
         try:
             build(tmp)
             if not tmp.is_file():
@@ -607,9 +614,7 @@ def content_digest(o) -> str:
 
 
 def _feed(h, o) -> None:
-    import dataclasses
-
-    import numpy as np
+    import numpy as np  # on use: cli/_common imports this module for every command (LAZY_IMPORTS)
     if isinstance(o, dict):
         h.update(b"{")
         for k in sorted(o, key=repr):
@@ -639,9 +644,7 @@ def _feed(h, o) -> None:
 def function_key(*parts) -> str:
     """A short hex key for a cached Function: the package and CasADi versions plus ``parts``
     (e.g. the vehicle file's content, the effects' reprs, the settings)."""
-    import sys
-
-    import casadi as ca
+    import casadi as ca  # on use (LAZY_IMPORTS)
     version = getattr(sys.modules.get("tailsitter_opt"), "__version__", "unknown")
     return content_digest([version, ca.__version__, *parts])[:24]
 
@@ -840,7 +843,7 @@ def cached_functions(name: str, key: str, build: Callable[[], dict]) -> tuple[di
     replaced.  Without ``TAILSITTER_OPT_CACHE`` set, an unusable default folder means no cache
     (``build()`` alone); an explicitly given unusable folder is an error naming the variable.
     """
-    import casadi as ca
+    import casadi as ca  # on use (LAZY_IMPORTS)
     folder = _usable_root("functions")
     if folder is None:
         return build(), False
@@ -878,7 +881,7 @@ def cached_build(obj, name: str, key: str | None, build: Callable[[], None]) -> 
     Only a build that sets nothing but Functions is stored (anything else would be missing when
     loaded); ``key`` None: just ``build()``.
     """
-    import casadi as ca
+    import casadi as ca  # on use (LAZY_IMPORTS)
     if key is None:
         build()
         return False

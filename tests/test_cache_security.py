@@ -170,7 +170,7 @@ def test_cache_file_or_folder_owned_by_another_user_is_refused(tmp_path, monkeyp
 def test_planted_pickle_with_a_matching_record_is_not_executed(tmp_path, monkeypatch):
     # before: objects/filter_matrices_<key>.pkl was unpickled whenever its record matched
     from tailsitter_opt._cache import function_key
-    from tailsitter_opt.sim.controller import _filter_matrices, _filter_matrices_expm
+    from tailsitter_opt.sim.controller import _filter_matrices_expm, filter_matrices
     monkeypatch.setenv("TAILSITTER_OPT_CACHE", str(tmp_path))
     marker = tmp_path / "payload-ran"
 
@@ -183,11 +183,11 @@ def test_planted_pickle_with_a_matching_record_is_not_executed(tmp_path, monkeyp
         (objects / name).write_bytes(pickle.dumps(Payload()))
         (objects / name).chmod(0o600)
         _record(objects / name)
-    Ad, Bd = _filter_matrices(7.5, 0.004)
+    Ad, Bd = filter_matrices(7.5, 0.004)
     assert not marker.exists()
     ref = _filter_matrices_expm(7.5, 0.004)
     assert np.array_equal(Ad, ref[0]) and np.array_equal(Bd, ref[1])
-    again = _filter_matrices(7.5, 0.004)                      # now from the cache, as data
+    again = filter_matrices(7.5, 0.004)                      # now from the cache, as data
     assert np.array_equal(again[0], ref[0]) and np.array_equal(again[1], ref[1])
     assert not marker.exists()
 

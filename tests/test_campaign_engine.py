@@ -159,18 +159,18 @@ def test_gain_schedule_from_the_disk_cache_equals_a_fresh_design(tmp_path, monke
         assert json.dumps(s.to_dict()) == json.dumps(fresh.to_dict())
 
 
-def test_turbulence_filter_is_bit_for_bit_scipy_lfilter():
-    from scipy import signal
-
-    from tailsitter_opt.sim.turbulence import Dryden, lfilter
-    rng = np.random.default_rng(3)
-    for level, dt in (("light", 0.001), ("severe", 0.004)):
-        for num, den, burn in Dryden(level, altitude=12.0).filter_coefficients(dt):
-            x = rng.standard_normal(burn + 1000 + int(rng.integers(0, 40000)))
-            assert np.array_equal(lfilter(num, den, x), signal.lfilter(np.asarray(num), np.asarray(den), x))
-    num, den = (0.2, 0.5, 0.1), (2.0, -0.4, 0.1)          # not normalised, short input
-    x = rng.standard_normal(7)
-    assert np.array_equal(lfilter(num, den, x), signal.lfilter(num, den, x))
+def test_turbulence_series_are_those_of_the_compiled_filter():
+    # the values the compiled recursion of 0.1 (bit for bit scipy.signal.lfilter) gave, which the
+    # library call must keep (12 digits; the coefficients' last bits come from LAPACK)
+    from tailsitter_opt.sim.turbulence import Dryden
+    w = Dryden("light", altitude=12.0).sample(4, 0.001, seed=7, mean_wind=(3.0, 4.0, 0.0))
+    assert w[[0, 3]] == pytest.approx(np.array([[2.15443071892472, 0.1685079000891242, 0.16537116208228625],
+                                                [2.083450854665611, 0.13069688949712943, 0.07828776376174784]]),
+                                      rel=1e-9)
+    w = Dryden("severe", altitude=50.0).sample(40000, 0.004, seed=11)
+    assert w[[0, 39999]] == pytest.approx(np.array([[-7.13120237465351, 9.11447078587855, -0.9870623806033565],
+                                                    [0.07422006344385462, 0.6895863210265117, -0.01426298565641287]]),
+                                          rel=1e-9)
 
 
 def test_air_data_probe_is_bit_for_bit_scipy_lfilter():
@@ -215,13 +215,34 @@ def test_the_rollout_key_covers_the_controllers_own_settings(monkeypatch, veh):
 
     import tailsitter_opt.sim.engine as eng_mod
     import tailsitter_opt.sim.robust as rb
-    base = eng_mod.engine(veh, (), "quasi-static", 0.004, 4, 2.0, 4, "robust")
+    base = eng_mod.engine(veh, (), electrical="quasi-static", dt_ctrl=0.004, n_sub=4, filter_wn=2.0,
+                          newton_iters=4, controller="robust")
     orig = rb.RobustController.__init__
 
     def init(self, model, dt, schedule=None, gains=None, newton_iters=2):
         orig(self, model, dt, schedule, replace(gains or rb.RobustGains(), filter_wn=1.0), newton_iters)
     monkeypatch.setattr(rb.RobustController, "__init__", init)
     monkeypatch.setattr(eng_mod, "_ENGINES", type(eng_mod._ENGINES)(16))
-    other = eng_mod.engine(veh, (), "quasi-static", 0.004, 4, 2.0, 4, "robust")
+    other = eng_mod.engine(veh, (), electrical="quasi-static", dt_ctrl=0.004, n_sub=4, filter_wn=2.0,
+                          newton_iters=4, controller="robust")
     assert other.ctrl.robust_gains.filter_wn == 1.0 and base.ctrl.robust_gains.filter_wn == 2.0
     assert base.key is not None and other.key != base.key
+
+
+def test_period_outputs_are_stacked_and_split_by_one_layout(veh):
+    # the period Function's y rows and Engine.split_outputs come from Engine.y_layout: row k of y is the
+    # layout's entry k, whatever the order of the blocks
+    import tailsitter_opt.sim.engine as eng_mod
+    with pytest.raises(TypeError):
+        eng_mod.engine(veh, (), "quasi-static", 0.004, 4, 2.0)     # the rates are keyword-only
+    eng = eng_mod.engine(veh, (), electrical="quasi-static", dt_ctrl=0.004, n_sub=4, filter_wn=2.0)
+    lay = eng.y_layout
+    assert eng.period.size1_out(2) == lay.nx == eng.ny
+    assert lay.labels[lay.slice("diag")] == eng.ctrl.diag_names
+    assert [lab for n in eng.output_layout.names for lab in lay.labels[lay.slice(n)]] == eng.out_names
+    Y = np.tile(np.arange(lay.nx, dtype=float), (3, 1))           # each row holds its own index
+    u, diag, out = eng.split_outputs(Y)
+    assert np.array_equal(u[0], [lay.index(f"u_{i}") for i in range(1, eng.n_rotors + 1)])
+    assert diag["T_x"][0] == lay.index("T_x") and out["power"][0] == lay.index("power")
+    assert np.array_equal(out["thrust"][0], [lay.index(f"thrust_{i}") for i in range(1, eng.n_rotors + 1)])
+    assert out["airspeed"].shape == (3,) and out["current"].shape == (3, eng.n_rotors)

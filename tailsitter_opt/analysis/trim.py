@@ -103,6 +103,7 @@ from tailsitter_opt.analysis.trim_system import (
     Unknowns,
 )
 from tailsitter_opt.model.dynamics import as_model
+from tailsitter_opt.plots.trim import plot_trim_curve, plot_trim_point
 
 __all__ = ["trim", "trim_curve", "TrimPoint", "TrimCurve", "TrimSolver", "TrimSettings", "get_solver"]
 
@@ -281,7 +282,6 @@ class TrimPoint:
 
     def plot(self, ax=None):
         """Per-rotor thrust and duty (see :func:`tailsitter_opt.plots.trim.plot_trim_point`)."""
-        from tailsitter_opt.plots.trim import plot_trim_point
         return plot_trim_point(self, ax=ax)
 
 
@@ -406,7 +406,6 @@ class TrimCurve:
     def plot(self, ax=None, **kw):
         """Fig. 12: speed and total thrust against pitch (see
         :func:`tailsitter_opt.plots.trim.plot_trim_curve`)."""
-        from tailsitter_opt.plots.trim import plot_trim_curve
         return plot_trim_curve(self, ax=ax, **kw)
 
 

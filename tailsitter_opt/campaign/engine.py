@@ -18,6 +18,7 @@ import os
 import socket
 import struct
 import sys
+from concurrent.futures import ThreadPoolExecutor, as_completed
 
 from tailsitter_opt import _interrupt
 
@@ -107,7 +108,6 @@ def _in_process(fn, shared, items, kw, bar, weight, threads):
                 bar.update(weight(it))
         _interrupt.check()
         return out
-    from concurrent.futures import ThreadPoolExecutor, as_completed
     ex = ThreadPoolExecutor(max_workers=threads)
     try:
         futs = {ex.submit(fn, shared, it, **kw): it for it in items}
@@ -178,7 +178,6 @@ def _close(cluster, client, futures=()):
 
 
 def _on_dask(fn, shared, items, kw, bar, weight, workers, scheduler, make_shared=None, warm=None):
-    from concurrent.futures import ThreadPoolExecutor
     with ThreadPoolExecutor(max_workers=1) as ex:
         starting = ex.submit(_connect, workers, scheduler, warm)    # meanwhile: the set-up here
         try:

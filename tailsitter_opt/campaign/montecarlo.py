@@ -49,19 +49,33 @@ after a drawn motor lag and the battery's terminal voltage ``V`` after a drawn s
 from __future__ import annotations
 
 import csv
+import hashlib
 import math
+import threading
 import time
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 
+import casadi as ca
 import numpy as np
 
 import tailsitter_opt.model.attitude as att
 from tailsitter_opt import _interrupt
 from tailsitter_opt._backend import BoundedCache, to_jsonable
+from tailsitter_opt._cache import cached_data, function_key, source_digest
+from tailsitter_opt._jit import ROLLOUT_FLAGS, compile_function
 from tailsitter_opt.campaign.engine import run_tasks
 from tailsitter_opt.campaign.perturbations import Perturbations, check_carried, parse_perturb, run_rng
 from tailsitter_opt.campaign.scenarios import AIR_MASS_START, CAMPAIGN_SCENARIOS, campaign_scenario
+from tailsitter_opt.model.vehicle import as_vehicle
+from tailsitter_opt.plots.campaign import plot_montecarlo
+from tailsitter_opt.sim.engine import LIMITS, check_states, engine, period_output_layout, robust_schedule, truth_model
+from tailsitter_opt.sim.reference import REFERENCE_BLOCKS
+from tailsitter_opt.sim.robust import parse_air_data
+from tailsitter_opt.sim.scenarios import Scenario
+from tailsitter_opt.sim.setpoints import CommandSet, Reference, Signal
+from tailsitter_opt.sim.simulator import initial_states
+from tailsitter_opt.sim.turbulence import Dryden
 
 __all__ = ["montecarlo", "MonteCarloResult", "CampaignSpec", "run_batch", "FAILURE_REASONS", "TURBULENCE"]
 
@@ -172,7 +186,6 @@ class CampaignSpec:
         """What the controller's air data is: ``"mean wind only"`` or ``"probe: lag, noise, bias"``."""
         if self.controller != "robust":
             return "mean wind only"
-        from tailsitter_opt.sim.robust import parse_air_data
         return parse_air_data(self.air_data).describe()
 
 
@@ -210,17 +223,13 @@ _MAPPED = BoundedCache(32)
 
 
 def _ship(spec: CampaignSpec) -> _Shipped:
-    import hashlib
-
-    from tailsitter_opt.sim.engine import engine
-    from tailsitter_opt.sim.reference import REFERENCE_BLOCKS
-    from tailsitter_opt.sim.simulator import _initial_states
     veh = spec.vehicle
     sc = spec.flight if spec.flight is not None else campaign_scenario(veh, spec.scenario, spec.duration)
     n_sub = int(round(spec.physics_rate / spec.control_rate))
     dt = 1.0 / spec.control_rate
     effects = spec.perturb.effects(veh.n_rotors)
-    eng = engine(veh, effects, "quasi-static", dt, n_sub, 2.0, 4, spec.controller, spec.schedule)
+    eng = engine(veh, effects, electrical="quasi-static", dt_ctrl=dt, n_sub=n_sub, filter_wn=2.0,
+                 newton_iters=4, controller=spec.controller, schedule=spec.schedule)
     N = int(round(sc.duration * spec.control_rate))
     t = np.arange(N) * dt
     tracking = sc.reference is not None
@@ -230,7 +239,7 @@ def _ship(spec: CampaignSpec) -> _Shipped:
     else:
         R = sc.commands.sample(t).T
         pd_ref = R[3]
-    x0, c0 = _initial_states(sc, eng.truth, eng.ctrl)
+    x0, c0 = initial_states(sc, eng.truth, eng.ctrl)
     g = eng.ctrl.gain_vector
     cf = eng.ctrl.function_ref if tracking else eng.ctrl.function
     u0 = np.asarray(cf(x0[: eng.ctrl.model.nx], c0, R[:, 0], np.asarray(sc.wind, float), g)[0]).ravel()
@@ -252,12 +261,9 @@ def _ship(spec: CampaignSpec) -> _Shipped:
 
 def _rollout_fn(sh: _Shipped):
     """The shipped rollout, deserialized (and compiled with gcc, through the disk cache) once per process."""
-    import casadi as ca
-
     def build():
         if not sh.jit:
             return ca.Function.deserialize(sh.F_ser)
-        from tailsitter_opt._jit import ROLLOUT_FLAGS, compile_function
         # found by its content key: loaded from the disk cache without deserializing anything
         return compile_function(lambda: ca.Function.deserialize(sh.F_ser), flags=ROLLOUT_FLAGS, key=sh.key,
                                 name=sh.name, verbose=True)
@@ -336,7 +342,6 @@ class _Tracker:
     def update(self, j, t, X, Xnext, pd_ref, att_err, sat, power, names, limits):
         """Samples ``t`` (m,) of run ``j``: states at the period starts ``X`` (m, nx), the state after
         the last period ``Xnext``; altitude reference, attitude error [deg], saturated flag, power [W]."""
-        from tailsitter_opt.sim.engine import check_states
         if self.reason[j] is not None:
             return
         m = len(t)
@@ -391,8 +396,6 @@ def _sample_metrics_fn(m: int, jit: bool = False):
     error [deg]``.  Evaluated by CasADi (not numpy's SIMD loops, whose last bits depend on memory
     alignment), so every process gets the same bits; compiled with gcc (disk cache) if ``jit``.  One
     per thread (each has its own memory)."""
-    import threading
-
     def build():
         f = _MAPPED.get_or_build(("metrics_base", bool(jit)), lambda: _metrics_base(jit))
         return f.map(m)
@@ -417,13 +420,11 @@ def _sample_metrics(SM, q, angles):
 def _metrics_base(jit: bool):
     f = _sample_metrics_base()
     if jit:
-        from tailsitter_opt._jit import compile_function
         f = compile_function(f)
     return f
 
 
 def _sample_metrics_base():
-    import casadi as ca
     q = ca.SX.sym("q", 4)
     a = ca.SX.sym("a", 3)
     qd = att.zxy_to_quat(a[0], a[1], a[2])
@@ -439,7 +440,6 @@ def _batch_wind(spec: CampaignSpec, sh: _Shipped, draws, periods: int | None = N
     W = np.empty((len(draws), N, 3 * n_sub))
     turb = None
     if spec.turbulence != "none":
-        from tailsitter_opt.sim.turbulence import Dryden
         turb = Dryden(spec.turbulence)
     for j, d in enumerate(draws):
         Wd = np.tile(d.wind, (N * n_sub, 1))
@@ -455,7 +455,6 @@ def _batch_west(spec: CampaignSpec, sh: _Shipped, draws, W) -> np.ndarray:
     probe (mean wind and turbulence at the period starts, lagged: :func:`~tailsitter_opt.sim.robust.air_data`),
     the paper's the mean wind."""
     if spec.controller == "robust":
-        from tailsitter_opt.sim.robust import parse_air_data
         ad = parse_air_data(spec.air_data)
         # the probe's noise has its own stream per run (seed, run, 1): the run's draws are unchanged
         return np.ascontiguousarray(np.stack([
@@ -518,13 +517,12 @@ def _track_chunk(tr: _Tracker, sh: _Shipped, k0, k1, Xs, Xlast, Y, names, limits
     """Per-run checks and metrics of one chunk (``Xs``, ``Y``: ``(nb, m, .)``)."""
     nb, m, nr = Xs.shape[0], k1 - k0, sh.n_rotors
     idx = {n: i for i, n in enumerate(sh.diag_names)}
-    nd = len(sh.diag_names)
     t = np.arange(k0, k1) * sh.dt
-    dg = Y[:, :, nr:nr + nd]
-    # the truth model's battery-side power (the applied duty at the battery's terminal voltage, a lag
-    # and a sag included), found by name among the rollout's outputs
-    from tailsitter_opt.sim.engine import out_names
-    power = Y[:, :, nr + nd + out_names(nr).index("power")]
+    # the rows of y by name (the layout the engine stacks them with); power: the truth model's
+    # battery-side power (the applied duty at the battery's terminal voltage, a lag and a sag included)
+    ylay = period_output_layout(nr, sh.diag_names)
+    dg = Y[:, :, ylay.slice("diag")]
+    power = Y[:, :, ylay.index("power")]
     angles = dg[:, :, [idx["pitch_ref"], idx["roll_ref"], idx["yaw_ref"]]]
     aerr = _sample_metrics(_sample_metrics_fn(nb * m, sh.jit), Xs[:, :, sh.qs], angles)
     # saturation, the same for both controllers: the mixer scales the attitude moments down or cuts
@@ -551,7 +549,6 @@ def run_batch(spec: CampaignSpec, indices, threads: int = 1) -> list:
     list of dict
         One row per run (see :class:`MonteCarloResult`).
     """
-    from tailsitter_opt.sim.engine import LIMITS
     sh = spec.shipped if spec.shipped is not None else _ship(spec)
     nb, nch, N, dt = len(indices), sh.nch, sh.N, sh.dt
     draws = [_draw(spec, i, spec.vehicle.n_rotors) for i in indices]
@@ -687,7 +684,7 @@ class MonteCarloResult:
         data and its noise draws, controller, turbulence, wind, perturbations, scenario, duration,
         rates), the table's flight bit for bit (:func:`~tailsitter_opt.campaign.replay.replay_run`).
         The campaign's shared parts are built once per process and campaign."""
-        from tailsitter_opt.campaign.replay import replay_run
+        from tailsitter_opt.campaign.replay import replay_run  # replay imports this module
         return replay_run(vehicle, self.settings, run)
 
     def replay_worst(self, vehicle):
@@ -714,17 +711,12 @@ class MonteCarloResult:
 
     def plot(self, ax=None):
         """Histogram of the per-run altitude error (:func:`tailsitter_opt.plots.campaign.plot_montecarlo`)."""
-        from tailsitter_opt.plots.campaign import plot_montecarlo
         return plot_montecarlo(self, ax=ax)
 
 
 # ============================================================================ driver
 def _with_shared_parts(spec: CampaignSpec) -> CampaignSpec:
     """The spec with the parts every worker must share bit for bit, computed here once."""
-    from dataclasses import replace
-
-    from tailsitter_opt.sim.engine import robust_schedule
-    from tailsitter_opt.sim.turbulence import Dryden
     flight = _flight(spec.vehicle, spec.scenario, spec.duration)
     dt = 1.0 / spec.control_rate
     schedule = robust_schedule(spec.vehicle, dt) if spec.controller == "robust" else None
@@ -740,13 +732,6 @@ def _flight(vehicle, scenario: str, duration):
     """The campaign scenario (:func:`campaign_scenario`), through the disk cache: the optimised
     transition takes ~4 s of IPOPT per process otherwise.  Keyed by the nominal model's content key
     and the source of every layer that shapes it (campaign, transition, simulator, analysis)."""
-    from dataclasses import replace
-    from pathlib import Path
-
-    from tailsitter_opt._cache import cached_data, function_key, source_digest
-    from tailsitter_opt.sim.engine import truth_model
-    from tailsitter_opt.sim.scenarios import Scenario
-    from tailsitter_opt.sim.setpoints import CommandSet, Reference, Signal
     nominal, _ = truth_model(vehicle)
     if scenario in ("hover", "fig11", "back_transition") or getattr(nominal, "cache_key", None) is None:
         return campaign_scenario(vehicle, scenario, duration)
@@ -775,11 +760,8 @@ def _batches(runs, batch):
 
 
 def _warm_worker():
-    """Run on each Dask worker while the campaign is set up: the imports a batch needs."""
-    import casadi  # noqa: F401
-
-    import tailsitter_opt.sim.engine  # noqa: F401
-    import tailsitter_opt.sim.turbulence  # noqa: F401
+    """Run on each Dask worker while the campaign is set up: unpickling it imports this module, and
+    with it what a batch needs (CasADi, the engine, the turbulence)."""
 
 
 def _execute(spec, batches, workers, scheduler, progress):
@@ -799,7 +781,6 @@ def _execute(spec, batches, workers, scheduler, progress):
 
 
 def _air_data(spec):
-    from tailsitter_opt.sim.robust import parse_air_data
     return parse_air_data(spec)
 
 
@@ -862,7 +843,6 @@ def montecarlo(vehicle=None, scenario: str = "transition", *, runs: int = 100, t
         documented range, a non-positive count, more than :data:`MAX_RUNS` runs, a duration
         under :data:`MIN_DURATION_S`, or a scheduler address that answers as no Dask scheduler.
     """
-    from tailsitter_opt.sim.simulator import _resolve_vehicle
     wall0 = time.perf_counter()
     for name, v in (("runs", runs), ("workers", workers), ("batch", batch)):
         if not (isinstance(v, (int, np.integer)) and v >= 1):
@@ -870,7 +850,7 @@ def montecarlo(vehicle=None, scenario: str = "transition", *, runs: int = 100, t
     if runs > MAX_RUNS:
         raise ValueError(f"runs = {runs} exceeds the limit of {MAX_RUNS} runs per campaign (the per-run table is held "
                          f"in memory); split it into campaigns of other seeds")
-    spec = CampaignSpec(vehicle=_resolve_vehicle(vehicle), scenario=scenario, turbulence=turbulence,
+    spec = CampaignSpec(vehicle=as_vehicle(vehicle), scenario=scenario, turbulence=turbulence,
                         wind_max=float(wind_max), perturb=parse_perturb(perturb), controller=controller,
                         seed=int(seed), band_m=float(band_m), saturation_s=float(saturation_s), duration=duration,
                         jit=bool(jit), chunk_s=float(chunk_s), air_data=_air_data(air_data))

@@ -39,7 +39,13 @@ import tomllib
 
 from tailsitter_opt import _interrupt
 from tailsitter_opt._backend import to_jsonable
+from tailsitter_opt.analysis.trim import trim_curve
 from tailsitter_opt.campaign.engine import run_tasks
+from tailsitter_opt.campaign.montecarlo import montecarlo
+from tailsitter_opt.campaign.scenarios import CRUISE_PITCH_DEG, TRANSITION_OPTIONS
+from tailsitter_opt.model.vehicle import as_vehicle, default_vehicle_path, vehicle_from_dict
+from tailsitter_opt.plots.campaign import plot_sweep
+from tailsitter_opt.transition import TransitionError, optimize_transition
 
 __all__ = ["sweep", "SweepResult", "vehicle_with", "JOBS"]
 
@@ -63,7 +69,6 @@ def vehicle_with(vehicle, changes: dict):
     Vehicle
         Validated like a vehicle file (a bad value raises ValueError naming the field).
     """
-    from tailsitter_opt.model.vehicle import default_vehicle_path, vehicle_from_dict
     path = Path(vehicle.path) if vehicle.path else default_vehicle_path()
     with path.open("rb") as fh:
         doc = tomllib.load(fh)
@@ -92,7 +97,6 @@ def vehicle_with(vehicle, changes: dict):
 
 # ============================================================================ jobs (module level: picklable)
 def _job_trim_curve(veh, _kw) -> dict:
-    from tailsitter_opt.analysis.trim import trim_curve
     curve = trim_curve(veh, np.arange(5.0, 90.1, 5.0))
     pts = [tp for tp in curve if tp.feasible]
     out = {"feasible_points": len(pts), "hover_pwm": float("nan"), "cruise_airspeed_mps": float("nan"),
@@ -109,8 +113,6 @@ def _job_trim_curve(veh, _kw) -> dict:
 
 
 def _job_transition(veh, _kw) -> dict:
-    from tailsitter_opt.campaign.scenarios import CRUISE_PITCH_DEG, TRANSITION_OPTIONS
-    from tailsitter_opt.transition import TransitionError, optimize_transition
     try:
         tr = optimize_transition(veh, "hover", CRUISE_PITCH_DEG, **TRANSITION_OPTIONS)
     except (TransitionError, ValueError) as e:
@@ -124,7 +126,6 @@ def _job_transition(veh, _kw) -> dict:
 
 
 def _job_montecarlo(veh, kw) -> dict:
-    from tailsitter_opt.campaign.montecarlo import montecarlo
     d = montecarlo(veh, **{**kw, "workers": 1, "scheduler": None, "progress": False}).to_dict()
     ci = {k: [float("nan") if v is None else v for v in iv] for k, iv in d["ci95"].items() if k != "methods"}
     return {"success_rate": d["success_rate"], "success_ci95_low": ci["success_rate"][0],
@@ -220,7 +221,6 @@ class SweepResult:
 
     def plot(self, ax=None):
         """The default metric over the grid (:func:`tailsitter_opt.plots.campaign.plot_sweep`)."""
-        from tailsitter_opt.plots.campaign import plot_sweep
         return plot_sweep(self, ax=ax)
 
 
@@ -255,7 +255,6 @@ def sweep(vehicle=None, parameters: dict | None = None, *, job: str = "trim_curv
     ValueError
         An unknown job, an empty grid or a field the vehicle file does not have.
     """
-    from tailsitter_opt.sim.simulator import _resolve_vehicle
     wall0 = time.perf_counter()
     if job not in JOBS:
         raise ValueError(f"job must be one of {list(JOBS)}, got {job!r}")
@@ -263,7 +262,7 @@ def sweep(vehicle=None, parameters: dict | None = None, *, job: str = "trim_curv
         raise ValueError("sweep: give at least one parameter with a list of values")
     if job != "montecarlo" and job_kw:
         raise ValueError(f"sweep job {job!r} takes no options, got {sorted(job_kw)}")
-    veh = _resolve_vehicle(vehicle)
+    veh = as_vehicle(vehicle)
     names = list(parameters)
     values = {n: list(np.atleast_1d(np.asarray(v, float)).tolist()) for n, v in parameters.items()}
     for n in names:

@@ -16,6 +16,7 @@ import argparse
 import contextlib
 import importlib
 import json
+import math
 import os
 import sys
 
@@ -93,8 +94,6 @@ def parse_range(text: str, name: str = "range", max_points: float | None = None)
 
     With ``max_points``, a range of more points is refused (before it is built) with a
     :class:`UsageError` that names ``--allow-large``."""
-    import math
-
     import numpy as np
     bad = UsageError(f"--{name}: expected 'start:stop:step', 'a,b,c' or a number, got {text!r}")
     try:
@@ -123,7 +122,6 @@ def parse_range(text: str, name: str = "range", max_points: float | None = None)
 
 def _quiet_environment() -> None:
     """Environment for a command-line run: figures go to files, no pygame banner, no audio."""
-    import os
     os.environ.setdefault("MPLBACKEND", "Agg")  # no window, whatever the display
     os.environ.setdefault("PYGAME_HIDE_SUPPORT_PROMPT", "1")
     os.environ.setdefault("SDL_AUDIODRIVER", "dummy")  # the joystick needs no sound device
@@ -149,7 +147,6 @@ def _stdout_open() -> bool:
 
 
 def _stdout_to_devnull() -> None:
-    import os
     try:
         os.dup2(os.open(os.devnull, os.O_WRONLY), sys.stdout.fileno())
     except (OSError, ValueError, AttributeError):

@@ -40,10 +40,11 @@ from __future__ import annotations
 import contextlib
 import math
 import os
+import shutil
 from dataclasses import dataclass, field
 from pathlib import Path
 
-from tailsitter_opt._cache import _tmp_name
+from tailsitter_opt._cache import temp_sibling
 
 __all__ = ["OutputPlan", "check_work", "check_workers", "LIMITS", "IMAGE_SUFFIXES", "add_allow_large", "discard_all"]
 
@@ -272,10 +273,10 @@ class OutputPlan:
         self._make_parents(o.target.parent)
         if o.kind == "file":
             if o.tmp is None:
-                o.tmp = _tmp_name(o.target)
+                o.tmp = temp_sibling(o.target)
             return o.tmp
         if o.tmp_dir is None:
-            o.tmp_dir = _tmp_name(o.target)
+            o.tmp_dir = temp_sibling(o.target)
             o.tmp_dir.mkdir()
         return o.tmp_dir
 
@@ -368,5 +369,4 @@ def _first_existing(p: Path) -> Path:
 
 
 def _rmtree_quiet(d: Path) -> None:
-    import shutil
     shutil.rmtree(d, ignore_errors=True)

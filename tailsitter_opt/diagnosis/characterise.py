@@ -50,6 +50,7 @@ import numpy as np
 
 from tailsitter_opt.diagnosis.channels import channels_for
 from tailsitter_opt.diagnosis.equation_error import Evaluator, residual_jacobian
+from tailsitter_opt.diagnosis.fit import fit_effects, ranking_entry
 from tailsitter_opt.model.dynamics import Model
 from tailsitter_opt.model.effects_residual import DICTIONARY, ResidualTerms, terms_for
 
@@ -253,7 +254,6 @@ def characterise_remaining(ev, selection, remaining) -> tuple:
     Returns ``(entries, effects)``: per channel a dict with the terms (coefficient, 95 % interval,
     unit, reading), the held-out score of the selected effects plus the characterised term (a
     ranking entry) and what remains; and the :class:`ResidualTerms` effects with the fitted values."""
-    from tailsitter_opt.diagnosis.fit import fit_effects, ranking_entry
     r0, vehicle, data, fl, st = ev.r0, ev.vehicle, ev.data, ev.floors, ev.settings
     base_fit = selection.fit if selection is not None else None
     base_effects = list(base_fit.effects) if base_fit is not None else []

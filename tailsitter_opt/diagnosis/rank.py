@@ -2,6 +2,7 @@
 region, then the forward selection of several at once (:mod:`tailsitter_opt.diagnosis.selection`)."""
 from __future__ import annotations
 
+import sys
 import warnings
 from dataclasses import dataclass
 
@@ -31,7 +32,6 @@ def rank_candidates(cands, ev, progress=False) -> Ranking:
     fits = {}
     it = cands
     if progress:
-        import sys
 
         from tqdm import tqdm
         it = tqdm(cands, desc="candidates", file=sys.stderr)

@@ -51,8 +51,8 @@ Mixer (thrust allocation and motor inversion)
 
 Reference-tracking variant (:attr:`Controller.function_ref`, built on first use)
     Same attitude law, rotor models and mixer, but the reference comes from a sampled reference
-    trajectory (:class:`~tailsitter_opt.sim.reference.Reference`, layout
-    :data:`~tailsitter_opt.sim.reference.REFERENCE_LAYOUT`, 18 entries): ``R_ref`` (unit quaternion),
+    trajectory (:class:`~tailsitter_opt.sim.setpoints.Reference`, layout
+    :data:`~tailsitter_opt.sim.setpoints.REFERENCE_LAYOUT`, 18 entries): ``R_ref`` (unit quaternion),
     ``omega_d``, ``omegadot_d`` are used directly in eqs. 33-35 (no command filter), and the
     collective is the feed-forward plus a correction in the form of eq. 41::
 
@@ -82,16 +82,19 @@ needs no recompilation.
 from __future__ import annotations
 
 from dataclasses import asdict, dataclass
+from pathlib import Path
 
 import casadi as ca
 import numpy as np
 
 import tailsitter_opt.model.attitude as att
+from tailsitter_opt._cache import cached_build, cached_data, cached_function, function_key, source_digest
 from tailsitter_opt.model.layout import StateLayout
 from tailsitter_opt.sim.reference import REFERENCE_BLOCKS
 
 __all__ = ["ControllerGains", "Controller", "CONTROLLER_STATE_NAMES", "DIAG_NAMES", "controller_state_layout",
-           "diag_names", "GAIN_LAYOUT"]
+           "diag_layout", "diag_names", "GAIN_LAYOUT", "allocate",
+           "filter_matrices"]
 
 
 def controller_state_layout(n_rotors: int) -> StateLayout:
@@ -104,12 +107,27 @@ def controller_state_layout(n_rotors: int) -> StateLayout:
                         ("sigma_full", tuple(f"sigma_full_{i}" for i in range(1, n + 1)), ("rad/s",) * n)))
 
 
+def diag_layout(n_rotors: int) -> StateLayout:
+    """Named blocks of the controller's diagnostic output ``diag``: ``attitude_ref`` (the attitude set
+    point's ZXY pitch, roll, yaw [rad]), ``T_x`` (collective [N]), ``M_cmd`` (commanded moment, body
+    [N m]), ``thrust_cmd`` and ``sigma_cmd`` (per rotor [N], [rad/s]), ``saturated`` (0/1),
+    ``moment_scale`` and ``thrust_scale`` (the mixer's scale factors [-]), ``e_R`` (attitude error [rad])."""
+    n = int(n_rotors)
+    r = range(1, n + 1)
+    return StateLayout((("attitude_ref", ("pitch_ref", "roll_ref", "yaw_ref"), ("rad",) * 3),
+                        ("T_x", ("T_x",), ("N",)),
+                        ("M_cmd", ("M_cmd_x", "M_cmd_y", "M_cmd_z"), ("N m",) * 3),
+                        ("thrust_cmd", tuple(f"thrust_cmd_{i}" for i in r), ("N",) * n),
+                        ("sigma_cmd", tuple(f"sigma_cmd_{i}" for i in r), ("rad/s",) * n),
+                        ("saturated", ("saturated",), ("-",)),
+                        ("moment_scale", ("moment_scale",), ("-",)),
+                        ("thrust_scale", ("thrust_scale",), ("-",)),
+                        ("e_R", ("e_R_x", "e_R_y", "e_R_z"), ("rad",) * 3)))
+
+
 def diag_names(n_rotors: int) -> list:
     """Names of the controller's diagnostic outputs for a vehicle with ``n_rotors`` rotors."""
-    r = range(1, int(n_rotors) + 1)
-    return (["pitch_ref", "roll_ref", "yaw_ref", "T_x", "M_cmd_x", "M_cmd_y", "M_cmd_z"]
-            + [f"thrust_cmd_{i}" for i in r] + [f"sigma_cmd_{i}" for i in r]
-            + ["saturated", "moment_scale", "thrust_scale", "e_R_x", "e_R_y", "e_R_z"])
+    return diag_layout(n_rotors).labels
 
 
 #: controller state and diagnostics of the four-rotor default vehicle (see the functions above)
@@ -207,10 +225,18 @@ GAIN_LAYOUT = StateLayout((("k_R", ("k_R_x", "k_R_y", "k_R_z"), ("N m/rad",) * 3
 GAIN_NAMES = GAIN_LAYOUT.labels
 
 
-def _filter_matrices(wn, dt):
-    """Exact ZOH discretisation of x'' = wn^2 (r - x) - 2 wn x' (state [x, x']); kept in the disk cache
-    (``expm`` needs scipy.linalg, 0.3 s to import, and its last bits come from LAPACK)."""
-    from tailsitter_opt._cache import cached_data, function_key
+def filter_matrices(wn, dt):
+    """``(A_d, B_d)``: the exact zero-order-hold discretisation of the command filter ``x'' = wn^2 (r - x)
+    - 2 wn x'`` (state ``[x, x']``); kept in the disk cache (``expm`` needs scipy.linalg, 0.3 s to
+    import, and its last bits come from LAPACK).
+
+    Parameters
+    ----------
+    wn : float
+        Natural frequency [rad/s].
+    dt : float
+        Step [s].
+    """
     key = function_key("filter_matrices", float(wn), float(dt), 1)
     return cached_data("filter_matrices", key, lambda: _filter_matrices_expm(wn, dt))[0]
 
@@ -248,7 +274,7 @@ class Controller:
         the gain vector; ``u`` the PWM duties (4), ``diag`` the entries of :data:`DIAG_NAMES`.
     function_ref : casadi.Function
         The reference-tracking variant (same signature, ``r`` of size :attr:`nref`: one sample
-        of a :class:`~tailsitter_opt.commands.Reference`); built on first access.
+        of a :class:`~tailsitter_opt.sim.setpoints.Reference`); built on first access.
     """
 
     nr = 4
@@ -266,7 +292,7 @@ class Controller:
         self.dt = float(dt)
         self.gains = (gains or ControllerGains()).resolved(model.vehicle.inertia)
         self.newton_iters = int(newton_iters)
-        self.filter_A, self.filter_B = _filter_matrices(self.gains.filter_wn, self.dt)
+        self.filter_A, self.filter_B = filter_matrices(self.gains.filter_wn, self.dt)
         self._function_ref = None
         self._build_or_load()
 
@@ -274,9 +300,6 @@ class Controller:
         """``_build()``, or the Functions it makes from the disk cache: keyed by the nominal model's
         content key, every setting of this controller (its attributes so far: gains, rates,
         schedule, ...) and the simulator's source."""
-        from pathlib import Path
-
-        from tailsitter_opt._cache import cached_build, function_key, source_digest
         mk = getattr(self.model, "cache_key", None)
         settings = {k: v for k, v in vars(self).items() if k not in ("model", "layout", "_function_ref")}
         self._cache_key = None if mk is None else function_key(
@@ -287,7 +310,9 @@ class Controller:
         #: named blocks of the controller state (see :func:`controller_state_layout`)
         self.state_layout = controller_state_layout(self.model.vehicle.n_rotors)
         self.nc = self.state_layout.nx
-        self.diag_names = diag_names(self.model.vehicle.n_rotors)
+        #: named blocks of the diagnostics (see :func:`diag_layout`)
+        self.diag_layout = diag_layout(self.model.vehicle.n_rotors)
+        self.diag_names = self.diag_layout.labels
 
     @property
     def function_ref(self) -> ca.Function:
@@ -295,7 +320,6 @@ class Controller:
             if self._cache_key is None:
                 self._function_ref = self._make("reference")
             else:
-                from tailsitter_opt._cache import cached_function
                 self._function_ref = cached_function(f"ctrl_{type(self).__name__}_ref", self._cache_key,
                                                      lambda: self._make("reference"))
         return self._function_ref
@@ -479,16 +503,17 @@ class Controller:
 
         # --- thrust -> rotor speed (Newton on the propeller model) -> duty (steady motor)
         u, sig_cmd = self.duties(T_cmd, sig, v_ax, T_cur, TQf, s_nl)
-        c_next = ca.vertcat(a_next, ad_next, ia_next, *s_full)
-        diag = ca.vertcat(a, T_x, M, T_cmd, *sig_cmd, sat, k, s, e_R)
+        c_next = self.state_layout.stack(filter_angle=a_next, filter_rate=ad_next, alt_int=ia_next, sigma_full=s_full)
+        diag = self.diag_layout.stack(attitude_ref=a, T_x=T_x, M_cmd=M, thrust_cmd=T_cmd, sigma_cmd=sig_cmd,
+                                      saturated=sat, moment_scale=k, thrust_scale=s, e_R=e_R)
         return ca.Function("ctrl_ref" if ref_mode else "ctrl", [x, c, r, w, g], [u, c_next, diag],
                            ["x", "c", "r", "w_est", "g"], ["u", "c_next", "diag"])
 
     def mix(self, A, T_x, M, T_min, T_max):
         """Thrust allocation with saturation, attitude before thrust: ``(T_cmd, k, s, clipped)``,
         ``T = k T_mom + s T_thr`` clipped to ``[T_min, T_max]`` (see the module docstring)."""
-        T_thr = _allocate(A, ca.vertcat(T_x, ca.DM.zeros(3)))
-        return self.saturate(T_thr, _allocate(A, ca.vertcat(0, M)), T_min, T_max)
+        T_thr = allocate(A, ca.vertcat(T_x, ca.DM.zeros(3)))
+        return self.saturate(T_thr, allocate(A, ca.vertcat(0, M)), T_min, T_max)
 
     @staticmethod
     def saturate(T_thr, T_mom, T_min, T_max):
@@ -579,9 +604,17 @@ class Controller:
         return x[rs].copy()
 
 
-def _allocate(A, wrench):
+def allocate(A, wrench):
     """Rotor thrusts realising ``wrench = [T_x, M]`` with allocation matrix ``A`` (4 x n): the exact
-    solution for four rotors, the minimum-norm one ``A^T (A A^T)^-1 wrench`` for more."""
+    solution for four rotors, the minimum-norm one ``A^T (A A^T)^-1 wrench`` for more.
+
+    Parameters
+    ----------
+    A : casadi.SX
+        Allocation matrix: collective and body moments (rows) per unit rotor thrust (columns).
+    wrench : casadi.SX
+        ``[T_x, M_x, M_y, M_z]`` (4 x k: k wrenches at once).
+    """
     if A.shape[1] == A.shape[0]:
         return ca.solve(A, wrench)
     return A.T @ ca.solve(A @ A.T, wrench)

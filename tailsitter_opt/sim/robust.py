@@ -94,8 +94,18 @@ import numpy as np
 
 import tailsitter_opt.model.attitude as att
 from tailsitter_opt._backend import BoundedCache, to_jsonable
+from tailsitter_opt.analysis.linear import linearize
+from tailsitter_opt.analysis.trim import trim_curve
 from tailsitter_opt.model.layout import StateLayout
-from tailsitter_opt.sim.controller import Controller, ControllerGains, _allocate, _filter_matrices, diag_names
+from tailsitter_opt.plots.sim import plot_schedule
+from tailsitter_opt.sim.controller import (
+    Controller,
+    ControllerGains,
+    allocate,
+    controller_state_layout,
+    diag_layout,
+    filter_matrices,
+)
 from tailsitter_opt.sim.reference import REFERENCE_BLOCKS
 
 __all__ = ["RobustController", "RobustGains", "GainSchedule", "design_schedule", "ScheduleWeights", "air_data",
@@ -216,7 +226,6 @@ class GainSchedule:
 
     def plot(self, ax=None):
         """Gains against the scheduling pitch (:func:`tailsitter_opt.plots.sim.plot_schedule`)."""
-        from tailsitter_opt.plots.sim import plot_schedule
         return plot_schedule(self, ax=ax)
 
 
@@ -386,9 +395,9 @@ def air_data(W, dt: float, tau: float = AIR_DATA_LAG_S) -> np.ndarray:
         raise ValueError(f"air_data: need dt > 0 and tau >= 0, got dt={dt}, tau={tau}")
     if tau == 0 or W.shape[1] < 2:
         return W.copy()
-    from tailsitter_opt.sim.turbulence import lfilter  # scipy.signal.lfilter's bits, without its import
+    from scipy import signal
     a = math.exp(-dt / tau)
-    return np.stack([lfilter([1.0 - a], [1.0, -a], w, zi=[a * w[0]]) for w in W])
+    return signal.lfilter([1.0 - a], [1.0, -a], W, axis=1, zi=a * W[:, :1])[0]
 
 
 @dataclass(frozen=True)
@@ -514,8 +523,6 @@ def design_schedule(vehicle, pitch_deg=None, weights: ScheduleWeights | None = N
 
 
 def _design(vehicle, grid, weights, gains, dt) -> GainSchedule:
-    from tailsitter_opt.analysis.linear import linearize
-    from tailsitter_opt.analysis.trim import trim_curve
     curve = trim_curve(vehicle, grid)
     bad = [tp.pitch_deg for tp in curve if not tp.feasible]
     if bad:
@@ -539,7 +546,10 @@ def _design(vehicle, grid, weights, gains, dt) -> GainSchedule:
 
 
 #: the outer loop's state, in the order of the columns of :attr:`GainSchedule.K`
-OUTER_STATES = ("int e_h", "e_h", "e_V", "e_vd", "e_theta", "e_q", "int e_theta")
+OUTER_LAYOUT = StateLayout((("alt_int", ("int e_h",), ("m s",)), ("e_h", ("e_h",), ("m",)), ("e_V", ("e_V",), ("m/s",)),
+                            ("e_vd", ("e_vd",), ("m/s",)), ("e_theta", ("e_theta",), ("rad",)),
+                            ("e_q", ("e_q",), ("rad/s",)), ("att_int_y", ("int e_theta",), ("rad s",))))
+OUTER_STATES = tuple(OUTER_LAYOUT.labels)
 
 
 def _outer_model(sys, theta, mass, a_x, inertia_yy, gains: RobustGains):
@@ -567,12 +577,13 @@ def _outer_model(sys, theta, mass, a_x, inertia_yy, gains: RobustGains):
 
 
 def _lqr(A, B, w: ScheduleWeights):
-    from scipy.linalg import solve_continuous_are
+    import control
     Q = np.diag([1 / w.alt_int ** 2, 1 / w.alt ** 2, 1 / w.speed ** 2, 1 / w.climb ** 2, 1 / w.pitch ** 2,
                  1 / w.rate ** 2, 1 / w.att_int ** 2])
     R = np.diag([1 / w.dtheta ** 2, 1 / w.dthrust ** 2])
-    P = solve_continuous_are(A, B, Q, R)
-    return np.linalg.solve(R, B.T @ P)
+    # method="scipy": the same Riccati solver whether or not slycot is installed
+    K, _, _ = control.lqr(A, B, Q, R, method="scipy")
+    return K
 
 
 def _loop_margins(sys) -> dict:
@@ -620,7 +631,6 @@ def robust_state_layout(n_rotors: int) -> StateLayout:
     low-pass, NED [m/s]), ``gust_pitch`` (the gust feed-forward's filtered pitch offset [rad] and its
     rate [rad/s]), ``omega_prev`` (the body rates of the previous period [rad/s]) and
     ``moment_dist`` (the disturbance observer's estimate of the unmodelled moment, body [N m])."""
-    from tailsitter_opt.sim.controller import controller_state_layout
     base = controller_state_layout(n_rotors)
     return StateLayout(base.blocks + (("att_int", ("att_int_x", "att_int_y", "att_int_z"), ("rad s",) * 3),
                                       ("started", ("started",), ("-",)),
@@ -632,8 +642,25 @@ def robust_state_layout(n_rotors: int) -> StateLayout:
                                        ("N m",) * 3)))
 
 
-EXTRA_DIAG = ["dtheta_cmd", "dthrust_cmd", "collective_floor", "sched_pitch", "att_int_y", "dpsi_cmd",
-              "dtheta_gust", "moment_dist_x", "moment_dist_y", "moment_dist_z", "moment_x_scale"]
+#: the robust controller's diagnostics after the paper controller's (:func:`robust_diag_layout`)
+_EXTRA_DIAG_BLOCKS = (("dtheta_cmd", ("dtheta_cmd",), ("rad",)), ("dthrust_cmd", ("dthrust_cmd",), ("N",)),
+                      ("collective_floor", ("collective_floor",), ("-",)), ("sched_pitch", ("sched_pitch",), ("rad",)),
+                      ("att_int_y", ("att_int_y",), ("rad s",)), ("dpsi_cmd", ("dpsi_cmd",), ("rad",)),
+                      ("dtheta_gust", ("dtheta_gust",), ("rad",)),
+                      ("moment_dist", ("moment_dist_x", "moment_dist_y", "moment_dist_z"), ("N m",) * 3),
+                      ("moment_x_scale", ("moment_x_scale",), ("-",)))
+EXTRA_DIAG = [lab for _name, labels, _units in _EXTRA_DIAG_BLOCKS for lab in labels]
+
+
+def robust_diag_layout(n_rotors: int) -> StateLayout:
+    """Diagnostics: the paper controller's (:func:`~tailsitter_opt.sim.controller.diag_layout`), then
+    ``dtheta_cmd`` and ``dthrust_cmd`` (the outer loop's pitch [rad] and collective [N] offsets),
+    ``collective_floor`` (1 where the mixer raised the collective for moment room), ``sched_pitch``
+    (scheduling pitch [rad]), ``att_int_y`` (pitch-error integral [rad s]), ``dpsi_cmd`` (weathervane
+    heading offset [rad]), ``dtheta_gust`` (gust feed-forward pitch offset [rad]), ``moment_dist``
+    (the disturbance observer's estimate, body [N m]) and ``moment_x_scale`` (the thrust-axis yield
+    ``k_x`` [-])."""
+    return StateLayout(diag_layout(n_rotors).blocks + _EXTRA_DIAG_BLOCKS)
 
 
 class RobustController(Controller):
@@ -657,13 +684,14 @@ class RobustController(Controller):
                  newton_iters: int = 2):
         self.robust_gains = gains or RobustGains()
         self.schedule = schedule or design_schedule(model.vehicle, gains=self.robust_gains, dt=dt)
-        self.gust_A, self.gust_B = _filter_matrices(self.robust_gains.gust_filter_wn, dt)
+        self.gust_A, self.gust_B = filter_matrices(self.robust_gains.gust_filter_wn, dt)
         super().__init__(model, dt, ControllerGains(filter_wn=self.robust_gains.filter_wn), newton_iters)
 
     def _setup_layouts(self):
         self.state_layout = robust_state_layout(self.model.vehicle.n_rotors)
         self.nc = self.state_layout.nx
-        self.diag_names = diag_names(self.model.vehicle.n_rotors) + EXTRA_DIAG
+        self.diag_layout = robust_diag_layout(self.model.vehicle.n_rotors)
+        self.diag_names = self.diag_layout.labels
 
     @property
     def gain_vector(self) -> np.ndarray:
@@ -753,7 +781,8 @@ class RobustController(Controller):
         # outer loop's offset)
         e_th = (0.5 * att.vee(R_ref.T @ R - R.T @ R_ref))[1]
         e_q = (X["omega"] - R.T @ R_ref @ om_ref)[1]
-        z = ca.vertcat(ia, e_h, e_V, e_vd, e_th, e_q, C["att_int"][1])
+        z = OUTER_LAYOUT.stack(alt_int=ia, e_h=e_h, e_V=e_V, e_vd=e_vd, e_theta=e_th, e_q=e_q,
+                               att_int_y=C["att_int"][1])
         du = -K @ z
         dth_max = G["dtheta_max"]
         dth = ca.fmin(ca.fmax(du[0], -dth_max), dth_max)
@@ -796,10 +825,14 @@ class RobustController(Controller):
         ai_next = ca.if_else(k < 1 - 1e-9, ai, ai_new)
         u, sig_cmd = self.duties(T_cmd, X["rotor_speed"], v_ax, T_cur, TQf, s_nl)
         a_diag = ca.vertcat(*att.dcm_to_zxy(Rd))
-        c_next = ca.vertcat(ref["a_next"], ref["ad_next"], ia_next, *s_full, ai_next, 1.0,
-                            a_lp * w_s + (1 - a_lp) * w, gp_next, om_prev, d_next)
-        diag = ca.vertcat(a_diag, T_x, M, T_cmd, *sig_cmd, sat, k, s, e_R, dth, du[1], floor, ths, ai[1], dpsi,
-                          dth_g, d_hat, kx)
+        c_next = self.state_layout.stack(filter_angle=ref["a_next"], filter_rate=ref["ad_next"], alt_int=ia_next,
+                                         sigma_full=s_full, att_int=ai_next, started=1.0,
+                                         wind_slow=a_lp * w_s + (1 - a_lp) * w, gust_pitch=gp_next,
+                                         omega_prev=om_prev, moment_dist=d_next)
+        diag = self.diag_layout.stack(attitude_ref=a_diag, T_x=T_x, M_cmd=M, thrust_cmd=T_cmd, sigma_cmd=sig_cmd,
+                                      saturated=sat, moment_scale=k, thrust_scale=s, e_R=e_R, dtheta_cmd=dth,
+                                      dthrust_cmd=du[1], collective_floor=floor, sched_pitch=ths, att_int_y=ai[1],
+                                      dpsi_cmd=dpsi, dtheta_gust=dth_g, moment_dist=d_hat, moment_x_scale=kx)
         return ca.Function("rctrl_ref" if ref_mode else "rctrl", [x, c, r, w, g], [u, c_next, diag],
                            ["x", "c", "r", "w_est", "g"], ["u", "c_next", "diag"])
 
@@ -811,7 +844,7 @@ class RobustController(Controller):
         (then the mixer needs not raise the collective for ``M_x``).  One allocation (the columns of
         ``A^-1``, or of the minimum-norm inverse for more than four rotors) serves all four parts."""
         n = self.model.vehicle.n_rotors
-        Ainv = _allocate(A, ca.DM.eye(4))        # the allocation of each unit wrench, one solve
+        Ainv = allocate(A, ca.DM.eye(4))        # the allocation of each unit wrench, one solve
         T_thr = Ainv[:, 0] * T_x
         T_mx = Ainv[:, 1] * M[0]
         T_yz = Ainv[:, 2] * M[1] + Ainv[:, 3] * M[2]

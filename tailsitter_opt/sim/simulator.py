@@ -61,10 +61,14 @@ import numpy as np
 
 import tailsitter_opt.model.attitude as att
 from tailsitter_opt._backend import to_jsonable, with_overrides
+from tailsitter_opt.io.flightlog import write_log
+from tailsitter_opt.model.vehicle import as_vehicle
+from tailsitter_opt.plots.sim import LivePlot
 from tailsitter_opt.sim.controller import ControllerGains
 from tailsitter_opt.sim.engine import LIMITS, Engine, check_states, engine, out_names
 from tailsitter_opt.sim.reference import REFERENCE_BLOCKS, Reference
 from tailsitter_opt.sim.result import SimResult, SimulationError, flight_metrics, rigid, tracking_metrics
+from tailsitter_opt.sim.robust import air_data
 from tailsitter_opt.sim.scenarios import SCENARIOS, Scenario, get_scenario
 from tailsitter_opt.sim.turbulence import Dryden
 
@@ -75,13 +79,6 @@ __all__ = ["Scenario", "SimResult", "SimulationError", "simulate", "simulate_bat
 OUT_NAMES = out_names(4)
 #: controller kinds ``simulate(controller=...)`` accepts
 CONTROLLERS = ("paper", "robust")
-# former private names, kept for scripts that used them
-_check_states = check_states
-_Engine = Engine
-
-
-def _engine(vehicle, effects, electrical, dt_ctrl, n_sub, filter_wn, newton_iters=4, controller="paper"):
-    return engine(vehicle, effects, electrical, dt_ctrl, n_sub, filter_wn, newton_iters, controller)
 
 
 @dataclass(frozen=True)
@@ -208,15 +205,6 @@ class _Flight:
     err: tuple | None
 
 
-def _resolve_vehicle(vehicle):
-    from tailsitter_opt.model.vehicle import Vehicle, load_vehicle
-    if vehicle is None or isinstance(vehicle, (str, Path)):
-        return load_vehicle(vehicle)
-    if not isinstance(vehicle, Vehicle):
-        raise TypeError(f"vehicle must be a Vehicle, a path or None, got {type(vehicle).__name__}")
-    return vehicle
-
-
 def _resolve_scenario(scenario, duration=None, reference=None, wind=None, turbulence=None) -> Scenario:
     """The scenario with the call's overrides applied."""
     if isinstance(scenario, str):
@@ -254,7 +242,6 @@ def _wind_series(scenario, N, n_sub, dt_c, seed, wind_known, probe=False):
         W = W + scenario.turbulence.sample(n_phys, dt_c / n_sub, seed=seed, mean_wind=Wm)
     Wp = W.reshape(N, 3 * n_sub).T
     if probe and wind_known:
-        from tailsitter_opt.sim.robust import air_data
         return Wp, air_data(Wp[:3], dt_c)
     west = np.tile(Wm if wind_known else np.zeros(3), (N, 1)).T
     return Wp, west
@@ -285,8 +272,8 @@ def _prepare(vehicle, scenario, st: SimSettings, effects, p, gains, seed, schedu
     dt_c = st.dt_control
     gains = gains or ControllerGains()
     t_build = time.perf_counter()
-    eng = engine(vehicle, tuple(effects), st.electrical, dt_c, st.n_sub, gains.filter_wn, 4, st.controller,
-                 schedule)
+    eng = engine(vehicle, tuple(effects), electrical=st.electrical, dt_ctrl=dt_c, n_sub=st.n_sub,
+                 filter_wn=gains.filter_wn, newton_iters=4, controller=st.controller, schedule=schedule)
     build_s = time.perf_counter() - t_build
     truth, ctrl = eng.truth, eng.ctrl
     g = gains.vector(vehicle.inertia) if st.controller == "paper" else ctrl.gain_vector
@@ -298,7 +285,7 @@ def _prepare(vehicle, scenario, st: SimSettings, effects, p, gains, seed, schedu
     Wp, west = _wind_series(scenario, N, st.n_sub, dt_c, seed, st.wind_known, st.controller == "robust")
     if wind_estimate is not None:
         west = _checked_wind_estimate(wind_estimate, N)
-    x0, c0 = _initial_states(scenario, truth, ctrl)
+    x0, c0 = initial_states(scenario, truth, ctrl)
     if controller_state is not None:
         c0 = _checked_controller_state(controller_state, c0.size)
     Rref = None
@@ -361,7 +348,6 @@ def _python_loop(su: _Setup, st: SimSettings, jit, live_plot, commands) -> _Flig
     P = eng.period_fn(use_jit, su.tracking)
     scope = None
     if live_plot:
-        from tailsitter_opt.plots.sim import LivePlot
         scope = LivePlot(duration=N * st.dt_control, n_rotors=eng.n_rotors)
     live = getattr(commands, "live", False)
     xk, ck = su.x0, su.c0
@@ -392,7 +378,6 @@ def _truncate(su, X, Y, Rcmd, n_ok, use_jit, err) -> _Flight:
 
 
 def _write_log(res: SimResult, log_path, dec, overwrite, tracking) -> SimResult:
-    from tailsitter_opt.io.flightlog import write_log
     tl, cols = res.log_columns(dec)
     write_log(log_path, tl, cols, {"vehicle": res.settings["vehicle"], "settings": res.settings,
                                    "metrics": to_jsonable(res.metrics),
@@ -481,7 +466,7 @@ def simulate(vehicle=None, scenario="fig11", *, effects=(), p=None, wind=None, t
     """
     wall0 = time.perf_counter()
     st = with_overrides(SimSettings, settings, options, "simulate")
-    vehicle = _resolve_vehicle(vehicle)
+    vehicle = as_vehicle(vehicle)
     scenario = _resolve_scenario(scenario, duration, reference, wind, turbulence)
     _check_log_path(log_path, overwrite)
     su = _prepare(vehicle, scenario, st, effects, p, gains, seed, schedule, wind_estimate, controller_state)
@@ -501,8 +486,19 @@ def simulate(vehicle=None, scenario="fig11", *, effects=(), p=None, wind=None, t
     return res
 
 
-def _initial_states(scenario, truth, ctrl):
-    """``(x0, c0)``: the truth state at t = 0 and the matching controller state."""
+def initial_states(scenario, truth, ctrl):
+    """``(x0, c0)``: the truth state at t = 0 and the matching controller state.
+
+    Parameters
+    ----------
+    scenario : Scenario
+        Its ``initial_state`` (a full truth state, or the nominal model's blocks), else a steady
+        hover at its initial position and attitude.
+    truth : Model
+        The plant.
+    ctrl : Controller
+        The controller (on the nominal model).
+    """
     nb = ctrl.model.nx
     if scenario.initial_state is not None:
         xs = np.asarray(scenario.initial_state, float)
@@ -657,7 +653,7 @@ def simulate_batch(vehicle=None, scenario="hover", *, n_runs=100, seeds=None, tu
         ``throughput`` (simulated seconds per wall-clock second, all runs together).
     """
     wall0 = time.perf_counter()
-    vehicle = _resolve_vehicle(vehicle)
+    vehicle = as_vehicle(vehicle)
     sc = get_scenario(scenario) if isinstance(scenario, str) else scenario
     if duration is not None:
         sc = replace(sc, duration=float(duration))
@@ -670,7 +666,8 @@ def simulate_batch(vehicle=None, scenario="hover", *, n_runs=100, seeds=None, tu
     st = SimSettings(physics_rate=physics_rate, control_rate=control_rate)
     n_sub, dt_c = st.n_sub, st.dt_control
     gains = gains or ControllerGains()
-    eng = engine(vehicle, tuple(effects), "quasi-static", dt_c, n_sub, gains.filter_wn)
+    eng = engine(vehicle, tuple(effects), electrical="quasi-static", dt_ctrl=dt_c, n_sub=n_sub,
+                 filter_wn=gains.filter_wn)
     truth, ctrl = eng.truth, eng.ctrl
     N = int(round(sc.duration * control_rate))
     t = np.arange(N) * dt_c
@@ -681,7 +678,7 @@ def simulate_batch(vehicle=None, scenario="hover", *, n_runs=100, seeds=None, tu
         R = sc.commands.sample(t).T
         pd_ref = R[3]
     Ws = [_wind_series(replace(sc, turbulence=turb), N, n_sub, dt_c, s, True)[0] for s in seeds]
-    x0, c0 = _initial_states(sc, truth, ctrl)
+    x0, c0 = initial_states(sc, truth, ctrl)
     pv = truth.check_params(p)
     F = eng.rollout(N, jit, sc.reference is not None).map(n_runs, "thread", n_threads)
     wall1 = time.perf_counter()
