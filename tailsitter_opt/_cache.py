@@ -66,14 +66,17 @@ line for every output file as well.
 """
 from __future__ import annotations
 
+import base64
 import contextlib
 import dataclasses
 import hashlib
 import json
 import os
 import secrets
+import socket
 import stat
 import sys
+import tempfile
 import time
 from collections.abc import Callable, Iterator
 from pathlib import Path
@@ -174,7 +177,6 @@ def _default_root() -> Path:
         base = Path(home)
     if base is not None:
         return base / ".cache" / "tailsitter_opt"
-    import tempfile
     root = Path(tempfile.gettempdir()) / f"tailsitter_opt-cache-{os.geteuid()}"
     why = "no home folder" if home is None else f"HOME={home!r} is not an absolute path"
     _notice_once(f"{why}: the disk cache is in {root} (private to you; set {ENV_VAR} to choose)")
@@ -451,7 +453,6 @@ class Artefact:
 # ---------------------------------------------------------------- locks with a holder and a bound
 
 def _host() -> str:
-    import socket
     return socket.gethostname()
 
 
@@ -720,7 +721,6 @@ def encode_data(o, types=()):
     >>> decode_data(json.loads(json.dumps(encode_data((1.5, np.arange(3.0))))))
     (1.5, array([0., 1., 2.]))
     """
-    import base64
 
     import numpy as np
     if o is None or isinstance(o, (bool, str)) or type(o) in (int, float):
@@ -751,7 +751,6 @@ def decode_data(d, types=()):
     """The object :func:`encode_data` encoded (after a JSON round trip).  Objects are rebuilt only as
     instances of ``types``, by setting their fields: no constructor, method or import runs.
     Raises ValueError for anything else."""
-    import base64
 
     import numpy as np
     if d is None or isinstance(d, (bool, int, float, str)):

@@ -240,6 +240,7 @@ LAZY_IMPORTS = {
     ("", "pygame"): "optional dependency (extra 'joystick')",
     ("", "aerosandbox"): "optional dependency (extra 'geometry')",
     ("", "fcntl"): "POSIX only",
+    ("_cache.py", "pwd"): "POSIX only (an owner's name in a message)",
     ("_cache.py", "numpy"): "cli/_common imports _cache for every command: --help takes 0.095 s without "
                             "numpy and CasADi, 0.21 s with them",
     ("_cache.py", "casadi"): "as numpy",

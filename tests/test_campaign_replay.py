@@ -32,7 +32,7 @@ def test_replay_flies_the_tables_flight_bit_for_bit(veh, controller, air_data):
 
 def test_replay_of_settings_without_the_air_data_model_uses_the_named_air_data(veh):
     # settings recorded before the air data's fields were: the description names one of the shipped air data
-    from tailsitter_opt.campaign.replay import campaign_spec
+    from tailsitter_opt.campaign.montecarlo import campaign_spec
     from tailsitter_opt.sim.robust import NOISY_PROBE
     r = montecarlo(veh, "hover", controller="robust", air_data="noisy probe", **{**SMALL, "runs": 1, "batch": 1,
                                                                               "duration": 0.1})

@@ -24,7 +24,7 @@ from pathlib import Path
 import casadi as ca
 import numpy as np
 
-from tailsitter_opt._cache import Artefact, cache_root, function_key, get_or_build
+from tailsitter_opt._cache import Artefact, cache_root, compile_policy_from_env, function_key, get_or_build
 
 __all__ = ["compiled_library", "cached_library", "library_for", "library_key", "Evaluator",
            "compile_policy", "set_compile_policy", "POLICY_ENV"]
@@ -45,7 +45,6 @@ def compile_policy() -> str:
     """
     if _policy is not None:
         return _policy
-    from tailsitter_opt._cache import compile_policy_from_env
     return compile_policy_from_env()
 
 

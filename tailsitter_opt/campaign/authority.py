@@ -38,6 +38,7 @@ from tailsitter_opt._backend import to_jsonable
 from tailsitter_opt.analysis.linear import linearize
 from tailsitter_opt.analysis.trim import trim
 from tailsitter_opt.campaign.perturbations import Perturbations
+from tailsitter_opt.campaign.stats import wilson_interval
 from tailsitter_opt.model.dynamics import Model
 from tailsitter_opt.model.vehicle import as_vehicle
 from tailsitter_opt.plots.campaign import plot_authority
@@ -80,7 +81,6 @@ class AuthorityResult:
         """The runs in ``n`` quantile bins of ``column`` (default the margin [rad/s^2]; ``absolute``: of its
         magnitude, e.g. ``"cg_dx"``): ``<column>_lo``, ``<column>_hi``, ``runs``, ``failed``, ``failure_rate``
         and ``failure_rate_ci95`` (its Wilson 95 % interval, :func:`~tailsitter_opt.campaign.stats.wilson_interval`)."""
-        from tailsitter_opt.campaign.stats import wilson_interval
         m, ok = self.column(column).astype(float), self.column("success").astype(bool)
         if absolute:
             m = np.abs(m)

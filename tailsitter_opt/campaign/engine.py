@@ -15,6 +15,7 @@ from __future__ import annotations
 
 import contextlib
 import os
+import signal
 import socket
 import struct
 import sys
@@ -164,7 +165,6 @@ def _close(cluster, client, futures=()):
         # Ctrl-C: a worker inside a rollout would not answer a graceful close for seconds; the
         # local cluster's worker processes (this process started them) are ended instead
         if cluster is not None:
-            import signal
             for nanny in getattr(cluster, "workers", {}).values():
                 with contextlib.suppress(Exception):
                     nanny.auto_restart = False

@@ -19,6 +19,9 @@ import json
 import math
 import os
 import sys
+import threading
+
+from tailsitter_opt.cli._common import UsageError, discard_all
 
 # subcommand module -> provides register_cli(subparsers)
 COMMANDS = [
@@ -34,10 +37,6 @@ COMMANDS = [
     "tailsitter_opt.cli.montecarlo",
     "tailsitter_opt.cli.sweep",
 ]
-
-
-class UsageError(Exception):
-    """A bad command-line argument (exit code 2)."""
 
 
 def one_line(text) -> str:
@@ -204,7 +203,6 @@ def main(argv=None) -> int:
 def _interrupted(name) -> int:
     """Ctrl-C: no more repeated SIGINTs, every output's temporaries removed, one line, 130."""
     from tailsitter_opt import _interrupt
-    from tailsitter_opt.cli._common import discard_all
     while True:
         try:
             _interrupt.acknowledge()
@@ -218,7 +216,6 @@ def _interrupted(name) -> int:
 
 def _busy_threads() -> bool:
     """True if a thread the exit would wait for (not a daemon) is still alive."""
-    import threading
     return any(t.is_alive() and not t.daemon for t in threading.enumerate() if t is not threading.main_thread())
 
 

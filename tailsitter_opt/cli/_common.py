@@ -60,8 +60,11 @@ LIMITS = {
 }
 
 
+class UsageError(Exception):
+    """A bad command-line argument (exit code 2)."""
+
+
 def _usage(msg):
-    from tailsitter_opt.cli import UsageError
     return UsageError(msg)
 
 
