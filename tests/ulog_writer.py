@@ -189,6 +189,20 @@ def add_px4_formats(w: ULogWriter):
                           ("float", "windspeed_east"), ("float", "variance_north"), ("float", "variance_east"),
                           ("float", "tas_innov"), ("float", "tas_innov_var"), ("float", "beta_innov"),
                           ("float", "beta_innov_var")])
+    w.add_format("vehicle_land_detected", [("uint64_t", "timestamp"), ("float", "alt_max"), ("bool", "freefall"),
+                                           ("bool", "ground_contact"), ("bool", "maybe_landed"), ("bool", "landed"),
+                                           ("bool", "in_ground_effect"), ("bool", "in_descend"),
+                                           ("bool", "has_low_throttle"), ("bool", "vertical_movement"),
+                                           ("bool", "horizontal_movement"), ("bool", "rotational_movement"),
+                                           ("bool", "close_to_ground_or_skipped_check"), ("bool", "at_rest"),
+                                           ("uint8_t[3]", "_padding0")])
+    w.add_format("actuator_armed", [("uint64_t", "timestamp"), ("bool", "armed"), ("bool", "prearmed"),
+                                    ("bool", "ready_to_arm"), ("bool", "lockdown"), ("bool", "manual_lockdown"),
+                                    ("bool", "force_failsafe"), ("bool", "in_esc_calibration_mode"),
+                                    ("uint8_t", "_padding0")])
+    w.add_format("vehicle_status", [("uint64_t", "timestamp"), ("uint64_t", "armed_time"), ("uint64_t", "takeoff_time"),
+                                    ("uint8_t", "arming_state"), ("uint8_t", "latest_arming_reason"),
+                                    ("uint8_t", "latest_disarming_reason"), ("uint8_t[5]", "_padding0")])
     w.add_format("battery_status", [("uint64_t", "timestamp"), ("float", "voltage_v"), ("float", "current_a"),
                                     ("float", "remaining"), ("uint8_t", "cell_count"), ("bool", "connected"),
                                     ("uint8_t[2]", "_padding0")])
@@ -226,12 +240,15 @@ def esc_slots(n):
 
 
 def write_px4_flight(path, t, x, u, vbat, layout, *, drop=(), frame="multicopter", rates=None,
-                     commands="actuator_motors", pwm_us=(1000.0, 2000.0), params=None, slots=None, wind=None):
+                     commands="actuator_motors", pwm_us=(1000.0, 2000.0), params=None, slots=None, wind=None,
+                     extra=None):
     """Write a flight (t [s], x states through ``layout``, u duties, all on the 250 Hz simulator
     grid) as PX4 topics.  ``commands="actuator_outputs"``: no ``actuator_motors``, the duties as
     PWM microseconds ``pwm_us[0] + u (pwm_us[1] - pwm_us[0])`` (rounded to 1 us, as PX4 outputs
     integers); ``params`` are written as PX4 parameters (default ``VT_TYPE = 0``, tail-sitter);
-    ``wind`` (N, 3) [m/s] NED is written as PX4's horizontal wind estimate (topic ``wind``)."""
+    ``wind`` (N, 3) [m/s] NED is written as PX4's horizontal wind estimate (topic ``wind``);
+    ``extra`` maps more topics (formats of :func:`add_px4_formats`, e.g. ``vehicle_land_detected``)
+    to their samples, with ``timestamp`` in seconds of the simulator's clock."""
     from tailsitter_opt.model import attitude as att
     rates = dict(RATES_HZ, **(rates or {}))
     blk = layout.unpack(x)
@@ -284,6 +301,8 @@ def write_px4_flight(path, t, x, u, vbat, layout, *, drop=(), frame="multicopter
                           "windspeed_east": wind[s, 1]}
     s = slice(0, None, dec["battery_status"])
     topics["battery_status"] = {"timestamp": us[s], "voltage_v": vbat, "current_a": 10.0, "connected": 1}
+    for name, vals in (extra or {}).items():
+        topics[name] = {**vals, "timestamp": BOOT_US + np.round(np.asarray(vals["timestamp"]) * 1e6).astype(np.int64)}
     for name, vals in topics.items():
         if name not in drop:
             wr.add_data(name, vals)

@@ -15,7 +15,7 @@ from tailsitter_opt.diagnosis.unmeasured import channel_mask, estimate_rotor_spe
 from tailsitter_opt.io.flightlog import FlightLog
 from tailsitter_opt.model.dynamics import Model
 
-__all__ = ["LogData", "DataView", "derivative_rows", "as_log", "as_vehicle", "input_hold"]
+__all__ = ["LogData", "DataView", "derivative_rows", "as_log", "as_vehicle", "input_hold", "airborne_only"]
 
 
 def derivative_rows(layout) -> list:
@@ -177,6 +177,33 @@ class DataView:
     def __init__(self, data: LogData, X):
         self.__dict__.update(data.__dict__)
         LogData.set_states(self, X)
+
+
+def airborne_only(log: FlightLog, model: Model):
+    """The log's airborne rows only, and the :class:`~tailsitter_opt.io.airborne.AirborneSplit`
+    saying what was left out (landed, disarmed, ground contact; :mod:`tailsitter_opt.io.airborne`).
+    The rows left out become gaps in time (the diagnosis' pieces never span them).  A log with no
+    airborne row raises ``ValueError`` (one line)."""
+    from tailsitter_opt.io.airborne import airborne_rows
+    veh = model.vehicle
+
+    def thrust(sig):
+        return np.asarray(model.propeller.thrust_torque(sig, 0.0 * sig, veh.air_density)[0], float)
+
+    split = airborne_rows(log, veh.weight, thrust)
+    if split.keep.all():
+        return log, split
+    k = split.keep
+    t = log.t[k]
+    new_gaps = [(float(log.t[a - 1]), float(log.t[b])) for a, b in _dropped_runs(k) if a > 0 and b < k.size]
+    gaps = sorted([g for g in log.gaps if np.any((t >= g[0]) & (t <= g[1]))] + new_gaps)
+    return FlightLog(t, {c: v[k] for c, v in log.columns.items()}, dict(log.meta), gaps, log.path), split
+
+
+def _dropped_runs(keep):
+    m = np.r_[False, ~np.asarray(keep, bool), False].astype(np.int8)
+    d = np.diff(m)
+    return list(zip(np.flatnonzero(d == 1), np.flatnonzero(d == -1)))
 
 
 def as_log(log, vehicle=None) -> FlightLog:

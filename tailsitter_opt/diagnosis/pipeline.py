@@ -63,7 +63,7 @@ from tailsitter_opt.diagnosis.after import gap_after
 from tailsitter_opt.diagnosis.ambiguity import rivals, separating_condition, trim_separation
 from tailsitter_opt.diagnosis.channels import CHANNELS, REGIMES
 from tailsitter_opt.diagnosis.characterise import characterise_remaining
-from tailsitter_opt.diagnosis.data import LogData, as_log, as_vehicle, input_hold
+from tailsitter_opt.diagnosis.data import LogData, airborne_only, as_log, as_vehicle, input_hold
 from tailsitter_opt.diagnosis.equation_error import Evaluator, residual_channels
 from tailsitter_opt.diagnosis.floors import compute_floors
 from tailsitter_opt.diagnosis.gap import conditions, find_gap
@@ -89,6 +89,7 @@ class _Prepared:
     data: LogData
     hold: dict | None
     notes: tuple
+    airborne: object = None
 
 
 def _candidates(candidates, vehicle) -> list:
@@ -134,8 +135,11 @@ def _prepare(log, vehicle, candidates, st) -> _Prepared:
     log = as_log(log, vehicle)
     cands, carried_notes = _without_carried(_candidates(candidates, vehicle), vehicle)
     base = Model(vehicle)
+    log, air = airborne_only(log, base)         # landed, disarmed, ground contact: left out
     data = LogData(log, base, st)
     notes = ([] if data.rotor_estimate is None else [data.rotor_estimate.note]) + carried_notes
+    if air.left_out:
+        notes.append(air.summary())
     hold = input_hold(log, data.dt)
     if hold is not None and not hold["held"]:
         warnings.warn(hold["message"], UserWarning, stacklevel=3)
@@ -145,7 +149,7 @@ def _prepare(log, vehicle, candidates, st) -> _Prepared:
     if len(data.pieces) > 1:
         notes.append(f"{len(data.pieces) - 1} gap(s) in time: the log is treated as {len(data.pieces)} "
                      f"separate pieces (no window or rollout spans a gap)")
-    return _Prepared(vehicle, cands, base, data, hold, tuple(notes))
+    return _Prepared(vehicle, cands, base, data, hold, tuple(notes), air)
 
 
 def _ambiguity(ev: Evidence, rk) -> Ambiguity:
@@ -268,4 +272,5 @@ def _diagnose(log, vehicle, candidates, st, rollouts, progress) -> DiagnosisResu
                   "split": split}
     return DiagnosisResult(gap=gap, where=where, ranking=rk.entries, gap_after=after.report, verdict=vd.text,
                            explained=vd.explained, winner=vd.winner, settings=dict(st.__dict__), timing=timing,
-                           notes=notes, fits=rk.fits, extra=extra, open_world=open_world)
+                           notes=notes, fits=rk.fits, extra=extra, open_world=open_world,
+                           airborne=pre.airborne.to_dict())

@@ -300,11 +300,28 @@ def _md_findings(result) -> list:
     return L
 
 
+def _md_airborne(air) -> list:
+    """The airborne segments used and the left-out ones (landed, disarmed, ground contact)."""
+    if not air:
+        return []
+    rule = "land detector and arming state" if air.get("rule") == "flags" else "thrust rule (idle duties or " \
+        "thrust under a fraction of the weight, at rest)"
+    L = ["", "## Airborne data", "",
+         f"Used {air['used_s']:.3g} s of {air['total_s']:.3g} s; left out {air['left_out_s']:.3g} s as not "
+         f"airborne (by the {rule}).", "", "| segment | from [s] | to [s] | duration [s] | |", "|---|---|---|---|---|"]
+    for s in air.get("used") or []:
+        L.append(f"| used | {s['t0']:.3f} | {s['t1']:.3f} | {s['duration_s']:.3g} | |")
+    for s in air.get("left_out") or []:
+        L.append(f"| left out | {s['t0']:.3f} | {s['t1']:.3f} | {s['duration_s']:.3g} | {s['reason']} |")
+    return L
+
+
 def _markdown(result) -> list:
     L = ["# Sim-to-real gap diagnosis", "", f"**{result.verdict}**", ""]
     if result.notes:
         L += ["Notes: " + "; ".join(result.notes), ""]
     L += _md_findings(result) + _md_gap(result) + _md_where(result) + _md_ranking(result) + _md_after(result)
+    L += _md_airborne(result.airborne)
     imp = result.gap.get("log_import")
     if imp:
         from tailsitter_opt.io.ulog import signal_table_markdown

@@ -50,6 +50,10 @@ class DiagnosisResult:
         Arrays for the report's plots; not in the JSON.
     open_world : dict
         Selection, rivals, characterisation and split (read through the properties).
+    airborne : dict
+        The airborne segments used and the left-out ones (landed, disarmed, ground contact), with
+        the rule that found them and the seconds left out
+        (:meth:`tailsitter_opt.io.airborne.AirborneSplit.to_dict`).
     """
     gap: dict
     where: dict
@@ -64,6 +68,7 @@ class DiagnosisResult:
     fits: dict = field(default_factory=dict, repr=False)
     extra: dict = field(default_factory=dict, repr=False)
     open_world: dict = field(default_factory=dict, repr=False)
+    airborne: dict = field(default_factory=dict)
 
     # ------------------------------------------------------------------ the open-world answer
     @property
@@ -152,8 +157,8 @@ class DiagnosisResult:
                             "alternatives": self.alternatives, "remaining": self.remaining,
                             "characterised": self.characterised, "split": self.split,
                             "gap": self.gap, "where": self.where, "ranking": self.ranking,
-                            "gap_after": self.gap_after, "settings": self.settings, "timing": self.timing,
-                            "notes": self.notes})
+                            "gap_after": self.gap_after, "airborne": self.airborne, "settings": self.settings,
+                            "timing": self.timing, "notes": self.notes})
 
     def to_json(self, **kw) -> str:
         """:meth:`to_dict` as a JSON string (``kw`` go to :func:`json.dumps`)."""

@@ -5,7 +5,9 @@ PX4 ULog (optional extra ``ulog``: ``pip install tailsitter_opt[ulog]``, i.e. py
     ``vehicle_attitude`` (quaternion), ``vehicle_angular_velocity`` (or ``sensor_combined``
     gyro), ``esc_status`` (rotor RPM), ``actuator_motors`` (normalised motor commands; else
     ``actuator_outputs`` PWM in microseconds, mapped with ``pwm_range``), and where present
-    ``battery_status`` (voltage, current) and ``wind`` / ``wind_estimate``; everything is
+    ``battery_status`` (voltage, current), ``wind`` / ``wind_estimate``, and the land detector
+    and arming state (``vehicle_land_detected``, ``actuator_armed`` or ``vehicle_status``: flag
+    columns ``landed``, ``ground_contact``, ``armed``, see :mod:`tailsitter_opt.io.airborne`); everything is
     interpolated linearly onto a uniform grid (``rate``) over the span all the required topics
     cover (motor commands: their zero-order-hold mean over each row's interval), and returned as
     a :class:`~tailsitter_opt.io.flightlog.FlightLog`.  :func:`import_ulog` returns the same
@@ -272,7 +274,7 @@ def _options(rate, frame, motor_map, pwm_range, t_start, t_end, vehicle, airfram
 #: the topics the import reads (pyulog parses only these: less time and memory)
 TOPICS = ("vehicle_local_position", "vehicle_attitude", "vehicle_angular_velocity", "sensor_combined",
           "esc_status", "actuator_motors", "actuator_outputs", "battery_status", "wind", "wind_estimate",
-          "airspeed_validated", "airspeed")
+          "airspeed_validated", "airspeed", "vehicle_land_detected", "vehicle_status", "actuator_armed")
 _MAGIC = b"ULog\x01\x12\x35"
 
 
@@ -548,6 +550,7 @@ def _optional(r: _Reader):
     air = _airspeed(r)
     if air is not None:
         out.append(air)
+    out += _ground_state(r)
     wd = r.topic("wind") or r.topic("wind_estimate")
     if wd is not None:
         f = ("windspeed_north", "windspeed_east")
@@ -555,6 +558,40 @@ def _optional(r: _Reader):
         out.append(_signal("wind", ("wind_n", "wind_e", "wind_d"), wd, f, _times(wd),
                            np.column_stack([v, np.zeros(len(v))]), state=False, required=False,
                            note="wind_d = 0 (PX4 estimates horizontal wind only)"))
+    return out
+
+
+def _flag(r, d, field, what):
+    v = r.col(d, field, what)
+    return (v > 0.5).astype(float)
+
+
+def _ground_state(r: _Reader):
+    """The land detector and the arming state as flag columns ``landed``, ``ground_contact`` and
+    ``armed``: each the fraction of a row's interval the flag held (held from one sample to the
+    next, like a command); :mod:`tailsitter_opt.io.airborne` leaves such rows out of a diagnosis."""
+    out = []
+    ld = r.topic("vehicle_land_detected")
+    if ld is not None:
+        land = ("landed", "maybe_landed")
+        have = [f for f in land if f in ld.data]
+        if have:
+            v = np.max(np.column_stack([_flag(r, ld, f, "land detector") for f in have]), axis=1)
+            out.append(_signal("landed", ("landed",), ld, tuple(have), _times(ld), v, held=True, state=False,
+                               required=False, note="landed or maybe_landed: fraction of each row"))
+        if "ground_contact" in ld.data:
+            out.append(_signal("ground_contact", ("ground_contact",), ld, ("ground_contact",), _times(ld),
+                               _flag(r, ld, "ground_contact", "land detector"), held=True, state=False,
+                               required=False, note="fraction of each row"))
+    aa = r.topic("actuator_armed")
+    vs = r.topic("vehicle_status")
+    if aa is not None and "armed" in aa.data:
+        out.append(_signal("armed", ("armed",), aa, ("armed",), _times(aa), _flag(r, aa, "armed", "arming state"),
+                           held=True, state=False, required=False, note="fraction of each row"))
+    elif vs is not None and "arming_state" in vs.data:
+        v = (np.asarray(vs.data["arming_state"]) == 2).astype(float)      # ARMING_STATE_ARMED
+        out.append(_signal("armed", ("armed",), vs, ("arming_state",), _times(vs), v, held=True, state=False,
+                           required=False, note="arming_state == 2 (armed): fraction of each row"))
     return out
 
 
