@@ -30,6 +30,7 @@ COMMANDS = [
     "tailsitter_opt.cli.airframe",
     "tailsitter_opt.cli.propeller",
     "tailsitter_opt.cli.import_ulog",
+    "tailsitter_opt.cli.import_log",
     "tailsitter_opt.cli.montecarlo",
     "tailsitter_opt.cli.sweep",
 ]

@@ -13,6 +13,8 @@ def register_cli(sub):
                                     "and how far the gap shrinks with it.")
     ap.add_argument("log", metavar="LOG.csv", help="flight log (CSV + JSON sidecar) or PX4 .ulg")
     ap.add_argument("--vehicle", metavar="FILE", help="vehicle TOML (default: built-in)")
+    ap.add_argument("--map", metavar="MAP.toml",
+                    help="LOG is a .mat or CSV file of your own: read it through this column map (see import-log)")
     ap.add_argument("--report", metavar="DIR", help="write report.md, diagnosis.json and PNG plots here")
     ap.add_argument("--force", action="store_true", help="overwrite an existing report")
     ap.add_argument("--candidates", metavar="A,B", help="library effects to try (default: all)")
@@ -70,11 +72,18 @@ def run(args) -> int:
                          "or blocks")
     if args.heldout_level is not None and not (math.isfinite(args.heldout_level) and args.heldout_level >= 0):
         raise UsageError(f"--heldout-level: must be a finite tunnel speed >= 0 m/s, got {args.heldout_level}")
+    if args.map and args.bench:
+        raise UsageError("--map is for flight logs; a bench log (--bench) is read by its own column names")
     plan = _report_plan(args)
     if args.bench:
         return _run_bench(args, plan)
     from tailsitter_opt.diagnosis.pipeline import diagnose
-    res = diagnose(args.log, args.vehicle, cands, rollouts=not args.no_rollouts, progress=not args.json,
+    log = args.log
+    if args.map:
+        from tailsitter_opt.io.column_map import read_mapped
+        from tailsitter_opt.model.vehicle import load_vehicle
+        log = read_mapped(args.log, args.map, vehicle=load_vehicle(args.vehicle))
+    res = diagnose(log, args.vehicle, cands, rollouts=not args.no_rollouts, progress=not args.json,
                    heldout_by=args.heldout_by)
     if args.report or args.write_fitted:
         with plan:  # written into temporary paths, moved in when complete
@@ -100,6 +109,7 @@ def _report_plan(args) -> OutputPlan:
     plan = OutputPlan(force=args.force)
     plan.input("LOG", args.log)
     plan.input("LOG's sidecar", Path(args.log).with_suffix(".json"))
+    plan.input("--map", getattr(args, "map", None))
     plan.vehicle("--vehicle", args.vehicle)
     plan.folder("--report", args.report,
                 files=("bench_diagnosis.json",) if args.bench else ("report.md", "diagnosis.json"))

@@ -216,6 +216,9 @@ def as_log(log, vehicle=None) -> FlightLog:
         return log
     if isinstance(log, (str, Path)):
         p = Path(log)
+        if p.suffix.lower() == ".mat":
+            raise ValueError(f"{p}: a MATLAB log is read through a column map: diagnose {p} --map MAP.toml "
+                             f"(Python: tailsitter_opt.io.column_map.read_mapped); see import-log --help")
         if p.suffix.lower() == ".ulg":
             from tailsitter_opt.io.ulog import read_ulog
             return read_ulog(p, vehicle=vehicle)
