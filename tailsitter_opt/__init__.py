@@ -33,7 +33,7 @@ _LAZY = {
     "authority_margins": "campaign.authority", "AuthorityResult": "campaign.authority",
     "perturbation_drivers": "campaign.drivers", "DriversResult": "campaign.drivers",
     "sweep": "campaign.sweep", "SweepResult": "campaign.sweep", "FlightLog": "io.flightlog",
-    "read_ulog": "io.ulog", "import_ulog": "io.ulog",
+    "read_ulog": "io.ulog", "import_ulog": "io.ulog", "read_mapped": "io.column_map",
     "build_airframe": "analysis.builds", "build_propeller": "analysis.builds", "AirframeBuild": "analysis.builds",
     "PropellerBuild": "analysis.builds", "load_geometry": "model.geometry",
 }

@@ -121,3 +121,25 @@ def test_thrust_rule_on_a_csv_log_without_flags(grounded_flight):
     k = (t >= t_air[0]) & (t <= t_air[1])
     fl = FlightLog(t[k], {c: v[k] for c, v in cols.items()}, {})
     assert airborne_rows(fl, veh.weight).left_out == ()
+
+
+ROOT = Path(__file__).resolve().parents[1]
+REAL = next((p for p in (ROOT.parent / "shared", ROOT.parents[1] / "shared") if p.is_dir()),
+            ROOT.parent / "shared") / "data" / "real" / "px4_ulog"
+
+
+@pytest.mark.skipif(not (REAL / "sample_px4_events.ulg").is_file(), reason="../shared/data/real/px4_ulog not present")
+def test_real_px4_log_keeps_only_its_flight(veh):
+    """A real PX4 log (pyulog's sample with events, 31 s): disarmed and landed for its first 17 s and
+    landed again from about 27 s; only the flight between is kept (measured: 21.6 s left out)."""
+    pytest.importorskip("pyulog")
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        log = tso.import_ulog(REAL / "sample_px4_events.ulg", airframe="tailsitter", vehicle=veh).log
+    sp = airborne_rows(log, veh.weight)
+    assert sp.rule == "flags" and len(sp.used) == 1, sp.summary()
+    assert sp.left_out_s == pytest.approx(21.6, abs=0.3) and sp.used_s == pytest.approx(9.4, abs=0.3)
+    assert sp.left_out[0]["t0"] == log.t[0] and "disarmed" in sp.left_out[0]["reason"]
+    assert "landed" in sp.left_out[-1]["reason"]
+    # in the rows kept the vehicle is armed and the land detector says airborne
+    assert np.all(log["armed"][sp.keep] == 1) and np.all(log["landed"][sp.keep] == 0)

@@ -225,6 +225,12 @@ def test_cli_import_log_and_diagnose_with_a_map(flight, tmp_path, capsys):
             .replace('"pwm_us"', '["M0", "M1", "M2", "M3"]').split("[rotor_speed]")[0])
     (tmp_path / "csv_map.toml").write_text(cmap)
     lc = read_mapped(tmp_path / "user.csv", tmp_path / "csv_map.toml")
+    before = (tmp_path / "user.csv").read_bytes()
+    capsys.readouterr()
+    assert main(["import-log", str(tmp_path / "user.csv"), "--map", str(tmp_path / "csv_map.toml"), "--out",
+                 str(tmp_path / "user.csv"), "--force"]) == 2          # the input is never an output
+    assert "an input is never overwritten" in capsys.readouterr().err
+    assert (tmp_path / "user.csv").read_bytes() == before
     assert np.allclose(lc["v_d"], cols["v_d"], atol=1e-9) and lc.unavailable == [f"sigma_{i}" for i in range(1, 5)]
     capsys.readouterr()
     code = main(["diagnose", str(tmp_path / "user.csv"), "--map", str(_write(tmp_path, cmap.replace('"M3"', '"M9"'))),

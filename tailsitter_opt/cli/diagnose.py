@@ -11,7 +11,8 @@ def register_cli(sub):
     ap = sub.add_parser("diagnose", help="sim-to-real gap diagnosis of a flight log",
                         description="Where the model misses a flight log, which unmodelled effect explains it, "
                                     "and how far the gap shrinks with it.")
-    ap.add_argument("log", metavar="LOG.csv", help="flight log (CSV + JSON sidecar) or PX4 .ulg")
+    ap.add_argument("log", metavar="LOG.csv", help="flight log (CSV + JSON sidecar) or PX4 .ulg; with --map, a .mat "
+                                                   "or CSV file of your own")
     ap.add_argument("--vehicle", metavar="FILE", help="vehicle TOML (default: built-in)")
     ap.add_argument("--map", metavar="MAP.toml",
                     help="LOG is a .mat or CSV file of your own: read it through this column map (see import-log)")
