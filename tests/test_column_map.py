@@ -240,3 +240,31 @@ def test_cli_import_log_and_diagnose_with_a_map(flight, tmp_path, capsys):
     code = main(["diagnose", str(tmp_path / "f.mat"), "--candidates", "cg_offset"])
     err = capsys.readouterr().err.strip().splitlines()
     assert code == 2 and len(err) == 1 and "--map MAP.toml" in err[0]
+
+
+def test_multicopter_axes_and_a_rate_time_base(flight, tmp_path):
+    """Body axes as PX4 logs a tail-sitter (x out of the belly, z down the thrust axis in hover; FRD,
+    NED), a scalar-last quaternion, and a time base given as a rate: read back to the flight log."""
+    t, cols = flight
+    R = att.quat_to_dcm(np.column_stack([cols[c] for c in ("q_w", "q_x", "q_y", "q_z")]))
+    # multicopter axes from their physical definition: x = the belly (pkg z), y = right wing, z = -thrust axis
+    R_mc = np.stack([R[:, :, 2], R[:, :, 1], -R[:, :, 0]], axis=2)
+    w = np.column_stack([cols[c] for c in ("omega_x", "omega_y", "omega_z")])
+    w_mc = np.column_stack([w[:, 2], w[:, 1], -w[:, 0]])
+    a = {"P": np.column_stack([cols[c] for c in ("p_n", "p_e", "p_d")]),
+         "V": np.column_stack([cols[c] for c in ("v_n", "v_e", "v_d")]),
+         "Q": Rotation.from_matrix(R_mc).as_quat(), "W": w_mc,
+         "U": np.column_stack([cols[f"pwm_{i}"] for i in range(1, 5)])}
+    savemat(tmp_path / "mc.mat", a)
+    m = {"time": {"rate": 1 / float(np.median(np.diff(t)))}, "earth": {"frame": "NED"},
+         "body": {"frame": "FRD", "axes": "multicopter"}, "position": {"columns": "P"}, "velocity": {"columns": "V"},
+         "attitude": {"quaternion": "Q", "scalar": "last"}, "rates": {"columns": "W"},
+         "motors": {"columns": "U", "unit": "normalised"}}
+    log = read_mapped(tmp_path / "mc.mat", m)
+    assert np.allclose(log.t, t - t[0], atol=1e-9)
+    q = log.stack(["q_w", "q_x", "q_y", "q_z"])
+    q0 = np.column_stack([cols[c] for c in ("q_w", "q_x", "q_y", "q_z")])
+    assert np.allclose(np.abs(np.einsum("ij,ij->i", q, q0)), 1.0, atol=1e-12)
+    for c in ("omega_x", "omega_y", "omega_z"):
+        assert np.allclose(log[c], cols[c], atol=1e-12), c
+    assert log.unavailable == [f"sigma_{i}" for i in range(1, 5)]
