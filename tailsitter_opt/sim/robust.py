@@ -700,8 +700,9 @@ class RobustController(Controller):
     def describe(self) -> dict:
         """JSON-safe description: gains, schedule (with margins) and the laws' names."""
         return to_jsonable({"gains": self.robust_gains, "schedule": self.schedule.to_dict(),
-                            "air_data": "v - lambda w_est, w_est = the wind the simulator passes (mean wind with "
-                                        "wind_known=True); turbulence unknown to the controller",
+                            "air_data": "v - lambda w_est, w_est = the air data the simulator passes (AirData: by "
+                                        "default the probe, mean wind and turbulence through a 50 ms "
+                                        "lag; 'mean wind': the turbulence unknown to the controller)",
                             "saturation_priority": "attitude moments, then collective; outer-loop offsets clamped, "
                                                    "integrators frozen while saturated"})
 
