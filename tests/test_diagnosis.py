@@ -55,8 +55,8 @@ def test_hidden_effect_is_ranked_first_and_recovered(veh, name):
     res = diagnose(log, veh, [name, "rotor_scale", "battery_sag"])
     assert res.significant and res.explained and res.winner == [name], res.summary()
     top = res.ranking[0]
-    assert top["excess_explained"] > 0.6
-    for q in top["parameters"]:
+    assert top.excess_explained > 0.6
+    for q in top.parameters:
         truth = selftest.TRUTH[name][q["name"].split(".", 1)[1]]
         assert q["identifiable"]
         assert q["ci95"][0] - 0.02 * abs(truth) <= truth <= q["ci95"][1] + 0.02 * abs(truth), q
@@ -96,11 +96,11 @@ def test_user_candidate_is_fitted_and_out_of_library_effect_is_not_explained(veh
     assert "no candidate explains" in res.verdict
     h = res.where["headline"]
     assert h["channel"] == "M_y" and h["regime"] in ("cruise", "transition")
-    assert any(e["effects"] == ["tail_moment"] for e in res.ranking)
+    assert any(e.effects == ["tail_moment"] for e in res.ranking)
     # now the user adds the right physics as a candidate: it explains the gap
     res2 = diagnose(log, veh, ["cg_offset", selftest.PitchDamping(cmq=-5.0)], rollouts=False, pairs=False)
     assert res2.explained and res2.winner == ["pitch_damping"]
-    q = res2.ranking[0]["parameters"][0]
+    q = res2.ranking[0].parameters[0]
     assert q["ci95"][0] - 0.5 <= truth.parameters[0].value <= q["ci95"][1] + 0.5
 
 
@@ -260,7 +260,7 @@ def test_noise_free_nominal_simulator_log_has_no_significant_gap(veh):
         ch = res.gap["channels"][c]
         assert ch["noise"] < 1e-2 * ch["resolution"]          # the noise floor alone would flag it
         assert ch["rms"] == pytest.approx(ch["resolution"], rel=0.05), (c, ch)
-    assert all(e["assessment"] in ("no significant gap to explain", "worsens the fit") for e in res.ranking)
+    assert all(e.assessment in ("no significant gap to explain", "worsens the fit") for e in res.ranking)
     assert "no significant gap, so any change a fit makes below the floor is fitting noise" in res.summary()
 
 
@@ -270,8 +270,8 @@ def test_noise_free_log_with_hidden_effect_is_explained(veh):
     res = diagnose(log, veh, ["rotor_scale", "cg_offset", "battery_sag"], rollouts=False)
     assert res.significant and res.explained and res.winner == ["cg_offset"], res.summary()
     top = res.ranking[0]
-    assert top["assessment"] == "explains" and top["excess_explained"] > 0.9
-    for q in top["parameters"]:
+    assert top.assessment == "explains" and top.excess_explained > 0.9
+    for q in top.parameters:
         truth = selftest.TRUTH["cg_offset"][q["name"].split(".", 1)[1]]
         assert q["value"] == pytest.approx(truth, abs=1e-4)
     assert res.gap_after["significant_channels_after"] == []

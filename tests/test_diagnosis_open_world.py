@@ -55,9 +55,9 @@ def test_implausible_fit_is_not_an_explanation(veh):
     e = library(["rotor_scale"], vehicle=veh)[0]
     p = np.array([0.8, 1, 1, 1, 1, 1, 1, 1.0])
     res = diagnose(_log(veh, (e,), p, seed=21), veh, ["rotor_scale", "cg_offset"], rollouts=False)
-    rs = next(x for x in res.ranking if x["effects"] == ["rotor_scale"])
-    assert not rs["plausible"] and "rotor_scale.thrust_scale_1" in rs["implausible_parameters"]
-    assert rs["assessment"] == "implausible fit (not an explanation)" and not rs["explains"]
+    rs = next(x for x in res.ranking if x.effects == ["rotor_scale"])
+    assert not rs.plausible and "rotor_scale.thrust_scale_1" in rs.implausible_parameters
+    assert rs.assessment == "implausible fit (not an explanation)" and not rs.explains
     assert res.verdict_kind != "explained" and "rotor_scale" not in res.winner
 
 def test_out_of_library_moment_is_characterised_not_explained(veh):

@@ -162,8 +162,8 @@ def test_each_fold_is_the_fit_on_the_other_regimes(veh, cg_log):
         half = (fit.ci_high - fit.ci_low) / 2
         assert np.all(np.abs(fr["p"] - ref.p) < 0.02 * half), (fold.name, fr["p"], ref.p)
         assert np.allclose(fit.r_cv[fold.test], ref.r[fold.test], rtol=0, atol=1e-3 * np.max(np.abs(ref.r)))
-    entry = next(e for e in res.ranking if e["effects"] == ["cg_offset"])
-    assert [f["heldout_regime"] for f in entry["folds"]] == [f.name for f in folds]
+    entry = next(e for e in res.ranking if e.effects == ["cg_offset"])
+    assert [f["heldout_regime"] for f in entry.folds] == [f.name for f in folds]
 
 
 # ----------------------------------------------------------------------------- separating condition on the trim curve

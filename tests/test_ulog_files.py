@@ -91,11 +91,11 @@ def test_forced_multicopter_log_fits_every_library_candidate_and_names_a_genuine
         d = tso.diagnose(imp.log, veh, ["motor_lag", "input_delay", _NotFinite()], rollouts=False)
     failed = [str(w.message) for w in caught if "its fit failed" in str(w.message)]
     assert len(failed) == 1 and failed[0].startswith("candidate not_finite:"), failed
-    ranked = {e["effects"][0]: e for e in d.ranking}
+    ranked = {e.effects[0]: e for e in d.ranking}
     assert set(ranked) == {"motor_lag", "input_delay"}
     for e in ranked.values():
-        assert all(np.isfinite(q["value"]) and np.all(np.isfinite(q["ci95"])) for q in e["parameters"])
-        assert np.isfinite(e["gap_region_ms_with"])
+        assert all(np.isfinite(q["value"]) and np.all(np.isfinite(q["ci95"])) for q in e.parameters)
+        assert np.isfinite(e.gap_region_ms_with)
     assert d.significant and d.verdict_kind != "explained"
 
 

@@ -370,14 +370,14 @@ def test_diagnosis_without_rotor_speeds_finds_the_effect_from_the_body_channels(
     assert [c for c in ch if not ch[c]["available"]] == ["Q_1", "Q_2", "Q_3", "Q_4"]
     # found from the body channels; with estimated (not measured) rotor speeds the diagnosis may
     # leave a part of M_x / F_x in hover unexplained (issue 10: "explained" only with nothing left)
-    assert d.significant and d.ranking[0]["effects"] == ["cg_offset"], d.summary()
+    assert d.significant and d.ranking[0].effects == ["cg_offset"], d.summary()
     assert [e["effect"] for e in d.explained_by if not e["characterised"]][:1] == ["cg_offset"], d.summary()
     assert d.verdict_kind in ("explained", "partly_explained") and "rotor_scale" not in d.winner
     assert set(d.gap["significant_channels"]) <= {"F_x", "F_y", "F_z", "M_x", "M_y", "M_z"}
     assert any("rotor speeds not measured" in n for n in d.notes)
     assert d.gap["log_import"]["signals"][4]["status"] == "unavailable"
     print("\nno ESC telemetry, cg_offset:", d.verdict, [(q["name"], round(q["value"], 4), q["ci95"])
-                                                        for q in d.ranking[0]["parameters"]])
+                                                        for q in d.ranking[0].parameters])
 
 
 def test_motor_map_from_the_logs_rotor_geometry(flight, tmp_path):

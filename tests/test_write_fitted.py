@@ -47,7 +47,7 @@ def lag_case(veh, tmp_path_factory):
 def test_hidden_lag_is_written_back_as_an_effect_with_its_source(lag_case, veh):
     log, res, f = lag_case
     assert res.verdict_kind in ("explained", "ambiguous") and res.winner == ["motor_lag"], res.summary()
-    q = next(q for q in res.selected_entries()[0]["parameters"] if q["name"] == "motor_lag.time_constant")
+    q = next(q for q in res.selected_entries()[0].parameters if q["name"] == "motor_lag.time_constant")
     v2 = tso.load_vehicle(f)
     assert [e.name for e in v2.effects] == ["motor_lag"]
     tau = v2.effects[0].values["time_constant"]
@@ -84,7 +84,7 @@ def test_second_diagnosis_on_the_fitted_vehicle_finds_no_gap(lag_case, veh, tmp_
     assert res2.verdict_kind == "no_gap", res2.summary()
     assert res2.gap["rmse_normalised"] < 1.2 < res.gap["rmse_normalised"]
     # the carried effect is not a candidate again, and the result says so
-    assert all(e["effects"] != ["motor_lag"] for e in res2.ranking)
+    assert all(e.effects != ["motor_lag"] for e in res2.ranking)
     assert any("vehicle file carries it" in n and "motor_lag" in n for n in res2.notes)
     # writing back again keeps the carried effect and adds nothing
     f2 = write_fitted_flight(res2, f, tmp_path / "again.toml", log_name="lag.csv")
@@ -120,7 +120,7 @@ def test_battery_sag_is_written_as_field_and_effect(veh, tmp_path):
     assert "battery_sag" in res.winner, res.summary()
     f = write_fitted_flight(res, None, tmp_path / "fitted.toml", log_name="sag.csv")
     v2 = tso.load_vehicle(f)
-    rows = {q["name"]: q for q in res.selected_entries()[0]["parameters"]}
+    rows = {q["name"]: q for q in res.selected_entries()[0].parameters}
     assert v2.battery_voltage == pytest.approx(veh.battery_voltage + rows["battery_sag.voltage_offset"]["value"])
     sag = next(x for x in v2.effects if x.name == "battery_sag")
     assert sag.values["voltage_offset"] == 0.0
@@ -172,7 +172,7 @@ def _row(name, value, ident=True, plausible=True, unit="s"):
 ])
 def test_unidentifiable_or_implausible_fit_is_listed_not_written(row, why, tmp_path):
     sel = SimpleNamespace(fit=SimpleNamespace(effects=[MotorLag()]))
-    res = _Result(entry={"parameters": [row]}, open_world={"selection": sel}, characterised_effects=[],
+    res = _Result(entry=SimpleNamespace(parameters=[row]), open_world={"selection": sel}, characterised_effects=[],
                   alternatives=[], verdict_kind="explained")
     f = write_fitted_flight(res, None, tmp_path / "v.toml", log_name="x.csv")
     text = f.read_text()

@@ -42,21 +42,22 @@ def _se(ms, n):
     return ms * math.sqrt(2.0 / max(n, 1.0))
 
 
-def rivals(winner: dict, entries: list, neff_region: float) -> list:
-    """Entries (other effect sets) that explain the gap as well as ``winner`` within their uncertainty."""
-    w = set(winner["effects"])
-    ms_w = winner["gap_region_ms_with"]
+def rivals(winner, entries: list, neff_region: float) -> list:
+    """Ranking rows (:class:`~tailsitter_opt.diagnosis.stages.RankingEntry`, other effect sets)
+    that explain the gap as well as the row ``winner`` within their uncertainty."""
+    w = set(winner.effects)
+    ms_w = winner.gap_region_ms_with
     out = []
     for e in entries:
-        eff = set(e["effects"])
+        eff = set(e.effects)
         if eff == w or eff <= w or w <= eff:
             continue
-        if not e.get("plausible", True) or e.get("remaining") or e.get("newly_significant"):
+        if not e.plausible or e.remaining or e.newly_significant:
             continue
-        if e.get("assessment") != "explains":
+        if e.assessment != "explains":
             continue
-        d = e["gap_region_ms_with"] - ms_w
-        if d <= 2 * math.hypot(_se(ms_w, neff_region), _se(e["gap_region_ms_with"], neff_region)):
+        d = e.gap_region_ms_with - ms_w
+        if d <= 2 * math.hypot(_se(ms_w, neff_region), _se(e.gap_region_ms_with, neff_region)):
             out.append(e)
     return out
 

@@ -280,7 +280,7 @@ def characterise_remaining(ev, selection, remaining) -> tuple:
                         x0=np.r_[base_p, [q.value for q in eff.parameters]],
                         noise=(fl.sx, np.random.default_rng(st.seed + 3)))
         e = ranking_entry(f, ev)
-        pars = [q for q in e["parameters"] if q["name"].startswith(eff.name + ".")]
+        pars = [q for q in e.parameters if q["name"].startswith(eff.name + ".")]
         fitted = ResidualTerms(ch, eff.terms_, [q["value"] for q in pars], [q.upper for q in eff.parameters],
                                name=eff.name)
         terms = [{"term": q["name"].split(".", 1)[1], "coefficient": q["value"], "ci95": q["ci95"], "unit": q["unit"],
@@ -288,6 +288,6 @@ def characterise_remaining(ev, selection, remaining) -> tuple:
         entries.append({"channel": ch, "effect": eff.name, "characterised": True, "terms": terms,
                         "reading": "; ".join(t["reading"] for t in terms), "heldout_ms_path": path,
                         "with_effects": [x.name for x in base_effects], "entry": e,
-                        "remaining_after": e["remaining"]})
+                        "remaining_after": e.remaining})
         effects.append(fitted)
     return tuple(entries), tuple(effects)

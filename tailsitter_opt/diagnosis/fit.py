@@ -19,6 +19,7 @@ from scipy.optimize import least_squares
 from tailsitter_opt.diagnosis.channels import channels_for
 from tailsitter_opt.diagnosis.data import DataView
 from tailsitter_opt.diagnosis.equation_error import Evaluator, residual_channels, residual_jacobian
+from tailsitter_opt.diagnosis.stages import RankingEntry
 from tailsitter_opt.model.dynamics import Model
 
 __all__ = ["Fit", "fit_effects", "ranking_entry", "assessment", "region_ms", "NO_CHANGE"]
@@ -273,7 +274,7 @@ def _parameter_rows(fit: Fit) -> list:
     return params
 
 
-def ranking_entry(fit: Fit, ev) -> dict:
+def ranking_entry(fit: Fit, ev) -> RankingEntry:
     """The ranking row of one fit against the evidence ``ev``
     (:class:`~tailsitter_opt.diagnosis.stages.Evidence`): held-out share and excess explained in
     the gap region, per-channel held-out mean-square ratios, parameters with intervals and
@@ -296,29 +297,24 @@ def ranking_entry(fit: Fit, ev) -> dict:
               "after": float(np.mean((rh[te, j] / s[j]) ** 2))} for j, c in enumerate(chans)}
     params = _parameter_rows(fit)
     implausible = [q["name"] for q in params if not q["plausible"]]
-    extra = {}
+    scored = {}
     if scorer is not None:
         rem = scorer.remaining(rh, fit.noise_draws)
-        new = scorer.newly_significant(rem)
-        extra = {"remaining": rem, "newly_significant": new, "worsened_channels": scorer.worsened(rh),
-                 "channel_excess": scorer.channel_excess(rh), "channel_score": scorer.channel_score(rh)}
+        scored = {"remaining": rem, "newly_significant": scorer.newly_significant(rem),
+                  "worsened_channels": scorer.worsened(rh), "channel_excess": scorer.channel_excess(rh),
+                  "channel_score": scorer.channel_score(rh)}
     explains = bool(significant and excess >= st.explain_threshold and not implausible
-                    and not extra.get("newly_significant"))
+                    and not scored.get("newly_significant"))
     label = assessment(share, excess, explains, significant, ms_w, ms_b, st.min_excess)
     if implausible and significant and share > NO_CHANGE:
         label = "implausible fit (not an explanation)"
-    return {**extra, "plausible": not implausible, "implausible_parameters": implausible,
-            "effects": fit.names, "share": float(share), "excess_explained": float(excess),
-            "excess_explained_raw": float(excess_raw),
-            "gap_region_ms_without": ms_b, "gap_region_ms_with": ms_w,
-            "heldout_rmse_without": math.sqrt(base_ms_test), "heldout_rmse_with": fit.test_rmse,
-            "train_ms": fit.train_ms, "heldout_ms": ms_w,
-            "explains": explains,
-            "assessment": label,
-            "parameters": params, "identifiable": bool(np.all(fit.identifiable)), "channels": ch,
-            "solver_status": fit.status, "nfev": fit.nfev, "fit_s": fit.fit_s,
-            "folds": _fold_rows(fit)}
-
+    return RankingEntry(effects=fit.names, plausible=not implausible, implausible_parameters=implausible,
+                        share=float(share), excess_explained=float(excess), excess_explained_raw=float(excess_raw),
+                        gap_region_ms_without=ms_b, gap_region_ms_with=ms_w,
+                        heldout_rmse_without=math.sqrt(base_ms_test), heldout_rmse_with=fit.test_rmse,
+                        train_ms=fit.train_ms, explains=explains, assessment=label, parameters=params,
+                        identifiable=bool(np.all(fit.identifiable)), channels=ch, solver_status=fit.status,
+                        nfev=fit.nfev, fit_s=fit.fit_s, folds=_fold_rows(fit), **scored)
 
 
 def _fold_rows(fit: Fit):

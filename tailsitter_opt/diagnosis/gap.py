@@ -70,8 +70,32 @@ def conditions(data, base, st):
     return cond, regime_labels(cond, st)
 
 
-def find_gap(data, base, r0, fl: Floors, st, hold, cond, regimes) -> GapFinding:
-    """Significance, where, headline and gap region of the nominal residual ``r0``."""
+def find_gap(*, data, base, r0, floors: Floors, settings, hold, cond, regimes) -> GapFinding:
+    """Significance, where, headline and gap region of the nominal residual ``r0``.
+
+    Every argument is keyword-only (the hand-off is named, not ordered).
+
+    Parameters
+    ----------
+    data : LogData
+        The prepared log (its train / held-out split set).
+    base : Model
+        The nominal model.
+    r0 : ndarray (n, channels)
+        The nominal residual channels [N, N m].
+    floors : Floors
+        Noise and resolution floors (:func:`~tailsitter_opt.diagnosis.floors.compute_floors`).
+    settings : DiagnosisSettings
+    hold : dict or None
+        The input-hold check of the log, reported in the gap's dict.
+    cond, regimes
+        Per-sample flight condition and regime labels (:func:`conditions`).
+
+    Returns
+    -------
+    GapFinding
+    """
+    fl, st = floors, settings
     chans = channels_for(data.n_rotors)
     units = channel_units(data.n_rotors)
     s = fl.s

@@ -152,13 +152,13 @@ def _ambiguity(ev: Evidence, rk) -> Ambiguity:
     """Rivals of the selected explanation and, for each, the conditions that would separate them:
     on the logged regimes and bins, and on the trim curve (``trim_curve``) (:mod:`.ambiguity`)."""
     sel, fl, gapf, data, st = rk.selection, ev.floors, ev.gap, ev.data, ev.settings
-    if not (st.ambiguity and sel.entry is not None and not sel.entry["remaining"]):
+    if not (st.ambiguity and sel.entry is not None and not sel.entry.remaining):
         return Ambiguity()
     n_region = float(np.mean(fl.neff)) * gapf.region[0].size / max(data.centres.size, 1)
     rv = rivals(sel.entry, rk.entries, n_region)
     seps = []
     for e in rv:
-        other = rk.fits.get(tuple(e["effects"]))
+        other = rk.fits.get(tuple(e.effects))
         if other is None:
             seps.append(None)
             continue
@@ -234,16 +234,17 @@ def _diagnose(log, vehicle, candidates, st, rollouts, progress) -> DiagnosisResu
     r0 = residual_channels(data, base, ev0.G(base.p0)[0])
     fl = compute_floors(data, ev0, r0, st)
     cond, regimes, split = _split(data, base, st)
-    gapf = find_gap(data, base, r0, fl, st, pre.hold, cond, regimes)
+    gapf = find_gap(data=data, base=base, r0=r0, floors=fl, settings=st, hold=pre.hold, cond=cond, regimes=regimes)
     scorer = Scorer(data, fl, r0, gapf.subsets, gapf.sig, gapf.region, st)
-    ev = Evidence(pre.vehicle, data, base, r0, fl, gapf, st, scorer, pre.hold)
+    ev = Evidence(vehicle=pre.vehicle, data=data, base=base, r0=r0, floors=fl, gap=gapf, settings=st, scorer=scorer,
+                  hold=pre.hold)
     timing = {"prepare_s": time.perf_counter() - T0}
     # rank and select -> characterise -> ambiguity -> verdict
     rk = rank_candidates(pre.cands, ev, progress=progress)
     timing["fits_s"] = time.perf_counter() - T0 - timing["prepare_s"]
     sel = rk.selection
     char, char_eff = ((), ())
-    left = sel.entry["remaining"] if sel.entry is not None else scorer.remaining(r0)
+    left = sel.entry.remaining if sel.entry is not None else scorer.remaining(r0)
     if st.characterise and gapf.significant and left:
         char, char_eff = characterise_remaining(ev, sel, left)
     amb = _ambiguity(ev, rk)
@@ -252,7 +253,7 @@ def _diagnose(log, vehicle, candidates, st, rollouts, progress) -> DiagnosisResu
     timing["open_world_s"] = time.perf_counter() - T0 - timing["prepare_s"] - timing["fits_s"]
     # rollouts and the gap after the selected effects (or the best candidate)
     top = sel.entry or (rk.entries[0] if rk.entries else None)
-    fwin = sel.fit or (rk.fits.get(tuple(top["effects"])) if top else None)
+    fwin = sel.fit or (rk.fits.get(tuple(top.effects)) if top else None)
     after = gap_after(ev, top, fwin, vd.explained, rollouts)
     # the result's dicts, each built once (the stages' own are not changed)
     gap = {**gapf.gap, "log_import": (data.log.meta or {}).get("import")}   # a PX4 import's per-signal table

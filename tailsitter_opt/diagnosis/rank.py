@@ -15,8 +15,8 @@ __all__ = ["Ranking", "rank_candidates"]
 
 @dataclass(frozen=True)
 class Ranking:
-    """``fits`` (effect names tuple -> Fit), ``entries`` (ranking rows, best first) and the
-    forward ``selection``."""
+    """``fits`` (effect names tuple -> Fit), ``entries`` (the ranking rows,
+    :class:`~tailsitter_opt.diagnosis.stages.RankingEntry`, best first) and the forward ``selection``."""
     fits: dict
     entries: list
     selection: Selection
@@ -50,7 +50,7 @@ def rank_candidates(cands, ev, progress=False) -> Ranking:
     ranking = [entry(f) for f in singles]
     sel = Selection([], None, None, [])
     if significant and singles:
-        by_name = {e["effects"][0]: e for e in ranking}
+        by_name = {e.effects[0]: e for e in ranking}
         fit_by_name = {f.names[0]: f for f in singles}
         sel = forward_select(fit_by_name, by_name, vehicle, data, fl, st if st.pairs else st.replace(max_effects=1),
                              entry)
@@ -58,5 +58,5 @@ def rank_candidates(cands, ev, progress=False) -> Ranking:
             ranking.append(e)
         if sel.fit is not None and len(sel.effects) > 1:
             fits[tuple(sel.fit.names)] = sel.fit
-        ranking.sort(key=lambda e: e["gap_region_ms_with"])
+        ranking.sort(key=lambda e: e.gap_region_ms_with)
     return Ranking(fits, ranking, sel)

@@ -102,11 +102,11 @@ def _plot_ranking(result, d):
     import matplotlib.pyplot as plt
     rk = result.ranking
     fig, ax = plt.subplots(figsize=(8, 0.35 * max(len(rk), 3) + 1.2))
-    names = ["+".join(e["effects"]) for e in rk][::-1]
-    ax.barh(names, [e["excess_explained"] for e in rk][::-1], color="#4a7bb7", label="excess explained")
-    ax.barh(names, [e["share"] for e in rk][::-1], color="#e08a3c", height=0.4, label="share (1 - RMSE ratio)")
+    names = [e.name for e in rk][::-1]
+    ax.barh(names, [e.excess_explained for e in rk][::-1], color="#4a7bb7", label="excess explained")
+    ax.barh(names, [e.share for e in rk][::-1], color="#e08a3c", height=0.4, label="share (1 - RMSE ratio)")
     ax.axvline(result.settings["explain_threshold"], color="k", ls=":", lw=1)
-    lowest = min([e["excess_explained"] for e in rk] + [e["share"] for e in rk] + [0])
+    lowest = min([e.excess_explained for e in rk] + [e.share for e in rk] + [0])
     ax.set_xlim(max(-1.0, min(-0.1, lowest - 0.05)), 1.05)     # a share below -1 (fit much worse) is cut at -1
     ax.set_xlabel("held-out share of the gap")
     if not result.significant:
@@ -227,9 +227,8 @@ def _md_ranking(result) -> list:
          "| rank | effect(s) | held-out share | excess explained | assessment | parameters (95 % CI) |",
          "|---|---|---|---|---|---|"]
     for i, e in enumerate(result.ranking, 1):
-        ps = "; ".join(_md_param(q) for q in e["parameters"])
-        L.append(f"| {i} | {'+'.join(e['effects'])} | {e['share']:.3f} | {e['excess_explained']:.3f} | "
-                 f"{e.get('assessment', 'explains' if e['explains'] else '')} | {ps} |")
+        ps = "; ".join(_md_param(q) for q in e.parameters)
+        L.append(f"| {i} | {e.name} | {e.share:.3f} | {e.excess_explained:.3f} | {e.assessment} | {ps} |")
     return L
 
 

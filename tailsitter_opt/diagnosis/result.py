@@ -10,10 +10,10 @@ __all__ = ["DiagnosisResult"]
 
 
 def _heldout_of(entry):
-    if not entry:
+    if entry is None:
         return None
-    return {"share": entry["share"], "excess_explained": entry["excess_explained"],
-            "channel_excess": entry.get("channel_excess"), "remaining": entry.get("remaining")}
+    return {"share": entry.share, "excess_explained": entry.excess_explained,
+            "channel_excess": entry.channel_excess, "remaining": entry.remaining}
 
 
 @dataclass
@@ -28,8 +28,9 @@ class DiagnosisResult:
         The nominal model's gap per channel (noise and resolution floors, significance).
     where : dict
         Where it lies: by channel, regime and bins; whiteness; cross-correlations; headline.
-    ranking : list of dict
-        Every fitted candidate (and joint fit), best first, with its held-out scores.
+    ranking : list of RankingEntry
+        Every fitted candidate (and joint fit), best first, with its held-out scores
+        (:class:`~tailsitter_opt.diagnosis.stages.RankingEntry`; ``to_dict()`` gives each as a dict).
     gap_after : dict
         Held-out residual after the selected effects (or the best candidate), rollouts.
     verdict : str
@@ -80,8 +81,8 @@ class DiagnosisResult:
         out = []
         if sel is not None and sel.entry is not None and self.significant:
             for nm in sel.effects:
-                single = next((e for e in self.ranking if e["effects"] == [nm]), None)
-                ce = (single or {}).get("channel_excess", {})
+                single = next((e for e in self.ranking if e.effects == [nm]), None)
+                ce = (single.channel_excess if single is not None else None) or {}
                 out.append({"effect": nm, "characterised": False,
                             "channels": [c for c, v in ce.items() if v["excess_explained"] > 0.25]})
         for c in self.characterised:
@@ -102,7 +103,7 @@ class DiagnosisResult:
         for e, sep in zip(rv, seps):
             sep = sep or {}
             tc = dict(sep.get("trim_curve") or {})
-            out.append({"effects": e["effects"], "gap_region_ms_with": e["gap_region_ms_with"],
+            out.append({"effects": e.effects, "gap_region_ms_with": e.gap_region_ms_with,
                         "separating_condition": sep.get("condition"), "advice": sep.get("advice"),
                         "trim_curve": tc or None})
         return out
@@ -114,7 +115,7 @@ class DiagnosisResult:
             return []
         sel = self.open_world.get("selection")
         if sel is not None and sel.entry is not None:
-            return list(sel.entry["remaining"])
+            return list(sel.entry.remaining)
         return [{"channel": c, "regime": "all", "ratio_to_floor": v["ms_ratio"]}
                 for c, v in self.gap["channels"].items() if v["significant"]]
 
@@ -151,7 +152,8 @@ class DiagnosisResult:
                             "verdict_kind": self.verdict_kind, "explained_by": self.explained_by,
                             "alternatives": self.alternatives, "remaining": self.remaining,
                             "characterised": self.characterised, "split": self.split,
-                            "gap": self.gap, "where": self.where, "ranking": self.ranking,
+                            "gap": self.gap, "where": self.where,
+                            "ranking": [e.to_dict() for e in self.ranking],
                             "gap_after": self.gap_after, "settings": self.settings, "timing": self.timing,
                             "notes": self.notes})
 
@@ -168,11 +170,11 @@ class DiagnosisResult:
                          "below the floor is fitting noise, not evidence):")
         for e in self.ranking[:10]:
             if self.significant:
-                lines.append(f"  {'+'.join(e['effects']):32s} share {e['share']:+.3f}  excess explained "
-                             f"{e['excess_explained']:+.3f}  ({e.get('assessment', '')})")
+                lines.append(f"  {e.name:32s} share {e.share:+.3f}  excess explained "
+                             f"{e.excess_explained:+.3f}  ({e.assessment})")
             else:       # relative shares of a sub-floor residual mean nothing: show the mean squares
-                lines.append(f"  {'+'.join(e['effects']):32s} held-out mean square {e['gap_region_ms_without']:.3g} "
-                             f"-> {e['gap_region_ms_with']:.3g} (floor = 1)  ({e.get('assessment', '')})")
+                lines.append(f"  {e.name:32s} held-out mean square {e.gap_region_ms_without:.3g} "
+                             f"-> {e.gap_region_ms_with:.3g} (floor = 1)  ({e.assessment})")
         return lines
 
     def summary(self) -> str:

@@ -15,31 +15,33 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from tailsitter_opt.diagnosis.fit import fit_effects
+from tailsitter_opt.diagnosis.stages import RankingEntry
 
 __all__ = ["Selection", "forward_select"]
 
 
 @dataclass(frozen=True)
 class Selection:
-    """The chosen effects (names, in order), their joint fit and ranking entry, and the steps."""
+    """The chosen effects (names, in order), their joint fit and ranking entry
+    (:class:`~tailsitter_opt.diagnosis.stages.RankingEntry`), and the steps."""
     effects: list
     fit: object
-    entry: dict | None
+    entry: RankingEntry | None
     steps: list = field(default_factory=list)
     joint: list = field(default_factory=list)       # ranking entries of the joint fits tried
 
 
 def _usable(e, st) -> bool:
-    return bool(e["plausible"] and not e.get("newly_significant") and e.get("channel_score", 0.0) > st.min_step_gain)
+    return bool(e.plausible and not e.newly_significant and (e.channel_score or 0.0) > st.min_step_gain)
 
 
 def _step_candidates(entries, chosen, remaining, st):
     rem = {c["channel"] for c in remaining}
     out = []
     for nm, e in entries.items():
-        if nm in chosen or not e["plausible"]:
+        if nm in chosen or not e.plausible:
             continue
-        ce = e.get("channel_excess", {})
+        ce = e.channel_excess or {}
         gains = [ce[c]["excess_explained"] for c in rem if c in ce]
         if gains and max(gains) > st.min_step_gain:
             out.append((max(gains), nm))
@@ -54,25 +56,25 @@ def forward_select(fits, entries, vehicle, data, fl, st, make_entry) -> Selectio
     pool = [nm for nm, e in entries.items() if _usable(e, st)]
     if not pool:
         return Selection([], None, None, [])
-    first = max(pool, key=lambda n: (entries[n]["channel_score"], -entries[n]["gap_region_ms_with"]))
+    first = max(pool, key=lambda n: (entries[n].channel_score, -entries[n].gap_region_ms_with))
     chosen, cur_fit, cur = [first], fits[first], entries[first]
-    steps = [{"added": first, "channel_score": cur["channel_score"], "remaining": cur["remaining"]}]
+    steps = [{"added": first, "channel_score": cur.channel_score, "remaining": cur.remaining}]
     joint = []
-    while cur["remaining"] and len(chosen) < st.max_effects:
+    while cur.remaining and len(chosen) < st.max_effects:
         best = None
-        for nm in _step_candidates(entries, chosen, cur["remaining"], st):
+        for nm in _step_candidates(entries, chosen, cur.remaining, st):
             effs = list(cur_fit.effects) + list(fits[nm].effects)
             f = fit_effects(effs, vehicle, data, fl.s, st, x0=np.r_[cur_fit.p, fits[nm].p],
                             noise=(fl.sx, np.random.default_rng(st.seed + 2)))
             e = make_entry(f)
             joint.append(e)
-            ok = e["plausible"] and not e["newly_significant"] and \
-                e["channel_score"] >= cur["channel_score"] + st.min_step_gain
-            if ok and (best is None or e["channel_score"] > best[1]["channel_score"]):
+            ok = e.plausible and not e.newly_significant and \
+                e.channel_score >= cur.channel_score + st.min_step_gain
+            if ok and (best is None or e.channel_score > best[1].channel_score):
                 best = (nm, e, f)
         if best is None:
             break
         chosen.append(best[0])
         cur_fit, cur = best[2], best[1]
-        steps.append({"added": best[0], "channel_score": cur["channel_score"], "remaining": cur["remaining"]})
+        steps.append({"added": best[0], "channel_score": cur.channel_score, "remaining": cur.remaining})
     return Selection(chosen, cur_fit, cur, steps, joint)

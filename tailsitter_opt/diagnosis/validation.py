@@ -230,11 +230,11 @@ def _truth(name, vehicle):
 
 def _recovery(res, names, truth):
     rec = {}
-    entry = next((e for e in res.ranking if e["effects"] == names), None)
-    if entry is None and res.selected_entries() and sorted(res.selected_entries()[0]["effects"]) == sorted(names):
+    entry = next((e for e in res.ranking if e.effects == names), None)
+    if entry is None and res.selected_entries() and sorted(res.selected_entries()[0].effects) == sorted(names):
         entry = res.selected_entries()[0]
     if entry:
-        for q in entry["parameters"]:
+        for q in entry.parameters:
             if q["name"] not in truth:
                 continue
             tv = truth[q["name"]]
@@ -249,8 +249,8 @@ def _score_case(kind, name, res, names, truth, out):
         out["top1"] = bool(res.explained and res.winner == names)
         entry, rec = _recovery(res, names, truth)
         if entry:
-            out["heldout_gap_shrink"] = entry["share"]
-            out["excess_explained"] = entry["excess_explained"]
+            out["heldout_gap_shrink"] = entry.share
+            out["excess_explained"] = entry.excess_explained
         out["parameters"] = rec
         ident = [v for v in rec.values() if v["identifiable"]]
         out["parameters_within_ci"] = bool(ident) and all(v["within_ci"] for v in ident)
@@ -298,8 +298,8 @@ def run_case(name, vehicle=None, seed=1, candidates=None, settings=None):
     top = res.ranking[0] if res.ranking else None
     out = {"truth_effect": name, "kind": kind, "truth_parameters": truth, "verdict": res.verdict,
            "verdict_kind": res.verdict_kind, "significant": res.significant,
-           "explained": res.explained, "winner": res.winner, "ranked_first": top["effects"] if top else None,
-           "ranking": [{"effects": e["effects"], "share": e["share"], "excess_explained": e["excess_explained"]}
+           "explained": res.explained, "winner": res.winner, "ranked_first": top.effects if top else None,
+           "ranking": [{"effects": e.effects, "share": e.share, "excess_explained": e.excess_explained}
                        for e in res.ranking],
            "where": res.where.get("headline"), "sim_s": t_sim, "diagnosis_s": t_diag}
     return _score_case(kind, name, res, names, truth, out)

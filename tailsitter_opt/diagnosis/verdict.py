@@ -29,18 +29,18 @@ class Verdict:
 
 def _quality_notes(ranking, significant, st):
     notes = []
-    n_worse = sum(e["assessment"] == "worsens the fit" for e in ranking)
+    n_worse = sum(e.assessment == "worsens the fit" for e in ranking)
     if significant and ranking and n_worse > len(ranking) / 2:
         notes.append(f"{n_worse} of {len(ranking)} candidates worsen the held-out fit: the gap may be an artefact "
                      f"of the data or its timing rather than a missing effect (the fits chase something that "
                      f"does not generalise)")
-    if significant and ranking and ranking[0]["gap_region_ms_without"] < 1 + st.min_excess:
+    if significant and ranking and ranking[0].gap_region_ms_without < 1 + st.min_excess:
         notes.append(f"the held-out blocks hardly contain the gap (held-out mean square "
-                     f"{ranking[0]['gap_region_ms_without']:.3g} of the floor's in the gap region): the candidates' "
+                     f"{ranking[0].gap_region_ms_without:.3g} of the floor's in the gap region): the candidates' "
                      f"held-out scores cannot tell them apart; a longer log with the gap's conditions repeated "
                      f"would")
-    implaus = [("+".join(e["effects"]), e["implausible_parameters"]) for e in ranking
-               if e.get("implausible_parameters") and e["share"] > 0.01]
+    implaus = [("+".join(e.effects), e.implausible_parameters) for e in ranking
+               if e.implausible_parameters and e.share > 0.01]
     if significant and implaus:
         notes.append("implausible fits (parameters outside their plausible range; not explanations): "
                      + "; ".join(f"{n} ({', '.join(p)})" for n, p in implaus[:4]))
@@ -66,15 +66,15 @@ def decide(ev, ranking, ambiguity, characterised=()) -> Verdict:
     if not significant:
         kind, winner = "no_gap", []
         text = "no significant gap: the model matches the log to within the noise level and the method's resolution"
-    elif chosen and not entry["remaining"]:
+    elif chosen and not entry.remaining:
         winner = chosen
-        share = f"{100 * entry['channel_score']:.0f}% of the held-out excess per channel (mean)"
+        share = f"{100 * entry.channel_score:.0f}% of the held-out excess per channel (mean)"
         text = (f"gap explained by {' + '.join(chosen)}: {share}, nothing significant left on held-out data; "
                 f"largest in {head['channel']} during {head['regime']}")
         kind = "explained"
         if rivals:
             kind = "ambiguous"
-            names = ", ".join("+".join(e["effects"]) for e in rivals[:2])
+            names = ", ".join("+".join(e.effects) for e in rivals[:2])
             text += f"; {names} explains it as well within the uncertainty: this log does not tell them apart"
             adv = (separation or {}).get("advice", "")
             tc = ((separation or {}).get("trim_curve") or {}).get("advice")
@@ -83,18 +83,18 @@ def decide(ev, ranking, ambiguity, characterised=()) -> Verdict:
     elif chosen:
         kind, winner = "partly_explained", []
         text = (f"no candidate explains the gap fully: {' + '.join(chosen)} explains part "
-                f"({100 * entry['channel_score']:.0f}% of the held-out excess per channel); left: "
-                f"{_cells(entry['remaining'])}")
+                f"({100 * entry.channel_score:.0f}% of the held-out excess per channel); left: "
+                f"{_cells(entry.remaining)}")
     else:
         kind, winner = "unexplained", []
         top = ranking[0] if ranking else None
-        best = f" (best: {'+'.join(top['effects'])}, {top['assessment']})" if top else ""
+        best = f" (best: {'+'.join(top.effects)}, {top.assessment})" if top else ""
         text = (f"no candidate explains the gap{best}; the gap lies in {', '.join(head['channels'])}, mostly "
                 f"during {head['regime']}")
     if characterised and kind in ("partly_explained", "unexplained"):
         text += "; characterised: " + "; ".join(c["reading"] for c in characterised[:2])
     notes += _quality_notes(ranking, significant, st)
-    lagged = {"input_delay", "motor_lag"} & (set(chosen) | {n for e in rivals for n in e["effects"]})
+    lagged = {"input_delay", "motor_lag"} & (set(chosen) | {n for e in rivals for n in e.effects})
     if significant and lagged:
         notes.append("a transport delay (input_delay) and a first-order lag (motor_lag) are nearly equivalent "
                      "below 1/tau (the same phase to first order): only fast duty steps separate them")

@@ -252,7 +252,7 @@ def _selected(doc, result, tag, header):
     sel = result.open_world.get("selection")
     entry, extra = _joint_entry(result, header)
     joint = [e.name for e in sel.fit.effects] + extra
-    rows = {e.name: [q for q in entry["parameters"] if q["name"].split(".", 1)[0] == e.name] for e in sel.fit.effects}
+    rows = {e.name: [q for q in entry.parameters if q["name"].split(".", 1)[0] == e.name] for e in sel.fit.effects}
     written = []
     for eff in sel.fit.effects:
         rs = rows[eff.name]
@@ -285,7 +285,7 @@ def _characterised(doc, result, tag, header):
         if not c.get("terms") or c.get("effect") not in effects:
             continue
         eff = effects[c["effect"]]
-        rows = [q for q in c["entry"]["parameters"] if q["name"].split(".", 1)[0] == eff.name]
+        rows = [q for q in c["entry"].parameters if q["name"].split(".", 1)[0] == eff.name]
         why = [w for w in (_why_not(q) for q in rows) if w]
         if why:
             header.append(f"not written: characterised {c['channel']} ({c['reading']}): {'; '.join(why)}")

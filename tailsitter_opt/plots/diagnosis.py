@@ -33,9 +33,9 @@ def plot_diagnosis(result, ax=None):
     x = np.arange(len(names))
     ax.bar(x - 0.2, before, 0.4, label="nominal model")
     ranking = result.ranking
-    if ranking and ranking[0].get("channels"):
-        after = [ranking[0]["channels"][c]["after"] for c in names]
-        ax.bar(x + 0.2, after, 0.4, label=f"with {'+'.join(ranking[0]['effects'])} (held out)")
+    if ranking and ranking[0].channels:
+        after = [ranking[0].channels[c]["after"] for c in names]
+        ax.bar(x + 0.2, after, 0.4, label=f"with {ranking[0].name} (held out)")
     ax.axhline(1.0, color="k", lw=0.8, ls=":")
     ax.set_xticks(x, names)
     ax.set_yscale("log")
