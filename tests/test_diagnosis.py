@@ -190,9 +190,9 @@ def test_bench_log_thrust_scale_is_found(veh, tmp_path):
             "torque": Q + 2e-4 * rng.standard_normal(V.size)}
     out = diagnose_bench(read_bench_log(cols, current_kind="motor"), veh)
     assert out["significant"]
-    top = out["ranking"][0]
-    assert top["effects"] == ["thrust_scale"] and top["explains"]
-    lo, hi = top["parameters"][0]["ci95"]
+    top = out.ranking[0]
+    assert top.effects == ["thrust_scale"] and top.explains
+    lo, hi = top.parameters[0]["ci95"]
     assert lo <= 0.9 <= hi
     with pytest.raises(ValueError, match="current"):
         read_bench_log({k: v for k, v in cols.items() if k != "current"})

@@ -139,21 +139,21 @@ def test_supply_current_esc_losses_are_found_and_called_ambiguous_with_torque_sc
     names = set(out["explained_by"]) | {n for a in out["alternatives"] for n in a["effects"]}
     assert {"esc_losses", "torque_scale"} <= names
     assert out["alternatives"][0]["separating_measurement"] in ("torque", "duty", "thrust")
-    esc = next(e for e in out["ranking"] if e["effects"] == ["esc_losses"])
-    eta = next(q for q in esc["parameters"] if q["name"] == "esc_losses.eta")
+    esc = next(e for e in out.ranking if e.effects == ["esc_losses"])
+    eta = next(q for q in esc.parameters if q["name"] == "esc_losses.eta")
     assert eta["ci95"][0] <= 0.88 <= eta["ci95"][1]
     h = out["heldout"]["current"]
     assert h["rmse_after"] < 0.5 * h["rmse_before"]
     # thrust scale has no effect on a current-only log: reported not identifiable, with the reason
-    ts = next(e for e in out["ranking"] if e["effects"] == ["thrust_scale"])
-    assert not ts["parameters"][0]["identifiable"] and "no effect" in ts["parameters"][0]["not_identifiable_reason"]
+    ts = next(e for e in out.ranking if e.effects == ["thrust_scale"])
+    assert not ts.parameters[0]["identifiable"] and "no effect" in ts.parameters[0]["not_identifiable_reason"]
     # the same log declared as motor current: ESC efficiency cannot act, so it is not identifiable
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")
         m = diagnose_bench(read_bench_log(_synthetic_bench(veh, kind="motor"), current_kind="motor"), veh,
                            candidates=["esc_losses", "torque_scale"])
-    esc_m = next(e for e in m["ranking"] if e["effects"] == ["esc_losses"])
-    assert not any(q["identifiable"] for q in esc_m["parameters"])
+    esc_m = next(e for e in m.ranking if e.effects == ["esc_losses"])
+    assert not any(q["identifiable"] for q in esc_m.parameters)
 
 
 @pytest.mark.parametrize("n,same", [(3, False), (100, True)])
@@ -208,7 +208,7 @@ def test_tudelft_run_held_out_speed_current_within_5_percent(tmp_path):
     assert h["rmse_after"] < 0.05 * h["mean_abs_measured"], out.summary()
     assert h["rmse_after"] < 0.5 * h["rmse_before"]
     sel = out["selection"]["entry"]
-    assert sel is not None and all(q["plausible"] for q in sel["parameters"]), out.summary()
+    assert sel is not None and all(q["plausible"] for q in sel.parameters), out.summary()
     assert out["steady"]["n_transient"] > 0 and out["steady"]["n_points"] > 100
     # honest: the model does not reach the noise floor of 0.2 s window means
     assert out["verdict_kind"] == "partly_explained" and out["remaining"] == ["current"]
@@ -221,7 +221,7 @@ def test_tudelft_run_held_out_speed_current_within_5_percent(tmp_path):
     text = f.read_text()
     assert "fitted by diagnose on wt.mat" in text
     v2 = tso.load_vehicle(f)
-    dR = next(q["value"] for q in sel["parameters"] if q["name"] == "motor_resistance.dR")
+    dR = next(q["value"] for q in sel.parameters if q["name"] == "motor_resistance.dR")
     assert v2.n_rotors == veh.n_rotors and v2.resistance == pytest.approx(veh.resistance + dR)
     with pytest.raises(FileExistsError):
         write_fitted_bench(out, TUD_VEHICLE, f, log_name="wt.mat")

@@ -191,8 +191,8 @@ def test_bench_fit_maps_to_fields_effects_and_header(tmp_path, veh):
                 "identifiable": ident, "plausible": True, "plausible_range": [0, 2]}
     rows = [row("thrust_scale.k_T", 0.95), row("bearing_friction.Q_f", 0.004, "N m"), row("back_emf.k_E", 1.02),
             row("esc_losses.eta", 0.9), row("motor_resistance.dR", 0.05, "ohm", ident=False)]
-    f = write_fitted_bench({"selection": {"entry": {"parameters": rows}}, "verdict_kind": "explained"}, None,
-                           tmp_path / "b.toml", log_name="bench.csv")
+    f = write_fitted_bench({"selection": {"entry": SimpleNamespace(parameters=rows)}, "verdict_kind": "explained"},
+                           None, tmp_path / "b.toml", log_name="bench.csv")
     v2, text = tso.load_vehicle(f), f.read_text()
     rs = next(e for e in v2.effects if e.name == "rotor_scale")
     assert all(rs.values[f"thrust_scale_{i}"] == 0.95 and rs.values[f"torque_scale_{i}"] == 1.0 for i in range(1, 5))

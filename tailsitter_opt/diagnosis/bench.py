@@ -33,7 +33,7 @@ is added while it improves it and its parameters stay plausible.
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, replace
+from dataclasses import dataclass, fields, replace
 
 import casadi as ca
 import numpy as np
@@ -44,8 +44,8 @@ from tailsitter_opt.diagnosis.bench_data import BenchPoints, BenchSettings, benc
 from tailsitter_opt.io.bench_log import BenchLog
 from tailsitter_opt.model.dynamics import Model
 
-__all__ = ["BENCH_CANDIDATES", "BENCH_PARAMETERS", "BenchDiagnosis", "BenchSettings", "diagnose_bench",
-           "check_bench_magnitudes"]
+__all__ = ["BENCH_CANDIDATES", "BENCH_PARAMETERS", "BenchDiagnosis", "BenchEntry", "BenchSettings",
+           "diagnose_bench", "check_bench_magnitudes"]
 
 
 @dataclass(frozen=True)
@@ -149,6 +149,61 @@ def bench_prediction(vehicle, prop, V, sig, volt, p: dict, current_kind: str):
 
 
 @dataclass(frozen=True)
+class BenchEntry:
+    """One row of the bench ranking: a fit of one bench candidate (or of the selection, jointly)
+    scored on the held-out folds.  Its fields, in order, are the row of the JSON report's
+    ``ranking`` (and of ``selection.entry``).
+
+    Mean squares are of the residual divided by its channel's noise floor (1 = the floor).
+
+    Attributes
+    ----------
+    effects : list of str
+        The bench candidates fitted.
+    share : float
+        Held-out RMSE share explained, ``1 - sqrt(score_with / score_without)``.
+    excess_explained : float
+        Held-out excess over the floor explained, ``1 - (score_with - 1) / (score_without - 1)``
+        (0 when there is no excess).
+    explains : bool
+        The gap is significant, ``excess_explained`` reaches ``explain_threshold``, every
+        parameter is plausible and no channel stays significant on held-out data.
+    assessment : str
+        In words (``explains``, ``explains part``, ``worsens the fit``, ``no improvement``,
+        ``no significant gap to explain``, ``implausible fit (not an explanation)``).
+    plausible : bool
+        Every parameter lies in its plausible range.
+    heldout_score : float
+        The held-out score: mean over channels of the held-out mean square [floor units].
+    remaining : list of str
+        Channels still significant on held-out data.
+    channels : dict
+        Per channel: ``heldout_ms_ratio_before`` and ``heldout_ms_ratio_after`` [floor units].
+    parameters : list of dict
+        Per parameter: ``name``, ``value``, ``sd``, ``ci95``, ``unit``, ``bounds``,
+        ``plausible_range``, ``plausible``, ``plausible_reason``, ``identifiable``,
+        ``not_identifiable_reason``, ``at_bound`` (values in the parameter's ``unit``).
+    status : str
+        The least-squares solver's status.
+    """
+    effects: list
+    share: float
+    excess_explained: float
+    explains: bool
+    assessment: str
+    plausible: bool
+    heldout_score: float
+    remaining: list
+    channels: dict
+    parameters: list
+    status: str
+
+    def to_dict(self) -> dict:
+        """The row of the JSON report."""
+        return {f.name: getattr(self, f.name) for f in fields(self)}
+
+
+@dataclass(frozen=True)
 class BenchDiagnosis(ReportView):
     """What :func:`diagnose_bench` found.  ``to_dict()`` is the JSON report (``verdict``,
     ``verdict_kind``, ``significant``, ``channels``, ``current_kind``, ``gap``, ``heldout``,
@@ -162,6 +217,7 @@ class BenchDiagnosis(ReportView):
 
     @property
     def ranking(self) -> list:
+        """The bench ranking rows (:class:`BenchEntry`), best (lowest held-out score) first."""
         return self.report["ranking"]
 
     def summary(self) -> str:
@@ -173,9 +229,9 @@ class BenchDiagnosis(ReportView):
                          f"(mean |measured| {v['mean_abs_measured']:.4g})")
         for e in r["ranking"]:
             pars = ", ".join(f"{q['name']} = {q['value']:.4g} {q['unit']}" + ("" if q["identifiable"] else " (n.i.)")
-                             + ("" if q["plausible"] else " (implausible)") for q in e["parameters"])
-            share = e["share"] if e["share"] is not None else float("nan")
-            lines.append(f"  {'+'.join(e['effects']):<22} share {share:+.3f}  {e['assessment']}  {pars}")
+                             + ("" if q["plausible"] else " (implausible)") for q in e.parameters)
+            share = e.share if e.share is not None else float("nan")
+            lines.append(f"  {'+'.join(e.effects):<22} share {share:+.3f}  {e.assessment}  {pars}")
         lines += [f"note: {n}" for n in r.get("notes", [])]
         return "\n".join(lines)
 
@@ -347,12 +403,12 @@ def _entry(bm, fit, base_ms, scale, sig, st, clusters):
         assessment = "worsens the fit"
     else:
         assessment = "no improvement"
-    return {"effects": list(fit.names), "share": share, "excess_explained": excess, "explains": explains,
-            "assessment": assessment, "plausible": plausible, "heldout_score": sw,
-            "remaining": [c for c, g in zip(bm.channels, left) if g],
-            "channels": {c: {"heldout_ms_ratio_before": float(base_ms[j]), "heldout_ms_ratio_after": float(ms[j])}
-                         for j, c in enumerate(bm.channels)},
-            "parameters": params, "status": fit.status}
+    return BenchEntry(effects=list(fit.names), share=share, excess_explained=excess, explains=explains,
+                      assessment=assessment, plausible=plausible, heldout_score=sw,
+                      remaining=[c for c, g in zip(bm.channels, left) if g],
+                      channels={c: {"heldout_ms_ratio_before": float(base_ms[j]),
+                                    "heldout_ms_ratio_after": float(ms[j])} for j, c in enumerate(bm.channels)},
+                      parameters=params, status=fit.status)
 
 
 def _noise_scale(r0, clusters):
@@ -455,7 +511,7 @@ def diagnose_bench(bench: BenchLog, vehicle=None, candidates=None, heldout_every
     base_ms = _ms(r0[test_rows], scale)              # the nominal model on the held-out points
     singles = {nm: _fit(bm, [nm], BENCH_CANDIDATES[nm], scale, folds, clusters) for nm in names}
     ranking = sorted((_entry(bm, f, base_ms, scale, sig, st, clusters) for f in singles.values()),
-                     key=lambda e: e["heldout_score"])
+                     key=lambda e: e.heldout_score)
     chosen, sel, path = _select(bm, singles, scale, folds, clusters, base_ms, st) if sig.any() else ([], None, [])
     return BenchDiagnosis(_report(bm, pts, split, folds, r0, scale, (F, z, sig), base_ms, ranking, chosen, sel,
                                   path, bench, st, clusters))
@@ -474,15 +530,15 @@ def _heldout_table(bm, r_before, r_after, rows=None):
 def _bench_rivals(sel_entry, ranking, chosen, n_test):
     """Single candidates that explain the held-out gap as well as the selection, within the
     uncertainty of the held-out score (``score sqrt(2 / n)``, n the held-out operating conditions)."""
-    if sel_entry is None or sel_entry["remaining"]:
+    if sel_entry is None or sel_entry.remaining:
         return []
-    sw = sel_entry["heldout_score"]
+    sw = sel_entry.heldout_score
     out = []
     for e in ranking:
-        if set(e["effects"]) & set(chosen) or not e["plausible"] or e["remaining"]:
+        if set(e.effects) & set(chosen) or not e.plausible or e.remaining:
             continue
-        se = math.hypot(sw, e["heldout_score"]) * math.sqrt(2.0 / max(n_test, 1))
-        if e["heldout_score"] - sw <= 2 * se:
+        se = math.hypot(sw, e.heldout_score) * math.sqrt(2.0 / max(n_test, 1))
+        if e.heldout_score - sw <= 2 * se:
             out.append(e)
     return out
 
@@ -514,7 +570,7 @@ def _bench_verdict(bm, sig, sig_after, chosen, sel_entry, ranking, rivals=(), se
                           f"{', '.join(chans)}")
     left = [c for c, g in zip(chans, sig_after) if g]
     if chosen and not left and rivals:
-        names = ", ".join("+".join(e["effects"]) for e in rivals[:3])
+        names = ", ".join("+".join(e.effects) for e in rivals[:3])
         tail = (f"; measuring {sep[0]} would separate them (their predictions differ by up to {100 * sep[1]:.0f}%)"
                 if sep else "")
         return "ambiguous", (f"gap explained by {' + '.join(chosen)} or, as well within the uncertainty, by {names}: "
@@ -525,7 +581,7 @@ def _bench_verdict(bm, sig, sig_after, chosen, sel_entry, ranking, rivals=(), se
         return "partly_explained", (f"gap partly explained by {' + '.join(chosen)}: {', '.join(left)} still "
                                     f"significant on held-out data")
     best = ranking[0] if ranking else None
-    tail = f" (best: {'+'.join(best['effects'])}, {best['assessment']})" if best else ""
+    tail = f" (best: {'+'.join(best.effects)}, {best.assessment})" if best else ""
     gap = ", ".join(c for c, g in zip(chans, sig) if g)
     return "unexplained", f"no bench candidate explains the gap in {gap}{tail}"
 
@@ -541,8 +597,8 @@ def _report(bm, pts, split, folds, r0, scale, stats, base_ms, ranking, chosen, s
     rivals = _bench_rivals(sel_entry, ranking, chosen, np.unique(clusters[test_any]).size)
     sep = None
     if rivals:
-        nm = rivals[0]["effects"][0]
-        xr = np.array([q["value"] for q in rivals[0]["parameters"]])
+        nm = rivals[0].effects[0]
+        xr = np.array([q["value"] for q in rivals[0].parameters])
         sep = _unmeasured_difference(bm, sel, BENCH_CANDIDATES[nm], xr, bench)
     kind, text = _bench_verdict(bm, sig, sig_after, chosen, sel_entry, ranking, rivals, sep)
     notes = []
@@ -557,10 +613,10 @@ def _report(bm, pts, split, folds, r0, scale, stats, base_ms, ranking, chosen, s
     if info.get("n_excluded_outside_table"):
         notes.append(f"{info['n_excluded_outside_table']} steady point(s) outside the propeller table's advance "
                      f"ratio range excluded")
-    implausible = [e["effects"][0] for e in ranking if not e["plausible"]]
+    implausible = [e.effects[0] for e in ranking if not e.plausible]
     if implausible:
         notes.append(f"implausible fits (outside the plausible range, not explanations): {', '.join(implausible)}")
-    ni = sorted({q["name"] for e in ranking for q in e["parameters"] if not q["identifiable"]})
+    ni = sorted({q["name"] for e in ranking for q in e.parameters if not q["identifiable"]})
     if ni:
         notes.append(f"not identifiable from this log: {', '.join(ni)}")
     if bm.vehicle.effects:
@@ -580,7 +636,7 @@ def _report(bm, pts, split, folds, r0, scale, stats, base_ms, ranking, chosen, s
     return {"verdict": text, "verdict_kind": kind, "significant": bool(sig.any()), "channels": bm.channels,
             "current_kind": bench.current_kind, "gap": gap, "where": where, "ranking": ranking,
             "explained_by": chosen, "selection": {"path": path, "entry": sel_entry},
-            "alternatives": [{"effects": e["effects"], "heldout_score": e["heldout_score"],
+            "alternatives": [{"effects": e.effects, "heldout_score": e.heldout_score,
                               "separating_measurement": sep[0] if sep else None} for e in rivals],
             "remaining": [c for c, g in zip(bm.channels, sig_after) if g] if sel is not None else
             [c for c, g in zip(bm.channels, sig) if g],

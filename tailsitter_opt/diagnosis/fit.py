@@ -297,14 +297,13 @@ def ranking_entry(fit: Fit, ev) -> RankingEntry:
               "after": float(np.mean((rh[te, j] / s[j]) ** 2))} for j, c in enumerate(chans)}
     params = _parameter_rows(fit)
     implausible = [q["name"] for q in params if not q["plausible"]]
-    scored = {}
+    scored, new = {}, None
     if scorer is not None:
         rem = scorer.remaining(rh, fit.noise_draws)
-        scored = {"remaining": rem, "newly_significant": scorer.newly_significant(rem),
-                  "worsened_channels": scorer.worsened(rh), "channel_excess": scorer.channel_excess(rh),
-                  "channel_score": scorer.channel_score(rh)}
-    explains = bool(significant and excess >= st.explain_threshold and not implausible
-                    and not scored.get("newly_significant"))
+        new = scorer.newly_significant(rem)
+        scored = {"remaining": rem, "newly_significant": new, "worsened_channels": scorer.worsened(rh),
+                  "channel_excess": scorer.channel_excess(rh), "channel_score": scorer.channel_score(rh)}
+    explains = bool(significant and excess >= st.explain_threshold and not implausible and not new)
     label = assessment(share, excess, explains, significant, ms_w, ms_b, st.min_excess)
     if implausible and significant and share > NO_CHANGE:
         label = "implausible fit (not an explanation)"

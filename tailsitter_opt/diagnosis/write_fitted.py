@@ -154,7 +154,7 @@ def _add_effect(doc, effect, values: dict, sources: dict, header: list) -> bool:
 
 # ----------------------------------------------------------------------------- bench
 def _bench_rows(entry):
-    return {q["name"].split(".", 1)[1]: q for q in entry.get("parameters", [])}
+    return {q["name"].split(".", 1)[1]: q for q in (entry.parameters if entry is not None else [])}
 
 
 def _bench_effects(doc, rows, n_rotors, tag, header):
@@ -182,7 +182,7 @@ def _bench_effects(doc, rows, n_rotors, tag, header):
 def write_fitted_bench(result, vehicle_path, out, log_name: str, force: bool = False) -> Path:
     """Write the vehicle of a bench diagnosis with its selected fitted parameters (see the module docstring)."""
     doc, src = _load_doc(vehicle_path)
-    entry = (result["selection"] or {}).get("entry") or {}
+    entry = (result["selection"] or {}).get("entry")
     header = []
 
     def tag(q):
@@ -209,7 +209,7 @@ def write_fitted_bench(result, vehicle_path, out, log_name: str, force: bool = F
             q = rows.pop(k)
             header.append(f"also fitted, no home in the vehicle file ({why}): {q['name']} = {tag(q)}")
     _bench_effects(doc, rows, len(doc.get("rotor", [])), tag, header)
-    if not entry:
+    if entry is None:
         header.append(f"diagnose on {log_name} selected no effect ({result['verdict_kind']}): file unchanged")
     return _finish(doc, src, out, header, force)
 

@@ -59,8 +59,8 @@ def plot_bench(result, ax=None):
     """
     ax = _axes(ax)
     rk = result.ranking
-    names = ["+".join(e["effects"]) for e in rk][::-1]
-    ax.barh(names, [e["share"] if e["share"] is not None else np.nan for e in rk][::-1])
+    names = ["+".join(e.effects) for e in rk][::-1]
+    ax.barh(names, [e.share if e.share is not None else np.nan for e in rk][::-1])
     ax.axvline(0.0, color="k", lw=0.8)
     ax.set_xlabel("held-out share of the bench gap (1 - RMSE ratio)")
     ax.set_title(result.verdict[:90], fontsize=8)
