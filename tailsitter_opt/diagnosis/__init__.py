@@ -8,5 +8,6 @@ from tailsitter_opt.diagnosis.pipeline import (
     DiagnosisSettings,
     diagnose,
 )
+from tailsitter_opt.diagnosis.stages import RankingEntry
 
-__all__ = ["CHANNELS", "REGIMES", "DiagnosisResult", "DiagnosisSettings", "diagnose"]
+__all__ = ["CHANNELS", "REGIMES", "DiagnosisResult", "DiagnosisSettings", "RankingEntry", "diagnose"]

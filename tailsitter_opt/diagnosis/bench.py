@@ -156,7 +156,7 @@ class BenchEntry:
 
     Mean squares are of the residual divided by its channel's noise floor (1 = the floor).
 
-    Attributes
+    Parameters
     ----------
     effects : list of str
         The bench candidates fitted.

@@ -64,7 +64,7 @@ class RankingEntry:
     Mean squares are of the residual divided by its channel's floor (noise and resolution), so
     1 is the floor; "share" and "excess" are fractions (1 = all of it).
 
-    Attributes
+    Parameters
     ----------
     effects : list of str
         The effect names fitted (one, or several for a joint fit of the forward selection).
