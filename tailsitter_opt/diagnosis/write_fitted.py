@@ -155,7 +155,7 @@ def _add_effect(doc, effect, values: dict, sources: dict, header: list) -> bool:
 
 # ----------------------------------------------------------------------------- bench
 def _bench_rows(entry):
-    return {q["name"].split(".", 1)[1]: q for q in entry.get("parameters", [])}
+    return {q["name"].split(".", 1)[1]: q for q in (entry.parameters if entry is not None else [])}
 
 
 def _bench_effects(doc, rows, n_rotors, tag, header):
@@ -181,7 +181,7 @@ def _bench_effects(doc, rows, n_rotors, tag, header):
 def write_fitted_bench(result, vehicle_path, out, log_name: str, force: bool = False) -> Path:
     """Write the vehicle of a bench diagnosis with its selected fitted parameters (see the module docstring)."""
     doc, src = _load_doc(vehicle_path)
-    entry = (result["selection"] or {}).get("entry") or {}
+    entry = (result["selection"] or {}).get("entry")
     header = []
 
     def tag(q):
@@ -208,7 +208,7 @@ def write_fitted_bench(result, vehicle_path, out, log_name: str, force: bool = F
             q = rows.pop(k)
             header.append(f"also fitted, no home in the vehicle file ({why}): {q['name']} = {tag(q)}")
     _bench_effects(doc, rows, len(doc.get("rotor", [])), tag, header)
-    if not entry:
+    if entry is None:
         header.append(f"diagnose on {log_name} selected no effect ({result['verdict_kind']}): file unchanged")
     return _finish(doc, src, out, header, force)
 
@@ -251,7 +251,7 @@ def _selected(doc, result, tag, header):
     sel = result.open_world.get("selection")
     entry, extra = _joint_entry(result, header)
     joint = [e.name for e in sel.fit.effects] + extra
-    rows = {e.name: [q for q in entry["parameters"] if q["name"].split(".", 1)[0] == e.name] for e in sel.fit.effects}
+    rows = {e.name: [q for q in entry.parameters if q["name"].split(".", 1)[0] == e.name] for e in sel.fit.effects}
     written = []
     for eff in sel.fit.effects:
         rs = rows[eff.name]
@@ -284,7 +284,7 @@ def _characterised(doc, result, tag, header):
         if not c.get("terms") or c.get("effect") not in effects:
             continue
         eff = effects[c["effect"]]
-        rows = [q for q in c["entry"]["parameters"] if q["name"].split(".", 1)[0] == eff.name]
+        rows = [q for q in c["entry"].parameters if q["name"].split(".", 1)[0] == eff.name]
         why = [w for w in (_why_not(q) for q in rows) if w]
         if why:
             header.append(f"not written: characterised {c['channel']} ({c['reading']}): {'; '.join(why)}")

@@ -33,9 +33,9 @@ def plot_diagnosis(result, ax=None):
     x = np.arange(len(names))
     ax.bar(x - 0.2, before, 0.4, label="nominal model")
     ranking = result.ranking
-    if ranking and ranking[0].get("channels"):
-        after = [ranking[0]["channels"][c]["after"] for c in names]
-        ax.bar(x + 0.2, after, 0.4, label=f"with {'+'.join(ranking[0]['effects'])} (held out)")
+    if ranking and ranking[0].channels:
+        after = [ranking[0].channels[c]["after"] for c in names]
+        ax.bar(x + 0.2, after, 0.4, label=f"with {ranking[0].name} (held out)")
     ax.axhline(1.0, color="k", lw=0.8, ls=":")
     ax.set_xticks(x, names)
     ax.set_yscale("log")
@@ -59,8 +59,8 @@ def plot_bench(result, ax=None):
     """
     ax = _axes(ax)
     rk = result.ranking
-    names = ["+".join(e["effects"]) for e in rk][::-1]
-    ax.barh(names, [e["share"] if e["share"] is not None else np.nan for e in rk][::-1])
+    names = ["+".join(e.effects) for e in rk][::-1]
+    ax.barh(names, [e.share if e.share is not None else np.nan for e in rk][::-1])
     ax.axvline(0.0, color="k", lw=0.8)
     ax.set_xlabel("held-out share of the bench gap (1 - RMSE ratio)")
     ax.set_title(result.verdict[:90], fontsize=8)
