@@ -149,9 +149,9 @@ def test_mat_log_gives_the_same_diagnosis_as_the_projects_csv(veh, flight, tmp_p
     assert d_mat.significant and "cg_offset" in d_mat.winner, d_mat.summary()      # the hidden effect is found
     assert d_mat.verdict_kind == d_csv.verdict_kind and d_mat.winner == d_csv.winner
     assert [e["effect"] for e in d_mat.explained_by] == [e["effect"] for e in d_csv.explained_by]
-    pm = {q["name"]: q["value"] for q in d_mat.ranking[0]["parameters"]}
-    pc = {q["name"]: q["value"] for q in d_csv.ranking[0]["parameters"]}
-    assert d_mat.ranking[0]["effects"] == d_csv.ranking[0]["effects"] and pm.keys() == pc.keys()
+    pm = {q["name"]: q["value"] for q in d_mat.ranking[0].parameters}
+    pc = {q["name"]: q["value"] for q in d_csv.ranking[0].parameters}
+    assert d_mat.ranking[0].effects == d_csv.ranking[0].effects and pm.keys() == pc.keys()
     for k in pm:
         assert pm[k] == pytest.approx(pc[k], rel=1e-6, abs=1e-9), (k, pm[k], pc[k])
     print("largest parameter difference:", max(abs(pm[k] - pc[k]) for k in pm), {k: round(v, 5) for k, v in pm.items()})
