@@ -163,9 +163,15 @@ class LogData:
         self.Rc = self.R[self.centres]
 
     def noisy_states(self, sx, rng) -> np.ndarray:
-        """A copy of the logged states with a fresh draw of white noise of std ``sx`` (per column)."""
+        """A copy of the logged states with a fresh draw of noise of std ``sx`` (per column): white,
+        or with the spectrum of the log's noise model where the floors set one (``noise_model``,
+        :func:`~tailsitter_opt.diagnosis.floors.noise_model`)."""
         lay = self.layout
-        Xn = self.X + rng.standard_normal(self.X.shape) * sx
+        e = rng.standard_normal(self.X.shape)
+        nm = getattr(self, "noise_model", None)
+        if nm is not None:
+            e = nm.shape_noise(e)
+        Xn = self.X + e * sx
         q = lay.quaternion
         Xn[:, q] /= np.linalg.norm(Xn[:, q], axis=1, keepdims=True)
         return Xn

@@ -64,6 +64,19 @@ def _region(data, subs, sub_sig, sig, sig_all, n_ch):
     return (rows, gch), region_name
 
 
+def _noise_model(fl: Floors, data, base, chans) -> dict | None:
+    """The noise model the floors assumed (:meth:`~tailsitter_opt.diagnosis.floors.NoiseModel.to_dict`),
+    with each channel's effective sample count and the correlation time it implies."""
+    if fl.model is None:
+        return None
+    out = fl.model.to_dict(base.state_names[:data.nxb])
+    M = max(int(data.centres.size), 1)
+    out["channels"] = {c: {"n_eff": float(fl.neff[j]),
+                           "correlation_time_s": float(M / max(fl.neff[j], 1e-12) * data.dt)}
+                       for j, c in enumerate(chans)}
+    return out
+
+
 def conditions(data, base, st):
     """Per-sample flight condition (:func:`flight_condition`) and regime labels."""
     cond = flight_condition(data, base)
@@ -100,6 +113,7 @@ def find_gap(data, base, r0, fl: Floors, st, hold, cond, regimes) -> GapFinding:
            "gap_region": {"channels": [chans[j] for j in region[1]], "subsets": region_name,
                           "n_heldout": int(region[0].size)},
            "state_noise_estimate": {n: float(v) for n, v in zip(base.state_names[:data.nxb], fl.sx)},
+           "noise_model": _noise_model(fl, data, base, chans),
            "filter": f"Hann modulating window, {2 * data.K + 1} samples ({(2 * data.K + 2) * data.dt:.3f} s)",
            "n_samples": int(data.N), "n_centres": int(r0.shape[0]), "dt": data.dt,
            "n_train": int(data.train.size), "n_heldout": int(data.test.size),

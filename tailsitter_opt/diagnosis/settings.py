@@ -64,6 +64,11 @@ class DiagnosisSettings:
         in ``heldout_every`` of each regime); see :mod:`~tailsitter_opt.diagnosis.split`.
     min_regime_s : float
         Least scored time [s] of a regime for it to be held out in the leave-one-regime-out split.
+    noise_bandwidth_hz : float or None
+        Bandwidth [Hz] of the filter the logged states passed through (an estimator's or a
+        motion-capture system's): their noise is then modelled as low-passed there.  Default
+        None: the log's sidecar ``noise_bandwidth_hz`` if it has one, else the noise spectrum is
+        estimated from the log (:func:`~tailsitter_opt.diagnosis.floors.noise_model`).
     """
     window_s: float = 0.15              # [s] Hann modulating window
     burn_in_s: float = 0.0              # [s] not scored at the start of each piece (effect states start steady)
@@ -90,6 +95,7 @@ class DiagnosisSettings:
     ambiguity: bool = True              # look for explanations the log cannot tell apart
     heldout_by: str = "auto"            # auto (= regime) | regime | time | blocks
     min_regime_s: float = 3.0           # [s] least data of a regime held out (leave one regime out)
+    noise_bandwidth_hz: float | None = None   # [Hz] declared state filter bandwidth (None: sidecar, else estimated)
 
     def replace(self, **kw) -> DiagnosisSettings:
         """A copy with the fields ``kw`` changed (unknown names raise TypeError naming them)."""

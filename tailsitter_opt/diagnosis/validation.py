@@ -123,18 +123,58 @@ def fly(vehicle, effects=(), p=None, seed=0, rate=100.0):
     return np.concatenate(ts), {k: np.concatenate(cols[k]) for k in keep}
 
 
-def add_sensor_noise(t, columns, rng, noise=None):
-    """A noisy copy of the log columns (see :data:`SENSOR_NOISE`)."""
+#: low-passed (estimator) noise of the coloured-noise controls: std after the filter
+COLOURED_NOISE = {"position_m": 0.02, "velocity_mps": 0.03, "attitude_rad": math.radians(0.3),
+                  "gyro_radps": math.radians(0.5)}
+#: the coloured-noise controls: no effect, the estimator states' noise low-passed at these bandwidths [Hz]
+CONTROL_BANDWIDTHS = (5.0, 10.0, 20.0, 50.0)
+#: the zero-phase smoothed control: white sensor noise, then the estimator states smoothed forward and
+#: backward (scipy.signal.filtfilt, 2nd-order Butterworth) at this bandwidth [Hz]
+SMOOTHED_HZ = 10.0
+_ESTIMATED = ("p_n", "p_e", "p_d", "v_n", "v_e", "v_d", "omega_x", "omega_y", "omega_z")
+
+
+def _lowpassed(rng, N, std, fc, rate):
+    """Noise of std ``std`` low-passed at ``fc`` [Hz] by a causal 2nd-order Butterworth filter."""
+    from scipy.signal import butter, lfilter
+    if fc >= 0.5 * rate:
+        return std * rng.standard_normal(N)
+    b, a = butter(2, fc / (0.5 * rate))
+    pad = int(5 * rate / fc) + 10                     # start the filter settled
+    x = lfilter(b, a, rng.standard_normal(N + pad))[pad:]
+    return std * x / np.std(x)
+
+
+def add_sensor_noise(t, columns, rng, noise=None, bandwidth_hz=None, smoothed_hz=None):
+    """A noisy copy of the log columns (see :data:`SENSOR_NOISE`).
+
+    ``bandwidth_hz``: the estimator states (position, velocity, attitude, body rates) carry
+    instead noise low-passed at that bandwidth (a causal 2nd-order Butterworth filter; the std
+    after it as in :data:`COLOURED_NOISE`), as an estimator's output does; the gyro bias and the
+    rotor-speed noise stay as in :data:`SENSOR_NOISE`.  ``smoothed_hz``: after the white noise,
+    the estimator states are smoothed with a zero-phase filter (:func:`scipy.signal.filtfilt`,
+    2nd-order Butterworth at that bandwidth), as a pre-smoothed motion-capture log is."""
     import tailsitter_opt.model.attitude as att
     nz = dict(SENSOR_NOISE, **(noise or {}))
     c = {k: np.array(v, float) for k, v in columns.items()}
     N = t.size
+    rate = 1.0 / float(np.median(np.diff(t)))
+    if bandwidth_hz:
+        cn = dict(COLOURED_NOISE, **{k: v for k, v in (noise or {}).items() if k in COLOURED_NOISE})
+
+        def draw(key, shape=None):
+            if shape is None:
+                return _lowpassed(rng, N, cn[key], bandwidth_hz, rate)
+            return np.column_stack([_lowpassed(rng, N, cn[key], bandwidth_hz, rate) for _ in range(shape)])
+    else:
+        def draw(key, shape=None):
+            return nz[key] * rng.standard_normal(N if shape is None else (N, shape))
     for a in ("p_n", "p_e", "p_d"):
-        c[a] += nz["position_m"] * rng.standard_normal(N)
+        c[a] += draw("position_m")
     for a in ("v_n", "v_e", "v_d"):
-        c[a] += nz["velocity_mps"] * rng.standard_normal(N)
+        c[a] += draw("velocity_mps")
     q = np.column_stack([c["q_w"], c["q_x"], c["q_y"], c["q_z"]])
-    d = nz["attitude_rad"] * rng.standard_normal((N, 3))
+    d = draw("attitude_rad", 3)
     dq = np.column_stack([np.ones(N), d / 2])
     dq /= np.linalg.norm(dq, axis=1, keepdims=True)
     qn = att.quat_multiply(q, dq)
@@ -142,12 +182,34 @@ def add_sensor_noise(t, columns, rng, noise=None):
     for i, a in enumerate(("q_w", "q_x", "q_y", "q_z")):
         c[a] = qn[:, i]
     for a in ("omega_x", "omega_y", "omega_z"):
-        c[a] += nz["gyro_bias_radps"] * rng.standard_normal() + nz["gyro_radps"] * rng.standard_normal(N)
+        c[a] += nz["gyro_bias_radps"] * rng.standard_normal() + draw("gyro_radps")
     i = 1
     while f"sigma_{i}" in c:                    # every rotor of the vehicle, however many
         c[f"sigma_{i}"] += nz["rotor_speed_radps"] * rng.standard_normal(N)
         i += 1
+    if smoothed_hz:
+        c = _smoothed(t, c, smoothed_hz, rate)
     return c
+
+
+def _smoothed(t, c, fc, rate):
+    """The estimator states smoothed zero-phase (filtfilt, 2nd-order Butterworth at ``fc``) within
+    each contiguous flight (the joined flights are separated by gaps in time)."""
+    from scipy.signal import butter, filtfilt
+    b, a = butter(2, fc / (0.5 * rate))
+    brk = np.flatnonzero(np.diff(t) > 1.5 / rate) + 1
+    edges = np.r_[0, brk, t.size]
+    out = dict(c)
+    for k in _ESTIMATED + ("q_w", "q_x", "q_y", "q_z"):
+        x = np.array(c[k], float)
+        for e0, e1 in zip(edges[:-1], edges[1:]):
+            x[e0:e1] = filtfilt(b, a, x[e0:e1])
+        out[k] = x
+    q = np.column_stack([out[k] for k in ("q_w", "q_x", "q_y", "q_z")])
+    q /= np.linalg.norm(q, axis=1, keepdims=True)
+    for i, k in enumerate(("q_w", "q_x", "q_y", "q_z")):
+        out[k] = q[:, i]
+    return out
 
 
 class RollMomentBias(Effect):
