@@ -29,6 +29,15 @@ rotor speeds        3 rad/s (~30 rpm)    ESC electrical-RPM telemetry resolution
 wind                none                 the flown wind (mean + light Dryden turbulence) is
                                          logged as is, standing for an airspeed-sensor estimate
 ==================  ===================  ======================================================
+
+The coloured-noise controls (:data:`CONTROLS`; no effect, the diagnosis must find no gap, and
+the share that does not is the ``false_gap_rate``) stand for states that come out of an
+estimator or a motion-capture filter: ``coloured:<Hz>`` replaces the white noise of position,
+velocity, attitude and body rates by noise low-passed at that bandwidth (a causal 2nd-order
+Butterworth filter; std after it 0.02 m, 0.03 m/s, 0.3 deg, 0.5 deg/s, :data:`COLOURED_NOISE`),
+and ``smoothed`` smooths the white-noise log's position, velocity, attitude and body rates
+forward and backward (:func:`scipy.signal.filtfilt`, 2nd-order Butterworth at
+:data:`SMOOTHED_HZ`), as a pre-smoothed motion-capture log is.
 """
 from __future__ import annotations
 
@@ -45,6 +54,7 @@ from tailsitter_opt.io.flightlog import FlightLog
 from tailsitter_opt.model.effects import Effect, EffectTerms, Parameter
 
 __all__ = ["SENSOR_NOISE", "TRUTH", "OUTSIDE", "PAIRS", "PitchDamping", "RollMomentBias", "InflowTorque",
+           "COLOURED_NOISE", "CONTROL_BANDWIDTHS", "CONTROLS", "SMOOTHED_HZ",
            "ValidationResult", "manoeuvres", "fly", "add_sensor_noise",
            "run_case", "run_selftest", "format_result"]
 
@@ -131,11 +141,14 @@ CONTROL_BANDWIDTHS = (5.0, 10.0, 20.0, 50.0)
 #: the zero-phase smoothed control: white sensor noise, then the estimator states smoothed forward and
 #: backward (scipy.signal.filtfilt, 2nd-order Butterworth) at this bandwidth [Hz]
 SMOOTHED_HZ = 10.0
+#: the coloured-noise control cases of the self-test (no effect; the diagnosis must find no gap)
+CONTROLS = [f"coloured:{f:g}" for f in CONTROL_BANDWIDTHS] + ["smoothed"]
 _ESTIMATED = ("p_n", "p_e", "p_d", "v_n", "v_e", "v_d", "omega_x", "omega_y", "omega_z")
 
 
 def _lowpassed(rng, N, std, fc, rate):
-    """Noise of std ``std`` low-passed at ``fc`` [Hz] by a causal 2nd-order Butterworth filter."""
+    """Noise of std ``std`` low-passed at ``fc`` [Hz] by a causal 2nd-order Butterworth filter
+    (white at or above the Nyquist frequency: the 50 Hz control of a 100 Hz log)."""
     from scipy.signal import butter, lfilter
     if fc >= 0.5 * rate:
         return std * rng.standard_normal(N)
@@ -273,6 +286,8 @@ def _truth(name, vehicle):
     from tailsitter_opt.model.effects_library import InputDelay
     if name == "none":
         return "none", (), None, {}, []
+    if name.startswith("coloured:") or name == "smoothed":
+        return "control", (), None, {}, []
     if name == "outside" or name.startswith("outside:"):
         e = OUTSIDE[name.split(":", 1)[1] if ":" in name else "pitch_damping"]()
         p = np.array([q.value for q in e.parameters])
@@ -316,8 +331,10 @@ def _score_case(kind, name, res, names, truth, out):
         out["parameters"] = rec
         ident = [v for v in rec.values() if v["identifiable"]]
         out["parameters_within_ci"] = bool(ident) and all(v["within_ci"] for v in ident)
-    elif kind == "none":
+    elif kind in ("none", "control"):
         out["pass"] = res.verdict_kind == "no_gap"
+        out["significant_channels"] = list(res.gap["significant_channels"])
+        out["noise_model"] = (res.gap.get("noise_model") or {}).get("kind")
     elif kind == "outside":
         h = res.where.get("headline") or {}
         out["pass"] = bool(res.significant and res.verdict_kind not in ("explained", "ambiguous"))
@@ -336,13 +353,27 @@ def _score_case(kind, name, res, names, truth, out):
     return out
 
 
+def _control_noise(name) -> dict:
+    """The sensor-noise options of a case: a coloured-noise control's bandwidth or smoothing."""
+    if name.startswith("coloured:"):
+        try:
+            return {"bandwidth_hz": float(name.split(":", 1)[1])}
+        except ValueError:
+            raise ValueError(f"case {name!r}: the bandwidth after 'coloured:' must be a number [Hz]") from None
+    if name == "smoothed":
+        return {"smoothed_hz": SMOOTHED_HZ}
+    return {}
+
+
 def run_case(name, vehicle=None, seed=1, candidates=None, settings=None):
     """One case of the check.
 
     ``name``: a library effect (``"h_force"``; ``"h_force@small"`` for the second magnitude),
-    ``"none"``, ``"outside"`` / ``"outside:<name>"`` (:data:`OUTSIDE`), ``"pair:<a>+<b>"`` or
-    ``"delay"``.  Returns a dict: truth, verdict, verdict kind, ranking, and the case's scores
-    (``top1`` and parameter recovery; ``pass``; ``both_found``)."""
+    ``"none"``, ``"outside"`` / ``"outside:<name>"`` (:data:`OUTSIDE`), ``"pair:<a>+<b>"``,
+    ``"delay"``, or a coloured-noise control (no effect): ``"coloured:<Hz>"`` (the estimator
+    states' noise low-passed at that bandwidth) or ``"smoothed"`` (white noise, then the states
+    smoothed zero-phase at :data:`SMOOTHED_HZ`).  Returns a dict: truth, verdict, verdict kind,
+    ranking, and the case's scores (``top1`` and parameter recovery; ``pass``; ``both_found``)."""
     from tailsitter_opt.diagnosis.pipeline import diagnose
     from tailsitter_opt.model.vehicle import load_vehicle
     vehicle = vehicle or load_vehicle()
@@ -350,7 +381,7 @@ def run_case(name, vehicle=None, seed=1, candidates=None, settings=None):
     t0 = time.perf_counter()
     kind, effects, p, truth, names = _truth(name, vehicle)
     t, cols = fly(vehicle, effects, p, seed=seed)
-    cols = add_sensor_noise(t, cols, rng)
+    cols = add_sensor_noise(t, cols, rng, **_control_noise(name))
     for k in [k for k in cols if "." in k]:          # effect states: not measurable, hide them
         del cols[k]
     log = FlightLog(t, cols, {"source": "diagnose-selftest (truth hidden)"})
@@ -396,7 +427,8 @@ def _todo(names, extra_cases, magnitudes):
     todo = list(names)
     if magnitudes:
         todo += [f"{n}@small" for n in names]
-    every = ["none"] + [f"outside:{k}" for k in OUTSIDE] + [f"pair:{a}+{b}" for a, b in PAIRS] + ["delay"]
+    every = (["none"] + [f"outside:{k}" for k in OUTSIDE] + [f"pair:{a}+{b}" for a, b in PAIRS] + ["delay"]
+             + CONTROLS)
     if extra_cases is True:
         todo += every
     elif extra_cases:
@@ -415,7 +447,9 @@ def run_selftest(effects=None, vehicle=None, seed=1, progress=False, extra_cases
                  magnitudes=True) -> ValidationResult:
     """The whole check: every library effect (or those in ``effects``) at two magnitudes, then
     the no-effect case, the out-of-library cases (:data:`OUTSIDE`), the two-effect cases
-    (:data:`PAIRS`) and a delay.
+    (:data:`PAIRS`), a delay and the coloured-noise controls (:data:`CONTROLS`: no effect, the
+    estimator states' noise low-passed at :data:`CONTROL_BANDWIDTHS`, and one log smoothed
+    zero-phase).
 
     Parameters
     ----------
@@ -428,8 +462,10 @@ def run_selftest(effects=None, vehicle=None, seed=1, progress=False, extra_cases
     progress : bool
         A progress bar on stderr.
     extra_cases : bool or sequence of str
-        Also run the no-effect, outside-library, pair and delay cases (True), none of them
-        (False), or those named (``"none"``, ``"outside:<name>"``, ``"pair:<a>+<b>"``, ``"delay"``).
+        Also run the no-effect, outside-library, pair, delay and coloured-noise control cases
+        (True), none of them (False), or those named (``"none"``, ``"outside:<name>"``,
+        ``"pair:<a>+<b>"``, ``"delay"``, ``"coloured:<Hz>"`` for Hz in :data:`CONTROL_BANDWIDTHS`,
+        ``"smoothed"``).
     magnitudes : bool
         Also run each library effect at the second magnitude (``SMALL`` of the way to TRUTH).
 
@@ -439,7 +475,9 @@ def run_selftest(effects=None, vehicle=None, seed=1, progress=False, extra_cases
         ``top1_accuracy`` (library cases, both magnitudes), ``median_heldout_gap_shrink``,
         ``confusion`` (truth -> ranked first), ``outside_library_ok`` (flagged or characterised,
         never "explained"), ``pairs_both_found``, ``ambiguous_ok`` (the delay: named, or named
-        as one of two explanations the log cannot tell apart), ``cases``, ``no_effect``,
+        as one of two explanations the log cannot tell apart), ``false_gap_rate`` (the share of
+        the no-effect cases, white and coloured noise, given anything but ``no_gap``; target 0),
+        ``cases``, ``no_effect``,
         ``outside_library`` (the pitch-damping case, as in 0.1).
     """
     from tailsitter_opt.model.effects_library import LIBRARY
@@ -455,7 +493,8 @@ def run_selftest(effects=None, vehicle=None, seed=1, progress=False, extra_cases
     allc = [run_case(nm, vehicle, seed=seeds.get(nm, seed + 100 * (len(names) + 2 + i)))
             for i, nm in enumerate(it)]
     cases = [c for c in allc if c["kind"] == "library"]
-    by_kind = {k: [c for c in allc if c["kind"] == k] for k in ("none", "outside", "pair", "delay")}
+    by_kind = {k: [c for c in allc if c["kind"] == k] for k in ("none", "outside", "pair", "delay", "control")}
+    no_effect = by_kind["none"] + by_kind["control"]
     conf = {c["truth_effect"]: ("+".join(c["winner"]) if c["winner"] else "(none explains)") for c in cases}
     shrink = [c.get("heldout_gap_shrink", 0.0) for c in cases]
     out = {"top1_accuracy": _rate([c["top1"] for c in cases]),
@@ -466,9 +505,12 @@ def run_selftest(effects=None, vehicle=None, seed=1, progress=False, extra_cases
            "outside_library_ok": _rate([c["pass"] for c in by_kind["outside"]]),
            "pairs_both_found": _rate([c["both_found"] for c in by_kind["pair"]]),
            "ambiguous_ok": _rate([c["pass"] for c in by_kind["delay"]]),
+           "false_gap_rate": _rate([not c["pass"] for c in no_effect]),
+           "n_no_effect_cases": len(no_effect), "control_cases": by_kind["control"],
            "confusion": conf, "effects": names, "cases": cases,
            "outside_cases": by_kind["outside"], "pair_cases": by_kind["pair"], "delay_cases": by_kind["delay"],
-           "sensor_noise": SENSOR_NOISE, "seconds": time.perf_counter() - t0}
+           "sensor_noise": SENSOR_NOISE, "coloured_noise": COLOURED_NOISE, "smoothed_hz": SMOOTHED_HZ,
+           "seconds": time.perf_counter() - t0}
     if by_kind["none"]:
         out["no_effect"] = by_kind["none"][0]
     pd = [c for c in by_kind["outside"] if c["truth_effect"] == "outside:pitch_damping"]
@@ -511,7 +553,12 @@ def format_result(out) -> str:
                   f"(selected {', '.join(c['selected']) or 'none'})"]
     for c in out.get("delay_cases", []):
         lines += [f"delay: {'PASS' if c['pass'] else 'FAIL'} ({c['verdict_kind']}, winner {c['winner']})"]
-    rates = [(k, out.get(k)) for k in ("outside_library_ok", "pairs_both_found", "ambiguous_ok")]
+    for c in out.get("control_cases", []):
+        lines += [f"control {c['truth_effect']} (no effect, {c.get('noise_model')} noise model): "
+                  f"{'PASS' if c['pass'] else 'FAIL'} ({c['verdict_kind']}"
+                  + (f", significant {', '.join(c['significant_channels'])}" if c.get("significant_channels") else "")
+                  + ")"]
+    rates = [(k, out.get(k)) for k in ("outside_library_ok", "pairs_both_found", "ambiguous_ok", "false_gap_rate")]
     lines += [", ".join(f"{k} {v:.2f}" for k, v in rates if v is not None)]
     lines.append(f"({out['seconds']:.0f} s)")
     return "\n".join(lines)
