@@ -30,6 +30,10 @@ def register_cli(sub):
                     help="--bench --heldout-by airspeed: hold out only this tunnel speed [m/s]")
     ap.add_argument("--write-fitted", metavar="FILE.toml",
                     help="write the vehicle with the fitted parameters (and their sources) to FILE.toml")
+    ap.add_argument("--noise-bandwidth", type=float, metavar="HZ",
+                    help="the logged states passed through a filter of this bandwidth [Hz] (an estimator or a "
+                         "motion-capture smoother): model their noise as low-passed there (default: the sidecar's "
+                         "noise_bandwidth_hz, else the noise spectrum is estimated from the log)")
     ap.add_argument("--json", action="store_true", help="print the JSON report on stdout")
     ap.set_defaults(func=run)
     sp = sub.add_parser("diagnose-selftest", help="withheld-effect check of the diagnosis",
@@ -70,12 +74,17 @@ def run(args) -> int:
                          "or blocks")
     if args.heldout_level is not None and not (math.isfinite(args.heldout_level) and args.heldout_level >= 0):
         raise UsageError(f"--heldout-level: must be a finite tunnel speed >= 0 m/s, got {args.heldout_level}")
+    nb = getattr(args, "noise_bandwidth", None)
+    if nb is not None and not (math.isfinite(nb) and nb > 0):
+        raise UsageError(f"--noise-bandwidth: must be a finite bandwidth > 0 Hz, got {nb}")
+    if nb is not None and args.bench:
+        raise UsageError("--noise-bandwidth is for flight logs; a bench run has no estimated states")
     plan = _report_plan(args)
     if args.bench:
         return _run_bench(args, plan)
     from tailsitter_opt.diagnosis.pipeline import diagnose
     res = diagnose(args.log, args.vehicle, cands, rollouts=not args.no_rollouts, progress=not args.json,
-                   heldout_by=args.heldout_by)
+                   heldout_by=args.heldout_by, noise_bandwidth_hz=nb)
     if args.report or args.write_fitted:
         with plan:  # written into temporary paths, moved in when complete
             if args.report:

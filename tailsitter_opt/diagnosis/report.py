@@ -177,6 +177,23 @@ def _md_gap(result) -> list:
     for c, v in g["channels"].items():
         L.append(f"| {c} [{v['unit']}] | {v['rms']:.3g} | {v['noise']:.3g} | {_fmt(v.get('resolution'))} | "
                  f"{v['ms_ratio']:.3g} | {v['z']:.3g} | {'yes' if v['significant'] else ''} |")
+    return L + _md_noise_model(g.get("noise_model"))
+
+
+def _md_noise_model(nm) -> list:
+    """The noise model the floors assumed, and why (``gap['noise_model']``)."""
+    if not nm:
+        return []
+    L = ["", f"**Noise model: {nm['kind']}** ({nm['source']}).  {nm['why']}."]
+    col = {k: v for k, v in nm["states"].items() if v["spectrum"] != "white"}
+    if col:
+        L.append("Low-passed: " + ", ".join(
+            f"{k} ({v['spectrum']}, {v['bandwidth_hz']:.3g} Hz, order {v['order']}, std {v['std']:.3g})"
+            for k, v in col.items()) + ".")
+    ch = nm.get("channels") or {}
+    if ch:
+        L.append("Correlation time of each channel's noise residual (from the effective sample count): "
+                 + ", ".join(f"{c} {v['correlation_time_s'] * 1e3:.0f} ms" for c, v in ch.items()) + ".")
     return L
 
 

@@ -1,0 +1,97 @@
+"""Noise floors that hold for correlated noise: the noise model (level and spectrum) of the logged
+states, no false gap on low-passed or zero-phase smoothed noise, effects still found under it."""
+import numpy as np
+import pytest
+
+from tailsitter_opt.diagnosis import diagnose
+from tailsitter_opt.diagnosis import validation as selftest
+from tailsitter_opt.diagnosis.data import LogData
+from tailsitter_opt.diagnosis.floors import noise_model
+from tailsitter_opt.diagnosis.settings import DiagnosisSettings
+from tailsitter_opt.io.flightlog import FlightLog
+from tailsitter_opt.model.dynamics import Model
+
+FAST = dict(rollouts=False, characterise=False, ambiguity=False, pairs=False)
+
+
+@pytest.fixture(scope="module")
+def flight(veh):
+    """One no-effect flight of the self-test's manoeuvres (true states), shared."""
+    return selftest.fly(veh, (), None, seed=3)
+
+
+def _noisy(flight, seed=3, **kw):
+    t, cols = flight
+    c = selftest.add_sensor_noise(t, cols, np.random.default_rng(seed), **kw)
+    return FlightLog(t, {k: v for k, v in c.items() if "." not in k}, {})
+
+
+def _model(veh, log, **kw):
+    return noise_model(LogData(log, Model(veh), DiagnosisSettings()), **kw)
+
+
+def _names(veh):
+    return Model(veh).state_names
+
+
+def test_noise_model_is_white_on_white_noise_and_low_pass_on_filtered_noise(veh, flight):
+    names = _names(veh)
+    iv, iw = names.index("v_n"), names.index("omega_x")
+    white = _model(veh, _noisy(flight))
+    assert white.white
+    assert white.std[iv] == pytest.approx(selftest.SENSOR_NOISE["velocity_mps"], rel=0.1)
+    assert white.std[iw] == pytest.approx(selftest.SENSOR_NOISE["gyro_radps"], rel=0.1)
+    lp = _model(veh, _noisy(flight, bandwidth_hz=20.0))
+    assert not lp.white
+    for i, key in ((iv, "velocity_mps"), (iw, "gyro_radps")):
+        assert lp.bandwidth_hz[i] == pytest.approx(20.0, rel=0.25)
+        assert lp.std[i] == pytest.approx(selftest.COLOURED_NOISE[key], rel=0.15)
+    # rotor speeds keep their white ESC noise
+    assert lp.bandwidth_hz[names.index("sigma_1")] is None
+    # a pre-smoothed (zero-phase) log: low-passed, at the level of the noise left in it (not the
+    # near-zero level the lag-1 fourth difference alone reads)
+    log = _noisy(flight, smoothed_hz=selftest.SMOOTHED_HZ)
+    sm = _model(veh, log)
+    left = np.std(log["v_n"] - flight[1]["v_n"])
+    assert sm.bandwidth_hz[iv] is not None and sm.bandwidth_hz[iv] < 20
+    assert sm.lag_ratio[iv] < 0.01
+    assert sm.std[iv] == pytest.approx(left, rel=0.2)
+
+
+def test_declared_bandwidth_is_used_and_checked(veh, flight):
+    log = _noisy(flight, bandwidth_hz=20.0)
+    nm = _model(veh, log, declared_hz=20.0)
+    assert nm.source == "declared" and nm.to_dict(_names(veh))["declared_bandwidth_hz"] == 20.0
+    assert {fc for fc in nm.bandwidth_hz if fc is not None} == {20.0}
+    with pytest.raises(ValueError, match="noise_bandwidth_hz = 80 Hz must lie between 0 and the log's Nyquist"):
+        diagnose(log, veh, ["cg_offset"], noise_bandwidth_hz=80.0, **FAST)
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("case", selftest.CONTROLS)
+def test_coloured_noise_without_an_effect_gives_no_gap(veh, flight, case):
+    log = _noisy(flight, **selftest._control_noise(case))
+    res = diagnose(log, veh, ["cg_offset"], **FAST)
+    assert res.verdict_kind == "no_gap", (case, res.gap["significant_channels"],
+                                          {c: v["ms_ratio"] for c, v in res.gap["channels"].items()})
+    nm = res.to_dict()["gap"]["noise_model"]
+    assert nm["kind"] == ("white" if case == "coloured:50" else "coloured") and nm["why"]
+
+
+def test_low_passed_noise_gives_no_gap_and_says_so(veh, flight, tmp_path):
+    res = diagnose(_noisy(flight, bandwidth_hz=20.0), veh, ["cg_offset"], **FAST)
+    assert res.verdict_kind == "no_gap", res.gap["significant_channels"]
+    d = res.to_dict()["gap"]["noise_model"]
+    assert d["kind"] == "coloured" and d["states"]["v_n"]["spectrum"] != "white"
+    assert d["channels"]["F_x"]["correlation_time_s"] > 0
+    res.report(tmp_path / "rep")
+    assert "Noise model: coloured" in (tmp_path / "rep" / "report.md").read_text()
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("name", ["motor_lag", "cg_offset"])
+def test_library_effect_is_found_under_low_passed_noise(veh, name):
+    e, p = selftest._truth_effect(name, veh)
+    t, cols = selftest.fly(veh, (e,), p, seed=3)
+    res = diagnose(_noisy((t, cols), bandwidth_hz=20.0), veh, [name, "rotor_scale", "battery_sag"], rollouts=False)
+    assert res.significant and res.explained and res.winner == [name], res.summary()
