@@ -225,7 +225,10 @@ def test_selftest_reduced(veh):
     # the extra cases no other test covers: no effect, the 0.1 outside-library case, the delay
     # (pairs and the other outside-library physics have their own tests in test_diagnosis_open_world)
     out = selftest.run_selftest(effects=["battery_sag"], vehicle=veh, magnitudes=False,
-                                extra_cases=["none", "outside:pitch_damping", "delay"])
+                                extra_cases=["none", "outside:pitch_damping", "delay", "coloured:20"])
+    # the no-effect cases, white and 20 Hz low-passed noise: no false gap
+    assert out["n_no_effect_cases"] == 2 and out["false_gap_rate"] == 0.0
+    assert out["control_cases"][0]["noise_model"] == "coloured"
     assert [c["truth_effect"] for c in out["outside_cases"]] == ["outside:pitch_damping"]
     assert out["ambiguous_ok"] == 1.0 and out["pairs_both_found"] is None
     assert out["top1_accuracy"] == 1.0

@@ -63,6 +63,16 @@ def test_declared_bandwidth_is_used_and_checked(veh, flight):
     nm = _model(veh, log, declared_hz=20.0)
     assert nm.source == "declared" and nm.to_dict(_names(veh))["declared_bandwidth_hz"] == 20.0
     assert {fc for fc in nm.bandwidth_hz if fc is not None} == {20.0}
+    # declared in the log's sidecar (top level or under settings); the setting wins over it
+    from tailsitter_opt.diagnosis.floors import declared_bandwidth
+    st = DiagnosisSettings()
+    for meta in ({"noise_bandwidth_hz": 12.5}, {"settings": {"noise_bandwidth_hz": 12.5}}):
+        data = LogData(FlightLog(log.t, log.columns, meta), Model(veh), st)
+        assert declared_bandwidth(data, st) == 12.5
+        assert declared_bandwidth(data, st.replace(noise_bandwidth_hz=20.0)) == 20.0
+    data = LogData(FlightLog(log.t, log.columns, {"noise_bandwidth_hz": "fast"}), Model(veh), st)
+    with pytest.raises(ValueError, match="the sidecar's noise_bandwidth_hz must be a number"):
+        declared_bandwidth(data, st)
     with pytest.raises(ValueError, match="noise_bandwidth_hz = 80 Hz must lie between 0 and the log's Nyquist"):
         diagnose(log, veh, ["cg_offset"], noise_bandwidth_hz=80.0, **FAST)
 
@@ -95,3 +105,17 @@ def test_library_effect_is_found_under_low_passed_noise(veh, name):
     t, cols = selftest.fly(veh, (e,), p, seed=3)
     res = diagnose(_noisy((t, cols), bandwidth_hz=20.0), veh, [name, "rotor_scale", "battery_sag"], rollouts=False)
     assert res.significant and res.explained and res.winner == [name], res.summary()
+
+
+def test_cli_noise_bandwidth_is_checked(tmp_path, veh, flight, capsys):
+    from tailsitter_opt.cli import main
+    from tailsitter_opt.io.flightlog import write_log
+    log = _noisy(flight)
+    path = tmp_path / "flight.csv"
+    write_log(path, log.t, log.columns)
+    assert main(["diagnose", str(path), "--noise-bandwidth", "-5"]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "--noise-bandwidth" in err[0] and "-5" in err[0]
+    assert main(["diagnose", str(path), "--noise-bandwidth", "70", "--candidates", "cg_offset", "--no-rollouts"]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert "noise_bandwidth_hz = 70 Hz" in err[-1] and "Nyquist frequency 50 Hz" in err[-1]

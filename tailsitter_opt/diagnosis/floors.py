@@ -55,23 +55,24 @@ class Floors:
 
 def state_noise(data) -> np.ndarray:
     """White-noise std of each base state column, from the 4th difference (MAD, per piece)."""
-    return np.sqrt(_lagged_d4_var(data, (1,))[0] / 70.0)
+    return _lagged_d4_std(data, (1,))[0] / math.sqrt(70.0)
 
 
-def _lagged_d4_var(data, lags) -> np.ndarray:
-    """Robust variance (MAD) of the lag-``L`` fourth difference of each base state column, for each
-    lag: ``(len(lags), columns)``; NaN for a lag no piece is long enough for."""
+def _lagged_d4_std(data, lags) -> np.ndarray:
+    """Robust std (MAD / 0.6745) of the lag-``L`` fourth difference of each base state column, for
+    each lag: ``(len(lags), columns)``; NaN for a lag no piece is long enough for."""
     out = np.full((len(lags), data.X.shape[1]), np.nan)
     for i, L in enumerate(lags):
         d4 = []
         for a, b in data.pieces:
             x = data.X[a:b]
             if b - a > 8 * L:
-                d4.append(x[4 * L:] - 4 * x[3 * L:-L] + 6 * x[2 * L:-2 * L] - 4 * x[L:-3 * L] + x[:-4 * L])
+                d4.append(np.diff(x, n=4, axis=0) if L == 1 else
+                          x[4 * L:] - 4 * x[3 * L:-L] + 6 * x[2 * L:-2 * L] - 4 * x[L:-3 * L] + x[:-4 * L])
         if d4:
             d4 = np.vstack(d4)
             mad = np.median(np.abs(d4 - np.median(d4, axis=0)), axis=0)
-            out[i] = (mad / 0.6745) ** 2
+            out[i] = mad / 0.6745
     return out
 
 
@@ -180,11 +181,15 @@ def noise_model(data, declared_hz: float | None = None) -> NoiseModel:
     spectra ``1 / (1 + (f / f_c)^(2 m))`` (``f_c`` on a grid, ``m`` in :data:`ORDERS`; only the
     declared ``f_c`` when one is given); ``c L^8`` is the smooth signal's own share.  The
     low-pass spectrum is chosen when the white one misfits by more than :data:`WHITE_MISFIT` and
-    the low-pass one misfits by less than :data:`COLOUR_GAIN` of it.
+    the low-pass one misfits by less than :data:`COLOUR_GAIN` of it.  A white column's std is the
+    lag-1 estimate ``sqrt(V(1) / 70)`` (:func:`state_noise`), so that a white-noise log's floors
+    are exactly what they were before the noise spectrum was estimated.
     """
     from scipy.optimize import nnls
     dt = data.dt
-    V = _lagged_d4_var(data, LAGS)
+    R = _lagged_d4_std(data, LAGS)
+    white_std = R[0] / math.sqrt(70.0)                # the lag-1 estimate: what white noise is given
+    V = R ** 2
     ok = np.all(np.isfinite(V), axis=1)
     lags = np.asarray(LAGS, float)[ok]
     V = V[ok]
@@ -203,7 +208,7 @@ def noise_model(data, declared_hz: float | None = None) -> NoiseModel:
     for c in range(ncol):
         v = V[:, c]
         if not np.all(v > 0) or lags.size < 2:
-            std[c] = math.sqrt(max(v[0], 0.0) / 70.0) if v.size else 0.0
+            std[c] = white_std[c] if np.isfinite(white_std[c]) else 0.0
             fams.append("white")
             bw.append(None)
             order.append(1)
@@ -223,7 +228,7 @@ def noise_model(data, declared_hz: float | None = None) -> NoiseModel:
             std[c], mis[c] = math.sqrt(ac), ec
         else:
             fam, fc, m = "white", None, 1
-            std[c], mis[c] = math.sqrt(aw) if aw > 0 else math.sqrt(v[0] / 70.0), ew
+            std[c], mis[c] = white_std[c], ew
         fams.append(fam)
         bw.append(fc)
         order.append(m)

@@ -27,8 +27,9 @@ Equation error
     differentiated.  The residuals are physical forces and moments: ``F = m R^T (D_v - P_v)``,
     ``M = I (D_omega - P_omega)`` and one torque per rotor ``Q_i = I_r (D_sigma - P_sigma)``.
 Significance
-    Each channel's floor ``s^2 = s_noise^2 + s_res^2`` combines the logged states' white noise
-    (from their fourth differences, pushed through the same computation) and the method's own
+    Each channel's floor ``s^2 = s_noise^2 + s_res^2`` combines the logged states' noise (its
+    level and spectrum, white or low-passed, from their fourth differences at several lags or a
+    declared filter bandwidth, pushed through the same computation) and the method's own
     resolution (the residual of a copy of the log re-integrated with the nominal model).  A
     channel has a significant gap when ``F_c = mean(r_c^2) / s_c^2`` exceeds 1 by more than
     ``z_threshold`` standard errors ``sqrt(2 / n_eff)`` and by more than ``min_excess``, on all
