@@ -77,8 +77,7 @@ def test_declared_bandwidth_is_used_and_checked(veh, flight):
         diagnose(log, veh, ["cg_offset"], noise_bandwidth_hz=80.0, **FAST)
 
 
-@pytest.mark.slow
-@pytest.mark.parametrize("case", selftest.CONTROLS)
+@pytest.mark.parametrize("case", [c for c in selftest.CONTROLS if c != "coloured:20"])   # 20 Hz: below
 def test_coloured_noise_without_an_effect_gives_no_gap(veh, flight, case):
     log = _noisy(flight, **selftest._control_noise(case))
     res = diagnose(log, veh, ["cg_offset"], **FAST)
