@@ -14,6 +14,7 @@ from scipy import sparse
 
 import tailsitter_opt.model.attitude as att
 from tailsitter_opt.diagnosis.unmeasured import channel_mask, estimate_rotor_speeds
+from tailsitter_opt.io.airborne import airborne_rows
 from tailsitter_opt.io.flightlog import FlightLog, read_log
 from tailsitter_opt.io.ulog import read_ulog
 from tailsitter_opt.model.dynamics import Model
@@ -194,7 +195,6 @@ def airborne_only(log: FlightLog, model: Model):
     saying what was left out (landed, disarmed, ground contact; :mod:`tailsitter_opt.io.airborne`).
     The rows left out become gaps in time (the diagnosis' pieces never span them).  A log with no
     airborne row raises ``ValueError`` (one line)."""
-    from tailsitter_opt.io.airborne import airborne_rows
     veh = model.vehicle
 
     def thrust(sig):

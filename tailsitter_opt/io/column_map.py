@@ -82,6 +82,11 @@ import math
 import re
 from pathlib import Path
 
+try:
+    import tomllib
+except ModuleNotFoundError:  # Python 3.10
+    import tomli as tomllib
+
 import numpy as np
 
 import tailsitter_opt.model.attitude as att
@@ -117,7 +122,6 @@ def load_map(path) -> dict:
     """Read and check a column map (TOML); returns its tables (defaults filled in).  ``ValueError``
     (one line, naming the map file and the table or key) for a missing table, an unknown key, unit
     or frame."""
-    import tomllib
     path = Path(path)
     if not path.is_file():
         raise FileNotFoundError(f"column map not found: {path}")
