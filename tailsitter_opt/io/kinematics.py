@@ -16,7 +16,7 @@ when the log moves enough to tell:
 * **the down position against the altitude command** (the simulator logs ``altitude_cmd``, positive
   down like ``p_d``): a sign flip of ``p_d`` alone in level flight changes no kinematic identity
   (the position is constant, its change zero), but it puts p_d at minus the command; refused when
-  the median of |p_d + altitude_cmd| is under a fifth of that of |p_d - altitude_cmd| and the latter
+  the median of ``|p_d + altitude_cmd|`` is under a fifth of that of ``|p_d - altitude_cmd|`` and the latter
   exceeds 1 m (a vehicle tracking its command within a metre is never flagged).
 
 The position check runs over windows of 1 s and, for a slow climb that moves less than 0.2 m in
