@@ -182,8 +182,8 @@ def test_unidentifiable_or_implausible_fit_is_listed_not_written(row, why, tmp_p
 
 def test_bench_fit_maps_to_fields_effects_and_header(tmp_path, veh):
     """Bench parameters: k_T -> rotor_scale on every rotor, Q_f -> a constant load torque on every
-    rotor (residual on Q_i), k_E -> the back-EMF field; ESC efficiency (no supply current in the
-    flight model) only in the header; a not-identifiable dR changes nothing."""
+    rotor (residual on Q_i), k_E -> the back-EMF field; ESC efficiency -> esc.efficiency (the bench
+    model's supply current reads it); a not-identifiable dR changes nothing."""
     from tailsitter_opt.diagnosis.write_fitted import write_fitted_bench
 
     def row(name, value, unit="-", ident=True):
@@ -201,6 +201,7 @@ def test_bench_fit_maps_to_fields_effects_and_header(tmp_path, veh):
     assert all(e.values["const"] == 0.004 for e in fr)
     assert v2.back_emf_constant == pytest.approx(1.02 * veh.back_emf_constant) and v2.resistance == veh.resistance
     assert "esc_losses.eta" in text and "motor_resistance.dR not identifiable" in text
+    assert v2.esc_efficiency == 0.9 and "esc_losses.eta" in v2.sources["esc.efficiency"]
     # the extra load torque slows the rotors at the same duty, as the bench fit says
     m0, m2 = tso.Model(veh.replace(back_emf_constant=v2.back_emf_constant)), tso.Model(v2)
     x, u = m0.make_state(rotor_speed=600.0), np.full(4, 0.5)

@@ -9,7 +9,8 @@ the model's own), and the steady motor (paper eqs. 14-15, the model's
 ``i = (Q + b sigma + Q_f) / K_t`` and the duty ``u = (K_v sigma + R i) / U``.  The current a
 bench logs is, by default, the DC *supply* current; the model predicts it from the electrical
 power balance with ESC losses: ``I_supply = (u U i / eta_ESC + P_0) / U`` (ESC efficiency
-``eta_ESC``, quiescent power ``P_0``; nominal: a lossless ESC).  With ``current_kind="motor"`` it
+``eta_ESC``, quiescent power ``P_0``; nominal: the vehicle file's ``[esc]`` section, by default a
+lossless ESC).  With ``current_kind="motor"`` it
 predicts ``i``.
 
 Candidates (:data:`BENCH_CANDIDATES`): thrust and torque scales, a tunnel-speed (blockage)
@@ -72,9 +73,10 @@ def _bench_parameters(vehicle) -> dict:
         "k_E": P("k_E", 1.0, 0.8, 1.2, (0.9, 1.1), "-", "a motor KV within 10 % of its rating"),
         "Q_f": P("Q_f", 0.0, 0.0, 0.05, (0.0, 0.02), "N m", "friction torque is not negative (hard) and a "
                  "few per cent of the load torque (plausible)"),
-        "eta": P("eta", 1.0, 0.5, 1.0, (0.8, 1.0), "-", "ESC efficiency is at most 1 (hard), 80-99 % for "
-                 "hobby ESCs (plausible)"),
-        "P_0": P("P_0", 0.0, 0.0, 10.0, (0.0, 3.0), "W", "ESC and sensor quiescent power, not negative"),
+        "eta": P("eta", vehicle.esc_efficiency, 0.5, 1.0, (0.8, 1.0), "-", "ESC efficiency is at most 1 (hard), "
+                 "80-99 % for hobby ESCs (plausible)"),
+        "P_0": P("P_0", vehicle.esc_quiescent_power, 0.0, 10.0, (0.0, 3.0), "W",
+                 "ESC and sensor quiescent power, not negative"),
     }
 
 

@@ -7,20 +7,30 @@ Flight (:func:`write_fitted_flight`): every effect of the final selection (``exp
 library effects and characterised residuals) becomes an ``[[effect]]`` table
 (:mod:`tailsitter_opt.model.effects_file`), except where a vehicle-file field is its home:
 
-* ``cg_offset.d*`` -> every rotor position (- d: positions are measured from the CG); the
-  aerodynamic lever arm about the new CG has no field and is listed in the header;
 * ``battery_sag.voltage_offset`` -> ``battery.voltage`` (+ offset); the internal resistance is
   written as a ``battery_sag`` effect with a zero offset (the same model).
+
+A CG offset is written as a ``cg_offset`` effect, not by moving the rotor positions: the library's
+effect is the moment ``-c x (F_thrust + F_aero)`` and nothing else, and only the same effect
+carried by the file reproduces it exactly.  Moving the rotors alone loses the aerodynamic lever
+arm (``M_y = dz F_x,aero``, ``M_x = -dz F_y,aero``), and moving the reference point of everything
+(rotors and the aerodynamic reference) also changes what the library effect leaves alone: the
+hubs' air velocity ``omega x r_i`` (their inflow, thrust and H-force) and the lever arm of the
+hub forces of other effects, so a second diagnosis would find that difference.
 
 Bench (:func:`write_fitted_bench`): ``motor_resistance.dR`` -> ``motor.resistance`` (+ dR),
 ``back_emf.k_E`` -> ``motor.back_emf_constant`` (x k_E); ``thrust_scale.k_T`` /
 ``torque_scale.k_Q`` -> a ``rotor_scale`` effect (every rotor); ``bearing_friction.Q_f`` -> a
-constant load torque on every rotor (``residual`` effects on ``Q_i``).  The tunnel speed factor
-(the tunnel's calibration, not the vehicle's) and the ESC losses (the flight model has no supply
-current) have no home and are listed in the header.
+constant load torque on every rotor (``residual`` effects on ``Q_i``); ``esc_losses.eta`` /
+``esc_losses.P_0`` -> ``esc.efficiency`` / ``esc.quiescent_power`` (the bench model's supply current
+reads them).  The tunnel speed factor is the tunnel's calibration, not the vehicle's: a selection
+that needs it cannot be written (:class:`WriteFittedError`; scale the log's airspeed instead).
 
 A fit that is not identifiable, not plausible or stopped at a bound is written nowhere: the
-header lists it with the reason, so a reader sees what the corrected model still lacks.
+header lists it with the reason, so a reader sees what the corrected model still lacks.  A fitted
+value that the analysis trusts but the file cannot carry (no home for it, outside its hard bounds,
+an effect of that name already carried) is an error (:class:`WriteFittedError`, a ValueError): the
+written file would otherwise look corrected and not be.
 Relative table paths are written absolute, so the file works from any folder.  The written
 file is loaded once before it is written (it must load); an existing file is replaced only with
 ``force``.
@@ -32,12 +42,16 @@ import dataclasses
 import math
 from pathlib import Path
 
-__all__ = ["write_fitted_bench", "write_fitted_flight", "dump_vehicle_toml"]
+__all__ = ["write_fitted_bench", "write_fitted_flight", "dump_vehicle_toml", "WriteFittedError"]
 
 try:
     import tomllib
 except ModuleNotFoundError:  # pragma: no cover - Python < 3.11
     import tomli as tomllib
+
+
+class WriteFittedError(ValueError):
+    """A fitted value the vehicle file cannot carry (the message names it and why)."""
 
 
 def _val(v) -> str:
@@ -132,22 +146,20 @@ def _add_effect(doc, effect, values: dict, sources: dict, header: list) -> bool:
     for q in effect.parameters:
         v = float(values.get(q.name, q.value))
         if not q.lower <= v <= q.upper:
-            header.append(f"not written: {effect.name}.{q.name} = {v:.6g} {q.unit} lies outside its hard bounds "
-                          f"[{q.lower:g}, {q.upper:g}]")
-            return False
+            raise WriteFittedError(f"cannot write {effect.name}.{q.name} = {v:.6g} {q.unit}: it lies outside its "
+                                   f"hard bounds [{q.lower:g}, {q.upper:g}]")
         pars.append(dataclasses.replace(q, value=v))
     eff = copy.copy(effect)
     eff.parameters = tuple(pars)
     try:
         entry = effect_entry(eff, sources)
     except ValueError as e:
-        header.append(f"not written: {e}")
-        return False
+        raise WriteFittedError(f"cannot write the fitted {effect.name}: {e}") from None
     names = [x.get("name", x["kind"] if x["kind"] != "residual" else f"residual_{x['channel']}")
              for x in doc.get("effect", [])]
     if effect.name in names:
-        header.append(f"not written: {effect.name}: the vehicle file already carries an effect of that name")
-        return False
+        raise WriteFittedError(f"cannot write the fitted {effect.name}: the vehicle file already carries an "
+                               f"effect of that name")
     doc.setdefault("effect", []).append(entry)
     return True
 
@@ -202,12 +214,16 @@ def write_fitted_bench(result, vehicle_path, out, log_name: str, force: bool = F
     if "k_E" in rows:
         q, f = rows.pop("k_E"), doc["motor"]["back_emf_constant"]
         f["value"], f["source"] = float(f["value"]) * q["value"], tag(q) + " (scale of the previous value)"
-    for k, why in (("k_V", "the tunnel's speed calibration, not a property of the vehicle"),
-                   ("eta", "ESC efficiency: the flight model has no supply-current output, it changes no dynamics"),
-                   ("P_0", "ESC quiescent power: the flight model has no supply-current output")):
+    if "k_V" in rows:
+        q = rows["k_V"]
+        raise WriteFittedError(f"cannot write {q['name']} = {_ci(q)}: it is the tunnel's speed calibration, not a "
+                               f"property of the vehicle, and the vehicle file has no home for it; scale the log's "
+                               f"airspeed column by it, or diagnose without the tunnel_speed_factor candidate")
+    for k, key in (("eta", "efficiency"), ("P_0", "quiescent_power")):
         if k in rows:
             q = rows.pop(k)
-            header.append(f"also fitted, no home in the vehicle file ({why}): {q['name']} = {tag(q)}")
+            doc.setdefault("esc", {})[key] = {"value": float(q["value"]), "unit": q["unit"],
+                                              "source": f"{q['name']} {tag(q)}"}
     _bench_effects(doc, rows, len(doc.get("rotor", [])), tag, header)
     if not entry:
         header.append(f"diagnose on {log_name} selected no effect ({result['verdict_kind']}): file unchanged")
@@ -215,19 +231,9 @@ def write_fitted_bench(result, vehicle_path, out, log_name: str, force: bool = F
 
 
 # ----------------------------------------------------------------------------- flight
-def _cg_offset(doc, rows, tag, header):
-    header.append("cg_offset: the rotor positions are moved; the aerodynamic forces' lever arm about the new CG "
-                  "has no vehicle-file field")
-    for q in rows:
-        nm = q["name"].split(".", 1)[1]
-        why = _why_not(q)
-        if why:
-            header.append(f"not written: {why} (the rotor positions keep their {nm[1]} coordinate)")
-            continue
-        k = "xyz".index(nm[1])
-        for r in doc.get("rotor", []):
-            r["position"]["value"][k] = float(r["position"]["value"][k]) - q["value"]
-            r["position"]["source"] = f"{r['position']['source']}; CG moved: {q['name']} {tag(q)}"
+def _in_bounds(effect, name, v) -> bool:
+    q = next((q for q in effect.parameters if q.name == name), None)
+    return q is not None and v is not None and q.lower <= v <= q.upper
 
 
 def _joint_entry(result, header):
@@ -248,7 +254,11 @@ def _joint_entry(result, header):
 
 
 def _selected(doc, result, tag, header):
-    """The selected library effects: their rows -> fields or ``[[effect]]`` tables."""
+    """The selected library effects: their rows -> fields or ``[[effect]]`` tables.  A parameter
+    whose fit is not to be written (:func:`_why_not`) is carried at its neutral value when the
+    effect has one inside its bounds (a CG offset with ``dx`` not identifiable keeps ``dx = 0``),
+    otherwise the whole effect is left out; the header says which."""
+    from tailsitter_opt.model.effects_library import neutral_values
     sel = result.open_world.get("selection")
     entry, extra = _joint_entry(result, header)
     joint = [e.name for e in sel.fit.effects] + extra
@@ -257,17 +267,24 @@ def _selected(doc, result, tag, header):
     for eff in sel.fit.effects:
         rs = rows[eff.name]
         jt = f" (jointly with {', '.join(n for n in joint if n != eff.name)})" if len(joint) > 1 else ""
-        if eff.name == "cg_offset":
-            _cg_offset(doc, rs, lambda q, jt=jt: tag(q) + jt, header)
-            written.append(eff.name)
+        why = {q["name"]: _why_not(q) for q in rs}
+        neutral = neutral_values(eff)
+        keep = [q for q in rs if not why[q["name"]]]
+        partial = keep and all(_in_bounds(eff, q["name"].split(".", 1)[1], neutral.get(q["name"].split(".", 1)[1]))
+                               for q in rs if why[q["name"]])
+        if len(keep) < len(rs) and not partial:
+            header.append(f"not written: {eff.name}: {'; '.join(w for w in why.values() if w)}")
             continue
-        why = [w for w in (_why_not(q) for q in rs) if w]
-        if why:
-            header.append(f"not written: {eff.name}: {'; '.join(why)}")
-            continue
-        vals = {q["name"].split(".", 1)[1]: q["value"] for q in rs}
-        srcs = {q["name"].split(".", 1)[1]: tag(q) + jt for q in rs}
-        if eff.name == "battery_sag" and "voltage_offset" in vals:
+        vals = {q["name"].split(".", 1)[1]: q["value"] for q in keep}
+        srcs = {q["name"].split(".", 1)[1]: tag(q) + jt for q in keep}
+        for q in rs:
+            if why[q["name"]]:
+                nm = q["name"].split(".", 1)[1]
+                vals[nm] = neutral[nm]
+                srcs[nm] = f"neutral (adds nothing): the fit is not written ({why[q['name']]})"
+                header.append(f"not written: {why[q['name']]}; {eff.name}.{nm} is carried at its neutral "
+                              f"{neutral[nm]:g}")
+        if eff.name == "battery_sag" and not why.get("battery_sag.voltage_offset", True):
             f = doc["battery"]["voltage"]
             off = vals["voltage_offset"]
             f["value"], f["source"] = float(f["value"]) + off, srcs["voltage_offset"] + " (offset added)"

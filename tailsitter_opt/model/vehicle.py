@@ -63,6 +63,13 @@ SCHEMA = {
         "span": ("float", "m", "pos"),
     },
 }
+#: optional sections: section -> field -> (kind, unit, constraint, default, what the default means)
+OPTIONAL_SCHEMA = {
+    "esc": {
+        "efficiency": ("float", "-", "efficiency", 1.0, "a lossless ESC"),
+        "quiescent_power": ("float", "W", "nonneg", 0.0, "no quiescent draw"),
+    },
+}
 ROTOR_SCHEMA = {
     "position": ("vec3", "m", None),
     "spin": ("spin", "-", None),
@@ -147,6 +154,11 @@ class Vehicle:
         Mean aerodynamic chord [m].
     span : float
         Wing span [m].
+    esc_efficiency : float
+        ESC efficiency eta_ESC in (0, 1] (optional ``[esc] efficiency``, default 1: lossless): the
+        supply current a bench model predicts is ``(u U i / eta_ESC + P_0) / U``.
+    esc_quiescent_power : float
+        ESC and sensor quiescent power P_0 [W] (optional ``[esc] quiescent_power``, default 0).
     rotors : tuple of Rotor
         Position, tilt and spin of each rotor (their number is the vehicle's rotor count).
     effects : tuple of CarriedEffect
@@ -179,6 +191,8 @@ class Vehicle:
     span: float                 # b [m]
     rotors: tuple[Rotor, ...]
     effects: tuple = ()
+    esc_efficiency: float = 1.0         # eta_ESC [-], (0, 1]
+    esc_quiescent_power: float = 0.0    # P_0 [W]
     sources: dict = field(default_factory=dict, compare=False, repr=False)
     path: str | None = field(default=None, compare=False)
 
@@ -308,6 +322,8 @@ def _parse_float(fq, v, constraint) -> float:
         raise _err(fq, f"must be positive, got {v}")
     if constraint == "nonneg" and v < 0:
         raise _err(fq, f"must be non-negative, got {v}")
+    if constraint == "efficiency" and not 0 < v <= 1:
+        raise _err(fq, f"must lie in (0, 1], got {v}")
     if constraint == "tilt" and abs(v) >= 45:
         raise _err(fq, f"must lie in (-45, 45) deg, got {v}")
     return v
@@ -345,6 +361,14 @@ def _validate_numbers(v: Vehicle):
             raise _err(name, f"must be positive, got {x}")
         if x < 0:
             raise _err(name, f"must be non-negative, got {x}")
+    for name, fq in (("esc_efficiency", "esc.efficiency"), ("esc_quiescent_power", "esc.quiescent_power")):
+        x = getattr(v, name)
+        if isinstance(x, bool) or not isinstance(x, (int, float)) or not math.isfinite(x):
+            raise _err(fq, f"must be a finite number, got {x!r}")
+    if not 0 < v.esc_efficiency <= 1:
+        raise _err("esc.efficiency", f"must lie in (0, 1], got {v.esc_efficiency}")
+    if v.esc_quiescent_power < 0:
+        raise _err("esc.quiescent_power", f"must be non-negative, got {v.esc_quiescent_power}")
     I = np.asarray(v.inertia, dtype=float)
     if I.shape != (3, 3) or not np.all(np.isfinite(I)) or np.linalg.eigvalsh(0.5 * (I + I.T)).min() <= 0:
         raise _err("inertia", "must be a finite 3x3 symmetric positive definite matrix")
@@ -450,6 +474,21 @@ def _parse_sections(doc: dict, base: Path | None, sources: dict) -> dict:
                 val = _resolve_table(fq, val, _TABLE_FIELDS[(sec, k)], base)
             kw[_FIELD_MAP[(sec, k)]] = val
             sources[fq] = body[k].get("source", "")
+    for sec, fields in OPTIONAL_SCHEMA.items():
+        body = doc.get(sec, {})
+        if not isinstance(body, dict):
+            raise _err(sec, "must be a table")
+        for k in body:
+            if k not in fields:
+                raise _err(f"{sec}.{k}", f"unknown field; allowed: {sorted(fields)}")
+        for k, (kind, unit, cons, default, means) in fields.items():
+            fq = f"{sec}.{k}"
+            if k in body:
+                kw[f"{sec}_{k}"] = _parse_param(fq, body[k], kind, unit, cons)
+                sources[fq] = body[k].get("source", "")
+            else:
+                kw[f"{sec}_{k}"] = default
+                sources[fq] = f"default {default:g} ({means}; not given in the vehicle file)"
     return kw
 
 
@@ -488,7 +527,7 @@ def vehicle_from_dict(doc: dict, path: str | None = None) -> Vehicle:
     """
     if not isinstance(doc, dict):
         raise _err("(file)", "must be a TOML document")
-    allowed = set(SCHEMA) | {"meta", "rotor", "effect"}
+    allowed = set(SCHEMA) | set(OPTIONAL_SCHEMA) | {"meta", "rotor", "effect"}
     unknown = set(doc) - allowed
     if unknown:
         raise _err(sorted(unknown)[0], f"unknown section; allowed: {sorted(allowed)}")

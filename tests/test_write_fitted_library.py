@@ -1,0 +1,166 @@
+"""The write-back closes the loop for every library kind: a flight with one effect hidden (at the
+self-test's magnitude) -> diagnose -> ``--write-fitted`` -> diagnose again on the same log with
+the written vehicle: ``no_gap``.  And for the bench: ESC losses have a home the bench model reads."""
+import math
+import warnings
+
+import numpy as np
+import pytest
+
+import tailsitter_opt as tso
+from tailsitter_opt.diagnosis import diagnose
+from tailsitter_opt.diagnosis import validation as selftest
+from tailsitter_opt.diagnosis.bench import BENCH_PARAMETERS, _bench_parameters, bench_prediction, diagnose_bench
+from tailsitter_opt.diagnosis.write_fitted import WriteFittedError, write_fitted_bench, write_fitted_flight
+from tailsitter_opt.io.bench_log import read_bench_log
+from tailsitter_opt.io.flightlog import FlightLog
+from tailsitter_opt.model.effects_file import _kinds, make_effect
+from tailsitter_opt.model.effects_library import CGOffset
+from tailsitter_opt.sim.simulator import simulate
+
+#: the self-test's flights used here (indices into selftest.manoeuvres()): low hover, transition
+FLIGHTS = (1, 2)
+
+
+@pytest.fixture(scope="module")
+def veh():
+    return tso.load_vehicle()
+
+
+def _truth(kind, veh):
+    """The hidden effect and its parameters at the self-test's magnitude (input_delay: its 'delay' case)."""
+    _, effects, p, _, names = selftest._truth("delay" if kind == "input_delay" else kind, veh)
+    assert names == [kind]
+    return effects, p
+
+
+def _log(veh, effects, p, flights=FLIGHTS, seed=3):
+    """The self-test's flights ``flights`` only (shorter than its full set), with its sensor noise."""
+    ts, cols, off = [], {}, 0.0
+    man = selftest.manoeuvres()
+    for i in flights:
+        sc, wind, turb = man[i]
+        r = simulate(veh, sc, effects=effects, p=p, wind=wind, turbulence=turb or "none", seed=seed + i,
+                     control_rate=100.0, log_rate=100.0, physics_rate=1000.0)
+        t, c = r.log_columns()
+        ts.append(t + off)
+        off = ts[-1][-1] + 1.0
+        for k, v in c.items():
+            cols.setdefault(k, []).append(np.asarray(v, float))
+    t = np.concatenate(ts)
+    cols = {k: np.concatenate(v) for k, v in cols.items() if len(v) == len(ts) and "." not in k}
+    return FlightLog(t, selftest.add_sensor_noise(t, cols, np.random.default_rng(seed)), {})
+
+
+def _loop(kind, veh, log, path):
+    """Diagnose ``log`` for ``kind``, write the fitted vehicle, diagnose again with it."""
+    res = diagnose(log, veh, [kind], rollouts=False)
+    assert res.verdict_kind in ("explained", "ambiguous") and res.winner == [kind], res.summary()
+    f = write_fitted_flight(res, None, path, log_name=f"{kind}.csv")
+    v2 = tso.load_vehicle(f)
+    assert kind in [e.name for e in v2.effects], f.read_text()
+    other = "h_force" if kind == "cg_offset" else "cg_offset"
+    res2 = diagnose(log, v2, [other], rollouts=False)
+    return res, f, v2, res2
+
+
+def test_cg_offset_is_written_as_an_effect_and_closes_the_loop(veh, tmp_path):
+    """A CG offset of about 1.7 cm (the self-test's) in a transition and cruise flight: it is written
+    as a cg_offset effect carrying the aerodynamic lever arm (not as moved rotor positions, which
+    lose it and leave an 'unexplained' gap that reads as an aerodynamic error), and the second
+    diagnosis finds no gap."""
+    effects, p = _truth("cg_offset", veh)
+    log = _log(veh, effects, p, flights=(2,))
+    res, f, v2, res2 = _loop("cg_offset", veh, log, tmp_path / "cg.toml")
+    rows = {q["name"].split(".")[1]: q["value"] for q in res.selected_entries()[0]["parameters"]}
+    cg = next(e for e in v2.effects if e.name == "cg_offset")
+    assert cg.values == rows
+    assert all(np.array_equal(a.position, b.position) for a, b in zip(v2.rotors, veh.rotors))
+    assert "lever arm" not in f.read_text()
+    # the carried effect is the library effect, exactly (aerodynamic lever arm included)
+    a, b = tso.Model(veh, [CGOffset(**rows)]), tso.Model(v2)
+    rng = np.random.default_rng(1)
+    for _ in range(4):
+        x = a.make_state(velocity=rng.uniform(-3, 15, 3), omega=rng.uniform(-1, 1, 3), rotor_speed=600.0)
+        u = rng.uniform(0.3, 0.7, 4)
+        np.testing.assert_allclose(b.xdot(x, u), a.xdot(x, u, p=[rows["dx"], rows["dy"], rows["dz"]]),
+                                   rtol=1e-12, atol=1e-12)
+    assert res2.verdict_kind == "no_gap", res2.summary()
+    assert res2.gap["rmse_normalised"] < 1.2 < res.gap["rmse_normalised"]
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("kind", sorted(_kinds()))
+def test_every_library_kind_closes_the_loop(kind, veh, tmp_path):
+    """Every kind a vehicle file can carry (the library and input_delay), hidden at the self-test's
+    magnitude in the low-hover and transition flights: fit, write, diagnose again -> no_gap."""
+    effects, p = _truth(kind, veh)
+    log = _log(veh, effects, p)
+    res, f, v2, res2 = _loop(kind, veh, log, tmp_path / f"{kind}.toml")
+    assert res2.verdict_kind == "no_gap", f"{kind}: {res2.summary()}\n{f.read_text()[:600]}"
+
+
+def test_the_kinds_iterated_are_the_library(veh):
+    """The whole-library test iterates the file's kinds: every library effect and input_delay."""
+    from tailsitter_opt.model.effects_library import LIBRARY
+    assert set(LIBRARY) | {"input_delay"} == set(_kinds())
+    for k in _kinds():
+        assert make_effect(k, veh.n_rotors).name == k
+
+
+# ----------------------------------------------------------------------------- bench: ESC losses
+def _bench(veh, params, noise=0.02, seed=0):
+    prop = tso.Model(veh).propeller
+    rng = np.random.default_rng(seed)
+    rpm = np.tile(np.linspace(3000, 9000, 25), 3)
+    V = np.repeat([2.0, 5.0, 8.0], 25)
+    sig = rpm * 2 * math.pi / 60
+    volt = np.full(V.size, 14.8)
+    pr = {k: _bench_parameters(veh)[k].neutral for k in BENCH_PARAMETERS}
+    pr.update(params)
+    _, _, cur, _ = bench_prediction(veh, prop, V, sig, volt, pr, "supply")
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")      # "only the current can be checked": meant
+        return read_bench_log({"airspeed": V, "rpm": rpm, "voltage": volt,
+                               "current": cur + noise * rng.standard_normal(V.size)})
+
+
+def test_esc_losses_are_written_to_the_esc_section_and_close_the_bench_loop(veh, tmp_path):
+    """A fitted ESC efficiency and quiescent power go to [esc] (not a header comment); the bench
+    model reads them, so a second bench diagnosis on the written vehicle finds no gap."""
+    log = _bench(veh, {"eta": 0.88, "P_0": 1.5})
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        out = diagnose_bench(log, veh, candidates=["esc_losses"])
+    assert out["verdict_kind"] == "explained", out.summary()
+    f = write_fitted_bench(out, None, tmp_path / "esc.toml", log_name="bench.csv")
+    v2 = tso.load_vehicle(f)
+    rows = {q["name"]: q["value"] for q in out["selection"]["entry"]["parameters"]}
+    assert v2.esc_efficiency == rows["esc_losses.eta"] and abs(v2.esc_efficiency - 0.88) < 0.02
+    assert v2.esc_quiescent_power == rows["esc_losses.P_0"]
+    assert "fitted by diagnose on bench.csv" in v2.sources["esc.efficiency"]
+    assert "no home" not in f.read_text()
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        again = diagnose_bench(log, v2, candidates=["esc_losses"])
+        before = diagnose_bench(log, veh, candidates=["back_emf"])
+    assert again["verdict_kind"] == "no_gap", again.summary()
+    assert before["significant"]
+    # the default vehicle has a lossless ESC, and the section's values are checked
+    assert veh.esc_efficiency == 1.0 and veh.esc_quiescent_power == 0.0
+    text = f.read_text().replace(f"value = {v2.esc_efficiency!r}", "value = 1.2", 1)
+    bad = tmp_path / "bad.toml"
+    bad.write_text(text)
+    with pytest.raises(ValueError, match=r"esc\.efficiency.*\(0, 1\]"):
+        tso.load_vehicle(bad)
+
+
+def test_tunnel_speed_factor_cannot_be_written_and_says_so(veh, tmp_path):
+    """The tunnel's speed calibration is not the vehicle's: a selection with it is an error of the
+    writer (naming it), not a header comment over a file that looks corrected."""
+    row = {"name": "tunnel_speed_factor.k_V", "value": 0.95, "ci95": [0.94, 0.96], "unit": "-",
+           "identifiable": True, "plausible": True, "plausible_range": [0.9, 1.1]}
+    res = {"selection": {"entry": {"parameters": [row]}}, "verdict_kind": "explained"}
+    with pytest.raises(WriteFittedError, match="tunnel_speed_factor.k_V.*no home"):
+        write_fitted_bench(res, None, tmp_path / "v.toml", log_name="bench.csv")
+    assert not (tmp_path / "v.toml").exists()
