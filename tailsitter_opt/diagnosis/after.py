@@ -39,7 +39,7 @@ def gap_after(ev, top, fwin, explained, rollouts=True) -> GapAfter:
     te = data.test
     chans = channels_for(data.n_rotors)
     units = channel_units(data.n_rotors)
-    out = {"effects": top["effects"], "applied": explained,
+    out = {"effects": top["effects"], "applied": explained, "identifiable": bool(top["identifiable"]),
            "heldout_rmse_before": math.sqrt(gapf.base_ms_test), "heldout_rmse_after": fwin.test_rmse,
            "share": top["share"], "excess_explained": top["excess_explained"],
            "by_channel": {c: {"before_rms": float(np.sqrt(np.mean(r0[te, j] ** 2))),

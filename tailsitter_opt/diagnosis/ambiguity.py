@@ -12,11 +12,16 @@ differ most: the manoeuvre that would separate them.  Two answers:
   residual channels the log would show there (``m R^T v_dot``, ``I omega_dot``, ``I_r sigma_dot``),
   each normalised by the log's own floor.  The squared difference summed over the channels,
   ``d^2`` [floors^2 per sample], is the same measure as on the logged data.  A steady condition
-  separates the two when ``d^2`` exceeds ``min_excess`` (the least gap the significance test
-  counts); holding it for ``2 (z / d^2)^2 / n_rate`` seconds (``n_rate`` the log's independent
+  separates the two when ``d^2`` reaches :data:`SEPARATION_MIN_MS` (their predictions differ by
+  at least one floor); holding it for ``2 (z / d^2)^2 / n_rate`` seconds (``n_rate`` the log's independent
   samples per second, ``z`` = ``z_threshold``) makes the difference significant.  Effects that
   differ only in transients (a first-order lag and a transport delay: in steady flight both
   apply the commanded duty) have ``d^2 = 0`` on the whole curve, and the answer says so.
+
+Either answer names a condition only inside the vehicle's trimmable envelope (the airspeed range
+of the feasible points of that trim curve; a logged airspeed bin is cut to it, and logged samples
+outside it are not counted) and only where the mean ``d^2`` reaches
+:data:`SEPARATION_MIN_MS`; otherwise it says that no flight condition separates them.
 """
 from __future__ import annotations
 
@@ -30,7 +35,12 @@ from tailsitter_opt.diagnosis.channels import REGIMES, channels_for
 from tailsitter_opt.diagnosis.equation_error import steady_effect_states
 from tailsitter_opt.diagnosis.locate import BINS
 
-__all__ = ["rivals", "separating_condition", "trim_separation", "TRIM_HEIGHTS_M", "TRIM_PITCH_STEP_DEG"]
+__all__ = ["rivals", "separating_condition", "trim_separation", "trim_envelope", "TRIM_HEIGHTS_M",
+           "TRIM_PITCH_STEP_DEG", "SEPARATION_MIN_MS"]
+
+#: least mean squared difference of two fits' predictions [floors^2 per sample] at a condition
+#: that separates them: a difference of one floor
+SEPARATION_MIN_MS = 1.0
 
 #: CG heights [m] above the ground (p_d = 0) at which the trim curve is evaluated
 TRIM_HEIGHTS_M = (0.3, 0.6, 1.0, 2.0, 5.0, 20.0)
@@ -61,30 +71,51 @@ def rivals(winner: dict, entries: list, neff_region: float) -> list:
     return out
 
 
-def separating_condition(r_a, r_b, s, data, cond, regimes) -> dict:
-    """Where the two fits' residuals (hence their predictions) differ most: regime and bins."""
+def separating_condition(r_a, r_b, s, data, cond, regimes, envelope=None) -> dict:
+    """Where the two fits' residuals (hence their predictions) differ most: regime and bins.
+
+    ``envelope`` (:func:`trim_envelope`) limits the answer to the vehicle's trimmable airspeed
+    range: samples outside it are not counted and an airspeed bin is cut to it.  A
+    condition is named only where the mean squared difference reaches :data:`SEPARATION_MIN_MS`;
+    otherwise ``condition`` is None and ``advice`` says that no flight condition separates them."""
     c = data.centres
     d2 = np.sum(((r_a - r_b) / s) ** 2, axis=1)
+    var = {"airspeed_mps": cond["airspeed"][c], "pitch_deg": np.degrees(cond["pitch"][c])}
+    rng = {"airspeed_mps": (-np.inf, np.inf), "pitch_deg": (-np.inf, np.inf)}
+    inside = np.ones(c.size, bool)
+    if envelope is not None:        # the trim curve's airspeed range (its pitch range is only the sweep's)
+        lo, hi = envelope["airspeed_mps"]
+        rng["airspeed_mps"] = (lo, hi)
+        inside &= (var["airspeed_mps"] >= lo) & (var["airspeed_mps"] <= hi)
     cells = []
     reg_c = regimes[c]
     for rg in REGIMES:
-        m = reg_c == rg
+        m = (reg_c == rg) & inside
         if m.sum() >= 10:
             cells.append((float(d2[m].mean()), f"regime {rg}", int(m.sum())))
-    var = {"airspeed_mps": cond["airspeed"], "pitch_deg": np.degrees(cond["pitch"])}
     for name, v in var.items():
         edges = BINS[name]
-        vc = v[c]
+        lo_e, hi_e = rng[name]
         for a, b in zip(edges[:-1], edges[1:]):
-            m = (vc >= a) & (vc < b)
+            a, b = max(a, lo_e), min(b, hi_e)
+            if not a < b:
+                continue
+            m = (v >= a) & (v < b) & inside
             if m.sum() >= 10:
-                cells.append((float(d2[m].mean()), f"{name.split('_')[0]} {a}..{b} {name.split('_')[1]}",
+                cells.append((float(d2[m].mean()), f"{name.split('_')[0]} {a:.3g}..{b:.3g} {name.split('_')[1]}",
                               int(m.sum())))
-    if not cells:
-        return {}
     cells.sort(reverse=True)
+    where = " inside the trimmable envelope" if envelope is not None else ""
+    if not cells or cells[0][0] < SEPARATION_MIN_MS:
+        top = (f" (largest mean squared difference {cells[0][0]:.3g} floors^2, in {cells[0][1]})" if cells
+               else "")
+        return {"condition": None, "separable": False,
+                "prediction_difference_ms": cells[0][0] if cells else None,
+                "all": [{"condition": x[1], "prediction_difference_ms": x[0], "n_samples": x[2]} for x in cells[:6]],
+                "advice": (f"no flight condition in the log{where} separates them: their predictions differ by "
+                           f"less than one floor everywhere{top}")}
     best = cells[0]
-    return {"condition": best[1], "prediction_difference_ms": best[0], "n_samples": best[2],
+    return {"condition": best[1], "separable": True, "prediction_difference_ms": best[0], "n_samples": best[2],
             "all": [{"condition": x[1], "prediction_difference_ms": x[0], "n_samples": x[2]} for x in cells[:6]],
             "advice": (f"their predictions differ most in {best[1]} (mean squared difference {best[0]:.3g} floors "
                        f"over {best[2]} samples): a flight with more of that condition would separate them")}
@@ -106,6 +137,15 @@ def _nominal_trim(vehicle):
             a.flags.writeable = False
         return out
     return _TRIMS.get_or_build(repr(vehicle), solve)
+
+
+def trim_envelope(vehicle):
+    """The trimmable envelope of ``vehicle``: ``{"airspeed_mps": (lo, hi), "pitch_deg": (lo, hi)}``
+    over the feasible points of its trim curve (pitch 0..90 deg, still air), None if none is feasible."""
+    pitch, V, _, _ = _nominal_trim(vehicle)
+    if not pitch.size:
+        return None
+    return {"airspeed_mps": (float(V.min()), float(V.max())), "pitch_deg": (float(pitch.min()), float(pitch.max()))}
 
 
 def _predicted_channels(fit, Xb, U, data):
@@ -133,7 +173,7 @@ def trim_separation(fit_a, fit_b, s, data, fl, st) -> dict:
 
     Returns a dict: ``pitch_deg``, ``airspeed_mps``, ``height_m`` of the largest difference,
     ``difference_ms`` (``d^2`` [floors^2 per sample]), ``channel`` (the largest part),
-    ``separable`` (``d^2 > min_excess``), ``hold_s`` (time to hold it for a significant
+    ``separable`` (``d^2 >= SEPARATION_MIN_MS``: one floor), ``hold_s`` (time to hold it for a significant
     difference, at least one window; None if not separable), ``profile`` (the largest ``d^2``
     over heights at each pitch), ``by_height`` (the largest over pitch at each height) and
     ``advice`` (in words)."""
@@ -158,7 +198,7 @@ def trim_separation(fit_a, fit_b, s, data, fl, st) -> dict:
     chans = channels_for(data.n_rotors)
     ch = chans[int(np.argmax(np.abs(D[i_h * pitch.size + i_p])))]
     n_rate = float(np.mean(fl.neff)) / max(data.centres.size * data.dt, 1e-12)
-    separable = best > st.min_excess
+    separable = best >= SEPARATION_MIN_MS
     window_s = (2 * data.K + 2) * data.dt
     hold = max(2.0 * (st.z_threshold / best) ** 2 / n_rate, window_s) if separable else None
     names = ("+".join(fit_a.names), "+".join(fit_b.names))

@@ -42,6 +42,7 @@ from scipy.optimize import least_squares
 
 from tailsitter_opt._backend import ReportView
 from tailsitter_opt.diagnosis.bench_data import BenchPoints, BenchSettings, bench_split, prepare_bench
+from tailsitter_opt.diagnosis.fit import NO_CHANGE, at_bound
 from tailsitter_opt.io.bench_log import BenchLog
 from tailsitter_opt.model.dynamics import Model
 
@@ -313,7 +314,7 @@ def _param_rows(bm, fit: _BenchFit):
                      "unit": q.unit, "bounds": [q.lower, q.upper], "plausible_range": list(q.plausible),
                      "plausible": plausible, "plausible_reason": q.reason, "identifiable": reason is None,
                      "not_identifiable_reason": reason,
-                     "at_bound": bool(min(v - q.lower, q.upper - v) < 1e-6 * (q.upper - q.lower))})
+                     "at_bound": bool(at_bound(v, q.lower, q.upper))})
     return rows
 
 
@@ -343,9 +344,9 @@ def _entry(bm, fit, base_ms, scale, sig, st, clusters):
         assessment = "no significant gap to explain"
     elif explains:
         assessment = "explains"
-    elif share > 0.01 and plausible:
+    elif share > NO_CHANGE and plausible:
         assessment = "explains part"
-    elif share < -0.01:
+    elif share < -NO_CHANGE:
         assessment = "worsens the fit"
     else:
         assessment = "no improvement"
@@ -509,6 +510,16 @@ def _unmeasured_difference(bm, sel, rival_free, rival_x, bench):
     return best
 
 
+def _closest(top, identifiable: bool) -> str:
+    """The top ranking row in an 'unexplained' verdict: "best" only if its parameters are identifiable;
+    otherwise the log does not fix them (other values fit as well), and the words say so."""
+    name = "+".join(top["effects"])
+    if identifiable:
+        return f" (best: {name}, {top['assessment']})"
+    return (f" (the closest fit, {name}, is not identifiable on this log: other values of its parameters fit as "
+            f"well, so no candidate is best)")
+
+
 def _bench_verdict(bm, sig, sig_after, chosen, sel_entry, ranking, rivals=(), sep=None):
     chans = bm.channels
     if not sig.any():
@@ -526,8 +537,7 @@ def _bench_verdict(bm, sig, sig_after, chosen, sel_entry, ranking, rivals=(), se
     if chosen:
         return "partly_explained", (f"gap partly explained by {' + '.join(chosen)}: {', '.join(left)} still "
                                     f"significant on held-out data")
-    best = ranking[0] if ranking else None
-    tail = f" (best: {'+'.join(best['effects'])}, {best['assessment']})" if best else ""
+    tail = _closest(ranking[0], all(q["identifiable"] for q in ranking[0]["parameters"])) if ranking else ""
     gap = ", ".join(c for c, g in zip(chans, sig) if g)
     return "unexplained", f"no bench candidate explains the gap in {gap}{tail}"
 

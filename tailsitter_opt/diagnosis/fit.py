@@ -21,10 +21,16 @@ from tailsitter_opt.diagnosis.data import DataView
 from tailsitter_opt.diagnosis.equation_error import Evaluator, residual_channels, residual_jacobian
 from tailsitter_opt.model.dynamics import Model
 
-__all__ = ["Fit", "fit_effects", "ranking_entry", "assessment", "region_ms", "NO_CHANGE"]
+__all__ = ["Fit", "fit_effects", "ranking_entry", "assessment", "region_ms", "NO_CHANGE", "AT_BOUND_TOL",
+           "at_bound"]
 
-#: held-out RMSE change [fraction] below which a candidate counts as changing nothing
+#: held-out RMSE change [fraction] below which a candidate counts as changing nothing: a held-out
+#: share below it never "explains part" (the verdict says such an effect does not explain the gap)
 NO_CHANGE = 0.01
+#: a parameter within this fraction of its bound range from a bound is "at the bound" (the
+#: bounded solver stops a few 1e-4 of the range inside an active bound; the noise-bias correction
+#: can put the reported value exactly on it)
+AT_BOUND_TOL = 1e-3
 #: a leave-one-regime-out fold whose parameter change moves the held-out residual by less than this
 #: RMS [floors] (linear estimate) is predicted linearly (its second-order error is far below it);
 #: above it the model is evaluated at the fold's parameters
@@ -226,7 +232,7 @@ def fit_effects(effects, vehicle, data, s, st, x0=None, noise=None) -> Fit:
     sd = np.sqrt(sd ** 2 + b ** 2)
     half = 1.96 * sd
     ident = (half < 0.5 * span) & (not rank_def)
-    atb = (p - lo < 1e-6 * span) | (hi - p < 1e-6 * span)
+    atb = at_bound(p, lo, hi) | at_bound(pc, lo, hi)
     r_cv, folds = (None, None)
     if getattr(data, "folds", None) and p.size:
         r_cv, folds = _fold_residuals(obj, data, model, p, r, Jr, s, span, lo, hi)
@@ -235,6 +241,14 @@ def fit_effects(effects, vehicle, data, s, st, x0=None, noise=None) -> Fit:
     return Fit([e.name for e in effects], list(effects), model, ev, p, sd, pc - half, pc + half, ident, atb,
                f"{sol.status}: {sol.message}", int(sol.nfev), r, ms_tr, ms_te, math.sqrt(ms_te),
                time.perf_counter() - t0, corr, pc, b, draws, r_cv, folds)
+
+
+def at_bound(v, lo, hi):
+    """Whether each value ``v`` lies within :data:`AT_BOUND_TOL` of its bound range from a bound
+    (on it or beyond it included)."""
+    v, lo, hi = (np.asarray(x, float) for x in (v, lo, hi))
+    tol = AT_BOUND_TOL * np.where(hi > lo, hi - lo, 1.0)
+    return (v - lo <= tol) | (hi - v <= tol)
 
 
 def region_ms(r, s, region):
@@ -267,7 +281,8 @@ def _parameter_rows(fit: Fit) -> list:
                        "noise_bias": float(fit.bias[i]), "sd": float(fit.sd[i]),
                        "ci95": [float(fit.ci_low[i]), float(fit.ci_high[i])],
                        "bounds": [q.lower, q.upper], "unit": q.unit, "identifiable": bool(fit.identifiable[i]),
-                       "at_bound": bool(fit.at_bound[i]), "plausible_range": list(q.plausible_range),
+                       "at_bound": bool(fit.at_bound[i] or at_bound(fit.p_corrected[i], q.lower, q.upper)),
+                       "plausible_range": list(q.plausible_range),
                        "plausible": q.is_plausible(float(fit.p_corrected[i])),
                        "plausible_reason": q.plausible_reason})
     return params

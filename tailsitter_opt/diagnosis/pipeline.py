@@ -60,7 +60,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from tailsitter_opt.diagnosis.after import gap_after
-from tailsitter_opt.diagnosis.ambiguity import rivals, separating_condition, trim_separation
+from tailsitter_opt.diagnosis.ambiguity import rivals, separating_condition, trim_envelope, trim_separation
 from tailsitter_opt.diagnosis.channels import CHANNELS, REGIMES
 from tailsitter_opt.diagnosis.characterise import characterise_remaining
 from tailsitter_opt.diagnosis.data import LogData, as_log, as_vehicle, input_hold
@@ -162,7 +162,8 @@ def _ambiguity(ev: Evidence, rk) -> Ambiguity:
         if other is None:
             seps.append(None)
             continue
-        logged = separating_condition(sel.fit.r, other.r, fl.s, data, gapf.cond, gapf.regimes) or {}
+        logged = separating_condition(sel.fit.r, other.r, fl.s, data, gapf.cond, gapf.regimes,
+                                      envelope=trim_envelope(sel.fit.model.vehicle))
         seps.append({**logged, "trim_curve": trim_separation(sel.fit, other, fl.s, data, fl, st)})
     return Ambiguity(tuple(rv), tuple(seps))
 

@@ -65,7 +65,7 @@ def _winner(result) -> str:
 
 
 def _plot_residuals(result, d):
-    """Residual channels over time, before and after the best candidate, regimes shaded."""
+    """Residual channels over time, before and after the selected effects (or the closest fit), regimes shaded."""
     import matplotlib.pyplot as plt
     ex = result.extra
     r0, cidx, t = ex["residual"], ex["centres"], ex["t"]
@@ -237,7 +237,8 @@ def _md_after(result) -> list:
     ga = result.gap_after
     if not ga:
         return []
-    applied = "" if ga["applied"] else ", best candidate, not explaining"
+    applied = ("" if ga["applied"] else ", the closest fit, not explaining" if ga.get("identifiable", True)
+               else ", the closest fit, not explaining and not identifiable on this log")
     L = ["", f"## How far it shrinks ({'+'.join(ga['effects'])}{applied})",
          "", f"Held-out normalised RMSE {ga['heldout_rmse_before']:.3g} -> {ga['heldout_rmse_after']:.3g}; "
          f"significant channels after: {', '.join(ga['significant_channels_after']) or 'none'}.", "",

@@ -6,10 +6,18 @@ parameter is plausible); ``ambiguous`` (explained, but another explanation fits 
 its uncertainty: both are named with the condition that would separate them);
 ``partly_explained`` (effects were selected but cells remain: which are listed); ``unexplained``
 (no candidate helps).  A verdict never says "explained" while a significant cell remains.
+
+Words: an effect whose held-out share is below :data:`~tailsitter_opt.diagnosis.fit.NO_CHANGE`
+(1 %) does not explain any part of the gap, whatever its per-channel score (the verdict is then
+``unexplained``, not ``partly_explained``); the top of the ranking is called "best" only when its
+parameters are identifiable on the log (otherwise other values fit as well, and the verdict says
+that no candidate is best).
 """
 from __future__ import annotations
 
 from dataclasses import dataclass
+
+from tailsitter_opt.diagnosis.fit import NO_CHANGE
 
 __all__ = ["Verdict", "decide", "VERDICT_KINDS"]
 
@@ -47,6 +55,15 @@ def _quality_notes(ranking, significant, st):
     return notes
 
 
+def _closest(top) -> str:
+    """The top ranking row in an 'unexplained' verdict: "best" only if it is identifiable."""
+    name = "+".join(top["effects"])
+    if top["identifiable"]:
+        return f" (best: {name}, {top['assessment']})"
+    return (f" (the closest fit, {name}, is not identifiable on this log: other values of its parameters fit as "
+            f"well, so no candidate is best)")
+
+
 def _cells(rem, k=3) -> str:
     return ", ".join(f"{c['channel']} in {c['regime']} ({c['ratio_to_floor']:.3g} x floor)" for c in rem[:k])
 
@@ -80,15 +97,20 @@ def decide(ev, ranking, ambiguity, characterised=()) -> Verdict:
             tc = ((separation or {}).get("trim_curve") or {}).get("advice")
             adv = "; ".join(x for x in (adv, tc) if x)
             notes.append(f"ambiguous: {' + '.join(chosen)} or {names}" + (f"; {adv}" if adv else ""))
-    elif chosen:
+    elif chosen and entry["share"] >= NO_CHANGE:
         kind, winner = "partly_explained", []
         text = (f"no candidate explains the gap fully: {' + '.join(chosen)} explains part "
                 f"({100 * entry['channel_score']:.0f}% of the held-out excess per channel); left: "
                 f"{_cells(entry['remaining'])}")
+    elif chosen:
+        kind, winner = "unexplained", []
+        text = (f"no candidate explains the gap: {' + '.join(chosen)} does not explain it (held-out share "
+                f"{entry['share']:.2g}, below {NO_CHANGE:g}, though {100 * entry['channel_score']:.0f}% of the "
+                f"held-out excess per channel); the gap lies in {', '.join(head['channels'])}, mostly during "
+                f"{head['regime']}")
     else:
         kind, winner = "unexplained", []
-        top = ranking[0] if ranking else None
-        best = f" (best: {'+'.join(top['effects'])}, {top['assessment']})" if top else ""
+        best = _closest(ranking[0]) if ranking else ""
         text = (f"no candidate explains the gap{best}; the gap lies in {', '.join(head['channels'])}, mostly "
                 f"during {head['regime']}")
     if characterised and kind in ("partly_explained", "unexplained"):

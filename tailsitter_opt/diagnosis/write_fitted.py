@@ -319,13 +319,19 @@ def _characterised(doc, result, tag, header):
 
 def write_fitted_flight(result, vehicle_path, out, log_name: str, force: bool = False) -> Path:
     """Write the vehicle of a flight diagnosis with the fitted effects (see the module docstring)."""
+    from tailsitter_opt.diagnosis.fit import NO_CHANGE
     doc, src = _load_doc(vehicle_path)
     header = []
 
     def tag(q):
         return f"fitted by diagnose on {log_name}: {_ci(q)}"
 
-    written = _selected(doc, result, tag, header) if result.selected_entries() else []
+    sel = result.selected_entries()
+    if sel and result.verdict_kind == "unexplained":     # selected, but its held-out share is below NO_CHANGE
+        header.append(f"not written: {'+'.join(sel[0]['effects'])}: held-out share {sel[0]['share']:.2g} below "
+                      f"{NO_CHANGE:g}, it does not explain the gap")
+        sel = []
+    written = _selected(doc, result, tag, header) if sel else []
     written += _characterised(doc, result, tag, header)
     for a in result.alternatives:
         header.append(f"ambiguous: {'+'.join(a['effects'])} fits this log as well; "
