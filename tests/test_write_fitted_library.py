@@ -164,3 +164,23 @@ def test_tunnel_speed_factor_cannot_be_written_and_says_so(veh, tmp_path):
     with pytest.raises(WriteFittedError, match="tunnel_speed_factor.k_V.*no home"):
         write_fitted_bench(res, None, tmp_path / "v.toml", log_name="bench.csv")
     assert not (tmp_path / "v.toml").exists()
+
+
+@pytest.mark.parametrize("eta, P0", [(1.0, 0.0), (0.88, 0.0), (0.88, 2.5)])
+def test_flight_battery_sag_draws_the_esc_losses(veh, eta, P0):
+    """The flight model reads [esc] too: with a battery_sag effect the battery current is
+    sum d_j i_j / eta + P_0 / V, and the battery voltage the model gives solves
+    V = V_b + dV_0 - R_b I_b(V) (checked on the implicit equation itself)."""
+    from tailsitter_opt.model.effects_library import BatterySag
+    v = veh.replace(esc_efficiency=eta, esc_quiescent_power=P0)
+    m = tso.Model(v, [BatterySag()])
+    Rb, dV0 = 0.05, -0.5
+    x = m.make_state(rotor_speed=np.array([580.0, 600.0, 620.0, 640.0]))
+    u = np.array([0.55, 0.6, 0.62, 0.66])
+    V = m.eval_outputs(x, u, p=[Rb, dV0])["battery_voltage"]
+    sig = x[m.layout.rotor_speed]
+    i = (u * V - v.back_emf_constant * sig) / v.resistance
+    Ib = np.sum(u * i) / eta + P0 / V
+    assert V == pytest.approx(v.battery_voltage + dV0 - Rb * Ib, rel=1e-12)
+    V0 = tso.Model(veh, [BatterySag()]).eval_outputs(x, u, p=[Rb, dV0])["battery_voltage"]
+    assert (V < V0 - 1e-3) if (eta < 1 or P0 > 0) else V == pytest.approx(V0, rel=1e-14)

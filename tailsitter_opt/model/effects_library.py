@@ -139,9 +139,11 @@ class MotorLag(Effect):
 class BatterySag(Effect):
     """Battery voltage below the vehicle file's ``V_b``: an open-circuit offset and internal
     resistance.  The battery delivers ``V = V_b + dV_0 - R_b I_b`` with the battery current
-    ``I_b = sum d_j i_j`` (ideal ESCs) and the quasi-static motor currents
-    ``i_j = (d_j V - K_v sigma_j) / R_a``; solved exactly (it is linear in ``V``):
-    ``V = (V_b + dV_0 + R_b K_v sum d_j sigma_j / R_a) / (1 + R_b sum d_j^2 / R_a)``.
+    ``I_b = sum d_j i_j / eta + P_0 / V`` (the vehicle's ESC efficiency ``eta`` and quiescent
+    power ``P_0``, ``[esc]`` in the vehicle file; by default ideal ESCs, ``I_b = sum d_j i_j``) and
+    the quasi-static motor currents ``i_j = (d_j V - K_v sigma_j) / R_a``; solved exactly: with
+    ``k = R_b / (eta R_a)``, ``a = 1 + k sum d_j^2`` and ``c = V_b + dV_0 + k K_v sum d_j sigma_j``,
+    ``V = c / a`` without quiescent power, else the larger root of ``a V^2 - c V + R_b P_0 = 0``.
     Each motor gets ``d_i (V - V_b)`` added to its voltage.  ``d`` is the duty the ESCs apply
     (:attr:`~tailsitter_opt.model.effects.EffectContext.duty`): the input ``u``, or the output of a
     :class:`MotorLag` or :class:`InputDelay` in the same model (the model gives the motor ``d V_b``,
@@ -164,7 +166,13 @@ class BatterySag(Effect):
         veh = ctx.vehicle
         u, sig = (ctx.u if ctx.duty is None else ctx.duty), ctx.rotor_speed
         Rb, Ra, Kv, Vb = p["internal_resistance"], veh.resistance, veh.back_emf_constant, veh.battery_voltage
-        V = (Vb + p["voltage_offset"] + Rb * Kv * ca.dot(u, sig) / Ra) / (1 + Rb * ca.sumsqr(u) / Ra)
+        eta, P0 = float(veh.esc_efficiency), float(veh.esc_quiescent_power)
+        k = Rb / (eta * Ra)
+        a, c = 1 + k * ca.sumsqr(u), Vb + p["voltage_offset"] + k * Kv * ca.dot(u, sig)
+        if P0 == 0.0:
+            V = c / a
+        else:       # the larger root (-> c / a as P_0 -> 0); a battery that cannot deliver P_0 gives c / (2 a)
+            V = (c + ca.sqrt(ca.fmax(c ** 2 - 4 * a * Rb * P0, 0.0))) / (2 * a)
         return EffectTerms(motor_voltage=u * (V - Vb), battery_voltage=V)
 
 
