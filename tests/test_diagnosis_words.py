@@ -137,3 +137,16 @@ def test_the_separating_condition_lies_inside_the_trimmable_envelope():
     # without the envelope the same fits are separated at 20-30 m/s (9 floors^2): the envelope decides
     out = separating_condition(*_two_fits(3.0, 0.5))
     assert out["separable"] and out["prediction_difference_ms"] == pytest.approx(9.0)
+
+
+@pytest.mark.parametrize("identifiable", [True, False])
+def test_report_calls_the_top_fit_closest_not_best(identifiable):
+    """The report's "how far it shrinks" section for a fit that does not explain: the closest fit,
+    and not identifiable when it is not; never "best"."""
+    from tailsitter_opt.diagnosis.report import _md_after
+    ga = {"effects": ["aero_scale"], "applied": False, "identifiable": identifiable, "heldout_rmse_before": 3.0,
+          "heldout_rmse_after": 2.5, "significant_channels_after": ["M_y"],
+          "by_channel": {"M_y": {"unit": "N m", "before_rms": 0.1, "after_rms": 0.08}}}
+    head = _md_after(SimpleNamespace(gap_after=ga))[1]
+    assert "best" not in head and "the closest fit, not explaining" in head
+    assert ("not identifiable" in head) is (not identifiable)
