@@ -154,10 +154,12 @@ def test_cli_diagnose_json_and_report(tmp_path, veh, capsys):
                "--write-fitted", str(fitted)])
     assert rc == 0
     out = json.loads(capsys.readouterr().out)
-    # the fitted vehicle: every rotor moved by minus the fitted CG offset, with the source
+    # the fitted vehicle: the fitted CG offset as a cg_offset effect (its aerodynamic lever arm
+    # included), the rotor positions as they were, with the source
     v2 = tso.load_vehicle(fitted)
     dx = next(q["value"] for q in out["ranking"][0]["parameters"] if q["name"] == "cg_offset.dx")
-    assert v2.rotors[0].position[0] == pytest.approx(veh.rotors[0].position[0] - dx)
+    cg = next(e for e in v2.effects if e.name == "cg_offset")
+    assert cg.values["dx"] == pytest.approx(dx) and np.array_equal(v2.rotors[0].position, veh.rotors[0].position)
     assert "fitted by diagnose on" in fitted.read_text()
     assert main(["diagnose", str(path), "--candidates", "cg_offset", "--write-fitted", str(fitted)]) == 2
     for key in ("gap", "where", "ranking", "gap_after", "verdict_kind", "explained_by", "alternatives", "remaining",
