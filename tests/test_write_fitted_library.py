@@ -184,3 +184,21 @@ def test_flight_battery_sag_draws_the_esc_losses(veh, eta, P0):
     assert V == pytest.approx(v.battery_voltage + dV0 - Rb * Ib, rel=1e-12)
     V0 = tso.Model(veh, [BatterySag()]).eval_outputs(x, u, p=[Rb, dV0])["battery_voltage"]
     assert (V < V0 - 1e-3) if (eta < 1 or P0 > 0) else V == pytest.approx(V0, rel=1e-14)
+
+
+def test_a_parameter_not_written_is_carried_at_its_neutral_value(tmp_path):
+    """A CG offset whose dx is not identifiable (hover only: thrust along x has no dx lever arm):
+    dy and dz are written, dx is carried at its neutral 0 and the header says why."""
+    from types import SimpleNamespace
+
+    def row(nm, v, ident=True):
+        return {"name": f"cg_offset.{nm}", "value": v, "ci95": [v - 1e-3, v + 1e-3], "unit": "m",
+                "identifiable": ident, "plausible": True, "plausible_range": [-0.03, 0.03]}
+    entry = {"parameters": [row("dx", 0.02, ident=False), row("dy", -0.006), row("dz", 0.012)]}
+    res = SimpleNamespace(entry=entry, open_world={"selection": SimpleNamespace(fit=SimpleNamespace(
+        effects=[CGOffset()]))}, characterised_effects=[], alternatives=[], verdict_kind="explained",
+        selected_entries=lambda: [entry])
+    f = write_fitted_flight(res, None, tmp_path / "v.toml", log_name="x.csv")
+    cg = tso.load_vehicle(f).effects[0]
+    assert cg.values == {"dx": 0.0, "dy": -0.006, "dz": 0.012}
+    assert "cg_offset.dx not identifiable" in f.read_text() and "carried at its neutral 0" in f.read_text()
