@@ -202,3 +202,42 @@ def test_a_parameter_not_written_is_carried_at_its_neutral_value(tmp_path):
     cg = tso.load_vehicle(f).effects[0]
     assert cg.values == {"dx": 0.0, "dy": -0.006, "dz": 0.012}
     assert "cg_offset.dx not identifiable" in f.read_text() and "carried at its neutral 0" in f.read_text()
+
+
+#: the bench candidates' hidden values (within their plausible ranges)
+BENCH_TRUTH = {"thrust_scale": {"k_T": 0.92}, "torque_scale": {"k_Q": 1.08}, "motor_resistance": {"dR": 0.05},
+               "back_emf": {"k_E": 1.05}, "bearing_friction": {"Q_f": 0.006}, "esc_losses": {"eta": 0.88, "P_0": 1.5}}
+
+
+def _bench_full(veh, params, seed=2):
+    """A bench log with thrust, torque, supply current and duty, ``params`` hidden."""
+    prop = tso.Model(veh).propeller
+    rng = np.random.default_rng(seed)
+    rpm = np.tile(np.linspace(3000, 9000, 25), 3)
+    V = np.repeat([2.0, 5.0, 8.0], 25)
+    sig = rpm * 2 * math.pi / 60
+    volt = np.full(V.size, 14.8)
+    pr = {k: _bench_parameters(veh)[k].neutral for k in BENCH_PARAMETERS}
+    pr.update(params)
+    T, Q, cur, u = bench_prediction(veh, prop, V, sig, volt, pr, "supply")
+    n = V.size
+    return read_bench_log({"airspeed": V, "rpm": rpm, "voltage": volt, "current": cur + 0.02 * rng.standard_normal(n),
+                           "thrust": T + 0.02 * rng.standard_normal(n), "torque": Q + 2e-4 * rng.standard_normal(n),
+                           "pwm": u + 2e-3 * rng.standard_normal(n)})
+
+
+@pytest.mark.parametrize("cand", sorted(BENCH_TRUTH))
+def test_every_bench_candidate_with_a_home_closes_the_loop(cand, veh, tmp_path):
+    """Every bench candidate but the tunnel's speed factor (the tunnel's, not the vehicle's: an
+    error, above): fit on a bench log with it hidden, write, diagnose the bench log again on the
+    written vehicle -> no_gap (the bench model reads the fields and effects written)."""
+    from tailsitter_opt.diagnosis.bench import BENCH_CANDIDATES
+    assert set(BENCH_TRUTH) == set(BENCH_CANDIDATES) - {"tunnel_speed_factor"}
+    log = _bench_full(veh, BENCH_TRUTH[cand])
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        out = diagnose_bench(log, veh, candidates=[cand])
+        assert out["verdict_kind"] == "explained", out.summary()
+        f = write_fitted_bench(out, None, tmp_path / "b.toml", log_name="bench.csv")
+        again = diagnose_bench(log, tso.load_vehicle(f), candidates=[cand])
+    assert again["verdict_kind"] == "no_gap", f"{cand}: {again.summary()}\n{f.read_text()[:400]}"

@@ -10,7 +10,8 @@ the model's own), and the steady motor (paper eqs. 14-15, the model's
 bench logs is, by default, the DC *supply* current; the model predicts it from the electrical
 power balance with ESC losses: ``I_supply = (u U i / eta_ESC + P_0) / U`` (ESC efficiency
 ``eta_ESC``, quiescent power ``P_0``; nominal: the vehicle file's ``[esc]`` section, by default a
-lossless ESC).  With ``current_kind="motor"`` it
+lossless ESC; thrust and torque scales and the friction torque: the vehicle file's effects, see
+:func:`_carried_nominal`).  With ``current_kind="motor"`` it
 predicts ``i``.
 
 Candidates (:data:`BENCH_CANDIDATES`): thrust and torque scales, a tunnel-speed (blockage)
@@ -62,18 +63,43 @@ class BenchParameter:
     reason: str
 
 
+def _carried_nominal(vehicle) -> dict:
+    """Bench nominals the vehicle file's effects carry (what ``--write-fitted`` wrote from a bench
+    fit): a ``rotor_scale`` with the same thrust (torque) scale on every rotor -> ``k_T`` (``k_Q``);
+    a constant load torque on every rotor (``residual`` effects on each ``Q_i`` with only a
+    ``const`` term), the same on all -> ``Q_f``.  Scales that differ between rotors are not used
+    (a bench log does not say which rotor it is)."""
+    out = {}
+    n = vehicle.n_rotors
+    for e in vehicle.effects:
+        if e.name == "rotor_scale":
+            for key, pre in (("k_T", "thrust_scale_"), ("k_Q", "torque_scale_")):
+                vals = {e.values[f"{pre}{i + 1}"] for i in range(n)}
+                if len(vals) == 1:
+                    out[key] = vals.pop()
+    qf = [e.values["const"] for e in vehicle.effects
+          if e.kind == "residual" and e.effect.channel.startswith("Q_") and set(e.values) == {"const"}]
+    chans = {e.effect.channel for e in vehicle.effects if e.kind == "residual" and e.effect.channel.startswith("Q_")}
+    if len(qf) == n and len(chans) == n and len(set(qf)) == 1:
+        out["Q_f"] = qf[0]
+    return out
+
+
 def _bench_parameters(vehicle) -> dict:
     R = vehicle.resistance
     P = BenchParameter
+    c = _carried_nominal(vehicle)
     return {
-        "k_T": P("k_T", 1.0, 0.5, 1.5, (0.85, 1.15), "-", "a propeller table within 15 % of the real thrust"),
-        "k_Q": P("k_Q", 1.0, 0.5, 1.5, (0.85, 1.15), "-", "a propeller table within 15 % of the real torque"),
+        "k_T": P("k_T", c.get("k_T", 1.0), 0.5, 1.5, (0.85, 1.15), "-",
+                 "a propeller table within 15 % of the real thrust"),
+        "k_Q": P("k_Q", c.get("k_Q", 1.0), 0.5, 1.5, (0.85, 1.15), "-",
+                 "a propeller table within 15 % of the real torque"),
         "k_V": P("k_V", 1.0, 0.5, 1.5, (0.9, 1.1), "-", "tunnel blockage and speed calibration of a few %"),
         "dR": P("dR", 0.0, -0.9 * R, 1.0, (-0.5 * R, 2.0 * R), "ohm",
                 "winding, wiring and ESC on-resistance within -50 %..+200 % of the vehicle file's"),
         "k_E": P("k_E", 1.0, 0.8, 1.2, (0.9, 1.1), "-", "a motor KV within 10 % of its rating"),
-        "Q_f": P("Q_f", 0.0, 0.0, 0.05, (0.0, 0.02), "N m", "friction torque is not negative (hard) and a "
-                 "few per cent of the load torque (plausible)"),
+        "Q_f": P("Q_f", c.get("Q_f", 0.0), 0.0, 0.05, (0.0, 0.02), "N m",
+                 "friction torque is not negative (hard) and a few per cent of the load torque (plausible)"),
         "eta": P("eta", vehicle.esc_efficiency, 0.5, 1.0, (0.8, 1.0), "-", "ESC efficiency is at most 1 (hard), "
                  "80-99 % for hobby ESCs (plausible)"),
         "P_0": P("P_0", vehicle.esc_quiescent_power, 0.0, 10.0, (0.0, 3.0), "W",
