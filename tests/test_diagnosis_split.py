@@ -202,6 +202,26 @@ def test_trim_curve_separates_ground_effect_from_a_thrust_scale_by_height(veh, s
     assert far[0.3] == pytest.approx(far[20.0], rel=1e-6)            # no ground effect: no height dependence
 
 
+def test_trim_curve_separates_only_by_at_least_one_floor(veh, short_data):
+    """The same two fits with floors so large that their largest difference is half a floor^2
+    (above min_excess, below one floor): not separable, and the answer says no steady manoeuvre
+    separates them; at two floors^2 it is separable again."""
+    from types import SimpleNamespace
+
+    from tailsitter_opt.diagnosis.ambiguity import SEPARATION_MIN_MS, trim_separation
+    ge = _fitted(veh, library(["ground_effect"], vehicle=veh)[0], [5.0])
+    rs = _fitted(veh, library(["rotor_scale"], vehicle=veh)[0], [1.03] * 4 + [1.0] * 4)
+    fl = SimpleNamespace(neff=np.full(10, 0.2 * short_data.centres.size))
+    st = DiagnosisSettings()
+    best = trim_separation(ge, rs, _FLOORS, short_data, fl, st)["difference_ms"]
+    for target, separable in ((0.5, False), (2.0, True)):
+        assert st.min_excess < target and (target >= SEPARATION_MIN_MS) is separable
+        out = trim_separation(ge, rs, _FLOORS * math.sqrt(best / target), short_data, fl, st)
+        assert out["difference_ms"] == pytest.approx(target, rel=1e-9)
+        assert out["separable"] is separable and (out["hold_s"] is None) is (not separable)
+        assert ("no steady manoeuvre separates them" in out["advice"]) is (not separable)
+
+
 def test_trim_curve_cannot_separate_a_lag_from_a_delay(veh, short_data):
     """In steady flight a first-order lag and a transport delay both apply the commanded duty: the
     two predict the same trim everywhere, and the answer says that no steady manoeuvre separates

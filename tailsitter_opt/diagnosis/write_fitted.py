@@ -23,8 +23,11 @@ Bench (:func:`write_fitted_bench`): ``motor_resistance.dR`` -> ``motor.resistanc
 ``torque_scale.k_Q`` -> a ``rotor_scale`` effect (every rotor); ``bearing_friction.Q_f`` -> a
 constant load torque on every rotor (``residual`` effects on ``Q_i``); ``esc_losses.eta`` /
 ``esc_losses.P_0`` -> ``esc.efficiency`` / ``esc.quiescent_power`` (the bench model's supply current
-reads them).  The tunnel speed factor is the tunnel's calibration, not the vehicle's: a selection
-that needs it cannot be written (:class:`WriteFittedError`; scale the log's airspeed instead).
+reads them; so does a ``battery_sag`` effect in flight).  The bench model reads every one of these
+back as its nominal (:func:`tailsitter_opt.diagnosis.bench._carried_nominal`), so a second bench
+diagnosis on the written file starts from the fit.  The tunnel speed factor is the tunnel's
+calibration, not the vehicle's: a selection that needs it cannot be written
+(:class:`WriteFittedError`; scale the log's airspeed instead).
 
 A fit that is not identifiable, not plausible or stopped at a bound is written nowhere: the
 header lists it with the reason, so a reader sees what the corrected model still lacks.  A fitted
