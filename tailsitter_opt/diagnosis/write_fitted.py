@@ -30,7 +30,9 @@ calibration, not the vehicle's: a selection that needs it cannot be written
 (:class:`WriteFittedError`; scale the log's airspeed instead).
 
 A fit that is not identifiable, not plausible or stopped at a bound is written nowhere: the
-header lists it with the reason, so a reader sees what the corrected model still lacks.  A fitted
+header lists it with the reason, so a reader sees what the corrected model still lacks (in a
+flight effect whose other parameters are written, such a parameter is carried at its neutral
+value when that lies inside its bounds, e.g. a CG offset's ``dx = 0``).  A fitted
 value that the analysis trusts but the file cannot carry (no home for it, outside its hard bounds,
 an effect of that name already carried) is an error (:class:`WriteFittedError`, a ValueError): the
 written file would otherwise look corrected and not be.
