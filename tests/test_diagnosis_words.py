@@ -23,8 +23,8 @@ def _ev():
 
 
 def _row(effects, identifiable=True, share=0.2, assessment="explains part"):
-    return {"effects": effects, "assessment": assessment, "identifiable": identifiable, "share": share,
-            "gap_region_ms_without": 5.0, "implausible_parameters": []}
+    return SimpleNamespace(effects=effects, assessment=assessment, identifiable=identifiable, share=share,
+                           gap_region_ms_without=5.0, implausible_parameters=[], parameters=[])
 
 
 def _decide(entries, selection=None):
@@ -46,12 +46,12 @@ def test_a_candidate_that_is_not_identifiable_is_never_called_best():
 def test_bench_verdict_does_not_call_a_non_identifiable_candidate_best():
     bm = SimpleNamespace(channels=["current"])
     sig = np.array([True])
-    row = {"effects": ["thrust_scale"], "assessment": "no improvement",
-           "parameters": [{"name": "thrust_scale.k_T", "identifiable": False}]}
+    row = SimpleNamespace(effects=["thrust_scale"], assessment="no improvement",
+                          parameters=[{"name": "thrust_scale.k_T", "identifiable": False}])
     kind, text = _bench_verdict(bm, sig, sig, [], None, [row])
     assert kind == "unexplained" and "best" not in text.replace("no candidate is best", "")
     assert "not identifiable" in text
-    row["parameters"][0]["identifiable"] = True
+    row.parameters[0]["identifiable"] = True
     assert "(best: thrust_scale" in _bench_verdict(bm, sig, sig, [], None, [row])[1]
 
 
@@ -61,8 +61,8 @@ def test_a_share_below_the_threshold_does_not_explain_part():
     entries = [_row(["h_force"], share=1e-4)]
 
     def sel(share):
-        return SimpleNamespace(effects=["h_force"], entry={"remaining": [cell], "channel_score": 0.15,
-                                                           "share": share})
+        return SimpleNamespace(effects=["h_force"], entry=SimpleNamespace(remaining=[cell], channel_score=0.15,
+                                                                          share=share))
     vd = _decide(entries, sel(1e-4))
     assert vd.kind == "unexplained" and "explains part" not in vd.text, vd.text
     assert "does not explain" in vd.text and f"below {NO_CHANGE:g}" in vd.text

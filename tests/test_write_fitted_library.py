@@ -3,6 +3,7 @@ self-test's magnitude) -> diagnose -> ``--write-fitted`` -> diagnose again on th
 the written vehicle: ``no_gap``.  And for the bench: ESC losses have a home the bench model reads."""
 import math
 import warnings
+from types import SimpleNamespace
 
 import numpy as np
 import pytest
@@ -72,7 +73,7 @@ def test_cg_offset_is_written_as_an_effect_and_closes_the_loop(veh, tmp_path):
     effects, p = _truth("cg_offset", veh)
     log = _log(veh, effects, p, flights=(2,))
     res, f, v2, res2 = _loop("cg_offset", veh, log, tmp_path / "cg.toml")
-    rows = {q["name"].split(".")[1]: q["value"] for q in res.selected_entries()[0]["parameters"]}
+    rows = {q["name"].split(".")[1]: q["value"] for q in res.selected_entries()[0].parameters}
     cg = next(e for e in v2.effects if e.name == "cg_offset")
     assert cg.values == rows
     assert all(np.array_equal(a.position, b.position) for a, b in zip(v2.rotors, veh.rotors))
@@ -135,7 +136,7 @@ def test_esc_losses_are_written_to_the_esc_section_and_close_the_bench_loop(veh,
     assert out["verdict_kind"] == "explained", out.summary()
     f = write_fitted_bench(out, None, tmp_path / "esc.toml", log_name="bench.csv")
     v2 = tso.load_vehicle(f)
-    rows = {q["name"]: q["value"] for q in out["selection"]["entry"]["parameters"]}
+    rows = {q["name"]: q["value"] for q in out["selection"]["entry"].parameters}
     assert v2.esc_efficiency == rows["esc_losses.eta"] and abs(v2.esc_efficiency - 0.88) < 0.02
     assert v2.esc_quiescent_power == rows["esc_losses.P_0"]
     assert "fitted by diagnose on bench.csv" in v2.sources["esc.efficiency"]
@@ -160,7 +161,7 @@ def test_tunnel_speed_factor_cannot_be_written_and_says_so(veh, tmp_path):
     writer (naming it), not a header comment over a file that looks corrected."""
     row = {"name": "tunnel_speed_factor.k_V", "value": 0.95, "ci95": [0.94, 0.96], "unit": "-",
            "identifiable": True, "plausible": True, "plausible_range": [0.9, 1.1]}
-    res = {"selection": {"entry": {"parameters": [row]}}, "verdict_kind": "explained"}
+    res = {"selection": {"entry": SimpleNamespace(parameters=[row])}, "verdict_kind": "explained"}
     with pytest.raises(WriteFittedError, match="tunnel_speed_factor.k_V.*no home"):
         write_fitted_bench(res, None, tmp_path / "v.toml", log_name="bench.csv")
     assert not (tmp_path / "v.toml").exists()
@@ -194,7 +195,7 @@ def test_a_parameter_not_written_is_carried_at_its_neutral_value(tmp_path):
     def row(nm, v, ident=True):
         return {"name": f"cg_offset.{nm}", "value": v, "ci95": [v - 1e-3, v + 1e-3], "unit": "m",
                 "identifiable": ident, "plausible": True, "plausible_range": [-0.03, 0.03]}
-    entry = {"parameters": [row("dx", 0.02, ident=False), row("dy", -0.006), row("dz", 0.012)]}
+    entry = SimpleNamespace(parameters=[row("dx", 0.02, ident=False), row("dy", -0.006), row("dz", 0.012)])
     res = SimpleNamespace(entry=entry, open_world={"selection": SimpleNamespace(fit=SimpleNamespace(
         effects=[CGOffset()]))}, characterised_effects=[], alternatives=[], verdict_kind="explained",
         selected_entries=lambda: [entry])

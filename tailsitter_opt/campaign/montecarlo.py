@@ -76,7 +76,7 @@ from tailsitter_opt.sim.reference import REFERENCE_BLOCKS
 from tailsitter_opt.sim.result import SimulationError
 from tailsitter_opt.sim.robust import AirData, parse_air_data
 from tailsitter_opt.sim.scenarios import Scenario
-from tailsitter_opt.sim.setpoints import CommandSet, Reference, Signal
+from tailsitter_opt.sim.setpoints import ALTITUDE_ROW, CommandSet, Reference, Signal
 from tailsitter_opt.sim.simulator import initial_states, simulate
 from tailsitter_opt.sim.turbulence import Dryden
 
@@ -240,7 +240,7 @@ def _ship(spec: CampaignSpec) -> _Shipped:
         pd_ref = R[REFERENCE_BLOCKS.index("p_d")]
     else:
         R = sc.commands.sample(t).T
-        pd_ref = R[3]
+        pd_ref = R[ALTITUDE_ROW]
     x0, c0 = initial_states(sc, eng.truth, eng.ctrl)
     g = eng.ctrl.gain_vector
     cf = eng.ctrl.function_ref if tracking else eng.ctrl.function
@@ -255,10 +255,11 @@ def _ship(spec: CampaignSpec) -> _Shipped:
         k += len(e.parameters)
     if key is None:
         key = hashlib.sha256(F_ser.encode()).hexdigest()[:20]
-    return _Shipped(key, "ts_roll_ref" if tracking else "ts_roll", F_ser, spec.jit, R, pd_ref, x0, c0, u0, g, N, nch,
-                    dt, n_sub, eng.n_rotors,
-                    tuple(eng.truth.state_names), tuple(eng.ctrl.diag_names), lay.slice("quaternion"), tuple(slots),
-                    eng.truth.np, spec.scenario in AIR_MASS_START)
+    return _Shipped(key=key, name="ts_roll_ref" if tracking else "ts_roll", F_ser=F_ser, jit=spec.jit, R=R,
+                    pd_ref=pd_ref, x0=x0, c0=c0, u0=u0, g=g, N=N, nch=nch, dt=dt, n_sub=n_sub,
+                    n_rotors=eng.n_rotors, names=tuple(eng.truth.state_names), diag_names=tuple(eng.ctrl.diag_names),
+                    qs=lay.slice("quaternion"), effect_slots=tuple(slots), n_params=eng.truth.np,
+                    air_mass_start=spec.scenario in AIR_MASS_START)
 
 
 def _rollout_fn(sh: _Shipped):
@@ -954,7 +955,7 @@ def table_altitude_error_max(res, row: dict) -> float:
     the largest ``|p_d - p_d,ref|`` over the control periods up to the failure (all of them for a
     successful run)."""
     pd = res.x[:, res.state_names.index("p_d")]
-    e = np.abs(pd - res.command[:, 3])
+    e = np.abs(pd - res.command[:, ALTITUDE_ROW])
     if not row["success"]:
         dt = res.t[1] - res.t[0]
         e = e[: int(round(row["failure_time_s"] / dt)) + 1]

@@ -55,7 +55,9 @@ except ModuleNotFoundError:  # pragma: no cover - Python < 3.11
     import tomli as tomllib
 import numpy as np
 
+from tailsitter_opt.diagnosis.fit import NO_CHANGE
 from tailsitter_opt.model.effects_file import effect_entry, make_effect
+from tailsitter_opt.model.effects_library import neutral_values
 from tailsitter_opt.model.effects_residual import ResidualTerms
 from tailsitter_opt.model.vehicle import default_vehicle_path, vehicle_from_dict
 
@@ -262,7 +264,6 @@ def _selected(doc, result, tag, header):
     whose fit is not to be written (:func:`_why_not`) is carried at its neutral value when the
     effect has one inside its bounds (a CG offset with ``dx`` not identifiable keeps ``dx = 0``),
     otherwise the whole effect is left out; the header says which."""
-    from tailsitter_opt.model.effects_library import neutral_values
     sel = result.open_world.get("selection")
     entry, extra = _joint_entry(result, header)
     joint = [e.name for e in sel.fit.effects] + extra
@@ -323,7 +324,6 @@ def _characterised(doc, result, tag, header):
 
 def write_fitted_flight(result, vehicle_path, out, log_name: str, force: bool = False) -> Path:
     """Write the vehicle of a flight diagnosis with the fitted effects (see the module docstring)."""
-    from tailsitter_opt.diagnosis.fit import NO_CHANGE
     doc, src = _load_doc(vehicle_path)
     header = []
 

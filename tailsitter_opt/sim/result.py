@@ -10,6 +10,7 @@ from tailsitter_opt._backend import to_jsonable
 from tailsitter_opt.model.layout import BLOCKS, StateLayout
 from tailsitter_opt.plots.sim import plot_fig11, plot_flight_axes
 from tailsitter_opt.sim.reference import REFERENCE_BLOCKS, REFERENCE_LAYOUT
+from tailsitter_opt.sim.setpoints import ALTITUDE_ROW
 
 __all__ = ["SimResult", "SimulationError", "flight_metrics", "tracking_metrics", "attitude_error_deg"]
 
@@ -215,7 +216,7 @@ def flight_metrics(t, x, u, command, euler, sat, dt_ctrl, names, wall_s) -> dict
         "duration_s": dur,
         "altitude_drop_m": float(max(0.0, np.max(pd - pd[0]))),
         "altitude_rise_m": float(max(0.0, np.max(pd[0] - pd))),
-        "altitude_error_max_m": float(np.max(np.abs(pd - command[:, 3]))),
+        "altitude_error_max_m": float(np.max(np.abs(pd - command[:, ALTITUDE_ROW]))),
         "pitch_final_deg": float(deg(euler[-1, 0])),
         "pitch_cmd_final_deg": float(deg(command[-1, 0])),
         "pitch_settled_at_s": settled,

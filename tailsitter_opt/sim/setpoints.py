@@ -25,12 +25,12 @@ import numpy as np
 from tailsitter_opt.sim.reference import REFERENCE_LAYOUT, REFERENCE_MODES, Reference  # noqa: F401 (re-export)
 
 __all__ = ["Signal", "Constant", "Step", "Ramp", "Sine", "Table", "Schedule", "CommandSet", "JoystickCommand",
-           "Reference", "COMMAND_CHANNELS", "CHANNELS", "REFERENCE_LAYOUT"]
+           "Reference", "COMMAND_CHANNELS", "ALTITUDE_ROW", "REFERENCE_LAYOUT"]
 
 #: the four set-point channels of a :class:`CommandSet`, in the order of :meth:`CommandSet.sample`
 COMMAND_CHANNELS = ("pitch", "roll", "yaw", "altitude")
-#: former name of :data:`COMMAND_CHANNELS` (kept as an alias; the diagnosis has its own ``CHANNELS``)
-CHANNELS = COMMAND_CHANNELS
+#: the row of the altitude set point (NED down [m]) in a command sample (:meth:`CommandSet.sample`)
+ALTITUDE_ROW = COMMAND_CHANNELS.index("altitude")
 
 
 class Signal:

@@ -70,6 +70,7 @@ from tailsitter_opt.sim.reference import REFERENCE_BLOCKS, Reference
 from tailsitter_opt.sim.result import SimResult, SimulationError, flight_metrics, rigid, tracking_metrics
 from tailsitter_opt.sim.robust import air_data
 from tailsitter_opt.sim.scenarios import SCENARIOS, Scenario, get_scenario
+from tailsitter_opt.sim.setpoints import ALTITUDE_ROW
 from tailsitter_opt.sim.turbulence import Dryden
 
 __all__ = ["Scenario", "SimResult", "SimulationError", "simulate", "simulate_batch", "SCENARIOS",
@@ -676,7 +677,7 @@ def simulate_batch(vehicle=None, scenario="hover", *, n_runs=100, seeds=None, tu
         pd_ref = R[REFERENCE_BLOCKS.index("p_d")]
     else:
         R = sc.commands.sample(t).T
-        pd_ref = R[3]
+        pd_ref = R[ALTITUDE_ROW]
     Ws = [_wind_series(replace(sc, turbulence=turb), N, n_sub, dt_c, s, True)[0] for s in seeds]
     x0, c0 = initial_states(sc, truth, ctrl)
     pv = truth.check_params(p)
