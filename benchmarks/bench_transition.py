@@ -18,9 +18,12 @@
 * cli: end-to-end wall time of ``tailsitter-opt transition --to-pitch 12 --json`` (either method,
   with its closed-loop check), warm (each run once before timing).
 * jit (``--jit``): shooting with gcc-compiled per-interval derivatives (cold compile ~100 s).
+* solvers: IPOPT and fatrop side by side on hover -> 12 deg, N = 100, both transcriptions, at the
+  default tolerance and at 1e-9 (the duration agreement), and the 8..40 deg sweep in both
+  directions with each solver (``--solvers``; the machine's load printed beside each).
 * ``loadavg`` (1, 5, 15 min) at the start and the end: the machine is shared.
 
-Run:  python benchmarks/bench_transition.py [--N 100] [--quick] [--jit] [--no-cli]
+Run:  python benchmarks/bench_transition.py [--N 100] [--quick] [--jit] [--no-cli] [--solvers-only]
 """
 import argparse
 import json
@@ -61,6 +64,7 @@ def run(veh, model, start, end, **kw):
             "ipopt_cpu_per_stage_s": [x["cpu_s"] for x in stages],
             "iterations_per_stage": [x["iterations"] for x in stages], "N_per_stage": [x["N"] for x in stages],
             "iterations": st.stats["iterations"], "build_s": st.stats["build_s"], "wall_s": wall,
+            "solver": stages[-1].get("solver", "ipopt"), "loadavg_1min": os.getloadavg()[0],
             "max_defect": s["max_defect"]}, st
 
 
@@ -83,17 +87,39 @@ def closed_loop(tr, veh):
     return out
 
 
-def sweep(veh, model, N, pitches, method):
+def sweep(veh, model, N, pitches, method, solver="ipopt"):
     rows = []
     for th in pitches:
         for direction, (s_, e_) in (("forward", ("hover", float(th))), ("back", (float(th), "hover"))):
-            r, _ = run(veh, model, s_, e_, N=N, method=method)
+            r, _ = run(veh, model, s_, e_, N=N, method=method, solver=solver)
             rows.append({"pitch_deg": th, "direction": direction, **r})
     return {"points": rows, "all_converged": all(r["converged"] for r in rows),
             "ipopt_s_max": max(r["ipopt_s"] for r in rows),
             "ipopt_s_median": float(np.median([r["ipopt_s"] for r in rows])),
             "ipopt_cpu_s_max": max(r["ipopt_cpu_s"] for r in rows),
             "ipopt_cpu_s_median": float(np.median([r["ipopt_cpu_s"] for r in rows]))}
+
+
+def solvers(veh, model, N, pitches):
+    """IPOPT and fatrop side by side: hover -> 12 deg (default tolerance and 1e-9) and the sweep."""
+    out = {}
+    for method in ("collocation", "shooting"):
+        res = {}
+        for solver in ("ipopt", "fatrop"):
+            res[solver], _ = run(veh, model, "hover", 12.0, N=N, method=method, solver=solver)
+            res[f"{solver}_tol_1e-9"], _ = run(veh, model, "hover", 12.0, N=N, method=method, solver=solver, tol=1e-9)
+        res["duration_difference_s"] = abs(res["fatrop"]["duration_s"] - res["ipopt"]["duration_s"])
+        res["duration_difference_s_tol_1e-9"] = abs(res["fatrop_tol_1e-9"]["duration_s"]
+                                                    - res["ipopt_tol_1e-9"]["duration_s"])
+        out[f"hover_to_12_{method}"] = res
+        for solver in ("ipopt", "fatrop"):
+            sw = sweep(veh, model, N, pitches, method, solver)
+            out[f"sweep_{method}_{solver}"] = sw
+            print(f"# sweep {method:11s} {solver:6s}: " + " ".join(
+                f"{r['pitch_deg']}{r['direction'][0]}:{'ok' if r['converged'] else 'FAIL'}/{r['ipopt_s']:.2f}s"
+                f"/{r['ipopt_cpu_s']:.2f}cpu" for r in sw["points"]) + f"  load {os.getloadavg()[0]:.1f}",
+                file=sys.stderr, flush=True)
+    return out
 
 
 def cli_time(method, repeats=2):
@@ -115,10 +141,17 @@ def main():
     ap.add_argument("--quick", action="store_true", help="sweep only 8, 24, 40 deg")
     ap.add_argument("--jit", action="store_true", help="also shooting with jit=True (cold compile ~100 s)")
     ap.add_argument("--no-cli", action="store_true", help="skip the end-to-end CLI timing")
+    ap.add_argument("--solvers-only", action="store_true", help="only the IPOPT / fatrop comparison")
     a = ap.parse_args()
     out = {"N": a.N, "machine_cores": os.cpu_count(), "loadavg_start": list(os.getloadavg())}
     veh = tso.load_vehicle()
     model = tso.Model(veh)
+    pitches = [8, 24, 40] if a.quick else [8, 12, 16, 20, 24, 28, 32, 36, 40]
+    out["solvers"] = solvers(veh, model, a.N, pitches)
+    if a.solvers_only:
+        out["loadavg_end"] = list(os.getloadavg())
+        print(json.dumps(to_jsonable(out), indent=1))
+        return
     out["build_s"] = {"collocation_structured": build_time(model, a.N, "collocation", "structured"),
                       "shooting_structured": build_time(model, a.N, "shooting", "structured"),
                       "baseline_collocation_expand": build_time(model, a.N, "collocation", "expand")}
@@ -137,7 +170,6 @@ def main():
     ts8, _ = run(veh, model, "hover", 12.0, N=a.N, method="shooting", tol=1e-8)
     out["collocation_vs_shooting_duration_rel_tol_1e-8"] = (abs(tc8["duration_s"] - ts8["duration_s"])
                                                              / tc8["duration_s"])
-    pitches = [8, 24, 40] if a.quick else [8, 12, 16, 20, 24, 28, 32, 36, 40]
     out["sweep_collocation"] = sweep(veh, model, a.N, pitches, "collocation")
     out["sweep_shooting"] = sweep(veh, model, a.N, pitches, "shooting")
     if a.jit:

@@ -340,3 +340,32 @@ def test_to_log_refuses_a_json_name(gentle_col, tmp_path):
     with pytest.raises(ValueError, match="sidecar"):
         gentle_col.to_log(tmp_path / "t.json")
     assert not (tmp_path / "t.json").exists()
+
+
+@pytest.mark.parametrize("method", ["collocation", MultipleShooting(substeps=2)])
+def test_fatrop_and_ipopt_agree_on_the_duration(veh, model, method):
+    # the same NLP posed stage by stage (duration and previous PWM as states) and solved by fatrop;
+    # the tight tolerance makes both converge to well within 1e-6 s (measured: 1.3e-8 s apart)
+    kw = dict(N=N_TEST, model=model, method=method, tol=1e-9)
+    ip = optimize_transition(veh, "hover", 12.0, solver="ipopt", **kw)
+    fa = optimize_transition(veh, "hover", 12.0, solver="fatrop", **kw)
+    assert ip.success and fa.success, (ip.status, fa.status)
+    assert fa.stats["stages"][-1]["solver"] == "fatrop" and ip.stats["stages"][-1]["solver"] == "ipopt"
+    assert abs(fa.duration_s - ip.duration_s) < 1e-6
+    np.testing.assert_allclose(fa.u, ip.u, atol=1e-3)
+    assert fa.stats["max_defect"] < 1e-2
+
+
+def test_a_fatrop_failure_raises_with_its_status(veh, model):
+    with pytest.raises(TransitionError) as ei:
+        optimize_transition(veh, "hover", 12.0, "min-time", N=10, model=model, refine=False, max_iter=3,
+                            solver="fatrop")
+    e = ei.value
+    assert e.status and e.status != "Solve_Succeeded" and "fatrop" in e.status
+    assert "fatrop status" in str(e) and e.iterations <= 4     # fatrop counts its start point
+    assert e.trajectory is not None and not e.trajectory.success
+
+
+def test_solver_must_be_known(veh, model):
+    with pytest.raises(ValueError, match="solver"):
+        optimize_transition(veh, "hover", 12.0, N=10, model=model, solver="snopt")

@@ -248,7 +248,8 @@ def _assemble(model, spec, method, settings, sol: _Solution, total_s: float) -> 
 
 
 def _report_failure(traj, st, on_failure):
-    msg = (f"transition optimisation failed: IPOPT status '{st['status']}' after {st['iterations']} "
+    solver = "fatrop" if st.get("solver") == "fatrop" else "IPOPT"
+    msg = (f"transition optimisation failed: {solver} status '{st['status']}' after {st['iterations']} "
            f"iterations, constraint violation {st['constraint_violation']:.3g}"
            + (f"; {traj.status}" if traj.status != st["status"] else ""))
     if on_failure == "raise":

@@ -17,7 +17,7 @@ import tailsitter_opt.model.attitude as att
 from tailsitter_opt._backend import BoundedCache
 from tailsitter_opt.transition.structured_nlp import GlobalBlock, StageBlock, build_structured_nlp
 
-__all__ = ["TransitionNLP", "get_nlp", "state_scales", "WARM_OPTIONS"]
+__all__ = ["TransitionNLP", "StagedTransitionNLP", "get_nlp", "state_scales", "WARM_OPTIONS"]
 
 WARM_OPTIONS = {"ipopt.mu_init": 1e-3}
 _T_SCALE = 2.0          # [s]
@@ -96,18 +96,30 @@ class TransitionNLP:
         self.F_curvature = method.curvature(f_aug, self.na, self.nu, N, ca.DM(self.sx))
         self.F_jac = method.interval_jacobian(f_aug, self.na, self.nu, N, ca.DM(self.sx)) \
             if getattr(method, "jacobian", "ad") == "sensitivities" else None
-        na, nu, nc = self.na, self.nu, self.nc
-        self.off = _Offsets(1, 1 + na * (N + 1), 1 + na * (N + 1) + nc * N, 1 + na * (N + 1) + nc * N + nu * N)
-        self.nz = self.off.nz
+        self._set_layout()
         stage = self._stage_block()
         glob = self._global_block()
         nlp = build_structured_nlp(stage, glob, hessian=hessian, derivatives=derivatives, jit=jit,
                                    max_iter=settings.max_iter, tol=settings.tol, verbose=settings.verbose,
                                    warm_options=WARM_OPTIONS if warm else None,
-                                   ipopt_options=settings.ipopt_options, name="transition")
+                                   ipopt_options=self._solver_options(settings), name="transition",
+                                   solver=self.solver_name, structure=self._structure())
         self.solver, self.lbg, self.ubg = nlp.solver, nlp.lbg, nlp.ubg
         self.set_points(spec)
         self.build_s = time.perf_counter() - t0
+
+    solver_name = "ipopt"
+
+    def _set_layout(self):
+        N, na, nu, nc = self.N, self.na, self.nu, self.nc
+        self.off = _Offsets(1, 1 + na * (N + 1), 1 + na * (N + 1) + nc * N, 1 + na * (N + 1) + nc * N + nu * N)
+        self.nz = self.off.nz
+
+    def _solver_options(self, settings):
+        return settings.ipopt_options
+
+    def _structure(self):
+        return None
 
     # ------------------------------------------------------------------ blocks
     def _stage_block(self) -> StageBlock:
@@ -150,8 +162,8 @@ class TransitionNLP:
 
     def _end_conditions(self, zs, Ps):
         """Velocity, attitude error (3), body rates and rotor speeds of the last node = the end point's."""
-        lay, N, na, nx, o = self.layout, self.N, self.na, self.nx, self.off
-        zxN = zs[o.X + na * N:o.X + na * (N + 1)]
+        lay, nx = self.layout, self.nx
+        zT, zxN, u_last = self._end_variables(zs)
         xN = zxN[:nx] * ca.DM(self.sx[:nx])
         nv, nq, nw, nr = 3, 4, 3, lay.n_rotors
         e_v, e_q, e_w = nx, nx + nv, nx + nv + nq
@@ -163,20 +175,28 @@ class TransitionNLP:
         n = 3 + 3 + 3 + nr
         lb, ub = [np.zeros(n)], [np.zeros(n)]
         if self.cone is not None:
-            ge.append(self.cone(zxN * ca.DM(self.sx), zs[o.U + self.nu * (N - 1):o.U + self.nu * N],
-                                zs[0] * self.sT, 1.0))
+            ge.append(self.cone(zxN * ca.DM(self.sx), u_last, zT * self.sT, 1.0))
             lb.append(np.array([-np.inf, 0.0]))
             ub.append(np.array([0.0, np.inf]))
         return ca.vertcat(*ge), np.concatenate(lb), np.concatenate(ub)
 
     def _objective(self, zs):
         """(weighted objective, smoothing term) in SX."""
-        N, na, nx, nu, o, w = self.N, self.na, self.nx, self.nu, self.off, self.spec.weights
-        zxN = zs[o.X + na * N:o.X + na * (N + 1)]
-        J = w.get("time", 0.0) * zs[0] * self.sT + w.get("energy", 0.0) * zxN[nx] * self.sx[nx] \
+        nx, w = self.nx, self.spec.weights
+        zT, zxN, _ = self._end_variables(zs)
+        J = w.get("time", 0.0) * zT * self.sT + w.get("energy", 0.0) * zxN[nx] * self.sx[nx] \
             + w.get("altitude", 0.0) * zxN[nx + 1] * self.sx[nx + 1]
-        ZU = ca.reshape(zs[o.U:o.U + nu * N], nu, N)
-        return J, self.spec.smoothing * ca.sumsqr(ZU[:, 1:] - ZU[:, :-1])
+        return J, self.spec.smoothing * self._control_increments(zs)
+
+    def _end_variables(self, zs):
+        """(scaled duration, scaled last node, last control) in SX."""
+        N, na, nu, o = self.N, self.na, self.nu, self.off
+        return zs[0], zs[o.X + na * N:o.X + na * (N + 1)], zs[o.U + nu * (N - 1):o.U + nu * N]
+
+    def _control_increments(self, zs):
+        """``sum_k |u_{k+1} - u_k|^2`` in SX."""
+        ZU = ca.reshape(zs[self.off.U:self.off.U + self.nu * self.N], self.nu, self.N)
+        return ca.sumsqr(ZU[:, 1:] - ZU[:, :-1])
 
     def _global_block(self) -> GlobalBlock:
         nP = self.nx + 3 + 4 + 3 + self.layout.n_rotors
@@ -236,7 +256,7 @@ class TransitionNLP:
 
     # ------------------------------------------------------------------ solve
     def solve(self, z0):
-        """Run IPOPT from ``z0`` -> (z, stage statistics)."""
+        """Run the solver (IPOPT or fatrop) from ``z0`` -> (z, stage statistics)."""
         t0 = time.perf_counter()
         r = self.solver(x0=np.clip(z0, self.lbx, self.ubx), p=self.pval, lbx=self.lbx, ubx=self.ubx,
                         lbg=self.lbg, ubg=self.ubg)
@@ -247,7 +267,11 @@ class TransitionNLP:
         viol_g = np.maximum(0, np.maximum(self.lbg - gv, gv - self.ubg))
         viol_x = np.maximum(0, np.maximum(self.lbx - z, z - self.ubx))
         viol = float(max(viol_g.max(initial=0.0), viol_x.max(initial=0.0)))
-        return z, {"status": st.get("return_status", "unknown"), "success": bool(st.get("success", False)),
+        status = st.get("return_status", "unknown")
+        if self.solver_name == "fatrop":     # an integer return flag: 0 is converged
+            flag = st.get("fatrop", {}).get("return_flag", status)
+            status = "Solve_Succeeded" if st.get("success", False) else f"fatrop return flag {flag}"
+        return z, {"status": status, "success": bool(st.get("success", False)), "solver": self.solver_name,
                    "iterations": int(st.get("iter_count", -1)),
                    "solve_s": float(st.get("t_wall_total", wall)), "wall_s": wall,
                    "cpu_s": float(st.get("t_proc_total", float("nan"))),
@@ -261,12 +285,13 @@ def get_nlp(model, spec, N, method, hessian, settings, warm=False, jit=False) ->
     """A built :class:`TransitionNLP` (cached in the process: start and end points are NLP parameters)."""
     s = settings
     key = (id(model), N, method, hessian, spec.bounds_key(), warm, bool(jit), s.max_iter, s.tol, s.verbose,
-           repr(sorted((s.ipopt_options or {}).items())))
+           s.solver, repr(sorted((s.ipopt_options or {}).items())), repr(sorted((s.fatrop_options or {}).items())))
     built = []
+    cls = StagedTransitionNLP if s.solver == "fatrop" else TransitionNLP
 
     def build():
         built.append(True)
-        return (model, TransitionNLP(model, spec, N, method, hessian, settings, warm=warm, jit=jit))
+        return (model, cls(model, spec, N, method, hessian, settings, warm=warm, jit=jit))
     hit_model, nlp = _NLP_CACHE.get_or_build(key, build)
     if hit_model is not model:      # an id reused by a new model
         _NLP_CACHE.clear()
@@ -276,3 +301,122 @@ def get_nlp(model, spec, N, method, hessian, settings, warm=False, jit=False) ->
         nlp.spec = spec
         nlp.build_s = 0.0
     return nlp
+
+
+class StagedTransitionNLP(TransitionNLP):
+    """The same NLP posed in fatrop's stage form, solved by fatrop.
+
+    Stage ``k = 0..N`` has the state ``s_k = [T / sT, z_x,k, u_{k-1}]`` (the duration and the
+    previous control become states, ``T_{k+1} = T_k``, ``u_prev,k+1 = u_k``, so the objective's
+    PWM-increment term and the end conditions are stage-local) and, for ``k < N``, the control
+    ``v_k = [z_c,k (collocation points), u_k]``.  Variables are ordered ``s_0, v_0, s_1, v_1, ...,
+    s_N``; the constraints of interval ``k`` are its gap-closing rows ``s_{k+1} - F(s_k, v_k)``
+    followed by its path constraints (collocation defects, the alpha cone at node k); the end
+    conditions are the last stage's.  The start state is fixed by equal bounds (``u_prev,0``, which
+    enters nothing, too).  Same optimum as :class:`TransitionNLP`, other variable layout.
+    """
+
+    solver_name = "fatrop"
+
+    def _set_layout(self):
+        self.ns, self.nv = 1 + self.na + self.nu, self.nc + self.nu
+        self.stride = self.ns + self.nv
+        self.nz = self.N * self.stride + self.ns
+        self.off = None
+
+    def _solver_options(self, settings):
+        return settings.fatrop_options
+
+    def _structure(self):
+        N, ns, nv = self.N, self.ns, self.nv
+        mp = self.nc + (2 if self.cone is not None else 0)
+        ne = 9 + self.layout.n_rotors + (2 if self.cone is not None else 0)
+        return [ns] * (N + 1), [nv] * N + [0], [mp] * N + [ne]
+
+    def _stage_block(self) -> StageBlock:
+        """Interval k: ``w = [s_k, v_k, s_k+1]`` (contiguous), ``q = [k/N, pd0]``."""
+        N, na, nu, nc, ns = self.N, self.na, self.nu, self.nc, self.ns
+        idx = (np.arange(2 * ns + self.nv)[:, None] + self.stride * np.arange(N)[None, :]).astype(np.int64)
+        w, q = ca.SX.sym("w", idx.shape[0]), ca.SX.sym("q", 2)
+        zT, zx = w[0], w[1:1 + na]
+        zc, u = w[ns:ns + nc], w[ns + nc:ns + nc + nu]
+        nT, nxt, nup = w[ns + self.nv], w[ns + self.nv + 1:ns + self.nv + 1 + na], w[ns + self.nv + 1 + na:]
+        dfc, xe = self.F(zx, zc, u, zT * self.sT, q[0], q[1])
+        dfc1, xe1 = self.F_curvature(zx, zc, u, zT * self.sT, q[0], q[1])
+        gap_T, gap_u = nT - zT, nup - u
+        g = [gap_T, nxt - xe, gap_u, dfc]
+        g1 = [gap_T, nxt - xe1, gap_u, dfc1]
+        lb = [np.zeros(1 + na + nu + nc)]
+        ub = [np.zeros(1 + na + nu + nc)]
+        if self.cone is not None:
+            g.append(self.cone(zx * ca.DM(self.sx), u, zT * self.sT, q[0]))
+            g1.append(g[-1])
+            lb.append(np.array([-np.inf, 0.0]))
+            ub.append(np.array([0.0, np.inf]))
+        jac = None
+        if self.F_jac is not None:      # shooting: the interval's exact Jacobian by sensitivities
+            _, Jxe = self.F_jac(zx, u, zT * self.sT, q[0], q[1])
+            cols = np.concatenate([[0], 1 + np.arange(na), ns + nc + np.arange(nu)])
+            Jx = ca.SX(na, w.numel())
+            Jx[:, cols.tolist()] = -ca.horzcat(Jxe[:, na + nu] * self.sT, Jxe[:, :na], Jxe[:, na:na + nu])
+            Jx[:, list(range(ns + self.nv + 1, ns + self.nv + 1 + na))] = ca.SX.eye(na)
+            rest = [ca.jacobian(e, w) for e in g[2:]]
+            jac = ca.vertcat(ca.jacobian(gap_T, w), Jx, *rest)
+        svec = ca.DM(np.arange(N) / N).T
+        i_pd = self.layout.index("p_d")
+
+        def q_of_p(P):
+            return ca.vertcat(svec, ca.repmat(P[i_pd], 1, N))
+        return StageBlock(w, q, ca.vertcat(*g), idx, q_of_p, np.concatenate(lb), np.concatenate(ub), ca.vertcat(*g1),
+                          jac)
+
+    def _end_variables(self, zs):
+        b = self.N * self.stride
+        return zs[b], zs[b + 1:b + 1 + self.na], zs[b + 1 + self.na:b + self.ns]
+
+    def _control_increments(self, zs):
+        ns, nc, nu, S = self.ns, self.nc, self.nu, self.stride
+        tot = 0
+        for k in range(1, self.N):
+            b = k * S
+            tot += ca.sumsqr(zs[b + ns + nc:b + ns + nc + nu] - zs[b + 1 + self.na:b + ns])
+        return tot
+
+    def set_points(self, spec):
+        N, nu, sx, d = self.N, self.nu, self.sx, self.method.n_inner()
+        x0 = spec.x0
+        self.pval = np.concatenate([x0, spec.end_values(self.layout)])
+        lo, hi = self._node_bounds(spec, float(x0[self.layout.index("p_d")]))
+        z0 = np.concatenate([x0, [0.0, 0.0]]) / sx
+        lo[:, 0], hi[:, 0] = z0, z0
+        ulo, uhi = np.full(nu, spec.u_bounds[0]), np.full(nu, spec.u_bounds[1])
+        Tlo, Thi = spec.T_bounds[0] / self.sT, spec.T_bounds[1] / self.sT
+        L, H = [], []
+        for k in range(N + 1):
+            up_lo, up_hi = (ulo, uhi) if k else (np.full(nu, 0.5 * (spec.u_bounds[0] + spec.u_bounds[1])),) * 2
+            L += [[Tlo], lo[:, k], up_lo]
+            H += [[Thi], hi[:, k], up_hi]
+            if k < N:
+                L += [np.tile(lo[:, 1], d), ulo]
+                H += [np.tile(hi[:, 1], d), uhi]
+        self.lbx, self.ubx = np.concatenate(L), np.concatenate(H)
+
+    def pack(self, T, X, C, U) -> np.ndarray:
+        N = self.N
+        ZX = X / self.sx
+        ZC = (C / self.sx).reshape(N, -1) if self.nc else np.zeros((N, 0))
+        mid = 0.5 * (self.lbx[1 + self.na:self.ns] + self.ubx[1 + self.na:self.ns])
+        parts = []
+        for k in range(N + 1):
+            parts += [[T / self.sT], ZX[k], U[k - 1] if k else mid]
+            if k < N:
+                parts += [ZC[k], U[k]]
+        return np.concatenate(parts)
+
+    def unpack(self, z):
+        N, na, nu, ns, nc, S = self.N, self.na, self.nu, self.ns, self.nc, self.stride
+        z = np.asarray(z, float).ravel()
+        body = z[:N * S].reshape(N, S)
+        X = np.vstack([body[:, 1:1 + na], z[N * S + 1:N * S + 1 + na][None, :]]) * self.sx
+        C = body[:, ns:ns + nc].reshape(N, self.method.n_inner(), na) * self.sx if nc else None
+        return z[N * S] * self.sT, X, C, body[:, ns + nc:ns + nc + nu].copy()

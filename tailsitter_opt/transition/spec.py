@@ -371,8 +371,14 @@ class TransitionSettings:
         IPOPT iteration limit.
     tol : float
         IPOPT tolerance.
+    solver : {"ipopt", "fatrop"}
+        The NLP solver of every stage: IPOPT (MUMPS, the NLP as a general sparse problem) or
+        fatrop (the NLP posed stage by stage, a Riccati-based interior-point method; see
+        :class:`~tailsitter_opt.transition.problem.StagedTransitionNLP`).
     ipopt_options : dict or None
         Extra IPOPT options (e.g. ``{"print_level": 5}``).
+    fatrop_options : dict or None
+        Extra fatrop options (e.g. ``{"mu_init": 1e-2}``), with ``solver="fatrop"``.
     on_failure : {"raise", "return"}
         Raise :class:`~tailsitter_opt.transition.TransitionError` or return the unconverged
         trajectory with a warning.
@@ -398,7 +404,9 @@ class TransitionSettings:
     hessian: str | None = None
     max_iter: int = 1000
     tol: float = 1e-6
+    solver: str = "ipopt"
     ipopt_options: dict | None = None
+    fatrop_options: dict | None = None
     on_failure: str = "raise"
     defect_tol: float = 1e-2
     verbose: bool = False
@@ -409,6 +417,8 @@ class TransitionSettings:
         if isinstance(self.N, bool) or int(self.N) != self.N or int(self.N) < 4:
             raise ValueError(f"N (number of intervals) must be an integer >= 4, got {self.N}")
         object.__setattr__(self, "N", int(self.N))
+        if self.solver not in ("ipopt", "fatrop"):
+            raise ValueError(f"solver must be 'ipopt' or 'fatrop', got {self.solver!r}")
         if self.on_failure not in ("raise", "return"):
             raise ValueError(f"on_failure must be 'raise' or 'return', got {self.on_failure!r}")
         if self.hessian not in (None, "exact", "first-order", "limited-memory", "gauss-newton"):

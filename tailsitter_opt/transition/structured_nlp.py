@@ -23,9 +23,10 @@ from dataclasses import dataclass
 import casadi as ca
 import numpy as np
 
-__all__ = ["StageBlock", "GlobalBlock", "StructuredNLP", "build_structured_nlp", "HESSIANS"]
+__all__ = ["StageBlock", "GlobalBlock", "StructuredNLP", "build_structured_nlp", "HESSIANS", "SOLVERS"]
 
 HESSIANS = ("exact", "first-order", "gauss-newton", "limited-memory")
+SOLVERS = ("ipopt", "fatrop")
 
 
 @dataclass(frozen=True)
@@ -152,9 +153,21 @@ def _ipopt_options(max_iter, tol, verbose, warm_options, extra):
     return opts
 
 
+def _fatrop_options(max_iter, tol, verbose, warm, extra, structure):
+    """nlpsol options of fatrop with the stage structure given explicitly (``structure_detection="manual"``)."""
+    nx, nu, ng = (list(map(int, v)) for v in structure)
+    fo = {"tol": float(tol), "max_iter": int(max_iter), "print_level": 5 if verbose else 0}
+    if warm:
+        fo["mu_init"] = 1e-3
+    for k, v in (extra or {}).items():
+        fo[k[len("fatrop."):] if k.startswith("fatrop.") else k] = v
+    return {"print_time": False, "record_time": True, "structure_detection": "manual", "N": len(nx) - 1,
+            "nx": nx, "nu": nu, "ng": ng, "fatrop": fo}
+
+
 def build_structured_nlp(stage: StageBlock, glob: GlobalBlock, *, hessian="exact", derivatives="structured",
                          jit=False, max_iter=1000, tol=1e-6, verbose=False, warm_options=None,
-                         ipopt_options=None, name="nlp") -> StructuredNLP:
+                         ipopt_options=None, name="nlp", solver="ipopt", structure=None) -> StructuredNLP:
     """Assemble the NLP and its derivatives and build the IPOPT solver.
 
     Parameters
@@ -171,13 +184,28 @@ def build_structured_nlp(stage: StageBlock, glob: GlobalBlock, *, hessian="exact
         Compile the per-stage Jacobian and Hessian with gcc (cached on disk).
     max_iter, tol, verbose : IPOPT iteration limit, tolerance, log.
     warm_options, ipopt_options : dict, optional
-        IPOPT options for a warm start, and the user's extra options (applied last).
+        IPOPT options for a warm start, and the user's extra options (applied last; with
+        fatrop, fatrop's own options).
+    solver : {"ipopt", "fatrop"}
+        IPOPT (a general sparse NLP) or fatrop (a stage-structured interior-point method).
+    structure : (nx, nu, ng), optional
+        With fatrop: the states, controls and non-dynamic constraints of each of the ``K + 1``
+        stages.  The variables must then be ordered ``x_0, u_0, x_1, u_1, ..., x_K`` and the
+        constraints ``[x_1 - F_0(x_0, u_0), path_0, x_2 - F_1(x_1, u_1), path_1, ..., path_K]``,
+        i.e. each stage block ``g_k`` starts with its gap-closing rows and the global block is the
+        last stage's constraints.
     """
     t0 = time.perf_counter()
     if hessian not in HESSIANS:
         raise ValueError(f"hessian must be one of {HESSIANS}, got {hessian!r}")
     if derivatives not in ("structured", "expand"):
         raise ValueError(f"derivatives must be 'structured' or 'expand', got {derivatives!r}")
+    if solver not in SOLVERS:
+        raise ValueError(f"solver must be one of {SOLVERS}, got {solver!r}")
+    if solver == "fatrop" and (structure is None or derivatives != "structured"
+                               or hessian in ("limited-memory", "gauss-newton")):
+        raise ValueError("solver='fatrop' needs the stage structure, structured derivatives and an exact or "
+                         "first-order Hessian")
     N = stage.idx.shape[1]
     nz, nw, mg = glob.z.numel(), stage.idx.shape[0], stage.g.numel()
     sf = _stage_functions(stage, hessian, jit)
@@ -194,6 +222,10 @@ def build_structured_nlp(stage: StageBlock, glob: GlobalBlock, *, hessian="exact
     g_all = ca.vertcat(ca.vec(sf.G.map(N, "serial")(Wm, Q)), ca.Function("E", [zs, Ps], [glob.e])(z, P))
     fF = ca.Function("f", [zs], [glob.f])
     gfF = ca.Function("grad_f", [zs], [glob.f, ca.gradient(glob.f, zs)])
+    if solver == "fatrop":
+        return _build_fatrop(sf, stage, glob, Wm, Q, N, mg, Ej, Eh, gfF, fF, g_all, z, P, lf, lg, ng,
+                             _fatrop_options(max_iter, tol, verbose, bool(warm_options), ipopt_options, structure),
+                             name, t0)
     opts = _ipopt_options(max_iter, tol, verbose, warm_options, ipopt_options)
     if derivatives == "expand":
         if hessian == "gauss-newton":
@@ -223,3 +255,22 @@ def _scatter_jacobian(sf, Wm, Q, idx, mg, N, Ej, z, P, ng):
     rE, cE = _triplet(Ej)
     blk_E = (Ej(z, P).nz[:], rE + mg * N, cE, rJ.size * N + np.arange(rE.size))
     return _scatter(ng, z.numel(), [blk_J, blk_E])
+
+
+def _build_fatrop(sf, stage, glob, Wm, Q, N, mg, Ej, Eh, gfF, fF, g_all, z, P, lf, lg, ng, opts, name, t0):
+    """fatrop over the same structured derivatives: the Lagrangian's gradient and full Hessian
+    (fatrop's oracle signature), the constraint Jacobian as for IPOPT."""
+    jac = _scatter_jacobian(sf, Wm, Q, stage.idx, mg, N, Ej, z, P, ng)
+    hess = ca.triu2symm(_lagrangian_hessian(sf, Wm, Q, stage.idx, mg, N, Eh, z, P, lf, lg))
+    grad_f = gfF(z)[1]
+    # fatrop takes no derivative options: the Functions go into the oracle's function cache,
+    # under the names fatrop looks them up by
+    opts["cache"] = {
+        "nlp_jac_g": ca.Function("nlp_jac_g", [z, P], [g_all, jac], ["x", "p"], ["g", "jac_g_x"]),
+        "nlp_grad_f": ca.Function("nlp_grad_f", [z, P], [grad_f], ["x", "p"], ["grad_f_x"]),
+        "nlp_hess_l": ca.Function("nlp_hess_l", [z, P, lf, lg], [lf * grad_f + ca.mtimes(jac.T, lg), hess],
+                                  ["x", "p", "lam_f", "lam_g"], ["grad_gamma_x", "hess_gamma_x_x"])}
+    solver = ca.nlpsol(name, "fatrop", {"x": z, "p": P, "f": fF(z), "g": g_all}, opts)
+    lbg = np.concatenate([np.tile(stage.lbg, N), glob.lbe])
+    ubg = np.concatenate([np.tile(stage.ubg, N), glob.ube])
+    return StructuredNLP(solver, lbg, ubg, z.numel(), time.perf_counter() - t0)
