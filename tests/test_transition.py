@@ -369,3 +369,18 @@ def test_a_fatrop_failure_raises_with_its_status(veh, model):
 def test_solver_must_be_known(veh, model):
     with pytest.raises(ValueError, match="solver"):
         optimize_transition(veh, "hover", 12.0, N=10, model=model, solver="snopt")
+
+
+def test_closed_loop_flights_take_the_simulators_jit(veh, gentle_col):
+    cl = gentle_col.closed_loop(veh, jit=False)
+    assert cl["sim"].settings["jit"] is False
+    st = step_command_transition(veh, 12.0, model=gentle_col.model, duration=2.0, jit=False)
+    assert st["sim"].settings["jit"] is False
+
+
+def test_cli_jit_choice_is_checked(capsys):
+    from tailsitter_opt import cli
+    with pytest.raises(SystemExit) as ei:
+        cli.main(["transition", "--jit", "sometimes"])
+    assert ei.value.code == 2
+    assert "--jit" in capsys.readouterr().err

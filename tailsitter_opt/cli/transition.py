@@ -24,6 +24,10 @@ def register_cli(sub):
     p.add_argument("--pitch-rate-max", type=float, default=None, help="bound on |pitch rate| [deg/s]")
     p.add_argument("--vehicle", default=None, help="vehicle TOML file (default: the built-in vehicle)")
     p.add_argument("--no-closed-loop", action="store_true", help="skip the closed-loop check")
+    p.add_argument("--jit", default="auto", choices=["auto", "yes", "no"],
+                   help="compiled simulator rollouts for the closed-loop check and the step command: auto "
+                        "(default) uses them when they are in the disk cache; yes compiles the missing ones "
+                        "once (gcc, ~1 min, kept in the cache: later runs take seconds); no never")
     p.add_argument("--track", default="altitude", choices=["altitude", "position"],
                    help="closed-loop check: altitude hold or full position tracking (default altitude)")
     p.add_argument("--plot", default=None, help="save a figure (side view, attitude, airspeed, PWM) to this file")
@@ -78,8 +82,9 @@ def _closed_loop(args, veh, tr, out):
     """The closed-loop flight and the step command, into ``out``; -> the closed-loop SimResult or None."""
     from tailsitter_opt.transition import step_command_transition
     try:
-        cl = tr.closed_loop(veh, mode=args.track)
-        step = step_command_transition(veh, args.to_pitch, back=args.back, model=tr.model)
+        jit = {"auto": "auto", "yes": True, "no": False}[args.jit]
+        cl = tr.closed_loop(veh, mode=args.track, jit=jit)
+        step = step_command_transition(veh, args.to_pitch, back=args.back, model=tr.model, jit=jit)
     except Exception as e:  # noqa: BLE001 - the optimisation result is still reported
         from tailsitter_opt._interrupt import check
         check()

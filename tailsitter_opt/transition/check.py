@@ -184,7 +184,7 @@ def _tracking_metrics(traj, res, band):
 
 def closed_loop_check(traj, vehicle=None, mode: str = "altitude", dt: float = 0.002, tail_s: float = 1.0,
                       gains=None, rotor_compensation: str = "steady", rotor_lead_s: float = 0.04,
-                      band=None) -> dict:
+                      band=None, jit="auto") -> dict:
     """Fly an optimised trajectory in the closed-loop simulator and measure the tracking.
 
     The trajectory is handed to the simulator as a reference (:class:`tailsitter_opt.sim.setpoints.Reference`,
@@ -221,6 +221,9 @@ def closed_loop_check(traj, vehicle=None, mode: str = "altitude", dt: float = 0.
         Advance [s] of the two channels for ``rotor_compensation="lead"``, in [0, 0.5].
     band : (float, float), optional
         Altitude band (loss, gain) [m] to check (default: the trajectory's).
+    jit : bool or "auto"
+        The simulator's compiled rollout (:class:`~tailsitter_opt.sim.simulator.SimSettings`):
+        ``"auto"`` uses it when it is in the disk cache; True compiles it once if not.
 
     Returns
     -------
@@ -242,7 +245,7 @@ def closed_loop_check(traj, vehicle=None, mode: str = "altitude", dt: float = 0.
                                        wind=tuple(np.atleast_2d(traj.wind)[0]),
                                        description=f"optimised transition flown as a reference ({mode} mode)")
     res = sim.simulate(vehicle, scen, gains=gains, physics_rate=round(1.0 / dt), control_rate=250.0,
-                       log_rate=125.0)
+                       log_rate=125.0, jit=jit)
     band = tuple(traj.problem["altitude_band_m"]) if band is None else band
     return {"mode": mode, "rotor_compensation": rotor_compensation,
             "rotor_lead_s": float(rotor_lead_s) if rotor_compensation == "lead" else 0.0,
@@ -251,7 +254,7 @@ def closed_loop_check(traj, vehicle=None, mode: str = "altitude", dt: float = 0.
 
 def step_command_transition(vehicle, to_pitch_deg: float = 12.0, back: bool = False, duration: float = 30.0,
                             gains=None, altitude: float = 10.0, pitch_tol_deg: float = 1.0,
-                            speed_tol: float = 0.05, model=None) -> dict:
+                            speed_tol: float = 0.05, model=None, jit="auto") -> dict:
     """The plain step command (the paper's Fig. 11) on the same vehicle, for comparison.
 
     Forward: from hover, the pitch set point steps from 90 deg to ``to_pitch_deg`` at t = 0 with
@@ -282,6 +285,9 @@ def step_command_transition(vehicle, to_pitch_deg: float = 12.0, back: bool = Fa
         Relative speed tolerance of "cruise reached" [-].
     model : Model, optional
         To reuse (trims the target); default built from ``vehicle``.
+    jit : bool or "auto"
+        The simulator's compiled rollout: ``"auto"`` uses it when it is in the disk cache; True
+        compiles it once if not.
 
     Returns
     -------
@@ -308,7 +314,7 @@ def step_command_transition(vehicle, to_pitch_deg: float = 12.0, back: bool = Fa
         cmds = CommandSet.from_degrees(pitch=Step(90.0, to_pitch_deg, 0.0), altitude=-altitude)
         scen = sim.Scenario("step_forward", cmds, duration=duration, initial_position=(0.0, 0.0, -altitude))
         th_t, V_t, V0 = math.radians(to_pitch_deg), V, 0.0
-    res = sim.simulate(vehicle, scen, gains=gains)
+    res = sim.simulate(vehicle, scen, gains=gains, jit=jit)
     lay = model.layout
     sp = np.linalg.norm(res.x[:, lay.velocity], axis=1)
     tcr = _cruise_reached(res.t, res.euler[:, 0], sp, th_t, V_t, V0, pitch_tol_deg, speed_tol)
