@@ -4,7 +4,9 @@
 optimal-control problem on the one model of :mod:`tailsitter_opt.model.dynamics` (rigid body with
 the quaternion attitude and the rotor-speed dynamics; the PWM duties as controls), transcribes it
 (:class:`~tailsitter_opt.transition.transcription.Collocation` or
-:class:`~tailsitter_opt.transition.transcription.MultipleShooting`) and solves it with IPOPT.  It
+:class:`~tailsitter_opt.transition.transcription.MultipleShooting`) and solves it with IPOPT (default) or
+fatrop (``solver="fatrop"``: the same NLP posed stage by stage,
+:class:`~tailsitter_opt.transition.problem.StagedTransitionNLP`).  It
 reads as its stages::
 
     spec     = make_spec(...)                 what is asked (spec.py)
@@ -38,7 +40,14 @@ Speed: the variables are scaled (positions and velocities by 10, rates by 2, rot
 600 rad/s, energy by 200 J, time by 2 s); the derivatives are structured (per-interval SX
 Functions mapped over the grid, :mod:`~tailsitter_opt.transition.structured_nlp`); the NLP is
 built once per grid and set of bounds and cached in the process (start and end points are NLP
-parameters).  ``stats["solve_s"]`` is IPOPT's own wall time, summed over the stages.
+parameters).  ``stats["solve_s"]`` is the solver's own wall time, summed over the stages.
+
+IPOPT or fatrop: measured on the shared 2-core machine (hover -> 12 deg, N = 100, collocation,
+CPU time of the final stage) fatrop takes about as long as IPOPT (2.1 s and 17 iterations against
+1.9-2.2 s and 14): the time goes into evaluating the derivatives, which both share, not into the
+linear algebra fatrop's Riccati recursion speeds up; and at the same ``tol`` fatrop stops farther
+from the optimum (duration 1.5e-4 s off, IPOPT 5e-7 s; at ``tol=1e-9`` the two agree to 1e-7 s).
+IPOPT stays the default.
 
 Initial guess and refinement: a quasi-steady pitch schedule along the trim curve; the problem is
 first solved on a coarse grid (12 intervals, always collocated) and interpolated to the requested

@@ -268,7 +268,9 @@ def _build_fatrop(sf, stage, glob, Wm, Q, N, mg, Ej, Eh, gfF, fF, g_all, z, P, l
     opts["cache"] = {
         "nlp_jac_g": ca.Function("nlp_jac_g", [z, P], [g_all, jac], ["x", "p"], ["g", "jac_g_x"]),
         "nlp_grad_f": ca.Function("nlp_grad_f", [z, P], [grad_f], ["x", "p"], ["grad_f_x"]),
-        "nlp_hess_l": ca.Function("nlp_hess_l", [z, P, lf, lg], [lf * grad_f + ca.mtimes(jac.T, lg), hess],
+        # the Lagrangian's gradient by reverse mode through the mapped stages (not J' lam: that
+        # would evaluate the whole Jacobian again in every Hessian call)
+        "nlp_hess_l": ca.Function("nlp_hess_l", [z, P, lf, lg], [lf * grad_f + ca.jtimes(g_all, z, lg, True), hess],
                                   ["x", "p", "lam_f", "lam_g"], ["grad_gamma_x", "hess_gamma_x_x"])}
     solver = ca.nlpsol(name, "fatrop", {"x": z, "p": P, "f": fF(z), "g": g_all}, opts)
     lbg = np.concatenate([np.tile(stage.lbg, N), glob.lbe])
