@@ -25,9 +25,10 @@ def register_cli(sub):
     p.add_argument("--vehicle", default=None, help="vehicle TOML file (default: the built-in vehicle)")
     p.add_argument("--no-closed-loop", action="store_true", help="skip the closed-loop check")
     p.add_argument("--jit", default="auto", choices=["auto", "yes", "no"],
-                   help="compiled simulator rollouts for the closed-loop check and the step command: auto "
-                        "(default) uses them when they are in the disk cache; yes compiles the missing ones "
-                        "once (gcc, ~1 min, kept in the cache: later runs take seconds); no never")
+                   help="compiled Functions: auto (default) flies the closed-loop check and the step command "
+                        "on compiled simulator rollouts when they are in the disk cache; yes also compiles the "
+                        "missing ones and the NLP's per-interval derivatives, once (gcc, a minute or more, "
+                        "kept in the cache: later runs with --jit yes take seconds); no never")
     p.add_argument("--track", default="altitude", choices=["altitude", "position"],
                    help="closed-loop check: altitude hold or full position tracking (default altitude)")
     p.add_argument("--plot", default=None, help="save a figure (side view, attitude, airspeed, PWM) to this file")
@@ -69,7 +70,8 @@ def _optimise(args, veh):
     try:
         tr = optimize_transition(veh, start, end, args.objective, method=args.method, N=args.N,
                                  duration=args.duration, altitude_band=args.altitude_band,
-                                 pitch_rate_max_deg=args.pitch_rate_max, allow_large=bool(args.allow_large))
+                                 pitch_rate_max_deg=args.pitch_rate_max, allow_large=bool(args.allow_large),
+                                 jit=args.jit == "yes")
     except TransitionError as e:
         from tailsitter_opt._interrupt import check
         check()  # Ctrl-C inside IPOPT ends the solve with a failed status: an interrupt, not a failure
