@@ -59,6 +59,7 @@ unconverged trajectory is attached as ``err.trajectory``.
 """
 from __future__ import annotations
 
+import dataclasses
 import time
 import warnings
 from dataclasses import dataclass
@@ -172,7 +173,9 @@ def _initial_guess(model, spec, method, settings, initial_guess) -> _Guess:
     # is dearer (measured at N = 100, shooting: IPOPT 4.3 s with a shooting coarse stage, 3.1 s
     # with a collocated one, same solution)
     mc = Collocation(degree=method.degree) if isinstance(method, Collocation) else Collocation()
-    pc = get_nlp(model, spec, Nc, mc, "exact", settings)
+    # ... and solved by IPOPT whatever the final solver: fatrop 1.1.8 did not return from its 14th
+    # iteration on the 4-interval coarse grid of N = 8 (hover -> 12 deg; 9 CPU minutes, stopped)
+    pc = get_nlp(model, spec, Nc, mc, "exact", dataclasses.replace(settings, solver="ipopt"))
     zc, stc = pc.solve(pc.pack(*quasi_steady_guess(model, spec, T0, Nc, mc)))
     stc["build_s"] = pc.build_s
     if not stc["success"]:

@@ -372,9 +372,11 @@ class TransitionSettings:
     tol : float
         IPOPT tolerance.
     solver : {"ipopt", "fatrop"}
-        The NLP solver of every stage: IPOPT (MUMPS, the NLP as a general sparse problem) or
+        The NLP solver of the final grid: IPOPT (MUMPS, the NLP as a general sparse problem) or
         fatrop (the NLP posed stage by stage, a Riccati-based interior-point method; see
-        :class:`~tailsitter_opt.transition.problem.StagedTransitionNLP`).
+        :class:`~tailsitter_opt.transition.problem.StagedTransitionNLP`).  The coarse stage
+        that makes the warm start is always solved by IPOPT.  fatrop's ``tol`` stops farther
+        from the optimum than IPOPT's (hover -> 12 deg, N = 100: duration 1.5e-4 s off at 1e-6).
     ipopt_options : dict or None
         Extra IPOPT options (e.g. ``{"print_level": 5}``).
     fatrop_options : dict or None
