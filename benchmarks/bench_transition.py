@@ -23,7 +23,7 @@
   directions with each solver (``--solvers``; the machine's load printed beside each).
 * ``loadavg`` (1, 5, 15 min) at the start and the end: the machine is shared.
 
-Run:  python benchmarks/bench_transition.py [--N 100] [--quick] [--jit] [--no-cli] [--solvers-only]
+Run:  python benchmarks/bench_transition.py [--N 100] [--quick] [--jit] [--no-cli] [--solvers-only | --no-solvers]
 """
 import argparse
 import json
@@ -142,12 +142,14 @@ def main():
     ap.add_argument("--jit", action="store_true", help="also shooting with jit=True (cold compile ~100 s)")
     ap.add_argument("--no-cli", action="store_true", help="skip the end-to-end CLI timing")
     ap.add_argument("--solvers-only", action="store_true", help="only the IPOPT / fatrop comparison")
+    ap.add_argument("--no-solvers", action="store_true", help="skip the IPOPT / fatrop comparison")
     a = ap.parse_args()
     out = {"N": a.N, "machine_cores": os.cpu_count(), "loadavg_start": list(os.getloadavg())}
     veh = tso.load_vehicle()
     model = tso.Model(veh)
     pitches = [8, 24, 40] if a.quick else [8, 12, 16, 20, 24, 28, 32, 36, 40]
-    out["solvers"] = solvers(veh, model, a.N, pitches)
+    if not a.no_solvers:
+        out["solvers"] = solvers(veh, model, a.N, pitches)
     if a.solvers_only:
         out["loadavg_end"] = list(os.getloadavg())
         print(json.dumps(to_jsonable(out), indent=1))
