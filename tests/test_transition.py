@@ -360,3 +360,47 @@ def test_collocation_interval_is_exact_on_its_own_polynomials(degree):
     defects, z_end = F(q(k / N), q(s_in), 0.0, 1.0, k / N, 0.0)
     assert np.abs(np.array(defects)).max() < 1e-8  # conditioning of degree 9: ~1e-10
     assert abs(float(z_end) - q((k + 1) / N)) < 1e-8
+
+
+@pytest.mark.parametrize("method", ["collocation", MultipleShooting(substeps=2)])
+def test_fatrop_and_ipopt_agree_on_the_duration(veh, model, method):
+    # the same NLP posed stage by stage (duration and previous PWM as states) and solved by fatrop;
+    # the tight tolerance makes both converge to well within 1e-6 s (measured: 1.3e-8 s apart)
+    kw = dict(N=N_TEST, model=model, method=method, tol=1e-9)
+    ip = optimize_transition(veh, "hover", 12.0, solver="ipopt", **kw)
+    fa = optimize_transition(veh, "hover", 12.0, solver="fatrop", **kw)
+    assert ip.success and fa.success, (ip.status, fa.status)
+    assert fa.stats["stages"][-1]["solver"] == "fatrop" and ip.stats["stages"][-1]["solver"] == "ipopt"
+    assert abs(fa.duration_s - ip.duration_s) < 1e-6
+    np.testing.assert_allclose(fa.u, ip.u, atol=1e-3)
+    assert fa.stats["max_defect"] < 1e-2
+
+
+def test_a_fatrop_failure_raises_with_its_status(veh, model):
+    with pytest.raises(TransitionError) as ei:
+        optimize_transition(veh, "hover", 12.0, "min-time", N=10, model=model, refine=False, max_iter=3,
+                            solver="fatrop")
+    e = ei.value
+    assert e.status and e.status != "Solve_Succeeded" and "fatrop" in e.status
+    assert "fatrop status" in str(e) and e.iterations <= 4     # fatrop counts its start point
+    assert e.trajectory is not None and not e.trajectory.success
+
+
+def test_solver_must_be_known(veh, model):
+    with pytest.raises(ValueError, match="solver"):
+        optimize_transition(veh, "hover", 12.0, N=10, model=model, solver="snopt")
+
+
+def test_closed_loop_flights_take_the_simulators_jit(veh, gentle_col):
+    cl = gentle_col.closed_loop(veh, jit=False)
+    assert cl["sim"].settings["jit"] is False
+    st = step_command_transition(veh, 12.0, model=gentle_col.model, duration=2.0, jit=False)
+    assert st["sim"].settings["jit"] is False
+
+
+def test_cli_jit_choice_is_checked(capsys):
+    from tailsitter_opt import cli
+    with pytest.raises(SystemExit) as ei:
+        cli.main(["transition", "--jit", "sometimes"])
+    assert ei.value.code == 2
+    assert "--jit" in capsys.readouterr().err

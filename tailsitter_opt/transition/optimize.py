@@ -4,7 +4,9 @@
 optimal-control problem on the one model of :mod:`tailsitter_opt.model.dynamics` (rigid body with
 the quaternion attitude and the rotor-speed dynamics; the PWM duties as controls), transcribes it
 (:class:`~tailsitter_opt.transition.transcription.Collocation` or
-:class:`~tailsitter_opt.transition.transcription.MultipleShooting`) and solves it with IPOPT.  It
+:class:`~tailsitter_opt.transition.transcription.MultipleShooting`) and solves it with IPOPT (default) or
+fatrop (``solver="fatrop"``: the same NLP posed stage by stage,
+:class:`~tailsitter_opt.transition.problem.StagedTransitionNLP`).  It
 reads as its stages::
 
     spec     = make_spec(...)                 what is asked (spec.py)
@@ -38,7 +40,14 @@ Speed: the variables are scaled (positions and velocities by 10, rates by 2, rot
 600 rad/s, energy by 200 J, time by 2 s); the derivatives are structured (per-interval SX
 Functions mapped over the grid, :mod:`~tailsitter_opt.transition.structured_nlp`); the NLP is
 built once per grid and set of bounds and cached in the process (start and end points are NLP
-parameters).  ``stats["solve_s"]`` is IPOPT's own wall time, summed over the stages.
+parameters).  ``stats["solve_s"]`` is the solver's own wall time, summed over the stages.
+
+IPOPT or fatrop: measured on the shared 2-core machine (hover -> 12 deg, N = 100, collocation,
+CPU time of the final stage) fatrop takes about as long as IPOPT (2.1 s and 17 iterations against
+1.9-2.2 s and 14): the time goes into evaluating the derivatives, which both share, not into the
+linear algebra fatrop's Riccati recursion speeds up; and at the same ``tol`` fatrop stops farther
+from the optimum (duration 1.5e-4 s off, IPOPT 5e-7 s; at ``tol=1e-9`` the two agree to 1e-7 s).
+IPOPT stays the default.
 
 Initial guess and refinement: a quasi-steady pitch schedule along the trim curve; the problem is
 first solved on a coarse grid (12 intervals, always collocated) and interpolated to the requested
@@ -50,6 +59,7 @@ unconverged trajectory is attached as ``err.trajectory``.
 """
 from __future__ import annotations
 
+import dataclasses
 import time
 import warnings
 from dataclasses import dataclass
@@ -164,7 +174,9 @@ def _initial_guess(model, spec, method, settings, initial_guess) -> _Guess:
     # is dearer (measured at N = 100, shooting: IPOPT 4.3 s with a shooting coarse stage, 3.1 s
     # with a collocated one, same solution)
     mc = Collocation(degree=method.degree) if isinstance(method, Collocation) else Collocation()
-    pc = get_nlp(model, spec, Nc, mc, "exact", settings)
+    # ... and solved by IPOPT whatever the final solver: fatrop 1.1.8 did not return from its 14th
+    # iteration on the 4-interval coarse grid of N = 8 (hover -> 12 deg; 9 CPU minutes, stopped)
+    pc = get_nlp(model, spec, Nc, mc, "exact", dataclasses.replace(settings, solver="ipopt"))
     zc, stc = pc.solve(pc.pack(*quasi_steady_guess(model, spec, T0, Nc, mc)))
     stc["build_s"] = pc.build_s
     if not stc["success"]:
@@ -249,7 +261,8 @@ def _assemble(model, spec, method, settings, sol: _Solution, total_s: float) -> 
 
 
 def _report_failure(traj, st, on_failure):
-    msg = (f"transition optimisation failed: IPOPT status '{st['status']}' after {st['iterations']} "
+    solver = "fatrop" if st.get("solver") == "fatrop" else "IPOPT"
+    msg = (f"transition optimisation failed: {solver} status '{st['status']}' after {st['iterations']} "
            f"iterations, constraint violation {st['constraint_violation']:.3g}"
            + (f"; {traj.status}" if traj.status != st["status"] else ""))
     if on_failure == "raise":
