@@ -43,7 +43,7 @@ from scipy.optimize import least_squares
 
 from tailsitter_opt._backend import ReportView
 from tailsitter_opt.diagnosis.bench_data import BenchPoints, BenchSettings, bench_split, prepare_bench
-from tailsitter_opt.diagnosis.fit import NO_CHANGE, at_bound
+from tailsitter_opt.diagnosis.fit import NO_CHANGE, at_bound, closest_words
 from tailsitter_opt.io.bench_log import BenchLog
 from tailsitter_opt.model.dynamics import Model
 from tailsitter_opt.model.vehicle import load_vehicle
@@ -592,16 +592,6 @@ def _unmeasured_difference(bm, sel, rival_free, rival_x, bench):
     return best
 
 
-def _closest(top, identifiable: bool) -> str:
-    """The top ranking row in an 'unexplained' verdict: "best" only if its parameters are identifiable;
-    otherwise the log does not fix them (other values fit as well), and the words say so."""
-    name = "+".join(top.effects)
-    if identifiable:
-        return f" (best: {name}, {top.assessment})"
-    return (f" (the closest fit, {name}, is not identifiable on this log: other values of its parameters fit as "
-            f"well, so no candidate is best)")
-
-
 def _bench_verdict(bm, sig, sig_after, chosen, sel_entry, ranking, rivals=(), sep=None):
     chans = bm.channels
     if not sig.any():
@@ -619,7 +609,8 @@ def _bench_verdict(bm, sig, sig_after, chosen, sel_entry, ranking, rivals=(), se
     if chosen:
         return "partly_explained", (f"gap partly explained by {' + '.join(chosen)}: {', '.join(left)} still "
                                     f"significant on held-out data")
-    tail = _closest(ranking[0], all(q["identifiable"] for q in ranking[0].parameters)) if ranking else ""
+    tail = closest_words(ranking[0].effects, ranking[0].assessment,
+                         all(q["identifiable"] for q in ranking[0].parameters)) if ranking else ""
     gap = ", ".join(c for c, g in zip(chans, sig) if g)
     return "unexplained", f"no bench candidate explains the gap in {gap}{tail}"
 

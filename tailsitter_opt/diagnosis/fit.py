@@ -338,3 +338,14 @@ def _fold_rows(fit: Fit):
     return [{"heldout_regime": f["regime"], "parameters": dict(zip(fit.model.param_names, map(float, f["p"]))),
              "uninformed": f["uninformed"], "heldout_change_rms": f["heldout_change_rms"],
              "evaluated": f["evaluated"]} for f in fit.folds]
+
+
+def closest_words(effects, assessment: str, identifiable: bool) -> str:
+    """The top ranking row of an 'unexplained' verdict (flight or bench): it is called "best" only
+    if its parameters are identifiable; otherwise the log does not fix them (other values fit as
+    well), and the words say so."""
+    name = "+".join(effects)
+    if identifiable:
+        return f" (best: {name}, {assessment})"
+    return (f" (the closest fit, {name}, is not identifiable on this log: other values of its parameters fit as "
+            f"well, so no candidate is best)")

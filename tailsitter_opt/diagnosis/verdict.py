@@ -17,7 +17,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
-from tailsitter_opt.diagnosis.fit import NO_CHANGE
+from tailsitter_opt.diagnosis.fit import NO_CHANGE, closest_words
 
 __all__ = ["Verdict", "decide", "VERDICT_KINDS"]
 
@@ -53,15 +53,6 @@ def _quality_notes(ranking, significant, st):
         notes.append("implausible fits (parameters outside their plausible range; not explanations): "
                      + "; ".join(f"{n} ({', '.join(p)})" for n, p in implaus[:4]))
     return notes
-
-
-def _closest(top) -> str:
-    """The top ranking row in an 'unexplained' verdict: "best" only if it is identifiable."""
-    name = "+".join(top.effects)
-    if top.identifiable:
-        return f" (best: {name}, {top.assessment})"
-    return (f" (the closest fit, {name}, is not identifiable on this log: other values of its parameters fit as "
-            f"well, so no candidate is best)")
 
 
 def _cells(rem, k=3) -> str:
@@ -110,7 +101,7 @@ def decide(ev, ranking, ambiguity, characterised=()) -> Verdict:
                 f"{head['regime']}")
     else:
         kind, winner = "unexplained", []
-        best = _closest(ranking[0]) if ranking else ""
+        best = closest_words(ranking[0].effects, ranking[0].assessment, ranking[0].identifiable) if ranking else ""
         text = (f"no candidate explains the gap{best}; the gap lies in {', '.join(head['channels'])}, mostly "
                 f"during {head['regime']}")
     if characterised and kind in ("partly_explained", "unexplained"):

@@ -171,11 +171,16 @@ def _check_tables(m, path):
                 raise ValueError(f"{path}: [{name}] has unknown key(s) {bad}; known: {', '.join(keys)}")
 
 
+def _one_of(table, path, name, a, b):
+    """Refuse a table ``[name]`` that has both or neither of the keys ``a[0]`` and ``b[0]``."""
+    if (a[0] in table) == (b[0] in table):
+        raise ValueError(f"{path}: [{name}] needs either {a[0]} ({a[1]}) or {b[0]} ({b[1]}), not "
+                         f"{'both' if a[0] in table else 'neither'}")
+
+
 def _check_time(m, path):
     tm = m["time"]
-    if ("column" in tm) == ("rate" in tm):
-        raise ValueError(f"{path}: [time] needs either column (a time column) or rate [Hz], not "
-                         f"{'both' if 'column' in tm else 'neither'}")
+    _one_of(tm, path, "time", ("column", "a time column"), ("rate", "in Hz"))
     if "column" in tm:
         _choice(m, path, "time", "unit", _TIME, default="s")
         return
@@ -186,9 +191,7 @@ def _check_time(m, path):
 
 def _check_attitude(m, path):
     at = m["attitude"]
-    if ("euler" in at) == ("quaternion" in at):
-        raise ValueError(f"{path}: [attitude] needs either euler (with sequence and unit) or quaternion (with "
-                         f"scalar), not {'both' if 'euler' in at else 'neither'}")
+    _one_of(at, path, "attitude", ("euler", "with sequence and unit"), ("quaternion", "with scalar"))
     _choice(m, path, "attitude", "rotation", ("body_to_earth", "earth_to_body"), default="body_to_earth")
     if "euler" in at:
         seq = at.get("sequence")

@@ -141,13 +141,7 @@ class TransitionNLP:
             lb.append(np.array([-np.inf, 0.0]))
             ub.append(np.array([0.0, np.inf]))
         jac = self._stage_jacobian(w, q, g) if self.F_jac is not None else None
-        svec = ca.DM(np.arange(N) / N).T
-        i_pd = self.layout.index("p_d")
-
-        def q_of_p(P):
-            return ca.vertcat(svec, ca.repmat(P[i_pd], 1, N))
-        return StageBlock(w, q, ca.vertcat(*g), idx, q_of_p, np.concatenate(lb), np.concatenate(ub), ca.vertcat(*g1),
-                          jac)
+        return _stage_block(self.layout, N, w, q, g, idx, lb, ub, g1, jac)
 
     def _stage_jacobian(self, w, q, g):
         """dg/dw from the method's own exact interval Jacobian (rows ``zn - xe``), the rest by AD."""
@@ -362,13 +356,7 @@ class StagedTransitionNLP(TransitionNLP):
             Jx[:, list(range(ns + self.nv + 1, ns + self.nv + 1 + na))] = ca.SX.eye(na)
             rest = [ca.jacobian(e, w) for e in g[2:]]
             jac = ca.vertcat(ca.jacobian(gap_T, w), Jx, *rest)
-        svec = ca.DM(np.arange(N) / N).T
-        i_pd = self.layout.index("p_d")
-
-        def q_of_p(P):
-            return ca.vertcat(svec, ca.repmat(P[i_pd], 1, N))
-        return StageBlock(w, q, ca.vertcat(*g), idx, q_of_p, np.concatenate(lb), np.concatenate(ub), ca.vertcat(*g1),
-                          jac)
+        return _stage_block(self.layout, N, w, q, g, idx, lb, ub, g1, jac)
 
     def _end_variables(self, zs):
         b = self.N * self.stride
@@ -420,3 +408,14 @@ class StagedTransitionNLP(TransitionNLP):
         X = np.vstack([body[:, 1:1 + na], z[N * S + 1:N * S + 1 + na][None, :]]) * self.sx
         C = body[:, ns:ns + nc].reshape(N, self.method.n_inner(), na) * self.sx if nc else None
         return z[N * S] * self.sT, X, C, body[:, ns + nc:ns + nc + nu].copy()
+
+
+def _stage_block(layout, N, w, q, g, idx, lb, ub, g1, jac) -> StageBlock:
+    """The stage block of a transcription (IPOPT's or fatrop's stage form): its per-stage parameters
+    are the normalised time ``k/N`` and the start altitude ``p_d`` of the parameter vector."""
+    svec = ca.DM(np.arange(N) / N).T
+    i_pd = layout.index("p_d")
+
+    def q_of_p(P):
+        return ca.vertcat(svec, ca.repmat(P[i_pd], 1, N))
+    return StageBlock(w, q, ca.vertcat(*g), idx, q_of_p, np.concatenate(lb), np.concatenate(ub), ca.vertcat(*g1), jac)
